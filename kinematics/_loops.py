@@ -1,0 +1,178 @@
+"""Batched primitives of the loop-closure model, carrying forward-mode tangents.
+
+Values are arrays of shape (n, 3) (vectors) or (n,) (angles). A tangent is the derivative
+of a value with respect to k seed directions: shape (n, 3, k) for a vector, (n, k) for an
+angle, or ``None`` when it is identically zero. Constant parameter vectors have tangents of
+shape (1, 3, k) that broadcast over the batch.
+
+Every loop is written as ``|U - Rx(θ) V| = l`` in a frame where the unknown rotation is
+about x. Its solution and its derivative (implicit function theorem) are in
+:func:`solve_loop`; the derivation is in ``docs/kinematics.md``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["add", "kx", "ky", "rot_x", "rot_y", "solve_loop"]
+
+Tangent = np.ndarray | None
+
+
+def _cs(c: np.ndarray, v: np.ndarray) -> np.ndarray:
+    # cos/sin of shape (n,) must line up with the batch axis of a (n, 3, k) tangent
+    return c[:, None] if v.ndim == 3 else c
+
+
+def rot_x(c: np.ndarray, s: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``Rx(θ) v`` for ``c = cos θ``, ``s = sin θ``; ``v`` of shape (n|1, 3[, k])."""
+    cc, ss = _cs(c, v), _cs(s, v)
+    y = cc * v[:, 1] - ss * v[:, 2]
+    z = ss * v[:, 1] + cc * v[:, 2]
+    x = np.broadcast_to(v[:, 0], y.shape)
+    return np.stack([x, y, z], axis=1)
+
+
+def rot_y(c: np.ndarray, s: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``Ry(θ) v`` for ``c = cos θ``, ``s = sin θ``; ``v`` of shape (n|1, 3[, k])."""
+    cc, ss = _cs(c, v), _cs(s, v)
+    x = cc * v[:, 0] + ss * v[:, 2]
+    z = -ss * v[:, 0] + cc * v[:, 2]
+    y = np.broadcast_to(v[:, 1], x.shape)
+    return np.stack([x, y, z], axis=1)
+
+
+def kx(v: np.ndarray) -> np.ndarray:
+    """``d/dθ Rx(θ) v`` at θ = 0, i.e. ``x̂ × v`` = (0, -v_z, v_y)."""
+    return np.stack([np.zeros_like(v[:, 0]), -v[:, 2], v[:, 1]], axis=1)
+
+
+def ky(v: np.ndarray) -> np.ndarray:
+    """``d/dθ Ry(θ) v`` at θ = 0, i.e. ``ŷ × v`` = (v_z, 0, -v_x)."""
+    return np.stack([v[:, 2], np.zeros_like(v[:, 0]), -v[:, 0]], axis=1)
+
+
+def add(*tangents: Tangent) -> Tangent:
+    """Sum of tangents, skipping ``None`` (zero); ``None`` if all are zero."""
+    out = None
+    for t in tangents:
+        if t is not None:
+            out = t if out is None else out + t
+    return out
+
+
+def outer(v: np.ndarray, dtheta: Tangent) -> Tangent:
+    """Tangent of a vector ``v(θ)`` whose θ-derivative is ``v``: (n, 3) × (n, k)."""
+    if dtheta is None:
+        return None
+    return v[:, :, None] * dtheta[:, None, :]
+
+
+def rotate_x(c: np.ndarray, s: np.ndarray, v: np.ndarray, dv: Tangent,
+             dtheta: Tangent, sign: float = 1.0) -> tuple[np.ndarray, Tangent]:
+    """``Rx(sign·θ) v`` and its tangent.
+
+    Rx and its generator commute, so ``d(Rx v) = Rx (dv + sign · kx(v) dθ)``.
+    ``c``, ``s`` are cos θ and sin θ (θ itself, not sign·θ).
+    """
+    ss = sign * s
+    out = rot_x(c, ss, v)
+    inner = add(dv, None if dtheta is None else sign * outer(kx(v), dtheta))
+    return out, (None if inner is None else rot_x(c, ss, inner))
+
+
+def rotate_y(c: np.ndarray, s: np.ndarray, v: np.ndarray, dv: Tangent,
+             dtheta: Tangent, sign: float = 1.0) -> tuple[np.ndarray, Tangent]:
+    """``Ry(sign·θ) v`` and its tangent (see :func:`rotate_x`)."""
+    ss = sign * s
+    out = rot_y(c, ss, v)
+    inner = add(dv, None if dtheta is None else sign * outer(ky(v), dtheta))
+    return out, (None if inner is None else rot_y(c, ss, inner))
+
+
+def _dot(a: np.ndarray, da: Tangent) -> Tangent:
+    """``a · da`` for a (n, 3) value and a (n|1, 3, k) tangent → (n, k)."""
+    if da is None:
+        return None
+    return np.einsum("ni,nik->nk", a, np.broadcast_to(da, (a.shape[0], *da.shape[1:])))
+
+
+class LoopSolution:
+    """Result of :func:`solve_loop` for a batch.
+
+    Attributes
+    ----------
+    theta : (n,) rad, NaN where the loop does not close.
+    dtheta : (n, k) or None.
+    ratio : (n,) the acos argument ``-C/√(A²+B²)``; the loop closes iff ``|ratio| ≤ 1``
+        and ``|ratio|`` is the closure margin (1 = dead centre).
+    gap : (n,) mm; 0 where the loop closes, else the rod length minus the nearest
+        reachable distance.
+    """
+
+    __slots__ = ("dtheta", "gap", "ratio", "theta")
+
+    def __init__(self, theta: np.ndarray, dtheta: Tangent, ratio: np.ndarray,
+                 gap: np.ndarray) -> None:
+        self.theta = theta
+        self.dtheta = dtheta
+        self.ratio = ratio
+        self.gap = gap
+
+
+def loop_coefficients(U: np.ndarray, V: np.ndarray, length: float | np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``A, B, C`` with ``|U - Rx(θ)V|² = l²``  ⇔  ``A sinθ + B cosθ + C = 0``."""
+    A = U[:, 2] * V[:, 1] - U[:, 1] * V[:, 2]
+    B = U[:, 1] * V[:, 1] + U[:, 2] * V[:, 2]
+    C = U[:, 0] * V[:, 0] - 0.5 * (
+        np.einsum("ni,ni->n", U, U) + np.einsum("ni,ni->n", V, V) - length * length
+    )
+    return A, B, C
+
+
+def solve_loop(U: np.ndarray, dU: Tangent, V: np.ndarray, dV: Tangent,
+               length: float, dlength: np.ndarray | None, sign: int) -> LoopSolution:
+    """Solve ``|U - Rx(θ) V| = l`` for θ on branch ``sign`` and differentiate it.
+
+    Parameters
+    ----------
+    U, V : (n, 3) mm (V may be (1, 3): a constant).
+    dU, dV : tangents of U, V or None.
+    length : rod length l, mm.
+    dlength : (k,) tangent of l or None.
+    sign : +1 or -1, the branch ``θ = atan2(A, B) ± acos(-C / √(A²+B²))``.
+
+    Returns
+    -------
+    LoopSolution
+        θ wrapped to (-π, π]. Its tangent, by the implicit function theorem on
+        ``f = |W|² - l²``, ``W = U - Rx(θ)V``:
+        ``dθ = (W·dU - (Rx(θ)ᵀW)·dV - l dl) / (W · Rx(θ) kx(V))``.
+    """
+    V = np.broadcast_to(V, U.shape)
+    A, B, C = loop_coefficients(U, V, length)
+    R = np.hypot(A, B)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = -C / R
+    ok = np.abs(ratio) <= 1.0
+    theta = np.arctan2(A, B) + sign * np.arccos(np.where(ok, ratio, np.nan))
+    theta = np.mod(theta + np.pi, 2 * np.pi) - np.pi
+    # distance |U - Rx V| ranges over sqrt(|U|²+|V|²-2UxVx ∓ 2R): the gap is how far l
+    # lies outside that range (positive: rod too long)
+    base = np.einsum("ni,ni->n", U, U) + np.einsum("ni,ni->n", V, V) - 2 * U[:, 0] * V[:, 0]
+    dmin = np.sqrt(np.maximum(base - 2 * R, 0.0))
+    dmax = np.sqrt(np.maximum(base + 2 * R, 0.0))
+    gap = np.where(ok, 0.0, np.where(length > dmax, length - dmax, length - dmin))
+    dtheta = None
+    if dU is not None or dV is not None or dlength is not None:
+        c, s = np.cos(theta), np.sin(theta)
+        RV = rot_x(c, s, V)
+        W = U - RV
+        denom = np.einsum("ni,ni->n", W, rot_x(c, s, kx(V)))
+        RtW = rot_x(c, -s, W)
+        num = add(_dot(W, dU), None if dV is None else -_dot(RtW, dV),
+                  None if dlength is None else -length * np.broadcast_to(
+                      dlength, (U.shape[0], dlength.shape[-1])))
+        dtheta = num / denom[:, None]
+    return LoopSolution(theta, dtheta, ratio, gap)

@@ -1,0 +1,621 @@
+"""The finger's loop-closure kinematics (numpy, batched).
+
+Conventions are DESIGN.md's: base frame O at the MCP joint, finger along +z when straight,
+flexion about local x, abduction about base y. Motors ``M = (m1 rad, m2 mm, m3 mm)``,
+joints ``Q = (q1, q2, q3, q4, β)`` rad, fingertip ``X`` mm in the base frame.
+
+Every map accepts one pose, shape (3,), or a batch, shape (n, 3), and returns the same
+leading shape. A loop that cannot close raises :class:`~kinematics.errors.LoopClosureError`
+(never NaN), unless the caller asks for a failure mask with ``on_fail="mask"``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from kinematics import _loops as L
+from kinematics.errors import InputError, LimitError, LoopClosureError, ParameterError, \
+    UnreachableError
+from kinematics.params import N_PARAMS, PARAM_NAMES, VECTOR_NAMES, FingerParams
+
+__all__ = ["Evaluation", "FingerModel", "as_points", "as_triples"]
+
+OnFail = Literal["raise", "mask"]
+
+_VEC_INDEX = {v: 3 * i for i, v in enumerate(VECTOR_NAMES)}
+_LEN_INDEX = {n: PARAM_NAMES.index(n) for n in ("l2", "l3", "l4", "l5")}
+_O_INDEX = PARAM_NAMES.index("o1")
+_R_INDEX = PARAM_NAMES.index("abduction_ratio")
+
+
+def as_triples(values: object, what: str = "motors") -> tuple[np.ndarray, bool]:
+    """Validate an input of shape (3,) or (n, 3); return a finite (n, 3) array.
+
+    Returns
+    -------
+    arr : numpy.ndarray, shape (n, 3), float
+    single : bool
+        True when the input was one triple (callers squeeze their results).
+    """
+    arr = np.asarray(values, dtype=float)
+    single = arr.ndim == 1
+    arr = np.atleast_2d(arr)
+    if arr.ndim != 2 or arr.shape[1] != 3:
+        raise InputError(f"{what} must have shape (3,) or (n, 3), got {np.shape(values)}")
+    bad = ~np.isfinite(arr)
+    if bad.any():
+        i, j = np.argwhere(bad)[0]
+        raise InputError(f"{what} must be finite", row=int(i) + 1, column=f"{what}[{j}]",
+                         value=float(arr[i, j]))
+    return arr, single
+
+
+as_points = as_triples
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """Everything one forward pass computes for a batch of n motor triples.
+
+    Attributes
+    ----------
+    motors : (n, 3) rad, mm, mm.
+    joints : (n, 5) ``q1, q2, q3, q4, β`` rad.
+    tip : (n, 3) fingertip in the base frame, mm.
+    margin : (n, 4) closure margin of each loop, ``|acos argument|`` (< 1 closes; 1 is
+        the dead centre where the loop locks).
+    failed_loop : (n,) int, 0 where every loop closed, else the first loop that did not
+        (only with ``on_fail="mask"``; those rows hold NaN).
+    gap : (n,) mm, how far the failing loop is from closing (0 where it closed).
+    d_joints_d_motors : (n, 5, 3) or None.
+    d_tip_d_motors : (n, 3, 3) or None, the motion Jacobian ``J = ∂X/∂M``.
+    d_tip_d_params : (n, 3, 41) or None, the identification Jacobian ``∂X/∂p``.
+    """
+
+    motors: np.ndarray
+    joints: np.ndarray
+    tip: np.ndarray
+    margin: np.ndarray
+    failed_loop: np.ndarray
+    gap: np.ndarray
+    d_joints_d_motors: np.ndarray | None = None
+    d_tip_d_motors: np.ndarray | None = None
+    d_joints_d_params: np.ndarray | None = None
+    d_tip_d_params: np.ndarray | None = None
+
+
+class _Seeds:
+    """Tangent seeds of a forward pass: k = 3 motor columns then 41 parameter columns."""
+
+    NONE: _Seeds
+
+    def __init__(self, motors: bool, params: bool, extra: int = 0) -> None:
+        self.k_m = 3 if motors else 0
+        self.params = params
+        self.k = self.k_m + (N_PARAMS if params else 0) + extra
+        self.eye = np.eye(self.k) if self.k else None
+
+    def vec(self, name: str) -> np.ndarray | None:
+        """Tangent (1, 3, k) of the constant geometry vector ``name``."""
+        if not self.params:
+            return None
+        i = self.k_m + _VEC_INDEX[name]
+        return self.eye[i : i + 3][None, :, :]
+
+    def scalar(self, index: int) -> np.ndarray | None:
+        """Tangent (k,) of the scalar parameter at ``index`` of the parameter vector."""
+        return self.eye[self.k_m + index] if self.params else None
+
+    def motor(self, i: int) -> np.ndarray | None:
+        """Tangent (1, k) of motor reading i."""
+        return self.eye[i][None, :] if self.k_m else None
+
+
+_Seeds.NONE = _Seeds(False, False)
+
+
+class FingerModel:
+    """The kinematic model of one finger (one parameter set).
+
+    Parameters
+    ----------
+    params : FingerParams
+        Geometry, motor calibration, limits. When ``params.branches`` is None the assembly
+        mode is derived: in each loop the solution nearest zero at the motor offsets (the
+        straight finger), as DESIGN.md fixes it.
+
+    Raises
+    ------
+    ParameterError
+        If the geometry cannot close all four loops at the motor offsets.
+    """
+
+    def __init__(self, params: FingerParams) -> None:
+        self.params = params
+        self.p = params.to_vector()
+        self._unpack(self.p)
+        home = np.asarray(params.offsets, dtype=float)[None, :]
+        branches = params.branches
+        if branches is None:
+            branches = self._derive_branches(home)
+        self.branches: tuple[int, int, int, int] = tuple(int(b) for b in branches)  # type: ignore[assignment]
+        try:
+            ev = self.evaluate(home)
+        except LoopClosureError as exc:
+            raise ParameterError(f"geometry does not close at the motor offsets: {exc}") from None
+        self.home_joints = ev.joints[0]
+        self.home_tip = ev.tip[0]
+        # Q2M needs the side of each slider rod and the branch of loop 3 run backwards;
+        # both follow from the home pose, so they are derived rather than stored.
+        q1, q2, _, _, beta = self.home_joints
+        A = self._point_A(np.array([q1]), np.array([q2]))
+        self._slider_side2 = 1.0 if self.P2[2] - A[0, 2] >= 0 else -1.0
+        B = self._point_B(A, np.array([q1]), np.array([q2]), np.array([beta]))
+        self._slider_side3 = 1.0 if self.P3[2] - B[0, 2] >= 0 else -1.0
+        self._beta_branch = self._derive_beta_branch(self.home_joints[2], beta)
+        self._ik_table: tuple[np.ndarray, np.ndarray] | None = None
+
+    # -- set-up ----------------------------------------------------------------------------
+    def _unpack(self, p: np.ndarray) -> None:
+        for v, i in _VEC_INDEX.items():
+            setattr(self, v, p[i : i + 3])
+        self.l2, self.l3, self.l4, self.l5 = (float(p[_LEN_INDEX[n]])
+                                              for n in ("l2", "l3", "l4", "l5"))
+        self.o = p[_O_INDEX : _O_INDEX + 3]
+        self.r = float(p[_R_INDEX])
+
+    def _derive_branches(self, home: np.ndarray) -> tuple[int, int, int, int]:
+        chosen: list[int] = []
+        for loop in range(4):
+            best = None
+            for sign in (1, -1):
+                self.branches = (*chosen, sign, *([1] * (3 - loop)))  # type: ignore[assignment]
+                ev = self.evaluate(home, on_fail="mask")
+                if ev.failed_loop[0] and ev.failed_loop[0] <= loop + 1:
+                    raise ParameterError(
+                        f"geometry does not close at the motor offsets: loop "
+                        f"{ev.failed_loop[0]} is {abs(ev.gap[0]):.4g} mm from closing")
+                angle = abs(ev.joints[0, [1, 4, 2, 3][loop]])
+                if best is None or angle < best[0]:
+                    best = (angle, sign)
+            assert best is not None
+            chosen.append(best[1])
+        return tuple(chosen)  # type: ignore[return-value]
+
+    def _derive_beta_branch(self, q3: float, beta: float) -> int:
+        for sign in (1, -1):
+            b = self._beta_from_q3(np.array([q3]), sign)
+            if abs(b.theta[0] - beta) < 1e-8:
+                return sign
+        raise ParameterError("loop 3 cannot be inverted at the home pose")
+
+    # -- forward ---------------------------------------------------------------------------
+    def evaluate(self, motors: object, *, motor_jacobian: bool = False,
+                 param_jacobian: bool = False, on_fail: OnFail = "raise") -> Evaluation:
+        """Run M2Q and FK on a batch, optionally with both Jacobians.
+
+        Parameters
+        ----------
+        motors : array_like, shape (3,) or (n, 3)
+            Motor readings (rad, mm, mm).
+        motor_jacobian : bool
+            Also compute ``∂Q/∂M`` (n, 5, 3) and ``J = ∂X/∂M`` (n, 3, 3).
+        param_jacobian : bool
+            Also compute ``∂Q/∂p`` (n, 5, 41) and ``∂X/∂p`` (n, 3, 41), every parameter of
+            :data:`~kinematics.params.PARAM_NAMES` (offsets and abduction ratio included).
+        on_fail : {"raise", "mask"}
+            ``"raise"``: a loop that cannot close raises LoopClosureError naming the loop,
+            the first failing pose and the gap. ``"mask"``: failing rows are NaN and
+            reported in ``failed_loop``.
+
+        Returns
+        -------
+        Evaluation
+            Always batched (n rows), even for a single input triple.
+        """
+        M, _ = as_triples(motors)
+        n = M.shape[0]
+        seeds = _Seeds(motor_jacobian, param_jacobian)
+        k, k_m = seeds.k, seeds.k_m
+        pvec, pscalar, mseed = seeds.vec, seeds.scalar, seeds.motor
+
+        failed = np.zeros(n, dtype=int)
+        gap = np.zeros(n)
+        margin = np.zeros((n, 4))
+
+        def check(loop: int, sol: L.LoopSolution) -> None:
+            margin[:, loop - 1] = np.abs(sol.ratio)
+            bad = ~np.isfinite(sol.theta) & (failed == 0)
+            if bad.any():
+                if on_fail == "raise":
+                    i = int(np.argmax(bad))
+                    raise LoopClosureError(loop, i if n > 1 else None, M[i], sol.gap[i],
+                                           failed=bad)
+                failed[bad] = loop
+                gap[bad] = sol.gap[bad]
+
+        # q1 = r (m1 - o1)
+        d1 = M[:, 0] - self.o[0]
+        q1 = self.r * d1
+        dq1 = L.add(None if mseed(0) is None else self.r * mseed(0),
+                    None if pscalar(_O_INDEX) is None else
+                    -self.r * pscalar(_O_INDEX)[None, :]
+                    + d1[:, None] * pscalar(_R_INDEX)[None, :])
+        c1, s1 = np.cos(q1), np.sin(q1)
+
+        def slider(P: np.ndarray, idx: int, name: str) -> tuple[np.ndarray, np.ndarray | None]:
+            S = np.repeat(P[None, :], n, axis=0)
+            S[:, 2] += M[:, idx] - self.o[idx]
+            dz = L.add(mseed(idx), None if pscalar(_O_INDEX + idx) is None
+                       else -pscalar(_O_INDEX + idx)[None, :])
+            dS = L.add(pvec(name), None if dz is None else
+                       np.einsum("i,nk->nik", np.array([0.0, 0.0, 1.0]),
+                                 np.broadcast_to(dz, (n, k))))
+            return S, dS
+
+        # loop 1: |Ry(-q1) S2 - Rx(q2) OA| = l2, in the J1 frame
+        S2, dS2 = slider(self.P2, 1, "P2")
+        U1, dU1 = L.rotate_y(c1, s1, S2, dS2, dq1, sign=-1.0)
+        sol = L.solve_loop(U1, dU1, self.OA[None, :], pvec("OA"), self.l2,
+                           pscalar(_LEN_INDEX["l2"]), self.branches[0])
+        check(1, sol)
+        q2, dq2 = sol.theta, sol.dtheta
+        c2, s2 = np.cos(q2), np.sin(q2)
+
+        # loop 2: |Rx(-q2) Ry(-q1) S3 - OA - Rx(β) AB| = l3, in the proximal frame
+        S3, dS3 = slider(self.P3, 2, "P3")
+        T, dT = L.rotate_y(c1, s1, S3, dS3, dq1, sign=-1.0)
+        T, dT = L.rotate_x(c2, s2, T, dT, dq2, sign=-1.0)
+        U2 = T - self.OA
+        dU2 = L.add(dT, None if pvec("OA") is None else -pvec("OA"))
+        sol = L.solve_loop(U2, dU2, self.AB[None, :], pvec("AB"), self.l3,
+                           pscalar(_LEN_INDEX["l3"]), self.branches[1])
+        check(2, sol)
+        beta, dbeta = sol.theta, sol.dtheta
+        cb, sb = np.cos(beta), np.sin(beta)
+
+        # loop 3: |OA + Rx(β) AC - OD - Rx(q3) DF| = l4 (depends on β only)
+        AC = np.broadcast_to(self.AC, (n, 3))
+        RAC, dRAC = L.rotate_x(cb, sb, AC, pvec("AC"), dbeta)
+        U3 = RAC + (self.OA - self.OD)
+        dU3 = L.add(dRAC, pvec("OA"), None if pvec("OD") is None else -pvec("OD"))
+        sol = L.solve_loop(U3, dU3, self.DF[None, :], pvec("DF"), self.l4,
+                           pscalar(_LEN_INDEX["l4"]), self.branches[2])
+        check(3, sol)
+        q3, dq3 = sol.theta, sol.dtheta
+        c3, s3 = np.cos(q3), np.sin(q3)
+
+        # loop 4 and the distal chain (depends on q3 only)
+        sol4, tipm, dtipm = self._distal(c3, s3, dq3, seeds)
+        check(4, sol4)
+        q4, dq4 = sol4.theta, sol4.dtheta
+
+        # X = Ry(q1) Rx(q2) p(q3)
+        w, dw = L.rotate_x(c2, s2, tipm, dtipm, dq2)
+        X, dX = L.rotate_y(c1, s1, w, dw, dq1)
+
+        joints = np.stack([q1, q2, q3, q4, beta], axis=1)
+        dQ = None
+        if k:
+            zero = np.zeros((n, k))
+            dQ = np.stack([np.broadcast_to(t, (n, k)) if t is not None else zero
+                           for t in (dq1, dq2, dq3, dq4, dbeta)], axis=1)
+            if dX is None:
+                dX = np.zeros((n, 3, k))
+            dX = np.broadcast_to(dX, (n, 3, k))
+        return Evaluation(
+            motors=M, joints=joints, tip=X, margin=margin, failed_loop=failed, gap=gap,
+            d_joints_d_motors=None if not motor_jacobian else dQ[:, :, :3],
+            d_tip_d_motors=None if not motor_jacobian else dX[:, :, :3],
+            d_joints_d_params=None if not param_jacobian else dQ[:, :, k_m:],
+            d_tip_d_params=None if not param_jacobian else dX[:, :, k_m:],
+        )
+
+    def _distal(self, c3: np.ndarray, s3: np.ndarray, dq3: np.ndarray | None,
+                seeds: _Seeds) -> tuple[L.LoopSolution, np.ndarray, np.ndarray | None]:
+        """Loop 4 and the fingertip in the proximal frame (both depend on q3 only).
+
+        Loop 4 in the middle frame: ``|Rx(-q3) DE - DG - Rx(q4) GH| = l5``; then
+        ``p = OD + Rx(q3)(DG + Rx(q4) GI)``.
+        """
+        n = c3.shape[0]
+        DE = np.broadcast_to(self.DE, (n, 3))
+        RDE, dRDE = L.rotate_x(c3, s3, DE, seeds.vec("DE"), dq3, sign=-1.0)
+        dDG = seeds.vec("DG")
+        sol = L.solve_loop(RDE - self.DG, L.add(dRDE, None if dDG is None else -dDG),
+                           self.GH[None, :], seeds.vec("GH"), self.l5,
+                           seeds.scalar(_LEN_INDEX["l5"]), self.branches[3])
+        q4, dq4 = sol.theta, sol.dtheta
+        c4, s4 = np.cos(q4), np.sin(q4)
+        GI = np.broadcast_to(self.GI, (n, 3))
+        w2, dw2 = L.rotate_x(c4, s4, GI, seeds.vec("GI"), dq4)
+        w3, dw3 = L.rotate_x(c3, s3, w2 + self.DG, L.add(dw2, dDG), dq3)
+        return sol, w3 + self.OD, L.add(dw3, seeds.vec("OD"))
+
+    # -- convenience maps ------------------------------------------------------------------
+    def joints_from_motors(self, motors: object) -> np.ndarray:
+        """M2Q: motor readings (3,) or (n, 3) → joints ``(q1, q2, q3, q4, β)`` rad."""
+        ev = self.evaluate(motors)
+        return ev.joints[0] if np.ndim(motors) == 1 else ev.joints
+
+    def tip_from_motors(self, motors: object) -> np.ndarray:
+        """FK: motor readings (3,) or (n, 3) → fingertip (3,) or (n, 3) mm, base frame."""
+        ev = self.evaluate(motors)
+        return ev.tip[0] if np.ndim(motors) == 1 else ev.tip
+
+    def jacobian_tip_motors(self, motors: object) -> np.ndarray:
+        """``J = ∂X/∂M``, shape (3, 3) or (n, 3, 3); columns per rad, mm, mm."""
+        ev = self.evaluate(motors, motor_jacobian=True)
+        J = ev.d_tip_d_motors
+        return J[0] if np.ndim(motors) == 1 else J
+
+    def jacobian_tip_params(self, motors: object) -> np.ndarray:
+        """``∂X/∂p`` over :data:`~kinematics.params.PARAM_NAMES`, shape (3, 41) or (n, 3, 41)."""
+        ev = self.evaluate(motors, param_jacobian=True)
+        D = ev.d_tip_d_params
+        return D[0] if np.ndim(motors) == 1 else D
+
+    def singularity(self, motors: object) -> tuple[np.ndarray, np.ndarray]:
+        """Smallest singular value (mm/unit) and condition number of ``J`` per pose.
+
+        Note that the columns of J mix units (mm/rad and mm/mm); the condition number is
+        of J as it is, which is what RMRC inverts.
+        """
+        J = np.atleast_3d(self.evaluate(motors, motor_jacobian=True).d_tip_d_motors)
+        sv = np.linalg.svd(J, compute_uv=False)
+        smin = sv[:, -1]
+        with np.errstate(divide="ignore"):
+            cond = sv[:, 0] / smin
+        if np.ndim(motors) == 1:
+            return smin[0], cond[0]
+        return smin, cond
+
+    # -- inverse: joints → motors (closed form) --------------------------------------------
+    def _point_A(self, q1: np.ndarray, q2: np.ndarray) -> np.ndarray:
+        OA = np.broadcast_to(self.OA, (q1.shape[0], 3))
+        return L.rot_y(np.cos(q1), np.sin(q1), L.rot_x(np.cos(q2), np.sin(q2), OA))
+
+    def _point_B(self, A: np.ndarray, q1: np.ndarray, q2: np.ndarray, beta: np.ndarray
+                 ) -> np.ndarray:
+        AB = np.broadcast_to(self.AB, (q1.shape[0], 3))
+        v = L.rot_x(np.cos(beta), np.sin(beta), AB)
+        return A + L.rot_y(np.cos(q1), np.sin(q1), L.rot_x(np.cos(q2), np.sin(q2), v))
+
+    def _beta_from_q3(self, q3: np.ndarray, sign: int) -> L.LoopSolution:
+        n = q3.shape[0]
+        DF = np.broadcast_to(self.DF, (n, 3))
+        F = L.rot_x(np.cos(q3), np.sin(q3), DF) + self.OD
+        return L.solve_loop(F - self.OA, None, self.AC[None, :], None, self.l4, None, sign)
+
+    def motors_from_joints(self, joints: object, *, on_fail: OnFail = "raise"
+                           ) -> np.ndarray:
+        """Q2M in closed form: joints → motor readings.
+
+        Parameters
+        ----------
+        joints : array_like, shape (5,) or (n, 5), or (3,) or (n, 3)
+            ``(q1, q2, q3, q4, β)`` rad as M2Q returns them, or the independent joints
+            ``(q1, q2, q3)``. The sliders set β, not q3, and loop 3 has a turning point
+            (q3 passes a minimum near the straight pose, in the slight hyperextension the
+            motor box allows), so from q3 alone β is taken on the branch through home; the
+            5-vector form uses β as given and is exact everywhere. q4 is never an input.
+        on_fail : {"raise", "mask"}
+            With "mask", rows whose rods cannot reach come back as NaN.
+
+        Returns
+        -------
+        numpy.ndarray, shape (3,) or (n, 3)
+            Motor readings (rad, mm, mm). Limits are not applied here.
+        """
+        arr = np.asarray(joints, dtype=float)
+        if arr.shape[-1:] == (5,):
+            Q5 = np.atleast_2d(arr)
+            Q, single = as_triples(Q5[:, :3], "joints")
+            if not np.all(np.isfinite(Q5)):
+                raise InputError("joints must be finite")
+            beta = Q5[:, 4]
+            bsol = None
+        else:
+            Q, single = as_triples(joints, "joints")
+            bsol = self._beta_from_q3(Q[:, 2], self._beta_branch)
+            beta = bsol.theta
+        single = single or arr.ndim == 1
+        q1, q2 = Q[:, 0], Q[:, 1]
+        m1 = self.o[0] + q1 / self.r
+        A = self._point_A(q1, q2)
+        B = self._point_B(A, q1, q2, beta)
+        out = np.empty_like(Q)
+        out[:, 0] = m1
+        for col, (P, pt, length, side, loop) in enumerate(
+                ((self.P2, A, self.l2, self._slider_side2, 1),
+                 (self.P3, B, self.l3, self._slider_side3, 2)), start=1):
+            disc = length**2 - (P[0] - pt[:, 0]) ** 2 - (P[1] - pt[:, 1]) ** 2
+            with np.errstate(invalid="ignore"):
+                out[:, col] = self.o[col] + pt[:, 2] - P[2] + side * np.sqrt(disc)
+            bad = ~np.isfinite(out[:, col])
+            if bad.any() and on_fail == "raise":
+                i = int(np.argmax(bad))
+                lateral = np.hypot(P[0] - pt[i, 0], P[1] - pt[i, 1])
+                raise LoopClosureError(loop, None if single else i, Q[i], length - lateral,
+                                       failed=bad, what="joints")
+        bad3 = ~np.isfinite(beta)
+        if bsol is not None and bad3.any() and on_fail == "raise":
+            i = int(np.argmax(bad3))
+            raise LoopClosureError(3, None if single else i, Q[i], bsol.gap[i], failed=bad3,
+                                   what="joints")
+        return out[0] if single else out
+
+    # -- inverse: fingertip → joints -------------------------------------------------------
+    def _distal_scan(self) -> tuple[np.ndarray, np.ndarray]:
+        """|p(q3)| on a fine grid over the connected q3 interval around home where loop 4
+        closes; checked strictly monotone (that makes the IK root unique)."""
+        if self._ik_table is None:
+            grid = np.linspace(-np.pi / 2, np.pi, 4001)
+            sol, p, _ = self._distal(np.cos(grid), np.sin(grid), None, _Seeds.NONE)
+            ok = np.isfinite(sol.theta)
+            h = int(np.argmin(np.abs(grid - self.home_joints[2])))
+            lo = h
+            while lo > 0 and ok[lo - 1]:
+                lo -= 1
+            hi = h
+            while hi < grid.size - 1 and ok[hi + 1]:
+                hi += 1
+            g, r = grid[lo : hi + 1], np.linalg.norm(p[lo : hi + 1], axis=1)
+            # keep the monotone (decreasing with flexion) stretch that contains home
+            d = np.diff(r)
+            hh = h - lo
+            a = hh
+            while a > 0 and d[a - 1] < 0:
+                a -= 1
+            b = hh
+            while b < d.size and d[b] < 0:
+                b += 1
+            g, r = g[a : b + 1].copy(), r[a : b + 1].copy()
+            if a > 0:
+                # the table starts at an interior maximum of |p| (the straight finger):
+                # pin it down by bisection on the sign of d|p|/dq3
+                lo_q, hi_q = g[0] - (g[1] - g[0]), g[1]
+                for _ in range(60):
+                    mid = np.array([0.5 * (lo_q + hi_q)])
+                    _, pm, dpm = self._distal(np.cos(mid), np.sin(mid), np.ones((1, 1)),
+                                              _Seeds.NONE)
+                    if float(pm[0] @ dpm[0, :, 0]) > 0:
+                        lo_q = mid[0]
+                    else:
+                        hi_q = mid[0]
+                peak = np.array([0.5 * (lo_q + hi_q)])
+                _, pm, _ = self._distal(np.cos(peak), np.sin(peak), None, _Seeds.NONE)
+                g[0], r[0] = peak[0], float(np.linalg.norm(pm[0]))
+            self._ik_table = (g, r)
+        return self._ik_table
+
+    def joints_from_tip(self, tip: object, *, on_fail: OnFail = "raise") -> np.ndarray:
+        """X2Q: fingertip (3,) or (n, 3) mm, base frame → joints ``(q1, q2, q3, q4, β)``.
+
+        Method: rotations preserve length, so ``|X| = |p(q3)|`` with
+        ``p = OD + Rx(q3)(DG + Rx(q4(q3)) GI)``; this scalar equation is solved by Newton's
+        method safeguarded by bisection inside a bracket from a tabulated ``|p|``. The table
+        check makes ``|p(q3)|`` strictly monotone on the q3 interval, so the root is unique
+        and the safeguarded iteration converges (quadratically once inside the bracket).
+        Then q2 and q1 follow in closed form; of the two q2 roots the one with the smaller
+        |q1| is kept (the other is the finger turned through 180° about y).
+
+        Raises
+        ------
+        UnreachableError
+            When ``|X|`` lies outside the reachable distance range or the height ``X_y``
+            cannot be reached (naming the first failing point).
+        """
+        X, single = as_triples(tip, "tip")
+        n = X.shape[0]
+        grid, radius = self._distal_scan()
+        dist = np.linalg.norm(X, axis=1)
+        bad = (dist > radius[0] + 1e-9) | (dist < radius[-1] - 1e-9)
+        dist = np.clip(dist, radius[-1], radius[0])
+        # initial guess and bracket from the table (radius decreasing in q3)
+        idx = np.clip(np.searchsorted(-radius, -dist), 1, grid.size - 1)
+        lo, hi = grid[idx - 1].copy(), grid[idx].copy()
+        q3 = np.interp(-dist, -radius, grid)
+        dseed = np.ones((n, 1))
+        for _ in range(60):
+            c3, s3 = np.cos(q3), np.sin(q3)
+            _, p, dp = self._distal(c3, s3, dseed, _Seeds.NONE)
+            r = np.linalg.norm(p, axis=1)
+            f = r - dist
+            dfdq = np.einsum("ni,ni->n", p, dp[:, :, 0]) / r
+            # f decreasing: f > 0 means q3 is too small
+            lo = np.where(f > 0, np.maximum(lo, q3), lo)
+            hi = np.where(f <= 0, np.minimum(hi, q3), hi)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                step = q3 - f / dfdq
+            inside = (step > lo) & (step < hi) & np.isfinite(step)
+            new = np.where(inside, step, 0.5 * (lo + hi))
+            done = np.abs(new - q3) < 1e-14
+            q3 = new
+            if np.all(done | bad):
+                break
+        c3, s3 = np.cos(q3), np.sin(q3)
+        sol, p, _ = self._distal(c3, s3, None, _Seeds.NONE)
+        q4 = sol.theta
+        # X_y = p_y cos q2 - p_z sin q2  →  A sin + B cos + C = 0 with A=-pz, B=py, C=-X_y
+        rho = np.hypot(p[:, 1], p[:, 2])
+        with np.errstate(invalid="ignore", divide="ignore"):
+            ratio = X[:, 1] / rho
+        bad |= ~(np.abs(ratio) <= 1.0)
+        phi = np.arctan2(-p[:, 2], p[:, 1])
+        acos = np.arccos(np.clip(ratio, -1.0, 1.0))
+        best_q1 = np.full(n, np.inf)
+        q1 = np.zeros(n)
+        q2 = np.zeros(n)
+        for sgn in (1.0, -1.0):
+            cand = np.mod(phi + sgn * acos + np.pi, 2 * np.pi) - np.pi
+            wz = np.sin(cand) * p[:, 1] + np.cos(cand) * p[:, 2]
+            c1 = np.arctan2(X[:, 0], X[:, 2]) - np.arctan2(p[:, 0], wz)
+            c1 = np.mod(c1 + np.pi, 2 * np.pi) - np.pi
+            take = np.abs(c1) < best_q1
+            best_q1 = np.where(take, np.abs(c1), best_q1)
+            q1 = np.where(take, c1, q1)
+            q2 = np.where(take, cand, q2)
+        beta = self._beta_from_q3(q3, self._beta_branch).theta
+        joints = np.stack([q1, q2, q3, q4, beta], axis=1)
+        bad |= ~np.all(np.isfinite(joints), axis=1)
+        if bad.any():
+            if on_fail == "raise":
+                i = int(np.argmax(bad))
+                at = "" if single else f" {i}"
+                raise UnreachableError(
+                    f"fingertip point{at} {X[i].round(4).tolist()} mm is outside the "
+                    f"workspace (distance from MCP {dist[i]:.3f} mm; reachable "
+                    f"{radius[-1]:.3f}..{radius[0]:.3f} mm)", index=i, failed=bad)
+            joints[bad] = np.nan
+        return joints[0] if single else joints
+
+    def motors_from_tip(self, tip: object, *, check_limits: bool = True,
+                        on_fail: OnFail = "raise") -> np.ndarray:
+        """IK: fingertip (3,) or (n, 3) mm → motor readings, via X2Q and Q2M.
+
+        Raises
+        ------
+        UnreachableError
+            Outside the workspace, or (``check_limits``) outside the motor limits.
+        """
+        Q = self.joints_from_tip(tip, on_fail=on_fail)
+        Q2 = np.atleast_2d(Q)
+        ok = np.all(np.isfinite(Q2), axis=1)
+        M = np.full((Q2.shape[0], 3), np.nan)
+        if ok.any():
+            M[ok] = self.motors_from_joints(Q2[ok, :3], on_fail=on_fail)
+        if check_limits:
+            out = ok & ~self.within_limits(np.where(ok[:, None], M, 0.0))
+            if out.any():
+                if on_fail == "raise":
+                    i = int(np.argmax(out))
+                    raise UnreachableError(
+                        f"fingertip point {np.atleast_2d(tip)[i]} needs motors "
+                        f"{M[i].round(4).tolist()} outside the motor limits "
+                        f"{self.params.limits.tolist()}", index=i, failed=out)
+                M[out] = np.nan
+        return M[0] if np.ndim(tip) == 1 else M
+
+    # -- limits ----------------------------------------------------------------------------
+    def within_limits(self, motors: object, tol: float = 1e-9) -> np.ndarray:
+        """Boolean mask (n,) of motor triples inside the declared limits (± tol)."""
+        M, _ = as_triples(motors)
+        lim = self.params.limits
+        return np.all((M >= lim[:, 0] - tol) & (M <= lim[:, 1] + tol), axis=1)
+
+    def check_limits(self, motors: object) -> np.ndarray:
+        """Return the (n, 3) motors if inside the limits, else raise LimitError."""
+        M, _ = as_triples(motors)
+        ok = self.within_limits(M)
+        if not ok.all():
+            i = int(np.argmin(ok))
+            lim = self.params.limits
+            j = int(np.argmax((M[i] < lim[:, 0]) | (M[i] > lim[:, 1])))
+            raise LimitError(f"motor m{j + 1} = {M[i, j]:.6g} at pose {i} is outside its "
+                             f"limits [{lim[j, 0]:.6g}, {lim[j, 1]:.6g}]", index=i,
+                             failed=~ok)
+        return M

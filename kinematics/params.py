@@ -1,0 +1,319 @@
+"""Finger parameters: the geometry, motor calibration and limits, and the parameter file.
+
+The parameter file is a contract (DESIGN.md, "Contracts"): ``schema`` =
+``spfinger.params/1``; ``geometry`` holds every vector as ``[x, y, z]`` in mm and ``l2..l5``
+in mm; ``motors`` holds ``offset`` ``[o1, o2, o3]``, ``abduction_ratio``, ``limits``
+``[[lo1, hi1], [lo2, hi2], [lo3, hi3]]`` (rad, mm, mm) and ``speed_limits`` (rad/s, mm/s,
+mm/s); ``branches`` the assembly mode (the ± of each loop); ``registration`` (optional)
+``{"R": 3x3, "t": [mm]}`` with ``p_meas = R p_base + t``. Unknown top-level keys are kept
+as they are, so a file round-trips through spfinger without losing what others wrote.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from kinematics.errors import ParameterError
+from kinematics.fileio import atomic_write_text
+
+__all__ = [
+    "LENGTH_NAMES",
+    "MOTOR_PARAM_NAMES",
+    "N_PARAMS",
+    "PARAM_NAMES",
+    "SCHEMA",
+    "VECTOR_NAMES",
+    "FingerParams",
+    "Registration",
+    "load_params",
+    "params_from_dict",
+    "save_params",
+]
+
+SCHEMA = "spfinger.params/1"
+
+#: Geometry vectors, in the order they appear in the parameter vector.
+VECTOR_NAMES: tuple[str, ...] = ("P2", "P3", "OA", "AB", "AC", "OD", "DF", "DG", "DE", "GH", "GI")
+#: Rod lengths l2..l5 (mm).
+LENGTH_NAMES: tuple[str, ...] = ("l2", "l3", "l4", "l5")
+#: Motor calibration entries of the parameter vector.
+MOTOR_PARAM_NAMES: tuple[str, ...] = ("o1", "o2", "o3", "abduction_ratio")
+
+#: Names of the entries of the flat parameter vector ``p`` (41 entries).
+PARAM_NAMES: tuple[str, ...] = (
+    tuple(f"{v}{c}" for v in VECTOR_NAMES for c in "xyz") + LENGTH_NAMES + MOTOR_PARAM_NAMES
+)
+N_PARAMS = len(PARAM_NAMES)
+
+_UNITS = {"o1": "rad", "abduction_ratio": "1"}
+
+
+def param_unit(name: str) -> str:
+    """Unit of parameter ``name`` (``mm``, ``rad`` or ``1``)."""
+    return _UNITS.get(name, "mm")
+
+
+@dataclass(frozen=True)
+class Registration:
+    """Rigid map from the finger base frame to a measurement frame: ``p = R b + t``.
+
+    Parameters
+    ----------
+    R : numpy.ndarray, shape (3, 3)
+        Rotation matrix (orthonormal, det +1).
+    t : numpy.ndarray, shape (3,)
+        Translation in mm.
+    """
+
+    R: np.ndarray
+    t: np.ndarray
+
+    def apply(self, points: np.ndarray) -> np.ndarray:
+        """Base-frame points of shape (..., 3) mm to the measurement frame."""
+        return np.asarray(points, dtype=float) @ self.R.T + self.t
+
+    def inverse_apply(self, points: np.ndarray) -> np.ndarray:
+        """Measurement-frame points of shape (..., 3) mm back to the base frame."""
+        return (np.asarray(points, dtype=float) - self.t) @ self.R
+
+    @staticmethod
+    def identity() -> Registration:
+        return Registration(np.eye(3), np.zeros(3))
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"R": self.R.tolist(), "t": self.t.tolist()}
+
+
+@dataclass(frozen=True)
+class FingerParams:
+    """Every number the kinematic model needs, plus limits and the assembly mode.
+
+    Attributes
+    ----------
+    vectors : dict of str to numpy.ndarray, shape (3,)
+        The geometry vectors of :data:`VECTOR_NAMES` in mm, each in its frame
+        (DESIGN.md, "The kinematic model").
+    lengths : dict of str to float
+        Rod lengths ``l2..l5`` in mm.
+    offsets : numpy.ndarray, shape (3,)
+        Motor readings at the kinematic zero: o1 rad, o2 and o3 mm.
+    abduction_ratio : float
+        ``q1 = abduction_ratio * (m1 - o1)``.
+    limits : numpy.ndarray, shape (3, 2)
+        Allowed motor readings ``[[lo, hi], ...]`` (rad, mm, mm).
+    speed_limits : numpy.ndarray, shape (3,)
+        Maximum motor speeds (rad/s, mm/s, mm/s).
+    branches : tuple of int or None
+        Assembly mode, the sign (+1/-1) picked in each loop's ``atan2 ± acos`` solution.
+        ``None`` means "derive it from the straight finger at the offsets".
+    registration : Registration or None
+        Base frame → measurement frame, when known.
+    extra : dict
+        Every other top-level key of the file (covariance, provenance, ...), kept verbatim.
+    """
+
+    vectors: Mapping[str, np.ndarray]
+    lengths: Mapping[str, float]
+    offsets: np.ndarray
+    abduction_ratio: float = 1.0
+    limits: np.ndarray = field(default_factory=lambda: np.array([[-np.inf, np.inf]] * 3))
+    speed_limits: np.ndarray = field(default_factory=lambda: np.full(3, np.inf))
+    branches: tuple[int, int, int, int] | None = None
+    registration: Registration | None = None
+    extra: Mapping[str, Any] = field(default_factory=dict)
+
+    # -- the flat parameter vector -------------------------------------------------------
+    def to_vector(self) -> np.ndarray:
+        """The 41-entry parameter vector in :data:`PARAM_NAMES` order."""
+        parts = [np.asarray(self.vectors[v], dtype=float) for v in VECTOR_NAMES]
+        parts.append(np.array([self.lengths[n] for n in LENGTH_NAMES], dtype=float))
+        parts.append(np.asarray(self.offsets, dtype=float))
+        parts.append(np.array([self.abduction_ratio], dtype=float))
+        return np.concatenate(parts)
+
+    def with_vector(self, p: np.ndarray) -> FingerParams:
+        """A copy with geometry and motor calibration taken from vector ``p`` (41,)."""
+        p = np.asarray(p, dtype=float)
+        if p.shape != (N_PARAMS,):
+            raise ParameterError(f"parameter vector must have shape ({N_PARAMS},), got {p.shape}")
+        vectors = {v: p[3 * i : 3 * i + 3].copy() for i, v in enumerate(VECTOR_NAMES)}
+        k = 3 * len(VECTOR_NAMES)
+        lengths = {n: float(p[k + i]) for i, n in enumerate(LENGTH_NAMES)}
+        k += len(LENGTH_NAMES)
+        return replace(
+            self,
+            vectors=vectors,
+            lengths=lengths,
+            offsets=p[k : k + 3].copy(),
+            abduction_ratio=float(p[k + 3]),
+        )
+
+    def replace(self, **changes: Any) -> FingerParams:
+        """A copy with the given fields changed (``dataclasses.replace``)."""
+        return replace(self, **changes)
+
+    # -- the file ------------------------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        """The parameter-file form (JSON-ready)."""
+        out: dict[str, Any] = {"schema": SCHEMA}
+        geometry: dict[str, Any] = {v: [float(x) for x in self.vectors[v]] for v in VECTOR_NAMES}
+        geometry.update({n: float(self.lengths[n]) for n in LENGTH_NAMES})
+        out["geometry"] = geometry
+        out["motors"] = {
+            "offset": [float(x) for x in self.offsets],
+            "abduction_ratio": float(self.abduction_ratio),
+            "limits": [[float(lo), float(hi)] for lo, hi in self.limits],
+            "speed_limits": [float(x) for x in self.speed_limits],
+            "units": {"m1": "rad", "m2": "mm", "m3": "mm"},
+        }
+        if self.branches is not None:
+            out["branches"] = [int(b) for b in self.branches]
+        if self.registration is not None:
+            out["registration"] = self.registration.to_dict()
+        for key, value in self.extra.items():
+            if key not in out:
+                out[key] = value
+        return out
+
+
+def _finite_array(value: Any, shape: tuple[int, ...], key: str, source: str | None) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ParameterError("not a number array", source=source, column=key, value=value) from None
+    if arr.shape != shape:
+        raise ParameterError(
+            f"expected shape {list(shape)}, got {list(arr.shape)}",
+            source=source,
+            column=key,
+            value=value,
+        )
+    if not np.all(np.isfinite(arr)):
+        raise ParameterError("must be finite (no NaN/inf)", source=source, column=key, value=value)
+    return arr
+
+
+def _section(d: Mapping[str, Any], key: str, source: str | None) -> Mapping[str, Any]:
+    if key not in d:
+        raise ParameterError("missing key", source=source, column=key)
+    sec = d[key]
+    if not isinstance(sec, Mapping):
+        raise ParameterError("must be an object", source=source, column=key, value=sec)
+    return sec
+
+
+def params_from_dict(d: Mapping[str, Any], source: str | None = None) -> FingerParams:
+    """Validate a parameter-file dictionary and return :class:`FingerParams`.
+
+    Raises
+    ------
+    ParameterError
+        Naming the file (``source``), the key and the bad value.
+    """
+    if not isinstance(d, Mapping):
+        raise ParameterError("parameter file must hold a JSON object", source=source)
+    schema = d.get("schema")
+    if schema != SCHEMA:
+        raise ParameterError(f"unsupported schema, expected {SCHEMA!r}", source=source,
+                             column="schema", value=schema)
+    geo = _section(d, "geometry", source)
+    vectors = {}
+    for v in VECTOR_NAMES:
+        if v not in geo:
+            raise ParameterError("missing key", source=source, column=f"geometry.{v}")
+        vectors[v] = _finite_array(geo[v], (3,), f"geometry.{v}", source)
+    lengths = {}
+    for n in LENGTH_NAMES:
+        if n not in geo:
+            raise ParameterError("missing key", source=source, column=f"geometry.{n}")
+        val = float(_finite_array(geo[n], (), f"geometry.{n}", source))
+        if val <= 0:
+            raise ParameterError("rod length must be positive", source=source,
+                                 column=f"geometry.{n}", value=geo[n])
+        lengths[n] = val
+    mot = _section(d, "motors", source)
+    if "offset" not in mot:
+        raise ParameterError("missing key", source=source, column="motors.offset")
+    offsets = _finite_array(mot["offset"], (3,), "motors.offset", source)
+    ratio = float(_finite_array(mot.get("abduction_ratio", 1.0), (), "motors.abduction_ratio",
+                                source))
+    if ratio == 0:
+        raise ParameterError("must be non-zero", source=source, column="motors.abduction_ratio",
+                             value=ratio)
+    limits = np.array([[-np.inf, np.inf]] * 3)
+    if "limits" in mot:
+        limits = _finite_array(mot["limits"], (3, 2), "motors.limits", source)
+        if np.any(limits[:, 0] >= limits[:, 1]):
+            raise ParameterError("each limit needs lo < hi", source=source,
+                                 column="motors.limits", value=mot["limits"])
+    speed = np.full(3, np.inf)
+    if "speed_limits" in mot:
+        speed = _finite_array(mot["speed_limits"], (3,), "motors.speed_limits", source)
+        if np.any(speed <= 0):
+            raise ParameterError("speed limits must be positive", source=source,
+                                 column="motors.speed_limits", value=mot["speed_limits"])
+    branches = None
+    if d.get("branches") is not None:
+        b = d["branches"]
+        if (not isinstance(b, list) or len(b) != 4
+                or any(x not in (1, -1) or isinstance(x, bool) for x in b)):
+            raise ParameterError("branches must be a list of four +1/-1", source=source,
+                                 column="branches", value=b)
+        branches = tuple(int(x) for x in b)
+    registration = None
+    if d.get("registration") is not None:
+        reg = _section(d, "registration", source)
+        R = _finite_array(reg.get("R"), (3, 3), "registration.R", source)
+        t = _finite_array(reg.get("t"), (3,), "registration.t", source)
+        if (not np.allclose(R.T @ R, np.eye(3), atol=1e-6)
+                or not math.isclose(np.linalg.det(R), 1.0, abs_tol=1e-6)):
+            raise ParameterError("registration.R must be a rotation matrix", source=source,
+                                 column="registration.R", value=reg.get("R"))
+        registration = Registration(R, t)
+    known = {"schema", "geometry", "motors", "branches", "registration"}
+    extra = {k: v for k, v in d.items() if k not in known}
+    return FingerParams(vectors=vectors, lengths=lengths, offsets=offsets,
+                        abduction_ratio=ratio, limits=limits, speed_limits=speed,
+                        branches=branches, registration=registration, extra=extra)
+
+
+def load_params(path: str | os.PathLike[str]) -> FingerParams:
+    """Read and validate a parameter file (JSON; ``.yaml``/``.yml`` read as YAML).
+
+    Raises
+    ------
+    ParameterError
+        On an unreadable file, bad JSON/YAML, or any malformed entry, naming file and key.
+    """
+    src = str(path)
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ParameterError(f"cannot read parameter file: {exc.strerror}", source=src) from None
+    if src.endswith((".yaml", ".yml")):
+        import yaml  # lazy: only YAML users pay for it
+
+        try:
+            d = yaml.safe_load(text)
+        except yaml.YAMLError as exc:
+            raise ParameterError(f"not valid YAML: {exc}".splitlines()[0], source=src) from None
+    else:
+        try:
+            d = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise ParameterError(f"not valid JSON: {exc.msg} at line {exc.lineno} column "
+                                 f"{exc.colno}", source=src) from None
+    return params_from_dict(d, source=src)
+
+
+def save_params(params: FingerParams, path: str | os.PathLike[str]) -> None:
+    """Write ``params`` as a JSON parameter file, atomically."""
+    atomic_write_text(path, json.dumps(params.to_dict(), indent=2) + "\n")
