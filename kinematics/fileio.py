@@ -9,7 +9,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import IO
 
-__all__ = ["atomic_open", "atomic_write_bytes", "atomic_write_text"]
+__all__ = ["atomic_open", "atomic_write_bytes", "atomic_write_text", "read_table"]
 
 
 @contextlib.contextmanager
@@ -46,3 +46,76 @@ def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> None:
     """Write ``data`` to ``path`` atomically."""
     with atomic_open(path, "wb") as fh:
         fh.write(data)
+
+
+def read_table(path: str | os.PathLike[str], required: tuple[str, ...],
+               optional: tuple[str, ...] = ()) -> dict[str, "np.ndarray"]:
+    """Read a numeric CSV with a header row; validate every cell.
+
+    Parameters
+    ----------
+    path : file path
+    required : column names that must be present
+    optional : column names read when present
+
+    Returns
+    -------
+    dict of column name to float array, shape (n,)
+        Only the required and present optional columns. Extra columns are ignored.
+
+    Raises
+    ------
+    InputError
+        Naming file, row (1-based, header excluded), column and value for a missing
+        column, an empty file, a non-numeric or non-finite cell, or a short row.
+    """
+    import csv
+
+    import numpy as np
+
+    from kinematics.errors import InputError
+
+    src = str(path)
+    try:
+        fh = open(path, newline="", encoding="utf-8")  # noqa: SIM115 - closed below
+    except OSError as exc:
+        raise InputError(f"cannot read file: {exc.strerror}", source=src) from None
+    with fh:
+        reader = csv.reader(fh)
+        try:
+            header = next(reader)
+        except StopIteration:
+            raise InputError("file is empty (no header row)", source=src) from None
+        except csv.Error as exc:
+            raise InputError(f"not valid CSV: {exc}", source=src) from None
+        names = [h.strip() for h in header]
+        for col in required:
+            if col not in names:
+                raise InputError(f"missing column (header has {names})", source=src,
+                                 column=col)
+        wanted = [c for c in (*required, *optional) if c in names]
+        index = {c: names.index(c) for c in wanted}
+        cols: dict[str, list[float]] = {c: [] for c in wanted}
+        try:
+            for row_no, row in enumerate(reader, start=1):
+                if not row or all(not cell.strip() for cell in row):
+                    continue
+                for c, j in index.items():
+                    if j >= len(row):
+                        raise InputError("row is too short", source=src, row=row_no,
+                                         column=c)
+                    cell = row[j].strip()
+                    try:
+                        val = float(cell)
+                    except ValueError:
+                        raise InputError("not a number", source=src, row=row_no, column=c,
+                                         value=cell) from None
+                    if not np.isfinite(val):
+                        raise InputError("must be finite", source=src, row=row_no, column=c,
+                                         value=cell)
+                    cols[c].append(val)
+        except csv.Error as exc:
+            raise InputError(f"not valid CSV: {exc}", source=src) from None
+    if not cols[required[0]] if required else False:
+        raise InputError("file has a header but no data rows", source=src)
+    return {c: np.asarray(v, dtype=float) for c, v in cols.items()}

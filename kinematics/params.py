@@ -35,6 +35,8 @@ __all__ = [
     "Registration",
     "load_params",
     "params_from_dict",
+    "dumps_params",
+    "param_unit",
     "save_params",
 ]
 
@@ -314,6 +316,28 @@ def load_params(path: str | os.PathLike[str]) -> FingerParams:
     return params_from_dict(d, source=src)
 
 
+def dumps_params(params: FingerParams) -> str:
+    """The JSON text of a parameter file: indented, with short number lists on one line."""
+    return _dumps(params.to_dict(), 0) + "\n"
+
+
+def _dumps(obj: Any, level: int) -> str:
+    pad, inner = "  " * level, "  " * (level + 1)
+    if isinstance(obj, Mapping):
+        if not obj:
+            return "{}"
+        items = [f"{inner}{json.dumps(str(k))}: {_dumps(v, level + 1)}" for k, v in obj.items()]
+        return "{\n" + ",\n".join(items) + "\n" + pad + "}"
+    if isinstance(obj, (list, tuple)):
+        flat = json.dumps(obj)
+        if len(flat) <= 88 and all(not isinstance(x, (Mapping, list, tuple)) or
+                                   all(not isinstance(y, (Mapping, list, tuple)) for y in x)
+                                   for x in obj):
+            return flat
+        return "[\n" + ",\n".join(inner + _dumps(x, level + 1) for x in obj) + "\n" + pad + "]"
+    return json.dumps(obj)
+
+
 def save_params(params: FingerParams, path: str | os.PathLike[str]) -> None:
     """Write ``params`` as a JSON parameter file, atomically."""
-    atomic_write_text(path, json.dumps(params.to_dict(), indent=2) + "\n")
+    atomic_write_text(path, dumps_params(params))

@@ -1,0 +1,3 @@
+from spfinger.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,58 @@
+"""The ``spfinger`` command.
+
+Each command lives in a module of :mod:`spfinger.commands` that defines ``register(sub)``;
+registering is cheap (heavy imports happen inside the command's ``run``). Exit codes:
+0 success; 1 error (one line on stderr, no output written); 2 usage error (argparse);
+3 partial success (the output was written but some rows failed, see its ``error`` column).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+from spfinger import __version__
+from spfinger.commands import COMMAND_MODULES
+
+EXIT_OK = 0
+EXIT_ERROR = 1
+EXIT_PARTIAL = 3
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="spfinger",
+        description="Calibration and identification toolchain for the 3-DoF linkage-driven "
+                    "series-parallel robotic finger.",
+        epilog="Run 'spfinger COMMAND --help' for the options of a command.",
+    )
+    parser.add_argument("--version", action="version", version=f"spfinger {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for module in COMMAND_MODULES:
+        module.register(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the console script; returns the exit code."""
+    from kinematics.errors import SpfingerError
+
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or EXIT_OK)
+    except SpfingerError as exc:
+        print(f"spfinger {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_ERROR
+    except OSError as exc:
+        where = f" {exc.filename}" if getattr(exc, "filename", None) else ""
+        print(f"spfinger {args.command}: error:{where} {exc.strerror or exc}", file=sys.stderr)
+        return EXIT_ERROR
+    except KeyboardInterrupt:
+        print(f"spfinger {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,192 @@
+"""``spfinger params``, ``spfinger fk``, ``spfinger ik``: the model on files."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import sys
+from typing import Any
+
+JOINT_COLUMNS = ("q1", "q2", "q3", "q4", "beta")
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser("params", help="write or check parameter files",
+                       description="Write the shipped nominal parameter file, or check a "
+                                   "parameter file against the design targets.")
+    psub = p.add_subparsers(dest="params_command", metavar="ACTION", required=True)
+    nom = psub.add_parser("nominal", help="write the nominal parameter file",
+                          description="Write the nominal finger's parameter file (the design "
+                                      "of kinematics.design; see docs/kinematics.md).")
+    nom.add_argument("--out", required=True, help="output parameter file (JSON)")
+    nom.set_defaults(func=run_params_nominal)
+    chk = psub.add_parser("check", help="validate a parameter file and report its design "
+                                        "figures",
+                          description="Load a parameter file, build the model (every loop "
+                                      "must close at the offsets) and measure closure margin, "
+                                      "joint ranges, DIP coupling and conditioning over its "
+                                      "motor box. Exit 1 if a design target is missed.")
+    chk.add_argument("params", help="parameter file")
+    chk.add_argument("--grid", type=int, default=21, help="samples per motor axis (default 21)")
+    chk.set_defaults(func=run_params_check)
+
+    fk = sub.add_parser("fk", help="forward kinematics of motor readings in a CSV",
+                        description="Read m1,m2,m3 (rad, mm, mm) per row; write the input "
+                                    "columns plus x,y,z (mm, base frame) and "
+                                    "q1,q2,q3,q4,beta (rad). A row whose loops cannot close "
+                                    "gets an 'error' entry instead of numbers and the exit "
+                                    "code is 3.")
+    fk.add_argument("--params", required=True, help="parameter file")
+    fk.add_argument("--motors", required=True, help="input CSV with columns m1,m2,m3")
+    fk.add_argument("--out", required=True, help="output CSV")
+    fk.add_argument("--frame", choices=("base", "measurement"), default="base",
+                    help="frame of x,y,z: the finger base (default) or the parameter file's "
+                         "registration (measurement frame)")
+    fk.add_argument("--check-limits", action="store_true",
+                    help="treat readings outside the motor limits as failed rows")
+    fk.set_defaults(func=run_fk)
+
+    ik = sub.add_parser("ik", help="inverse kinematics of fingertip points in a CSV",
+                        description="Read x,y,z (mm) per row; write the input columns plus "
+                                    "m1,m2,m3 and q1,q2,q3,q4,beta. Unreachable points (outside "
+                                    "the workspace or the motor limits) get an 'error' entry "
+                                    "and the exit code is 3.")
+    ik.add_argument("--params", required=True, help="parameter file")
+    ik.add_argument("--points", required=True, help="input CSV with columns x,y,z")
+    ik.add_argument("--out", required=True, help="output CSV")
+    ik.add_argument("--frame", choices=("base", "measurement"), default="base",
+                    help="frame of the input points (measurement uses the registration)")
+    ik.add_argument("--no-limits", action="store_true",
+                    help="accept solutions outside the motor limits")
+    ik.set_defaults(func=run_ik)
+
+
+def _write_rows(path: str, header: list[str], rows: list[list[Any]]) -> None:
+    from kinematics.fileio import atomic_open
+
+    with atomic_open(path, "w") as fh:
+        w = csv.writer(fh, lineterminator="\n")
+        w.writerow(header)
+        w.writerows(rows)
+
+
+def _fmt(x: float) -> str:
+    return repr(float(x))
+
+
+def _registration(params: Any, frame: str, source: str) -> Any:
+    from kinematics.errors import ParameterError
+
+    if frame == "base":
+        return None
+    if params.registration is None:
+        raise ParameterError("--frame measurement needs a 'registration' entry", source=source)
+    return params.registration
+
+
+def run_params_nominal(args: argparse.Namespace) -> int:
+    from kinematics import nominal_params, save_params
+
+    save_params(nominal_params(), args.out)
+    print(f"wrote {args.out}")
+    return 0
+
+
+def run_params_check(args: argparse.Namespace) -> int:
+    from kinematics import load_params
+    from kinematics.design import check_design
+
+    params = load_params(args.params)
+    rep = check_design(params, grid=args.grid)
+    print(f"{args.params}: closes at the offsets; branches {list(params.branches or [])}")
+    print(f"  envelope            {rep.envelope_mm[0]:.1f} x {rep.envelope_mm[1]:.1f} x "
+          f"{rep.envelope_mm[2]:.1f} mm")
+    print(f"  slider strokes      {rep.strokes_mm[0]:.2f}, {rep.strokes_mm[1]:.2f} mm")
+    print("  closure margin      " + ", ".join(f"{m:.3f}" for m in rep.closure_margin))
+    print("  joint ranges (deg)  " + ", ".join(
+        f"q{i + 1} {lo:.1f}..{hi:.1f}" for i, (lo, hi) in
+        enumerate(zip(rep.q_min_deg, rep.q_max_deg, strict=True))))
+    print("  DIP at PIP 30/60/90 " + "/".join(f"{v:.1f}" for v in rep.dip_at_q3_deg.values()))
+    print(f"  cond(J·diag(vmax))  {rep.cond_J_max:.2f}  (raw J {rep.cond_J_raw_max:.2f}); "
+          f"cond(dq/dM) {rep.cond_dq_dM_max:.2f}")
+    for f in rep.failures:
+        print(f"  MISSED: {f}")
+    return 0 if rep.ok else 1
+
+
+def run_fk(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from kinematics import FingerModel, load_params
+    from kinematics.fileio import read_table
+
+    params = load_params(args.params)
+    reg = _registration(params, args.frame, args.params)
+    model = FingerModel(params)
+    cols = read_table(args.motors, ("m1", "m2", "m3"))
+    M = np.column_stack([cols["m1"], cols["m2"], cols["m3"]])
+    ev = model.evaluate(M, on_fail="mask")
+    tip = ev.tip if reg is None else reg.apply(ev.tip)
+    inside = model.within_limits(M)
+    rows, n_bad = [], 0
+    for i in range(M.shape[0]):
+        base = [_fmt(v) for v in M[i]]
+        err = ""
+        if ev.failed_loop[i]:
+            err = f"loop {ev.failed_loop[i]} cannot close ({abs(ev.gap[i]):.4g} mm)"
+        elif args.check_limits and not inside[i]:
+            err = "outside the motor limits"
+        if err:
+            n_bad += 1
+            rows.append([*base, "", "", "", "", "", "", "", "", err])
+        else:
+            rows.append([*base, *(_fmt(v) for v in tip[i]), *(_fmt(v) for v in ev.joints[i]),
+                         ""])
+    _write_rows(args.out, ["m1", "m2", "m3", "x", "y", "z", *JOINT_COLUMNS, "error"], rows)
+    return _summary(args.out, M.shape[0], n_bad)
+
+
+def run_ik(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from kinematics import FingerModel, load_params
+    from kinematics.fileio import read_table
+
+    params = load_params(args.params)
+    reg = _registration(params, args.frame, args.params)
+    model = FingerModel(params)
+    cols = read_table(args.points, ("x", "y", "z"))
+    P = np.column_stack([cols["x"], cols["y"], cols["z"]])
+    X = P if reg is None else reg.inverse_apply(P)
+    Q = model.joints_from_tip(X, on_fail="mask")
+    ok = np.all(np.isfinite(Q), axis=1)
+    M = np.full((X.shape[0], 3), np.nan)
+    if ok.any():
+        M[ok] = model.motors_from_joints(Q[ok], on_fail="mask")
+    ok_m = np.all(np.isfinite(M), axis=1)
+    inside = np.zeros(X.shape[0], dtype=bool)
+    inside[ok_m] = model.within_limits(M[ok_m])
+    rows, n_bad = [], 0
+    for i in range(X.shape[0]):
+        base = [_fmt(v) for v in P[i]]
+        err = ""
+        if not ok[i] or not ok_m[i]:
+            err = f"outside the workspace (distance {np.linalg.norm(X[i]):.3f} mm from MCP)"
+        elif not args.no_limits and not inside[i]:
+            err = "needs motors outside the limits " + " ".join(f"{v:.4g}" for v in M[i])
+        if err:
+            n_bad += 1
+            rows.append([*base, "", "", "", "", "", "", "", "", err])
+        else:
+            rows.append([*base, *(_fmt(v) for v in M[i]), *(_fmt(v) for v in Q[i]), ""])
+    _write_rows(args.out, ["x", "y", "z", "m1", "m2", "m3", *JOINT_COLUMNS, "error"], rows)
+    return _summary(args.out, X.shape[0], n_bad)
+
+
+def _summary(out: str, n: int, n_bad: int) -> int:
+    if n_bad:
+        print(f"spfinger: {n_bad} of {n} rows failed; see the 'error' column of {out}",
+              file=sys.stderr)
+        return 3
+    print(f"wrote {n} rows to {out}")
+    return 0

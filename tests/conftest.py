@@ -1,0 +1,45 @@
+"""Shared fixtures: the nominal finger and a perturbed, fully 3-D one."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from kinematics import FingerModel, nominal_params
+from kinematics.params import N_PARAMS
+
+
+def perturbed_params(seed: int = 7, scale_mm: float = 0.3):
+    """The nominal finger with every geometry entry (x components too) moved by up to
+    ``scale_mm``, offsets shifted and the abduction ratio changed: no planar symmetry left."""
+    p0 = nominal_params()
+    rng = np.random.default_rng(seed)
+    v = p0.to_vector().copy()
+    dv = rng.uniform(-scale_mm, scale_mm, N_PARAMS)
+    dv[-4] = rng.uniform(-0.02, 0.02)      # o1, rad
+    dv[-1] = rng.uniform(-0.02, 0.02)      # abduction ratio
+    return p0.with_vector(v + dv).replace(branches=None)
+
+
+@pytest.fixture(scope="session")
+def nominal_model() -> FingerModel:
+    return FingerModel(nominal_params())
+
+
+@pytest.fixture(scope="session")
+def perturbed_model() -> FingerModel:
+    return FingerModel(perturbed_params())
+
+
+@pytest.fixture(scope="session", params=["nominal", "perturbed"])
+def model(request, nominal_model, perturbed_model) -> FingerModel:
+    return nominal_model if request.param == "nominal" else perturbed_model
+
+
+def box_samples(model: FingerModel, n: int, seed: int = 0) -> np.ndarray:
+    """n motor triples uniformly inside the model's limits, corners included."""
+    rng = np.random.default_rng(seed)
+    lim = model.params.limits
+    M = lim[:, 0] + rng.random((n, 3)) * (lim[:, 1] - lim[:, 0])
+    corners = np.stack(np.meshgrid(*lim, indexing="ij"), -1).reshape(-1, 3)
+    return np.vstack([corners, M])
