@@ -151,7 +151,8 @@ def nominal_design() -> FingerParams:
             "name": "spfinger nominal finger",
             "units": {"length": "mm", "angle": "rad"},
             "provenance": {"made_by": "kinematics.design.nominal_design",
-                           "basis": "DESIGN.md feasibility layout; motor box derived from the joint targets"},
+                           "basis": "DESIGN.md feasibility layout; motor box derived "
+                                    "from the joint targets"},
             "speed_limits_source": "assumed (paper gives none); see kinematics/design.py",
         },
     )
@@ -252,7 +253,7 @@ def check_design(params: FingerParams, targets: DesignTargets | None = None,
         cond_J_max=cond_J, cond_J_raw_max=cond_J_raw, cond_dq_dM_max=cond_q, failures=tuple(fails))
 
 
-def _SeedsNone():  # noqa: N802 - mirrors the model's private seed sentinel
+def _SeedsNone():
     from kinematics.model import _Seeds
 
     return _Seeds.NONE

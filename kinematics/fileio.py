@@ -1,4 +1,5 @@
-"""Atomic file output: a reader never sees a half-written file."""
+"""File helpers: atomic output (a reader never sees a half-written file) and a validating
+numeric CSV reader."""
 
 from __future__ import annotations
 
@@ -8,6 +9,8 @@ import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 from typing import IO
+
+import numpy as np
 
 __all__ = ["atomic_open", "atomic_write_bytes", "atomic_write_text", "read_table"]
 
@@ -49,7 +52,7 @@ def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> None:
 
 
 def read_table(path: str | os.PathLike[str], required: tuple[str, ...],
-               optional: tuple[str, ...] = ()) -> dict[str, "np.ndarray"]:
+               optional: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
     """Read a numeric CSV with a header row; validate every cell.
 
     Parameters
@@ -71,13 +74,11 @@ def read_table(path: str | os.PathLike[str], required: tuple[str, ...],
     """
     import csv
 
-    import numpy as np
-
     from kinematics.errors import InputError
 
     src = str(path)
     try:
-        fh = open(path, newline="", encoding="utf-8")  # noqa: SIM115 - closed below
+        fh = open(path, newline="", encoding="utf-8")
     except OSError as exc:
         raise InputError(f"cannot read file: {exc.strerror}", source=src) from None
     with fh:
@@ -116,6 +117,6 @@ def read_table(path: str | os.PathLike[str], required: tuple[str, ...],
                     cols[c].append(val)
         except csv.Error as exc:
             raise InputError(f"not valid CSV: {exc}", source=src) from None
-    if not cols[required[0]] if required else False:
+    if required and not cols[required[0]]:
         raise InputError("file has a header but no data rows", source=src)
     return {c: np.asarray(v, dtype=float) for c, v in cols.items()}

@@ -17,8 +17,13 @@ from typing import Literal
 import numpy as np
 
 from kinematics import _loops as L
-from kinematics.errors import InputError, LimitError, LoopClosureError, ParameterError, \
-    UnreachableError
+from kinematics.errors import (
+    InputError,
+    LimitError,
+    LoopClosureError,
+    ParameterError,
+    UnreachableError,
+)
 from kinematics.params import N_PARAMS, PARAM_NAMES, VECTOR_NAMES, FingerParams
 
 __all__ = ["Evaluation", "FingerModel", "as_points", "as_triples"]
@@ -519,24 +524,28 @@ class FingerModel:
         idx = np.clip(np.searchsorted(-radius, -dist), 1, grid.size - 1)
         lo, hi = grid[idx - 1].copy(), grid[idx].copy()
         q3 = np.interp(-dist, -radius, grid)
-        dseed = np.ones((n, 1))
+        active = np.flatnonzero(~bad)
         for _ in range(60):
-            c3, s3 = np.cos(q3), np.sin(q3)
-            _, p, dp = self._distal(c3, s3, dseed, _Seeds.NONE)
-            r = np.linalg.norm(p, axis=1)
-            f = r - dist
-            dfdq = np.einsum("ni,ni->n", p, dp[:, :, 0]) / r
-            # f decreasing: f > 0 means q3 is too small
-            lo = np.where(f > 0, np.maximum(lo, q3), lo)
-            hi = np.where(f <= 0, np.minimum(hi, q3), hi)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                step = q3 - f / dfdq
-            inside = (step > lo) & (step < hi) & np.isfinite(step)
-            new = np.where(inside, step, 0.5 * (lo + hi))
-            done = np.abs(new - q3) < 1e-14
-            q3 = new
-            if np.all(done | bad):
+            if active.size == 0:
                 break
+            qa, lo_a, hi_a = q3[active], lo[active], hi[active]
+            _, p, dp = self._distal(np.cos(qa), np.sin(qa), np.ones((qa.size, 1)),
+                                    _Seeds.NONE)
+            r = np.linalg.norm(p, axis=1)
+            f = r - dist[active]
+            dfdq = np.einsum("ni,ni->n", p, dp[:, :, 0]) / r
+            # |p| decreases with q3: f > 0 means q3 is too small
+            lo_a = np.where(f > 0, np.maximum(lo_a, qa), lo_a)
+            hi_a = np.where(f <= 0, np.minimum(hi_a, qa), hi_a)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                step = qa - f / dfdq
+            inside = (step > lo_a) & (step < hi_a) & np.isfinite(step)
+            new = np.where(inside, step, 0.5 * (lo_a + hi_a))
+            q3[active], lo[active], hi[active] = new, lo_a, hi_a
+            # converged: the step is at rounding level, or the bracket has collapsed (a test
+            # on |f| would stop early near the straight finger, where f is flat in q3)
+            done = (np.abs(new - qa) <= 1e-14) | (hi_a - lo_a <= 1e-14)
+            active = active[~done]
         c3, s3 = np.cos(q3), np.sin(q3)
         sol, p, _ = self._distal(c3, s3, None, _Seeds.NONE)
         q4 = sol.theta
@@ -559,6 +568,9 @@ class FingerModel:
             best_q1 = np.where(take, np.abs(c1), best_q1)
             q1 = np.where(take, c1, q1)
             q2 = np.where(take, cand, q2)
+        q1, q2, q3 = self._polish_ik(X, q1, q2, q3, bad)
+        sol, _, _ = self._distal(np.cos(q3), np.sin(q3), None, _Seeds.NONE)
+        q4 = sol.theta
         beta = self._beta_from_q3(q3, self._beta_branch).theta
         joints = np.stack([q1, q2, q3, q4, beta], axis=1)
         bad |= ~np.all(np.isfinite(joints), axis=1)
@@ -572,6 +584,36 @@ class FingerModel:
                     f"{radius[-1]:.3f}..{radius[0]:.3f} mm)", index=i, failed=bad)
             joints[bad] = np.nan
         return joints[0] if single else joints
+
+    def _polish_ik(self, X: np.ndarray, q1: np.ndarray, q2: np.ndarray, q3: np.ndarray,
+                   skip: np.ndarray, steps: int = 2
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Newton steps on ``X = Ry(q1) Rx(q2) p(q3)`` in (q1, q2, q3).
+
+        The closed-form stages lose a few digits where an acos argument nears ±1; two full
+        Newton steps bring the tip residual back to rounding level. Rows that are singular
+        (straight finger, tip on the abduction axis) are left as they are.
+        """
+        ok = ~skip & np.isfinite(q1 + q2 + q3)
+        if not ok.any():
+            return q1, q2, q3
+        q1, q2, q3 = q1.copy(), q2.copy(), q3.copy()
+        Xo = X[ok]
+        for _ in range(steps):
+            a, b, c = q1[ok], q2[ok], q3[ok]
+            _, p, dp = self._distal(np.cos(c), np.sin(c), np.ones((c.size, 1)), _Seeds.NONE)
+            c1, s1, c2, s2 = np.cos(a), np.sin(a), np.cos(b), np.sin(b)
+            w = L.rot_x(c2, s2, p)
+            Xq = L.rot_y(c1, s1, w)
+            Jq = np.stack([L.ky(Xq), L.rot_y(c1, s1, L.kx(w)),
+                           L.rot_y(c1, s1, L.rot_x(c2, s2, dp[:, :, 0]))], axis=2)
+            sv = np.linalg.svd(Jq, compute_uv=False)
+            good = sv[:, -1] > 1e-8 * sv[:, 0]
+            step = np.zeros((a.size, 3))
+            if good.any():
+                step[good] = np.linalg.solve(Jq[good], (Xo - Xq)[good][:, :, None])[:, :, 0]
+            q1[ok], q2[ok], q3[ok] = a + step[:, 0], b + step[:, 1], c + step[:, 2]
+        return q1, q2, q3
 
     def motors_from_tip(self, tip: object, *, check_limits: bool = True,
                         on_fail: OnFail = "raise") -> np.ndarray:

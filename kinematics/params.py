@@ -33,10 +33,10 @@ __all__ = [
     "VECTOR_NAMES",
     "FingerParams",
     "Registration",
-    "load_params",
-    "params_from_dict",
     "dumps_params",
+    "load_params",
     "param_unit",
+    "params_from_dict",
     "save_params",
 ]
 

@@ -164,7 +164,7 @@ def test_structure_q3_depends_on_beta_only_and_q4_on_q3(model):
 def test_jacobian_singular_at_straight_finger(nominal_model):
     smin, cond = nominal_model.singularity(nominal_model.params.offsets)
     assert smin < 1e-6 * 100 and cond > 1e6
-    smin2, cond2 = nominal_model.singularity([0.1, -9.0, -6.0])
+    _smin2, cond2 = nominal_model.singularity([0.1, -9.0, -6.0])
     assert cond2 < 100
 
 
