@@ -120,14 +120,19 @@ class LoopSolution:
         self.gap = gap
 
 
+def _sqnorm(v: np.ndarray) -> np.ndarray:
+    return v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1] + v[:, 2] * v[:, 2]
+
+
 def loop_coefficients(U: np.ndarray, V: np.ndarray, length: float | np.ndarray
                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``A, B, C`` with ``|U - Rx(θ)V|² = l²``  ⇔  ``A sinθ + B cosθ + C = 0``."""
+    """``A, B, C`` with ``|U - Rx(θ)V|² = l²``  ⇔  ``A sinθ + B cosθ + C = 0``.
+
+    ``V`` may be a single row (1, 3) broadcasting over the batch of ``U`` (n, 3).
+    """
     A = U[:, 2] * V[:, 1] - U[:, 1] * V[:, 2]
     B = U[:, 1] * V[:, 1] + U[:, 2] * V[:, 2]
-    C = U[:, 0] * V[:, 0] - 0.5 * (
-        np.einsum("ni,ni->n", U, U) + np.einsum("ni,ni->n", V, V) - length * length
-    )
+    C = U[:, 0] * V[:, 0] - 0.5 * (_sqnorm(U) + (_sqnorm(V) - length * length))
     return A, B, C
 
 
@@ -137,7 +142,8 @@ def solve_loop(U: np.ndarray, dU: Tangent, V: np.ndarray, dV: Tangent,
 
     Parameters
     ----------
-    U, V : (n, 3) mm (V may be (1, 3): a constant).
+    U : (n, 3) mm.
+    V : (n, 3) or (1, 3) mm (a constant row broadcasts).
     dU, dV : tangents of U, V or None.
     length : rod length l, mm.
     dlength : (k,) tangent of l or None.
@@ -146,24 +152,29 @@ def solve_loop(U: np.ndarray, dU: Tangent, V: np.ndarray, dV: Tangent,
     Returns
     -------
     LoopSolution
-        θ wrapped to (-π, π]. Its tangent, by the implicit function theorem on
-        ``f = |W|² - l²``, ``W = U - Rx(θ)V``:
+        θ wrapped to (-π, π], NaN where the loop does not close. Its tangent, by the
+        implicit function theorem on ``f = |W|² - l²``, ``W = U - Rx(θ)V``:
         ``dθ = (W·dU - (Rx(θ)ᵀW)·dV - l dl) / (W · Rx(θ) kx(V))``.
     """
-    V = np.broadcast_to(V, U.shape)
     A, B, C = loop_coefficients(U, V, length)
     R = np.hypot(A, B)
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = -C / R
-    ok = np.abs(ratio) <= 1.0
-    theta = np.arctan2(A, B) + sign * np.arccos(np.where(ok, ratio, np.nan))
-    theta = np.mod(theta + np.pi, 2 * np.pi) - np.pi
-    # distance |U - Rx V| ranges over sqrt(|U|²+|V|²-2UxVx ∓ 2R): the gap is how far l
-    # lies outside that range (positive: rod too long)
-    base = np.einsum("ni,ni->n", U, U) + np.einsum("ni,ni->n", V, V) - 2 * U[:, 0] * V[:, 0]
-    dmin = np.sqrt(np.maximum(base - 2 * R, 0.0))
-    dmax = np.sqrt(np.maximum(base + 2 * R, 0.0))
-    gap = np.where(ok, 0.0, np.where(length > dmax, length - dmax, length - dmin))
+        theta = np.arctan2(A, B) + sign * np.arccos(ratio)  # NaN where |ratio| > 1
+    # atan2 ∈ (-π, π] and acos ∈ [0, π]: one shift of 2π at most wraps into (-π, π]
+    theta -= 2 * np.pi * (theta > np.pi)
+    theta += 2 * np.pi * (theta <= -np.pi)
+    gap = np.zeros_like(theta)
+    bad = np.isnan(theta)
+    if bad.any():
+        # distance |U - Rx V| ranges over sqrt(|U|²+|V|²-2UxVx ∓ 2R): the gap is how far l
+        # lies outside that range (positive: rod too long)
+        Vb = np.broadcast_to(V, U.shape)
+        base = _sqnorm(U) + _sqnorm(Vb) - 2 * U[:, 0] * Vb[:, 0]
+        dmin = np.sqrt(np.maximum(base - 2 * R, 0.0))
+        dmax = np.sqrt(np.maximum(base + 2 * R, 0.0))
+        gap = np.where(bad, np.where(length > dmax, length - dmax, length - dmin), 0.0)
+    V = np.broadcast_to(V, U.shape)
     dtheta = None
     if dU is not None or dV is not None or dlength is not None:
         c, s = np.cos(theta), np.sin(theta)

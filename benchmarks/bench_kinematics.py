@@ -1,0 +1,97 @@
+"""Kinematics speed: one-pose FK+J latency, batch FK and batch FK+J+∂X/∂p throughput.
+
+Each figure is printed beside the baseline it beats, measured in the same process:
+- one-pose FK+J: compiled CasADi C (ctypes) vs the batched numpy model on one pose, and vs
+  numpy FK + central-difference J (7 FK calls);
+- batch FK: numpy model, poses/s;
+- batch FK + J + ∂X/∂p (forward-mode tangents) vs central differences over the 41
+  parameters and 3 motors (88 extra batch FK passes).
+Medians of repeated runs are quoted (these machines are noisy).
+Run: ``python benchmarks/bench_kinematics.py``.
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+
+import numpy as np
+
+from kinematics import FingerModel, nominal_params
+from kinematics.compiled import CompiledFK, CompilerUnavailable
+
+
+def median_time(fn, repeat: int = 7, number: int = 1) -> float:
+    times = []
+    for _ in range(repeat):
+        t = time.perf_counter()
+        for _ in range(number):
+            fn()
+        times.append((time.perf_counter() - t) / number)
+    return statistics.median(times)
+
+
+def main() -> None:
+    model = FingerModel(nominal_params())
+    lim = model.params.limits
+    rng = np.random.default_rng(0)
+    m = np.array([0.1, -9.0, -6.0])
+
+    def fd_jacobian():
+        h = 1e-6
+        model.tip_from_motors(m)
+        for e in np.eye(3):
+            model.tip_from_motors(m + h * e)
+            model.tip_from_motors(m - h * e)
+
+    t_np = median_time(lambda: model.evaluate(m, motor_jacobian=True), number=200)
+    t_fd = median_time(fd_jacobian, number=100)
+    print("one-pose FK + J")
+    try:
+        fast = CompiledFK(model)
+        t_c = median_time(lambda: fast.tip_and_jacobian(m), number=20000)
+        print(f"  compiled (CasADi C, ctypes)     {t_c * 1e6:8.2f} µs   (target ≤ 10 µs)")
+    except CompilerUnavailable as exc:
+        t_c = float("nan")
+        print(f"  compiled: unavailable ({exc})")
+    print(f"  numpy model, one pose           {t_np * 1e6:8.2f} µs   "
+          f"ratio {t_np / t_c:6.1f}x")
+    print(f"  numpy FK + central-diff J       {t_fd * 1e6:8.2f} µs   "
+          f"ratio {t_fd / t_c:6.1f}x")
+
+    n = 200_000
+    M = lim[:, 0] + rng.random((n, 3)) * (lim[:, 1] - lim[:, 0])
+    t_b = median_time(lambda: model.tip_from_motors(M), repeat=5)
+    print(f"batch FK, n = {n}")
+    print(f"  numpy model                     {n / t_b / 1e6:8.2f} M poses/s (target ≥ 1 M/s)")
+    n2 = 5_000
+    M2 = M[:n2]
+    t_full = median_time(lambda: model.evaluate(M2, motor_jacobian=True, param_jacobian=True),
+                         repeat=5)
+    p0 = model.p
+
+    def fd_full():
+        h = 1e-6
+        for j in range(p0.size):
+            for s in (h, -h):
+                p = p0.copy()
+                p[j] += s
+                FingerModel(model.params.with_vector(p).replace(
+                    branches=model.branches)).tip_from_motors(M2)
+        for e in np.eye(3):
+            model.tip_from_motors(M2 + h * e)
+            model.tip_from_motors(M2 - h * e)
+
+    t_fdf = median_time(fd_full, repeat=3)
+    print(f"batch FK + J + dX/dp (44 tangents), n = {n2}")
+    print(f"  forward-mode tangents           {n2 / t_full / 1e3:8.1f} k poses/s")
+    print(f"  central differences             {n2 / t_fdf / 1e3:8.1f} k poses/s   "
+          f"ratio {t_fdf / t_full:6.1f}x")
+    t_ik = median_time(lambda: model.joints_from_tip(model.tip_from_motors(M[:50_000])),
+                       repeat=3)
+    print("batch IK (X2Q, incl. the FK making the points), n = 50000")
+    print(f"  safeguarded Newton + polish     {50_000 / t_ik / 1e3:8.1f} k points/s")
+
+
+if __name__ == "__main__":
+    main()
