@@ -1,0 +1,321 @@
+"""Calibration datasets: the file forms, one validating loader, and writers.
+
+Forms (DESIGN.md "Contracts"; the sidecar is ``NAME.json`` beside ``NAME.csv``):
+
+``3d``
+    CSV ``m1,m2,m3,x,y,z`` (rad, mm, mm; fingertip mm in the measurement frame), optional
+    ``sigma`` (mm), ``pose`` (repeat group) and ``approach`` (+1/-1/0). Sidecar optional.
+``planar``
+    CSV ``m1,m2,m3,u,v`` (u, v in pixels), optional ``pose``, ``approach``. Sidecar required:
+    ``plane`` (flexion|abduction), ``px_per_mm`` and ``px_per_mm_sigma`` (the prism ratio),
+    ``pixel_sigma``, ``fps``.
+``trajectory``
+    CSV ``frame,u,v`` (a tracked point per video frame), optional ``m1,m2,m3`` (encoders at
+    the frame). Sidecar required: ``plane``, ``px_per_mm``, ``px_per_mm_sigma``,
+    ``pixel_sigma``, ``fps``, ``path`` (``{"name", "waypoints" [[x,y,z] mm, base frame],
+    "speed_mm_s"}``), optional ``trial``.
+
+Every error names file, row (1-based, header excluded), column and value.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from kinematics.errors import InputError
+from kinematics.fileio import atomic_open, atomic_write_text, read_table
+
+__all__ = ["DATASET_SCHEMA", "Dataset", "load_dataset", "sidecar_path", "write_dataset"]
+
+DATASET_SCHEMA = "spfinger.dataset/1"
+KINDS = ("3d", "planar", "trajectory")
+PLANES = ("flexion", "abduction")
+
+_REQUIRED = {
+    "3d": ("m1", "m2", "m3", "x", "y", "z"),
+    "planar": ("m1", "m2", "m3", "u", "v"),
+    "trajectory": ("frame", "u", "v"),
+}
+_OPTIONAL = {
+    "3d": ("sigma", "pose", "approach"),
+    "planar": ("pose", "approach"),
+    "trajectory": ("m1", "m2", "m3", "t"),
+}
+_META_REQUIRED = {
+    "planar": ("plane", "px_per_mm", "px_per_mm_sigma", "pixel_sigma", "fps"),
+    "trajectory": ("plane", "px_per_mm", "px_per_mm_sigma", "pixel_sigma", "fps", "path"),
+}
+
+# plausibility bounds: far outside anything this finger can read or reach
+_M1_MAX_RAD = math.pi
+_SLIDER_MAX_MM = 100.0
+_POINT_MAX_MM = 5000.0
+_PIXEL_MAX = 100_000.0
+
+
+@dataclass(frozen=True)
+class Dataset:
+    """A validated dataset.
+
+    Attributes
+    ----------
+    kind : {"3d", "planar", "trajectory"}
+    motors : (n, 3) readings (rad, mm, mm), or None for a trajectory without encoders.
+    points : (n, 3) mm (3d) or (n, 2) px (planar, trajectory).
+    sigma : (n,) per-point σ (mm for 3d, px otherwise), or None when unknown.
+    meta : the sidecar (empty dict when there is none).
+    source : the CSV path.
+    extra : other optional columns that were present (``pose``, ``approach``, ``frame``).
+    sha256 : hash of the CSV bytes (provenance).
+    """
+
+    kind: str
+    motors: np.ndarray | None
+    points: np.ndarray
+    sigma: np.ndarray | None
+    meta: dict[str, Any]
+    source: str
+    extra: dict[str, np.ndarray] = field(default_factory=dict)
+    sha256: str = ""
+
+    def __len__(self) -> int:
+        return int(self.points.shape[0])
+
+    @property
+    def plane(self) -> str | None:
+        return self.meta.get("plane")
+
+    def subset(self, index: np.ndarray) -> Dataset:
+        """The rows ``index`` (integer or boolean array) as a new dataset."""
+        idx = np.asarray(index)
+        return Dataset(self.kind, None if self.motors is None else self.motors[idx],
+                       self.points[idx], None if self.sigma is None else self.sigma[idx],
+                       self.meta, self.source, {k: v[idx] for k, v in self.extra.items()},
+                       self.sha256)
+
+
+def sidecar_path(csv_path: str | os.PathLike[str]) -> Path:
+    """``D.csv`` → ``D.json``."""
+    return Path(csv_path).with_suffix(".json")
+
+
+def _read_sidecar(path: Path) -> dict[str, Any]:
+    side = sidecar_path(path)
+    if not side.exists():
+        return {}
+    try:
+        meta = json.loads(side.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as exc:
+        raise InputError(f"sidecar is not valid JSON: {exc.msg} at line {exc.lineno}",
+                         source=str(side)) from None
+    if not isinstance(meta, dict):
+        raise InputError("sidecar must hold a JSON object", source=str(side))
+    return meta
+
+
+def _guess_kind(path: Path, meta: dict[str, Any]) -> str:
+    if "kind" in meta:
+        kind = meta["kind"]
+        if kind not in KINDS:
+            raise InputError(f"unknown dataset kind (expected one of {KINDS})",
+                             source=str(sidecar_path(path)), column="kind", value=kind)
+        return str(kind)
+    with open(path, encoding="utf-8") as fh:
+        header = [h.strip() for h in fh.readline().split(",")]
+    if "frame" in header:
+        return "trajectory"
+    if "u" in header and "x" not in header:
+        return "planar"
+    return "3d"
+
+
+def load_dataset(path: str | os.PathLike[str], *, limits: np.ndarray | None = None,
+                 kind: str | None = None) -> Dataset:
+    """Load and validate a dataset of any form.
+
+    Parameters
+    ----------
+    path : the CSV; its sidecar ``.json`` is read when present (required for camera forms).
+    limits : (3, 2), optional
+        Motor limits: a reading outside them is an error (naming row, column, value).
+    kind : force a form instead of reading it from the sidecar/header.
+
+    Raises
+    ------
+    InputError
+        For the first problem found, naming file, row, column and value.
+    """
+    p = Path(path)
+    src = str(p)
+    if not p.exists():
+        raise InputError("no such file", source=src)
+    meta = _read_sidecar(p)
+    kind = kind or _guess_kind(p, meta)
+    side = str(sidecar_path(p))
+    for key in _META_REQUIRED.get(kind, ()):
+        if key not in meta:
+            raise InputError(f"{kind} dataset needs sidecar key {key!r}", source=side,
+                             column=key)
+    if kind in _META_REQUIRED:
+        if meta["plane"] not in PLANES:
+            raise InputError(f"plane must be one of {PLANES}", source=side, column="plane",
+                             value=meta["plane"])
+        for key in ("px_per_mm", "px_per_mm_sigma", "pixel_sigma", "fps"):
+            v = meta[key]
+            if not isinstance(v, (int, float)) or isinstance(v, bool) or not v > 0 \
+                    or not math.isfinite(v):
+                raise InputError("must be a positive number", source=side, column=key, value=v)
+    cols = read_table(p, _REQUIRED[kind], _OPTIONAL[kind])
+    n = cols[_REQUIRED[kind][0]].size
+    has_motors = all(c in cols for c in ("m1", "m2", "m3"))
+    if kind == "trajectory" and any(c in cols for c in ("m1", "m2", "m3")) and not has_motors:
+        raise InputError("m1, m2, m3 go together", source=src,
+                         column=next(c for c in ("m1", "m2", "m3") if c not in cols))
+    motors = np.column_stack([cols["m1"], cols["m2"], cols["m3"]]) if has_motors else None
+    if motors is not None:
+        _check_motors(motors, src, limits)
+    if kind == "3d":
+        points = np.column_stack([cols["x"], cols["y"], cols["z"]])
+        _check_points(points, ("x", "y", "z"), _POINT_MAX_MM, "mm", src)
+        if np.all(np.abs(points) < 1.0):
+            raise InputError("every fingertip coordinate is below 1: x, y, z must be in mm "
+                             "(looks like metres)", source=src, column="x",
+                             value=float(points[0, 0]))
+    else:
+        points = np.column_stack([cols["u"], cols["v"]])
+        _check_points(points, ("u", "v"), _PIXEL_MAX, "px", src)
+    sigma = None
+    if "sigma" in cols:
+        sigma = cols["sigma"]
+        bad = np.flatnonzero(sigma <= 0)
+        if bad.size:
+            raise InputError("sigma must be positive", source=src, row=int(bad[0]) + 1,
+                             column="sigma", value=float(sigma[bad[0]]))
+    elif kind == "3d" and "sigma_mm" in meta:
+        sigma = np.full(n, float(meta["sigma_mm"]))
+    elif kind != "3d":
+        sigma = np.full(n, float(meta["pixel_sigma"]))
+    extra = {k: cols[k] for k in ("pose", "approach", "frame", "t") if k in cols}
+    if kind == "trajectory":
+        _check_trajectory(meta, cols["frame"], src, side)
+    else:
+        table = np.column_stack([motors, points])
+        _check_duplicates(table, src)
+    digest = hashlib.sha256(p.read_bytes()).hexdigest()
+    return Dataset(kind, motors, points, sigma, meta, src, extra, digest)
+
+
+def _check_motors(M: np.ndarray, src: str, limits: np.ndarray | None) -> None:
+    big = np.flatnonzero(np.abs(M[:, 0]) > _M1_MAX_RAD)
+    if big.size:
+        i = int(big[0])
+        raise InputError(f"m1 must be in rad; |m1| > π looks like degrees (= "
+                         f"{math.radians(M[i, 0]):.4f} rad?)", source=src, row=i + 1,
+                         column="m1", value=float(M[i, 0]))
+    for j in (1, 2):
+        big = np.flatnonzero(np.abs(M[:, j]) > _SLIDER_MAX_MM)
+        if big.size:
+            i = int(big[0])
+            raise InputError(f"implausible slider reading (|m| > {_SLIDER_MAX_MM:g} mm): must "
+                             "be in mm", source=src, row=i + 1, column=f"m{j + 1}",
+                             value=float(M[i, j]))
+    if limits is not None:
+        lim = np.asarray(limits, dtype=float)
+        tol = 1e-6
+        out = (M < lim[:, 0] - tol) | (M > lim[:, 1] + tol)
+        if out.any():
+            i, j = (int(v) for v in np.argwhere(out)[0])
+            raise InputError(f"motor reading outside the limits [{lim[j, 0]:.6g}, "
+                             f"{lim[j, 1]:.6g}]", source=src, row=i + 1, column=f"m{j + 1}",
+                             value=float(M[i, j]))
+
+
+def _check_points(P: np.ndarray, names: tuple[str, ...], bound: float, unit: str,
+                  src: str) -> None:
+    big = np.argwhere(np.abs(P) > bound)
+    if big.size:
+        i, j = (int(v) for v in big[0])
+        raise InputError(f"implausible value (|value| > {bound:g} {unit})", source=src,
+                         row=i + 1, column=names[j], value=float(P[i, j]))
+
+
+def _check_duplicates(table: np.ndarray, src: str) -> None:
+    seen: dict[bytes, int] = {}
+    for i, row in enumerate(table):
+        key = row.tobytes()
+        if key in seen:
+            raise InputError(f"row duplicates row {seen[key] + 1} exactly (motors and "
+                             "measurement): a copied row, not a repeated pose",
+                             source=src, row=i + 1)
+        seen[key] = i
+
+
+def _check_trajectory(meta: dict[str, Any], frames: np.ndarray, src: str, side: str) -> None:
+    if np.any(frames != np.round(frames)) or np.any(frames < 0):
+        i = int(np.flatnonzero((frames != np.round(frames)) | (frames < 0))[0])
+        raise InputError("frame must be a non-negative whole number", source=src, row=i + 1,
+                         column="frame", value=float(frames[i]))
+    d = np.diff(frames)
+    if np.any(d <= 0):
+        i = int(np.flatnonzero(d <= 0)[0]) + 1
+        raise InputError("frames must increase (a duplicate or out-of-order frame)",
+                         source=src, row=i + 1, column="frame", value=float(frames[i]))
+    path = meta["path"]
+    if not isinstance(path, dict) or "waypoints" not in path or "speed_mm_s" not in path:
+        raise InputError("path needs 'waypoints' and 'speed_mm_s'", source=side,
+                         column="path")
+    try:
+        wp = np.asarray(path["waypoints"], dtype=float)
+    except (TypeError, ValueError):
+        raise InputError("waypoints must be numbers", source=side,
+                         column="path.waypoints") from None
+    if wp.ndim != 2 or wp.shape[1] != 3 or wp.shape[0] < 2 or not np.all(np.isfinite(wp)):
+        raise InputError("waypoints must be a list of at least two [x, y, z] (mm)",
+                         source=side, column="path.waypoints")
+
+
+def write_dataset(path: str | os.PathLike[str], kind: str, *, points: np.ndarray,
+                  motors: np.ndarray | None = None, meta: dict[str, Any] | None = None,
+                  extra: dict[str, np.ndarray] | None = None,
+                  sigma: np.ndarray | None = None) -> None:
+    """Write a dataset CSV (and its sidecar when ``meta`` is given), both atomically.
+
+    Columns are written in the order of the form's definition; ``extra`` columns (pose,
+    approach, frame, t) are written when given. Floats use ``repr`` (round-trip exact).
+    """
+    if kind not in KINDS:
+        raise InputError(f"unknown dataset kind {kind!r}")
+    cols: list[tuple[str, np.ndarray]] = []
+    extra = dict(extra or {})
+    if kind == "trajectory":
+        cols.append(("frame", np.asarray(extra.pop("frame"), dtype=int)))
+    if motors is not None:
+        cols += [(f"m{k + 1}", motors[:, k]) for k in range(3)]
+    names = ("x", "y", "z") if kind == "3d" else ("u", "v")
+    cols += [(c, points[:, k]) for k, c in enumerate(names)]
+    if sigma is not None:
+        cols.append(("sigma", np.asarray(sigma)))
+    for k, v in extra.items():
+        cols.append((k, np.asarray(v)))
+    n = points.shape[0]
+    with atomic_open(path, "w") as fh:
+        fh.write(",".join(c for c, _ in cols) + "\n")
+        for i in range(n):
+            fh.write(",".join(_cell(v[i]) for _, v in cols) + "\n")
+    if meta is not None:
+        full = {"schema": DATASET_SCHEMA, "kind": kind, **meta}
+        atomic_write_text(sidecar_path(path), json.dumps(full, indent=2) + "\n")
+
+
+def _cell(v: Any) -> str:
+    if isinstance(v, (np.integer, int)):
+        return str(int(v))
+    return repr(float(v))

@@ -1,0 +1,126 @@
+"""The simulated finger's true geometry: the nominal plus manufacturing errors.
+
+The calibration never reads this; it lives in truth files kept apart from the datasets
+(``datasets/truth/``). Errors are drawn from :class:`Tolerances`, seeded and reproducible.
+A truth file is a parameter file (same contract) whose ``registration`` is the 3-D
+measurement device's frame and whose ``sim`` entry holds the hidden camera parameters and
+how it was drawn.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+
+from kinematics import FingerModel, FingerParams, ParameterError, Registration, nominal_params
+from kinematics.params import LENGTH_NAMES, VECTOR_NAMES
+
+__all__ = ["DEFAULT_TRUTH_SEED", "Tolerances", "camera_truth", "default_truth", "draw_truth"]
+
+DEFAULT_TRUTH_SEED = 2026
+
+
+@dataclass(frozen=True)
+class Tolerances:
+    """1-σ manufacturing and assembly errors (mm, rad).
+
+    Defaults: FDM-printed links and press-fit pivots hold joint centres to a couple of
+    tenths of a mm in the print plane and better across it (layer direction); rods are cut
+    and fitted to ±0.1 mm; the palm-side rod ends sit in the palm print. Motor zeros are set
+    by hand: the finger is held straight in a printed jig (the paper's "manually calibrated
+    to the starting position") and the readings zeroed there, so the true offsets are the
+    readings at the jig pose, which is straight to within the jig's angular error.
+    """
+
+    pivot_in_plane_mm: float = 0.15      # y, z of every finger-side vector
+    pivot_out_of_plane_mm: float = 0.08  # x of every finger-side vector
+    palm_mm: float = 0.20                # P2, P3 (all components)
+    rod_mm: float = 0.10                 # l2..l5
+    jig_abduction_deg: float = 0.5       # how straight the jig holds the finger, per joint
+    jig_flexion_deg: float = 0.3
+    abduction_ratio: float = 0.0         # 1:1 miter gears: the tooth ratio is exact
+    registration_rot_deg: float = 25.0   # the 3-D device sees the finger from anywhere
+    registration_offset_mm: float = 150.0
+
+
+def draw_truth(nominal: FingerParams | None = None, tolerances: Tolerances | None = None,
+               seed: int = DEFAULT_TRUTH_SEED) -> FingerParams:
+    """Draw a true finger: nominal + errors, with a random 3-D device registration.
+
+    The assembly mode is re-derived for the true geometry (from the straight finger at its
+    true offsets), and the draw is repeated (next sub-seed) in the rare case it would not
+    close at home.
+    """
+    nom = nominal or nominal_params()
+    tol = tolerances or Tolerances()
+    rng = np.random.default_rng(seed)
+    for _attempt in range(20):
+        vectors = {}
+        for name in VECTOR_NAMES:
+            v = np.array(nom.vectors[name], dtype=float)
+            if name in ("P2", "P3"):
+                v = v + rng.normal(0.0, tol.palm_mm, 3)
+            else:
+                v = v + rng.normal(0.0, [tol.pivot_out_of_plane_mm, tol.pivot_in_plane_mm,
+                                         tol.pivot_in_plane_mm])
+            vectors[name] = v
+        lengths = {n: float(nom.lengths[n] + rng.normal(0.0, tol.rod_mm)) for n in LENGTH_NAMES}
+        ratio = float(nom.abduction_ratio * (1.0 + rng.normal(0.0, tol.abduction_ratio)))
+        jig = np.radians(rng.normal(0.0, [tol.jig_abduction_deg, tol.jig_flexion_deg,
+                                          tol.jig_flexion_deg]))
+        axis = rng.normal(size=3)
+        axis /= np.linalg.norm(axis)
+        angle = math.radians(tol.registration_rot_deg) * rng.uniform(0.5, 1.0)
+        K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+        R = np.eye(3) + math.sin(angle) * K + (1 - math.cos(angle)) * K @ K
+        t = rng.uniform(-1.0, 1.0, 3) * tol.registration_offset_mm
+        cams = {plane: camera_truth(plane, rng) for plane in ("flexion", "abduction")}
+        try:
+            # the geometry with its rods measured from zero-offset readings, then the
+            # readings zeroed at the jig pose
+            raw = FingerModel(nom.replace(vectors=vectors, lengths=lengths,
+                                          offsets=np.zeros(3), abduction_ratio=ratio,
+                                          branches=None))
+            at_jig = raw.motors_from_joints(jig)
+        except (ParameterError, ValueError):
+            continue
+        offsets = np.asarray(nom.offsets, dtype=float) - at_jig
+        truth = nom.replace(
+            vectors=vectors, lengths=lengths, offsets=offsets, abduction_ratio=ratio,
+            branches=None, registration=Registration(R, t),
+            extra={"name": "simulated finger truth (hidden from calibration)",
+                   "sim": {"seed": seed, "tolerances": asdict(tol),
+                           "jig_pose_rad": jig.tolist(), "camera": cams}})
+        try:
+            model = FingerModel(truth)
+        except ParameterError:
+            continue
+        return truth.replace(branches=model.branches)
+    raise ParameterError(f"tolerances too large: no closing finger in 20 draws (seed {seed})")
+
+
+def camera_truth(plane: str, rng: np.random.Generator) -> dict[str, Any]:
+    """Hidden parameters of the paper's camera for one plane.
+
+    The true pixel-to-mm ratio, a small misalignment of the image plane against the
+    finger's plane, and the image position of the base origin.
+    """
+    return {
+        "px_per_mm": float(rng.uniform(9.0, 11.0)),
+        "misalignment_deg": [float(x) for x in rng.normal(0.0, 1.0, 3)],
+        "origin_px": [float(rng.uniform(500, 700)), float(rng.uniform(800, 1000))],
+    }
+
+
+_DEFAULT: FingerParams | None = None
+
+
+def default_truth() -> FingerParams:
+    """The simulated finger's default truth: the one behind the shipped datasets."""
+    global _DEFAULT
+    if _DEFAULT is None:
+        _DEFAULT = draw_truth(seed=DEFAULT_TRUTH_SEED)
+    return _DEFAULT

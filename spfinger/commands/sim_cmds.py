@@ -1,0 +1,130 @@
+"""``spfinger simulate``: static calibration datasets from the simulated finger."""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+from typing import Any
+
+
+def register(sub: Any) -> None:
+    from sim.drive import DriveEffects
+
+    effects = ", ".join(f for f in DriveEffects.__dataclass_fields__)
+    p = sub.add_parser(
+        "simulate", help="make a static calibration dataset on the simulated finger",
+        description="Drive the simulated finger to N poses, let it settle, read its encoders "
+                    "and measure the fingertip: with a 3-D point device (--kind 3d, points in "
+                    "mm in the device's frame) or the paper's camera in one plane (--kind "
+                    "flexion|abduction, pixels plus a sidecar with the prism ratio). Writes "
+                    "OUT (CSV) and its sidecar OUT.json. The true geometry is never written "
+                    "next to the data: pass --truth-out to keep it.")
+    p.add_argument("--kind", choices=("3d", "flexion", "abduction"), default="3d")
+    p.add_argument("--poses", type=int, default=60, help="number of poses (default 60)")
+    p.add_argument("--noise-mm", type=float, default=None,
+                   help="measurement noise σ in mm (3d default 0.1; for the camera it is "
+                        "converted to pixels with the true ratio)")
+    p.add_argument("--noise-px", type=float, default=2.0,
+                   help="camera localisation noise σ in px (default 2; the paper saw 1-3)")
+    p.add_argument("--seed", type=int, default=0, help="seed of poses and noise (default 0)")
+    p.add_argument("--sampling", choices=("random", "grid"), default="random")
+    p.add_argument("--pose-list", help="CSV with columns m1,m2,m3: the poses to visit")
+    p.add_argument("--truth", help="true geometry to use (a parameter file; its "
+                                   "registration is the 3-D device frame)")
+    p.add_argument("--truth-seed", type=int, default=None,
+                   help="draw the true geometry with this seed (default: the simulated "
+                        "finger's default truth, the one behind the shipped datasets)")
+    p.add_argument("--truth-out", help="write the true geometry used here (kept apart)")
+    p.add_argument("--repeats", type=int, default=1, help="measurements per pose (default 1)")
+    p.add_argument("--approach", choices=("direct", "below", "above", "both"),
+                   default="direct", help="side from which each pose is approached, so "
+                                          "backlash shows (default direct)")
+    p.add_argument("--ideal", action="store_true",
+                   help="switch off every non-ideal drive effect (with --noise-mm 0 a 3d set "
+                        "then reproduces the truth's FK exactly)")
+    p.add_argument("--without", default="", metavar="EFFECT[,EFFECT]",
+                   help=f"switch off some drive effects: {effects}")
+    p.add_argument("--out", required=True, help="output dataset CSV")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from calib.datasets import write_dataset
+    from kinematics import InputError, load_params, save_params
+    from kinematics.fileio import read_table
+    from kinematics.params import dumps_params
+    from sim.collect import collect_static, grid_poses, plane_poses, random_poses
+    from sim.drive import DriveEffects
+    from sim.finger import SimulatedFinger
+    from sim.measure import Camera, PointDevice
+    from sim.truth import DEFAULT_TRUTH_SEED, default_truth, draw_truth
+
+    if args.poses < 1 or args.repeats < 1:
+        raise InputError("--poses and --repeats must be at least 1")
+    if args.truth:
+        truth = load_params(args.truth)
+        truth_desc = args.truth
+    elif args.truth_seed is None or args.truth_seed == DEFAULT_TRUTH_SEED:
+        truth = default_truth()
+        truth_desc = f"default truth (seed {DEFAULT_TRUTH_SEED})"
+    else:
+        truth = draw_truth(seed=args.truth_seed)
+        truth_desc = f"drawn with seed {args.truth_seed}"
+    effects = DriveEffects.ideal() if args.ideal else DriveEffects()
+    names = [n.strip() for n in args.without.split(",") if n.strip()]
+    unknown = [n for n in names if n not in DriveEffects.__dataclass_fields__]
+    if unknown:
+        raise InputError(f"unknown drive effect(s) {unknown}; known: "
+                         f"{list(DriveEffects.__dataclass_fields__)}")
+    effects = effects.without(*names)
+    rng = np.random.default_rng(args.seed)
+    lim = truth.limits
+    if args.pose_list:
+        cols = read_table(args.pose_list, ("m1", "m2", "m3"))
+        targets = np.column_stack([cols["m1"], cols["m2"], cols["m3"]])
+        out = (targets < lim[:, 0]) | (targets > lim[:, 1])
+        if out.any():
+            i, j = (int(v) for v in np.argwhere(out)[0])
+            raise InputError("pose outside the motor limits", source=args.pose_list,
+                             row=i + 1, column=f"m{j + 1}", value=float(targets[i, j]))
+    elif args.kind == "3d":
+        targets = (grid_poses(lim, args.poses) if args.sampling == "grid"
+                   else random_poses(lim, args.poses, rng))
+    else:
+        targets = plane_poses(lim, args.poses, args.kind, rng)
+    finger = SimulatedFinger(truth, effects=effects, seed=args.seed)
+    samples = collect_static(finger, targets, repeats=args.repeats, approach=args.approach)
+    extra = {"pose": samples.pose}
+    if args.approach != "direct":
+        extra["approach"] = samples.approach
+    truth_hash = hashlib.sha256(dumps_params(truth).encode()).hexdigest()
+    meta: dict[str, Any] = {
+        "made_by": "spfinger simulate",
+        "units": {"m1": "rad", "m2": "mm", "m3": "mm"},
+        "poses": int(len(targets)), "repeats": args.repeats, "approach": args.approach,
+        "seed": args.seed, "drive_effects": {k: bool(v) for k, v in vars(effects).items()},
+        "truth_sha256": truth_hash,
+    }
+    if args.kind == "3d":
+        sigma = 0.1 if args.noise_mm is None else args.noise_mm
+        device = PointDevice.of(truth, sigma)
+        points = device.measure(samples.tips, rng)
+        meta.update({"sigma_mm": sigma, "frame": "measurement (3-D device)",
+                     "points_unit": "mm"})
+        write_dataset(args.out, "3d", points=points, motors=samples.readings, meta=meta,
+                      extra=extra)
+    else:
+        cam = Camera.of(truth, args.kind, pixel_sigma=args.noise_px)
+        if args.noise_mm is not None:
+            cam.pixel_sigma = args.noise_mm * cam.px_per_mm
+        points = cam.measure(samples.tips, rng)
+        meta.update(cam.metadata(rng))
+        write_dataset(args.out, "planar", points=points, motors=samples.readings, meta=meta,
+                      extra=extra)
+    if args.truth_out:
+        save_params(truth, args.truth_out)
+    print(f"wrote {len(points)} measurements of {len(targets)} poses to {args.out} "
+          f"(truth: {truth_desc}{'; saved to ' + args.truth_out if args.truth_out else ''})")
+    return 0
