@@ -50,7 +50,9 @@ class AxisDynamics:
     ----------
     tau_s : velocity-loop time constant, s.
     velocity_gain : steady-state ratio of actual to commanded velocity.
-    position_gain : position-mode loop gain, 1/s.
+    position_gain : position-mode loop gain, 1/s. With the velocity lag the position loop
+        is second order; ``position_gain ≤ 1 / (4 tau_s)`` keeps it from overshooting (a
+        tuned drive does not overshoot a position target).
     speed_limit : hardware speed limit of the drive, unit/s.
     quick_stop_decel : deceleration of a quick stop, unit/s².
     backlash : total dead band between motor and joint, unit.
@@ -84,12 +86,14 @@ def default_dynamics(limits: object, speed_limits: object
     lim = [tuple(map(float, row)) for row in limits]  # type: ignore[attr-defined]
     vmax = [float(v) for v in speed_limits]  # type: ignore[attr-defined]
     abd = AxisDynamics(
-        tau_s=0.060, velocity_gain=0.90, position_gain=12.0, speed_limit=1.2 * vmax[0],
+        tau_s=0.060, velocity_gain=0.90, position_gain=1 / (4 * 0.060),
+        speed_limit=1.2 * vmax[0],
         quick_stop_decel=20.0, backlash=math.radians(0.6), play_sigma=math.radians(0.02),
         hall_error=math.radians(3.0) / 2 / 16, hall_period=2 * math.pi / (2 * 16),
         hall_noise_counts=1.0, travel=(lim[0][0] - math.radians(2), lim[0][1] + math.radians(2)))
     flex = [AxisDynamics(
-        tau_s=0.015, velocity_gain=0.99, position_gain=30.0, speed_limit=1.2 * vmax[k],
+        tau_s=0.015, velocity_gain=0.99, position_gain=1 / (4 * 0.015),
+        speed_limit=1.2 * vmax[k],
         quick_stop_decel=200.0, backlash=0.02, play_sigma=0.004,
         travel=(lim[k][0] - 0.5, lim[k][1] + 0.5)) for k in (1, 2)]
     return abd, flex[0], flex[1]

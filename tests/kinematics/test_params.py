@@ -97,3 +97,14 @@ def test_yaml_is_read(tmp_path):
     f = tmp_path / "p.yaml"
     f.write_text(yaml.safe_dump(nominal_params().to_dict()))
     np.testing.assert_array_equal(load_params(f).to_vector(), nominal_params().to_vector())
+
+
+def test_saved_files_have_normal_permissions(tmp_path):
+    import os
+    import stat
+
+    save_params(nominal_params(), tmp_path / "p.json")
+    mode = stat.S_IMODE(os.stat(tmp_path / "p.json").st_mode)
+    mask = os.umask(0)
+    os.umask(mask)
+    assert mode == 0o666 & ~mask

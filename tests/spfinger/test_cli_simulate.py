@@ -1,0 +1,45 @@
+"""`spfinger simulate`: files, truth handling, exactness without noise, errors."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from calib.datasets import load_dataset
+from kinematics import FingerModel, load_params
+from spfinger.cli import main
+
+
+def test_ideal_zero_noise_3d_set_is_truth_fk(tmp_path):
+    out, truth = tmp_path / "d.csv", tmp_path / "truth.json"
+    assert main(["simulate", "--kind", "3d", "--poses", "12", "--noise-mm", "0", "--ideal",
+                 "--truth-seed", "11", "--truth-out", str(truth), "--out", str(out)]) == 0
+    t = load_params(truth)
+    d = load_dataset(out, limits=t.limits)
+    X = t.registration.apply(FingerModel(t).tip_from_motors(d.motors))
+    np.testing.assert_array_equal(X, d.points)
+    assert d.meta["truth_sha256"] and "geometry" not in d.meta
+    # --truth reuses it
+    out2 = tmp_path / "e.csv"
+    assert main(["simulate", "--poses", "3", "--truth", str(truth), "--out", str(out2)]) == 0
+
+
+def test_planar_sets_and_repeats(tmp_path):
+    out = tmp_path / "f.csv"
+    assert main(["simulate", "--kind", "flexion", "--poses", "8", "--repeats", "2",
+                 "--approach", "both", "--out", str(out)]) == 0
+    d = load_dataset(out)
+    assert d.kind == "planar" and len(d) == 32 and d.plane == "flexion"
+    assert set(d.extra["approach"].tolist()) == {-1.0, 1.0}
+    assert np.all(np.abs(d.motors[:, 0]) < 6e-4)         # abduction held at its zero
+
+
+def test_bad_options_one_line(tmp_path, capsys):
+    out = tmp_path / "g.csv"
+    assert main(["simulate", "--without", "gremlins", "--out", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert "gremlins" in err and len(err.strip().splitlines()) == 1 and not out.exists()
+    pl = tmp_path / "poses.csv"
+    pl.write_text("m1,m2,m3\n0,0,0\n0,-40,0\n")
+    assert main(["simulate", "--pose-list", str(pl), "--out", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert "row 2" in err and "m2" in err and not out.exists()
