@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
-__all__ = ["AxisUnits", "FINGER_UNITS", "finger_units"]
+__all__ = ["FINGER_UNITS", "AxisUnits", "finger_units"]
 
 
 @dataclass(frozen=True)

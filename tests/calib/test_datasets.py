@@ -96,7 +96,7 @@ def test_bad_inputs(tmp_path, name, text, meta, needles):
 def test_bad_sidecar_json(tmp_path):
     f = put(tmp_path, GOOD_3D)
     f.with_suffix(".json").write_text("{oops")
-    with pytest.raises(InputError, match="d.json.*not valid JSON"):
+    with pytest.raises(InputError, match=r"d\.json.*not valid JSON"):
         load_dataset(f)
 
 

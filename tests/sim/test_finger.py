@@ -6,7 +6,6 @@ import json
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 from kinematics import FingerModel, load_params
 from planners.interface import Finger
@@ -105,7 +104,7 @@ def test_history_and_tips_at():
     t, y = f.history()
     assert t.shape == (51,) and y.shape == (51, 3)
     np.testing.assert_allclose(f.tips_at(np.array([t[-1]]))[0], f.tip(), atol=1e-12)
-    np.testing.assert_allclose(y[-1], [0.1 * 0.5, -1.0, -0.5] + default_truth().offsets,
+    np.testing.assert_allclose(y[-1], np.array([0.1 * 0.5, -1.0, -0.5]) + default_truth().offsets,
                                atol=1e-9)
 
 
