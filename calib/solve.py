@@ -1,0 +1,158 @@
+"""Stage "identify": the nonlinear least-squares fit.
+
+scipy ``least_squares`` (trust-region reflective) with the exact Jacobian of
+:class:`~calib.problem.CalibrationProblem` (forward-mode tangents through the loops — no
+finite differences), an optional robust loss with an outlier report, MAP priors, and bounds
+of a few tolerances around nominal on every free parameter. After the fit, the calibrated
+finger must close every loop at every dataset pose and over its whole motor box.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from calib.errors import CalibrationError
+from calib.problem import CalibrationProblem
+
+__all__ = ["Fit", "check_closable", "identify"]
+
+#: Bounds on each free parameter, in tolerances around nominal.
+BOUND_SIGMAS = 10.0
+
+
+@dataclass(frozen=True)
+class Fit:
+    """Result of :func:`identify`.
+
+    Attributes
+    ----------
+    z : estimated unknowns (free parameter corrections, then measurement models).
+    cost : final ½·Σ r² (robust loss applied).
+    data_rms_sigma : RMS of the whitened data residuals (≈ 1 when σ is right).
+    nfev, njev : evaluations; status, message : from scipy; seconds : wall time.
+    outliers : list of ``{"dataset", "row", "residual_sigma"}`` beyond 3σ (per point).
+    """
+
+    z: np.ndarray
+    cost: float
+    data_rms_sigma: float
+    nfev: int
+    njev: int
+    status: int
+    message: str
+    seconds: float
+    outliers: list[dict]
+
+
+def identify(problem: CalibrationProblem, z0: np.ndarray | None = None, *,
+             loss: str = "linear", f_scale: float = 3.0, max_nfev: int = 100,
+             jacobian: str = "exact", max_rms_sigma: float | None = 10.0,
+             progress: Callable[[str], None] | None = None) -> Fit:
+    """Fit the free parameters and the measurement models.
+
+    Parameters
+    ----------
+    loss : {"linear", "soft_l1", "huber", "cauchy"}
+        scipy's robust losses; ``f_scale`` is in σ units (residuals are whitened).
+    jacobian : {"exact", "2-point"}
+        "2-point" is the finite-difference baseline of the benchmark.
+    max_rms_sigma : float or None
+        A calibrated fit whose data residual RMS stays above this many σ has failed (the
+        wrong units, the wrong nominal, or data from another finger); None disables the
+        check (baselines such as registration-only are expected to fit badly).
+    progress : callable, optional
+        Receives a line now and then while the fit runs.
+
+    Raises
+    ------
+    CalibrationError
+        If the solver fails, the cost rises from its start, the residual stays above
+        ``max_rms_sigma``, or the result leaves a loop unclosable at a dataset pose or in
+        the motor box.
+    """
+    z0 = problem.initial() if z0 is None else np.asarray(z0, dtype=float)
+    q = problem.free_idx.size
+    s = problem.priors.sigma[problem.free_idx]
+    lo = np.full(problem.n_z, -np.inf)
+    hi = np.full(problem.n_z, np.inf)
+    lo[:q], hi[:q] = -BOUND_SIGMAS * s, BOUND_SIGMAS * s
+    z0 = z0.copy()
+    z0[:q] = np.clip(z0[:q], 0.999 * lo[:q], 0.999 * hi[:q])
+    cache: dict[str, object] = {}
+    t0 = time.perf_counter()
+    calls = [0]
+
+    def both(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        key = z.tobytes()
+        if cache.get("key") != key:
+            r, J = problem.evaluate(z, jacobian=(jacobian == "exact"))
+            cache.update(key=key, r=r, J=J)
+            calls[0] += 1
+            if progress and calls[0] % 5 == 1:
+                rd = r[: problem.n_data]
+                progress(f"  evaluation {calls[0]:3d}: data RMS "
+                         f"{math.sqrt(np.mean(rd ** 2)):.3f} σ")
+        return cache["r"], cache["J"]  # type: ignore[return-value]
+
+    x_scale = np.concatenate([s, np.concatenate([_meas_scale(b) for b in problem.blocks])])
+    res = least_squares(
+        lambda z: both(z)[0], z0,
+        jac=(lambda z: both(z)[1]) if jacobian == "exact" else "2-point",
+        method="trf", loss=loss, f_scale=f_scale, bounds=(lo, hi), x_scale=x_scale,
+        max_nfev=max_nfev, xtol=1e-10, ftol=1e-10, gtol=1e-10)
+    r, _ = problem.evaluate(res.x, jacobian=False)
+    r_start, _ = problem.evaluate(z0, jacobian=False)
+    rd = r[: problem.n_data]
+    rms = float(math.sqrt(np.mean(rd**2)))
+    if res.status <= 0 or not np.isfinite(rms):
+        raise CalibrationError(f"the fit did not converge: {res.message}")
+    if float(r @ r) > float(r_start @ r_start) * (1 + 1e-9):
+        raise CalibrationError("the fit diverged: its cost rose from the start")
+    if max_rms_sigma is not None and rms > max_rms_sigma:
+        raise CalibrationError(f"the fit diverged: data residual RMS {rms:.1f} σ after "
+                               f"{res.nfev} evaluations (wrong units, wrong nominal, or data "
+                               "from another finger?)")
+    check_closable(problem, res.x)
+    outliers = _outliers(problem, rd)
+    return Fit(res.x, float(res.cost), rms, int(res.nfev), int(res.njev or 0),
+               int(res.status), str(res.message), time.perf_counter() - t0, outliers)
+
+
+def _meas_scale(block: object) -> np.ndarray:
+    # typical sizes of the measurement-model unknowns: 0.01 rad of rotation, 1 mm (or px)
+    n = block.model.n_params  # type: ignore[attr-defined]
+    return np.full(n, 0.01) if n != 6 else np.array([0.01, 0.01, 0.01, 1.0, 1.0, 1.0])
+
+
+def check_closable(problem: CalibrationProblem, z: np.ndarray, grid: int = 9) -> None:
+    """Raise CalibrationError unless the finger at z closes every loop at every dataset pose
+    and on a grid over its motor box."""
+    model = problem.model_at(z)
+    lim = problem.nominal.limits
+    axes = [np.linspace(a, b, grid) for a, b in lim]
+    box = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+    for what, M in [("the motor box", box)] + [
+            (b.dataset.source, b.dataset.motors) for b in problem.blocks]:
+        ev = model.evaluate(M, on_fail="mask")
+        if ev.failed_loop.any():
+            i = int(np.argmax(ev.failed_loop > 0))
+            raise CalibrationError(
+                f"the fit leaves loop {ev.failed_loop[i]} unclosable in {what} at motors "
+                f"{np.round(M[i], 4).tolist()}")
+
+
+def _outliers(problem: CalibrationProblem, rd: np.ndarray, limit: float = 3.0) -> list[dict]:
+    out = []
+    for b in problem.blocks:
+        r = rd[b.rows].reshape(-1, b.model.dim)
+        per_point = np.sqrt(np.mean(r**2, axis=1))
+        for i in np.flatnonzero(per_point > limit):
+            out.append({"dataset": b.dataset.source, "row": int(i) + 1,
+                        "residual_sigma": float(per_point[i])})
+    return out

@@ -1,0 +1,122 @@
+"""Uncertainty: parameter covariance, fingertip uncertainty, and the Cramér–Rao floor.
+
+- Covariance of the estimate: ``(JᵀJ)⁻¹`` of the whitened problem (priors included when the
+  fit used them), scaled by the dof-corrected noise estimate ``s² = Σr²/(m − p)`` unless
+  the datasets' σ is trusted (``use_given_sigma``); ``s`` is reported either way — near 1
+  means σ and the model are right.
+- Fingertip uncertainty at any motor triple: ``σ_X = √tr(J_p Σ J_pᵀ)`` in the base frame.
+- The Cramér–Rao floor of held-out prediction: the posterior covariance of *every*
+  parameter (all 41 with their tolerance priors, and the measurement models) is the
+  smallest covariance any estimator can reach with this data and that prior knowledge
+  (Bayesian CRB); propagated to held-out poses it gives the RMS prediction error an
+  efficient estimator would reach, and with the measurement noise added the held-out
+  residual RMS it would show. The fit's own figures are printed next to it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from calib.problem import Block, CalibrationProblem
+from kinematics.params import N_PARAMS
+
+__all__ = ["Uncertainty", "crb_floor", "estimate_uncertainty", "tip_sigma"]
+
+
+@dataclass(frozen=True)
+class Uncertainty:
+    """Covariance of the estimate.
+
+    Attributes
+    ----------
+    names : names of z's entries; cov : (n_z, n_z); std : (n_z,).
+    noise_ratio : s/σ, the dof-corrected residual scale relative to the datasets' σ.
+    dof : m − p.
+    correlations : pairs with |ρ| > 0.9, ``{"a", "b", "rho"}``.
+    """
+
+    names: list[str]
+    cov: np.ndarray
+    std: np.ndarray
+    noise_ratio: float
+    dof: int
+    correlations: list[dict]
+
+
+def estimate_uncertainty(problem: CalibrationProblem, z: np.ndarray,
+                         use_given_sigma: bool = True, corr_limit: float = 0.9
+                         ) -> Uncertainty:
+    r, J = problem.evaluate(z, jacobian=True)
+    assert J is not None
+    nd = problem.n_data
+    rd = r[:nd]
+    dof = max(nd - problem.n_z, 1)
+    s2 = float(rd @ rd) / dof
+    scale = 1.0 if use_given_sigma else s2
+    # data information scaled by the noise estimate; prior rows stay as they are
+    Jd, Jp = J[:nd], J[nd:]
+    info = Jd.T @ Jd / scale + Jp.T @ Jp
+    cov = np.linalg.pinv(info, rcond=1e-12)
+    std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    names = problem.names
+    with np.errstate(divide="ignore", invalid="ignore"):
+        corr = cov / np.outer(std, std)
+    pairs = []
+    q = problem.free_idx.size
+    for i in range(q):
+        for j in range(i + 1, q):
+            if abs(corr[i, j]) > corr_limit:
+                pairs.append({"a": names[i], "b": names[j], "rho": float(corr[i, j])})
+    pairs.sort(key=lambda d: -abs(d["rho"]))
+    return Uncertainty(names, cov, std, math.sqrt(s2), dof, pairs)
+
+
+def tip_sigma(problem: CalibrationProblem, z: np.ndarray, cov: np.ndarray,
+              motors: np.ndarray) -> np.ndarray:
+    """σ of the predicted fingertip (n,) mm, base frame, from the free-parameter block."""
+    q = problem.free_idx.size
+    model = problem.model_at(z)
+    D = model.evaluate(motors, param_jacobian=True).d_tip_d_params[:, :, problem.free_idx]
+    C = cov[:q, :q]
+    return np.sqrt(np.clip(np.einsum("nij,jk,nik->n", D, C, D), 0.0, None))
+
+
+def crb_floor(problem: CalibrationProblem, z: np.ndarray, block: Block,
+              motors: np.ndarray) -> tuple[float, float]:
+    """Cramér–Rao floor at held-out ``motors`` measured by ``block``'s device.
+
+    Returns
+    -------
+    prediction_rms : mm, the RMS over the poses of the predicted point's error an efficient
+        estimator would reach (its 3-D or in-plane norm).
+    heldout_rms : mm, the same plus the device noise: what a held-out residual RMS (norm)
+        would be for such an estimator.
+    """
+    full = problem.with_free(np.ones(N_PARAMS, bool))
+    zf = np.zeros(full.n_z)
+    zf[: N_PARAMS] = 0.0
+    p_est = problem.params_at(z).to_vector() - problem.p0
+    zf[:N_PARAMS] = p_est
+    zf[N_PARAMS:] = z[problem.free_idx.size:]
+    _, J = full.evaluate(zf, jacobian=True, all_params=True)
+    assert J is not None
+    info = J.T @ J
+    info[np.arange(N_PARAMS), np.arange(N_PARAMS)] += 1.0 / full.priors.sigma**2
+    cov = np.linalg.pinv(info, rcond=1e-14)
+    # held-out Jacobian of the device's prediction w.r.t. all unknowns
+    model = full.model_at(zf)
+    fb = full.blocks[next(i for i, b in enumerate(problem.blocks) if b is block)]
+    x = zf[fb.cols]
+    ev = model.evaluate(motors, param_jacobian=True)
+    dX, dx = fb.model.jacobians(ev.tip, x)
+    Jh = np.zeros((len(motors), fb.model.dim, full.n_z))
+    Jh[:, :, :N_PARAMS] = np.einsum("nij,njk->nik", dX, ev.d_tip_d_params)
+    Jh[:, :, fb.cols] = dx
+    var = np.einsum("nij,jk,nik->n", Jh, cov, Jh)
+    mm = fb.model.mm_per_unit(x)
+    pred = math.sqrt(float(np.mean(var))) * mm
+    noise = float(np.median(block.sigma)) * mm
+    return pred, math.sqrt(pred**2 + fb.model.dim * noise**2)
