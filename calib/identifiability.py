@@ -104,16 +104,26 @@ def analyse(problem: CalibrationProblem, z: np.ndarray | None = None,
     assert J is not None
     Jd = J[: full.n_data]
     Jp, Jm = Jd[:, :N_PARAMS], Jd[:, N_PARAMS:]
-    # the measurement models must be determined by the poses on their own
-    Qm, Rm = np.linalg.qr(Jm / np.maximum(np.linalg.norm(Jm, axis=0), 1e-300))
+    # the measurement models must be determined by the poses, except what a prior holds
+    held = np.concatenate([b.model.has_prior for b in full.blocks])
+    names = full.names[N_PARAMS:]
+    Jfree = Jm[:, ~held]
+    _, Rm = np.linalg.qr(Jfree / np.maximum(np.linalg.norm(Jfree, axis=0), 1e-300))
     dm = np.abs(np.diag(Rm))
     if dm.size and dm.min() < 1e-8:
-        names = problem.names[problem.free_idx.size:]
-        bad = names[int(np.argmin(dm))] if len(names) == dm.size else "?"
+        bad = [n for n, h in zip(names, held, strict=True) if not h][int(np.argmin(dm))]
         raise IdentifiabilityError(
             f"degenerate pose set: the poses do not determine the measurement frame "
             f"(direction {bad} unobservable); spread the poses over the motor box")
-    Jp_perp = Jp - Qm @ (Qm.T @ Jp)
+    # project the data off what the measurement models can absorb (their priors included)
+    _, Jfull = full.evaluate(z, jacobian=True)
+    assert Jfull is not None
+    prior_rows = Jfull[full.n_data:, N_PARAMS:][:, :]
+    prior_rows = prior_rows[np.any(prior_rows != 0, axis=1)]
+    Jm_aug = np.vstack([Jm, prior_rows])
+    Jp_aug = np.vstack([Jp, np.zeros((prior_rows.shape[0], N_PARAMS))])
+    Qm, _ = np.linalg.qr(Jm_aug)
+    Jp_perp = Jp_aug - Qm @ (Qm.T @ Jp_aug)
     Js = Jp_perp * problem.priors.sigma[None, :]
     _, R, perm = scipy.linalg.qr(Js, mode="economic", pivoting=True)
     info = np.abs(np.diag(R))

@@ -111,6 +111,11 @@ class MeasurementModel(ABC):
         """Whitened prior residuals (k,) and their Jacobian (k, n_params); none by default."""
         return np.zeros(0), np.zeros((0, self.n_params))
 
+    @property
+    def has_prior(self) -> np.ndarray:
+        """Which parameters a prior holds (those need not be observable from the data)."""
+        return np.zeros(self.n_params, bool)
+
     def mm_per_unit(self, x: np.ndarray) -> float:
         """Scale turning a measurement-unit residual into mm."""
         return 1.0
@@ -158,8 +163,13 @@ class Camera(MeasurementModel):
     S picks the plane's image axes (u along the first, v against the second, rows growing
     downwards); R is a small 3-D rotation (misalignment of the image plane, in-plane angle
     included); k is the pixel-to-mm ratio, with the prism measurement ``k̂ ± σ_k`` as its
-    prior; c the image of the base origin.
+    prior; c the image of the base origin. The two tilts of the image plane carry a prior
+    of ``tilt_sigma`` (a camera set up parallel to the plane by eye): from points in the
+    plane they are unobservable and stay at 0; where the data leave the plane (the
+    abduction view sees the finger's depth vary) they are estimated.
     """
+
+    tilt_sigma = math.radians(2.0)
 
     dim = 2
     param_names = ("cam_wx", "cam_wy", "cam_wz", "cam_k", "cam_cu", "cam_cv")
@@ -174,6 +184,7 @@ class Camera(MeasurementModel):
         self.plane = plane
         self.S = np.stack([eu, -ev])
         self.normal = np.cross(eu, ev)
+        self._tilt_axes = [i for i in range(3) if abs(self.normal[i]) < 0.5]
         self.k_hat, self.k_sigma = float(k_hat), float(k_sigma)
         self.R0 = np.eye(3)
         self.param_names = tuple(f"{plane}_{n}" for n in Camera.param_names)
@@ -208,9 +219,20 @@ class Camera(MeasurementModel):
         return dX, np.concatenate([dw, dk, dc], axis=2)
 
     def prior(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        J = np.zeros((1, 6))
+        J = np.zeros((3, 6))
         J[0, 3] = 1.0 / self.k_sigma
-        return np.array([(x[3] - self.k_hat) / self.k_sigma]), J
+        r = [(x[3] - self.k_hat) / self.k_sigma]
+        for row, a in enumerate(self._tilt_axes, start=1):
+            J[row, a] = 1.0 / self.tilt_sigma
+            r.append(x[a] / self.tilt_sigma)
+        return np.array(r), J
+
+    @property
+    def has_prior(self) -> np.ndarray:
+        m = np.zeros(6, bool)
+        m[3] = True
+        m[self._tilt_axes] = True
+        return m
 
     def mm_per_unit(self, x: np.ndarray) -> float:
         return 1.0 / float(x[3])

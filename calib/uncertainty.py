@@ -4,7 +4,7 @@
   fit used them), scaled by the dof-corrected noise estimate ``s² = Σr²/(m − p)`` unless
   the datasets' σ is trusted (``use_given_sigma``); ``s`` is reported either way — near 1
   means σ and the model are right.
-- Fingertip uncertainty at any motor triple: ``σ_X = √tr(J_p Σ J_pᵀ)`` in the base frame.
+- Fingertip uncertainty at any motor triple: ``σ_X = √tr(J Σ Jᵀ)`` as a device sees it.
 - The Cramér–Rao floor of held-out prediction: the posterior covariance of *every*
   parameter (all 41 with their tolerance priors, and the measurement models) is the
   smallest covariance any estimator can reach with this data and that prior knowledge
@@ -74,14 +74,24 @@ def estimate_uncertainty(problem: CalibrationProblem, z: np.ndarray,
     return Uncertainty(names, cov, std, math.sqrt(s2), dof, pairs)
 
 
-def tip_sigma(problem: CalibrationProblem, z: np.ndarray, cov: np.ndarray,
+def tip_sigma(problem: CalibrationProblem, z: np.ndarray, cov: np.ndarray, block: Block,
               motors: np.ndarray) -> np.ndarray:
-    """σ of the predicted fingertip (n,) mm, base frame, from the free-parameter block."""
-    q = problem.free_idx.size
+    """σ (n,) mm of the fingertip predicted at ``motors`` as ``block``'s device sees it.
+
+    In the device's frame, with the measurement model's covariance included: in the base
+    frame alone the figure would be inflated by directions the registration absorbs (a
+    base rotation about y trades against o1), which no measurement can see.
+    """
     model = problem.model_at(z)
-    D = model.evaluate(motors, param_jacobian=True).d_tip_d_params[:, :, problem.free_idx]
-    C = cov[:q, :q]
-    return np.sqrt(np.clip(np.einsum("nij,jk,nik->n", D, C, D), 0.0, None))
+    x = z[block.cols]
+    ev = model.evaluate(motors, param_jacobian=True)
+    dX, dx = block.model.jacobians(ev.tip, x)
+    Jh = np.zeros((len(motors), block.model.dim, problem.n_z))
+    Jh[:, :, : problem.free_idx.size] = np.einsum(
+        "nij,njk->nik", dX, ev.d_tip_d_params[:, :, problem.free_idx])
+    Jh[:, :, block.cols] = dx
+    var = np.einsum("nij,jk,nik->n", Jh, cov, Jh)
+    return np.sqrt(np.clip(var, 0.0, None)) * block.model.mm_per_unit(x)
 
 
 def crb_floor(problem: CalibrationProblem, z: np.ndarray, block: Block,

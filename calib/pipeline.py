@@ -1,0 +1,211 @@
+"""The calibration as stages: load → choose → identify → validate → report → write.
+
+Each stage is a function of its own module, callable and testable alone
+(:func:`calib.datasets.load_dataset`, :func:`calib.identifiability.choose`,
+:func:`calib.solve.identify`, :mod:`calib.validate`, :mod:`calib.report`,
+:func:`calib.export.export_params`); :func:`calibrate` chains them with sane defaults.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import hashlib
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from calib.datasets import Dataset
+from calib.identifiability import Identifiability, choose
+from calib.measurement import Rigid
+from calib.priors import Priors
+from calib.problem import CalibrationProblem
+from calib.solve import Fit, identify
+from calib.uncertainty import Uncertainty, crb_floor, estimate_uncertainty, tip_sigma
+from calib.validate import cross_validate, fit_variants, score
+from kinematics import FingerParams, Registration
+from kinematics.params import PARAM_NAMES, dumps_params, param_unit
+
+__all__ = ["CalibrationOptions", "CalibrationResult", "calibrate"]
+
+
+@dataclass
+class CalibrationOptions:
+    """Options of :func:`calibrate` (the CLI's flags)."""
+
+    loss: str = "linear"
+    f_scale: float = 3.0
+    use_prior: bool = True
+    priors: Priors | None = None
+    min_information: float = 1.0
+    folds: int = 5
+    validation: list[Dataset] = field(default_factory=list)
+    use_given_sigma: bool = True
+    progress: Callable[[str], None] | None = None
+
+
+@dataclass
+class CalibrationResult:
+    """Everything a calibration produced."""
+
+    params: FingerParams
+    problem: CalibrationProblem
+    identifiability: Identifiability
+    fit: Fit
+    uncertainty: Uncertainty
+    summary: dict[str, Any]
+
+
+def _say(opts: CalibrationOptions, text: str) -> None:
+    if opts.progress:
+        opts.progress(text)
+
+
+def calibrate(datasets: list[Dataset], nominal: FingerParams,
+              options: CalibrationOptions | None = None) -> CalibrationResult:
+    """Calibrate the finger from datasets (any mix of 3-D and camera sets).
+
+    The free set is the identifiable one: with priors (default) every direction the data
+    see at all (the numerical rank, MAP keeps the weak ones near nominal); without, those
+    whose information reaches ``min_information``. Validation datasets, when given, must be
+    measured by the same devices as the datasets at the same index of their kind.
+    """
+    opts = options or CalibrationOptions()
+    priors = opts.priors or Priors.default()
+    _say(opts, f"[1/5] choose: identifiability at {sum(len(d) for d in datasets)} poses")
+    problem = CalibrationProblem(nominal, datasets, None, priors, opts.use_prior)
+    ident = choose(problem, min_information=opts.min_information)
+    free = np.zeros_like(ident.free)
+    k = ident.rank if opts.use_prior else ident.count
+    free[ident.order[:k]] = True
+    problem = problem.with_free(free)
+    _say(opts, f"      {k} parameters free ({ident.count} well determined, rank "
+               f"{ident.rank}); {len(ident.null_directions)} null directions stay nominal")
+    _say(opts, "[2/5] identify")
+    fit = identify(problem, loss=opts.loss, f_scale=opts.f_scale, progress=opts.progress)
+    _say(opts, f"      converged in {fit.nfev} evaluations, {fit.seconds:.2f} s; data RMS "
+               f"{fit.data_rms_sigma:.3f} σ")
+    unc = estimate_uncertainty(problem, fit.z, use_given_sigma=opts.use_given_sigma)
+    _say(opts, "[3/5] validate: baselines and cross-validation")
+    fit_opts = {"loss": opts.loss, "f_scale": opts.f_scale}
+    variants = fit_variants(problem, fit.z)
+    train = score(variants).stats()
+    cv = cross_validate(problem, k=opts.folds, progress=opts.progress, **fit_opts) \
+        if opts.folds >= 2 else None
+    external = _external(problem, variants, opts.validation)
+    _say(opts, "[4/5] uncertainty over the workspace")
+    lim = nominal.limits
+    rng = np.random.default_rng(0)
+    Mw = lim[:, 0] + rng.random((2000, 3)) * (lim[:, 1] - lim[:, 0])
+    sig_w = tip_sigma(problem, fit.z, unc.cov, problem.blocks[0], Mw)
+    floors_w = [crb_floor(problem, fit.z, b, Mw)[0] for b in problem.blocks]
+    summary = {
+        "datasets": [{"path": d.source, "kind": d.kind, "plane": d.plane, "points": len(d),
+                      "sha256": d.sha256} for d in datasets],
+        "identifiability": ident.to_dict(),
+        "free": [PARAM_NAMES[i] for i in problem.free_idx],
+        "fit": {"evaluations": fit.nfev, "seconds": fit.seconds, "status": fit.message,
+                "data_rms_sigma": fit.data_rms_sigma, "loss": opts.loss,
+                "prior": opts.use_prior, "outliers": fit.outliers,
+                "noise_ratio": unc.noise_ratio, "dof": unc.dof},
+        "train": train,
+        "crossval": cv,
+        "validation": external,
+        "workspace": {"device": problem.blocks[0].dataset.source,
+                      "tip_sigma_median_mm": float(np.median(sig_w)),
+                      "tip_sigma_max_mm": float(np.max(sig_w)),
+                      "floor_prediction_rms_mm": [float(f) for f in floors_w]},
+        "correlations": unc.correlations,
+        "corrections": _corrections(problem, fit.z, unc),
+    }
+    _say(opts, "[5/5] write")
+    params = _calibrated_params(problem, fit.z, unc, summary)
+    return CalibrationResult(params, problem, ident, fit, unc, summary)
+
+
+def _external(problem: CalibrationProblem, variants: dict, validation: list[Dataset]
+              ) -> dict[str, Any] | None:
+    if not validation:
+        return None
+    held: list[tuple[int, Dataset]] = []
+    used: set[int] = set()
+    for ds in validation:
+        match = [i for i, b in enumerate(problem.blocks)
+                 if b.dataset.kind == ds.kind and b.dataset.plane == ds.plane and i not in used]
+        if not match:
+            from calib.errors import CalibrationError
+
+            raise CalibrationError(f"{ds.source}: no calibration dataset was measured by the "
+                                   f"same kind of device ({ds.kind}, {ds.plane})")
+        used.add(match[0])
+        held.append((match[0], ds))
+    stats = score(variants, held).stats()
+    var_p = var_h = 0.0
+    n = 0
+    for i, ds in held:
+        fp, fh = crb_floor(problem, variants["calibrated"][1], problem.blocks[i], ds.motors)
+        var_p += fp**2 * len(ds)
+        var_h += fh**2 * len(ds)
+        n += len(ds)
+    return {"datasets": [d.source for d in validation], "heldout": stats,
+            "floor_prediction_rms": math.sqrt(var_p / n), "floor_heldout_rms":
+                math.sqrt(var_h / n)}
+
+
+def _corrections(problem: CalibrationProblem, z: np.ndarray, unc: Uncertainty
+                 ) -> list[dict[str, Any]]:
+    out = []
+    for j, i in enumerate(problem.free_idx):
+        name = PARAM_NAMES[i]
+        out.append({"name": name, "unit": param_unit(name),
+                    "nominal": float(problem.p0[i]), "value": float(problem.p0[i] + z[j]),
+                    "correction": float(z[j]), "std": float(unc.std[j]),
+                    "prior_sigma": float(problem.priors.sigma[i])})
+    return out
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("spfinger")
+    except PackageNotFoundError:  # running from a source tree
+        return "unknown"
+
+
+def _calibrated_params(problem: CalibrationProblem, z: np.ndarray, unc: Uncertainty,
+                       summary: dict[str, Any]) -> FingerParams:
+    base = problem.params_at(z)
+    registration = None
+    cameras = {}
+    for b in problem.blocks:
+        d = b.model.to_dict(z[b.cols])
+        if isinstance(b.model, Rigid) and registration is None:
+            registration = Registration(np.array(d["R"]), np.array(d["t"]))
+        elif not isinstance(b.model, Rigid):
+            cameras[b.model.plane] = d  # type: ignore[attr-defined]
+    q = problem.free_idx.size
+    extra = {k: v for k, v in problem.nominal.extra.items()
+             if k not in ("covariance", "calibration", "provenance", "cameras")}
+    extra["name"] = "calibrated finger"
+    extra["covariance"] = {"names": [PARAM_NAMES[i] for i in problem.free_idx],
+                           "units": [param_unit(PARAM_NAMES[i]) for i in problem.free_idx],
+                           "matrix": unc.cov[:q, :q].tolist()}
+    if cameras:
+        extra["cameras"] = cameras
+    extra["calibration"] = {
+        "free": summary["free"],
+        "fixed_at_nominal": summary["identifiability"]["fixed_at_nominal"],
+        "train": summary["train"], "crossval": summary["crossval"],
+        "validation": summary["validation"], "noise_ratio": unc.noise_ratio,
+    }
+    extra["provenance"] = {
+        "made_by": "spfinger calibrate", "version": _version(),
+        "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "datasets": summary["datasets"],
+        "nominal_sha256": hashlib.sha256(dumps_params(problem.nominal).encode()).hexdigest(),
+    }
+    return base.replace(registration=registration or problem.nominal.registration,
+                        extra=extra)

@@ -1,0 +1,143 @@
+"""Stage "report": the summary table, ``report.json`` and plots.
+
+Plots (matplotlib, imported only here): residuals before/after per dataset, parameter
+corrections with 1σ error bars (in units of each parameter's tolerance), and the fingertip
+uncertainty over the workspace in the flexion plane.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from kinematics.fileio import atomic_open, atomic_write_text
+
+__all__ = ["summary_table", "write_report"]
+
+
+def _mm(x: float | None) -> str:
+    return "   -  " if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:6.3f}"
+
+
+def summary_table(summary: dict[str, Any]) -> str:
+    """The human-readable before/after table (mm)."""
+    ident = summary["identifiability"]
+    cv = summary.get("crossval")
+    ext = summary.get("validation")
+    lines = ["                      train RMS   max | held-out RMS   max  (mm, residual norm)"]
+    names = {"nominal": "nominal", "registration_only": "registration only",
+             "calibrated": "calibrated"}
+    for v, label in names.items():
+        tr = summary["train"][v]
+        src = ext["heldout"][v] if ext else (cv["heldout"][v] if cv else None)
+        lines.append(f"  {label:18s}  {_mm(tr['rms'])} {_mm(tr['max'])} |     "
+                     f"{_mm(src['rms'] if src else None)} {_mm(src['max'] if src else None)}")
+    where = ("external validation set" if ext else
+             f"{cv['k']}-fold cross-validation" if cv else "no held-out data")
+    lines.append(f"  held-out figures from the {where}")
+    if ext or cv:
+        s = ext or cv
+        reached = s["heldout"]["calibrated"]["rms"]
+        lines.append(f"  Cramér–Rao floor: held-out RMS {s['floor_heldout_rms']:.3f} mm "
+                     f"(prediction alone {s['floor_prediction_rms']:.3f} mm); reached "
+                     f"{reached:.3f} mm = {reached / s['floor_heldout_rms']:.2f}× the floor")
+    fit = summary["fit"]
+    lines.append(f"  identifiable: {len(summary['free'])} free of 41 ({ident['count']} well "
+                 f"determined, rank {ident['rank']}); {len(ident['null_directions'])} null "
+                 f"directions at nominal; condition number {ident['condition_number']:.1f}")
+    lines.append(f"  noise check s/σ = {fit['noise_ratio']:.2f} (1 = the datasets' σ and the "
+                 f"model explain the residuals); outliers > 3σ: {len(fit['outliers'])}")
+    ws = summary["workspace"]
+    lines.append(f"  predicted fingertip σ over the workspace: median "
+                 f"{ws['tip_sigma_median_mm']:.3f} mm, max {ws['tip_sigma_max_mm']:.3f} mm")
+    if summary.get("correlations"):
+        top = summary["correlations"][:3]
+        lines.append("  correlations > 0.9: " + ", ".join(
+            f"{c['a']}~{c['b']} ({c['rho']:+.2f})" for c in top)
+            + (f" (+{len(summary['correlations']) - 3} more)"
+               if len(summary["correlations"]) > 3 else ""))
+    return "\n".join(lines)
+
+
+def write_report(result: Any, directory: str | Path) -> list[Path]:
+    """Write ``report.json`` and the plots into ``directory``; return the files written."""
+    out = Path(directory)
+    out.mkdir(parents=True, exist_ok=True)
+    files = [out / "report.json", out / "summary.txt"]
+    atomic_write_text(files[0], json.dumps(result.summary, indent=2, default=float) + "\n")
+    atomic_write_text(files[1], summary_table(result.summary) + "\n")
+    files += _plots(result, out)
+    return files
+
+
+def _save(fig: Any, path: Path) -> Path:
+    with atomic_open(path, "wb") as fh:
+        fig.savefig(fh, format="png", dpi=100)
+    return path
+
+
+def _plots(result: Any, out: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from calib.uncertainty import tip_sigma
+    from calib.validate import fit_variants
+
+    pb, z = result.problem, result.fit.z
+    files = []
+    variants = fit_variants(pb, z)
+    nb = len(pb.blocks)
+    fig, axes = plt.subplots(1, nb, figsize=(6 * nb, 4), squeeze=False)
+    for i, ax in enumerate(axes[0]):
+        for v, col in (("registration_only", "tab:red"), ("calibrated", "tab:green")):
+            p, zz = variants[v]
+            r = np.linalg.norm(p.residuals_mm(zz, p.blocks[i]), axis=1)
+            ax.plot(np.arange(1, r.size + 1), r, "o-", ms=3, color=col,
+                    label=f"{v.replace('_', ' ')}: RMS {np.sqrt(np.mean(r**2)):.3f} mm")
+        ax.set_xlabel("data row")
+        ax.set_ylabel("residual norm (mm)")
+        ax.set_title(Path(pb.blocks[i].dataset.source).name)
+        ax.set_yscale("log")
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    files.append(_save(fig, out / "residuals.png"))
+    plt.close(fig)
+
+    corr = result.summary["corrections"]
+    fig, ax = plt.subplots(figsize=(max(8, 0.3 * len(corr)), 4))
+    x = np.arange(len(corr))
+    c = np.array([d["correction"] / d["prior_sigma"] for d in corr])
+    e = np.array([d["std"] / d["prior_sigma"] for d in corr])
+    ax.bar(x, c, yerr=e, capsize=2, color="tab:blue")
+    ax.axhline(0, color="k", lw=0.5)
+    ax.set_xticks(x, [d["name"] for d in corr], rotation=90, fontsize=7)
+    ax.set_ylabel("correction / tolerance (±1σ)")
+    ax.set_title("Parameter corrections (nominal → calibrated)")
+    fig.tight_layout()
+    files.append(_save(fig, out / "corrections.png"))
+    plt.close(fig)
+
+    lim = pb.nominal.limits
+    n = 40
+    m2, m3 = np.meshgrid(np.linspace(*lim[1], n), np.linspace(*lim[2], n), indexing="ij")
+    M = np.stack([np.full(m2.size, pb.nominal.offsets[0]), m2.ravel(), m3.ravel()], 1)
+    model = pb.model_at(z)
+    X = model.tip_from_motors(M)
+    s = tip_sigma(pb, z, result.uncertainty.cov, pb.blocks[0], M)
+    fig, ax = plt.subplots(figsize=(5.5, 5.5))
+    sc = ax.scatter(X[:, 1], X[:, 2], c=s, s=8, cmap="viridis")
+    fig.colorbar(sc, ax=ax, label="predicted fingertip σ (mm)")
+    ax.set_xlabel("y (mm, base)")
+    ax.set_ylabel("z (mm, base)")
+    ax.set_aspect("equal")
+    ax.set_title("Fingertip uncertainty, flexion plane")
+    fig.tight_layout()
+    files.append(_save(fig, out / "uncertainty_map.png"))
+    plt.close(fig)
+    return files

@@ -1,0 +1,127 @@
+"""Stage "validate": nominal vs registration-only vs calibrated, training and held-out.
+
+- nominal: the nominal finger with the closed-form registration (Kabsch / Umeyama with the
+  camera's scale);
+- registration-only: the nominal finger with the measurement models fitted by least squares;
+- calibrated: the full fit.
+
+Held-out figures come from k-fold cross-validation (poses measured repeatedly stay in one
+fold), and from external validation datasets measured by the same devices when given.
+All errors are in mm: the norm of the residual (3-D, or in the camera plane).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from calib.datasets import Dataset
+from calib.problem import CalibrationProblem
+from calib.solve import identify
+from calib.uncertainty import crb_floor
+
+__all__ = ["Scores", "cross_validate", "fit_variants", "score", "summarise"]
+
+VARIANTS = ("nominal", "registration_only", "calibrated")
+
+
+@dataclass(frozen=True)
+class Scores:
+    """Residual norms (mm) per variant, for each block of a problem."""
+
+    norms: dict[str, list[np.ndarray]]
+
+    def stats(self) -> dict[str, dict[str, float]]:
+        return {v: summarise(np.concatenate(n)) for v, n in self.norms.items()}
+
+
+def summarise(norms: np.ndarray) -> dict[str, float]:
+    """RMS and max of residual norms."""
+    if norms.size == 0:
+        return {"rms": math.nan, "max": math.nan, "n": 0}
+    return {"rms": float(np.sqrt(np.mean(norms**2))), "max": float(np.max(norms)),
+            "n": int(norms.size)}
+
+
+Variant = tuple[CalibrationProblem, np.ndarray]
+
+
+def fit_variants(problem: CalibrationProblem, z_cal: np.ndarray | None = None,
+                 **fit_options: object) -> dict[str, Variant]:
+    """Each variant as (problem, z) on ``problem``'s data. Nominal and registration-only
+    live in a copy of the problem with no free parameter (their measurement models keep
+    their own closed-form references); the calibrated fit is redone unless ``z_cal``
+    (a z of ``problem``) is given."""
+    none_free = problem.with_free(np.zeros_like(problem.free))
+    z_nom = none_free.initial()
+    z_reg = identify(none_free, z_nom, max_rms_sigma=None).z
+    if z_cal is None:
+        z_cal = identify(problem, **fit_options).z  # type: ignore[arg-type]
+    return {"nominal": (none_free, z_nom), "registration_only": (none_free, z_reg),
+            "calibrated": (problem, z_cal)}
+
+
+def score(variants: dict[str, Variant],
+          held_out: list[tuple[int, Dataset]] | None = None) -> Scores:
+    """Residual norms (mm) of each variant, on its training data or on held-out datasets
+    ``[(block index, dataset measured by that block's device), ...]``."""
+    norms: dict[str, list[np.ndarray]] = {v: [] for v in variants}
+    for v, (pb, z) in variants.items():
+        items = held_out if held_out is not None else [
+            (i, b.dataset) for i, b in enumerate(pb.blocks)]
+        for i, ds in items:
+            r = pb.residuals_mm(z, pb.blocks[i], ds.motors, ds.points)
+            norms[v].append(np.linalg.norm(r, axis=1))
+    return Scores(norms)
+
+
+def _folds(ds: Dataset, k: int, rng: np.random.Generator) -> np.ndarray:
+    """Fold index of each row; rows of one repeated pose share a fold."""
+    groups = ds.extra.get("pose")
+    if groups is None:
+        groups = np.arange(len(ds))
+    uniq = np.unique(groups)
+    fold_of = dict(zip(uniq.tolist(), rng.permutation(len(uniq)) % k, strict=True))
+    return np.array([fold_of[g] for g in groups.tolist()])
+
+
+def cross_validate(problem: CalibrationProblem, k: int = 5, seed: int = 0,
+                   progress: Callable[[str], None] | None = None,
+                   **fit_options: object) -> dict[str, object]:
+    """k-fold cross-validation of all three variants, with the Cramér–Rao floor of the
+    held-out predictions fold by fold.
+
+    Returns
+    -------
+    dict with ``heldout`` (variant → rms/max/n, mm), ``floor_prediction_rms`` and
+    ``floor_heldout_rms`` (mm), ``k``.
+    """
+    rng = np.random.default_rng(seed)
+    folds = [_folds(b.dataset, k, rng) for b in problem.blocks]
+    norms: dict[str, list[np.ndarray]] = {v: [] for v in VARIANTS}
+    var_pred, var_held, count = 0.0, 0.0, 0
+    for f in range(k):
+        if progress:
+            progress(f"  cross-validation fold {f + 1}/{k}")
+        train = [b.dataset.subset(fo != f) for b, fo in zip(problem.blocks, folds,
+                                                            strict=True)]
+        test = [b.dataset.subset(fo == f) for b, fo in zip(problem.blocks, folds,
+                                                           strict=True)]
+        sub = CalibrationProblem(problem.nominal, train, problem.free, problem.priors,
+                                 problem.use_prior)
+        variants = fit_variants(sub, **fit_options)
+        held = [(i, ds) for i, ds in enumerate(test) if len(ds)]
+        for v, n in score(variants, held).norms.items():
+            norms[v] += n
+        for i, ds in held:
+            fp, fh = crb_floor(sub, variants["calibrated"][1], sub.blocks[i], ds.motors)
+            var_pred += fp**2 * len(ds)
+            var_held += fh**2 * len(ds)
+            count += len(ds)
+    return {"k": k,
+            "heldout": {v: summarise(np.concatenate(n)) for v, n in norms.items()},
+            "floor_prediction_rms": math.sqrt(var_pred / max(count, 1)),
+            "floor_heldout_rms": math.sqrt(var_held / max(count, 1))}

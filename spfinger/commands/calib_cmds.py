@@ -1,0 +1,128 @@
+"""``spfinger calibrate``, ``spfinger export``, ``spfinger design-poses``."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Any
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser(
+        "calibrate", help="identify link lengths and zero offsets from measured fingertips",
+        description="Fit the loop-closure model to one or more datasets (3-D points in mm, "
+                    "or camera pixels with a sidecar): the identifiable parameters are chosen "
+                    "from the data (rank-revealing QR), estimated with the measurement "
+                    "registration by least squares with the exact Jacobian, and validated "
+                    "(baselines, k-fold cross-validation, the Cramér–Rao floor). Writes the "
+                    "calibrated parameter file (with registration, covariance and provenance) "
+                    "and, with --report, a report directory with JSON and plots.")
+    p.add_argument("data", nargs="+", help="dataset CSV(s); sidecars are read beside them")
+    p.add_argument("--nominal", help="nominal parameter file (default: the shipped nominal)")
+    p.add_argument("--out", required=True, help="calibrated parameter file (JSON)")
+    p.add_argument("--report", help="directory for report.json, summary.txt and plots")
+    p.add_argument("--validate", nargs="*", default=[], metavar="VAL.csv",
+                   help="held-out datasets measured by the same devices (never fitted)")
+    p.add_argument("--loss", choices=("linear", "soft_l1", "huber", "cauchy"),
+                   default="linear", help="robust loss (default linear = plain least squares)")
+    p.add_argument("--f-scale", type=float, default=3.0,
+                   help="robust loss scale in σ (default 3)")
+    p.add_argument("--no-prior", action="store_true",
+                   help="plain least squares on the well-determined set, no tolerance priors")
+    p.add_argument("--priors", help="JSON {parameter: sigma} overriding the default tolerances")
+    p.add_argument("--min-information", type=float, default=1.0,
+                   help="information (in units of the prior's) a parameter needs to count as "
+                        "well determined (default 1)")
+    p.add_argument("--folds", type=int, default=5, help="cross-validation folds (0: none)")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.set_defaults(func=run_calibrate)
+
+    e = sub.add_parser(
+        "export", help="write a parameter file as JSON, YAML or a C header",
+        description="Export a (calibrated) parameter file: json or yaml for Python users; c "
+                    "for the finger's microcontroller — a header with the constants and "
+                    "CasADi-generated single-precision FK and Jacobian.")
+    e.add_argument("params", help="parameter file")
+    e.add_argument("--format", choices=("json", "yaml", "c"), required=True)
+    e.add_argument("--out", required=True, help="output file")
+    e.set_defaults(func=run_export)
+
+    d = sub.add_parser(
+        "design-poses", help="choose the poses to measure for a calibration",
+        description="Pick N poses inside the motor box that maximise Bayesian D-optimality: "
+                    "log det of the posterior information of every parameter and the "
+                    "registration (the tolerance prior plus the data of a 3-D device with "
+                    "noise σ). Greedy selection over random candidates with exchange passes. "
+                    "Writes m1,m2,m3 (usable with 'spfinger simulate --pose-list').")
+    d.add_argument("--params", help="parameter file (default: the shipped nominal)")
+    d.add_argument("-n", type=int, required=True, help="number of poses")
+    d.add_argument("--sigma-mm", type=float, default=0.1, help="device noise σ (default 0.1)")
+    d.add_argument("--candidates", type=int, default=3000, help="random candidates (3000)")
+    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--out", required=True, help="output CSV")
+    d.set_defaults(func=run_design)
+
+
+def _nominal(path: str | None) -> Any:
+    from kinematics import load_params, nominal_params
+
+    return load_params(path) if path else nominal_params()
+
+
+def run_calibrate(args: argparse.Namespace) -> int:
+    from calib.datasets import load_dataset
+    from calib.export import export_params
+    from calib.pipeline import CalibrationOptions, calibrate
+    from calib.priors import Priors
+    from calib.report import summary_table, write_report
+
+    nominal = _nominal(args.nominal)
+    data = [load_dataset(p, limits=nominal.limits) for p in args.data]
+    val = [load_dataset(p, limits=nominal.limits) for p in args.validate]
+    opts = CalibrationOptions(
+        loss=args.loss, f_scale=args.f_scale, use_prior=not args.no_prior,
+        priors=Priors.load(args.priors) if args.priors else None,
+        min_information=args.min_information, folds=args.folds, validation=val,
+        progress=None if args.quiet else (lambda s: print(s, file=sys.stderr, flush=True)))
+    result = calibrate(data, nominal, opts)
+    if args.report:
+        files = write_report(result, args.report)
+        print(f"report: {', '.join(str(f) for f in files)}", file=sys.stderr)
+    export_params(result.params, "json", args.out)
+    print(summary_table(result.summary))
+    print(f"wrote {args.out}")
+    return 0
+
+
+def run_export(args: argparse.Namespace) -> int:
+    from calib.export import export_params
+    from kinematics import FingerModel, load_params
+
+    params = load_params(args.params)
+    FingerModel(params)  # refuse to export a finger whose loops do not close
+    export_params(params, args.format, args.out)
+    print(f"wrote {args.out} ({args.format})")
+    return 0
+
+
+def run_design(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from calib.design import design_poses
+    from kinematics.errors import InputError
+    from kinematics.fileio import atomic_open
+
+    if args.n < 1:
+        raise InputError("-n must be at least 1", value=args.n)
+    params = _nominal(args.params)
+    d = design_poses(params, args.n, sigma_mm=args.sigma_mm, candidates=args.candidates,
+                     seed=args.seed)
+    with atomic_open(args.out, "w") as fh:
+        fh.write("m1,m2,m3\n")
+        for m in d.motors:
+            fh.write(",".join(repr(float(v)) for v in m) + "\n")
+    gain = (d.logdet - d.logdet_random) / (len(params.to_vector()) + 6)
+    print(f"wrote {args.n} poses to {args.out}: log det(information) {d.logdet:.1f} vs "
+          f"{d.logdet_random:.1f} for random poses (per-direction uncertainty "
+          f"×{np.exp(-gain / 2):.2f} on the geometric mean)")
+    return 0
