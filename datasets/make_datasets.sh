@@ -9,7 +9,7 @@ $S simulate --kind 3d --poses 60 --seed 1 --approach below \
     --truth-out datasets/truth/default_truth.json --out datasets/static_3d.csv
 $S simulate --kind 3d --poses 200 --seed 4 --approach below \
     --out datasets/static_3d_validation.csv
-$S simulate --kind flexion --poses 40 --seed 2 --approach below \
+$S simulate --kind flexion --poses 80 --seed 2 --approach below \
     --out datasets/flexion_static.csv
-$S simulate --kind abduction --poses 40 --seed 3 --approach below \
+$S simulate --kind abduction --poses 80 --seed 3 --approach below \
     --out datasets/abduction_static.csv

@@ -1,0 +1,111 @@
+"""The calibration's Must-show: accuracy against a hidden truth, and the Cramér–Rao floor."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from calib.pipeline import CalibrationOptions, calibrate
+from calib.problem import CalibrationProblem
+from calib.uncertainty import crb_floor
+from calib.validate import fit_variants
+from kinematics import nominal_params
+from sim.drive import DriveEffects
+from sim.truth import draw_truth
+from tests.calib.helpers import make_3d, make_planar
+
+NOM = nominal_params()
+
+
+def _prediction_rms(problem, z, block, motors, true_points, mm_per_unit=1.0):
+    pred = block.model.predict(problem.model_at(z).tip_from_motors(motors), z[block.cols])
+    return float(np.sqrt(np.mean(np.sum((pred - true_points) ** 2, 1)))) * mm_per_unit
+
+
+@pytest.fixture(scope="module")
+def truth():
+    return draw_truth(seed=31)      # not the default truth: nothing was tuned on it
+
+
+@pytest.fixture(scope="module")
+def result_3d(truth):
+    train, _ = make_3d(truth, 60, 1)
+    res = calibrate([train], NOM, CalibrationOptions(folds=0))
+    return res
+
+
+def test_3d_held_out_accuracy_and_floor(truth, result_3d):
+    pb, z = result_3d.problem, result_3d.fit.z
+    val, val_true = make_3d(truth, 300, 2)
+    b = pb.blocks[0]
+    err = _prediction_rms(pb, z, b, val.motors, val_true)
+    floor, _ = crb_floor(pb, z, b, val.motors)
+    variants = fit_variants(pb, z)
+    rp, rz = variants["registration_only"]
+    err_reg = _prediction_rms(rp, rz, rp.blocks[0], val.motors, val_true)
+    assert err <= 0.1, err
+    assert err_reg > 1.0, err_reg
+    assert err <= 1.2 * floor, (err, floor)
+
+
+def test_3d_realistic_drives(truth):
+    """All drive imperfections on (backlash, Hall error, play...): still far better than
+    nominal; the unmodelled play and Hall error cost a few hundredths of a mm."""
+    train, _ = make_3d(truth, 60, 3, effects=DriveEffects())
+    val, val_true = make_3d(truth, 300, 4, effects=DriveEffects())
+    res = calibrate([train], NOM, CalibrationOptions(folds=0))
+    err = _prediction_rms(res.problem, res.fit.z, res.problem.blocks[0], val.motors, val_true)
+    assert err <= 0.12, err
+
+
+def test_planar_flexion_and_abduction(truth):
+    # 80 poses a plane: with 2 px of localisation noise (≈ 0.2 mm) the floor of the
+    # flexion plane is 0.12-0.18 mm at 40 poses, 0.08-0.10 mm at 80
+    fl, _, _ = make_planar(truth, "flexion", 80, 5)
+    ab, _, _ = make_planar(truth, "abduction", 80, 6)
+    res = calibrate([fl, ab], NOM, CalibrationOptions(folds=0))
+    pb, z = res.problem, res.fit.z
+    for i, plane in enumerate(("flexion", "abduction")):
+        val, true_px, k_true = make_planar(truth, plane, 200, 7 + i)
+        b = pb.blocks[i]
+        err = _prediction_rms(pb, z, b, val.motors, true_px, 1.0 / k_true)
+        floor, _ = crb_floor(pb, z, b, val.motors)
+        assert err <= 0.1, (plane, err)
+        assert err <= 1.2 * floor, (plane, err, floor)
+    # the camera ratio is learnt better than the prism measured it
+    k_est = res.params.extra["cameras"]["flexion"]["px_per_mm"]
+    k_true = truth.extra["sim"]["camera"]["flexion"]["px_per_mm"]
+    assert abs(k_est - k_true) < abs(fl.meta["px_per_mm"] - k_true)
+
+
+def test_calibrated_file_contract(result_3d):
+    p = result_3d.params
+    d = p.to_dict()
+    assert d["schema"] == "spfinger.params/1" and "registration" in d
+    cov = d["covariance"]
+    assert len(cov["names"]) == len(cov["matrix"]) == len(result_3d.summary["free"])
+    assert d["provenance"]["datasets"][0]["points"] == 60
+    assert "date" in d["provenance"] and "version" in d["provenance"]
+    np.testing.assert_array_equal(p.limits, NOM.limits)
+
+
+def test_cross_validation_and_summary(truth):
+    train, _ = make_3d(truth, 40, 8)
+    res = calibrate([train], NOM, CalibrationOptions(folds=4))
+    cv = res.summary["crossval"]
+    assert cv["k"] == 4 and cv["heldout"]["calibrated"]["n"] == 40
+    assert cv["heldout"]["calibrated"]["rms"] < cv["heldout"]["nominal"]["rms"] / 4
+    assert cv["floor_heldout_rms"] > 0
+
+
+def test_problem_jacobian_matches_finite_differences(truth):
+    fl, _, _ = make_planar(truth, "abduction", 12, 9)
+    d3, _ = make_3d(truth, 12, 10)
+    pb = CalibrationProblem(NOM, [d3, fl])
+    z = pb.initial() + 1e-3
+    _, J = pb.evaluate(z)
+    h = 1e-6
+    Jfd = np.stack([(pb.evaluate(z + h * e, jacobian=False)[0]
+                     - pb.evaluate(z - h * e, jacobian=False)[0]) / (2 * h)
+                    for e in np.eye(pb.n_z)], axis=1)
+    assert np.max(np.abs(J - Jfd)) <= 1e-6 * np.max(np.abs(J))

@@ -1,0 +1,73 @@
+"""Export round trips (JSON, YAML, C compiled with gcc) and pose design."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+
+from calib.design import design_poses, information_logdet
+from calib.export import export_params
+from kinematics import FingerModel, load_params
+from sim.truth import draw_truth
+from tests.conftest import box_samples
+
+PARAMS = draw_truth(seed=33).replace(registration=None)   # a non-planar finger
+
+
+@pytest.mark.parametrize("fmt,suffix", [("json", ".json"), ("yaml", ".yaml")])
+def test_export_load_identical_fk(tmp_path, fmt, suffix):
+    f = tmp_path / f"p{suffix}"
+    export_params(PARAMS, fmt, f)
+    a, b = FingerModel(PARAMS), FingerModel(load_params(f))
+    M = box_samples(a, 100)
+    np.testing.assert_array_equal(a.tip_from_motors(M), b.tip_from_motors(M))
+
+
+@pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
+def test_c_header_against_python(tmp_path):
+    h = tmp_path / "spfinger_params.h"
+    export_params(PARAMS, "c", h)
+    model = FingerModel(PARAMS)
+    M = box_samples(model, 60, seed=4)
+    main = tmp_path / "main.c"
+    main.write_text(
+        '#include <stdio.h>\n#include "spfinger_params.h"\n'
+        "int main(void){ float m[3], X[3], J[9];\n"
+        '  while (scanf("%f %f %f", &m[0], &m[1], &m[2]) == 3) {\n'
+        "    int rc = spfinger_fk_jac_f(m, X, J);\n"
+        '    printf("%d %.9g %.9g %.9g %.9g %.9g\\n", rc, X[0], X[1], X[2], J[0], J[4]); }\n'
+        "  return 0; }\n")
+    other = tmp_path / "other.c"   # a second translation unit: the header must link twice
+    other.write_text('#include "spfinger_params.h"\n'
+                     "float first(void){return spfinger_params[0];}\n")
+    exe = tmp_path / "fk"
+    subprocess.run(["gcc", "-O2", "-std=c99", "-Wall", "-Werror", "-Wno-unused-function",
+                    "-Wno-unused-parameter", "-o", str(exe), str(main), str(other), "-lm"],
+                   check=True, capture_output=True)
+    out = subprocess.run([str(exe)], input="\n".join(" ".join(repr(float(v)) for v in m)
+                                                     for m in M),
+                         capture_output=True, text=True, check=True).stdout.split("\n")
+    vals = np.array([[float(v) for v in line.split()] for line in out if line.strip()])
+    assert np.all(vals[:, 0] == 0)
+    # the inputs themselves are rounded to float on the way in: compare at those inputs
+    Mf = M.astype(np.float32).astype(float)
+    ev = model.evaluate(Mf, motor_jacobian=True)
+    assert np.max(np.abs(vals[:, 1:4] - ev.tip)) <= 1e-4
+    np.testing.assert_allclose(vals[:, 4], ev.d_tip_d_motors[:, 0, 0], atol=1e-3)
+    # a triple that cannot close reports it
+    bad = subprocess.run([str(exe)], input="0 60 0", capture_output=True, text=True).stdout
+    assert bad.split()[0] != "0"
+
+
+def test_pose_design_beats_random_and_stays_inside():
+    d = design_poses(PARAMS, 25, candidates=1500, seed=1)
+    lim = PARAMS.limits
+    assert np.all((d.motors >= lim[:, 0]) & (d.motors <= lim[:, 1]))
+    assert d.logdet > d.logdet_random + 5.0
+    again = design_poses(PARAMS, 25, candidates=1500, seed=1)
+    np.testing.assert_array_equal(d.motors, again.motors)
+    assert np.isfinite(information_logdet(np.zeros((1, 3, 47)), __import__(
+        "calib.priors", fromlist=["Priors"]).Priors.default()))
