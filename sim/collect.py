@@ -11,9 +11,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from kinematics import FingerParams
+from sim.drive import DriveEffects
 from sim.finger import SimulatedFinger
+from sim.measure import Camera, PointDevice
 
-__all__ = ["StaticSamples", "collect_static", "grid_poses", "plane_poses", "random_poses"]
+__all__ = ["StaticSamples", "collect_static", "grid_poses", "plane_poses", "random_poses",
+           "simulate_3d", "simulate_planar"]
 
 
 @dataclass(frozen=True)
@@ -111,3 +115,37 @@ def collect_static(finger: SimulatedFinger, targets: np.ndarray, *, repeats: int
                 out_a.append(side)
     return StaticSamples(np.array(out_t), np.array(out_r), np.array(out_x), np.array(out_p),
                          np.array(out_a))
+
+
+def simulate_3d(truth: FingerParams, n: int, seed: int, effects: DriveEffects | None = None,
+                sigma_mm: float = 0.1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A static 3-D set in one call: random poses approached from below.
+
+    Returns
+    -------
+    readings (n, 3), measured points (n, 3) mm in the device frame, and the true points
+    (n, 3) of the same poses in that frame (for scoring; a real rig has no such thing).
+    """
+    rng = np.random.default_rng(seed)
+    f = SimulatedFinger(truth, effects=effects or DriveEffects.ideal(), seed=seed)
+    s = collect_static(f, random_poses(truth.limits, n, rng), approach="below")
+    dev = PointDevice.of(truth, sigma_mm)
+    return s.readings, dev.measure(s.tips, rng), s.tips @ dev.R.T + dev.t
+
+
+def simulate_planar(truth: FingerParams, plane: str, n: int, seed: int,
+                    effects: DriveEffects | None = None, pixel_sigma: float = 2.0
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict, float]:
+    """A static camera set in one call (see :func:`plane_poses`).
+
+    Returns
+    -------
+    readings (n, 3), measured pixels (n, 2), true pixels (n, 2), the sidecar metadata
+    (with the prism-measured ratio), and the true ratio (px/mm).
+    """
+    rng = np.random.default_rng(seed)
+    f = SimulatedFinger(truth, effects=effects or DriveEffects.ideal(), seed=seed)
+    s = collect_static(f, plane_poses(truth.limits, n, plane, rng), approach="below")
+    cam = Camera.of(truth, plane, pixel_sigma=pixel_sigma)
+    meta = cam.metadata(rng)
+    return s.readings, cam.measure(s.tips, rng), cam.project(s.tips), meta, cam.px_per_mm

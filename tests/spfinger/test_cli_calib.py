@@ -1,0 +1,99 @@
+"""`spfinger calibrate|export|design-poses` on files: success, and every failure leaves no
+output and one line."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from calib.datasets import load_dataset, write_dataset
+from kinematics import load_params
+from spfinger.cli import main
+
+ROOT = Path(__file__).resolve().parents[2]
+DATA = ROOT / "datasets"
+
+
+def test_calibrate_shipped_3d_with_report(tmp_path, capsys):
+    out, rep = tmp_path / "cal.json", tmp_path / "rep"
+    rc = main(["calibrate", str(DATA / "static_3d.csv"), "--validate",
+               str(DATA / "static_3d_validation.csv"), "--out", str(out), "--report",
+               str(rep), "--folds", "3"])
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "calibrated" in text and "Cramér–Rao floor" in text
+    cal = load_params(out)
+    assert cal.registration is not None and "covariance" in cal.extra
+    for f in ("report.json", "summary.txt", "residuals.png", "corrections.png",
+              "uncertainty_map.png"):
+        assert (rep / f).stat().st_size > 0
+    r = json.loads((rep / "report.json").read_text())
+    assert r["validation"]["heldout"]["calibrated"]["rms"] < 0.3
+    assert r["validation"]["heldout"]["nominal"]["rms"] > 1.0
+    # export it three ways
+    for fmt, name in (("json", "a.json"), ("yaml", "a.yaml"), ("c", "a.h")):
+        assert main(["export", str(out), "--format", fmt, "--out", str(tmp_path / name)]) == 0
+    assert "spfinger_fk_jac_f" in (tmp_path / "a.h").read_text()
+
+
+def _fails(tmp_path, capsys, args, needle):
+    out = tmp_path / "cal.json"
+    rc = main(["calibrate", *args, "--out", str(out), "--quiet", "--folds", "0"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 1 and not out.exists()
+    assert len(err) == 1 and needle in err[0], err
+
+
+def test_too_few_poses(tmp_path, capsys):
+    ds = load_dataset(DATA / "static_3d.csv")
+    small = tmp_path / "small.csv"
+    write_dataset(small, "3d", points=ds.points[:6], motors=ds.motors[:6],
+                  meta={"sigma_mm": 0.1})
+    _fails(tmp_path, capsys, [str(small)], "poses are needed")
+
+
+def test_degenerate_poses(tmp_path, capsys):
+    ds = load_dataset(DATA / "static_3d.csv")
+    M = np.tile(ds.motors[:1], (60, 1))
+    rng = np.random.default_rng(0)
+    P = np.tile(ds.points[:1], (60, 1)) + rng.normal(0, 0.1, (60, 3))
+    f = tmp_path / "same.csv"
+    write_dataset(f, "3d", points=P, motors=M, meta={"sigma_mm": 0.1})
+    _fails(tmp_path, capsys, [str(f)], "degenerate")
+
+
+def test_fit_that_cannot_explain_the_data(tmp_path, capsys):
+    ds = load_dataset(DATA / "static_3d.csv")
+    rng = np.random.default_rng(1)
+    f = tmp_path / "scrambled.csv"     # the points of other poses: no finger fits that
+    write_dataset(f, "3d", points=ds.points[rng.permutation(60)], motors=ds.motors,
+                  meta={"sigma_mm": 0.1})
+    _fails(tmp_path, capsys, [str(f)], "diverged")
+
+
+def test_bad_dataset_is_an_input_error(tmp_path, capsys):
+    f = tmp_path / "deg.csv"
+    f.write_text("m1,m2,m3,x,y,z\n20,-5,-3,1,2,3\n")
+    _fails(tmp_path, capsys, [str(f)], "degrees")
+
+
+def test_design_poses(tmp_path, capsys):
+    out = tmp_path / "poses.csv"
+    assert main(["design-poses", "-n", "12", "--candidates", "800", "--out", str(out)]) == 0
+    assert "log det" in capsys.readouterr().out
+    sim = tmp_path / "d.csv"
+    assert main(["simulate", "--pose-list", str(out), "--out", str(sim)]) == 0
+    assert len(load_dataset(sim)) == 12
+
+
+def test_export_refuses_a_finger_that_does_not_close(tmp_path, capsys):
+    d = json.loads((ROOT / "kinematics" / "data" / "nominal.json").read_text())
+    d["geometry"]["l3"] = 40.0
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(d))
+    out = tmp_path / "x.h"
+    assert main(["export", str(bad), "--format", "c", "--out", str(out)]) == 1
+    assert "does not close" in capsys.readouterr().err and not out.exists()
