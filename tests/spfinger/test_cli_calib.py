@@ -7,7 +7,6 @@ import json
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 from calib.datasets import load_dataset, write_dataset
 from kinematics import load_params
