@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -11,16 +12,31 @@ from typing import Any
 def register(sub: Any) -> None:
     p = sub.add_parser(
         "demo", help="run the main job end to end on the shipped data",
-        description="The README's main job: check the nominal finger, exercise its model "
-                    "(FK, IK, Jacobians) over the motor box and write the results to --out.")
+        description="The README's main job: check the nominal finger, calibrate it from the "
+                    "shipped 3-D dataset (validated on the shipped held-out set), export the "
+                    "calibrated parameters as JSON and as a C header, and print the "
+                    "before/after table. Everything goes to --out.")
     p.add_argument("--out", default="out/demo", help="output directory (default out/demo)")
     p.set_defaults(func=run)
 
 
-def run(args: argparse.Namespace) -> int:
-    import numpy as np
+def shipped_datasets() -> Path:
+    """The repository's ``datasets/`` (the demo's data)."""
+    here = Path(__file__).resolve().parents[2] / "datasets"
+    if not (here / "static_3d.csv").exists():
+        from kinematics.errors import InputError
 
-    from kinematics import FingerModel, nominal_params, save_params
+        raise InputError("the shipped datasets are not here (install from the source tree)",
+                         source=str(here))
+    return here
+
+
+def run(args: argparse.Namespace) -> int:
+    from calib.datasets import load_dataset
+    from calib.export import export_params
+    from calib.pipeline import CalibrationOptions, calibrate
+    from calib.report import summary_table, write_report
+    from kinematics import nominal_params, save_params
     from kinematics.design import check_design
 
     out = Path(args.out)
@@ -28,19 +44,25 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     params = nominal_params()
     save_params(params, out / "nominal.json")
-    print(f"[1/2] nominal finger written to {out / 'nominal.json'}; checking design targets")
-    rep = check_design(params, grid=21)
-    print(f"      closure margin ≤ {max(rep.closure_margin):.3f}, "
-          f"cond(J·diag(vmax)) ≤ {rep.cond_J_max:.2f}, "
-          f"targets {'met' if rep.ok else 'MISSED: ' + '; '.join(rep.failures)}")
-    model = FingerModel(params)
-    lim = params.limits
-    rng = np.random.default_rng(0)
-    M = lim[:, 0] + rng.random((100_000, 3)) * (lim[:, 1] - lim[:, 0])
-    print("[2/2] FK → IK → FK round trip over 100 000 random motor triples")
-    X = model.tip_from_motors(M)
-    X2 = model.tip_from_motors(model.motors_from_tip(X, check_limits=False))
-    err = np.linalg.norm(X2 - X, axis=1)
-    print(f"      max round-trip error {err.max():.2e} mm; "
-          f"done in {time.perf_counter() - t0:.1f} s")
+    print(f"[1/3] nominal finger → {out / 'nominal.json'}; design targets: ", end="")
+    rep = check_design(params, grid=15)
+    print("met" if rep.ok else "MISSED: " + "; ".join(rep.failures))
+    data = shipped_datasets()
+    print(f"[2/3] calibrating from {data / 'static_3d.csv'} (60 poses, 3-D device), "
+          f"held-out check on {data / 'static_3d_validation.csv'}")
+    ds = load_dataset(data / "static_3d.csv", limits=params.limits)
+    val = load_dataset(data / "static_3d_validation.csv", limits=params.limits)
+    result = calibrate([ds], params, CalibrationOptions(
+        validation=[val], folds=5,
+        progress=lambda s: print("      " + s.strip(), file=sys.stderr, flush=True)))
+    files = write_report(result, out / "report")
+    export_params(result.params, "json", out / "calibrated.json")
+    export_params(result.params, "c", out / "spfinger_params.h")
+    print("[3/3] calibrated parameters → "
+          f"{out / 'calibrated.json'}, C header → {out / 'spfinger_params.h'}")
+    print()
+    print(summary_table(result.summary))
+    print()
+    print(f"plots: {', '.join(str(f) for f in files if f.suffix == '.png')}")
+    print(f"done in {time.perf_counter() - t0:.1f} s")
     return 0 if rep.ok else 1
