@@ -1,0 +1,187 @@
+"""Task-space planners on a finger: Algorithm 2 as written, and path following.
+
+Both run on anything satisfying :class:`planners.interface.Finger`, call the shared
+:func:`planners.control.motor_velocities` every control period, and stop the motors (and
+re-raise) if anything fails mid-run.
+
+- ``paper`` (Algorithm 2): steer at ``v_desired`` along the unit vector to the next waypoint,
+  ``Ṁ = J⁻¹ Ẋ`` scaled down uniformly to the speed limits, next waypoint once every
+  Cartesian error is ≤ 0.1 mm; at most 50 waypoints (the paper's Arduino).
+- ``follow``: a reference point moves along the path at ``v_desired``; command feedforward
+  ``v·t(s_ref)`` plus ``k_p·(X_ref − X)``; the one speed-limit factor that scales all
+  motors also slows the reference; damped least squares near singularities; a joint-limit
+  guard; done when the reference reaches the end and the tip has caught up.
+
+Before either, a joint-space move (Algorithm 1, or its direct minimum duration) brings the
+finger to the first waypoint.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from planners.control import Kinematics, motor_velocities
+from planners.estimator import AbductionEstimator
+from planners.interface import Finger
+from planners.joint import plan_min_duration, plan_paper
+from planners.paths import Path
+
+__all__ = ["PlannerError", "TrialLog", "move_joint_space", "run_path"]
+
+MAX_WAYPOINTS = 50
+TOLERANCE_MM = 0.1
+
+
+class PlannerError(RuntimeError):
+    """The planner could not complete (timeout, unreachable start)."""
+
+
+@dataclass
+class TrialLog:
+    """What one run recorded, one row per control period of the task-space phase.
+
+    Attributes
+    ----------
+    t : (k,) s since the start of the run; phase : (k,) 0 joint move, 1 task space.
+    encoders, commands : (k, 3) readings, and what was commanded (velocities in the task
+    phase, positions in the joint phase).
+    model_tip : (k, 3) FK of the (filtered) readings: where the controller believes the
+    tip is. reference : (k, 3) the reference point (follow) or the active waypoint (paper).
+    scale : (k,) speed-limit factor. task_start : time the task phase began.
+    """
+
+    t: list[float] = field(default_factory=list)
+    phase: list[int] = field(default_factory=list)
+    encoders: list[np.ndarray] = field(default_factory=list)
+    commands: list[np.ndarray] = field(default_factory=list)
+    model_tip: list[np.ndarray] = field(default_factory=list)
+    reference: list[np.ndarray] = field(default_factory=list)
+    scale: list[float] = field(default_factory=list)
+    task_start: float = 0.0
+    task_end: float = 0.0
+    waypoints_reached: int = 0
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {k: np.asarray(getattr(self, k)) for k in
+                ("t", "phase", "encoders", "commands", "model_tip", "reference", "scale")}
+
+
+def _record(log: TrialLog, t: float, phase: int, m: np.ndarray, cmd: np.ndarray,
+            tip: np.ndarray, ref: np.ndarray, scale: float) -> None:
+    log.t.append(t)
+    log.phase.append(phase)
+    log.encoders.append(m)
+    log.commands.append(cmd)
+    log.model_tip.append(tip)
+    log.reference.append(ref)
+    log.scale.append(scale)
+
+
+def move_joint_space(finger: Finger, kin: Kinematics, target_tip: np.ndarray, *,
+                     method: str = "min", log: TrialLog | None = None, settle: float = 0.3
+                     ) -> None:
+    """Bring the tip to ``target_tip`` with a joint-space plan streamed as positions."""
+    model = kin.model
+    m0 = finger.read_encoders()
+    q_goal = model.joints_from_tip(target_tip)
+    m_goal = model.motors_from_joints(q_goal)
+    if not model.within_limits(m_goal)[0]:
+        raise PlannerError(f"the path start {np.round(target_tip, 3).tolist()} needs motors "
+                           f"outside the limits")
+    plan = (plan_min_duration if method == "min" else plan_paper)(
+        model, m0, q_goal, dt=finger.period)
+    for m in list(plan.motors[1:]) + [plan.motors[-1]] * int(round(settle / finger.period)):
+        finger.command_positions(m)
+        t = finger.sync()
+        if log is not None:
+            r = finger.read_encoders()
+            _record(log, t, 0, r, m, kin.tip(r), target_tip, 1.0)
+
+
+def run_path(finger: Finger, kin: Kinematics, path: Path, speed: float, *,
+             mode: str = "follow", estimator: bool = False, joint_method: str = "min",
+             kp: float = 4.0, damping: float = 2.0, sigma_threshold: float = 5.0,
+             timeout: float | None = None,
+             on_step: Callable[[TrialLog], None] | None = None) -> TrialLog:
+    """Run ``path`` at ``speed`` mm/s; returns the log.
+
+    Parameters
+    ----------
+    mode : {"follow", "paper"}
+    estimator : filter the abduction reading with :class:`AbductionEstimator`.
+    kp : follow mode's position gain, 1/s.
+    damping, sigma_threshold : damped least squares (follow mode), mm/s of the speed-scaled
+        Jacobian (see :func:`planners.control.motor_velocities`).
+    timeout : s of task phase (default: 3 × the nominal duration + 5 s).
+
+    Raises
+    ------
+    PlannerError
+        Timeout, or a start outside the limits. Any exception stops the motors first.
+    """
+    if mode not in ("follow", "paper"):
+        raise ValueError(f"unknown mode {mode!r} (follow or paper)")
+    wp = path.waypoints
+    if mode == "paper" and len(wp) > MAX_WAYPOINTS:
+        raise PlannerError(f"the paper's planner takes at most {MAX_WAYPOINTS} waypoints")
+    params = kin.params
+    vmax, lim = params.speed_limits, params.limits
+    log = TrialLog()
+    limit = timeout if timeout is not None else 3 * path.length / speed + 5.0
+    try:
+        move_joint_space(finger, kin, wp[0], method=joint_method, log=log)
+        est = AbductionEstimator(finger.period) if estimator else None
+        log.task_start = log.t[-1] if log.t else 0.0
+        cmd = np.zeros(3)
+        s_ref, k_wp = 0.0, 1
+        t = log.task_start
+        while True:
+            m = finger.read_encoders()
+            if est is not None:
+                m = m.copy()
+                m[0], _ = est.step(m[0], cmd[0])
+            X, J = kin.tip_and_jacobian(m)
+            if mode == "paper":
+                E = wp[k_wp] - X
+                while np.all(np.abs(E) <= TOLERANCE_MM):
+                    k_wp += 1
+                    log.waypoints_reached = k_wp - 1
+                    if k_wp >= len(wp):
+                        break
+                    E = wp[k_wp] - X
+                if k_wp >= len(wp):
+                    break
+                xdot = E / np.linalg.norm(E) * speed
+                step = motor_velocities(J, xdot, m, lim, vmax)
+                ref = wp[k_wp]
+            else:
+                ref = path.point_at(np.array([s_ref]))[0]
+                tan = path.tangent_at(np.array([s_ref]))[0]
+                ff = speed * tan if s_ref < path.length else np.zeros(3)
+                xdot = ff + kp * (ref - X)
+                step = motor_velocities(J, xdot, m, lim, vmax, damping=damping,
+                                        sigma_threshold=sigma_threshold,
+                                        guard_margin=0.002 * (lim[:, 1] - lim[:, 0]))
+                s_ref = min(path.length, s_ref + step.scale * speed * finger.period)
+                if s_ref >= path.length and np.linalg.norm(ref - X) <= TOLERANCE_MM:
+                    log.waypoints_reached = len(wp) - 1
+                    break
+            cmd = step.velocities
+            finger.command_velocities(cmd)
+            t = finger.sync()
+            _record(log, t, 1, m, cmd, X, ref, step.scale)
+            if on_step is not None:
+                on_step(log)
+            if t - log.task_start > limit:
+                raise PlannerError(f"{mode} planner did not finish {path.name} within "
+                                   f"{limit:.1f} s")
+        finger.command_velocities(np.zeros(3))
+        finger.sync()
+        log.task_end = t
+        return log
+    except BaseException:
+        finger.stop()
+        raise
