@@ -1,0 +1,95 @@
+"""Task-space planners on the simulated finger: limits, waypoints, singularity behaviour."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from kinematics import FingerModel
+from planners.control import Kinematics, motor_velocities
+from planners.paths import PAPER_SPEEDS, Polyline, paper_path
+from planners.task import PlannerError, run_path
+from sim.finger import SimulatedFinger
+from sim.truth import default_truth
+
+TRUTH = default_truth()
+KIN = Kinematics(FingerModel(TRUTH))       # perfect calibration
+PATHS = [(n, p) for p in ("flexion", "abduction") for n in ("square", "circle", "step")]
+
+
+@pytest.fixture(scope="module")
+def runs():
+    out = {}
+    for name, plane in PATHS:
+        for mode in ("paper", "follow"):
+            f = SimulatedFinger(TRUTH)
+            speed = PAPER_SPEEDS.get((plane, name), 10.0)
+            log = run_path(f, KIN, paper_path(name, plane), speed, mode=mode)
+            out[(name, plane, mode)] = (f, log)
+    return out
+
+
+@pytest.mark.parametrize("name,plane", PATHS)
+@pytest.mark.parametrize("mode", ["paper", "follow"])
+def test_every_waypoint_reached_within_limits(runs, name, plane, mode):
+    f, log = runs[(name, plane, mode)]
+    path = paper_path(name, plane)
+    assert log.waypoints_reached == len(path.waypoints) - 1
+    a = log.arrays()
+    task = a["phase"] == 1
+    lim, vmax = TRUTH.limits, TRUTH.speed_limits
+    # every velocity command of every control period within the speed limits
+    assert np.all(np.abs(a["commands"][task]) <= vmax * (1 + 1e-12))
+    # every position command of the joint move, and every reading, within the limits
+    assert np.all((a["commands"][~task] >= lim[:, 0] - 1e-9)
+                  & (a["commands"][~task] <= lim[:, 1] + 1e-9))
+    _, y = f.history()
+    assert np.all((y >= lim[:, 0] - 0.01) & (y <= lim[:, 1] + 0.01))  # joint side too
+    # the tip really went round the path: the end is near the last waypoint
+    assert np.linalg.norm(f.tip() - path.waypoints[-1]) < 1.5
+
+
+def test_follow_mode_tracks_the_clock_better(runs):
+    for name, plane in PATHS:
+        errs = {}
+        for mode in ("paper", "follow"):
+            f, log = runs[(name, plane, mode)]
+            path = paper_path(name, plane)
+            speed = PAPER_SPEEDS.get((plane, name), 10.0)
+            ts = np.arange(log.task_start, log.task_end, 1 / 30)
+            exp = path.point_at((ts - log.task_start) * speed)
+            errs[mode] = np.max(np.linalg.norm(f.tips_at(ts) - exp, axis=1))
+        assert errs["follow"] < errs["paper"], (name, plane, errs)
+
+
+def test_near_full_extension_follow_bounded_paper_guarded():
+    # out to a point near the straight finger whose motors lie past a limit, and back
+    path = Polyline(np.array([[0, -45, 72], [0, -4, 92.9], [0, -45, 72]]), "edge", "flexion")
+    f = SimulatedFinger(TRUTH)
+    log = run_path(f, KIN, path, 10.0, mode="follow", timeout=15)
+    assert log.task_end - log.task_start < 1.1 * path.length / 10.0
+    a = log.arrays()
+    q3 = FingerModel(TRUTH).joints_from_motors(a["encoders"][a["phase"] == 1])[:, 2]
+    assert q3.min() > np.radians(5)                       # kept off the singularity
+    s = np.linspace(0, path.length, 3000)
+    tips = f.tips_at(np.arange(log.task_start, log.task_end, 1 / 30))
+    dev = np.min(np.linalg.norm(tips[:, None] - path.point_at(s)[None], axis=2), axis=1)
+    assert dev.max() < 5.0
+    g = SimulatedFinger(TRUTH)
+    with pytest.raises(PlannerError, match="did not finish"):
+        run_path(g, KIN, path, 10.0, mode="paper", timeout=15)
+    assert all(ax.mode == "stop" for ax in g.axes)        # motors stopped on failure
+
+
+def test_control_step_scaling_and_guard():
+    J = np.diag([50.0, 5.0, 5.0])
+    lim = np.array([[-1, 1], [-10, 0], [-10, 0]], float)
+    vmax = np.array([1.0, 10.0, 10.0])
+    s = motor_velocities(J, np.array([100.0, 0, 0]), np.zeros(3) - 0.5, lim, vmax)
+    assert s.scale == pytest.approx(0.5) and np.allclose(s.velocities, [1.0, 0, 0])
+    g = motor_velocities(J, np.array([0, 10.0, 0]), np.array([0, 0.0, -5]), lim, vmax)
+    assert g.guarded[1] and g.velocities[1] == 0.0        # at its upper limit, pushing out
+    d = motor_velocities(np.diag([50.0, 1e-6, 5.0]), np.array([0, 1.0, 0]), np.array(
+        [0, -5.0, -5]), lim, vmax, damping=2.0, sigma_threshold=5.0)
+    assert d.damped and np.all(np.isfinite(d.velocities))
+    assert np.all(np.abs(d.velocities) <= vmax)
