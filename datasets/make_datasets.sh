@@ -13,3 +13,5 @@ $S simulate --kind flexion --poses 80 --seed 2 --approach below \
     --out datasets/flexion_static.csv
 $S simulate --kind abduction --poses 80 --seed 3 --approach below \
     --out datasets/abduction_static.csv
+$S simulate --kind trajectory --path square --plane flexion --planner paper --seed 5 \
+    --out datasets/flexion_square_trajectory.csv

@@ -108,10 +108,13 @@ def camera_truth(plane: str, rng: np.random.Generator) -> dict[str, Any]:
     The true pixel-to-mm ratio, a small misalignment of the image plane against the
     finger's plane, and the image position of the base origin.
     """
+    # the base origin's image sits so that the whole workspace falls inside a 3840 × 2160
+    # frame: the flexion view has the finger curling towards -u, the abduction view spans ±u
+    u0 = (1100.0, 1300.0) if plane == "flexion" else (1800.0, 2000.0)
     return {
         "px_per_mm": float(rng.uniform(9.0, 11.0)),
         "misalignment_deg": [float(x) for x in rng.normal(0.0, 1.0, 3)],
-        "origin_px": [float(rng.uniform(500, 700)), float(rng.uniform(800, 1000))],
+        "origin_px": [float(rng.uniform(*u0)), float(rng.uniform(1000.0, 1100.0))],
     }
 
 

@@ -19,7 +19,9 @@ def register(sub: Any) -> None:
                     "flexion|abduction, pixels plus a sidecar with the prism ratio). Writes "
                     "OUT (CSV) and its sidecar OUT.json. The true geometry is never written "
                     "next to the data: pass --truth-out to keep it.")
-    p.add_argument("--kind", choices=("3d", "flexion", "abduction"), default="3d")
+    p.add_argument("--kind", choices=("3d", "flexion", "abduction", "trajectory"),
+                   default="3d", help="3d points, a static camera set in one plane, or a "
+                   "filmed path run (trajectory: see --path/--plane/--planner)")
     p.add_argument("--poses", type=int, default=60, help="number of poses (default 60)")
     p.add_argument("--noise-mm", type=float, default=None,
                    help="measurement noise σ in mm (3d default 0.1; for the camera it is "
@@ -44,6 +46,15 @@ def register(sub: Any) -> None:
                         "then reproduces the truth's FK exactly)")
     p.add_argument("--without", default="", metavar="EFFECT[,EFFECT]",
                    help=f"switch off some drive effects: {effects}")
+    t = p.add_argument_group("trajectory sets")
+    t.add_argument("--path", choices=("square", "circle", "step"), default="square")
+    t.add_argument("--plane", choices=("flexion", "abduction"), default="flexion")
+    t.add_argument("--speed", type=float, default=None,
+                   help="mm/s (default: the paper's, 5 for the flexion step, else 10)")
+    t.add_argument("--planner", choices=("paper", "follow"), default="paper")
+    t.add_argument("--params", help="the controller's parameter file (default: nominal, "
+                                    "i.e. uncalibrated as in the paper)")
+    t.add_argument("--trial", type=int, default=1, help="trial number (sidecar)")
     p.add_argument("--out", required=True, help="output dataset CSV")
     p.set_defaults(func=run)
 
@@ -52,26 +63,18 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from calib.datasets import write_dataset
-    from kinematics import InputError, load_params, save_params
+    from kinematics import InputError, save_params
     from kinematics.fileio import read_table
     from kinematics.params import dumps_params
     from sim.collect import collect_static, grid_poses, plane_poses, random_poses
     from sim.drive import DriveEffects
     from sim.finger import SimulatedFinger
     from sim.measure import Camera, PointDevice
-    from sim.truth import DEFAULT_TRUTH_SEED, default_truth, draw_truth
-
+    if args.kind == "trajectory":
+        return _run_trajectory(args)
     if args.poses < 1 or args.repeats < 1:
         raise InputError("--poses and --repeats must be at least 1")
-    if args.truth:
-        truth = load_params(args.truth)
-        truth_desc = args.truth
-    elif args.truth_seed is None or args.truth_seed == DEFAULT_TRUTH_SEED:
-        truth = default_truth()
-        truth_desc = f"default truth (seed {DEFAULT_TRUTH_SEED})"
-    else:
-        truth = draw_truth(seed=args.truth_seed)
-        truth_desc = f"drawn with seed {args.truth_seed}"
+    truth, truth_desc = _truth(args)
     effects = DriveEffects.ideal() if args.ideal else DriveEffects()
     names = [n.strip() for n in args.without.split(",") if n.strip()]
     unknown = [n for n in names if n not in DriveEffects.__dataclass_fields__]
@@ -127,4 +130,49 @@ def run(args: argparse.Namespace) -> int:
         save_params(truth, args.truth_out)
     print(f"wrote {len(points)} measurements of {len(targets)} poses to {args.out} "
           f"(truth: {truth_desc}{'; saved to ' + args.truth_out if args.truth_out else ''})")
+    return 0
+
+
+def _truth(args: argparse.Namespace) -> tuple[Any, str]:
+    from kinematics import load_params
+    from sim.truth import DEFAULT_TRUTH_SEED, default_truth, draw_truth
+
+    if args.truth:
+        return load_params(args.truth), args.truth
+    if args.truth_seed is None or args.truth_seed == DEFAULT_TRUTH_SEED:
+        return default_truth(), f"default truth (seed {DEFAULT_TRUTH_SEED})"
+    return draw_truth(seed=args.truth_seed), f"drawn with seed {args.truth_seed}"
+
+
+def _run_trajectory(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from calib.datasets import write_dataset
+    from kinematics import load_params, nominal_params, save_params
+    from planners.paths import PAPER_SPEEDS, paper_path
+    from sim.drive import DriveEffects
+    from sim.finger import SimulatedFinger
+    from sim.measure import Camera
+    from spfinger.workflows import run_trial, trajectory_dataset
+
+    truth, truth_desc = _truth(args)
+    params = load_params(args.params) if args.params else nominal_params()
+    path = paper_path(args.path, args.plane)
+    speed = args.speed or PAPER_SPEEDS.get((args.plane, args.path), 10.0)
+    rng = np.random.default_rng(args.seed)
+    finger = SimulatedFinger(truth, effects=DriveEffects.ideal() if args.ideal
+                             else DriveEffects(), seed=args.seed)
+    cam = Camera.of(truth, args.plane, pixel_sigma=args.noise_px)
+    trial = run_trial(finger, params, path, speed, mode=args.planner, camera=cam, rng=rng)
+    points, motors, extra, meta = trajectory_dataset(
+        trial, path, args.plane, speed,
+        {"made_by": "spfinger simulate --kind trajectory", "planner": args.planner,
+         "trial": args.trial, "controller_params": args.params or "nominal",
+         "seed": args.seed})
+    write_dataset(args.out, "trajectory", points=points, motors=motors, meta=meta,
+                  extra=extra)
+    if args.truth_out:
+        save_params(truth, args.truth_out)
+    print(f"wrote {len(points)} frames of the {args.plane} {args.path} ({args.planner} "
+          f"planner, {speed:g} mm/s) to {args.out} (truth: {truth_desc})")
     return 0

@@ -113,3 +113,13 @@ def test_shipped_dataset_readme_mentions_every_file():
     for f in (ROOT / "datasets").glob("*.csv"):
         assert f.name in text
         assert json.loads(f.with_suffix(".json").read_text())["kind"]
+
+
+def test_shipped_trajectory_set_is_a_square_run():
+    from calib.datasets import load_dataset
+
+    d = load_dataset(ROOT / "datasets" / "flexion_square_trajectory.csv")
+    assert d.kind == "trajectory" and d.meta["path"]["name"] == "square"
+    # 80 mm at 10 mm/s, 30 fps: about 240 frames (the paper planner runs a little slow)
+    assert 230 <= len(d) <= 300
+    assert d.motors is not None and np.all(np.diff(d.extra["t"]) > 0)

@@ -1,0 +1,111 @@
+"""End-to-end workflows that wire the packages (no algorithm of their own lives here).
+
+- :func:`run_trial`: one path run on a finger with a planner, filmed by the simulated
+  camera when the finger is the simulator;
+- :func:`track_in_path_frame`: a filmed track (pixels) put into the path's frame, the way
+  the paper did it (start point aligned) — with the scale, orientation and tilt of the
+  camera taken from a camera calibration when one is given, never fitted to the path;
+- :func:`trajectory_dataset`: a trial as a ``trajectory`` dataset.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from kinematics import FingerModel, FingerParams
+from planners.control import Kinematics
+from planners.paths import PLANES, Path
+from planners.task import TrialLog, run_path
+
+__all__ = ["Trial", "film", "run_trial", "track_in_path_frame", "trajectory_dataset"]
+
+
+@dataclass
+class Trial:
+    """One filmed run.
+
+    Attributes
+    ----------
+    log : the planner's log. frames_t : (F,) s, frame times from the start of the path.
+    pixels : (F, 2) the camera's track (with localisation noise), or None.
+    true_tips : (F, 3) base frame (simulation only). encoders : (F, 3) readings at frames.
+    camera_meta : what the experimenter knows of the camera (prism ratio, σ, fps).
+    """
+
+    log: TrialLog
+    frames_t: np.ndarray
+    pixels: np.ndarray | None
+    true_tips: np.ndarray | None
+    encoders: np.ndarray
+    camera_meta: dict[str, Any]
+
+
+def film(finger: Any, camera: Any, t0: float, t1: float, rng: np.random.Generator
+         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Frames of the simulated camera between t0 and t1: times, pixels, true tips."""
+    ts = t0 + np.arange(0.0, t1 - t0 + 1e-9, 1.0 / camera.fps)
+    tips = finger.tips_at(ts)
+    return ts, camera.measure(tips, rng), tips
+
+
+def run_trial(finger: Any, params: FingerParams, path: Path, speed: float, *,
+              mode: str = "follow", estimator: bool = False, camera: Any = None,
+              rng: np.random.Generator | None = None, kin: Kinematics | None = None
+              ) -> Trial:
+    """Run ``path`` with the controller using ``params``; film it if ``camera`` is given
+    (the simulated finger keeps the history a camera needs)."""
+    kin = kin or Kinematics(FingerModel(params))
+    log = run_path(finger, kin, path, speed, mode=mode, estimator=estimator)
+    a = log.arrays()
+    task = a["phase"] == 1
+    if camera is not None:
+        ts, px, tips = film(finger, camera, log.task_start, log.task_end,
+                            rng or np.random.default_rng(0))
+        meta = camera.metadata(rng or np.random.default_rng(0))
+    else:
+        ts = a["t"][task]
+        px, tips, meta = None, None, {}
+    enc = np.stack([np.interp(ts, a["t"], a["encoders"][:, k]) for k in range(3)], axis=1)
+    return Trial(log, ts - log.task_start, px, tips, enc, meta)
+
+
+def track_in_path_frame(pixels: np.ndarray, path: Path, plane: str, px_per_mm: float,
+                        camera: dict[str, Any] | None = None) -> np.ndarray:
+    """Put a filmed track (F, 2 px) into the path's frame (F, 3 mm).
+
+    Without a camera calibration this is the paper's method: pixels scaled by the prism
+    ratio along the plane's image axes (u along the first in-plane axis, v against the
+    second), and the first frame put on the path's start — the printed jig the paper used
+    to align the start. With ``camera`` (a calibrated camera from ``calibrate`` on a static
+    camera set: ``px_per_mm`` and ``R``), the calibrated ratio and the image plane's
+    rotation are used instead, so that the camera's own misalignment does not pass for a
+    tracking error. Either way nothing is fitted to the path: a calibration error shows.
+    """
+    eu, ev, _ = PLANES[plane]
+    S = np.stack([eu, -ev])
+    if camera is not None:
+        k = float(camera["px_per_mm"])
+        R = np.asarray(camera["R"], dtype=float)
+        # pixels → base frame up to a translation: px = c + k S R X, with X in the plane
+        A = k * (S @ R)[:, [np.argmax(np.abs(eu)), np.argmax(np.abs(ev))]]
+        uv = np.linalg.solve(A, (pixels - pixels[0]).T).T
+    else:
+        k = float(px_per_mm)
+        uv = ((pixels - pixels[0]) @ np.diag([1.0, -1.0])) / k
+    return path.waypoints[0] + uv[:, :1] * eu + uv[:, 1:2] * ev
+
+
+def trajectory_dataset(trial: Trial, path: Path, plane: str, speed: float,
+                       extra_meta: dict[str, Any]) -> tuple[np.ndarray, np.ndarray,
+                                                            dict[str, np.ndarray],
+                                                            dict[str, Any]]:
+    """(points, motors, extra columns, sidecar) of a trial for ``write_dataset``."""
+    meta = dict(trial.camera_meta)
+    meta.update(extra_meta)
+    meta["path"] = {"name": getattr(path, "name", "path"), "plane": plane,
+                    "waypoints": path.waypoints.tolist(), "speed_mm_s": speed}
+    frames = np.arange(len(trial.frames_t))
+    return trial.pixels, trial.encoders, {"frame": frames, "t": trial.frames_t}, meta
