@@ -1,0 +1,32 @@
+"""Transports chosen by name, like python-can itself.
+
+``virtual`` (in-process, the default), ``udp_multicast`` (simulated drives in another
+process; it echoes a sender's own frames, which the driver ignores by COB-ID), or any real
+python-can interface (``pcan`` with channel ``PCAN_USBBUS1``, ``socketcan`` ``can0``,
+``kvaser`` ...). SocketCAN/vcan is not available on the build machines.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+__all__ = ["DEFAULT_CHANNELS", "open_bus"]
+
+DEFAULT_CHANNELS = {"virtual": "spfinger", "udp_multicast": "239.74.163.2"}
+
+
+def open_bus(interface: str = "virtual", channel: str | None = None,
+             bitrate: int = 250_000, **kwargs: Any) -> Any:
+    """Open a python-can bus; raises DriveError with the interface named on failure."""
+    import can
+
+    from drivers.errors import DriveError
+
+    ch = channel if channel is not None else DEFAULT_CHANNELS.get(interface)
+    try:
+        if interface in ("virtual", "udp_multicast"):
+            return can.Bus(interface=interface, channel=ch, **kwargs)
+        return can.Bus(interface=interface, channel=ch, bitrate=bitrate, **kwargs)
+    except (can.CanError, OSError, ImportError, ValueError) as exc:
+        raise DriveError(f"cannot open CAN interface {interface!r} channel {ch!r}: "
+                         f"{exc}") from None

@@ -1,0 +1,195 @@
+"""A CiA 402 drive (Faulhaber MC3001) on ``canopen``.
+
+Configuration (PDO mapping, software limits, modes, state transitions) goes by SDO, every
+step checked and timed out with an error naming the node; the cyclic exchange uses raw PDO
+frames in the layout of :mod:`drivers.od` (the SYNC cycle is driven by
+:class:`drivers.finger.CANFinger`).
+
+Known traps of the ``canopen`` package handled here: its SDO client is not thread-safe
+(one lock per drive), its default SDO timeout is short (raised), the op-mode setter only
+logs a timeout (modes are written and read back here), ``PdoMap.save()`` skips maps without
+a COB-ID and synchronous RPDOs do not carry the controlword (the mapping is written by hand,
+RPDOs as event-driven type 255).
+"""
+
+from __future__ import annotations
+
+import struct
+import threading
+import time
+from typing import Any
+
+from drivers.errors import DriveTimeoutError, EmergencyError, SdoError
+from drivers.od import CW, EMCY_BASE, MODES, OD, RPDOS, TPDOS, object_dictionary, state_of
+from drivers.units import AxisUnits
+
+__all__ = ["MC3001"]
+
+_ABORTS = {0x06090030: "value range of parameter exceeded",
+           0x06020000: "object does not exist", 0x06010002: "attempt to write a read-only "
+           "object", 0x06070010: "data type length mismatch",
+           0x08000022: "not allowed in the present device state"}
+
+
+class MC3001:
+    """One drive.
+
+    Parameters
+    ----------
+    network : a connected ``canopen.Network``.
+    node_id : 1..127.
+    units : counts ↔ rad/mm for this axis.
+    sdo_timeout : s per SDO transfer.
+    """
+
+    def __init__(self, network: Any, node_id: int, units: AxisUnits,
+                 sdo_timeout: float = 0.5) -> None:
+        import canopen
+
+        self.node_id = node_id
+        self.units = units
+        self.network = network
+        self.node = canopen.RemoteNode(node_id, object_dictionary(node_id))
+        network.add_node(self.node)
+        self.node.sdo.RESPONSE_TIMEOUT = sdo_timeout
+        self._sdo_lock = threading.Lock()
+        self._cond = threading.Condition()
+        self.statusword = None
+        self.position_counts = None
+        self.tpdo_count = 0
+        self.emcy: tuple[int, int] | None = None
+        network.subscribe(TPDOS[2][0] + node_id, self._on_tpdo)
+        network.subscribe(EMCY_BASE + node_id, self._on_emcy)
+
+    # -- callbacks (notifier thread) -------------------------------------------------------
+    def _on_tpdo(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        sw, pos = struct.unpack_from("<Hi", data, 0)
+        with self._cond:
+            self.statusword, self.position_counts = sw, pos
+            self.tpdo_count += 1
+            self._cond.notify_all()
+
+    def _on_emcy(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        code, register = struct.unpack_from("<HB", data, 0)
+        if code == 0:       # "error reset / no error" frames clear nothing here
+            return
+        with self._cond:
+            self.emcy = (code, register)
+            self._cond.notify_all()
+
+    # -- SDO -------------------------------------------------------------------------------
+    def sdo_write(self, index: int, subindex: int, value: int) -> None:
+        import canopen
+
+        obj = self.node.object_dictionary[index]
+        var = obj if subindex == 0 and not hasattr(obj, "subindices") else obj[subindex]
+        try:
+            with self._sdo_lock:
+                self.node.sdo.download(index, subindex, var.encode_raw(value))
+        except canopen.SdoAbortedError as exc:
+            raise SdoError(f"node {self.node_id}: SDO write 0x{index:04X}:{subindex:02X} = "
+                           f"{value} aborted: 0x{exc.code:08X} "
+                           f"{_ABORTS.get(exc.code, 'see CiA 301')}") from None
+        except canopen.SdoCommunicationError as exc:
+            raise SdoError(f"node {self.node_id}: SDO write 0x{index:04X}:{subindex:02X} "
+                           f"failed: {exc}") from None
+
+    def sdo_read(self, index: int, subindex: int = 0) -> int:
+        import canopen
+
+        obj = self.node.object_dictionary[index]
+        var = obj if subindex == 0 and not hasattr(obj, "subindices") else obj[subindex]
+        try:
+            with self._sdo_lock:
+                raw = self.node.sdo.upload(index, subindex)
+        except canopen.SdoAbortedError as exc:
+            raise SdoError(f"node {self.node_id}: SDO read 0x{index:04X}:{subindex:02X} "
+                           f"aborted: 0x{exc.code:08X} "
+                           f"{_ABORTS.get(exc.code, 'see CiA 301')}") from None
+        except canopen.SdoCommunicationError as exc:
+            raise SdoError(f"node {self.node_id}: SDO read 0x{index:04X}:{subindex:02X} "
+                           f"failed: {exc}") from None
+        return int(var.decode_raw(raw))
+
+    # -- configuration ---------------------------------------------------------------------
+    def configure_pdos(self) -> None:
+        """Write the PDO layout of :mod:`drivers.od` by SDO (each map disabled while it is
+        rewritten, then enabled)."""
+        for comm, mapping, table, ttype in ((OD.RPDO_COMM, OD.RPDO_MAP, RPDOS, 255),
+                                            (OD.TPDO_COMM, OD.TPDO_MAP, TPDOS, 1)):
+            for n, (cob, entries) in table.items():
+                cid = cob + self.node_id
+                self.sdo_write(comm + n - 1, 1, cid | 0x80000000)   # invalid while mapping
+                self.sdo_write(mapping + n - 1, 0, 0)
+                for k, (idx, sub, bits) in enumerate(entries, start=1):
+                    self.sdo_write(mapping + n - 1, k, (idx << 16) | (sub << 8) | bits)
+                self.sdo_write(mapping + n - 1, 0, len(entries))
+                self.sdo_write(comm + n - 1, 2, ttype)
+                self.sdo_write(comm + n - 1, 1, cid)
+
+    def set_software_limits(self, lo: float, hi: float) -> None:
+        """0x607D in counts, so the drive refuses targets past the limits on its own too."""
+        self.sdo_write(OD.SOFTWARE_LIMITS, 1, self.units.to_counts(lo))
+        self.sdo_write(OD.SOFTWARE_LIMITS, 2, self.units.to_counts(hi))
+
+    def state(self) -> str:
+        return state_of(self.sdo_read(OD.STATUSWORD))
+
+    def _transition(self, controlword: int, expect: str, timeout: float) -> None:
+        self.sdo_write(OD.CONTROLWORD, 0, controlword)
+        deadline = time.monotonic() + timeout
+        while True:
+            sw = self.sdo_read(OD.STATUSWORD)
+            if state_of(sw) == expect:
+                return
+            if time.monotonic() > deadline:
+                raise DriveTimeoutError(
+                    f"node {self.node_id}: timeout waiting for {expect!r} after controlword "
+                    f"0x{controlword:04X} (statusword 0x{sw:04X}: {state_of(sw)})")
+            time.sleep(0.001)
+
+    def enable(self, timeout: float = 1.0) -> None:
+        """Fault reset if needed, then shutdown → switch on → enable operation."""
+        if self.state() == "fault":
+            self._transition(CW.FAULT_RESET, "switch on disabled", timeout)
+        self._transition(CW.SHUTDOWN, "ready to switch on", timeout)
+        self._transition(CW.SWITCH_ON, "switched on", timeout)
+        self._transition(CW.ENABLE_OPERATION, "operation enabled", timeout)
+        with self._cond:
+            self.emcy = None
+
+    def disable(self, timeout: float = 1.0) -> None:
+        self._transition(CW.DISABLE_OPERATION, "switched on", timeout)
+        self._transition(CW.SHUTDOWN, "ready to switch on", timeout)
+
+    def set_mode(self, mode: str, timeout: float = 0.5) -> None:
+        """Write 0x6060 and wait until 0x6061 shows it."""
+        if mode not in MODES:
+            raise ValueError(f"unknown mode {mode!r} ({', '.join(MODES)})")
+        code = MODES[mode]
+        self.sdo_write(OD.MODES, 0, code)
+        deadline = time.monotonic() + timeout
+        while self.sdo_read(OD.MODES_DISPLAY) != code:
+            if time.monotonic() > deadline:
+                raise DriveTimeoutError(f"node {self.node_id}: mode {mode} not shown in 0x6061 "
+                                        f"within {timeout} s")
+            time.sleep(0.001)
+
+    # -- cyclic ----------------------------------------------------------------------------
+    def send_position(self, counts: int) -> None:
+        self.network.send_message(RPDOS[2][0] + self.node_id,
+                                  struct.pack("<Hi", CW.ENABLE_OPERATION, counts))
+
+    def send_velocity(self, counts_per_s: int) -> None:
+        self.network.send_message(RPDOS[3][0] + self.node_id,
+                                  struct.pack("<Hi", CW.ENABLE_OPERATION, counts_per_s))
+
+    def send_quick_stop(self) -> None:
+        """Quick stop by RPDO1 (no SDO round trip: this is the emergency path)."""
+        self.network.send_message(RPDOS[1][0] + self.node_id, struct.pack("<H", CW.QUICK_STOP))
+
+    def raise_if_emergency(self) -> None:
+        if self.emcy is not None:
+            code, reg = self.emcy
+            raise EmergencyError(f"node {self.node_id}: EMCY 0x{code:04X} (error register "
+                                 f"0x{reg:02X})")

@@ -1,0 +1,235 @@
+"""The finger interface over three MC3001 drives on CAN.
+
+Satisfies ``planners.interface.Finger`` (read encoders, command positions, command
+velocities, stop, sync) without importing the planners. Every ``sync()`` is one cycle:
+the pending RPDOs (targets), then SYNC, then the three TPDOs (statusword + position) are
+awaited.
+
+Safety, whatever the caller asks:
+- position commands are clamped into the motor limits and to at most ``v_max·period`` from
+  the previous target, velocity commands to the speed limits, and a velocity that would carry a motor past a limit within one period is cut so
+  it stops at the limit; the drives' own software limits (0x607D) are set too;
+- watchdog: a drive that misses ``watchdog_cycles`` TPDOs in a row, an EMCY, or a drive
+  leaving "operation enabled" quick-stops all three drives and raises;
+- ``with CANFinger(...)``: any exception or Ctrl-C inside the block stops the motors.
+
+Units and offsets: readings and commands are in the parameter file's reading frame
+(rad, mm; the encoders are zeroed in the jig), converted to counts by :mod:`drivers.units`.
+The calibrated zero offsets enter through the kinematic model (``q1 = r(m1 − o1)`` …), so a
+new calibration changes what the planners command without touching them, identically on
+the simulator and on CAN.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from drivers.cia402 import MC3001
+from drivers.errors import DriveError, DriveSilentError
+from drivers.od import SYNC_ID, BusBudget
+from drivers.units import FINGER_UNITS, AxisUnits
+
+__all__ = ["CANFinger"]
+
+
+class CANFinger:
+    """Three drives as one finger.
+
+    Parameters
+    ----------
+    bus : an open python-can bus (see :func:`drivers.bus.open_bus`).
+    limits : (3, 2) motor limits; speed_limits : (3,) (from the parameter file).
+    node_ids : node ids of m1, m2, m3. units : per axis.
+    period : control (SYNC) period, s. bitrate : the bus's, for the load budget.
+    realtime : pace ``sync()`` to wall-clock periods (off: as fast as the drives answer,
+        which simulated drives allow).
+    watchdog_cycles : missed TPDO cycles before the finger stops and raises.
+    """
+
+    def __init__(self, bus: Any, limits: np.ndarray, speed_limits: np.ndarray, *,
+                 node_ids: Sequence[int] = (1, 2, 3),
+                 units: Sequence[AxisUnits] = FINGER_UNITS, period: float = 0.01,
+                 bitrate: int = 250_000, realtime: bool = False, watchdog_cycles: int = 3,
+                 response_timeout: float = 0.05, sdo_timeout: float = 0.5) -> None:
+        import canopen
+
+        self.budget = BusBudget(bitrate)
+        try:
+            self.bus_load = self.budget.check(period)
+        except ValueError as exc:
+            raise DriveError(str(exc)) from None
+        self.limits = np.asarray(limits, dtype=float)
+        self.vmax = np.asarray(speed_limits, dtype=float)
+        self._period = float(period)
+        self.realtime = realtime
+        self.watchdog_cycles = watchdog_cycles
+        self.response_timeout = response_timeout
+        self.network = canopen.Network(bus)
+        self.network.connect()
+        self.drives = [MC3001(self.network, n, u, sdo_timeout)
+                       for n, u in zip(node_ids, units, strict=True)]
+        self._mode: str | None = None
+        self._pending: tuple[str, np.ndarray] | None = None
+        self._last_position: np.ndarray | None = None
+        self._seen = [0, 0, 0]
+        self._missed = [0, 0, 0]
+        self.cycles = 0
+        self.missed_total = 0
+        self._t0 = None
+        self._next = None
+        self.cycle_times: list[float] = []
+        self.started = False
+
+    # -- lifecycle -------------------------------------------------------------------------
+    def start(self) -> None:
+        """NMT pre-operational, PDO mapping and software limits by SDO, NMT operational,
+        modes, enable all three drives; then one cycle to get positions."""
+        self.network.nmt.send_command(0x80)          # all nodes pre-operational
+        for d, (lo, hi) in zip(self.drives, self.limits, strict=True):
+            d.configure_pdos()
+            d.set_software_limits(lo, hi)
+            d.set_mode("cyclic_velocity")
+        self._mode = "velocity"
+        self.network.nmt.send_command(0x01)          # all nodes operational
+        for d in self.drives:
+            d.enable()
+        self.started = True
+        self._pending = ("velocity", np.zeros(3))
+        self.sync()
+
+    def close(self) -> None:
+        """Stop, disable, and leave the bus."""
+        try:
+            if self.started:
+                self.stop()
+                for d in self.drives:
+                    try:
+                        d.disable()
+                    except DriveError:
+                        pass
+        finally:
+            self.started = False
+            if self.network.notifier is not None:
+                self.network.notifier.stop()
+
+    def __enter__(self) -> CANFinger:
+        if not self.started:
+            self.start()
+        return self
+
+    def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
+        if exc_type is not None:
+            self.stop()
+        self.close()
+
+    # -- the finger interface --------------------------------------------------------------
+    @property
+    def period(self) -> float:
+        return self._period
+
+    def read_encoders(self) -> np.ndarray:
+        out = np.empty(3)
+        for i, d in enumerate(self.drives):
+            if d.position_counts is None:
+                raise DriveError(f"node {d.node_id}: no position received yet (call start)")
+            out[i] = d.units.from_counts(d.position_counts)
+        return out
+
+    def command_positions(self, motors: Sequence[float]) -> None:
+        m = np.clip(np.asarray(motors, dtype=float), self.limits[:, 0], self.limits[:, 1])
+        self._pending = ("position", m)
+
+    def command_velocities(self, velocities: Sequence[float]) -> None:
+        v = np.clip(np.asarray(velocities, dtype=float), -self.vmax, self.vmax)
+        m = self.read_encoders()
+        # never run past a limit within one period: stop at it instead
+        room_hi = (self.limits[:, 1] - m) / self._period
+        room_lo = (self.limits[:, 0] - m) / self._period
+        v = np.minimum(v, np.maximum(room_hi, 0.0))
+        v = np.maximum(v, np.minimum(room_lo, 0.0))
+        self._last_position = None
+        self._pending = ("velocity", v)
+
+    def stop(self) -> None:
+        """Quick stop all three drives now (RPDO1, no SDO round trip)."""
+        for d in self.drives:
+            try:
+                d.send_quick_stop()
+            except Exception:  # noqa: BLE001 - stopping the others matters more
+                pass
+        self._pending = None
+
+    def sync(self) -> float:
+        try:
+            return self._cycle()
+        except BaseException:
+            self.stop()
+            raise
+
+    # -- the cycle -------------------------------------------------------------------------
+    def _switch_mode(self, kind: str) -> None:
+        mode = "cyclic_position" if kind == "position" else "cyclic_velocity"
+        for d in self.drives:
+            d.set_mode(mode)
+        self._mode = kind
+
+    def _cycle(self) -> float:
+        if self.realtime:
+            now = time.perf_counter()
+            if self._next is None:
+                self._next = now
+            wait = self._next - now
+            if wait > 0:
+                time.sleep(wait)
+            self._next += self._period
+        if self._pending is not None:
+            kind, values = self._pending
+            if kind != self._mode:
+                self._switch_mode(kind)
+            if kind == "position":
+                # a cyclic position target moves at most v_max·period from the last one
+                # sent (a drive executes a jump at its own top speed)
+                ref = (self._last_position if self._last_position is not None
+                       else self.read_encoders())
+                step = self.vmax * self._period
+                values = np.clip(values, ref - step, ref + step)
+                self._last_position = values
+            for d, val in zip(self.drives, values, strict=True):
+                if kind == "position":
+                    d.send_position(d.units.to_counts(val))
+                else:
+                    d.send_velocity(int(round(val * d.units.counts_per_unit)))
+        self.network.send_message(SYNC_ID, b"")
+        t_sent = time.perf_counter()
+        deadline = t_sent + self.response_timeout
+        for i, d in enumerate(self.drives):
+            with d._cond:
+                while d.tpdo_count <= self._seen[i] and d.emcy is None:
+                    left = deadline - time.perf_counter()
+                    if left <= 0:
+                        break
+                    d._cond.wait(left)
+                fresh = d.tpdo_count > self._seen[i]
+                self._seen[i] = d.tpdo_count
+            d.raise_if_emergency()
+            if fresh:
+                self._missed[i] = 0
+            else:
+                self._missed[i] += 1
+                self.missed_total += 1
+                if self._missed[i] >= self.watchdog_cycles:
+                    raise DriveSilentError(f"node {d.node_id}: no answer to SYNC for "
+                                           f"{self._missed[i]} cycles: motors stopped")
+            if d.statusword is not None and self.started and \
+                    (d.statusword & 0x6F) != 0x27:
+                from drivers.od import state_of
+
+                raise DriveError(f"node {d.node_id}: drive left 'operation enabled' "
+                                 f"({state_of(d.statusword)}): motors stopped")
+        self.cycle_times.append(t_sent)
+        self.cycles += 1
+        return self.cycles * self._period

@@ -1,0 +1,220 @@
+"""Simulated MC3001 drives on a CAN bus, backed by the simulated finger's motor physics.
+
+Each drive is a ``canopen.LocalNode`` whose object dictionary comes from
+:func:`drivers.od.object_dictionary`, with its own CiA 402 state machine and modes. The
+``canopen`` package's LocalNode does not react to SYNC, does not link PDOs to its data and
+drops RTR, so the glue is here: RPDO frames are decoded into the drive's pending command,
+and on SYNC every drive applies its command, the finger's physics advance one period, and
+every drive answers with TPDO2 (statusword + position actual).
+
+Fault injection (:class:`Faults`): drop or delay TPDOs, fall silent, send an EMCY.
+"""
+
+from __future__ import annotations
+
+import random
+import struct
+import threading
+from dataclasses import dataclass, field
+from typing import Any
+
+from drivers.od import CW, EMCY_BASE, OD, RPDOS, STATUS, SYNC_ID, TPDOS, object_dictionary
+from drivers.units import AxisUnits
+from sim.drive import AxisDrive
+from sim.finger import SimulatedFinger
+
+__all__ = ["Faults", "SimulatedBusDrives", "SimulatedMC3001"]
+
+_SUPPORTED = {1, 3, 8, 9}
+
+
+@dataclass
+class Faults:
+    """Injected misbehaviour of one drive."""
+
+    drop_probability: float = 0.0     # each TPDO lost with this probability
+    delay_cycles: int = 0             # TPDOs sent this many SYNCs late
+    silent: bool = False              # no TPDO, no SDO answer: a dead node
+    seed: int = 0
+    _rng: random.Random = field(default_factory=random.Random, repr=False)
+
+    def __post_init__(self) -> None:
+        self._rng = random.Random(self.seed)
+
+
+class SimulatedMC3001:
+    """One simulated drive node."""
+
+    def __init__(self, network: Any, node_id: int, axis: AxisDrive, units: AxisUnits,
+                 faults: Faults | None = None) -> None:
+        import canopen
+
+        self.node_id = node_id
+        self.axis = axis
+        self.units = units
+        self.faults = faults or Faults()
+        self.network = network
+        self.node = canopen.LocalNode(node_id, object_dictionary(node_id))
+        network.add_node(self.node)
+        self.node.add_write_callback(self._on_write)
+        self.node.add_read_callback(self._on_read)
+        self.state = "switch on disabled"
+        self.mode = 0
+        self.controlword = 0
+        self.target_position = 0
+        self.target_velocity = 0
+        self.frames_applied = 0
+        self._late: list[tuple[int, bytes]] = []
+        self._lock = threading.Lock()
+        for n, (cob, _) in RPDOS.items():
+            network.subscribe(cob + node_id, self._rpdo_handler(n))
+
+    # -- SDO --------------------------------------------------------------------------------
+    def _on_read(self, index: int, subindex: int, od: Any) -> int | None:
+        if self.faults.silent:
+            raise TimeoutError  # the SDO server logs it and answers nothing useful
+        if index == OD.STATUSWORD:
+            return STATUS[self.state] | 0x0200  # bit 9: remote
+        if index == OD.MODES_DISPLAY:
+            return self.mode
+        if index == OD.POSITION_ACTUAL:
+            return self.units.to_counts(self.axis.read())
+        if index == OD.VELOCITY_ACTUAL:
+            return int(round(self.axis.v * self.units.counts_per_unit))
+        return None
+
+    def _on_write(self, index: int, subindex: int, od: Any, data: bytes) -> None:
+        from canopen import SdoAbortedError
+
+        value = od.decode_raw(data)
+        with self._lock:
+            if index == OD.MODES:
+                if value not in _SUPPORTED:
+                    raise SdoAbortedError(0x06090030)  # value range of parameter exceeded
+                self.mode = value
+            elif index == OD.CONTROLWORD:
+                self._controlword(value)
+            elif index == OD.TARGET_POSITION:
+                self.target_position = value
+            elif index == OD.TARGET_VELOCITY:
+                self.target_velocity = value
+
+    # -- PDO --------------------------------------------------------------------------------
+    def _rpdo_handler(self, n: int):
+        def handler(can_id: int, data: bytearray, timestamp: float) -> None:
+            if self.faults.silent:
+                return
+            with self._lock:
+                cw = struct.unpack_from("<H", data, 0)[0]
+                if n == 2:
+                    self.target_position = struct.unpack_from("<i", data, 2)[0]
+                elif n == 3:
+                    self.target_velocity = struct.unpack_from("<i", data, 2)[0]
+                self._controlword(cw)
+                self.frames_applied += 1
+        return handler
+
+    def _controlword(self, cw: int) -> None:
+        s = self.state
+        self.controlword = cw
+        if s == "fault":
+            if cw & CW.FAULT_RESET:
+                self.state = "switch on disabled"
+            return
+        if not cw & 0x0002:                                   # disable voltage
+            self.state = "switch on disabled"
+        elif not cw & 0x0004:                                 # quick stop
+            if s == "operation enabled":
+                self.state = "quick stop active"
+                self.axis.quick_stop()
+            elif s != "quick stop active":
+                self.state = "switch on disabled"
+        elif cw & 0x000F == CW.SHUTDOWN:
+            self.state = "ready to switch on"
+        elif cw & 0x000F == CW.SWITCH_ON and s in ("ready to switch on", "operation enabled",
+                                                   "switched on"):
+            self.state = "switched on"
+        elif cw & 0x000F == CW.ENABLE_OPERATION and s in ("switched on", "ready to switch on",
+                                                          "operation enabled"):
+            self.state = "operation enabled"
+        if self.state != "operation enabled" and s == "operation enabled" \
+                and self.state != "quick stop active":
+            self.axis.command_velocity(0.0)
+
+    def apply(self) -> None:
+        """At SYNC: hand the pending command to the motor."""
+        with self._lock:
+            if self.state != "operation enabled":
+                if self.state != "quick stop active":
+                    self.axis.command_velocity(0.0)
+                return
+            cpu = self.units.counts_per_unit
+            if self.mode in (1, 8):
+                self.axis.command_position(self.target_position / cpu)
+            elif self.mode in (3, 9):
+                self.axis.command_velocity(self.target_velocity / cpu)
+
+    def send_tpdo(self) -> None:
+        """After the physics step: TPDO2, statusword + position actual (counts)."""
+        f = self.faults
+        if f.silent:
+            return
+        sw = STATUS.get(self.state, 0) | 0x0200
+        data = struct.pack("<Hi", sw, self.units.to_counts(self.axis.read()))
+        cob = TPDOS[2][0] + self.node_id
+        if f.delay_cycles:
+            self._late.append((cob, data))
+            if len(self._late) <= f.delay_cycles:
+                return
+            cob, data = self._late.pop(0)
+        if f.drop_probability and f._rng.random() < f.drop_probability:
+            return
+        self.network.send_message(cob, data)
+
+    def send_emcy(self, code: int = 0x2310, register: int = 0x01) -> None:
+        """An emergency frame (default: overcurrent), and the drive goes to fault."""
+        with self._lock:
+            self.state = "fault"
+            self.axis.quick_stop()
+        self.network.send_message(EMCY_BASE + self.node_id,
+                                  struct.pack("<HB5s", code, register, b"\0" * 5))
+
+
+class SimulatedBusDrives:
+    """The finger's three simulated drives on one CAN network.
+
+    Parameters
+    ----------
+    bus : a python-can bus (e.g. ``can.Bus(interface="virtual", channel="spfinger")``).
+    finger : the simulated finger whose axes the drives move (its period is the cycle).
+    node_ids : drive node ids for m1, m2, m3.
+    """
+
+    def __init__(self, bus: Any, finger: SimulatedFinger,
+                 node_ids: tuple[int, int, int] = (1, 2, 3),
+                 faults: dict[int, Faults] | None = None) -> None:
+        import canopen
+
+        self.finger = finger
+        self.network = canopen.Network(bus)
+        self.network.connect()  # the bus is open already: this starts the notifier
+        self.drives = [SimulatedMC3001(self.network, nid, finger.axes[i], finger.axes[i].units,
+                                       (faults or {}).get(nid))
+                       for i, nid in enumerate(node_ids)]
+        self.syncs = 0
+        self.network.subscribe(SYNC_ID, self._on_sync)
+
+    def _on_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        for d in self.drives:
+            d.apply()
+        self.finger.sync()
+        self.syncs += 1
+        for d in self.drives:
+            d.send_tpdo()
+
+    def drive(self, node_id: int) -> SimulatedMC3001:
+        return next(d for d in self.drives if d.node_id == node_id)
+
+    def close(self) -> None:
+        if self.network.notifier is not None:
+            self.network.notifier.stop()

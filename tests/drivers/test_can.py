@@ -1,0 +1,200 @@
+"""The CAN driver against simulated MC3001 drives on the in-process bus."""
+
+from __future__ import annotations
+
+import itertools
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from drivers.bus import open_bus
+from drivers.errors import DriveError, DriveSilentError, EmergencyError, SdoError
+from drivers.finger import CANFinger
+from drivers.od import BusBudget
+from sim.can_drives import Faults, SimulatedBusDrives
+from sim.drive import DriveEffects
+from sim.finger import SimulatedFinger
+from sim.truth import default_truth
+
+TRUTH = default_truth()
+_channels = itertools.count()
+
+
+@pytest.fixture()
+def rig(request):
+    """A started CANFinger and the simulated drives behind it (fresh bus per test)."""
+    faults = getattr(request, "param", None)
+    ch = f"test-{next(_channels)}"
+    sim_bus, drv_bus = open_bus("virtual", ch), open_bus("virtual", ch)
+    finger = SimulatedFinger(TRUTH, effects=DriveEffects.ideal())
+    sim = SimulatedBusDrives(sim_bus, finger, faults=faults)
+    cf = CANFinger(drv_bus, TRUTH.limits, TRUTH.speed_limits)
+    cf.start()
+    yield cf, sim, finger
+    cf.close()
+    sim.close()
+    sim_bus.shutdown()
+    drv_bus.shutdown()
+
+
+def test_enable_disable_and_states(rig):
+    cf, sim, _ = rig
+    assert [d.state for d in sim.drives] == ["operation enabled"] * 3
+    for d in cf.drives:
+        d.disable()
+    assert [d.state for d in sim.drives] == ["ready to switch on"] * 3
+    for d in cf.drives:
+        d.enable()
+    assert [d.state() for d in cf.drives] == ["operation enabled"] * 3
+
+
+def test_velocity_and_position_reach_the_motors_in_units(rig):
+    cf, sim, finger = rig
+    m0 = cf.read_encoders()
+    np.testing.assert_allclose(m0, TRUTH.offsets, atol=2e-4)    # jig-zero readings
+    v = np.array([0.1, -2.0, 1.0])
+    cf.command_velocities(v)
+    for _ in range(100):
+        cf.sync()
+    assert [d.mode for d in sim.drives] == [9, 9, 9]            # cyclic sync. velocity
+    res = [d.units.resolution for d in cf.drives]
+    np.testing.assert_allclose(finger.joint_side_motors() - m0, v * 1.0, atol=2 * max(res))
+    target = np.array([-0.05, -6.0, -4.0])
+    cf.command_positions(target)
+    for _ in range(300):
+        cf.sync()
+    assert [d.mode for d in sim.drives] == [8, 8, 8]            # cyclic sync. position
+    np.testing.assert_allclose(cf.read_encoders(), target, atol=2 * max(res))
+    np.testing.assert_allclose(finger.joint_side_motors(), target, atol=2 * max(res))
+
+
+def test_limits_hold_whatever_the_caller_asks(rig):
+    cf, _, finger = rig
+    lim = TRUTH.limits
+    rng = np.random.default_rng(0)
+    worst = 0.0
+    for k in range(600):
+        if k % 50 < 25:
+            cf.command_velocities(rng.choice([-1, 1], 3) * 1e3)   # absurd speeds
+        else:
+            cf.command_positions(rng.uniform(-100, 100, 3))       # absurd targets
+        cf.sync()
+        y = finger.joint_side_motors()
+        worst = max(worst, float(np.max(np.maximum(lim[:, 0] - y, y - lim[:, 1]))))
+        speed = np.abs(np.array([ax.v for ax in finger.axes]))
+        assert np.all(speed <= TRUTH.speed_limits * (1 + 1e-9))
+    assert worst <= 1e-3      # at most a count or two of quantisation beyond a limit
+
+
+@pytest.mark.parametrize("rig", [{2: Faults(silent=False)}], indirect=True)
+def test_silent_drive_stops_everything(rig):
+    cf, sim, finger = rig
+    cf.command_velocities([0.2, -3.0, -2.0])
+    for _ in range(20):
+        cf.sync()
+    sim.drive(2).faults.silent = True
+    with pytest.raises(DriveSilentError, match="node 2"):
+        for _ in range(10):
+            cf.sync()
+    assert cf.missed_total <= cf.watchdog_cycles
+    time.sleep(0.05)
+    sim_states = [d.state for d in sim.drives]
+    assert sim_states[0] == sim_states[2] == "quick stop active"
+    for _ in range(50):          # the healthy drives decelerate to rest
+        finger.sync()
+    assert abs(finger.axes[0].v) < 1e-9 and abs(finger.axes[2].v) < 1e-9
+
+
+def test_emcy_stops_everything(rig):
+    cf, sim, finger = rig
+    cf.command_velocities([0.2, -3.0, -2.0])
+    for _ in range(10):
+        cf.sync()
+    sim.drive(3).send_emcy(0x2310)
+    time.sleep(0.02)
+    with pytest.raises(EmergencyError, match=r"node 3: EMCY 0x2310"):
+        cf.sync()
+    time.sleep(0.05)
+    assert [d.state for d in sim.drives] == ["quick stop active", "quick stop active",
+                                             "fault"]
+
+
+def test_dropped_frames_are_tolerated_up_to_the_watchdog():
+    ch = f"drop-{next(_channels)}"
+    a, b = open_bus("virtual", ch), open_bus("virtual", ch)
+    finger = SimulatedFinger(TRUTH, effects=DriveEffects.ideal())
+    sim = SimulatedBusDrives(a, finger, faults={1: Faults(drop_probability=0.3, seed=1)})
+    cf = CANFinger(b, TRUTH.limits, TRUTH.speed_limits, watchdog_cycles=10,
+                   response_timeout=0.01)
+    try:
+        cf.start()
+        for _ in range(100):
+            cf.sync()
+        assert 0 < cf.missed_total < 60
+    finally:
+        cf.close()
+        sim.close()
+        a.shutdown()
+        b.shutdown()
+
+
+def test_sdo_abort_is_a_clear_error(rig):
+    cf, _, _ = rig
+    with pytest.raises(SdoError, match=r"node 1: SDO write 0x6060:00 = 10 aborted: "
+                                       r"0x06090030 value range"):
+        cf.drives[0].sdo_write(0x6060, 0, 10)     # cyclic torque: not supported here
+
+
+def test_bus_budget():
+    b = BusBudget(1_000_000)
+    assert b.cycle_bits == 55 + 3 * 2 * 115        # 6-byte PDOs, worst-case stuffing
+    assert 0.7e-3 < b.cycle_seconds() < 0.87e-3
+    assert BusBudget(250_000).cycle_seconds() == pytest.approx(4 * b.cycle_seconds())
+    assert b.check(b.min_period() * 1.0001) <= 0.70
+    with pytest.raises(ValueError, match="shortest allowed period"):
+        b.check(0.0008)
+    with pytest.raises(DriveError, match="70 %"):
+        CANFinger(open_bus("virtual", "budget"), TRUTH.limits, TRUTH.speed_limits,
+                  period=0.001, bitrate=250_000)
+
+
+def test_planner_runs_unchanged_over_can(rig):
+    from kinematics import FingerModel
+    from planners.control import Kinematics
+    from planners.paths import paper_path
+    from planners.task import run_path
+
+    cf, _, finger = rig
+    path = paper_path("step", "flexion")
+    log = run_path(cf, Kinematics(FingerModel(TRUTH)), path, 5.0, mode="follow")
+    assert log.waypoints_reached == len(path.waypoints) - 1
+    assert np.linalg.norm(finger.tip() - path.waypoints[-1]) < 0.3
+
+
+def test_drives_in_a_separate_process():
+    ch = "239.74.163.9"
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen([sys.executable, "-m", "sim.can_server", "--interface",
+                             "udp_multicast", "--channel", ch, "--ideal", "--seconds", "60"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        assert proc.stdout.readline().strip() == "ready"
+        bus = open_bus("udp_multicast", ch)
+        cf = CANFinger(bus, TRUTH.limits, TRUTH.speed_limits, response_timeout=0.2)
+        try:
+            cf.start()
+            m0 = cf.read_encoders()
+            cf.command_velocities([0.0, -2.0, 0.0])
+            for _ in range(50):
+                cf.sync()
+            assert cf.read_encoders()[1] - m0[1] == pytest.approx(-1.0, abs=0.02)
+        finally:
+            cf.close()
+            bus.shutdown()
+    finally:
+        proc.terminate()
+        proc.wait(10)
