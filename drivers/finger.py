@@ -7,8 +7,9 @@ awaited.
 
 Safety, whatever the caller asks:
 - position commands are clamped into the motor limits and to at most ``v_max·period`` from
-  the previous target, velocity commands to the speed limits, and a velocity that would carry a motor past a limit within one period is cut so
-  it stops at the limit; the drives' own software limits (0x607D) are set too;
+  the previous target, velocity commands to the speed limits, and a velocity that would
+  carry a motor past a limit within one period is cut so it stops at the limit; the drives'
+  own software limits (0x607D) are set too;
 - watchdog: a drive that misses ``watchdog_cycles`` TPDOs in a row, an EMCY, or a drive
   leaving "operation enabled" quick-stops all three drives and raises;
 - ``with CANFinger(...)``: any exception or Ctrl-C inside the block stops the motors.
@@ -159,7 +160,7 @@ class CANFinger:
         for d in self.drives:
             try:
                 d.send_quick_stop()
-            except Exception:  # noqa: BLE001 - stopping the others matters more
+            except Exception:
                 pass
         self._pending = None
 

@@ -126,8 +126,7 @@ def object_dictionary(node_id: int):  # -> canopen.ObjectDictionary
             parent.add_member(v)  # type: ignore[attr-defined]
         return v
 
-    from canopen.objectdictionary import INTEGER8, INTEGER32, UNSIGNED8, UNSIGNED16, \
-        UNSIGNED32
+    from canopen.objectdictionary import INTEGER8, INTEGER32, UNSIGNED8, UNSIGNED16, UNSIGNED32
 
     var(OD.CONTROLWORD, "Controlword", UNSIGNED16)
     var(OD.STATUSWORD, "Statusword", UNSIGNED16, 0x0040)

@@ -110,7 +110,7 @@ def test_silent_drive_stops_everything(rig):
 
 
 def test_emcy_stops_everything(rig):
-    cf, sim, finger = rig
+    cf, sim, _finger = rig
     cf.command_velocities([0.2, -3.0, -2.0])
     for _ in range(10):
         cf.sync()

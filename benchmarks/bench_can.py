@@ -1,0 +1,74 @@
+"""CAN cycle: sustained rate, jitter and missed cycles with three simulated drives.
+
+The driver paces SYNC to wall-clock periods (``realtime=True``) on the in-process virtual
+bus, with the three simulated MC3001 drives answering each SYNC: at the paper's 100 Hz and
+at the fastest period the 70 % bus-load budget allows at 1 Mbit/s. Printed: achieved rate,
+period jitter (p50/p99 of |period − nominal|), missed TPDO cycles, and the bus load the
+budget computes for that period (worst-case bit stuffing). Medians of 3 runs of 5 s.
+Run: ``python benchmarks/bench_can.py``.
+"""
+
+from __future__ import annotations
+
+import itertools
+import statistics
+
+import numpy as np
+
+from drivers.bus import open_bus
+from drivers.finger import CANFinger
+from drivers.od import BusBudget
+from sim.can_drives import SimulatedBusDrives
+from sim.finger import SimulatedFinger
+from sim.truth import default_truth
+
+_ch = itertools.count()
+
+
+def run(period: float, bitrate: int, seconds: float = 5.0) -> dict[str, float]:
+    truth = default_truth()
+    ch = f"bench-{next(_ch)}"
+    a, b = open_bus("virtual", ch), open_bus("virtual", ch)
+    sim = SimulatedBusDrives(a, SimulatedFinger(truth, period=period))
+    cf = CANFinger(b, truth.limits, truth.speed_limits, period=period, bitrate=bitrate,
+                   realtime=True, response_timeout=max(period, 0.002))
+    try:
+        cf.start()
+        n = int(seconds / period)
+        cf.cycle_times.clear()
+        missed0 = cf.missed_total
+        for k in range(n):
+            cf.command_velocities([0.02 * np.sin(k * period), 0.5, -0.5])
+            cf.sync()
+        t = np.asarray(cf.cycle_times)
+        d = np.diff(t)
+        jit = np.abs(d - period)
+        return {"rate": (len(t) - 1) / (t[-1] - t[0]),
+                "p50": float(np.percentile(jit, 50)), "p99": float(np.percentile(jit, 99)),
+                "missed": cf.missed_total - missed0, "cycles": n,
+                "late": int(np.sum(d > 1.5 * period)),
+                "load": BusBudget(bitrate).load(period)}
+    finally:
+        cf.close()
+        sim.close()
+        a.shutdown()
+        b.shutdown()
+
+
+def main() -> None:
+    fastest = BusBudget(1_000_000).min_period()
+    cases = [("100 Hz at 250 kbit/s (the paper)", 0.01, 250_000),
+             ("100 Hz at 1 Mbit/s", 0.01, 1_000_000),
+             (f"fastest budget period {fastest * 1e3:.2f} ms at 1 Mbit/s", fastest, 1_000_000)]
+    print(f"{'case':44s} {'rate Hz':>9} {'jitter p50':>11} {'p99':>8} {'missed':>7} "
+          f"{'late':>5} {'bus load':>9}")
+    for name, period, br in cases:
+        runs = [run(period, br) for _ in range(3)]
+        med = {k: statistics.median(r[k] for r in runs) for k in runs[0]}
+        print(f"{name:44s} {med['rate']:9.1f} {med['p50'] * 1e6:9.0f}µs "
+              f"{med['p99'] * 1e6:6.0f}µs {med['missed']:7.0f} {med['late']:5.0f} "
+              f"{100 * med['load']:8.1f}%")
+
+
+if __name__ == "__main__":
+    main()
