@@ -159,6 +159,11 @@ class MC3001:
             self.emcy = None
 
     def disable(self, timeout: float = 1.0) -> None:
+        """Back to "ready to switch on" (nothing to do for a drive already disabled, e.g.
+        after a quick stop, which ends in "switch on disabled")."""
+        if self.state() in ("switch on disabled", "not ready to switch on", "fault",
+                            "ready to switch on"):
+            return
         self._transition(CW.DISABLE_OPERATION, "switched on", timeout)
         self._transition(CW.SHUTDOWN, "ready to switch on", timeout)
 

@@ -58,7 +58,8 @@ def point_sigma(offset_mm: np.ndarray, px_per_mm: float, px_per_mm_sigma: float,
 
 
 def score_track(path: Path, track: np.ndarray, speed: float, fps: float,
-                sigma: np.ndarray | float = 0.0) -> TrialMetrics:
+                sigma: np.ndarray | float = 0.0, moving_frames: int | None = None
+                ) -> TrialMetrics:
     """The paper's metrics of one measured track.
 
     Parameters
@@ -68,22 +69,26 @@ def score_track(path: Path, track: np.ndarray, speed: float, fps: float,
         frame; an in-plane track may put 0 in the normal coordinate).
     speed : commanded speed, mm/s. fps : frame rate.
     sigma : per-point σ (F,) or one σ for all, mm.
+    moving_frames : frames until the path was complete (the rest is the finger settling
+        at the end): the trajectory and path errors use these, the start–end norm the last
+        frame of all (where the finger came to rest). Default: every frame.
     """
     track = np.atleast_2d(np.asarray(track, dtype=float))
     n = track.shape[0]
     if n < 2:
         raise ValueError("a track needs at least two frames")
     sig = np.broadcast_to(np.asarray(sigma, dtype=float), (n,))
-    frames = np.arange(n)
-    e_traj = np.linalg.norm(track - path.point_at(frames * speed / fps), axis=1)
-    e_path = np.linalg.norm(track - path.point_at(frames * path.length / n), axis=1)
+    k = n if moving_frames is None else max(2, min(int(moving_frames), n))
+    frames = np.arange(k)
+    e_traj = np.linalg.norm(track[:k] - path.point_at(frames * speed / fps), axis=1)
+    e_path = np.linalg.norm(track[:k] - path.point_at(frames * path.length / k), axis=1)
     i, j = int(np.argmax(e_traj)), int(np.argmax(e_path))
     se = se_sig = None
     if path.closed:
         se = float(np.linalg.norm(track[-1] - track[0]))
         se_sig = float(math.hypot(sig[0], sig[-1]))
     return TrialMetrics(float(e_traj[i]), float(sig[i]), float(e_path[j]), float(sig[j]),
-                        se, se_sig, n)
+                        se, se_sig, k)
 
 
 def combine(values: np.ndarray, sigmas: np.ndarray) -> tuple[float, float]:

@@ -45,9 +45,10 @@ class TrialLog:
 
     Attributes
     ----------
-    t : (k,) s since the start of the run; phase : (k,) 0 joint move, 1 task space.
-    encoders, commands : (k, 3) readings, and what was commanded (velocities in the task
-    phase, positions in the joint phase).
+    t : (k,) s since the start of the run; phase : (k,) 0 joint move, 1 task space (the
+    path), 2 the approach to the start along the path's last segment.
+    encoders, commands : (k, 3) readings, and what was commanded (positions in phase 0,
+    velocities otherwise).
     model_tip : (k, 3) FK of the (filtered) readings: where the controller believes the
     tip is. reference : (k, 3) the reference point (follow) or the active waypoint (paper).
     scale : (k,) speed-limit factor. task_start : time the task phase began.
@@ -62,6 +63,7 @@ class TrialLog:
     scale: list[float] = field(default_factory=list)
     task_start: float = 0.0
     task_end: float = 0.0
+    path_done: float = 0.0      # the path complete by Algorithm 2's 0.1 mm criterion
     waypoints_reached: int = 0
 
     def arrays(self) -> dict[str, np.ndarray]:
@@ -101,9 +103,32 @@ def move_joint_space(finger: Finger, kin: Kinematics, target_tip: np.ndarray, *,
             _record(log, t, 0, r, m, kin.tip(r), target_tip, 1.0)
 
 
+def _approach(finger: Finger, kin: Kinematics, a: np.ndarray, b: np.ndarray, speed: float,
+              kp: float, lim: np.ndarray, vmax: np.ndarray, log: TrialLog,
+              tol: float = 0.01) -> None:
+    """A short straight move a → b in task space, ending settled at b (logged as phase 2)."""
+    line = b - a
+    length = float(np.linalg.norm(line))
+    s = 0.0
+    for _ in range(int(10 * (length / speed + 2.0) / finger.period)):
+        m = finger.read_encoders()
+        X, J = kin.tip_and_jacobian(m)
+        ref = a + min(s, length) / length * line
+        ff = speed * line / length if s < length else np.zeros(3)
+        step = motor_velocities(J, ff + kp * (ref - X), m, lim, vmax)
+        s += step.scale * speed * finger.period
+        finger.command_velocities(step.velocities)
+        t = finger.sync()
+        _record(log, t, 2, m, step.velocities, X, ref, step.scale)
+        if s >= length and np.linalg.norm(b - X) <= tol:
+            return
+    raise PlannerError("the approach to the path start did not settle")
+
+
 def run_path(finger: Finger, kin: Kinematics, path: Path, speed: float, *,
              mode: str = "follow", estimator: bool = False, joint_method: str = "min",
-             kp: float = 4.0, damping: float = 2.0, sigma_threshold: float = 5.0,
+             kp: float = 8.0, damping: float = 2.0, sigma_threshold: float = 5.0,
+             finish_tolerance: float = 0.01, approach_mm: float = 1.0,
              timeout: float | None = None,
              on_step: Callable[[TrialLog], None] | None = None) -> TrialLog:
     """Run ``path`` at ``speed`` mm/s; returns the log.
@@ -113,6 +138,10 @@ def run_path(finger: Finger, kin: Kinematics, path: Path, speed: float, *,
     mode : {"follow", "paper"}
     estimator : filter the abduction reading with :class:`AbductionEstimator`.
     kp : follow mode's position gain, 1/s.
+    finish_tolerance : follow mode holds the end until the tip is this close (mm).
+    approach_mm : follow mode on a closed path first reaches a point this far back along the
+        path's last segment and arrives at the start along it, so every joint's backlash sits
+        on the same side at the start as at the end (0: straight to the start).
     damping, sigma_threshold : damped least squares (follow mode), mm/s of the speed-scaled
         Jacobian (see :func:`planners.control.motor_velocities`).
     timeout : s of task phase (default: 3 × the nominal duration + 5 s).
@@ -132,7 +161,14 @@ def run_path(finger: Finger, kin: Kinematics, path: Path, speed: float, *,
     log = TrialLog()
     limit = timeout if timeout is not None else 3 * path.length / speed + 5.0
     try:
-        move_joint_space(finger, kin, wp[0], method=joint_method, log=log)
+        if mode == "follow" and path.closed and approach_mm > 0:
+            d_last = wp[-1] - wp[-2]
+            d_last /= np.linalg.norm(d_last)
+            pre = wp[0] - approach_mm * d_last
+            move_joint_space(finger, kin, pre, method=joint_method, log=log)
+            _approach(finger, kin, pre, wp[0], speed, kp, lim, vmax, log)
+        else:
+            move_joint_space(finger, kin, wp[0], method=joint_method, log=log)
         est = AbductionEstimator(finger.period) if estimator else None
         log.task_start = log.t[-1] if log.t else 0.0
         cmd = np.zeros(3)
@@ -161,12 +197,21 @@ def run_path(finger: Finger, kin: Kinematics, path: Path, speed: float, *,
                 ref = path.point_at(np.array([s_ref]))[0]
                 tan = path.tangent_at(np.array([s_ref]))[0]
                 ff = speed * tan if s_ref < path.length else np.zeros(3)
-                xdot = ff + kp * (ref - X)
+                # the correction is capped: where the tip cannot follow (a limit, a
+                # singularity) a growing error must not turn into a lunge
+                corr = kp * (ref - X)
+                nc = float(np.linalg.norm(corr))
+                if nc > speed:
+                    corr *= speed / nc
+                xdot = ff + corr
                 step = motor_velocities(J, xdot, m, lim, vmax, damping=damping,
                                         sigma_threshold=sigma_threshold,
                                         guard_margin=0.002 * (lim[:, 1] - lim[:, 0]))
                 s_ref = min(path.length, s_ref + step.scale * speed * finger.period)
-                if s_ref >= path.length and np.linalg.norm(ref - X) <= TOLERANCE_MM:
+                if s_ref >= path.length and not log.path_done and \
+                        np.all(np.abs(ref - X) <= TOLERANCE_MM):
+                    log.path_done = t
+                if s_ref >= path.length and np.linalg.norm(ref - X) <= finish_tolerance:
                     log.waypoints_reached = len(wp) - 1
                     break
             cmd = step.velocities
@@ -181,6 +226,8 @@ def run_path(finger: Finger, kin: Kinematics, path: Path, speed: float, *,
         finger.command_velocities(np.zeros(3))
         finger.sync()
         log.task_end = t
+        if not log.path_done:
+            log.path_done = t
         return log
     except BaseException:
         finger.stop()

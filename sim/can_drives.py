@@ -144,6 +144,10 @@ class SimulatedMC3001:
     def apply(self) -> None:
         """At SYNC: hand the pending command to the motor."""
         with self._lock:
+            if self.state == "quick stop active" and abs(self.axis.v) < 1e-12:
+                # quick-stop option code 2 (the CiA 402 default): once stopped, the drive
+                # passes to "switch on disabled"
+                self.state = "switch on disabled"
             if self.state != "operation enabled":
                 if self.state != "quick stop active":
                     self.axis.command_velocity(0.0)

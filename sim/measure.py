@@ -102,6 +102,21 @@ class Camera:
                       misalignment_deg=list(c.get("misalignment_deg", [0.0, 0.0, 0.0])),
                       origin_px=list(c.get("origin_px", [600.0, 900.0])), **kwargs)
 
+    @staticmethod
+    def for_paths(truth: FingerParams, plane: str, centre: np.ndarray,
+                  zoom: float = 10.0, **kwargs: Any) -> Camera:
+        """The paper's path camera: the same mount zoomed ``zoom``× onto a path around
+        ``centre`` (base frame, mm) — about 100 px/mm, so the 3 mm prism spans ~300 px. The
+        prism edge is read with the paper's 2–5 px grey blur (σ 3 px by default)."""
+        base = Camera.of(truth, plane)
+        kwargs.setdefault("edge_sigma_px", 3.0)
+        cam = Camera(plane=plane, px_per_mm=base.px_per_mm * zoom,
+                     misalignment_deg=base.misalignment_deg, origin_px=[0.0, 0.0], **kwargs)
+        # put the path's centre at the middle of a 3840 x 2160 frame
+        c = cam.project(np.asarray(centre, dtype=float)[None, :])[0]
+        cam.origin_px = [1920.0 - c[0], 1080.0 - c[1]]
+        return cam
+
     def project(self, tips: np.ndarray) -> np.ndarray:
         """Noise-free pixels (n, 2) of base-frame tips (n, 3) mm (orthographic)."""
         eu, ev = PLANE_AXES[self.plane]

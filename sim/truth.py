@@ -113,7 +113,8 @@ def camera_truth(plane: str, rng: np.random.Generator) -> dict[str, Any]:
     u0 = (1100.0, 1300.0) if plane == "flexion" else (1800.0, 2000.0)
     return {
         "px_per_mm": float(rng.uniform(9.0, 11.0)),
-        "misalignment_deg": [float(x) for x in rng.normal(0.0, 1.0, 3)],
+        # the camera is aligned to the finger's plane by eye against the fixture: ±0.3°
+        "misalignment_deg": [float(x) for x in rng.normal(0.0, 0.3, 3)],
         "origin_px": [float(rng.uniform(*u0)), float(rng.uniform(1000.0, 1100.0))],
     }
 

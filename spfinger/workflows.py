@@ -109,3 +109,89 @@ def trajectory_dataset(trial: Trial, path: Path, plane: str, speed: float,
                     "waypoints": path.waypoints.tolist(), "speed_mm_s": speed}
     frames = np.arange(len(trial.frames_t))
     return trial.pixels, trial.encoders, {"frame": frames, "t": trial.frames_t}, meta
+
+
+# -- backends, trials, scoring ---------------------------------------------------------------
+import contextlib  # noqa: E402 - grouped with the functions that use it
+import itertools  # noqa: E402
+from collections.abc import Iterator  # noqa: E402
+
+_channels = itertools.count()
+
+
+@contextlib.contextmanager
+def open_backend(backend: str, truth: FingerParams, *, interface: str = "virtual",
+                 channel: str | None = None, bitrate: int = 250_000, period: float = 0.01
+                 ) -> Iterator[tuple[Any, Any]]:
+    """The finger to drive, and the simulated finger behind it (None on hardware).
+
+    ``sim``: the bare simulator. ``can``: the real CAN driver; on the ``virtual`` interface
+    the simulated MC3001 drives answer in-process, on any other interface real drives do
+    (or simulated ones started with ``python -m sim.can_server``).
+    """
+    from sim.finger import SimulatedFinger
+
+    if backend == "sim":
+        f = SimulatedFinger(truth, period=period)
+        yield f, f
+        return
+    if backend != "can":
+        raise ValueError(f"unknown backend {backend!r} (sim or can)")
+    from drivers.bus import open_bus
+    from drivers.finger import CANFinger
+
+    sim_finger = sim_drives = sim_bus = None
+    if interface == "virtual":
+        from sim.can_drives import SimulatedBusDrives
+
+        channel = channel or f"spfinger-{next(_channels)}"
+        sim_bus = open_bus("virtual", channel)
+        sim_finger = SimulatedFinger(truth, period=period)
+        sim_drives = SimulatedBusDrives(sim_bus, sim_finger)
+    bus = open_bus(interface, channel, bitrate)
+    cf = CANFinger(bus, truth.limits, truth.speed_limits, period=period, bitrate=bitrate)
+    try:
+        with cf:
+            yield cf, sim_finger
+    finally:
+        bus.shutdown()
+        if sim_drives is not None:
+            sim_drives.close()
+            sim_bus.shutdown()
+
+
+def score_trial(path: Path, plane: str, speed: float, trial: Trial) -> dict[str, Any]:
+    """The paper's metrics of a filmed trial: measured (camera, start aligned, prism scale)
+    and, in simulation, true (the true tip, same definitions)."""
+    from planners.metrics import point_sigma, score_track
+
+    out: dict[str, Any] = {}
+    meta = trial.camera_meta
+    log = trial.log
+    moving = int(np.searchsorted(trial.frames_t, log.path_done - log.task_start + 1e-9))
+    if trial.pixels is not None:
+        track = track_in_path_frame(trial.pixels, path, plane, meta["px_per_mm"])
+        sig = point_sigma(track - track[0], meta["px_per_mm"], meta["px_per_mm_sigma"],
+                          meta["pixel_sigma"])
+        out["measured"] = score_track(path, track, speed, meta["fps"], sig, moving).to_dict()
+        out["track"] = track
+    if trial.true_tips is not None:
+        out["true"] = score_track(path, trial.true_tips, speed, meta.get("fps", 30.0),
+                                  moving_frames=moving).to_dict()
+    return out
+
+
+def combine_trials(scores: list[dict[str, Any]], which: str = "measured") -> dict[str, Any]:
+    """Trials combined by inverse-variance weighting (the paper's Tables I–III)."""
+    from planners.metrics import combine
+
+    rows = [s[which] for s in scores if which in s]
+    out: dict[str, Any] = {"trials": len(rows)}
+    for key in ("traj_max", "path_max", "start_end"):
+        vals = [r[f"{key}_mm"] for r in rows]
+        if any(v is None for v in vals):
+            out[f"{key}_mm"] = out[f"{key}_sigma_mm"] = None
+            continue
+        x, s = combine(np.array(vals), np.array([r[f"{key}_sigma_mm"] for r in rows]))
+        out[f"{key}_mm"], out[f"{key}_sigma_mm"] = x, s
+    return out

@@ -36,13 +36,14 @@ def test_every_waypoint_reached_within_limits(runs, name, plane, mode):
     path = paper_path(name, plane)
     assert log.waypoints_reached == len(path.waypoints) - 1
     a = log.arrays()
-    task = a["phase"] == 1
+    joint = a["phase"] == 0
     lim, vmax = TRUTH.limits, TRUTH.speed_limits
     # every velocity command of every control period within the speed limits
-    assert np.all(np.abs(a["commands"][task]) <= vmax * (1 + 1e-12))
-    # every position command of the joint move, and every reading, within the limits
-    assert np.all((a["commands"][~task] >= lim[:, 0] - 1e-9)
-                  & (a["commands"][~task] <= lim[:, 1] + 1e-9))
+    assert np.all(np.abs(a["commands"][~joint]) <= vmax * (1 + 1e-12))
+    # every position command of the joint move within the limits, and its steps feasible
+    P = a["commands"][joint]
+    assert np.all((P >= lim[:, 0] - 1e-9) & (P <= lim[:, 1] + 1e-9))
+    assert np.all(np.abs(np.diff(P, axis=0)) <= vmax * f.period * (1 + 1e-9))
     _, y = f.history()
     assert np.all((y >= lim[:, 0] - 0.01) & (y <= lim[:, 1] + 0.01))  # joint side too
     # the tip really went round the path: the end is near the last waypoint
