@@ -161,8 +161,12 @@ class MC3001:
     def disable(self, timeout: float = 1.0) -> None:
         """Back to "ready to switch on" (nothing to do for a drive already disabled, e.g.
         after a quick stop, which ends in "switch on disabled")."""
-        if self.state() in ("switch on disabled", "not ready to switch on", "fault",
-                            "ready to switch on"):
+        state = self.state()
+        if state in ("switch on disabled", "not ready to switch on", "fault",
+                     "ready to switch on"):
+            return
+        if state == "quick stop active":      # transition 12: disable voltage
+            self._transition(CW.DISABLE_VOLTAGE, "switch on disabled", timeout)
             return
         self._transition(CW.DISABLE_OPERATION, "switched on", timeout)
         self._transition(CW.SHUTDOWN, "ready to switch on", timeout)

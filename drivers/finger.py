@@ -70,6 +70,8 @@ class CANFinger:
         self.watchdog_cycles = watchdog_cycles
         self.response_timeout = response_timeout
         self.network = canopen.Network(bus)
+        # the notifier's receive timeout is how long stopping it can take (default 1 s)
+        self.network.NOTIFIER_CYCLE = 0.05
         self.network.connect()
         self.drives = [MC3001(self.network, n, u, sdo_timeout)
                        for n, u in zip(node_ids, units, strict=True)]

@@ -201,6 +201,8 @@ class SimulatedBusDrives:
 
         self.finger = finger
         self.network = canopen.Network(bus)
+        # the notifier's receive timeout is how long stopping it can take (default 1 s)
+        self.network.NOTIFIER_CYCLE = 0.05
         self.network.connect()  # the bus is open already: this starts the notifier
         self.drives = [SimulatedMC3001(self.network, nid, finger.axes[i], finger.axes[i].units,
                                        (faults or {}).get(nid))

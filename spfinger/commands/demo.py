@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from pathlib import Path
@@ -14,8 +15,9 @@ def register(sub: Any) -> None:
         "demo", help="run the main job end to end on the shipped data",
         description="The README's main job: check the nominal finger, calibrate it from the "
                     "shipped 3-D dataset (validated on the shipped held-out set), export the "
-                    "calibrated parameters as JSON and as a C header, and print the "
-                    "before/after table. Everything goes to --out.")
+                    "calibrated parameters as JSON and as a C header, run the flexion square "
+                    "over simulated CAN with the nominal and the calibrated parameters, and "
+                    "print the before/after tables. Everything goes to --out.")
     p.add_argument("--out", default="out/demo", help="output directory (default out/demo)")
     p.set_defaults(func=run)
 
@@ -38,17 +40,18 @@ def run(args: argparse.Namespace) -> int:
     from calib.report import summary_table, write_report
     from kinematics import nominal_params, save_params
     from kinematics.design import check_design
+    from spfinger.commands.run_cmds import run_path_cmd
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     params = nominal_params()
     save_params(params, out / "nominal.json")
-    print(f"[1/3] nominal finger → {out / 'nominal.json'}; design targets: ", end="")
+    print(f"[1/4] nominal finger → {out / 'nominal.json'}; design targets: ", end="")
     rep = check_design(params, grid=15)
     print("met" if rep.ok else "MISSED: " + "; ".join(rep.failures))
     data = shipped_datasets()
-    print(f"[2/3] calibrating from {data / 'static_3d.csv'} (60 poses, 3-D device), "
+    print(f"[2/4] calibrating from {data / 'static_3d.csv'} (60 poses, 3-D device), "
           f"held-out check on {data / 'static_3d_validation.csv'}")
     ds = load_dataset(data / "static_3d.csv", limits=params.limits)
     val = load_dataset(data / "static_3d_validation.csv", limits=params.limits)
@@ -58,11 +61,35 @@ def run(args: argparse.Namespace) -> int:
     files = write_report(result, out / "report")
     export_params(result.params, "json", out / "calibrated.json")
     export_params(result.params, "c", out / "spfinger_params.h")
-    print("[3/3] calibrated parameters → "
+    print("[3/4] calibrated parameters → "
           f"{out / 'calibrated.json'}, C header → {out / 'spfinger_params.h'}")
+    print("[4/4] the flexion square at 10 mm/s over simulated CAN (MC3001 drives on the "
+          "virtual bus), 3 trials each, path-following planner")
+    runs = {}
+    for label, pfile in (("nominal", out / "nominal.json"),
+                         ("calibrated", out / "calibrated.json")):
+        ns = argparse.Namespace(params=str(pfile), path="square", plane="flexion",
+                                speed=None, trials=3, planner="follow", seed=0,
+                                backend="can", interface="virtual", channel=None,
+                                bitrate=250_000, truth=None, out=str(out / f"run_{label}"))
+        import contextlib
+        import io
+
+        with contextlib.redirect_stdout(io.StringIO()):
+            run_path_cmd(ns)
+        runs[label] = json.loads((out / f"run_{label}" / "metrics.json").read_text())
     print()
     print(summary_table(result.summary))
     print()
-    print(f"plots: {', '.join(str(f) for f in files if f.suffix == '.png')}")
+    print("  flexion square, 3 trials     trajectory max   path max   start-end  (mm)")
+    for label, m in runs.items():
+        c, t = m["combined"], m["combined"]["true"]
+        print(f"  {label:11s} camera      {c['traj_max_mm']:7.3f} ± {c['traj_max_sigma_mm']:.2f}"
+              f"   {c['path_max_mm']:7.3f}   {c['start_end_mm']:7.3f}")
+        print(f"  {'':11s} true tip    {t['traj_max_mm']:7.3f}          {t['path_max_mm']:7.3f}"
+              f"   {t['start_end_mm']:7.3f}")
+    print()
+    print(f"plots: {', '.join(str(f) for f in files if f.suffix == '.png')}, "
+          f"{out / 'run_nominal' / 'trials.png'}, {out / 'run_calibrated' / 'trials.png'}")
     print(f"done in {time.perf_counter() - t0:.1f} s")
     return 0 if rep.ok else 1
