@@ -129,6 +129,7 @@ def run_path(finger: Finger, kin: Kinematics, path: Path, speed: float, *,
              mode: str = "follow", estimator: bool = False, joint_method: str = "min",
              kp: float = 8.0, damping: float = 2.0, sigma_threshold: float = 5.0,
              finish_tolerance: float = 0.01, approach_mm: float = 1.0,
+             lead_s: float = 0.02,
              timeout: float | None = None,
              on_step: Callable[[TrialLog], None] | None = None) -> TrialLog:
     """Run ``path`` at ``speed`` mm/s; returns the log.
@@ -139,9 +140,13 @@ def run_path(finger: Finger, kin: Kinematics, path: Path, speed: float, *,
     estimator : filter the abduction reading with :class:`AbductionEstimator`.
     kp : follow mode's position gain, 1/s.
     finish_tolerance : follow mode holds the end until the tip is this close (mm).
-    approach_mm : follow mode on a closed path first reaches a point this far back along the
-        path's last segment and arrives at the start along it, so every joint's backlash sits
-        on the same side at the start as at the end (0: straight to the start).
+    lead_s : follow mode's feedforward previews the path this long ahead (s), so that
+        drives with a lagging velocity loop turn corners on time (about their time constant;
+        the default suits the sliders' 15 ms).
+    approach_mm : follow mode first reaches a point this far back along the path's first
+        segment (closed path: its last segment) and arrives at the start along it, so every
+        joint's backlash sits on the side the path needs — and, on a closed path, on the same
+        side at the start as at the end (0: straight to the start).
     damping, sigma_threshold : damped least squares (follow mode), mm/s of the speed-scaled
         Jacobian (see :func:`planners.control.motor_velocities`).
     timeout : s of task phase (default: 3 × the nominal duration + 5 s).
@@ -161,10 +166,13 @@ def run_path(finger: Finger, kin: Kinematics, path: Path, speed: float, *,
     log = TrialLog()
     limit = timeout if timeout is not None else 3 * path.length / speed + 5.0
     try:
-        if mode == "follow" and path.closed and approach_mm > 0:
-            d_last = wp[-1] - wp[-2]
-            d_last /= np.linalg.norm(d_last)
-            pre = wp[0] - approach_mm * d_last
+        if mode == "follow" and approach_mm > 0:
+            # arrive at the start moving the way the path will (open path: its first
+            # segment) or the way it ends (closed path: its last segment, so that start and
+            # end see the same backlash)
+            d = (wp[-1] - wp[-2]) if path.closed else (wp[1] - wp[0])
+            d = d / np.linalg.norm(d)
+            pre = wp[0] - approach_mm * d
             move_joint_space(finger, kin, pre, method=joint_method, log=log)
             _approach(finger, kin, pre, wp[0], speed, kp, lim, vmax, log)
         else:
@@ -195,7 +203,8 @@ def run_path(finger: Finger, kin: Kinematics, path: Path, speed: float, *,
                 ref = wp[k_wp]
             else:
                 ref = path.point_at(np.array([s_ref]))[0]
-                tan = path.tangent_at(np.array([s_ref]))[0]
+                tan = path.tangent_at(np.array([min(s_ref + speed * lead_s,
+                                                    path.length)]))[0]
                 ff = speed * tan if s_ref < path.length else np.zeros(3)
                 # the correction is capped: where the tip cannot follow (a limit, a
                 # singularity) a growing error must not turn into a lunge
@@ -223,11 +232,19 @@ def run_path(finger: Finger, kin: Kinematics, path: Path, speed: float, *,
             if t - log.task_start > limit:
                 raise PlannerError(f"{mode} planner did not finish {path.name} within "
                                    f"{limit:.1f} s")
+        if not log.path_done:
+            log.path_done = t
+        if mode == "follow" and path.closed and approach_mm > 0:
+            # unidirectional positioning: land on the end the way the start was reached
+            # (back off along the last segment, come in again), so both see one backlash
+            d = (wp[-1] - wp[-2]) / np.linalg.norm(wp[-1] - wp[-2])
+            pre = wp[-1] - approach_mm * d
+            _approach(finger, kin, wp[-1], pre, speed, kp, lim, vmax, log)
+            _approach(finger, kin, pre, wp[-1], speed, kp, lim, vmax, log)
+            t = log.t[-1]
         finger.command_velocities(np.zeros(3))
         finger.sync()
         log.task_end = t
-        if not log.path_done:
-            log.path_done = t
         return log
     except BaseException:
         finger.stop()

@@ -162,7 +162,8 @@ def open_backend(backend: str, truth: FingerParams, *, interface: str = "virtual
 
 def score_trial(path: Path, plane: str, speed: float, trial: Trial) -> dict[str, Any]:
     """The paper's metrics of a filmed trial: measured (camera, start aligned, prism scale)
-    and, in simulation, true (the true tip, same definitions)."""
+    and, in simulation, true (the true tip projected on the path's plane, same
+    definitions; no start alignment: any offset of the whole path counts)."""
     from planners.metrics import point_sigma, score_track
 
     out: dict[str, Any] = {}
@@ -176,7 +177,12 @@ def score_trial(path: Path, plane: str, speed: float, trial: Trial) -> dict[str,
         out["measured"] = score_track(path, track, speed, meta["fps"], sig, moving).to_dict()
         out["track"] = track
     if trial.true_tips is not None:
-        out["true"] = score_track(path, trial.true_tips, speed, meta.get("fps", 30.0),
+        # in the plane, as a perfect camera would see it (depth is not part of the paper's
+        # planar metrics)
+        eu, ev, c = PLANES[plane]
+        rel = trial.true_tips - c
+        in_plane = c + (rel @ eu)[:, None] * eu + (rel @ ev)[:, None] * ev
+        out["true"] = score_track(path, in_plane, speed, meta.get("fps", 30.0),
                                   moving_frames=moving).to_dict()
     return out
 

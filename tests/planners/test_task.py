@@ -57,7 +57,7 @@ def test_follow_mode_tracks_the_clock_better(runs):
             f, log = runs[(name, plane, mode)]
             path = paper_path(name, plane)
             speed = PAPER_SPEEDS.get((plane, name), 10.0)
-            ts = np.arange(log.task_start, log.task_end, 1 / 30)
+            ts = np.arange(log.task_start, log.path_done, 1 / 30)   # while the path runs
             exp = path.point_at((ts - log.task_start) * speed)
             errs[mode] = np.max(np.linalg.norm(f.tips_at(ts) - exp, axis=1))
         assert errs["follow"] < errs["paper"], (name, plane, errs)
@@ -68,7 +68,7 @@ def test_near_full_extension_follow_bounded_paper_guarded():
     path = Polyline(np.array([[0, -45, 72], [0, -4, 92.9], [0, -45, 72]]), "edge", "flexion")
     f = SimulatedFinger(TRUTH)
     log = run_path(f, KIN, path, 10.0, mode="follow", timeout=15)
-    assert log.task_end - log.task_start < 1.1 * path.length / 10.0
+    assert log.path_done - log.task_start < 1.1 * path.length / 10.0
     a = log.arrays()
     q3 = FingerModel(TRUTH).joints_from_motors(a["encoders"][a["phase"] == 1])[:, 2]
     assert q3.min() > np.radians(5)                       # kept off the singularity
