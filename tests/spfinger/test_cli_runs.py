@@ -1,0 +1,42 @@
+"""`spfinger score` and `spfinger repeatability`: the file contracts."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from spfinger.cli import main
+
+ROOT = Path(__file__).resolve().parents[2]
+KEYS = {"path", "plane", "params", "planner", "trials", "traj_max_mm", "traj_max_sigma_mm",
+        "path_max_mm", "path_max_sigma_mm", "start_end_mm", "start_end_sigma_mm"}
+
+
+def test_score_the_shipped_track(tmp_path, capsys):
+    out = tmp_path / "m.json"
+    assert main(["score", str(ROOT / "datasets" / "flexion_square_trajectory.csv"),
+                 "--out", str(out)]) == 0
+    m = json.loads(out.read_text())
+    # the shipped run is the paper's planner with nominal parameters: millimetres off
+    assert 0.5 < m["traj_max_mm"] < 5.0 and m["start_end_mm"] is not None
+    assert m["traj_max_sigma_mm"] > 0 and "traj" in capsys.readouterr().out
+
+
+def test_repeatability_contract(tmp_path, capsys):
+    cal = tmp_path / "cal.json"
+    assert main(["calibrate", str(ROOT / "datasets" / "static_3d.csv"), "--out", str(cal),
+                 "--folds", "0", "--quiet"]) == 0
+    out = tmp_path / "rep"
+    assert main(["repeatability", "--calibrated", str(cal), "--planners", "follow",
+                 "--trials", "1", "--out", str(out)]) == 0
+    rows = json.loads((out / "summary.json").read_text())
+    assert len(rows) == 6 * 2
+    for r in rows:
+        assert KEYS <= set(r)
+        assert (r["start_end_mm"] is None) == (r["path"] == "step")
+    text = capsys.readouterr().out
+    assert "Table I" in text and "Table III" in text and "1.46" in text
+    by = {(r["path"], r["plane"], r["params"]): r for r in rows}
+    for plane in ("flexion", "abduction"):
+        assert by[("square", plane, "calibrated")]["true"]["traj_max_mm"] < \
+            by[("square", plane, "nominal")]["true"]["traj_max_mm"]
