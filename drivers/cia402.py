@@ -78,38 +78,33 @@ class MC3001:
             self._cond.notify_all()
 
     # -- SDO -------------------------------------------------------------------------------
-    def sdo_write(self, index: int, subindex: int, value: int) -> None:
+    def _variable(self, index: int, subindex: int) -> Any:
+        obj = self.node.object_dictionary[index]
+        return obj if subindex == 0 and not hasattr(obj, "subindices") else obj[subindex]
+
+    def _sdo(self, what: str, index: int, subindex: int, transfer: Any) -> Any:
+        """Run one SDO transfer under the drive's lock; aborts and timeouts become
+        SdoError naming node, object and abort code (the SDO client is not thread-safe)."""
         import canopen
 
-        obj = self.node.object_dictionary[index]
-        var = obj if subindex == 0 and not hasattr(obj, "subindices") else obj[subindex]
+        where = f"node {self.node_id}: SDO {what} 0x{index:04X}:{subindex:02X}"
         try:
             with self._sdo_lock:
-                self.node.sdo.download(index, subindex, var.encode_raw(value))
+                return transfer()
         except canopen.SdoAbortedError as exc:
-            raise SdoError(f"node {self.node_id}: SDO write 0x{index:04X}:{subindex:02X} = "
-                           f"{value} aborted: 0x{exc.code:08X} "
+            raise SdoError(f"{where} aborted: 0x{exc.code:08X} "
                            f"{_ABORTS.get(exc.code, 'see CiA 301')}") from None
         except canopen.SdoCommunicationError as exc:
-            raise SdoError(f"node {self.node_id}: SDO write 0x{index:04X}:{subindex:02X} "
-                           f"failed: {exc}") from None
+            raise SdoError(f"{where} failed: {exc}") from None
+
+    def sdo_write(self, index: int, subindex: int, value: int) -> None:
+        raw = self._variable(index, subindex).encode_raw(value)
+        self._sdo(f"write {value} to", index, subindex,
+                  lambda: self.node.sdo.download(index, subindex, raw))
 
     def sdo_read(self, index: int, subindex: int = 0) -> int:
-        import canopen
-
-        obj = self.node.object_dictionary[index]
-        var = obj if subindex == 0 and not hasattr(obj, "subindices") else obj[subindex]
-        try:
-            with self._sdo_lock:
-                raw = self.node.sdo.upload(index, subindex)
-        except canopen.SdoAbortedError as exc:
-            raise SdoError(f"node {self.node_id}: SDO read 0x{index:04X}:{subindex:02X} "
-                           f"aborted: 0x{exc.code:08X} "
-                           f"{_ABORTS.get(exc.code, 'see CiA 301')}") from None
-        except canopen.SdoCommunicationError as exc:
-            raise SdoError(f"node {self.node_id}: SDO read 0x{index:04X}:{subindex:02X} "
-                           f"failed: {exc}") from None
-        return int(var.decode_raw(raw))
+        raw = self._sdo("read", index, subindex, lambda: self.node.sdo.upload(index, subindex))
+        return int(self._variable(index, subindex).decode_raw(raw))
 
     # -- configuration ---------------------------------------------------------------------
     def configure_pdos(self) -> None:

@@ -68,11 +68,14 @@ class SimulatedMC3001:
         self._lock = threading.Lock()
         for n, (cob, _) in RPDOS.items():
             network.subscribe(cob + node_id, self._rpdo_handler(n))
+        # a silent node answers no SDO either: gate the SDO server's request handler
+        sdo_rx = 0x600 + node_id
+        serve = self.node.sdo.on_request
+        network.unsubscribe(sdo_rx)
+        network.subscribe(sdo_rx, lambda *a: None if self.faults.silent else serve(*a))
 
     # -- SDO --------------------------------------------------------------------------------
     def _on_read(self, index: int, subindex: int, od: Any) -> int | None:
-        if self.faults.silent:
-            raise TimeoutError  # the SDO server logs it and answers nothing useful
         if index == OD.STATUSWORD:
             return STATUS[self.state] | 0x0200  # bit 9: remote
         if index == OD.MODES_DISPLAY:

@@ -144,7 +144,7 @@ def test_dropped_frames_are_tolerated_up_to_the_watchdog():
 
 def test_sdo_abort_is_a_clear_error(rig):
     cf, _, _ = rig
-    with pytest.raises(SdoError, match=r"node 1: SDO write 0x6060:00 = 10 aborted: "
+    with pytest.raises(SdoError, match=r"node 1: SDO write 10 to 0x6060:00 aborted: "
                                        r"0x06090030 value range"):
         cf.drives[0].sdo_write(0x6060, 0, 10)     # cyclic torque: not supported here
 
@@ -198,3 +198,18 @@ def test_drives_in_a_separate_process():
     finally:
         proc.terminate()
         proc.wait(10)
+
+
+def test_cia402_drive_errors(rig):
+    from drivers.cia402 import MC3001
+
+    cf, sim, _ = rig
+    drive: MC3001 = cf.drives[1]
+    with pytest.raises(ValueError, match="unknown mode"):
+        drive.set_mode("turbo")
+    drive.set_mode("profile_position")
+    assert sim.drive(2).mode == 1
+    sim.drive(2).faults.silent = True           # a dead node: SDO times out, clearly
+    drive.node.sdo.RESPONSE_TIMEOUT = 0.05
+    with pytest.raises(SdoError, match=r"node 2: SDO read 0x6041:00 failed"):
+        drive.state()
