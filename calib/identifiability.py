@@ -105,7 +105,8 @@ def analyse(problem: CalibrationProblem, z: np.ndarray | None = None,
     Jd = J[: full.n_data]
     Jp, Jm = Jd[:, :N_PARAMS], Jd[:, N_PARAMS:]
     # the measurement models must be determined by the poses, except what a prior holds
-    held = np.concatenate([b.model.has_prior for b in full.blocks])
+    held = np.concatenate([np.ones(3 * full.backlash, bool)]
+                          + [b.model.has_prior for b in full.blocks])
     names = full.names[N_PARAMS:]
     Jfree = Jm[:, ~held]
     _, Rm = np.linalg.qr(Jfree / np.maximum(np.linalg.norm(Jfree, axis=0), 1e-300))
@@ -188,7 +189,8 @@ def reference_count(problem: CalibrationProblem, n_poses: int, seed: int = 0,
         ds = b.dataset
         fake.append(Dataset(ds.kind, M, pts, np.full(n_poses, float(np.median(b.sigma))),
                             ds.meta, "reference", {}, ""))
-    ref = CalibrationProblem(problem.nominal, fake, None, problem.priors, problem.use_prior)
+    ref = CalibrationProblem(problem.nominal, fake, None, problem.priors, problem.use_prior,
+                             backlash=False)
     return analyse(ref, min_information=min_information).count
 
 

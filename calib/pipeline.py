@@ -87,6 +87,8 @@ def calibrate(datasets: list[Dataset], nominal: FingerParams,
     fit = identify(problem, loss=opts.loss, f_scale=opts.f_scale, progress=opts.progress)
     _say(opts, f"      converged in {fit.nfev} evaluations, {fit.seconds:.2f} s; data RMS "
                f"{fit.data_rms_sigma:.3f} σ")
+    for w in fit.warnings:
+        _say(opts, f"      warning: {w}")
     unc = estimate_uncertainty(problem, fit.z, use_given_sigma=opts.use_given_sigma)
     _say(opts, "[3/5] validate: baselines and cross-validation")
     fit_opts = {"loss": opts.loss, "f_scale": opts.f_scale}
@@ -109,6 +111,7 @@ def calibrate(datasets: list[Dataset], nominal: FingerParams,
         "fit": {"evaluations": fit.nfev, "seconds": fit.seconds, "status": fit.message,
                 "data_rms_sigma": fit.data_rms_sigma, "loss": opts.loss,
                 "prior": opts.use_prior, "outliers": fit.outliers,
+                "warnings": list(fit.warnings),
                 "noise_ratio": unc.noise_ratio, "dof": unc.dof},
         "train": train,
         "crossval": cv,
@@ -119,6 +122,7 @@ def calibrate(datasets: list[Dataset], nominal: FingerParams,
                       "floor_prediction_rms_mm": [float(f) for f in floors_w]},
         "correlations": unc.correlations,
         "corrections": _corrections(problem, fit.z, unc),
+        "backlash": _backlash(problem, fit.z, unc),
     }
     _say(opts, "[5/5] write")
     params = _calibrated_params(problem, fit.z, unc, summary)
@@ -152,6 +156,19 @@ def _external(problem: CalibrationProblem, variants: dict, validation: list[Data
     return {"datasets": [d.source for d in validation], "heldout": stats,
             "floor_prediction_rms": math.sqrt(var_p / n), "floor_heldout_rms":
                 math.sqrt(var_h / n)}
+
+
+def _backlash(problem: CalibrationProblem, z: np.ndarray, unc: Uncertainty
+              ) -> dict[str, Any] | None:
+    """Estimated backlash per motor, when the datasets carry approach sides."""
+    if not problem.backlash:
+        return None
+    sl = problem.b_cols
+    sides = {float(s) for b in problem.blocks for s in b.dataset.extra.get("approach", [])}
+    return {"values": [float(v) for v in z[sl]], "std": [float(v) for v in unc.std[sl]],
+            "units": ["rad", "mm", "mm"],
+            "identified_from": "both approach sides" if {-1.0, 1.0} <= sides else
+            "one approach side only: held by its prior, absorbed by the offsets"}
 
 
 def _corrections(problem: CalibrationProblem, z: np.ndarray, unc: Uncertainty
@@ -188,13 +205,15 @@ def _calibrated_params(problem: CalibrationProblem, z: np.ndarray, unc: Uncertai
             cameras[b.model.plane] = d  # type: ignore[attr-defined]
     q = problem.free_idx.size
     extra = {k: v for k, v in problem.nominal.extra.items()
-             if k not in ("covariance", "calibration", "provenance", "cameras")}
+             if k not in ("covariance", "calibration", "provenance", "cameras", "backlash")}
     extra["name"] = "calibrated finger"
     extra["covariance"] = {"names": [PARAM_NAMES[i] for i in problem.free_idx],
                            "units": [param_unit(PARAM_NAMES[i]) for i in problem.free_idx],
                            "matrix": unc.cov[:q, :q].tolist()}
     if cameras:
         extra["cameras"] = cameras
+    if summary.get("backlash"):
+        extra["backlash"] = summary["backlash"]
     extra["calibration"] = {
         "free": summary["free"],
         "fixed_at_nominal": summary["identifiability"]["fixed_at_nominal"],

@@ -20,7 +20,13 @@ from calib.priors import Priors
 from kinematics import FingerModel, FingerParams, ParameterError
 from kinematics.params import N_PARAMS, PARAM_NAMES
 
-__all__ = ["Block", "CalibrationProblem", "measurement_model_for"]
+__all__ = ["BACKLASH_NAMES", "Block", "CalibrationProblem", "measurement_model_for"]
+
+#: Backlash unknowns and their prior: printed 1:1 miter gears about half a degree, lead
+#: screws a few hundredths of a mm.
+BACKLASH_NAMES = ("backlash_m1", "backlash_m2", "backlash_m3")
+BACKLASH_PRIOR_MEAN = np.array([0.0, 0.0, 0.0])
+BACKLASH_PRIOR_SIGMA = np.array([0.02, 0.05, 0.05])
 
 #: Residual (in σ) given to a measurement whose loops cannot close at a trial step, so the
 #: trust-region solver rejects the step instead of seeing NaN.
@@ -64,11 +70,17 @@ class CalibrationProblem:
         Add the MAP prior residuals on the free parameters.
     default_sigma : float
         σ of a dataset that carries none (mm or px).
+    backlash : bool or None
+        Estimate each motor's backlash b (rad, mm, mm): a pose approached from below
+        (``approach`` +1) has its joint at ``reading − b/2``, from above at ``reading + b/2``.
+        Default: when any dataset has an ``approach`` column. With every pose approached from
+        one side, b and the offsets trade off exactly; the prior then holds b.
     """
 
     def __init__(self, nominal: FingerParams, datasets: list[Dataset],
                  free: np.ndarray | None = None, priors: Priors | None = None,
-                 use_prior: bool = True, default_sigma: float = 1.0) -> None:
+                 use_prior: bool = True, default_sigma: float = 1.0,
+                 backlash: bool | None = None) -> None:
         if not datasets:
             raise CalibrationError("no dataset to calibrate from")
         self.nominal = nominal
@@ -80,7 +92,11 @@ class CalibrationProblem:
         self.priors = priors or Priors.default()
         self.use_prior = use_prior
         self.blocks: list[Block] = []
-        row, col = 0, self.free_idx.size
+        if backlash is None:
+            backlash = any("approach" in d.extra for d in datasets)
+        self.backlash = bool(backlash)
+        self.b_cols = slice(self.free_idx.size, self.free_idx.size + 3 * self.backlash)
+        row, col = 0, self.b_cols.stop
         for ds in datasets:
             mm = measurement_model_for(ds)
             n = len(ds)
@@ -98,6 +114,7 @@ class CalibrationProblem:
     def names(self) -> list[str]:
         """Names of the entries of z."""
         out = [PARAM_NAMES[i] for i in self.free_idx]
+        out += list(BACKLASH_NAMES[: 3 * self.backlash])
         for b in self.blocks:
             out += list(b.model.param_names)
         return out
@@ -105,7 +122,7 @@ class CalibrationProblem:
     def with_free(self, free: np.ndarray) -> CalibrationProblem:
         """The same problem with another free set (measurement models are rebuilt)."""
         return CalibrationProblem(self.nominal, [b.dataset for b in self.blocks], free,
-                                  self.priors, self.use_prior)
+                                  self.priors, self.use_prior, backlash=self.backlash)
 
     def params_at(self, z: np.ndarray) -> FingerParams:
         p = self.p0.copy()
@@ -121,6 +138,7 @@ class CalibrationProblem:
     def initial(self) -> np.ndarray:
         """z at the nominal finger with closed-form measurement-model starts."""
         z = np.zeros(self.n_z)
+        z[self.b_cols] = BACKLASH_PRIOR_MEAN[: 3 * self.backlash]
         for b in self.blocks:
             X = self.nominal_model.tip_from_motors(b.dataset.motors)
             z[b.cols] = b.model.initial(X, b.dataset.points)
@@ -147,7 +165,9 @@ class CalibrationProblem:
         for b in self.blocks:
             ds, mm = b.dataset, b.model
             x = z[b.cols]
-            ev = model.evaluate(ds.motors, param_jacobian=jacobian, on_fail="mask")
+            M, side = self.joint_side(z, ds)
+            ev = model.evaluate(M, param_jacobian=jacobian,
+                                motor_jacobian=jacobian and side is not None, on_fail="mask")
             bad = ev.failed_loop > 0
             X = np.where(bad[:, None], 0.0, ev.tip)
             w = 1.0 / b.sigma[:, None]
@@ -159,6 +179,10 @@ class CalibrationProblem:
                 Jp = np.einsum("nij,njk->nik", dX, ev.d_tip_d_params[:, :, pcols])
                 Jb = np.zeros((len(ds), mm.dim, n_cols))
                 Jb[:, :, :q] = Jp * w[:, :, None]
+                if side is not None:
+                    # joint = reading − side·b/2: ∂pred/∂b_k = ∂pred/∂X · J[:, k] · (−side/2)
+                    Jm = np.einsum("nij,njk->nik", dX, ev.d_tip_d_motors)
+                    Jb[:, :, q : q + 3] = Jm * (-0.5 * side)[:, None, None] * w[:, :, None]
                 c0 = q + (b.cols.start - self.free_idx.size)
                 Jb[:, :, c0 : c0 + mm.n_params] = dx * w[:, :, None]
                 Jb[bad] = 0.0
@@ -171,6 +195,13 @@ class CalibrationProblem:
                 Jpr = np.zeros((q, n_cols))
                 Jpr[np.arange(q), np.arange(q)] = 1.0 / s
                 J_parts.append(Jpr)
+        if self.backlash:
+            sb = BACKLASH_PRIOR_SIGMA
+            r_parts.append((z[self.b_cols] - BACKLASH_PRIOR_MEAN) / sb)
+            if jacobian:
+                Jbp = np.zeros((3, n_cols))
+                Jbp[np.arange(3), q + np.arange(3)] = 1.0 / sb
+                J_parts.append(Jbp)
         for b in self.blocks:
             rp, Jpm = b.model.prior(z[b.cols])
             if rp.size:
@@ -183,12 +214,26 @@ class CalibrationProblem:
         r = np.concatenate(r_parts)
         return r, (np.vstack(J_parts) if jacobian else None)
 
+    def backlash_at(self, z: np.ndarray) -> np.ndarray:
+        """Estimated backlash (3,) rad, mm, mm (zeros when not estimated)."""
+        return z[self.b_cols] if self.backlash else np.zeros(3)
+
+    def joint_side(self, z: np.ndarray, ds: Dataset) -> tuple[np.ndarray, np.ndarray | None]:
+        """Joint-side motor positions of a dataset's poses, and their approach sides."""
+        side = ds.extra.get("approach") if self.backlash else None
+        if side is None:
+            return ds.motors, None
+        return ds.motors - side[:, None] * 0.5 * self.backlash_at(z)[None, :], side
+
     def residuals_mm(self, z: np.ndarray, block: Block, motors: np.ndarray | None = None,
                      points: np.ndarray | None = None) -> np.ndarray:
         """Unweighted residual vectors (n, dim) in mm of a block at z (or of other
         motors/points measured by the same device)."""
         model = self.model_at(z)
-        M = block.dataset.motors if motors is None else motors
+        if motors is None:
+            M, _ = self.joint_side(z, block.dataset)
+        else:
+            M = motors
         P = block.dataset.points if points is None else points
         x = z[block.cols]
         pred = block.model.predict(model.tip_from_motors(M), x)

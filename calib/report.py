@@ -51,6 +51,8 @@ def summary_table(summary: dict[str, Any]) -> str:
                  f"directions at nominal; condition number {ident['condition_number']:.1f}")
     lines.append(f"  noise check s/σ = {fit['noise_ratio']:.2f} (1 = the datasets' σ and the "
                  f"model explain the residuals); outliers > 3σ: {len(fit['outliers'])}")
+    for w in fit.get("warnings", []):
+        lines.append(f"  WARNING: {w}")
     ws = summary["workspace"]
     lines.append(f"  predicted fingertip σ over the workspace: median "
                  f"{ws['tip_sigma_median_mm']:.3f} mm, max {ws['tip_sigma_max_mm']:.3f} mm")

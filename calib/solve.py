@@ -37,6 +37,7 @@ class Fit:
     data_rms_sigma : RMS of the whitened data residuals (≈ 1 when σ is right).
     nfev, njev : evaluations; status, message : from scipy; seconds : wall time.
     outliers : list of ``{"dataset", "row", "residual_sigma"}`` beyond 3σ (per point).
+    warnings : lines for the user (e.g. motor-box corners where the fitted loops lock).
     """
 
     z: np.ndarray
@@ -48,6 +49,7 @@ class Fit:
     message: str
     seconds: float
     outliers: list[dict]
+    warnings: tuple[str, ...] = ()
 
 
 def identify(problem: CalibrationProblem, z0: np.ndarray | None = None, *,
@@ -73,8 +75,8 @@ def identify(problem: CalibrationProblem, z0: np.ndarray | None = None, *,
     ------
     CalibrationError
         If the solver fails, the cost rises from its start, the residual stays above
-        ``max_rms_sigma``, or the result leaves a loop unclosable at a dataset pose or in
-        the motor box.
+        ``max_rms_sigma``, or the result leaves a loop unclosable at a measured pose
+        (motor-box points where it would lock come back in ``Fit.warnings``).
     """
     z0 = problem.initial() if z0 is None else np.asarray(z0, dtype=float)
     q = problem.free_idx.size
@@ -100,7 +102,12 @@ def identify(problem: CalibrationProblem, z0: np.ndarray | None = None, *,
                          f"{math.sqrt(np.mean(rd ** 2)):.3f} σ")
         return cache["r"], cache["J"]  # type: ignore[return-value]
 
-    x_scale = np.concatenate([s, np.concatenate([_meas_scale(b) for b in problem.blocks])])
+    nb = problem.b_cols.stop - problem.b_cols.start
+    # backlash cannot be negative
+    lo[problem.b_cols] = 0.0
+    z0[problem.b_cols] = np.maximum(z0[problem.b_cols], 1e-9)
+    x_scale = np.concatenate([s, np.full(nb, 0.01),
+                              np.concatenate([_meas_scale(b) for b in problem.blocks])])
     res = least_squares(
         lambda z: both(z)[0], z0,
         jac=(lambda z: both(z)[1]) if jacobian == "exact" else "2-point",
@@ -118,10 +125,11 @@ def identify(problem: CalibrationProblem, z0: np.ndarray | None = None, *,
         raise CalibrationError(f"the fit diverged: data residual RMS {rms:.1f} σ after "
                                f"{res.nfev} evaluations (wrong units, wrong nominal, or data "
                                "from another finger?)")
-    check_closable(problem, res.x)
+    warnings = check_closable(problem, res.x)
     outliers = _outliers(problem, rd)
     return Fit(res.x, float(res.cost), rms, int(res.nfev), int(res.njev or 0),
-               int(res.status), str(res.message), time.perf_counter() - t0, outliers)
+               int(res.status), str(res.message), time.perf_counter() - t0, outliers,
+               warnings)
 
 
 def _meas_scale(block: object) -> np.ndarray:
@@ -130,21 +138,32 @@ def _meas_scale(block: object) -> np.ndarray:
     return np.full(n, 0.01) if n != 6 else np.array([0.01, 0.01, 0.01, 1.0, 1.0, 1.0])
 
 
-def check_closable(problem: CalibrationProblem, z: np.ndarray, grid: int = 9) -> None:
-    """Raise CalibrationError unless the finger at z closes every loop at every dataset pose
-    and on a grid over its motor box."""
+def check_closable(problem: CalibrationProblem, z: np.ndarray, grid: int = 9
+                   ) -> tuple[str, ...]:
+    """The finger at z must close every loop at every measured pose (else CalibrationError:
+    the data came from there). Over a grid of the motor box, poses where it would not are
+    returned as a warning: the limits reach further than this finger can (or the fit is
+    uncertain there), and should be narrowed."""
     model = problem.model_at(z)
-    lim = problem.nominal.limits
-    axes = [np.linspace(a, b, grid) for a, b in lim]
-    box = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
-    for what, M in [("the motor box", box)] + [
-            (b.dataset.source, b.dataset.motors) for b in problem.blocks]:
+    for b in problem.blocks:
+        M, _ = problem.joint_side(z, b.dataset)
         ev = model.evaluate(M, on_fail="mask")
         if ev.failed_loop.any():
             i = int(np.argmax(ev.failed_loop > 0))
             raise CalibrationError(
-                f"the fit leaves loop {ev.failed_loop[i]} unclosable in {what} at motors "
-                f"{np.round(M[i], 4).tolist()}")
+                f"the fit leaves loop {ev.failed_loop[i]} unclosable at measured pose "
+                f"{i + 1} of {b.dataset.source} (motors {np.round(M[i], 4).tolist()})")
+    lim = problem.nominal.limits
+    axes = [np.linspace(a, b, grid) for a, b in lim]
+    box = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+    ev = model.evaluate(box, on_fail="mask")
+    bad = ev.failed_loop > 0
+    if not bad.any():
+        return ()
+    i = int(np.argmax(bad))
+    return (f"the calibrated loops lock at {int(bad.sum())} of {len(box)} motor-box grid "
+            f"points (first: loop {ev.failed_loop[i]} at {np.round(box[i], 3).tolist()}): "
+            "narrow the motor limits there",)
 
 
 def _outliers(problem: CalibrationProblem, rd: np.ndarray, limit: float = 3.0) -> list[dict]:

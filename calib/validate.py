@@ -73,7 +73,8 @@ def score(variants: dict[str, Variant],
         items = held_out if held_out is not None else [
             (i, b.dataset) for i, b in enumerate(pb.blocks)]
         for i, ds in items:
-            r = pb.residuals_mm(z, pb.blocks[i], ds.motors, ds.points)
+            M, _ = pb.joint_side(z, ds)        # backlash by approach side, when estimated
+            r = pb.residuals_mm(z, pb.blocks[i], M, ds.points)
             norms[v].append(np.linalg.norm(r, axis=1))
     return Scores(norms)
 

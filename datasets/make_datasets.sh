@@ -5,7 +5,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 S=${SPFINGER:-spfinger}
-$S simulate --kind 3d --poses 60 --seed 1 --approach below \
+$S simulate --kind 3d --poses 60 --seed 1 --approach both \
     --truth-out datasets/truth/default_truth.json --out datasets/static_3d.csv
 $S simulate --kind 3d --poses 200 --seed 4 --approach below \
     --out datasets/static_3d_validation.csv

@@ -29,7 +29,8 @@ from planners.interface import Finger
 from planners.joint import plan_min_duration, plan_paper
 from planners.paths import Path
 
-__all__ = ["PlannerError", "TrialLog", "move_joint_space", "run_path"]
+__all__ = ["BacklashState", "PlannerError", "TrialLog", "backlash_of", "move_joint_space",
+           "run_path"]
 
 MAX_WAYPOINTS = 50
 TOLERANCE_MM = 0.1
@@ -37,6 +38,37 @@ TOLERANCE_MM = 0.1
 
 class PlannerError(RuntimeError):
     """The planner could not complete (timeout, unreachable start)."""
+
+
+class BacklashState:
+    """Joint-side motor positions from motor-side readings: the play operator.
+
+    The joint stays put while the motor crosses its dead band ``b`` and is dragged ``b/2``
+    behind it beyond: ``y ← m − b/2`` when ``m − y > b/2``, ``y ← m + b/2`` when
+    ``m − y < −b/2`` (the calibration's convention: approached from below, the joint sits at
+    ``reading − b/2``). Fed every reading; starts centred until the motor has moved.
+    """
+
+    def __init__(self, backlash: np.ndarray) -> None:
+        self.b = np.asarray(backlash, dtype=float)
+        self.y: np.ndarray | None = None
+
+    def joint(self, m: np.ndarray) -> np.ndarray:
+        m = np.asarray(m, dtype=float)
+        if self.y is None:
+            self.y = m.copy()
+        half = 0.5 * self.b
+        self.y = np.where(m - self.y > half, m - half,
+                          np.where(m - self.y < -half, m + half, self.y))
+        return self.y.copy()
+
+
+def backlash_of(params: object) -> np.ndarray:
+    """The calibrated backlash in a parameter file (zeros when it has none)."""
+    entry = getattr(params, "extra", {}).get("backlash")
+    if isinstance(entry, dict) and len(entry.get("values", [])) == 3:
+        return np.asarray(entry["values"], dtype=float)
+    return np.zeros(3)
 
 
 @dataclass
@@ -83,8 +115,8 @@ def _record(log: TrialLog, t: float, phase: int, m: np.ndarray, cmd: np.ndarray,
 
 
 def move_joint_space(finger: Finger, kin: Kinematics, target_tip: np.ndarray, *,
-                     method: str = "min", log: TrialLog | None = None, settle: float = 0.3
-                     ) -> None:
+                     method: str = "min", log: TrialLog | None = None, settle: float = 0.3,
+                     backlash: BacklashState | None = None) -> None:
     """Bring the tip to ``target_tip`` with a joint-space plan streamed as positions."""
     model = kin.model
     m0 = finger.read_encoders()
@@ -98,21 +130,24 @@ def move_joint_space(finger: Finger, kin: Kinematics, target_tip: np.ndarray, *,
     for m in list(plan.motors[1:]) + [plan.motors[-1]] * int(round(settle / finger.period)):
         finger.command_positions(m)
         t = finger.sync()
-        if log is not None:
+        if log is not None or backlash is not None:
             r = finger.read_encoders()
-            _record(log, t, 0, r, m, kin.tip(r), target_tip, 1.0)
+            if backlash is not None:
+                backlash.joint(r)
+            if log is not None:
+                _record(log, t, 0, r, m, kin.tip(r), target_tip, 1.0)
 
 
 def _approach(finger: Finger, kin: Kinematics, a: np.ndarray, b: np.ndarray, speed: float,
               kp: float, lim: np.ndarray, vmax: np.ndarray, log: TrialLog,
-              tol: float = 0.01) -> None:
+              tol: float = 0.01, backlash: BacklashState | None = None) -> None:
     """A short straight move a → b in task space, ending settled at b (logged as phase 2)."""
     line = b - a
     length = float(np.linalg.norm(line))
     s = 0.0
     for _ in range(int(10 * (length / speed + 2.0) / finger.period)):
         m = finger.read_encoders()
-        X, J = kin.tip_and_jacobian(m)
+        X, J = kin.tip_and_jacobian(m if backlash is None else backlash.joint(m))
         ref = a + min(s, length) / length * line
         ff = speed * line / length if s < length else np.zeros(3)
         step = motor_velocities(J, ff + kp * (ref - X), m, lim, vmax)
@@ -129,7 +164,7 @@ def run_path(finger: Finger, kin: Kinematics, path: Path, speed: float, *,
              mode: str = "follow", estimator: bool = False, joint_method: str = "min",
              kp: float = 8.0, damping: float = 2.0, sigma_threshold: float = 5.0,
              finish_tolerance: float = 0.01, approach_mm: float = 1.0,
-             lead_s: float = 0.02,
+             lead_s: float = 0.02, backlash: np.ndarray | None = None,
              timeout: float | None = None,
              on_step: Callable[[TrialLog], None] | None = None) -> TrialLog:
     """Run ``path`` at ``speed`` mm/s; returns the log.
@@ -140,6 +175,8 @@ def run_path(finger: Finger, kin: Kinematics, path: Path, speed: float, *,
     estimator : filter the abduction reading with :class:`AbductionEstimator`.
     kp : follow mode's position gain, 1/s.
     finish_tolerance : follow mode holds the end until the tip is this close (mm).
+    backlash : (3,) follow mode's backlash compensation (default: the controller's parameter
+        file's calibrated ``backlash``, zeros when it has none).
     lead_s : follow mode's feedforward previews the path this long ahead (s), so that
         drives with a lagging velocity loop turn corners on time (about their time constant;
         the default suits the sliders' 15 ms).
@@ -165,6 +202,8 @@ def run_path(finger: Finger, kin: Kinematics, path: Path, speed: float, *,
     vmax, lim = params.speed_limits, params.limits
     log = TrialLog()
     limit = timeout if timeout is not None else 3 * path.length / speed + 5.0
+    bl = BacklashState(backlash_of(params) if backlash is None else backlash) \
+        if mode == "follow" else None
     try:
         if mode == "follow" and approach_mm > 0:
             # arrive at the start moving the way the path will (open path: its first
@@ -173,10 +212,10 @@ def run_path(finger: Finger, kin: Kinematics, path: Path, speed: float, *,
             d = (wp[-1] - wp[-2]) if path.closed else (wp[1] - wp[0])
             d = d / np.linalg.norm(d)
             pre = wp[0] - approach_mm * d
-            move_joint_space(finger, kin, pre, method=joint_method, log=log)
-            _approach(finger, kin, pre, wp[0], speed, kp, lim, vmax, log)
+            move_joint_space(finger, kin, pre, method=joint_method, log=log, backlash=bl)
+            _approach(finger, kin, pre, wp[0], speed, kp, lim, vmax, log, backlash=bl)
         else:
-            move_joint_space(finger, kin, wp[0], method=joint_method, log=log)
+            move_joint_space(finger, kin, wp[0], method=joint_method, log=log, backlash=bl)
         est = AbductionEstimator(finger.period) if estimator else None
         log.task_start = log.t[-1] if log.t else 0.0
         cmd = np.zeros(3)
@@ -187,7 +226,7 @@ def run_path(finger: Finger, kin: Kinematics, path: Path, speed: float, *,
             if est is not None:
                 m = m.copy()
                 m[0], _ = est.step(m[0], cmd[0])
-            X, J = kin.tip_and_jacobian(m)
+            X, J = kin.tip_and_jacobian(m if bl is None else bl.joint(m))
             if mode == "paper":
                 E = wp[k_wp] - X
                 while np.all(np.abs(E) <= TOLERANCE_MM):
@@ -239,8 +278,8 @@ def run_path(finger: Finger, kin: Kinematics, path: Path, speed: float, *,
             # (back off along the last segment, come in again), so both see one backlash
             d = (wp[-1] - wp[-2]) / np.linalg.norm(wp[-1] - wp[-2])
             pre = wp[-1] - approach_mm * d
-            _approach(finger, kin, wp[-1], pre, speed, kp, lim, vmax, log)
-            _approach(finger, kin, pre, wp[-1], speed, kp, lim, vmax, log)
+            _approach(finger, kin, wp[-1], pre, speed, kp, lim, vmax, log, backlash=bl)
+            _approach(finger, kin, pre, wp[-1], speed, kp, lim, vmax, log, backlash=bl)
             t = log.t[-1]
         finger.command_velocities(np.zeros(3))
         finger.sync()

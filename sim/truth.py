@@ -51,8 +51,9 @@ def draw_truth(nominal: FingerParams | None = None, tolerances: Tolerances | Non
     """Draw a true finger: nominal + errors, with a random 3-D device registration.
 
     The assembly mode is re-derived for the true geometry (from the straight finger at its
-    true offsets), and the draw is repeated (next sub-seed) in the rare case it would not
-    close at home.
+    true offsets), and the draw is repeated (continuing the same random stream) when it
+    would not close at home or would come within 1 % of a loop's dead centre anywhere in the
+    motor box.
     """
     nom = nominal or nominal_params()
     tol = tolerances or Tolerances()
@@ -97,6 +98,14 @@ def draw_truth(nominal: FingerParams | None = None, tolerances: Tolerances | Non
         try:
             model = FingerModel(truth)
         except ParameterError:
+            continue
+        # a printed finger that jams inside its own motor box would have been reworked:
+        # every loop must stay 1 % short of dead centre over the box
+        lim = truth.limits
+        grid = np.stack(np.meshgrid(*[np.linspace(a, b, 9) for a, b in lim], indexing="ij"),
+                        -1).reshape(-1, 3)
+        ev = model.evaluate(grid, on_fail="mask")
+        if ev.failed_loop.any() or np.nanmax(ev.margin) > 0.99:
             continue
         return truth.replace(branches=model.branches)
     raise ParameterError(f"tolerances too large: no closing finger in 20 draws (seed {seed})")

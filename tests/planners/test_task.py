@@ -94,3 +94,14 @@ def test_control_step_scaling_and_guard():
         [0, -5.0, -5]), lim, vmax, damping=2.0, sigma_threshold=5.0)
     assert d.damped and np.all(np.isfinite(d.velocities))
     assert np.all(np.abs(d.velocities) <= vmax)
+
+
+def test_backlash_state_is_the_play_operator():
+    from planners.task import BacklashState
+
+    bs = BacklashState(np.array([0.2, 0.0, 0.0]))
+    assert bs.joint(np.zeros(3))[0] == 0.0
+    assert bs.joint(np.array([0.05, 0, 0]))[0] == 0.0          # inside the dead band
+    assert bs.joint(np.array([0.5, 0, 0]))[0] == pytest.approx(0.4)   # dragged b/2 behind
+    assert bs.joint(np.array([0.45, 0, 0]))[0] == pytest.approx(0.4)  # reversal: stays
+    assert bs.joint(np.array([0.1, 0, 0]))[0] == pytest.approx(0.2)   # dragged the other way
