@@ -6,8 +6,8 @@
    ratio and how much shorter the motion is (200 random moves);
 3. the six paper paths on the simulated finger with perfect calibration (the controller
    knows the true geometry; every drive imperfection on): max trajectory and path errors
-   of the true tip (sampled at 30 fps) for the paper's planner and for path following,
-   and what the abduction Kalman filter changes. Medians where repeated.
+   of the true tip in the path's plane (30 fps, until the path is complete) for the paper's
+   planner and for path following, and what the abduction Kalman filter changes.
 Run: ``python benchmarks/bench_planners.py``.
 """
 
@@ -22,7 +22,7 @@ from kinematics import FingerModel
 from planners.control import Kinematics, motor_velocities
 from planners.joint import plan_min_duration, plan_paper
 from planners.metrics import score_track
-from planners.paths import PAPER_SPEEDS, paper_path
+from planners.paths import PAPER_SPEEDS, PLANES, paper_path
 from planners.task import run_path
 from sim.finger import SimulatedFinger
 from sim.truth import default_truth
@@ -79,11 +79,15 @@ def main() -> None:
             path = paper_path(name, plane)
             v = PAPER_SPEEDS.get((plane, name), 10.0)
             row = []
+            eu, ev, c = PLANES[plane]
             for mode, kf in (("paper", False), ("follow", False), ("follow", True)):
                 f = SimulatedFinger(truth)
                 log = run_path(f, fast, path, v, mode=mode, estimator=kf)
                 ts = np.arange(log.task_start, log.task_end, 1 / 30)
-                row.append(score_track(path, f.tips_at(ts), v, 30.0))
+                rel = f.tips_at(ts) - c       # in the path's plane, as a camera sees it
+                tips = c + (rel @ eu)[:, None] * eu + (rel @ ev)[:, None] * ev
+                moving = int(np.searchsorted(ts, log.path_done + 1e-9))
+                row.append(score_track(path, tips, v, 30.0, moving_frames=moving))
             print(f"   {plane + ' ' + name:20s} {row[0].traj_max:10.3f} {row[0].path_max:6.3f}"
                   f" | {row[1].traj_max:11.3f} {row[1].path_max:6.3f} | "
                   f"{row[2].traj_max:14.3f}")

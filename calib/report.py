@@ -51,6 +51,12 @@ def summary_table(summary: dict[str, Any]) -> str:
                  f"directions at nominal; condition number {ident['condition_number']:.1f}")
     lines.append(f"  noise check s/σ = {fit['noise_ratio']:.2f} (1 = the datasets' σ and the "
                  f"model explain the residuals); outliers > 3σ: {len(fit['outliers'])}")
+    bl = summary.get("backlash")
+    if bl:
+        v, e = bl["values"], bl["std"]
+        lines.append(f"  backlash: m1 {v[0]:.4f} ± {e[0]:.4f} rad ({math.degrees(v[0]):.2f}°), "
+                     f"m2 {v[1]:.3f} ± {e[1]:.3f} mm, m3 {v[2]:.3f} ± {e[2]:.3f} mm "
+                     f"({bl['identified_from']})")
     for w in fit.get("warnings", []):
         lines.append(f"  WARNING: {w}")
     ws = summary["workspace"]
