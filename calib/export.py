@@ -14,8 +14,6 @@ from __future__ import annotations
 import os
 import re
 
-import numpy as np
-
 from kinematics import FingerModel, FingerParams, save_params
 from kinematics.errors import InputError
 from kinematics.fileio import atomic_write_text
@@ -99,8 +97,3 @@ def _with_work_size(text: str, body: str) -> str:
     size = int(m.group(1)) if m else 64
     return text.replace("/* ---- CasADi-generated", f"#define spfinger_fk_jac_gen_SZ_W {size}\n"
                         "/* ---- CasADi-generated", 1)
-
-
-def fk_reference(params: FingerParams, motors: np.ndarray) -> np.ndarray:
-    """Python FK for checking the C export (n, 3)."""
-    return FingerModel(params).tip_from_motors(motors)

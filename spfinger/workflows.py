@@ -10,6 +10,9 @@
 
 from __future__ import annotations
 
+import contextlib
+import itertools
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -20,7 +23,8 @@ from planners.control import Kinematics
 from planners.paths import PLANES, Path
 from planners.task import TrialLog, run_path
 
-__all__ = ["Trial", "film", "run_trial", "track_in_path_frame", "trajectory_dataset"]
+__all__ = ["Trial", "combine_trials", "film", "open_backend", "run_trial", "score_trial",
+           "track_in_path_frame", "trajectory_dataset"]
 
 
 @dataclass
@@ -112,10 +116,6 @@ def trajectory_dataset(trial: Trial, path: Path, plane: str, speed: float,
 
 
 # -- backends, trials, scoring ---------------------------------------------------------------
-import contextlib  # noqa: E402 - grouped with the functions that use it
-import itertools  # noqa: E402
-from collections.abc import Iterator  # noqa: E402
-
 _channels = itertools.count()
 
 

@@ -112,18 +112,21 @@ def run_trials(params: Any, truth: Any, path_name: str, plane: str, speed: float
         for _k in range(trials):
             if sim_finger is not None:
                 sim_finger.clear_history()
-            trial = run_trial(sim_finger if args.backend == "sim" else finger, params, path,
-                              speed, mode=planner, camera=cam if sim_finger else None,
-                              rng=rng, kin=kin) if sim_finger is None or args.backend == "sim" \
-                else _can_trial(finger, sim_finger, params, path, speed, planner, cam, rng,
-                                kin)
+            if args.backend == "can" and sim_finger is not None:
+                # simulated drives behind the bus: film the finger they move
+                trial = _can_trial(finger, sim_finger, path, speed, planner, cam, rng, kin)
+            else:
+                # the bare simulator (filmed), or hardware (no camera: attach a track
+                # afterwards with `spfinger score`)
+                trial = run_trial(finger, params, path, speed, mode=planner, camera=cam,
+                                  rng=rng, kin=kin)
             scores.append(score_trial(path, plane, speed, trial))
             runs.append(trial)
     return scores, runs
 
 
-def _can_trial(finger: Any, sim_finger: Any, params: Any, path: Any, speed: float,
-               planner: str, cam: Any, rng: Any, kin: Any) -> Any:
+def _can_trial(finger: Any, sim_finger: Any, path: Any, speed: float, planner: str,
+               cam: Any, rng: Any, kin: Any) -> Any:
     """A trial driven over CAN, filmed on the simulated finger behind the drives."""
     import numpy as np
 
@@ -142,8 +145,6 @@ def _can_trial(finger: Any, sim_finger: Any, params: Any, path: Any, speed: floa
 
 
 def run_path_cmd(args: argparse.Namespace) -> int:
-    import numpy as np
-
     from calib.datasets import write_dataset
     from kinematics import load_params, nominal_params
     from kinematics.fileio import atomic_write_text
@@ -190,7 +191,6 @@ def run_path_cmd(args: argparse.Namespace) -> int:
                  f"{args.planner} planner, {speed:g} mm/s")
     print(f"combined over {len(scores)} trials: " + _fmt_row(combined))
     print(f"wrote {out / 'metrics.json'}, {out / 'trials.png'} and per-trial logs")
-    del np
     return 0
 
 
@@ -230,7 +230,9 @@ def _plot_trials(file: Path, path: Any, scores: list[dict[str, Any]], title: str
 
     eu, ev, _ = PLANES[path.plane]
     fig, ax = plt.subplots(figsize=(5.5, 5.5))
-    P = path.point_at(__import__("numpy").linspace(0, path.length, 400))
+    import numpy as np
+
+    P = path.point_at(np.linspace(0, path.length, 400))
     ax.plot(P @ eu, P @ ev, "k-", lw=2, label="desired path")
     for k, s in enumerate(scores, start=1):
         if "track" in s:
