@@ -193,6 +193,10 @@ def combine_trials(scores: list[dict[str, Any]], which: str = "measured") -> dic
 
     rows = [s[which] for s in scores if which in s]
     out: dict[str, Any] = {"trials": len(rows)}
+    if not rows:        # hardware without a camera: tracks are scored later (`score`)
+        for key in ("traj_max", "path_max", "start_end"):
+            out[f"{key}_mm"] = out[f"{key}_sigma_mm"] = None
+        return out
     for key in ("traj_max", "path_max", "start_end"):
         vals = [r[f"{key}_mm"] for r in rows]
         if any(v is None for v in vals):

@@ -189,7 +189,11 @@ def run_path_cmd(args: argparse.Namespace) -> int:
         {"trials": trials_json, "combined": combined}, indent=2) + "\n")
     _plot_trials(out / "trials.png", path, scores, f"{args.plane} {args.path}, "
                  f"{args.planner} planner, {speed:g} mm/s")
-    print(f"combined over {len(scores)} trials: " + _fmt_row(combined))
+    if combined["trials"] == 0:
+        print(f"ran {len(scores)} trials; no camera on this backend: film the runs with any "
+              "tracker and score the tracks with 'spfinger score TRACK.csv'")
+    else:
+        print(f"combined over {len(scores)} trials: " + _fmt_row(combined))
     print(f"wrote {out / 'metrics.json'}, {out / 'trials.png'} and per-trial logs")
     return 0
 

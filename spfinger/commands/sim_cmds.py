@@ -12,7 +12,7 @@ def register(sub: Any) -> None:
 
     effects = ", ".join(f for f in DriveEffects.__dataclass_fields__)
     p = sub.add_parser(
-        "simulate", help="make a static calibration dataset on the simulated finger",
+        "simulate", help="make a calibration or trajectory dataset on the simulated finger",
         description="Drive the simulated finger to N poses, let it settle, read its encoders "
                     "and measure the fingertip: with a 3-D point device (--kind 3d, points in "
                     "mm in the device's frame) or the paper's camera in one plane (--kind "

@@ -40,3 +40,27 @@ def test_repeatability_contract(tmp_path, capsys):
     for plane in ("flexion", "abduction"):
         assert by[("square", plane, "calibrated")]["true"]["traj_max_mm"] < \
             by[("square", plane, "nominal")]["true"]["traj_max_mm"]
+
+
+def test_run_path_on_drives_in_another_process_without_camera(tmp_path, capsys):
+    """Hardware-like: the CAN backend on udp_multicast, nothing to film: the logs are
+    written and the user is told how to score tracks later."""
+    import subprocess
+    import sys
+
+    ch = "239.74.163.11"
+    proc = subprocess.Popen([sys.executable, "-m", "sim.can_server", "--interface",
+                             "udp_multicast", "--channel", ch, "--seconds", "60"],
+                            stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "ready"
+        out = tmp_path / "run"
+        assert main(["run-path", "--path", "step", "--trials", "1", "--backend", "can",
+                     "--interface", "udp_multicast", "--channel", ch, "--out", str(out)]) == 0
+        m = json.loads((out / "metrics.json").read_text())
+        assert m["combined"]["trials"] == 0 and m["combined"]["traj_max_mm"] is None
+        assert (out / "trial1_log.csv").stat().st_size > 0
+        assert "spfinger score" in capsys.readouterr().out
+    finally:
+        proc.terminate()
+        proc.wait(10)
