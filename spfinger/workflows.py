@@ -161,9 +161,9 @@ def open_backend(backend: str, truth: FingerParams, *, interface: str = "virtual
 
 
 def score_trial(path: Path, plane: str, speed: float, trial: Trial) -> dict[str, Any]:
-    """The paper's metrics of a filmed trial: measured (camera, start aligned, prism scale)
-    and, in simulation, true (the true tip projected on the path's plane, same
-    definitions; no start alignment: any offset of the whole path counts)."""
+    """The paper's metrics of a filmed trial: ``measured`` (the camera, start aligned, prism
+    scale) and, in simulation, ``true`` (a perfect camera: the true tip in the path's plane,
+    start aligned) and ``true_absolute`` (not aligned)."""
     from planners.metrics import point_sigma, score_track
 
     out: dict[str, Any] = {}
@@ -177,13 +177,19 @@ def score_trial(path: Path, plane: str, speed: float, trial: Trial) -> dict[str,
         out["measured"] = score_track(path, track, speed, meta["fps"], sig, moving).to_dict()
         out["track"] = track
     if trial.true_tips is not None:
-        # in the plane, as a perfect camera would see it (depth is not part of the paper's
-        # planar metrics)
+        # "true": the paper's definitions measured by a perfect camera — the true tip in the
+        # path's plane (depth is not part of the planar metrics), first frame on the path
+        # start as the paper's jig did; "true_absolute": the same without that alignment,
+        # which also counts the base-frame offset a calibration against an unknown
+        # registration cannot pin down
         eu, ev, c = PLANES[plane]
         rel = trial.true_tips - c
         in_plane = c + (rel @ eu)[:, None] * eu + (rel @ ev)[:, None] * ev
-        out["true"] = score_track(path, in_plane, speed, meta.get("fps", 30.0),
-                                  moving_frames=moving).to_dict()
+        fps = meta.get("fps", 30.0)
+        aligned = in_plane - in_plane[0] + path.waypoints[0]
+        out["true"] = score_track(path, aligned, speed, fps, moving_frames=moving).to_dict()
+        out["true_absolute"] = score_track(path, in_plane, speed, fps,
+                                           moving_frames=moving).to_dict()
     return out
 
 

@@ -87,7 +87,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"  {label:11s} camera      {c['traj_max_mm']:7.3f} ± {c['traj_max_sigma_mm']:.2f}"
               f"   {c['path_max_mm']:7.3f}   {c['start_end_mm']:7.3f}")
         print(f"  {'':11s} true tip    {t['traj_max_mm']:7.3f}          {t['path_max_mm']:7.3f}"
-              f"   {t['start_end_mm']:7.3f}")
+              f"   {t['start_end_mm']:7.3f}   (a perfect camera, the paper's alignment)")
     print()
     print(f"plots: {', '.join(str(f) for f in files if f.suffix == '.png')}, "
           f"{out / 'run_nominal' / 'trials.png'}, {out / 'run_calibrated' / 'trials.png'}")

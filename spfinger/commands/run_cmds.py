@@ -184,6 +184,7 @@ def run_path_cmd(args: argparse.Namespace) -> int:
                 else "nominal", "planner": args.planner, **combine_trials(scores)}
     if any("true" in s for s in scores):
         combined["true"] = combine_trials(scores, "true")
+        combined["true_absolute"] = combine_trials(scores, "true_absolute")
     trials_json = [{k: v for k, v in s.items() if k != "track"} for s in scores]
     atomic_write_text(out / "metrics.json", json.dumps(
         {"trials": trials_json, "combined": combined}, indent=2) + "\n")
@@ -302,6 +303,7 @@ def repeatability_cmd(args: argparse.Namespace) -> int:
                     if name == "step":
                         row["start_end_mm"] = row["start_end_sigma_mm"] = None
                     row["true"] = combine_trials(scores, "true")
+                    row["true_absolute"] = combine_trials(scores, "true_absolute")
                     rows.append(row)
     atomic_write_text(out / "summary.json", json.dumps(rows, indent=2) + "\n")
     text = tables(rows, planners)
@@ -317,11 +319,12 @@ def tables(rows: list[dict[str, Any]], planners: list[str]) -> str:
     for title, key, paper in (("Table I: max trajectory norm error", "traj_max", "traj"),
                               ("Table II: max path-following error", "path_max", "path"),
                               ("Table III: start-end norm", "start_end", "start_end")):
-        out.append(title + " (mm; measured by the camera as in the paper, true tip in [ ])")
+        out.append(title + " (mm; the paper's camera method ± σ; [a perfect camera: the true "
+                   "tip, start aligned]; {absolute, not aligned})")
         head = f"  {'path':20s} {'paper':>13}"
         cols = [(p, pl) for p in ("nominal", "calibrated") for pl in planners]
         for p, pl in cols:
-            head += f" | {p[:3] + '/' + pl:>22}"
+            head += f" | {p[:3] + '/' + pl:>30}"
         out.append(head)
         for plane in ("flexion", "abduction"):
             for name in ("square", "circle", "step"):
@@ -333,9 +336,10 @@ def tables(rows: list[dict[str, Any]], planners: list[str]) -> str:
                 for p, pl in cols:
                     r = next(r for r in rows if (r["path"], r["plane"], r["params"],
                                                  r["planner"]) == (name, plane, p, pl))
-                    x, s, t = r[f"{key}_mm"], r[f"{key}_sigma_mm"], r["true"][f"{key}_mm"]
-                    line += (f" | {x:5.2f} ± {s:4.2f} [{t:5.2f}]" if x is not None
-                             else f" | {'-':>22}")
+                    x, s = r[f"{key}_mm"], r[f"{key}_sigma_mm"]
+                    t, ta = r["true"][f"{key}_mm"], r["true_absolute"][f"{key}_mm"]
+                    line += (f" | {x:5.2f} ± {s:4.2f} [{t:5.2f}] {{{ta:5.2f}}}" if x is not None
+                             else f" | {'-':>30}")
                 out.append(line)
         out.append("")
     return "\n".join(out)
