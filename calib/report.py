@@ -36,9 +36,11 @@ def summary_table(summary: dict[str, Any]) -> str:
         src = ext["heldout"][v] if ext else (cv["heldout"][v] if cv else None)
         lines.append(f"  {label:18s}  {_mm(tr['rms'])} {_mm(tr['max'])} |     "
                      f"{_mm(src['rms'] if src else None)} {_mm(src['max'] if src else None)}")
-    where = ("external validation set" if ext else
-             f"{cv['k']}-fold cross-validation" if cv else "no held-out data")
-    lines.append(f"  held-out figures from the {where}")
+    if ext or cv:
+        where = "the external validation set" if ext else f"{cv['k']}-fold cross-validation"
+        lines.append(f"  held-out figures from {where}")
+    else:
+        lines.append("  no held-out figures (no validation set, cross-validation off)")
     if ext or cv:
         s = ext or cv
         reached = s["heldout"]["calibrated"]["rms"]
