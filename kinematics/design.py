@@ -33,7 +33,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from kinematics.model import FingerModel
+from kinematics.model import FingerModel, _Seeds
 from kinematics.params import FingerParams, save_params
 
 __all__ = ["DesignReport", "DesignTargets", "check_design", "nominal_design"]
@@ -218,7 +218,7 @@ def check_design(params: FingerParams, targets: DesignTargets | None = None,
         fails.append("motor box does not reach every q2/q3 target at every abduction")
     # DIP coupling: q4(q3) monotone, and large enough at full PIP flexion
     q3s = np.radians(np.linspace(0.0, t.q3_range_deg[1], 91))
-    sol, _, _ = model._distal(np.cos(q3s), np.sin(q3s), None, _SeedsNone())
+    sol, _, _ = model._distal(np.cos(q3s), np.sin(q3s), None, _Seeds.NONE)
     q4 = np.degrees(sol.theta)
     dip = {f"{a}": float(np.interp(a, np.degrees(q3s), q4)) for a in (30, 60, 90)}
     mono = bool(np.all(np.diff(q4) > 0))
@@ -251,12 +251,6 @@ def check_design(params: FingerParams, targets: DesignTargets | None = None,
         q_max_deg=tuple(float(x) for x in qd.max(0)),  # type: ignore[arg-type]
         joint_targets_reached=reached, dip_at_q3_deg=dip, dip_monotone=mono,
         cond_J_max=cond_J, cond_J_raw_max=cond_J_raw, cond_dq_dM_max=cond_q, failures=tuple(fails))
-
-
-def _SeedsNone():
-    from kinematics.model import _Seeds
-
-    return _Seeds.NONE
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -26,7 +26,7 @@ from kinematics.errors import (
 )
 from kinematics.params import N_PARAMS, PARAM_NAMES, VECTOR_NAMES, FingerParams
 
-__all__ = ["Evaluation", "FingerModel", "as_points", "as_triples"]
+__all__ = ["Evaluation", "FingerModel", "as_triples"]
 
 OnFail = Literal["raise", "mask"]
 
@@ -57,8 +57,6 @@ def as_triples(values: object, what: str = "motors") -> tuple[np.ndarray, bool]:
                          value=float(arr[i, j]))
     return arr, single
 
-
-as_points = as_triples
 
 
 @dataclass(frozen=True)
@@ -97,10 +95,10 @@ class _Seeds:
 
     NONE: _Seeds
 
-    def __init__(self, motors: bool, params: bool, extra: int = 0) -> None:
+    def __init__(self, motors: bool, params: bool) -> None:
         self.k_m = 3 if motors else 0
         self.params = params
-        self.k = self.k_m + (N_PARAMS if params else 0) + extra
+        self.k = self.k_m + (N_PARAMS if params else 0)
         self.eye = np.eye(self.k) if self.k else None
 
     def vec(self, name: str) -> np.ndarray | None:

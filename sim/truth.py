@@ -18,7 +18,8 @@ import numpy as np
 from kinematics import FingerModel, FingerParams, ParameterError, Registration, nominal_params
 from kinematics.params import LENGTH_NAMES, VECTOR_NAMES
 
-__all__ = ["DEFAULT_TRUTH_SEED", "Tolerances", "camera_truth", "default_truth", "draw_truth"]
+__all__ = ["DEFAULT_TRUTH_SEED", "Tolerances", "camera_truth", "default_truth", "draw_truth",
+           "resolve_truth"]
 
 DEFAULT_TRUTH_SEED = 2026
 
@@ -137,3 +138,16 @@ def default_truth() -> FingerParams:
     if _DEFAULT is None:
         _DEFAULT = draw_truth(seed=DEFAULT_TRUTH_SEED)
     return _DEFAULT
+
+
+def resolve_truth(path: str | None = None, seed: int | None = None
+                  ) -> tuple[FingerParams, str]:
+    """The true geometry a command asked for, and a description of it: a truth file, a
+    draw with ``seed``, or (neither) the default truth behind the shipped datasets."""
+    if path:
+        from kinematics import load_params
+
+        return load_params(path), path
+    if seed is None or seed == DEFAULT_TRUTH_SEED:
+        return default_truth(), f"default truth (seed {DEFAULT_TRUTH_SEED})"
+    return draw_truth(seed=seed), f"drawn with seed {seed}"

@@ -114,15 +114,21 @@ def run_params_check(args: argparse.Namespace) -> int:
     return 0 if rep.ok else 1
 
 
-def run_fk(args: argparse.Namespace) -> int:
-    import numpy as np
-
+def _model_and_frame(args: argparse.Namespace) -> tuple[Any, Any]:
+    """The model of ``--params`` and the registration ``--frame`` asks for (or None)."""
     from kinematics import FingerModel, load_params
-    from kinematics.fileio import read_table
 
     params = load_params(args.params)
     reg = _registration(params, args.frame, args.params)
-    model = FingerModel(params)
+    return FingerModel(params), reg
+
+
+def run_fk(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from kinematics.fileio import read_table
+
+    model, reg = _model_and_frame(args)
     cols = read_table(args.motors, ("m1", "m2", "m3"))
     M = np.column_stack([cols["m1"], cols["m2"], cols["m3"]])
     ev = model.evaluate(M, on_fail="mask")
@@ -149,12 +155,9 @@ def run_fk(args: argparse.Namespace) -> int:
 def run_ik(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from kinematics import FingerModel, load_params
     from kinematics.fileio import read_table
 
-    params = load_params(args.params)
-    reg = _registration(params, args.frame, args.params)
-    model = FingerModel(params)
+    model, reg = _model_and_frame(args)
     cols = read_table(args.points, ("x", "y", "z"))
     P = np.column_stack([cols["x"], cols["y"], cols["z"]])
     X = P if reg is None else reg.inverse_apply(P)

@@ -81,13 +81,6 @@ def register(sub: Any) -> None:
     q.set_defaults(func=repeatability_cmd)
 
 
-def _truth(path: str | None) -> Any:
-    from kinematics import load_params
-    from sim.truth import default_truth
-
-    return load_params(path) if path else default_truth()
-
-
 def run_trials(params: Any, truth: Any, path_name: str, plane: str, speed: float,
                trials: int, planner: str, args: argparse.Namespace, seed: int = 0
                ) -> tuple[list[dict[str, Any]], list[Any]]:
@@ -149,6 +142,7 @@ def run_path_cmd(args: argparse.Namespace) -> int:
     from kinematics import load_params, nominal_params
     from kinematics.fileio import atomic_write_text
     from planners.paths import PAPER_SPEEDS, paper_path
+    from sim.truth import resolve_truth
     from spfinger.workflows import combine_trials, trajectory_dataset
 
     if args.trials < 1:
@@ -156,7 +150,7 @@ def run_path_cmd(args: argparse.Namespace) -> int:
 
         raise InputError("--trials must be at least 1")
     params = load_params(args.params) if args.params else nominal_params()
-    truth = _truth(args.truth)
+    truth = resolve_truth(args.truth)[0]
     speed = args.speed or PAPER_SPEEDS.get((args.plane, args.path), 10.0)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -279,11 +273,12 @@ def repeatability_cmd(args: argparse.Namespace) -> int:
     from kinematics import load_params, nominal_params
     from kinematics.fileio import atomic_write_text
     from planners.paths import PAPER_SPEEDS
+    from sim.truth import resolve_truth
     from spfinger.workflows import combine_trials
 
     nominal = load_params(args.nominal) if args.nominal else nominal_params()
     calibrated = load_params(args.calibrated)
-    truth = _truth(args.truth)
+    truth = resolve_truth(args.truth)[0]
     planners = [p.strip() for p in args.planners.split(",") if p.strip()]
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

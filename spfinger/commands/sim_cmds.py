@@ -70,11 +70,12 @@ def run(args: argparse.Namespace) -> int:
     from sim.drive import DriveEffects
     from sim.finger import SimulatedFinger
     from sim.measure import Camera, PointDevice
+    from sim.truth import resolve_truth
     if args.kind == "trajectory":
         return _run_trajectory(args)
     if args.poses < 1 or args.repeats < 1:
         raise InputError("--poses and --repeats must be at least 1")
-    truth, truth_desc = _truth(args)
+    truth, truth_desc = resolve_truth(args.truth, args.truth_seed)
     effects = DriveEffects.ideal() if args.ideal else DriveEffects()
     names = [n.strip() for n in args.without.split(",") if n.strip()]
     unknown = [n for n in names if n not in DriveEffects.__dataclass_fields__]
@@ -133,17 +134,6 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _truth(args: argparse.Namespace) -> tuple[Any, str]:
-    from kinematics import load_params
-    from sim.truth import DEFAULT_TRUTH_SEED, default_truth, draw_truth
-
-    if args.truth:
-        return load_params(args.truth), args.truth
-    if args.truth_seed is None or args.truth_seed == DEFAULT_TRUTH_SEED:
-        return default_truth(), f"default truth (seed {DEFAULT_TRUTH_SEED})"
-    return draw_truth(seed=args.truth_seed), f"drawn with seed {args.truth_seed}"
-
-
 def _run_trajectory(args: argparse.Namespace) -> int:
     import numpy as np
 
@@ -153,9 +143,10 @@ def _run_trajectory(args: argparse.Namespace) -> int:
     from sim.drive import DriveEffects
     from sim.finger import SimulatedFinger
     from sim.measure import Camera
+    from sim.truth import resolve_truth
     from spfinger.workflows import run_trial, trajectory_dataset
 
-    truth, truth_desc = _truth(args)
+    truth, truth_desc = resolve_truth(args.truth, args.truth_seed)
     params = load_params(args.params) if args.params else nominal_params()
     path = paper_path(args.path, args.plane)
     speed = args.speed or PAPER_SPEEDS.get((args.plane, args.path), 10.0)
