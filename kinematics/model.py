@@ -467,9 +467,13 @@ class FingerModel:
             while hi < grid.size - 1 and ok[hi + 1]:
                 hi += 1
             g, r = grid[lo : hi + 1], np.linalg.norm(p[lo : hi + 1], axis=1)
-            # keep the monotone (decreasing with flexion) stretch that contains home
+            # keep the monotone (decreasing with flexion) stretch that contains home; a
+            # calibrated geometry can put home a few mrad into hyperextension, before the
+            # maximum of |p| (the straight finger): then the stretch starts at that maximum
             d = np.diff(r)
             hh = h - lo
+            while hh < d.size and d[hh] >= 0:
+                hh += 1
             a = hh
             while a > 0 and d[a - 1] < 0:
                 a -= 1

@@ -110,6 +110,23 @@ def test_fk_ik_round_trip(model):
     np.testing.assert_allclose(Mi, M[flexed], atol=1e-9)
 
 
+def test_ik_when_home_sits_before_the_straight_finger(nominal_model):
+    # a calibrated geometry can leave home a few mrad into hyperextension, on the rising
+    # side of |p(q3)|; the IK table must then start at the maximum, not collapse to one row
+    p = nominal_model.params
+    v = p.to_vector()
+    v[PARAM_NAMES.index("DEy")] -= 0.2
+    model = FingerModel(p.with_vector(v))
+    grid, radius = model._distal_scan()
+    assert model.home_joints[2] < grid[0] - 1e-3          # the case this test is about
+    assert grid.size > 1000 and np.all(np.diff(radius) < 0)
+    M = box_samples(model, 300, seed=5)
+    X = model.tip_from_motors(M)
+    Q = model.joints_from_tip(X)
+    X2 = model.tip_from_motors(model.motors_from_joints(Q))
+    assert np.max(np.linalg.norm(X2 - X, axis=1)) < 1e-9
+
+
 def _central(f, x, h):
     cols = []
     for j in range(x.size):
