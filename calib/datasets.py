@@ -280,6 +280,22 @@ def _check_trajectory(meta: dict[str, Any], frames: np.ndarray, src: str, side: 
     if wp.ndim != 2 or wp.shape[1] != 3 or wp.shape[0] < 2 or not np.all(np.isfinite(wp)):
         raise InputError("waypoints must be a list of at least two [x, y, z] (mm)",
                          source=side, column="path.waypoints")
+    n = frames.size
+    rest = meta.get("rest_frames", [0, 0])
+    if not (isinstance(rest, list | tuple) and len(rest) == 2
+            and all(isinstance(r, int) and not isinstance(r, bool) and r >= 0 for r in rest)):
+        raise InputError("rest_frames must be [frames at rest before the motion, after it] "
+                         "(two whole numbers ≥ 0)", source=side, column="rest_frames",
+                         value=rest)
+    if rest[0] + rest[1] > n - 2:
+        raise InputError(f"rest_frames {list(rest)} leave fewer than two frames of motion "
+                         f"in {n} frames", source=side, column="rest_frames", value=rest)
+    moving = meta.get("moving_frames")
+    if moving is not None and not (isinstance(moving, int) and not isinstance(moving, bool)
+                                   and 2 <= moving <= n - rest[0] - rest[1]):
+        raise InputError(f"moving_frames must be a whole number from 2 to the {n - sum(rest)} "
+                         "frames of motion", source=side, column="moving_frames",
+                         value=moving)
 
 
 def write_dataset(path: str | os.PathLike[str], kind: str, *, points: np.ndarray,

@@ -13,7 +13,8 @@ re-raise) if anything fails mid-run.
   guard; done when the reference reaches the end and the tip has caught up.
 
 Before either, a joint-space move (Algorithm 1, or its direct minimum duration) brings the
-finger to the first waypoint.
+finger to the first waypoint; the finger then rests there for a dwell, and again at the end,
+so that the start and end points can be measured at rest.
 """
 
 from __future__ import annotations
@@ -78,12 +79,15 @@ class TrialLog:
     Attributes
     ----------
     t : (k,) s since the start of the run; phase : (k,) 0 joint move, 1 task space (the
-    path), 2 the approach to the start along the path's last segment.
+    path), 2 the approach to the start along the path's last segment, 3 holding still at
+    the start or the end (the dwell in which the start and end points are measured).
     encoders, commands : (k, 3) readings, and what was commanded (positions in phase 0,
     velocities otherwise).
     model_tip : (k, 3) FK of the (filtered) readings: where the controller believes the
     tip is. reference : (k, 3) the reference point (follow) or the active waypoint (paper).
-    scale : (k,) speed-limit factor. task_start : time the task phase began.
+    scale : (k,) speed-limit factor. task_start : time the task phase began (the end of the
+    start dwell); task_end : the finger arrived at the end; rest_start / rest_end : the
+    start dwell began / the end dwell ended (equal to task_start / task_end without a dwell).
     """
 
     t: list[float] = field(default_factory=list)
@@ -96,6 +100,8 @@ class TrialLog:
     task_start: float = 0.0
     task_end: float = 0.0
     path_done: float = 0.0      # the path complete by Algorithm 2's 0.1 mm criterion
+    rest_start: float = 0.0
+    rest_end: float = 0.0
     waypoints_reached: int = 0
 
     def arrays(self) -> dict[str, np.ndarray]:
@@ -160,12 +166,24 @@ def _approach(finger: Finger, kin: Kinematics, a: np.ndarray, b: np.ndarray, spe
     raise PlannerError("the approach to the path start did not settle")
 
 
+def _hold(finger: Finger, kin: Kinematics, point: np.ndarray, seconds: float,
+          log: TrialLog, backlash: BacklashState | None) -> None:
+    """Hold still (zero velocity) for ``seconds``, logged as phase 3."""
+    zero = np.zeros(3)
+    for _ in range(int(round(seconds / finger.period))):
+        m = finger.read_encoders()
+        X, _ = kin.tip_and_jacobian(m if backlash is None else backlash.joint(m))
+        finger.command_velocities(zero)
+        t = finger.sync()
+        _record(log, t, 3, m, zero, X, point, 1.0)
+
+
 def run_path(finger: Finger, kin: Kinematics, path: Path, speed: float, *,
              mode: str = "follow", estimator: bool = False, joint_method: str = "min",
              kp: float = 8.0, damping: float = 2.0, sigma_threshold: float = 5.0,
              finish_tolerance: float = 0.01, approach_mm: float = 1.0,
              lead_s: float = 0.02, backlash: np.ndarray | None = None,
-             timeout: float | None = None,
+             dwell_s: float = 0.5, timeout: float | None = None,
              on_step: Callable[[TrialLog], None] | None = None) -> TrialLog:
     """Run ``path`` at ``speed`` mm/s; returns the log.
 
@@ -186,6 +204,10 @@ def run_path(finger: Finger, kin: Kinematics, path: Path, speed: float, *,
         side at the start as at the end (0: straight to the start).
     damping, sigma_threshold : damped least squares (follow mode), mm/s of the speed-scaled
         Jacobian (see :func:`planners.control.motor_velocities`).
+    dwell_s : hold still this long at the start before the path and at the end after it
+        (both planners): a camera then sees the start and end points at rest for several
+        frames, so they are measured by averaging rather than from one frame that carries
+        the pixel noise and the joints' play (0: no dwell, the paper's single frames).
     timeout : s of task phase (default: 3 × the nominal duration + 5 s).
 
     Raises
@@ -195,6 +217,8 @@ def run_path(finger: Finger, kin: Kinematics, path: Path, speed: float, *,
     """
     if mode not in ("follow", "paper"):
         raise ValueError(f"unknown mode {mode!r} (follow or paper)")
+    if dwell_s < 0:
+        raise ValueError(f"dwell_s must be ≥ 0 (got {dwell_s})")
     wp = path.waypoints
     if mode == "paper" and len(wp) > MAX_WAYPOINTS:
         raise PlannerError(f"the paper's planner takes at most {MAX_WAYPOINTS} waypoints")
@@ -217,6 +241,8 @@ def run_path(finger: Finger, kin: Kinematics, path: Path, speed: float, *,
         else:
             move_joint_space(finger, kin, wp[0], method=joint_method, log=log, backlash=bl)
         est = AbductionEstimator(finger.period) if estimator else None
+        log.rest_start = log.t[-1] if log.t else 0.0
+        _hold(finger, kin, wp[0], dwell_s, log, bl)
         log.task_start = log.t[-1] if log.t else 0.0
         cmd = np.zeros(3)
         s_ref, k_wp = 0.0, 1
@@ -284,6 +310,8 @@ def run_path(finger: Finger, kin: Kinematics, path: Path, speed: float, *,
         finger.command_velocities(np.zeros(3))
         finger.sync()
         log.task_end = t
+        _hold(finger, kin, wp[-1], dwell_s, log, bl)
+        log.rest_end = log.t[-1] if dwell_s > 0 else t
         return log
     except BaseException:
         finger.stop()

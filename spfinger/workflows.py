@@ -23,7 +23,8 @@ from planners.control import Kinematics
 from planners.paths import PLANES, Path
 from planners.task import TrialLog, run_path
 
-__all__ = ["Trial", "combine_trials", "film", "open_backend", "run_trial", "score_trial",
+__all__ = ["Trial", "combine_trials", "film", "open_backend", "run_trial", "score_camera_track",
+           "score_trial",
            "track_in_path_frame", "trajectory_dataset"]
 
 
@@ -33,10 +34,11 @@ class Trial:
 
     Attributes
     ----------
-    log : the planner's log. frames_t : (F,) s, frame times from the start of the path.
-    pixels : (F, 2) the camera's track (with localisation noise), or None.
-    true_tips : (F, 3) base frame (simulation only). encoders : (F, 3) readings at frames.
-    camera_meta : what the experimenter knows of the camera (prism ratio, σ, fps).
+    log : the planner's log. frames_t : (F,) s, frame times from the start of the path
+    (negative in the start dwell). pixels : (F, 2) the camera's track (with localisation
+    noise), or None. true_tips : (F, 3) base frame (simulation only). encoders : (F, 3)
+    readings at frames. camera_meta : what the experimenter knows of the camera (prism
+    ratio, σ, fps). rest_frames : (frames at rest before the motion, frames at rest after it).
     """
 
     log: TrialLog
@@ -45,60 +47,89 @@ class Trial:
     true_tips: np.ndarray | None
     encoders: np.ndarray
     camera_meta: dict[str, Any]
+    rest_frames: tuple[int, int] = (0, 0)
+
+    @property
+    def moving_frames(self) -> int:
+        """Frames from the start of the motion until the path was complete."""
+        log = self.log
+        done = log.path_done - log.task_start + 1e-9
+        return int(np.count_nonzero((self.frames_t >= -1e-9) & (self.frames_t <= done)))
 
 
-def film(finger: Any, camera: Any, t0: float, t1: float, rng: np.random.Generator
-         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Frames of the simulated camera between t0 and t1: times, pixels, true tips."""
-    ts = t0 + np.arange(0.0, t1 - t0 + 1e-9, 1.0 / camera.fps)
+def film(finger: Any, camera: Any, t0: float, t1: float, rng: np.random.Generator,
+         anchor: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Frames of the simulated camera between t0 and t1 (one frame exactly at ``anchor``,
+    default t0): times, pixels, true tips."""
+    anchor = t0 if anchor is None else anchor
+    dt = 1.0 / camera.fps
+    k = np.arange(np.ceil((t0 - anchor) / dt - 1e-9), np.floor((t1 - anchor) / dt + 1e-9) + 1)
+    ts = anchor + k * dt
     tips = finger.tips_at(ts)
     return ts, camera.measure(tips, rng), tips
 
 
 def run_trial(finger: Any, params: FingerParams, path: Path, speed: float, *,
               mode: str = "follow", estimator: bool = False, camera: Any = None,
-              rng: np.random.Generator | None = None, kin: Kinematics | None = None
-              ) -> Trial:
-    """Run ``path`` with the controller using ``params``; film it if ``camera`` is given
-    (the simulated finger keeps the history a camera needs)."""
+              rng: np.random.Generator | None = None, kin: Kinematics | None = None,
+              filmed: Any = None, dwell_s: float = 0.5) -> Trial:
+    """Run ``path`` with the controller using ``params``; film it if ``camera`` is given.
+
+    ``filmed`` is the simulated finger the camera looks at (default ``finger`` itself; over
+    CAN, the simulated finger behind the drives). Filming covers the dwells at the start
+    and the end as well as the motion.
+    """
     kin = kin or Kinematics(FingerModel(params))
-    log = run_path(finger, kin, path, speed, mode=mode, estimator=estimator)
+    rng = rng or np.random.default_rng(0)
+    filmed = finger if filmed is None else filmed
+    t_sim0 = filmed.t if camera is not None else 0.0
+    log = run_path(finger, kin, path, speed, mode=mode, estimator=estimator, dwell_s=dwell_s)
     a = log.arrays()
-    task = a["phase"] == 1
+    # the driven finger counts its own cycles (over CAN it is not the simulator): map its
+    # clock onto the simulated finger's, which is the truth
+    offset = t_sim0 - (log.t[0] - finger.period) if camera is not None and log.t else 0.0
     if camera is not None:
-        ts, px, tips = film(finger, camera, log.task_start, log.task_end,
-                            rng or np.random.default_rng(0))
-        meta = camera.metadata(rng or np.random.default_rng(0))
+        ts, px, tips = film(filmed, camera, log.rest_start + offset, log.rest_end + offset,
+                            rng, anchor=log.task_start + offset)
+        ts = ts - offset
+        meta = camera.metadata(rng)
     else:
-        ts = a["t"][task]
+        ts = a["t"][a["phase"] == 1]
         px, tips, meta = None, None, {}
     enc = np.stack([np.interp(ts, a["t"], a["encoders"][:, k]) for k in range(3)], axis=1)
-    return Trial(log, ts - log.task_start, px, tips, enc, meta)
+    rel = ts - log.task_start
+    rest = (int(np.count_nonzero(rel < -1e-9)),
+            int(np.count_nonzero(rel > log.task_end - log.task_start + 1e-9)))
+    return Trial(log, rel, px, tips, enc, meta, rest)
 
 
 def track_in_path_frame(pixels: np.ndarray, path: Path, plane: str, px_per_mm: float,
-                        camera: dict[str, Any] | None = None) -> np.ndarray:
+                        camera: dict[str, Any] | None = None, ref_frames: int = 1
+                        ) -> np.ndarray:
     """Put a filmed track (F, 2 px) into the path's frame (F, 3 mm).
 
     Without a camera calibration this is the paper's method: pixels scaled by the prism
     ratio along the plane's image axes (u along the first in-plane axis, v against the
     second), and the first frame put on the path's start — the printed jig the paper used
-    to align the start. With ``camera`` (a calibrated camera from ``calibrate`` on a static
-    camera set: ``px_per_mm`` and ``R``), the calibrated ratio and the image plane's
-    rotation are used instead, so that the camera's own misalignment does not pass for a
+    to align the start (with ``ref_frames`` > 1, the mean of that many first frames: the
+    finger resting at the start). With ``camera`` (a calibrated camera from ``calibrate``
+    on a static camera set: ``px_per_mm`` and ``R``), the calibrated ratio and the image
+    plane's rotation are used instead, so that the camera's own misalignment does not pass for a
     tracking error. Either way nothing is fitted to the path: a calibration error shows.
     """
     eu, ev, _ = PLANES[plane]
     S = np.stack([eu, -ev])
+    pixels = np.asarray(pixels, dtype=float)
+    ref = pixels[: max(1, int(ref_frames))].mean(axis=0)
     if camera is not None:
         k = float(camera["px_per_mm"])
         R = np.asarray(camera["R"], dtype=float)
         # pixels → base frame up to a translation: px = c + k S R X, with X in the plane
         A = k * (S @ R)[:, [np.argmax(np.abs(eu)), np.argmax(np.abs(ev))]]
-        uv = np.linalg.solve(A, (pixels - pixels[0]).T).T
+        uv = np.linalg.solve(A, (pixels - ref).T).T
     else:
         k = float(px_per_mm)
-        uv = ((pixels - pixels[0]) @ np.diag([1.0, -1.0])) / k
+        uv = ((pixels - ref) @ np.diag([1.0, -1.0])) / k
     return path.waypoints[0] + uv[:, :1] * eu + uv[:, 1:2] * ev
 
 
@@ -111,6 +142,8 @@ def trajectory_dataset(trial: Trial, path: Path, plane: str, speed: float,
     meta.update(extra_meta)
     meta["path"] = {"name": getattr(path, "name", "path"), "plane": plane,
                     "waypoints": path.waypoints.tolist(), "speed_mm_s": speed}
+    meta["rest_frames"] = [int(r) for r in trial.rest_frames]
+    meta["moving_frames"] = trial.moving_frames
     frames = np.arange(len(trial.frames_t))
     return trial.pixels, trial.encoders, {"frame": frames, "t": trial.frames_t}, meta
 
@@ -160,25 +193,42 @@ def open_backend(backend: str, truth: FingerParams, *, interface: str = "virtual
             sim_bus.shutdown()
 
 
+def score_camera_track(pixels: np.ndarray, path: Path, plane: str, speed: float,
+                       meta: dict[str, Any], rest: tuple[int, int] = (0, 0),
+                       moving: int | None = None) -> tuple[Any, np.ndarray]:
+    """The paper's metrics (:class:`planners.metrics.TrialMetrics`) of a camera track
+    (F, 2 px) with its sidecar ``meta`` (prism ratio and σ, pixel σ, fps), and the track in
+    the path's frame (F, 3 mm). ``rest`` / ``moving``: see
+    :func:`planners.metrics.score_track`."""
+    from planners.metrics import point_sigma, rest_points, score_track, start_end_sigma
+
+    k, sk, spx = meta["px_per_mm"], meta["px_per_mm_sigma"], meta["pixel_sigma"]
+    track = track_in_path_frame(pixels, path, plane, k, ref_frames=rest[0])
+    sig = point_sigma(track - path.waypoints[0], k, sk, spx, ref_frames=rest[0])
+    a, b = rest_points(track, rest)
+    se_sig = start_end_sigma(float(np.linalg.norm(b - a)), k, sk, spx, rest)
+    return score_track(path, track, speed, float(meta["fps"]), sig, moving, rest=rest,
+                       start_end_sigma_mm=se_sig), track
+
+
 def score_trial(path: Path, plane: str, speed: float, trial: Trial) -> dict[str, Any]:
     """The paper's metrics of a filmed trial: ``measured`` (the camera, start aligned, prism
     scale) and, in simulation, ``true`` (a perfect camera: the true tip in the path's plane,
-    start aligned) and ``true_absolute`` (not aligned)."""
-    from planners.metrics import point_sigma, score_track
+    start aligned) and ``true_absolute`` (not aligned). The start is aligned, and the start
+    and end points are taken, on the means of the frames at rest (``trial.rest_frames``)."""
+    from planners.metrics import rest_points, score_track
 
     out: dict[str, Any] = {}
     meta = trial.camera_meta
-    log = trial.log
-    moving = int(np.searchsorted(trial.frames_t, log.path_done - log.task_start + 1e-9))
+    rest = trial.rest_frames
+    moving = trial.moving_frames
     if trial.pixels is not None:
-        track = track_in_path_frame(trial.pixels, path, plane, meta["px_per_mm"])
-        sig = point_sigma(track - track[0], meta["px_per_mm"], meta["px_per_mm_sigma"],
-                          meta["pixel_sigma"])
-        out["measured"] = score_track(path, track, speed, meta["fps"], sig, moving).to_dict()
+        m, track = score_camera_track(trial.pixels, path, plane, speed, meta, rest, moving)
+        out["measured"] = m.to_dict()
         out["track"] = track
     if trial.true_tips is not None:
         # "true": the paper's definitions measured by a perfect camera — the true tip in the
-        # path's plane (depth is not part of the planar metrics), first frame on the path
+        # path's plane (depth is not part of the planar metrics), the start on the path
         # start as the paper's jig did; "true_absolute": the same without that alignment,
         # which also counts the base-frame offset a calibration against an unknown
         # registration cannot pin down
@@ -186,10 +236,11 @@ def score_trial(path: Path, plane: str, speed: float, trial: Trial) -> dict[str,
         rel = trial.true_tips - c
         in_plane = c + (rel @ eu)[:, None] * eu + (rel @ ev)[:, None] * ev
         fps = meta.get("fps", 30.0)
-        aligned = in_plane - in_plane[0] + path.waypoints[0]
-        out["true"] = score_track(path, aligned, speed, fps, moving_frames=moving).to_dict()
-        out["true_absolute"] = score_track(path, in_plane, speed, fps,
-                                           moving_frames=moving).to_dict()
+        aligned = in_plane - rest_points(in_plane, rest)[0] + path.waypoints[0]
+        out["true"] = score_track(path, aligned, speed, fps, moving_frames=moving,
+                                  rest=rest).to_dict()
+        out["true_absolute"] = score_track(path, in_plane, speed, fps, moving_frames=moving,
+                                           rest=rest).to_dict()
     return out
 
 

@@ -71,7 +71,8 @@ def run(args: argparse.Namespace) -> int:
         ns = argparse.Namespace(params=str(pfile), path="square", plane="flexion",
                                 speed=None, trials=3, planner="follow", seed=0,
                                 backend="can", interface="virtual", channel=None,
-                                bitrate=250_000, truth=None, out=str(out / f"run_{label}"))
+                                bitrate=250_000, truth=None, dwell=0.5,
+                                out=str(out / f"run_{label}"))
         import contextlib
         import io
 

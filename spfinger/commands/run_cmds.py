@@ -8,6 +8,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from spfinger.commands._args import dwell_seconds
+
 #: The paper's Tables I–III: (path, plane) → (value, σ) in mm.
 PAPER = {
     "traj": {("square", "flexion"): (1.46, 0.24), ("circle", "flexion"): (1.75, 0.24),
@@ -32,6 +34,10 @@ def _backend_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--bitrate", type=int, default=250_000)
     p.add_argument("--truth", help="the simulated finger's true geometry (default: the "
                                    "default truth, behind the shipped datasets)")
+    p.add_argument("--dwell", type=dwell_seconds, default=0.5, metavar="S",
+                   help="the finger rests S seconds at the start and at the end (default 0.5); "
+                        "the start alignment and the start-end norm use the mean of the "
+                        "frames at rest. 0: the paper's single first and last frames")
 
 
 def register(sub: Any) -> None:
@@ -40,9 +46,11 @@ def register(sub: Any) -> None:
         description="Run N trials of a paper path (joint-space move to the start, then the "
                     "task-space path) with the controller using --params; on the simulated "
                     "finger a zoomed camera films each trial at 30 fps. The track is put into "
-                    "the path's frame as the paper did (the first frame aligned with the "
-                    "path start, the prism's pixel/mm ratio): no rotation or scale is fitted, "
-                    "so a calibration error shows. Writes DIR/metrics.json, per-trial CSV "
+                    "the path's frame as the paper did (the start aligned with the path "
+                    "start, the prism's pixel/mm ratio): no rotation or scale is fitted, so "
+                    "a calibration error shows. The finger rests at the start and the end "
+                    "(--dwell): the alignment and the start-end norm use the means of the "
+                    "frames at rest. Writes DIR/metrics.json, per-trial CSV "
                     "logs and tracks, and a plot of the path with every trial overlaid.")
     r.add_argument("--params", help="controller parameter file (default: nominal)")
     r.add_argument("--path", choices=("square", "circle", "step"), default="square")
@@ -105,36 +113,13 @@ def run_trials(params: Any, truth: Any, path_name: str, plane: str, speed: float
         for _k in range(trials):
             if sim_finger is not None:
                 sim_finger.clear_history()
-            if args.backend == "can" and sim_finger is not None:
-                # simulated drives behind the bus: film the finger they move
-                trial = _can_trial(finger, sim_finger, path, speed, planner, cam, rng, kin)
-            else:
-                # the bare simulator (filmed), or hardware (no camera: attach a track
-                # afterwards with `spfinger score`)
-                trial = run_trial(finger, params, path, speed, mode=planner, camera=cam,
-                                  rng=rng, kin=kin)
+            # the bare simulator or the simulated drives behind the bus (filmed), or
+            # hardware (no camera: attach a track afterwards with `spfinger score`)
+            trial = run_trial(finger, params, path, speed, mode=planner, camera=cam,
+                              rng=rng, kin=kin, filmed=sim_finger, dwell_s=args.dwell)
             scores.append(score_trial(path, plane, speed, trial))
             runs.append(trial)
     return scores, runs
-
-
-def _can_trial(finger: Any, sim_finger: Any, path: Any, speed: float, planner: str,
-               cam: Any, rng: Any, kin: Any) -> Any:
-    """A trial driven over CAN, filmed on the simulated finger behind the drives."""
-    import numpy as np
-
-    from planners.task import run_path
-    from spfinger.workflows import Trial, film
-
-    t_sim0 = sim_finger.t
-    log = run_path(finger, kin, path, speed, mode=planner)
-    # the CAN finger counts its own cycles; the simulated finger's clock is the truth
-    offset = t_sim0 - (log.t[0] - finger.period) if log.t else 0.0
-    t0, t1 = log.task_start + offset, log.task_end + offset
-    ts, px, tips = film(sim_finger, cam, t0, t1, rng)
-    a = log.arrays()
-    enc = np.stack([np.interp(ts - offset, a["t"], a["encoders"][:, k]) for k in range(3)], 1)
-    return Trial(log, ts - t0, px, tips, enc, cam.metadata(rng))
 
 
 def run_path_cmd(args: argparse.Namespace) -> int:
@@ -251,17 +236,15 @@ def _plot_trials(file: Path, path: Any, scores: list[dict[str, Any]], title: str
 def score_cmd(args: argparse.Namespace) -> int:
     from calib.datasets import load_dataset
     from kinematics.fileio import atomic_write_text
-    from planners.metrics import point_sigma, score_track
     from planners.paths import Polyline
-    from spfinger.workflows import track_in_path_frame
+    from spfinger.workflows import score_camera_track
 
     ds = load_dataset(args.track, kind="trajectory")
     meta = ds.meta
     path = Polyline(meta["path"]["waypoints"], meta["path"].get("name", "path"), meta["plane"])
-    track = track_in_path_frame(ds.points, path, meta["plane"], meta["px_per_mm"])
-    sig = point_sigma(track - track[0], meta["px_per_mm"], meta["px_per_mm_sigma"],
-                      meta["pixel_sigma"])
-    m = score_track(path, track, float(meta["path"]["speed_mm_s"]), float(meta["fps"]), sig)
+    rest = tuple(meta.get("rest_frames", (0, 0)))
+    m, _ = score_camera_track(ds.points, path, meta["plane"], float(meta["path"]["speed_mm_s"]),
+                              meta, rest, meta.get("moving_frames"))
     d = m.to_dict()
     print(_fmt_scores({"measured": d}))
     if args.out:

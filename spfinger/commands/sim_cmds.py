@@ -6,6 +6,8 @@ import argparse
 import hashlib
 from typing import Any
 
+from spfinger.commands._args import dwell_seconds
+
 
 def register(sub: Any) -> None:
     from sim.drive import DriveEffects
@@ -55,6 +57,9 @@ def register(sub: Any) -> None:
     t.add_argument("--params", help="the controller's parameter file (default: nominal, "
                                     "i.e. uncalibrated as in the paper)")
     t.add_argument("--trial", type=int, default=1, help="trial number (sidecar)")
+    t.add_argument("--dwell", type=dwell_seconds, default=0.5, metavar="S",
+                   help="rest S seconds at the start and the end, filmed (default 0.5; the "
+                        "sidecar's rest_frames says how many frames)")
     p.add_argument("--out", required=True, help="output dataset CSV")
     p.set_defaults(func=run)
 
@@ -154,7 +159,8 @@ def _run_trajectory(args: argparse.Namespace) -> int:
     finger = SimulatedFinger(truth, effects=DriveEffects.ideal() if args.ideal
                              else DriveEffects(), seed=args.seed)
     cam = Camera.of(truth, args.plane, pixel_sigma=args.noise_px)
-    trial = run_trial(finger, params, path, speed, mode=args.planner, camera=cam, rng=rng)
+    trial = run_trial(finger, params, path, speed, mode=args.planner, camera=cam, rng=rng,
+                      dwell_s=args.dwell)
     points, motors, extra, meta = trajectory_dataset(
         trial, path, args.plane, speed,
         {"made_by": "spfinger simulate --kind trajectory", "planner": args.planner,

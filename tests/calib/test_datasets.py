@@ -78,6 +78,12 @@ BAD = [
     ("fractional frame", "frame,u,v\n0,1,2\n1.5,1,2\n", TRAJ_META, ["row 2", "whole"]),
     ("path without waypoints", "frame,u,v\n0,1,2\n", {**TRAJ_META, "path": {"speed_mm_s": 5}},
      ["waypoints"]),
+    ("bad rest frames", "frame,u,v\n0,1,2\n1,1,2\n2,1,2\n", {**TRAJ_META, "rest_frames": [1]},
+     ["rest_frames", "two whole numbers"]),
+    ("rest leaves no motion", "frame,u,v\n0,1,2\n1,1,2\n2,1,2\n",
+     {**TRAJ_META, "rest_frames": [1, 1]}, ["rest_frames", "fewer than two frames"]),
+    ("bad moving frames", "frame,u,v\n0,1,2\n1,1,2\n2,1,2\n",
+     {**TRAJ_META, "moving_frames": 9}, ["moving_frames", "9"]),
     ("unknown kind", GOOD_3D, {"kind": "video"}, ["kind", "video"]),
 ]
 

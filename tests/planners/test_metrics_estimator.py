@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from planners.estimator import AbductionEstimator
-from planners.metrics import combine, point_sigma, score_track
+from planners.metrics import combine, point_sigma, rest_points, score_track, start_end_sigma
 from planners.paths import Polyline, circle, square
 
 
@@ -30,6 +30,38 @@ def test_metrics_on_a_known_track():
     t2[-1] += [0, 0.3, 0.4]
     m2 = score_track(sq, t2, sq.length / 8.0, 30.0)
     assert m2.start_end == pytest.approx(0.5)
+
+
+def test_rest_frames_index_the_motion_and_average_the_ends():
+    sq = square("flexion")
+    rng = np.random.default_rng(3)
+    motion = sq.point_at(np.linspace(0, sq.length, 241))
+    noise = 0.03
+    before = sq.waypoints[0] + rng.normal(0, noise, (15, 3))
+    after = sq.waypoints[-1] + [0, 0.02, 0] + rng.normal(0, noise, (15, 3))
+    track = np.vstack([before, motion, after])
+    m = score_track(sq, track, sq.length / 8.0, 30.0, sigma=noise, rest=(15, 15))
+    # the trajectory clock starts at the first frame of motion, not at the first frame
+    assert m.traj_max == pytest.approx(0.0, abs=1e-9) and m.frames == 241
+    # the start-end is the distance between the rest means: ~0.02, within their noise
+    assert abs(m.start_end - 0.02) < 4 * noise * math.sqrt(2 / 15)
+    assert m.start_end_sigma == pytest.approx(math.hypot(noise, noise) / math.sqrt(15))
+    # the single frames (the paper's definition) see one frame's noise each
+    single = score_track(sq, np.vstack([before[-1:], motion[1:-1], after[:1]]),
+                         sq.length / 8.0, 30.0)
+    a, b = rest_points(track, (15, 15))
+    np.testing.assert_allclose(a, before.mean(axis=0))
+    np.testing.assert_allclose(b, after.mean(axis=0))
+    assert single.start_end != pytest.approx(m.start_end)
+    with pytest.raises(ValueError):
+        score_track(sq, track, 1.0, 30.0, rest=(200, 100))
+
+
+def test_start_end_sigma_shrinks_with_the_frames_averaged():
+    one = start_end_sigma(0.1, 100.0, 1.0, 2.0)
+    many = start_end_sigma(0.1, 100.0, 1.0, 2.0, rest=(16, 16))
+    assert one == pytest.approx(math.sqrt(2 * 0.02**2 + (0.1 * 0.01) ** 2))
+    assert many == pytest.approx(math.sqrt(2 * 0.02**2 / 16 + (0.1 * 0.01) ** 2))
 
 
 def test_inverse_variance_weighting():

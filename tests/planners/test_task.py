@@ -9,6 +9,7 @@ from kinematics import FingerModel
 from planners.control import Kinematics, motor_velocities
 from planners.paths import PAPER_SPEEDS, Polyline, paper_path
 from planners.task import PlannerError, run_path
+from sim.drive import DriveEffects
 from sim.finger import SimulatedFinger
 from sim.truth import default_truth
 
@@ -61,6 +62,29 @@ def test_follow_mode_tracks_the_clock_better(runs):
             exp = path.point_at((ts - log.task_start) * speed)
             errs[mode] = np.max(np.linalg.norm(f.tips_at(ts) - exp, axis=1))
         assert errs["follow"] < errs["paper"], (name, plane, errs)
+
+
+@pytest.mark.parametrize("mode", ["paper", "follow"])
+def test_dwell_holds_still_at_both_ends(mode):
+    # without the joints' play (a jitter of σ ≈ 0.03 mm at the tip) the rest is exact
+    f = SimulatedFinger(TRUTH, effects=DriveEffects().without("play"))
+    log = run_path(f, KIN, paper_path("square", "flexion"), 10.0, mode=mode)
+    a = log.arrays()
+    rest = a["phase"] == 3
+    before = rest & (a["t"] <= log.task_start + 1e-9)
+    after = rest & (a["t"] > log.task_end)
+    assert before.sum() == after.sum() == 50                      # 0.5 s at 100 Hz each
+    assert np.all(a["commands"][rest] == 0)
+    assert log.rest_start < log.task_start < log.task_end < log.rest_end
+    # still over the last 0.3 s of each dwell (what the rest frames average)
+    for t1 in (log.task_start, log.rest_end):
+        tips = f.tips_at(np.linspace(t1 - 0.3, t1, 30))
+        assert np.ptp(tips, axis=0).max() < 0.005, (mode, np.ptp(tips, axis=0))
+    g = SimulatedFinger(TRUTH)
+    log0 = run_path(g, KIN, paper_path("square", "flexion"), 10.0, mode=mode, dwell_s=0)
+    assert 3 not in log0.phase and log0.rest_end == log0.task_end
+    with pytest.raises(ValueError):
+        run_path(g, KIN, paper_path("square", "flexion"), 10.0, dwell_s=-1)
 
 
 def test_near_full_extension_follow_bounded_paper_guarded():
