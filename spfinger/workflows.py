@@ -23,9 +23,8 @@ from planners.control import Kinematics
 from planners.paths import PLANES, Path
 from planners.task import TrialLog, run_path
 
-__all__ = ["Trial", "combine_trials", "film", "open_backend", "run_trial", "score_camera_track",
-           "score_trial",
-           "track_in_path_frame", "trajectory_dataset"]
+__all__ = ["Trial", "camera_rotation", "combine_trials", "film", "open_backend", "run_trial",
+           "score_camera_track", "score_trial", "track_in_path_frame", "trajectory_dataset"]
 
 
 @dataclass
@@ -104,33 +103,52 @@ def run_trial(finger: Any, params: FingerParams, path: Path, speed: float, *,
 
 
 def track_in_path_frame(pixels: np.ndarray, path: Path, plane: str, px_per_mm: float,
-                        camera: dict[str, Any] | None = None, ref_frames: int = 1
+                        rotation: np.ndarray | None = None, ref_frames: int = 1
                         ) -> np.ndarray:
     """Put a filmed track (F, 2 px) into the path's frame (F, 3 mm).
 
-    Without a camera calibration this is the paper's method: pixels scaled by the prism
-    ratio along the plane's image axes (u along the first in-plane axis, v against the
-    second), and the first frame put on the path's start — the printed jig the paper used
-    to align the start (with ``ref_frames`` > 1, the mean of that many first frames: the
-    finger resting at the start). With ``camera`` (a calibrated camera from ``calibrate``
-    on a static camera set: ``px_per_mm`` and ``R``), the calibrated ratio and the image
-    plane's rotation are used instead, so that the camera's own misalignment does not pass for a
-    tracking error. Either way nothing is fitted to the path: a calibration error shows.
+    The paper's method: pixels scaled by the prism ratio ``px_per_mm`` along the plane's
+    image axes (u along the first in-plane axis, v against the second), and the start put
+    on the path's start — the printed jig the paper used to align the start (with
+    ``ref_frames`` > 1, the mean of that many first frames: the finger resting at the
+    start). ``rotation`` (3, 3) is the image plane's orientation from a camera calibration
+    (:func:`camera_rotation`; the model ``px = c + k·S·R·X``): with it, a camera mounted a
+    little askew no longer turns the track, so that its misalignment does not pass for a
+    tracking error. Nothing is fitted to the path either way: a calibration error shows.
     """
     eu, ev, _ = PLANES[plane]
-    S = np.stack([eu, -ev])
     pixels = np.asarray(pixels, dtype=float)
     ref = pixels[: max(1, int(ref_frames))].mean(axis=0)
-    if camera is not None:
-        k = float(camera["px_per_mm"])
-        R = np.asarray(camera["R"], dtype=float)
+    k = float(px_per_mm)
+    if rotation is not None:
+        R = np.asarray(rotation, dtype=float)
+        S = np.stack([eu, -ev])
         # pixels → base frame up to a translation: px = c + k S R X, with X in the plane
         A = k * (S @ R)[:, [np.argmax(np.abs(eu)), np.argmax(np.abs(ev))]]
         uv = np.linalg.solve(A, (pixels - ref).T).T
     else:
-        k = float(px_per_mm)
         uv = ((pixels - ref) @ np.diag([1.0, -1.0])) / k
     return path.waypoints[0] + uv[:, :1] * eu + uv[:, 1:2] * ev
+
+
+def camera_rotation(params_file: str, plane: str) -> np.ndarray:
+    """The image-plane rotation R (3, 3) of the ``plane`` camera in a calibrated parameter
+    file (``calibrate`` on a static camera set of that plane writes it under ``cameras``).
+
+    The path camera is the same mount zoomed in, so it shares R but not the pixel ratio
+    (that still comes from the prism)."""
+    from kinematics import InputError, load_params
+
+    cams = load_params(params_file).extra.get("cameras", {})
+    cam = cams.get(plane) if isinstance(cams, dict) else None
+    if not isinstance(cam, dict) or "R" not in cam:
+        raise InputError(f"no calibrated {plane} camera (calibrate with a {plane} camera "
+                         "set to get one)", source=str(params_file), column="cameras")
+    R = np.asarray(cam["R"], dtype=float)
+    if R.shape != (3, 3) or not np.allclose(R @ R.T, np.eye(3), atol=1e-6):
+        raise InputError("camera R is not a rotation matrix", source=str(params_file),
+                         column=f"cameras.{plane}.R")
+    return R
 
 
 def trajectory_dataset(trial: Trial, path: Path, plane: str, speed: float,
@@ -195,15 +213,16 @@ def open_backend(backend: str, truth: FingerParams, *, interface: str = "virtual
 
 def score_camera_track(pixels: np.ndarray, path: Path, plane: str, speed: float,
                        meta: dict[str, Any], rest: tuple[int, int] = (0, 0),
-                       moving: int | None = None) -> tuple[Any, np.ndarray]:
+                       moving: int | None = None, rotation: np.ndarray | None = None
+                       ) -> tuple[Any, np.ndarray]:
     """The paper's metrics (:class:`planners.metrics.TrialMetrics`) of a camera track
     (F, 2 px) with its sidecar ``meta`` (prism ratio and σ, pixel σ, fps), and the track in
     the path's frame (F, 3 mm). ``rest`` / ``moving``: see
-    :func:`planners.metrics.score_track`."""
+    :func:`planners.metrics.score_track`; ``rotation``: see :func:`track_in_path_frame`."""
     from planners.metrics import point_sigma, rest_points, score_track, start_end_sigma
 
     k, sk, spx = meta["px_per_mm"], meta["px_per_mm_sigma"], meta["pixel_sigma"]
-    track = track_in_path_frame(pixels, path, plane, k, ref_frames=rest[0])
+    track = track_in_path_frame(pixels, path, plane, k, rotation, ref_frames=rest[0])
     sig = point_sigma(track - path.waypoints[0], k, sk, spx, ref_frames=rest[0])
     a, b = rest_points(track, rest)
     se_sig = start_end_sigma(float(np.linalg.norm(b - a)), k, sk, spx, rest)
@@ -211,11 +230,13 @@ def score_camera_track(pixels: np.ndarray, path: Path, plane: str, speed: float,
                        start_end_sigma_mm=se_sig), track
 
 
-def score_trial(path: Path, plane: str, speed: float, trial: Trial) -> dict[str, Any]:
+def score_trial(path: Path, plane: str, speed: float, trial: Trial,
+                rotation: np.ndarray | None = None) -> dict[str, Any]:
     """The paper's metrics of a filmed trial: ``measured`` (the camera, start aligned, prism
     scale) and, in simulation, ``true`` (a perfect camera: the true tip in the path's plane,
     start aligned) and ``true_absolute`` (not aligned). The start is aligned, and the start
-    and end points are taken, on the means of the frames at rest (``trial.rest_frames``)."""
+    and end points are taken, on the means of the frames at rest (``trial.rest_frames``);
+    ``rotation`` is the camera's calibrated image-plane rotation (:func:`track_in_path_frame`)."""
     from planners.metrics import rest_points, score_track
 
     out: dict[str, Any] = {}
@@ -223,7 +244,8 @@ def score_trial(path: Path, plane: str, speed: float, trial: Trial) -> dict[str,
     rest = trial.rest_frames
     moving = trial.moving_frames
     if trial.pixels is not None:
-        m, track = score_camera_track(trial.pixels, path, plane, speed, meta, rest, moving)
+        m, track = score_camera_track(trial.pixels, path, plane, speed, meta, rest, moving,
+                                      rotation)
         out["measured"] = m.to_dict()
         out["track"] = track
     if trial.true_tips is not None:

@@ -15,7 +15,8 @@ def register(sub: Any) -> None:
         "demo", help="run the main job end to end on the shipped data",
         description="The README's main job: check the nominal finger, calibrate it from the "
                     "shipped 3-D dataset (validated on the shipped held-out set), export the "
-                    "calibrated parameters as JSON and as a C header, run the flexion square "
+                    "calibrated parameters as JSON and as a C header, calibrate the cameras "
+                    "from the shipped static camera sets, run the flexion square "
                     "over simulated CAN with the nominal and the calibrated parameters, and "
                     "print the before/after tables. Everything goes to --out.")
     p.add_argument("--out", default="out/demo", help="output directory (default out/demo)")
@@ -47,11 +48,11 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     params = nominal_params()
     save_params(params, out / "nominal.json")
-    print(f"[1/4] nominal finger → {out / 'nominal.json'}; design targets: ", end="")
+    print(f"[1/5] nominal finger → {out / 'nominal.json'}; design targets: ", end="")
     rep = check_design(params, grid=15)
     print("met" if rep.ok else "MISSED: " + "; ".join(rep.failures))
     data = shipped_datasets()
-    print(f"[2/4] calibrating from {data / 'static_3d.csv'} (60 poses, 3-D device), "
+    print(f"[2/5] calibrating from {data / 'static_3d.csv'} (60 poses, 3-D device), "
           f"held-out check on {data / 'static_3d_validation.csv'}")
     ds = load_dataset(data / "static_3d.csv", limits=params.limits)
     val = load_dataset(data / "static_3d_validation.csv", limits=params.limits)
@@ -61,9 +62,19 @@ def run(args: argparse.Namespace) -> int:
     files = write_report(result, out / "report")
     export_params(result.params, "json", out / "calibrated.json")
     export_params(result.params, "c", out / "spfinger_params.h")
-    print("[3/4] calibrated parameters → "
+    print("[3/5] calibrated parameters → "
           f"{out / 'calibrated.json'}, C header → {out / 'spfinger_params.h'}")
-    print("[4/4] the flexion square at 10 mm/s over simulated CAN (MC3001 drives on the "
+    # the cameras get their own calibration from the static camera sets: their image-plane
+    # rotations straighten the filmed tracks. It is kept apart from the controller's 3-D
+    # calibration so that an error of the controller's zeros is not mirrored in the camera
+    # (the abduction camera's rotation and the abduction zero are the same motion)
+    cams = [load_dataset(data / f"{p}_static.csv", limits=params.limits)
+            for p in ("flexion", "abduction")]
+    cam_result = calibrate(cams, params, CalibrationOptions(folds=0))
+    export_params(cam_result.params, "json", out / "cameras.json")
+    print(f"[4/5] cameras calibrated from the static camera sets → {out / 'cameras.json'} "
+          "(used only to straighten the filmed tracks)")
+    print("[5/5] the flexion square at 10 mm/s over simulated CAN (MC3001 drives on the "
           "virtual bus), 3 trials each, path-following planner")
     runs = {}
     for label, pfile in (("nominal", out / "nominal.json"),
@@ -72,6 +83,7 @@ def run(args: argparse.Namespace) -> int:
                                 speed=None, trials=3, planner="follow", seed=0,
                                 backend="can", interface="virtual", channel=None,
                                 bitrate=250_000, truth=None, dwell=0.5,
+                                camera_calibration=str(out / "cameras.json"),
                                 out=str(out / f"run_{label}"))
         import contextlib
         import io

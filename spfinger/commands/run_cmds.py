@@ -34,10 +34,19 @@ def _backend_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--bitrate", type=int, default=250_000)
     p.add_argument("--truth", help="the simulated finger's true geometry (default: the "
                                    "default truth, behind the shipped datasets)")
+    _camera_arg(p)
     p.add_argument("--dwell", type=dwell_seconds, default=0.5, metavar="S",
                    help="the finger rests S seconds at the start and at the end (default 0.5); "
                         "the start alignment and the start-end norm use the mean of the "
                         "frames at rest. 0: the paper's single first and last frames")
+
+
+def _camera_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--camera-calibration", metavar="CAL.json",
+                   help="a parameter file from 'calibrate' on a static camera set of the "
+                        "path's plane: its calibrated image-plane rotation undoes a camera "
+                        "mounted slightly askew (the pixel ratio still comes from the prism; "
+                        "nothing is fitted to the path)")
 
 
 def register(sub: Any) -> None:
@@ -71,6 +80,7 @@ def register(sub: Any) -> None:
                     "norm, with propagated uncertainties.")
     s.add_argument("track", help="trajectory dataset CSV")
     s.add_argument("--out", help="write the metrics here (JSON)")
+    _camera_arg(s)
     s.set_defaults(func=score_cmd)
 
     q = sub.add_parser(
@@ -99,9 +109,11 @@ def run_trials(params: Any, truth: Any, path_name: str, plane: str, speed: float
     from planners.control import Kinematics
     from planners.paths import paper_path
     from sim.measure import Camera
-    from spfinger.workflows import open_backend, run_trial, score_trial
+    from spfinger.workflows import camera_rotation, open_backend, run_trial, score_trial
 
     path = paper_path(path_name, plane)
+    rotation = (camera_rotation(args.camera_calibration, plane)
+                if getattr(args, "camera_calibration", None) else None)
     kin = Kinematics(FingerModel(params))
     rng = np.random.default_rng(seed)
     scores, runs = [], []
@@ -117,7 +129,7 @@ def run_trials(params: Any, truth: Any, path_name: str, plane: str, speed: float
             # hardware (no camera: attach a track afterwards with `spfinger score`)
             trial = run_trial(finger, params, path, speed, mode=planner, camera=cam,
                               rng=rng, kin=kin, filmed=sim_finger, dwell_s=args.dwell)
-            scores.append(score_trial(path, plane, speed, trial))
+            scores.append(score_trial(path, plane, speed, trial, rotation))
             runs.append(trial)
     return scores, runs
 
@@ -237,14 +249,16 @@ def score_cmd(args: argparse.Namespace) -> int:
     from calib.datasets import load_dataset
     from kinematics.fileio import atomic_write_text
     from planners.paths import Polyline
-    from spfinger.workflows import score_camera_track
+    from spfinger.workflows import camera_rotation, score_camera_track
 
     ds = load_dataset(args.track, kind="trajectory")
     meta = ds.meta
     path = Polyline(meta["path"]["waypoints"], meta["path"].get("name", "path"), meta["plane"])
     rest = tuple(meta.get("rest_frames", (0, 0)))
+    rotation = (camera_rotation(args.camera_calibration, meta["plane"])
+                if args.camera_calibration else None)
     m, _ = score_camera_track(ds.points, path, meta["plane"], float(meta["path"]["speed_mm_s"]),
-                              meta, rest, meta.get("moving_frames"))
+                              meta, rest, meta.get("moving_frames"), rotation)
     d = m.to_dict()
     print(_fmt_scores({"measured": d}))
     if args.out:
@@ -316,8 +330,10 @@ def tables(rows: list[dict[str, Any]], planners: list[str]) -> str:
                                                  r["planner"]) == (name, plane, p, pl))
                     x, s = r[f"{key}_mm"], r[f"{key}_sigma_mm"]
                     t, ta = r["true"][f"{key}_mm"], r["true_absolute"][f"{key}_mm"]
-                    line += (f" | {x:5.2f} ± {s:4.2f} [{t:5.2f}] {{{ta:5.2f}}}" if x is not None
-                             else f" | {'-':>30}")
+                    # start-end norms are hundredths of a mm: one more digit
+                    d = 3 if key == "start_end" else 2
+                    line += (f" | {x:5.{d}f} ± {s:4.{d}f} [{t:5.{d}f}] {{{ta:5.{d}f}}}"
+                             if x is not None else f" | {'-':>30}")
                 out.append(line)
         out.append("")
     return "\n".join(out)
