@@ -33,7 +33,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from kinematics.model import FingerModel, _Seeds
+from kinematics.model import FingerModel
 from kinematics.params import FingerParams, save_params
 
 __all__ = ["DesignReport", "DesignTargets", "check_design", "nominal_design"]
@@ -218,8 +218,7 @@ def check_design(params: FingerParams, targets: DesignTargets | None = None,
         fails.append("motor box does not reach every q2/q3 target at every abduction")
     # DIP coupling: q4(q3) monotone, and large enough at full PIP flexion
     q3s = np.radians(np.linspace(0.0, t.q3_range_deg[1], 91))
-    sol, _, _ = model._distal(np.cos(q3s), np.sin(q3s), None, _Seeds.NONE)
-    q4 = np.degrees(sol.theta)
+    q4 = np.degrees(model.distal_from_q3(q3s)[0])
     dip = {f"{a}": float(np.interp(a, np.degrees(q3s), q4)) for a in (30, 60, 90)}
     mono = bool(np.all(np.diff(q4) > 0))
     if not mono:

@@ -338,6 +338,24 @@ class FingerModel:
         w3, dw3 = L.rotate_x(c3, s3, w2 + self.DG, L.add(dw2, dDG), dq3)
         return sol, w3 + self.OD, L.add(dw3, seeds.vec("OD"))
 
+    def distal_from_q3(self, q3: object) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The distal chain as a function of the PIP angle alone (loop 4 couples the DIP).
+
+        Parameters
+        ----------
+        q3 : float or (n,) rad.
+
+        Returns
+        -------
+        q4 : (n,) rad, the DIP angle (NaN where loop 4 cannot close).
+        tip : (n, 3) mm, the fingertip in the proximal frame, ``OD + Rx(q3)(DG + Rx(q4) GI)``.
+        d_tip_d_q3 : (n, 3) mm/rad, its derivative along q3 (through q4).
+        """
+        q = np.atleast_1d(np.asarray(q3, dtype=float)).ravel()
+        sol, p, dp = self._distal(np.cos(q), np.sin(q), np.ones((q.size, 1)), _Seeds.NONE)
+        assert dp is not None  # a q3 seed was given
+        return sol.theta, p, dp[:, :, 0]
+
     # -- convenience maps ------------------------------------------------------------------
     def joints_from_motors(self, motors: object) -> np.ndarray:
         """M2Q: motor readings (3,) or (n, 3) → joints ``(q1, q2, q3, q4, β)`` rad."""

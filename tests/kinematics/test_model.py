@@ -127,6 +127,20 @@ def test_ik_when_home_sits_before_the_straight_finger(nominal_model):
     assert np.max(np.linalg.norm(X2 - X, axis=1)) < 1e-9
 
 
+def test_distal_chain_from_q3(model):
+    M = box_samples(model, 200, seed=7)
+    Q = model.joints_from_motors(M)
+    q4, p, dp = model.distal_from_q3(Q[:, 2])
+    np.testing.assert_allclose(q4, Q[:, 3], atol=1e-12)
+    X = np.einsum("nij,nj->ni", np.stack([ry(a) @ rx(b) for a, b in Q[:, :2]]), p)
+    np.testing.assert_allclose(X, model.tip_from_motors(M), atol=1e-10)
+    h = 1e-6
+    fd = (model.distal_from_q3(Q[:, 2] + h)[1] - model.distal_from_q3(Q[:, 2] - h)[1]) / (2 * h)
+    np.testing.assert_allclose(dp, fd, atol=1e-6)
+    q4_one, p_one, _ = model.distal_from_q3(float(Q[0, 2]))
+    assert q4_one.shape == (1,) and p_one.shape == (1, 3)
+
+
 def _central(f, x, h):
     cols = []
     for j in range(x.size):
