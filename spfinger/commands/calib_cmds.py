@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from typing import Any
 
@@ -49,13 +50,20 @@ def register(sub: Any) -> None:
 
     d = sub.add_parser(
         "design-poses", help="choose the poses to measure for a calibration",
-        description="Pick N poses inside the motor box that maximise Bayesian D-optimality: "
-                    "log det of the posterior information of every parameter and the "
-                    "registration (the tolerance prior plus the data of a 3-D device with "
-                    "noise σ). Greedy selection over random candidates with exchange passes. "
-                    "Writes m1,m2,m3 (usable with 'spfinger simulate --pose-list').")
+        description="Pick N poses inside the motor box for a 3-D device with noise σ, by "
+                    "greedy selection over random candidates with exchange passes, against "
+                    "the tolerance prior. --criterion d-optimal maximises log det of the "
+                    "posterior information of every parameter and the registration; "
+                    "--criterion paths minimises the posterior variance of what the paper's "
+                    "start-aligned metrics see: the fingertip's in-plane displacement from "
+                    "each path's start along the paper's six paths. Writes m1,m2,m3 (usable "
+                    "with 'spfinger simulate --pose-list').")
     d.add_argument("--params", help="parameter file (default: the shipped nominal)")
     d.add_argument("-n", type=int, required=True, help="number of poses")
+    d.add_argument("--criterion", choices=("d-optimal", "paths"), default="d-optimal",
+                   help="what the design optimises (default d-optimal)")
+    d.add_argument("--planes", default="flexion,abduction",
+                   help="--criterion paths: the planes whose paths count (default both)")
     d.add_argument("--sigma-mm", type=float, default=0.1, help="device noise σ (default 0.1)")
     d.add_argument("--candidates", type=int, default=3000, help="random candidates (3000)")
     d.add_argument("--seed", type=int, default=0)
@@ -108,21 +116,58 @@ def run_export(args: argparse.Namespace) -> int:
 def run_design(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from calib.design import design_poses
+    from calib.design import DOptimal, PathVariance, design_poses
+    from kinematics import FingerModel
     from kinematics.errors import InputError
     from kinematics.fileio import atomic_open
 
     if args.n < 1:
         raise InputError("-n must be at least 1", value=args.n)
     params = _nominal(args.params)
+    if args.criterion == "paths":
+        planes = [p.strip() for p in args.planes.split(",") if p.strip()]
+        bad = [p for p in planes if p not in ("flexion", "abduction")]
+        if bad or not planes:
+            raise InputError("--planes takes flexion and/or abduction", column="--planes",
+                             value=args.planes)
+        criterion = PathVariance(FingerModel(params), paper_task_paths(params, planes))
+    else:
+        criterion = DOptimal()
     d = design_poses(params, args.n, sigma_mm=args.sigma_mm, candidates=args.candidates,
-                     seed=args.seed)
+                     seed=args.seed, criterion=criterion)
     with atomic_open(args.out, "w") as fh:
         fh.write("m1,m2,m3\n")
         for m in d.motors:
             fh.write(",".join(repr(float(v)) for v in m) + "\n")
-    gain = (d.logdet - d.logdet_random) / (len(params.to_vector()) + 6)
-    print(f"wrote {args.n} poses to {args.out}: log det(information) {d.logdet:.1f} vs "
-          f"{d.logdet_random:.1f} for random poses (per-direction uncertainty "
-          f"×{np.exp(-gain / 2):.2f} on the geometric mean)")
+    if args.criterion == "paths":
+        ratio = math.sqrt(d.value / d.value_random)
+        print(f"wrote {args.n} poses to {args.out}: predicted RMS displacement error along "
+              f"the paths {math.sqrt(-d.value / criterion.points) * 1000:.1f} µm vs "
+              f"{math.sqrt(-d.value_random / criterion.points) * 1000:.1f} µm for random "
+              f"poses (×{ratio:.2f})")
+    else:
+        gain = (d.value - d.value_random) / (len(params.to_vector()) + 6)
+        print(f"wrote {args.n} poses to {args.out}: log det(information) {d.value:.1f} vs "
+              f"{d.value_random:.1f} for random poses (per-direction uncertainty "
+              f"×{np.exp(-gain / 2):.2f} on the geometric mean)")
     return 0
+
+
+def paper_task_paths(params: Any, planes: list[str], points: int = 40) -> list[Any]:
+    """The paper's six paths (those of ``planes``) as :class:`calib.design.TaskPath`:
+    ``points`` points along each, their motors from the IK of ``params``."""
+    import numpy as np
+
+    from calib.design import TaskPath
+    from kinematics import FingerModel
+    from planners.paths import PLANES, paper_path
+
+    model = FingerModel(params)
+    out = []
+    for plane in planes:
+        eu, ev, _ = PLANES[plane]
+        for name in ("square", "circle", "step"):
+            path = paper_path(name, plane)
+            tips = path.point_at(np.linspace(0.0, path.length, points))
+            out.append(TaskPath(model.motors_from_tip(tips), np.stack([eu, ev])))
+    return out

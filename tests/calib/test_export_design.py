@@ -8,7 +8,7 @@ import subprocess
 import numpy as np
 import pytest
 
-from calib.design import design_poses, information_logdet
+from calib.design import DOptimal, PathVariance, TaskPath, design_poses, information_logdet
 from calib.export import export_params
 from kinematics import FingerModel, load_params
 from sim.truth import draw_truth
@@ -66,8 +66,45 @@ def test_pose_design_beats_random_and_stays_inside():
     d = design_poses(PARAMS, 25, candidates=1500, seed=1)
     lim = PARAMS.limits
     assert np.all((d.motors >= lim[:, 0]) & (d.motors <= lim[:, 1]))
-    assert d.logdet > d.logdet_random + 5.0
+    assert d.value > d.value_random + 5.0 and d.criterion == "D-optimal"
     again = design_poses(PARAMS, 25, candidates=1500, seed=1)
     np.testing.assert_array_equal(d.motors, again.motors)
     assert np.isfinite(information_logdet(np.zeros((1, 3, 47)), __import__(
         "calib.priors", fromlist=["Priors"]).Priors.default()))
+
+
+def test_path_variance_gain_is_the_exact_drop_and_the_design_targets_the_path():
+    from calib.design import _pose_jacobians, _prior_info
+    from calib.priors import Priors
+    from kinematics import FingerModel
+
+    model = FingerModel(PARAMS)
+    # a short flexion stroke (motors by IK of points along a line in the x = 0 plane)
+    tips = np.stack([np.zeros(20), np.linspace(-65, -55, 20), np.full(20, 30.0)], 1)
+    task = [TaskPath(model.motors_from_tip(tips), np.array([[0, 1.0, 0], [0, 0, 1.0]]))]
+    crit = PathVariance(model, task)
+    prior = _prior_info(Priors.default())
+    rng = np.random.default_rng(0)
+    lim = PARAMS.limits
+    C = lim[:, 0] + (0.1 + 0.8 * rng.random((5, 3))) * (lim[:, 1] - lim[:, 0])
+    Jc = _pose_jacobians(model, C, 0.1)
+    info = prior + Jc[0].T @ Jc[0]
+    g = crit.gains(info, Jc)
+    for i in range(5):
+        exact = crit.value(info + Jc[i].T @ Jc[i]) - crit.value(info)
+        assert g[i] == pytest.approx(exact, rel=1e-6, abs=1e-12)
+    # D-optimal gains are exact too (log det of the updated information)
+    gd = DOptimal().gains(info, Jc)
+    ld = np.linalg.slogdet(info)[1]
+    # (slogdet of the ill-conditioned information itself carries ~1e-7 of rounding)
+    assert gd[2] == pytest.approx(np.linalg.slogdet(info + Jc[2].T @ Jc[2])[1] - ld, rel=1e-6)
+    # designed for the stroke, 12 poses predict it better than D-optimal and random ones
+    pv = design_poses(PARAMS, 12, candidates=800, seed=2, criterion=crit)
+    dopt = design_poses(PARAMS, 12, candidates=800, seed=2)
+    J_pv, J_d = _pose_jacobians(model, pv.motors, 0.1), _pose_jacobians(model, dopt.motors, 0.1)
+    var_pv = -crit.value(prior + np.einsum("nij,nik->jk", J_pv, J_pv))
+    var_d = -crit.value(prior + np.einsum("nij,nik->jk", J_d, J_d))
+    assert var_pv < 0.9 * var_d and pv.value > pv.value_random
+    assert pv.criterion == "path variance"
+    with pytest.raises(ValueError):
+        PathVariance(model, [])

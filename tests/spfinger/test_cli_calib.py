@@ -86,6 +86,15 @@ def test_design_poses(tmp_path, capsys):
     sim = tmp_path / "d.csv"
     assert main(["simulate", "--pose-list", str(out), "--out", str(sim)]) == 0
     assert len(load_dataset(sim)) == 12
+    pv = tmp_path / "paths.csv"
+    assert main(["design-poses", "-n", "8", "--candidates", "400", "--criterion", "paths",
+                 "--planes", "flexion", "--out", str(pv)]) == 0
+    assert "along the paths" in capsys.readouterr().out
+    assert len(pv.read_text().splitlines()) == 9
+    bad = tmp_path / "bad.csv"
+    assert main(["design-poses", "-n", "8", "--criterion", "paths", "--planes", "sagittal",
+                 "--out", str(bad)]) == 1
+    assert "sagittal" in capsys.readouterr().err and not bad.exists()
 
 
 def test_export_refuses_a_finger_that_does_not_close(tmp_path, capsys):
