@@ -172,7 +172,8 @@ def run_path_cmd(args: argparse.Namespace) -> int:
         print(f"  trial {k}: " + _fmt_scores(sc), file=sys.stderr)
     combined = {"path": args.path, "plane": args.plane,
                 "params": "calibrated" if args.params and "calibration" in params.extra
-                else "nominal", "planner": args.planner, **combine_trials(scores)}
+                else "nominal", "planner": args.planner, **combine_trials(scores),
+                "alignment": _alignment(args)}
     if any("true" in s for s in scores):
         combined["true"] = combine_trials(scores, "true")
         combined["true_absolute"] = combine_trials(scores, "true_absolute")
@@ -245,6 +246,13 @@ def _plot_trials(file: Path, path: Any, scores: list[dict[str, Any]], title: str
     plt.close(fig)
 
 
+def _alignment(args: argparse.Namespace) -> dict[str, Any]:
+    """How the camera tracks were put into the path's frame (recorded with the metrics)."""
+    return {"start": f"mean of the frames at rest ({args.dwell:g} s dwell)" if args.dwell > 0
+            else "first frame", "scale": "prism ratio",
+            "camera_rotation_from": args.camera_calibration}
+
+
 def score_cmd(args: argparse.Namespace) -> int:
     from calib.datasets import load_dataset
     from kinematics.fileio import atomic_write_text
@@ -271,11 +279,14 @@ def repeatability_cmd(args: argparse.Namespace) -> int:
     from kinematics.fileio import atomic_write_text
     from planners.paths import PAPER_SPEEDS
     from sim.truth import resolve_truth
-    from spfinger.workflows import combine_trials
+    from spfinger.workflows import camera_rotation, combine_trials
 
     nominal = load_params(args.nominal) if args.nominal else nominal_params()
     calibrated = load_params(args.calibrated)
     truth = resolve_truth(args.truth)[0]
+    if args.camera_calibration:       # fail now, not after the flexion paths have run
+        for plane in ("flexion", "abduction"):
+            camera_rotation(args.camera_calibration, plane)
     planners = [p.strip() for p in args.planners.split(",") if p.strip()]
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -291,7 +302,7 @@ def repeatability_cmd(args: argparse.Namespace) -> int:
                     scores, _ = run_trials(params, truth, name, plane, speed, n, planner,
                                            args)
                     row = {"path": name, "plane": plane, "params": label, "planner": planner,
-                           **combine_trials(scores)}
+                           **combine_trials(scores), "alignment": _alignment(args)}
                     if name == "step":
                         row["start_end_mm"] = row["start_end_sigma_mm"] = None
                     row["true"] = combine_trials(scores, "true")
