@@ -5,7 +5,8 @@ simulated camera now and from any real tracker later, with a per-point σ.
 
 - trajectory norm error: at frame F the expected point lies at arc length ``F·v/fps`` along
   the path; the error is the distance to the measured point; the trial's figure is its max;
-- path following error: the same with the step ``path length / frames in the trial``;
+- path following error: the same with the step ``path length / frame intervals in the
+  trial`` (the first frame on the start, the last on the end);
 - start–end norm: distance between the start and end points (closed paths): the first and
   last frames as in the paper, or — when the finger dwells at the start and the end — the
   means of the frames at rest, which measures where the finger stopped rather than one
@@ -120,7 +121,10 @@ def score_track(path: Path, track: np.ndarray, speed: float, fps: float,
     k = n if moving_frames is None else max(2, min(int(moving_frames), n))
     frames = np.arange(k)
     e_traj = np.linalg.norm(motion[:k] - path.point_at(frames * speed / fps), axis=1)
-    e_path = np.linalg.norm(motion[:k] - path.point_at(frames * path.length / k), axis=1)
+    # k frames span k − 1 frame intervals: the first frame on the start, the last on the end
+    # (with length/k a finger that follows the path perfectly would score length/k)
+    e_path = np.linalg.norm(motion[:k] - path.point_at(frames * path.length / (k - 1)),
+                            axis=1)
     i, j = int(np.argmax(e_traj)), int(np.argmax(e_path))
     se = se_sig = None
     if path.closed:

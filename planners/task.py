@@ -19,18 +19,20 @@ so that the start and end points can be measured at rest.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from planners.control import Kinematics, motor_velocities
+from planners.control import Kinematics, StepResult, motor_velocities
 from planners.estimator import AbductionEstimator
 from planners.interface import Finger
 from planners.joint import plan_min_duration, plan_paper
 from planners.paths import Path
 
-__all__ = ["BacklashState", "PlannerError", "TrialLog", "backlash_of", "move_joint_space",
+__all__ = ["BacklashState", "DriveInverse", "DriveModel", "PlannerError", "TrialLog", "backlash_of",
+           "drives_of", "move_joint_space",
            "run_path"]
 
 MAX_WAYPOINTS = 50
@@ -54,6 +56,26 @@ class BacklashState:
         self.b = np.asarray(backlash, dtype=float)
         self.y: np.ndarray | None = None
 
+    def take_up(self, step: StepResult, m: np.ndarray, vmax: np.ndarray,
+                crossing_s: np.ndarray, engage: float = 0.02) -> StepResult:
+        """Add to each motor's command the velocity that crosses what is left of its dead
+        band in the direction the joint is to move, within ``crossing_s`` (3,) s.
+
+        Only motors commanded faster than ``engage`` × their speed limit take part, so a
+        motor the path barely uses (the abduction in the flexion plane) is not driven back
+        and forth across its dead band by the noise of its command. Each command stays
+        within its speed limit; the feedback sees the joint move again once engaged.
+        """
+        if self.y is None or not np.any(self.b > 0):
+            return step
+        u = step.velocities
+        d = np.where(np.abs(u) > engage * vmax, np.sign(u), 0.0)
+        # motor-side position the joint needs for moving in direction d, minus where it is
+        gap = d * 0.5 * self.b - (np.asarray(m, dtype=float) - self.y)
+        gap = np.where(d * gap > 0, gap, 0.0)
+        v = np.clip(u + gap / crossing_s, -vmax, vmax)
+        return StepResult(v, step.scale, step.sigma_min, step.damped, step.guarded)
+
     def joint(self, m: np.ndarray) -> np.ndarray:
         m = np.asarray(m, dtype=float)
         if self.y is None:
@@ -62,6 +84,38 @@ class BacklashState:
         self.y = np.where(m - self.y > half, m - half,
                           np.where(m - self.y < -half, m + half, self.y))
         return self.y.copy()
+
+
+@dataclass(frozen=True)
+class DriveModel:
+    """What each motor's velocity loop does with a command: a steady-state gain and a
+    first-order lag (``v̇ = (g·u − v)/τ``), as identified by :func:`calib.drives.identify_drives`.
+
+    Path following sends its commands through the model's inverse
+    (:class:`DriveInverse`), so a slow, weak drive (the Hall-only abduction motor) delivers
+    on time what the path needs.
+    """
+
+    tau_s: np.ndarray            # (3,) s
+    velocity_gain: np.ndarray    # (3,)
+
+    def __post_init__(self) -> None:
+        tau = np.asarray(self.tau_s, dtype=float)
+        g = np.asarray(self.velocity_gain, dtype=float)
+        if tau.shape != (3,) or g.shape != (3,) or np.any(tau < 0) or np.any(g <= 0):
+            raise ValueError(f"a drive model needs three τ ≥ 0 and three gains > 0 "
+                             f"(got {self.tau_s}, {self.velocity_gain})")
+        object.__setattr__(self, "tau_s", tau)
+        object.__setattr__(self, "velocity_gain", g)
+
+
+def drives_of(params: object) -> DriveModel | None:
+    """The identified drive model in a parameter file (None when it has none)."""
+    entry = getattr(params, "extra", {}).get("drives")
+    if not isinstance(entry, dict):
+        return None
+    return DriveModel(np.asarray(entry["tau_s"], dtype=float),
+                      np.asarray(entry["velocity_gain"], dtype=float))
 
 
 def backlash_of(params: object) -> np.ndarray:
@@ -146,8 +200,13 @@ def move_joint_space(finger: Finger, kin: Kinematics, target_tip: np.ndarray, *,
 
 def _approach(finger: Finger, kin: Kinematics, a: np.ndarray, b: np.ndarray, speed: float,
               kp: float, lim: np.ndarray, vmax: np.ndarray, log: TrialLog,
-              tol: float = 0.01, backlash: BacklashState | None = None) -> None:
-    """A short straight move a → b in task space, ending settled at b (logged as phase 2)."""
+              tol: float = 0.01, backlash: BacklashState | None = None,
+              drives: DriveModel | None = None) -> None:
+    """A short straight move a → b in task space, ending settled at b (logged as phase 2).
+    With a drive model the commands go through its inverse, so the lagging drives stop
+    when told instead of coasting past b and coming back (which would leave their backlash
+    the wrong way round)."""
+    inverse = DriveInverse(drives, finger.period) if drives is not None else None
     line = b - a
     length = float(np.linalg.norm(line))
     s = 0.0
@@ -157,10 +216,14 @@ def _approach(finger: Finger, kin: Kinematics, a: np.ndarray, b: np.ndarray, spe
         ref = a + min(s, length) / length * line
         ff = speed * line / length if s < length else np.zeros(3)
         step = motor_velocities(J, ff + kp * (ref - X), m, lim, vmax)
+        cmd = step.velocities
+        if inverse is not None:
+            cmd = inverse.command(cmd, vmax)
+            inverse.sent(cmd)
         s += step.scale * speed * finger.period
-        finger.command_velocities(step.velocities)
+        finger.command_velocities(cmd)
         t = finger.sync()
-        _record(log, t, 2, m, step.velocities, X, ref, step.scale)
+        _record(log, t, 2, m, cmd, X, ref, step.scale)
         if s >= length and np.linalg.norm(b - X) <= tol:
             return
     raise PlannerError("the approach to the path start did not settle")
@@ -178,11 +241,48 @@ def _hold(finger: Finger, kin: Kinematics, point: np.ndarray, seconds: float,
         _record(log, t, 3, m, zero, X, point, 1.0)
 
 
+def _follow_step(path: Path, s: float, speed: float, corr: np.ndarray, m: np.ndarray,
+                 J: np.ndarray, lim: np.ndarray, vmax: np.ndarray, damping: float,
+                 sigma_threshold: float, lead: float) -> StepResult:
+    """Path following's control step: feedforward along the path previewed by ``lead`` s,
+    plus the (capped) correction, solved for the motors."""
+    tan = path.tangent_at(np.array([min(s + speed * lead, path.length)]))[0]
+    ff = speed * tan if s < path.length else np.zeros(3)
+    return motor_velocities(J, ff + corr, m, lim, vmax, damping=damping,
+                            sigma_threshold=sigma_threshold,
+                            guard_margin=0.002 * (lim[:, 1] - lim[:, 0]))
+
+
+class DriveInverse:
+    """Commands that make the drives' velocity loops reach a target velocity by the end of
+    the control period: the discrete inverse of ``v̇ = (g·u − v)/τ``,
+    ``u = (v* − α·v̂)/(g·(1 − α))`` with ``α = e^(−T/τ)``, the velocity ``v̂`` of each motor
+    tracked by the same model from the commands sent (clipped to the speed limits)."""
+
+    def __init__(self, model: DriveModel, period: float) -> None:
+        tau = model.tau_s
+        with np.errstate(divide="ignore"):
+            self.alpha = np.where(tau > 0, np.exp(-period / np.where(tau > 0, tau, 1.0)), 0.0)
+        self.g = model.velocity_gain
+        self.v = np.zeros(3)
+
+    def command(self, target: np.ndarray, vmax: np.ndarray) -> np.ndarray:
+        """The command (3,) for ``target`` velocities at the end of the period, within
+        ``vmax``; call :meth:`sent` with what was finally sent."""
+        u = (target - self.alpha * self.v) / (self.g * (1.0 - self.alpha))
+        return np.clip(u, -vmax, vmax)
+
+    def sent(self, u: np.ndarray) -> None:
+        """Advance the model by one period under the command ``u`` actually sent."""
+        self.v = self.g * u * (1.0 - self.alpha) + self.alpha * self.v
+
+
 def run_path(finger: Finger, kin: Kinematics, path: Path, speed: float, *,
              mode: str = "follow", estimator: bool = False, joint_method: str = "min",
              kp: float = 8.0, damping: float = 2.0, sigma_threshold: float = 5.0,
              finish_tolerance: float = 0.01, approach_mm: float = 1.0,
              lead_s: float = 0.02, backlash: np.ndarray | None = None,
+             drives: DriveModel | bool | None = True, take_up_backlash: bool = True,
              dwell_s: float = 0.5, timeout: float | None = None,
              on_step: Callable[[TrialLog], None] | None = None) -> TrialLog:
     """Run ``path`` at ``speed`` mm/s; returns the log.
@@ -197,7 +297,15 @@ def run_path(finger: Finger, kin: Kinematics, path: Path, speed: float, *,
         file's calibrated ``backlash``, zeros when it has none).
     lead_s : follow mode's feedforward previews the path this long ahead (s), so that
         drives with a lagging velocity loop turn corners on time (about their time constant;
-        the default suits the sliders' 15 ms).
+        the default suits the sliders' 15 ms). Used when there is no drive model.
+    drives : follow mode's model of the drives (:class:`DriveModel`): commands go through
+        its inverse (:class:`DriveInverse`), so each motor reaches the velocity the path
+        needs by the end of the period despite its lag and gain. True (default): the
+        parameter file's identified ``drives`` when it has them; None or False: no model
+        (the ``lead_s`` preview instead, gains taken as 1).
+    take_up_backlash : with a drive model, follow mode crosses a motor's dead band quickly
+        when the path reverses it (:meth:`BacklashState.take_up`) instead of waiting for the
+        feedback to push it through while the joint stands still.
     approach_mm : follow mode first reaches a point this far back along the path's first
         segment (closed path: its last segment) and arrives at the start along it, so every
         joint's backlash sits on the side the path needs — and, on a closed path, on the same
@@ -228,6 +336,7 @@ def run_path(finger: Finger, kin: Kinematics, path: Path, speed: float, *,
     limit = timeout if timeout is not None else 3 * path.length / speed + 5.0
     bl = BacklashState(backlash_of(params) if backlash is None else backlash) \
         if mode == "follow" else None
+    dm = drives_of(params) if drives is True else (drives or None)
     try:
         if mode == "follow" and approach_mm > 0:
             # arrive at the start moving the way the path will (open path: its first
@@ -237,10 +346,12 @@ def run_path(finger: Finger, kin: Kinematics, path: Path, speed: float, *,
             d = d / np.linalg.norm(d)
             pre = wp[0] - approach_mm * d
             move_joint_space(finger, kin, pre, method=joint_method, log=log, backlash=bl)
-            _approach(finger, kin, pre, wp[0], speed, kp, lim, vmax, log, backlash=bl)
+            _approach(finger, kin, pre, wp[0], speed, kp, lim, vmax, log, backlash=bl, drives=dm)
         else:
             move_joint_space(finger, kin, wp[0], method=joint_method, log=log, backlash=bl)
         est = AbductionEstimator(finger.period) if estimator else None
+        inverse = DriveInverse(dm, finger.period) if dm is not None and mode == "follow" \
+            else None
         log.rest_start = log.t[-1] if log.t else 0.0
         _hold(finger, kin, wp[0], dwell_s, log, bl)
         log.task_start = log.t[-1] if log.t else 0.0
@@ -268,19 +379,23 @@ def run_path(finger: Finger, kin: Kinematics, path: Path, speed: float, *,
                 ref = wp[k_wp]
             else:
                 ref = path.point_at(np.array([s_ref]))[0]
-                tan = path.tangent_at(np.array([min(s_ref + speed * lead_s,
-                                                    path.length)]))[0]
-                ff = speed * tan if s_ref < path.length else np.zeros(3)
                 # the correction is capped: where the tip cannot follow (a limit, a
                 # singularity) a growing error must not turn into a lunge
                 corr = kp * (ref - X)
                 nc = float(np.linalg.norm(corr))
                 if nc > speed:
                     corr *= speed / nc
-                xdot = ff + corr
-                step = motor_velocities(J, xdot, m, lim, vmax, damping=damping,
-                                        sigma_threshold=sigma_threshold,
-                                        guard_margin=0.002 * (lim[:, 1] - lim[:, 0]))
+                solve = functools.partial(_follow_step, path, s_ref, speed, corr, m, J, lim,
+                                          vmax, damping, sigma_threshold)
+                # with a drive model the inverse below cancels the lag: the target is the
+                # velocity one period ahead; without, the preview makes up for it
+                step = solve(lead_s if inverse is None else finger.period)
+                if bl is not None and inverse is not None and take_up_backlash:
+                    # (without a drive model the lag would turn the burst into a swing)
+                    step = bl.take_up(step, m, vmax, np.full(3, 3 * finger.period))
+                if inverse is not None:
+                    step = StepResult(inverse.command(step.velocities, vmax), step.scale,
+                                      step.sigma_min, step.damped, step.guarded)
                 s_ref = min(path.length, s_ref + step.scale * speed * finger.period)
                 if s_ref >= path.length and not log.path_done and \
                         np.all(np.abs(ref - X) <= TOLERANCE_MM):
@@ -289,6 +404,8 @@ def run_path(finger: Finger, kin: Kinematics, path: Path, speed: float, *,
                     log.waypoints_reached = len(wp) - 1
                     break
             cmd = step.velocities
+            if inverse is not None:
+                inverse.sent(cmd)
             finger.command_velocities(cmd)
             t = finger.sync()
             _record(log, t, 1, m, cmd, X, ref, step.scale)
@@ -304,8 +421,8 @@ def run_path(finger: Finger, kin: Kinematics, path: Path, speed: float, *,
             # (back off along the last segment, come in again), so both see one backlash
             d = (wp[-1] - wp[-2]) / np.linalg.norm(wp[-1] - wp[-2])
             pre = wp[-1] - approach_mm * d
-            _approach(finger, kin, wp[-1], pre, speed, kp, lim, vmax, log, backlash=bl)
-            _approach(finger, kin, pre, wp[-1], speed, kp, lim, vmax, log, backlash=bl)
+            _approach(finger, kin, wp[-1], pre, speed, kp, lim, vmax, log, backlash=bl, drives=dm)
+            _approach(finger, kin, pre, wp[-1], speed, kp, lim, vmax, log, backlash=bl, drives=dm)
             t = log.t[-1]
         finger.command_velocities(np.zeros(3))
         finger.sync()

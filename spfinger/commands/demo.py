@@ -15,7 +15,8 @@ def register(sub: Any) -> None:
         "demo", help="run the main job end to end on the shipped data",
         description="The README's main job: check the nominal finger, calibrate it from the "
                     "shipped 3-D dataset (validated on the shipped held-out set), export the "
-                    "calibrated parameters as JSON and as a C header, calibrate the cameras "
+                    "calibrated parameters as JSON and as a C header, identify the drives' "
+                    "velocity loops over simulated CAN, calibrate the cameras "
                     "from the shipped static camera sets, run the flexion square "
                     "over simulated CAN with the nominal and the calibrated parameters, and "
                     "print the before/after tables. Everything goes to --out.")
@@ -48,11 +49,11 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     params = nominal_params()
     save_params(params, out / "nominal.json")
-    print(f"[1/5] nominal finger → {out / 'nominal.json'}; design targets: ", end="")
+    print(f"[1/6] nominal finger → {out / 'nominal.json'}; design targets: ", end="")
     rep = check_design(params, grid=15)
     print("met" if rep.ok else "MISSED: " + "; ".join(rep.failures))
     data = shipped_datasets()
-    print(f"[2/5] calibrating from {data / 'static_3d.csv'} (60 poses, 3-D device), "
+    print(f"[2/6] calibrating from {data / 'static_3d.csv'} (60 poses, 3-D device), "
           f"held-out check on {data / 'static_3d_validation.csv'}")
     ds = load_dataset(data / "static_3d.csv", limits=params.limits)
     val = load_dataset(data / "static_3d_validation.csv", limits=params.limits)
@@ -60,9 +61,23 @@ def run(args: argparse.Namespace) -> int:
         validation=[val], folds=5,
         progress=lambda s: print("      " + s.strip(), file=sys.stderr, flush=True)))
     files = write_report(result, out / "report")
-    export_params(result.params, "json", out / "calibrated.json")
-    export_params(result.params, "c", out / "spfinger_params.h")
-    print("[3/5] calibrated parameters → "
+    print("[3/6] identifying the drives' velocity loops over simulated CAN (velocity steps, "
+          "one motor at a time)")
+    from calib.drives import AXES, identify_drives
+    from sim.truth import default_truth
+    from spfinger.workflows import open_backend
+
+    with open_backend("can", default_truth()) as (finger, _):
+        drives = identify_drives(finger, params.limits, params.speed_limits)
+    for a in drives.axes:
+        print(f"      {AXES[a.axis]}: lag {1000 * a.tau_s:.1f} ms, velocity gain "
+              f"{a.velocity_gain:.3f}, delay {a.delay_periods} periods")
+    extra = dict(result.params.extra)
+    extra["drives"] = drives.to_extra("spfinger demo: identify-drives over simulated CAN")
+    calibrated = result.params.replace(extra=extra)
+    export_params(calibrated, "json", out / "calibrated.json")
+    export_params(calibrated, "c", out / "spfinger_params.h")
+    print("[4/6] calibrated parameters (geometry, backlash, drives) → "
           f"{out / 'calibrated.json'}, C header → {out / 'spfinger_params.h'}")
     # the cameras get their own calibration from the static camera sets: their image-plane
     # rotations straighten the filmed tracks. It is kept apart from the controller's 3-D
@@ -72,9 +87,9 @@ def run(args: argparse.Namespace) -> int:
             for p in ("flexion", "abduction")]
     cam_result = calibrate(cams, params, CalibrationOptions(folds=0))
     export_params(cam_result.params, "json", out / "cameras.json")
-    print(f"[4/5] cameras calibrated from the static camera sets → {out / 'cameras.json'} "
+    print(f"[5/6] cameras calibrated from the static camera sets → {out / 'cameras.json'} "
           "(used only to straighten the filmed tracks)")
-    print("[5/5] the flexion square at 10 mm/s over simulated CAN (MC3001 drives on the "
+    print("[6/6] the flexion square at 10 mm/s over simulated CAN (MC3001 drives on the "
           "virtual bus), 3 trials each, path-following planner")
     runs = {}
     for label, pfile in (("nominal", out / "nominal.json"),

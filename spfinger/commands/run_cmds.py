@@ -23,7 +23,8 @@ PAPER = {
 }
 
 
-def _backend_args(p: argparse.ArgumentParser) -> None:
+def backend_args(p: argparse.ArgumentParser) -> None:
+    """--backend/--interface/--channel/--bitrate/--truth: which finger to drive."""
     p.add_argument("--backend", choices=("sim", "can"), default="can",
                    help="can: the CAN driver (default; simulated drives on the virtual bus); "
                         "sim: the bare simulator")
@@ -34,6 +35,9 @@ def _backend_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--bitrate", type=int, default=250_000)
     p.add_argument("--truth", help="the simulated finger's true geometry (default: the "
                                    "default truth, behind the shipped datasets)")
+
+
+def _scoring_args(p: argparse.ArgumentParser) -> None:
     _camera_arg(p)
     p.add_argument("--dwell", type=dwell_seconds, default=0.5, metavar="S",
                    help="the finger rests S seconds at the start and at the end (default 0.5); "
@@ -68,7 +72,8 @@ def register(sub: Any) -> None:
     r.add_argument("--trials", type=int, default=5)
     r.add_argument("--planner", choices=("paper", "follow"), default="follow")
     r.add_argument("--seed", type=int, default=0)
-    _backend_args(r)
+    backend_args(r)
+    _scoring_args(r)
     r.add_argument("--out", required=True, help="output directory")
     r.set_defaults(func=run_path_cmd)
 
@@ -94,7 +99,8 @@ def register(sub: Any) -> None:
     q.add_argument("--calibrated", required=True, help="calibrated parameter file")
     q.add_argument("--planners", default="paper,follow")
     q.add_argument("--trials", type=int, default=None, help="override the trial counts")
-    _backend_args(q)
+    backend_args(q)
+    _scoring_args(q)
     q.add_argument("--out", required=True, help="output directory")
     q.set_defaults(func=repeatability_cmd)
 

@@ -22,8 +22,11 @@ def test_metrics_on_a_known_track():
     m = score_track(path, track, v, fps, sigma=0.05)
     lag = 0.1 * v * 90 / fps
     assert m.traj_max == pytest.approx(math.hypot(lag, 0.2), rel=1e-9)
-    # path step = length / frames: expected y at frame F is F·30/91, measured 0.3·F
-    assert m.path_max == pytest.approx(math.hypot(90 * (30 / 91 - 0.3), 0.2), rel=1e-9)
+    # path step = length / frame intervals: expected y at frame F is F·30/90, measured 0.3·F
+    assert m.path_max == pytest.approx(math.hypot(90 * (30 / 90 - 0.3), 0.2), rel=1e-9)
+    # a track on the path at any constant speed has no path-following error
+    even = np.stack([np.zeros(61), np.linspace(0, 30.0, 61), np.zeros(61)], 1)
+    assert score_track(path, even, v, fps).path_max == pytest.approx(0.0, abs=1e-12)
     assert m.start_end is None and m.traj_max_sigma == 0.05
     sq = square("flexion")
     t2 = sq.point_at(np.linspace(0, sq.length, 241))

@@ -8,7 +8,7 @@ import pytest
 from kinematics import FingerModel
 from planners.control import Kinematics, motor_velocities
 from planners.paths import PAPER_SPEEDS, Polyline, paper_path
-from planners.task import PlannerError, run_path
+from planners.task import DriveInverse, DriveModel, PlannerError, drives_of, run_path
 from sim.drive import DriveEffects
 from sim.finger import SimulatedFinger
 from sim.truth import default_truth
@@ -129,3 +129,34 @@ def test_backlash_state_is_the_play_operator():
     assert bs.joint(np.array([0.5, 0, 0]))[0] == pytest.approx(0.4)   # dragged b/2 behind
     assert bs.joint(np.array([0.45, 0, 0]))[0] == pytest.approx(0.4)  # reversal: stays
     assert bs.joint(np.array([0.1, 0, 0]))[0] == pytest.approx(0.2)   # dragged the other way
+
+
+def test_drive_inverse_reaches_the_target_in_one_period():
+    model = DriveModel(np.array([0.06, 0.015, 0.0]), np.array([0.9, 0.99, 1.0]))
+    inv = DriveInverse(model, 0.01)
+    v0 = np.array([0.2, -1.0, 0.3])
+    inv.v = v0.copy()
+    target = np.array([0.5, 2.0, -0.4])
+    u = inv.command(target, np.full(3, 100.0))
+    a = np.exp(-0.01 / np.array([0.06, 0.015, 1e-300]))
+    v1 = model.velocity_gain * u + (v0 - model.velocity_gain * u) * a
+    np.testing.assert_allclose(v1, target, rtol=1e-12)
+    # clipped to the speed limits, and the model follows what was sent
+    u2 = inv.command(np.array([50.0, 0, 0]), np.array([1.0, 1, 1]))
+    assert u2[0] == 1.0
+    with pytest.raises(ValueError):
+        DriveModel(np.array([0.1, 0.1]), np.ones(3))
+
+
+def test_identified_drives_make_abduction_follow_the_clock():
+    dyn = DriveModel(np.array([0.06, 0.015, 0.015]), np.array([0.9, 0.99, 0.99]))
+    path = paper_path("square", "abduction")
+    errs = {}
+    for label, drives in (("without", None), ("with", dyn)):
+        f = SimulatedFinger(TRUTH, effects=DriveEffects().without("backlash", "play"))
+        log = run_path(f, KIN, path, 10.0, drives=drives)
+        ts = np.arange(log.task_start, log.path_done, 1 / 30)
+        exp = path.point_at((ts - log.task_start) * 10.0)
+        errs[label] = np.max(np.linalg.norm(f.tips_at(ts) - exp, axis=1))
+    assert errs["with"] < 0.6 * errs["without"], errs
+    assert drives_of(TRUTH) is None

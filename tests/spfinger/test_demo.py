@@ -15,7 +15,10 @@ def test_demo(tmp_path, capsys):
               "report/report.json"):
         assert (tmp_path / f).stat().st_size > 0
     m = json.loads((tmp_path / "run_calibrated" / "metrics.json").read_text())["combined"]
-    # with the cameras' calibrated rotation the camera measures what the true tip did (the
-    # default truth's flexion camera is 0.95° askew: uncorrected, +0.3 mm on the square)
-    assert abs(m["traj_max_mm"] - m["true"]["traj_max_mm"]) < 0.1
-    assert m["true"]["traj_max_mm"] < 0.35 and m["start_end_mm"] < 0.05
+    # the tracks were straightened by the cameras' own calibration, and the calibrated
+    # finger (geometry, backlash and the identified drives) meets the targets
+    assert m["alignment"]["camera_rotation_from"].endswith("cameras.json")
+    assert m["true"]["traj_max_mm"] < 0.3 and m["true"]["start_end_mm"] < 0.05
+    assert m["traj_max_mm"] < m["true"]["traj_max_mm"] + 3 * m["traj_max_sigma_mm"]
+    cal = json.loads((tmp_path / "calibrated.json").read_text())
+    assert len(cal["drives"]["tau_s"]) == 3 and cal["drives"]["tau_s"][0] > 0.03

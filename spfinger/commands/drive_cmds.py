@@ -1,0 +1,63 @@
+"""``spfinger identify-drives``: the drives' velocity loops, into a parameter file."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Any
+
+from spfinger.commands.run_cmds import backend_args
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser(
+        "identify-drives", help="identify the drives' velocity loops (lag, gain, delay)",
+        description="From the middle of the motor box, run each motor through velocity steps "
+                    "(+v, rest, -v, rest) while the others hold, and fit each velocity loop "
+                    "as a gain, a first-order lag and a delay of whole control periods to "
+                    "its readings. Writes a copy of --params with the result under 'drives', "
+                    "which path following then uses (its commands go through the model's "
+                    "inverse). Runs on the simulated finger (sim), over CAN (can, simulated "
+                    "drives on the virtual bus by default) or on real drives.")
+    p.add_argument("--params", required=True,
+                   help="parameter file to add the drive model to (its limits bound the test)")
+    p.add_argument("--fraction", type=float, default=0.25,
+                   help="step speed as a fraction of each speed limit (default 0.25)")
+    p.add_argument("--hold", type=float, default=0.4, help="seconds per step (default 0.4)")
+    backend_args(p)
+    p.add_argument("--out", required=True, help="output parameter file (JSON)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from calib.drives import AXES, identify_drives
+    from kinematics import InputError, load_params, save_params
+    from sim.truth import resolve_truth
+    from spfinger.workflows import open_backend
+
+    if not 0 < args.fraction <= 1:
+        raise InputError("--fraction must be in (0, 1]", column="--fraction",
+                         value=args.fraction)
+    if not 0.05 <= args.hold <= 5:
+        raise InputError("--hold must be 0.05-5 s", column="--hold", value=args.hold)
+    params = load_params(args.params)
+    truth = resolve_truth(args.truth)[0]
+    print(f"identifying the drives on the {args.backend} backend", file=sys.stderr)
+    with open_backend(args.backend, truth, interface=args.interface, channel=args.channel,
+                      bitrate=args.bitrate) as (finger, _):
+        ident = identify_drives(finger, params.limits, params.speed_limits,
+                                fraction=args.fraction, hold_s=args.hold,
+                                progress=lambda s: print(s, file=sys.stderr))
+    source = f"spfinger identify-drives, {args.backend} backend" + (
+        f" ({args.interface})" if args.backend == "can" else "")
+    extra = dict(params.extra)
+    extra["drives"] = ident.to_extra(source)
+    save_params(params.replace(extra=extra), args.out)
+    units = ("rad", "mm", "mm")
+    print("motor   tau (ms)          velocity gain       delay   fit RMS")
+    for a, u in zip(ident.axes, units, strict=True):
+        print(f"{AXES[a.axis]:5s} {1000 * a.tau_s:7.2f} ± {1000 * a.tau_sigma_s:5.2f}   "
+              f"{a.velocity_gain:.4f} ± {a.gain_sigma:.4f}   {a.delay_periods} T   "
+              f"{a.rms:.2g} {u}")
+    print(f"wrote {args.out}")
+    return 0
