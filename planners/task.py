@@ -57,9 +57,12 @@ class BacklashState:
         self.y: np.ndarray | None = None
 
     def take_up(self, step: StepResult, m: np.ndarray, vmax: np.ndarray,
-                crossing_s: np.ndarray, engage: float = 0.02) -> StepResult:
+                crossing_s: np.ndarray, engage: float = 0.02,
+                directions: np.ndarray | None = None) -> StepResult:
         """Add to each motor's command the velocity that crosses what is left of its dead
-        band in the direction the joint is to move, within ``crossing_s`` (3,) s.
+        band in the direction the joint is to move, within ``crossing_s`` (3,) s. With
+        ``directions`` (3,) of ±1/0, only towards those (an approach never takes up against
+        its own direction when it corrects a hair of overshoot).
 
         Only motors commanded faster than ``engage`` × their speed limit take part, so a
         motor the path barely uses (the abduction in the flexion plane) is not driven back
@@ -70,6 +73,8 @@ class BacklashState:
             return step
         u = step.velocities
         d = np.where(np.abs(u) > engage * vmax, np.sign(u), 0.0)
+        if directions is not None:
+            d = np.where(d == directions, d, 0.0)
         # motor-side position the joint needs for moving in direction d, minus where it is
         gap = d * 0.5 * self.b - (np.asarray(m, dtype=float) - self.y)
         gap = np.where(d * gap > 0, gap, 0.0)
@@ -202,14 +207,17 @@ def _approach(finger: Finger, kin: Kinematics, a: np.ndarray, b: np.ndarray, spe
               kp: float, lim: np.ndarray, vmax: np.ndarray, log: TrialLog,
               tol: float = 0.01, backlash: BacklashState | None = None,
               drives: DriveModel | None = None) -> None:
-    """A short straight move a → b in task space, ending settled at b (logged as phase 2).
-    With a drive model the commands go through its inverse, so the lagging drives stop
-    when told instead of coasting past b and coming back (which would leave their backlash
-    the wrong way round)."""
+    """A short straight move a → b in task space, ending settled within ``tol`` of b
+    (logged as phase 2). It sets the joints' backlash for what follows. With a drive model
+    the commands go through its inverse, and a dead band that the move before left the
+    wrong way round is crossed at once, in each motor's direction of approach: otherwise
+    the feedback winds up while the joint stands still, the now prompt drive overshoots b,
+    and the way back leaves the backlash the wrong way round after all."""
     inverse = DriveInverse(drives, finger.period) if drives is not None else None
     line = b - a
     length = float(np.linalg.norm(line))
     s = 0.0
+    sense: np.ndarray | None = None
     for _ in range(int(10 * (length / speed + 2.0) / finger.period)):
         m = finger.read_encoders()
         X, J = kin.tip_and_jacobian(m if backlash is None else backlash.joint(m))
@@ -218,6 +226,12 @@ def _approach(finger: Finger, kin: Kinematics, a: np.ndarray, b: np.ndarray, spe
         step = motor_velocities(J, ff + kp * (ref - X), m, lim, vmax)
         cmd = step.velocities
         if inverse is not None:
+            if backlash is not None:
+                if sense is None:
+                    u = np.linalg.solve(J, line / length) * speed
+                    sense = np.where(np.abs(u) > 0.02 * vmax, np.sign(u), 0.0)
+                cmd = backlash.take_up(step, m, vmax, np.full(3, 3 * finger.period),
+                                       directions=sense).velocities
             cmd = inverse.command(cmd, vmax)
             inverse.sent(cmd)
         s += step.scale * speed * finger.period
