@@ -18,12 +18,13 @@ import time
 
 import numpy as np
 
+from calib.drives import identify_drives
 from kinematics import FingerModel
 from planners.control import Kinematics, motor_velocities
 from planners.joint import plan_min_duration, plan_paper
 from planners.metrics import score_track
 from planners.paths import PAPER_SPEEDS, PLANES, paper_path
-from planners.task import run_path
+from planners.task import DriveModel, run_path
 from sim.finger import SimulatedFinger
 from sim.truth import default_truth
 
@@ -71,18 +72,23 @@ def main() -> None:
           f"{statistics.median(tc) / statistics.median(tp):5.2f}x the search's time; motion "
           f"shorter by {statistics.median(saved):.3f} s median, {max(saved):.3f} s max")
 
-    print("3. six paths, perfect calibration, all drive effects (max error, mm)")
+    ident = identify_drives(SimulatedFinger(truth), truth.limits, truth.speed_limits)
+    dm = DriveModel(np.array([a.tau_s for a in ident.axes]),
+                    np.array([a.velocity_gain for a in ident.axes]))
+    print("3. six paths, perfect calibration, all drive effects (max error, mm); the drive "
+          "model identified on the simulator first")
     print(f"   {'path':20s} {'paper traj':>10} {'path':>6} | {'follow traj':>11} {'path':>6}"
-          f" | {'follow+KF traj':>14}")
+          f" | {'follow+KF traj':>14} | {'follow+drives traj':>18} {'path':>6}")
     for plane in ("flexion", "abduction"):
         for name in ("square", "circle", "step"):
             path = paper_path(name, plane)
             v = PAPER_SPEEDS.get((plane, name), 10.0)
             row = []
             eu, ev, c = PLANES[plane]
-            for mode, kf in (("paper", False), ("follow", False), ("follow", True)):
+            for mode, kf, drives in (("paper", False, None), ("follow", False, None),
+                                     ("follow", True, None), ("follow", False, dm)):
                 f = SimulatedFinger(truth)
-                log = run_path(f, fast, path, v, mode=mode, estimator=kf)
+                log = run_path(f, fast, path, v, mode=mode, estimator=kf, drives=drives)
                 ts = np.arange(log.task_start, log.task_end, 1 / 30)
                 rel = f.tips_at(ts) - c       # in the path's plane, as a camera sees it
                 tips = c + (rel @ eu)[:, None] * eu + (rel @ ev)[:, None] * ev
@@ -90,7 +96,7 @@ def main() -> None:
                 row.append(score_track(path, tips, v, 30.0, moving_frames=moving))
             print(f"   {plane + ' ' + name:20s} {row[0].traj_max:10.3f} {row[0].path_max:6.3f}"
                   f" | {row[1].traj_max:11.3f} {row[1].path_max:6.3f} | "
-                  f"{row[2].traj_max:14.3f}")
+                  f"{row[2].traj_max:14.3f} | {row[3].traj_max:18.3f} {row[3].path_max:6.3f}")
 
 
 if __name__ == "__main__":
