@@ -3,7 +3,8 @@
 - ``json``: the parameter-file contract (:func:`kinematics.save_params`);
 - ``yaml``: the same content as YAML;
 - ``c``: one header, ``spfinger_params.h``-style: the constants (``#define``s and a
-  ``static const float`` parameter array), then the CasADi-generated FK and Jacobian in
+  ``static const float`` parameter array; the calibrated backlash and the identified drive
+  model when the file has them), then the CasADi-generated FK and Jacobian in
   single precision with the parameters folded in, and a small wrapper
   ``int spfinger_fk_jac_f(const float m[3], float X[3], float J[9])`` (J column-major;
   returns non-zero — and NaN outputs — when a loop cannot close).
@@ -65,6 +66,7 @@ def c_header(params: FingerParams, guard: str = "SPFINGER_PARAMS_H") -> str:
                  + "}")
     lines.append("static const float spfinger_params[SPFINGER_N_PARAMS] = {"
                  + ", ".join(f"{float(v)!r}f" for v in p) + "};")
+    lines += _controller_constants(params)
     lines += ["", "/* ---- CasADi-generated FK and Jacobian (single precision) ---- */", ""]
     body = generate_c(model, name="spfinger_fk_jac_gen", real="float")
     # header-only: every generated symbol static, so any number of files may include it
@@ -88,6 +90,29 @@ def c_header(params: FingerParams, guard: str = "SPFINGER_PARAMS_H") -> str:
     ]
     text = "\n".join(lines)
     return _with_work_size(text, body)
+
+
+def _controller_constants(params: FingerParams) -> list[str]:
+    """The calibrated backlash and drive model, when the file has them, for a controller
+    on the microcontroller (what ``planners.task`` uses in Python)."""
+    out: list[str] = []
+    bl = params.extra.get("backlash")
+    if isinstance(bl, dict) and len(bl.get("values", [])) == 3:
+        out += ["", "/* calibrated backlash per motor (rad, mm, mm): the joint sits b/2 behind "
+                "the motor */", "#define SPFINGER_HAS_BACKLASH 1"]
+        out += [f"#define SPFINGER_M{k + 1}_BACKLASH {float(v)!r}f"
+                for k, v in enumerate(bl["values"])]
+    dr = params.extra.get("drives")
+    if isinstance(dr, dict) and len(dr.get("tau_s", [])) == 3:
+        out += ["", "/* identified velocity loops: v' = (g*u(t - d*T) - v)/tau */",
+                "#define SPFINGER_HAS_DRIVES 1"]
+        for k in range(3):
+            out.append(f"#define SPFINGER_M{k + 1}_TAU_S {float(dr['tau_s'][k])!r}f")
+            out.append(f"#define SPFINGER_M{k + 1}_VELOCITY_GAIN "
+                       f"{float(dr['velocity_gain'][k])!r}f")
+            out.append(f"#define SPFINGER_M{k + 1}_DELAY_PERIODS "
+                       f"{int(dr.get('delay_periods', [0, 0, 0])[k])}")
+    return out
 
 
 def _with_work_size(text: str, body: str) -> str:

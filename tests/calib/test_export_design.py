@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from calib.design import DOptimal, PathVariance, TaskPath, design_poses, information_logdet
-from calib.export import export_params
+from calib.export import c_header, export_params
 from kinematics import FingerModel, load_params
 from sim.truth import draw_truth
 from tests.conftest import box_samples
@@ -60,6 +60,28 @@ def test_c_header_against_python(tmp_path):
     # a triple that cannot close reports it
     bad = subprocess.run([str(exe)], input="0 60 0", capture_output=True, text=True).stdout
     assert bad.split()[0] != "0"
+
+
+@pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
+def test_c_header_carries_backlash_and_drives(tmp_path):
+    extra = {"backlash": {"values": [0.0104, 0.02, 0.018]},
+             "drives": {"tau_s": [0.06, 0.015, 0.016], "velocity_gain": [0.9, 0.99, 0.98],
+                        "delay_periods": [0, 1, 0]}}
+    h = tmp_path / "spfinger_params.h"
+    export_params(PARAMS.replace(extra=extra), "c", h)
+    main = tmp_path / "main.c"
+    main.write_text('#include <stdio.h>\n#include "spfinger_params.h"\n'
+                    "int main(void){ printf(\"%g %g %g %g %d\\n\", SPFINGER_M1_BACKLASH, "
+                    "SPFINGER_M3_TAU_S, SPFINGER_M1_VELOCITY_GAIN, SPFINGER_M3_VELOCITY_GAIN, "
+                    "SPFINGER_M2_DELAY_PERIODS); return 0; }\n")
+    exe = tmp_path / "k"
+    subprocess.run(["gcc", "-std=c99", "-Wall", "-Werror", "-Wno-unused-function",
+                    "-Wno-unused-parameter", "-o", str(exe), str(main), "-lm"],
+                   check=True, capture_output=True)
+    vals = subprocess.run([str(exe)], capture_output=True, text=True, check=True).stdout.split()
+    np.testing.assert_allclose([float(v) for v in vals], [0.0104, 0.016, 0.9, 0.98, 1],
+                               rtol=1e-6)
+    assert "SPFINGER_HAS_DRIVES" not in c_header(PARAMS)
 
 
 def test_pose_design_beats_random_and_stays_inside():
