@@ -25,15 +25,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from kinematics.errors import InputError
 from planners.control import Kinematics, StepResult, motor_velocities
 from planners.estimator import AbductionEstimator
 from planners.interface import Finger
 from planners.joint import plan_min_duration, plan_paper
 from planners.paths import Path
 
-__all__ = ["BacklashState", "DriveInverse", "DriveModel", "PlannerError", "TrialLog", "backlash_of",
-           "drives_of", "move_joint_space",
-           "run_path"]
+__all__ = ["BacklashState", "DriveInverse", "DriveModel", "PlannerError", "TrialLog",
+           "backlash_of", "drives_of", "move_joint_space", "run_path"]
 
 MAX_WAYPOINTS = 50
 TOLERANCE_MM = 0.1
@@ -93,34 +93,50 @@ class BacklashState:
 
 @dataclass(frozen=True)
 class DriveModel:
-    """What each motor's velocity loop does with a command: a steady-state gain and a
-    first-order lag (``v̇ = (g·u − v)/τ``), as identified by :func:`calib.drives.identify_drives`.
+    """What each motor's velocity loop does with a command: a steady-state gain, a
+    first-order lag and a delay of whole control periods (``v̇ = (g·u(t − d·T) − v)/τ``), as
+    identified by :func:`calib.drives.identify_drives`.
 
     Path following sends its commands through the model's inverse
     (:class:`DriveInverse`), so a slow, weak drive (the Hall-only abduction motor) delivers
     on time what the path needs.
     """
 
-    tau_s: np.ndarray            # (3,) s
-    velocity_gain: np.ndarray    # (3,)
+    tau_s: np.ndarray                       # (3,) s
+    velocity_gain: np.ndarray               # (3,)
+    delay_periods: np.ndarray = field(default_factory=lambda: np.zeros(3, int))
 
     def __post_init__(self) -> None:
         tau = np.asarray(self.tau_s, dtype=float)
         g = np.asarray(self.velocity_gain, dtype=float)
-        if tau.shape != (3,) or g.shape != (3,) or np.any(tau < 0) or np.any(g <= 0):
-            raise ValueError(f"a drive model needs three τ ≥ 0 and three gains > 0 "
-                             f"(got {self.tau_s}, {self.velocity_gain})")
+        d = np.asarray(self.delay_periods)
+        if tau.shape != (3,) or g.shape != (3,) or d.shape != (3,) or np.any(tau < 0) \
+                or np.any(g <= 0) or np.any(d < 0) or np.any(d != np.round(d)):
+            raise ValueError(f"a drive model needs three τ ≥ 0, three gains > 0 and three "
+                             f"whole delays ≥ 0 (got {self.tau_s}, {self.velocity_gain}, "
+                             f"{self.delay_periods})")
         object.__setattr__(self, "tau_s", tau)
         object.__setattr__(self, "velocity_gain", g)
+        object.__setattr__(self, "delay_periods", d.astype(int))
 
 
 def drives_of(params: object) -> DriveModel | None:
-    """The identified drive model in a parameter file (None when it has none)."""
+    """The identified drive model in a parameter file (None when it has none).
+
+    Raises
+    ------
+    InputError
+        When the file's ``drives`` entry is not a usable model.
+    """
     entry = getattr(params, "extra", {}).get("drives")
-    if not isinstance(entry, dict):
+    if entry is None:
         return None
-    return DriveModel(np.asarray(entry["tau_s"], dtype=float),
-                      np.asarray(entry["velocity_gain"], dtype=float))
+    try:
+        return DriveModel(np.asarray(entry["tau_s"], dtype=float),
+                          np.asarray(entry["velocity_gain"], dtype=float),
+                          np.asarray(entry.get("delay_periods", [0, 0, 0])))
+    except (KeyError, TypeError, ValueError) as exc:
+        raise InputError(f"not a drive model ({exc})", column="drives") from None
 
 
 def backlash_of(params: object) -> np.ndarray:
@@ -268,27 +284,52 @@ def _follow_step(path: Path, s: float, speed: float, corr: np.ndarray, m: np.nda
 
 
 class DriveInverse:
-    """Commands that make the drives' velocity loops reach a target velocity by the end of
-    the control period: the discrete inverse of ``v̇ = (g·u − v)/τ``,
-    ``u = (v* − α·v̂)/(g·(1 − α))`` with ``α = e^(−T/τ)``, the velocity ``v̂`` of each motor
-    tracked by the same model from the commands sent (clipped to the speed limits)."""
+    """Commands that make the drives' velocity loops reach a target velocity at the end of
+    the period the command takes effect in: the discrete inverse of the :class:`DriveModel`,
+    ``u = (v* − α·v̂)/(g·(1 − α))`` with ``α = e^(−T/τ)``, where ``v̂`` is each motor's
+    velocity when the command starts to act — predicted by the same model from the commands
+    sent (the last ``d`` of which are still in flight). Clipped to the speed limits."""
 
     def __init__(self, model: DriveModel, period: float) -> None:
         tau = model.tau_s
         with np.errstate(divide="ignore"):
             self.alpha = np.where(tau > 0, np.exp(-period / np.where(tau > 0, tau, 1.0)), 0.0)
         self.g = model.velocity_gain
-        self.v = np.zeros(3)
+        self.delay = model.delay_periods
+        self.v = np.zeros(3)                      # velocity now
+        self.queue = np.zeros((int(self.delay.max()), 3))   # in flight, oldest first
+
+    def _advance(self, v: np.ndarray, u: np.ndarray) -> np.ndarray:
+        return self.g * u * (1.0 - self.alpha) + self.alpha * v
+
+    def _at_effect(self) -> np.ndarray:
+        """Velocity (3,) when a command sent now starts to act (after its delay)."""
+        v = self.v.copy()
+        n = self.queue.shape[0]
+        for i in range(n):
+            # motor k's command i of the queue acts before the new one iff i ≥ n − d_k
+            acts = i >= n - self.delay
+            v = np.where(acts, self._advance(v, self.queue[i]), v)
+        return v
 
     def command(self, target: np.ndarray, vmax: np.ndarray) -> np.ndarray:
-        """The command (3,) for ``target`` velocities at the end of the period, within
-        ``vmax``; call :meth:`sent` with what was finally sent."""
-        u = (target - self.alpha * self.v) / (self.g * (1.0 - self.alpha))
+        """The command (3,) for ``target`` velocities at the end of the period in which it
+        acts, within ``vmax``; call :meth:`sent` with what was finally sent."""
+        u = (target - self.alpha * self._at_effect()) / (self.g * (1.0 - self.alpha))
         return np.clip(u, -vmax, vmax)
 
     def sent(self, u: np.ndarray) -> None:
-        """Advance the model by one period under the command ``u`` actually sent."""
-        self.v = self.g * u * (1.0 - self.alpha) + self.alpha * self.v
+        """Advance the model by one period after the command ``u`` was sent."""
+        u = np.asarray(u, dtype=float)
+        n = self.queue.shape[0]
+        if n == 0:
+            self.v = self._advance(self.v, u)
+            return
+        # what acts during this period: for motor k the command sent d_k periods ago
+        acting = np.array([u[k] if self.delay[k] == 0 else self.queue[n - self.delay[k], k]
+                           for k in range(3)])
+        self.v = self._advance(self.v, acting)
+        self.queue = np.vstack([self.queue[1:], u[None, :]])
 
 
 def run_path(finger: Finger, kin: Kinematics, path: Path, speed: float, *,
@@ -402,8 +443,9 @@ def run_path(finger: Finger, kin: Kinematics, path: Path, speed: float, *,
                 solve = functools.partial(_follow_step, path, s_ref, speed, corr, m, J, lim,
                                           vmax, damping, sigma_threshold)
                 # with a drive model the inverse below cancels the lag: the target is the
-                # velocity one period ahead; without, the preview makes up for it
-                step = solve(lead_s if inverse is None else finger.period)
+                # velocity when the command has acted; without, the preview makes up for it
+                step = solve(lead_s if dm is None
+                             else finger.period * (1 + int(dm.delay_periods.max())))
                 if bl is not None and inverse is not None and take_up_backlash:
                     # (without a drive model the lag would turn the burst into a swing)
                     step = bl.take_up(step, m, vmax, np.full(3, 3 * finger.period))

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from kinematics import FingerModel
+from kinematics import FingerModel, InputError
 from planners.control import Kinematics, motor_velocities
 from planners.paths import PAPER_SPEEDS, Polyline, paper_path
 from planners.task import DriveInverse, DriveModel, PlannerError, drives_of, run_path
@@ -160,3 +160,33 @@ def test_identified_drives_make_abduction_follow_the_clock():
         errs[label] = np.max(np.linalg.norm(f.tips_at(ts) - exp, axis=1))
     assert errs["with"] < 0.6 * errs["without"], errs
     assert drives_of(TRUTH) is None
+    bad = TRUTH.replace(extra={**TRUTH.extra, "drives": {"tau_s": [0.06, 0.01]}})
+    with pytest.raises(InputError, match=r"drives.*not a drive model"):
+        drives_of(bad)
+
+
+def test_drive_inverse_with_a_delay_predicts_the_commands_in_flight():
+    model = DriveModel(np.array([0.05, 0.02, 0.03]), np.array([0.9, 1.0, 0.95]),
+                       np.array([2, 0, 1]))
+    T = 0.01
+    inv = DriveInverse(model, T)
+    a = np.exp(-T / model.tau_s)
+    sent: list[np.ndarray] = []
+    v = np.zeros(3)                      # the true drives, commands applied d periods late
+    targets = [np.array([0.3, -0.2, 0.1]), np.array([0.5, 0.4, -0.3]), np.array([0.1, 0, 0])]
+    reached = []
+    for k in range(12):
+        target = targets[min(k // 4, 2)]
+        u = inv.command(target, np.full(3, 100.0))
+        inv.sent(u)
+        sent.append(u)
+        acting = np.array([sent[k - d][i] if k - d >= 0 else 0.0
+                           for i, d in enumerate(model.delay_periods)])
+        v = model.velocity_gain * acting * (1 - a) + a * v
+        np.testing.assert_allclose(inv.v, v, atol=1e-12)     # the model tracks the drives
+        reached.append(v.copy())
+    # each motor reaches the target of the command that acts in the period it acts
+    for k in range(4, 12):
+        for i, d in enumerate(model.delay_periods):
+            want = targets[min((k - d) // 4, 2)][i]
+            assert reached[k][i] == pytest.approx(want, abs=1e-12), (k, i)
