@@ -10,7 +10,9 @@ re-raise) if anything fails mid-run.
 - ``follow``: a reference point moves along the path at ``v_desired``; command feedforward
   ``v·t(s_ref)`` plus ``k_p·(X_ref − X)``; the one speed-limit factor that scales all
   motors also slows the reference; damped least squares near singularities; a joint-limit
-  guard; done when the reference reaches the end and the tip has caught up.
+  guard; done when the reference reaches the end and the tip has caught up. With the
+  parameter file's calibrated backlash and identified drive model, commands go through the
+  model's inverse (:class:`DriveInverse`) and dead bands are taken up at reversals.
 
 Before either, a joint-space move (Algorithm 1, or its direct minimum duration) brings the
 finger to the first waypoint; the finger then rests there for a dwell, and again at the end,

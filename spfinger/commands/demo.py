@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
 import json
 import sys
 import time
@@ -37,12 +39,15 @@ def shipped_datasets() -> Path:
 
 def run(args: argparse.Namespace) -> int:
     from calib.datasets import load_dataset
+    from calib.drives import AXES, identify_drives
     from calib.export import export_params
     from calib.pipeline import CalibrationOptions, calibrate
     from calib.report import summary_table, write_report
     from kinematics import nominal_params, save_params
     from kinematics.design import check_design
+    from sim.truth import resolve_truth
     from spfinger.commands.run_cmds import run_path_cmd
+    from spfinger.workflows import open_backend
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -63,11 +68,7 @@ def run(args: argparse.Namespace) -> int:
     files = write_report(result, out / "report")
     print("[3/6] identifying the drives' velocity loops over simulated CAN (velocity steps, "
           "one motor at a time)")
-    from calib.drives import AXES, identify_drives
-    from sim.truth import default_truth
-    from spfinger.workflows import open_backend
-
-    with open_backend("can", default_truth()) as (finger, _):
+    with open_backend("can", resolve_truth(None)[0]) as (finger, _):
         drives = identify_drives(finger, params.limits, params.speed_limits)
     for a in drives.axes:
         print(f"      {AXES[a.axis]}: lag {1000 * a.tau_s:.1f} ms, velocity gain "
@@ -100,9 +101,6 @@ def run(args: argparse.Namespace) -> int:
                                 bitrate=250_000, truth=None, dwell=0.5,
                                 camera_calibration=str(out / "cameras.json"),
                                 out=str(out / f"run_{label}"))
-        import contextlib
-        import io
-
         with contextlib.redirect_stdout(io.StringIO()):
             run_path_cmd(ns)
         runs[label] = json.loads((out / f"run_{label}" / "metrics.json").read_text())
