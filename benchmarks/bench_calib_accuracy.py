@@ -18,6 +18,7 @@ from calib.datasets import Dataset
 from calib.pipeline import CalibrationOptions, calibrate
 from calib.uncertainty import crb_floor
 from calib.validate import fit_variants
+from drivers.units import FINGER_UNITS
 from kinematics import nominal_params
 from sim.collect import simulate_3d, simulate_planar
 from sim.drive import DriveEffects
@@ -29,16 +30,22 @@ def rms_against(problem, z, block, motors, true, scale=1.0):
     return float(np.sqrt(np.mean(np.sum((pred - true) ** 2, 1)))) * scale
 
 
-def case_3d(truth, effects):
+def case_3d(truth, effects, hall_period=None):
     M, P, _ = simulate_3d(truth, 60, 1, effects)
     Mv, _, Tv = simulate_3d(truth, 300, 2, effects)
     res = calibrate([Dataset("3d", M, P, np.full(60, 0.1), {}, "t", {}, "")], nominal_params(),
-                    CalibrationOptions(folds=0))
+                    CalibrationOptions(folds=0, hall_period=hall_period))
     pb, z = res.problem, res.fit.z
     rp, rz = fit_variants(pb, z)["registration_only"]
     b = pb.blocks[0]
-    return [(rms_against(rp, rz, rp.blocks[0], Mv, Tv), rms_against(pb, z, b, Mv, Tv),
+    # held-out readings go through the calibrated reading model (the Hall error) too
+    Mj, _ = pb.joint_side(z, Dataset("3d", Mv, Tv, None, {}, "v", {}, ""))
+    return [(rms_against(rp, rz, rp.blocks[0], Mv, Tv), rms_against(pb, z, b, Mj, Tv),
              crb_floor(pb, z, b, Mv)[0])]
+
+
+def case_3d_hall(truth, effects):
+    return case_3d(truth, effects, FINGER_UNITS[0].hall_period)
 
 
 def case_planar(truth, effects):
@@ -64,6 +71,7 @@ def main() -> None:
     print(f"{'data':28s} {'drives':18s} {'reg-only':>9} {'calibrated':>11} {'CR floor':>9} "
           f"{'ratio':>6}")
     for label, fn, names in (("3-D 60 poses σ0.1", case_3d, ["3-D"]),
+                             ("3-D, Hall error modelled", case_3d_hall, ["3-D"]),
                              ("camera 80+80 poses 2px", case_planar,
                               ["flexion", "abduction"])):
         for eff_name, eff in (("ideal drives", DriveEffects.ideal()),

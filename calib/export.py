@@ -3,8 +3,8 @@
 - ``json``: the parameter-file contract (:func:`kinematics.save_params`);
 - ``yaml``: the same content as YAML;
 - ``c``: one header, ``spfinger_params.h``-style: the constants (``#define``s and a
-  ``static const float`` parameter array; the calibrated backlash and the identified drive
-  model when the file has them), then the CasADi-generated FK and Jacobian in
+  ``static const float`` parameter array; the calibrated backlash, the Hall error and the
+  identified drive model when the file has them), then the CasADi-generated FK and Jacobian in
   single precision with the parameters folded in, and a small wrapper
   ``int spfinger_fk_jac_f(const float m[3], float X[3], float J[9])`` (J column-major;
   returns non-zero — and NaN outputs — when a loop cannot close).
@@ -93,8 +93,8 @@ def c_header(params: FingerParams, guard: str = "SPFINGER_PARAMS_H") -> str:
 
 
 def _controller_constants(params: FingerParams) -> list[str]:
-    """The calibrated backlash and drive model, when the file has them, for a controller
-    on the microcontroller (what ``planners.task`` uses in Python)."""
+    """The calibrated backlash, Hall error and drive model, when the file has them, for a
+    controller on the microcontroller (what ``planners.task`` uses in Python)."""
     out: list[str] = []
     bl = params.extra.get("backlash")
     if isinstance(bl, dict) and len(bl.get("values", [])) == 3:
@@ -102,6 +102,13 @@ def _controller_constants(params: FingerParams) -> list[str]:
                 "the motor */", "#define SPFINGER_HAS_BACKLASH 1"]
         out += [f"#define SPFINGER_M{k + 1}_BACKLASH {float(v)!r}f"
                 for k, v in enumerate(bl["values"])]
+    hall = params.extra.get("hall")
+    if isinstance(hall, dict) and {"period", "sin", "cos"} <= set(hall):
+        out += ["", "/* m1 Hall interpolation error: motor = reading - S*sin(2*pi*r/P) - "
+                "C*cos(2*pi*r/P) */", "#define SPFINGER_HAS_HALL 1",
+                f"#define SPFINGER_M1_HALL_PERIOD {float(hall['period'])!r}f",
+                f"#define SPFINGER_M1_HALL_SIN {float(hall['sin'])!r}f",
+                f"#define SPFINGER_M1_HALL_COS {float(hall['cos'])!r}f"]
     dr = params.extra.get("drives")
     if isinstance(dr, dict) and len(dr.get("tau_s", [])) == 3:
         out += ["", "/* identified velocity loops: v' = (g*u(t - d*T) - v)/tau */",

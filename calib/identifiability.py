@@ -105,7 +105,7 @@ def analyse(problem: CalibrationProblem, z: np.ndarray | None = None,
     Jd = J[: full.n_data]
     Jp, Jm = Jd[:, :N_PARAMS], Jd[:, N_PARAMS:]
     # the measurement models must be determined by the poses, except what a prior holds
-    held = np.concatenate([np.ones(3 * full.backlash, bool)]
+    held = np.concatenate([np.ones(3 * full.backlash + 2 * full.hall, bool)]
                           + [b.model.has_prior for b in full.blocks])
     names = full.names[N_PARAMS:]
     Jfree = Jm[:, ~held]

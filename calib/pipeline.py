@@ -44,6 +44,9 @@ class CalibrationOptions:
     validation: list[Dataset] = field(default_factory=list)
     use_given_sigma: bool = True
     progress: Callable[[str], None] | None = None
+    #: estimate the abduction motor's Hall interpolation error with this period (rad at
+    #: the output; the drive units know it, ``drivers.units.AxisUnits.hall_period``)
+    hall_period: float | None = None
 
 
 @dataclass
@@ -75,7 +78,8 @@ def calibrate(datasets: list[Dataset], nominal: FingerParams,
     opts = options or CalibrationOptions()
     priors = opts.priors or Priors.default()
     _say(opts, f"[1/5] choose: identifiability at {sum(len(d) for d in datasets)} poses")
-    problem = CalibrationProblem(nominal, datasets, None, priors, opts.use_prior)
+    problem = CalibrationProblem(nominal, datasets, None, priors, opts.use_prior,
+                                 hall_period=opts.hall_period)
     ident = choose(problem, min_information=opts.min_information)
     free = np.zeros_like(ident.free)
     k = ident.rank if opts.use_prior else ident.count
@@ -123,6 +127,7 @@ def calibrate(datasets: list[Dataset], nominal: FingerParams,
         "correlations": unc.correlations,
         "corrections": _corrections(problem, fit.z, unc),
         "backlash": _backlash(problem, fit.z, unc),
+        "hall": _hall(problem, fit.z, unc),
     }
     _say(opts, "[5/5] write")
     params = _calibrated_params(problem, fit.z, unc, summary)
@@ -171,6 +176,18 @@ def _backlash(problem: CalibrationProblem, z: np.ndarray, unc: Uncertainty
             "one approach side only: held by its prior, absorbed by the offsets"}
 
 
+def _hall(problem: CalibrationProblem, z: np.ndarray, unc: Uncertainty
+          ) -> dict[str, Any] | None:
+    """Estimated Hall interpolation error of the abduction motor, when modelled."""
+    if not problem.hall:
+        return None
+    a, c = (float(v) for v in z[problem.h_cols])
+    sa, sc = (float(v) for v in unc.std[problem.h_cols])
+    return {"axis": "m1", "period": float(problem.hall_period or 0.0), "sin": a, "cos": c,
+            "std": [sa, sc], "amplitude": math.hypot(a, c), "units": "rad",
+            "model": "reading = x + sin*sin(2*pi*x/period) + cos*cos(2*pi*x/period)"}
+
+
 def _corrections(problem: CalibrationProblem, z: np.ndarray, unc: Uncertainty
                  ) -> list[dict[str, Any]]:
     out = []
@@ -205,7 +222,8 @@ def _calibrated_params(problem: CalibrationProblem, z: np.ndarray, unc: Uncertai
             cameras[b.model.plane] = d  # type: ignore[attr-defined]
     q = problem.free_idx.size
     extra = {k: v for k, v in problem.nominal.extra.items()
-             if k not in ("covariance", "calibration", "provenance", "cameras", "backlash")}
+             if k not in ("covariance", "calibration", "provenance", "cameras", "backlash",
+                          "hall")}
     extra["name"] = "calibrated finger"
     extra["covariance"] = {"names": [PARAM_NAMES[i] for i in problem.free_idx],
                            "units": [param_unit(PARAM_NAMES[i]) for i in problem.free_idx],
@@ -214,6 +232,8 @@ def _calibrated_params(problem: CalibrationProblem, z: np.ndarray, unc: Uncertai
         extra["cameras"] = cameras
     if summary.get("backlash"):
         extra["backlash"] = summary["backlash"]
+    if summary.get("hall"):
+        extra["hall"] = summary["hall"]
     extra["calibration"] = {
         "free": summary["free"],
         "fixed_at_nominal": summary["identifiability"]["fixed_at_nominal"],

@@ -20,13 +20,27 @@ from calib.priors import Priors
 from kinematics import FingerModel, FingerParams, ParameterError
 from kinematics.params import N_PARAMS, PARAM_NAMES
 
-__all__ = ["BACKLASH_NAMES", "Block", "CalibrationProblem", "measurement_model_for"]
+__all__ = ["BACKLASH_NAMES", "HALL_NAMES", "Block", "CalibrationProblem", "hall_error",
+           "measurement_model_for"]
 
 #: Backlash unknowns and their prior: printed 1:1 miter gears about half a degree, lead
 #: screws a few hundredths of a mm.
 BACKLASH_NAMES = ("backlash_m1", "backlash_m2", "backlash_m3")
 BACKLASH_PRIOR_MEAN = np.array([0.0, 0.0, 0.0])
 BACKLASH_PRIOR_SIGMA = np.array([0.02, 0.05, 0.05])
+
+#: The abduction motor's Hall interpolation error, one harmonic of known period P:
+#: reading = x + a·sin(2πx/P) + c·cos(2πx/P); a few mrad at most through the gearhead.
+HALL_NAMES = ("hall_sin_m1", "hall_cos_m1")
+HALL_PRIOR_SIGMA = 0.003
+
+
+def hall_error(reading: np.ndarray, period: float, coef: np.ndarray) -> np.ndarray:
+    """The Hall interpolation error (n,) rad at m1 readings (n,): ``a·sin + c·cos`` of
+    ``2π·reading/period``. The motor sits at ``reading − hall_error(reading)`` (to first
+    order in the error, which is all a few-mrad error needs)."""
+    w = 2.0 * np.pi * np.asarray(reading, dtype=float) / period
+    return coef[0] * np.sin(w) + coef[1] * np.cos(w)
 
 #: Residual (in σ) given to a measurement whose loops cannot close at a trial step, so the
 #: trust-region solver rejects the step instead of seeing NaN.
@@ -75,12 +89,15 @@ class CalibrationProblem:
         (``approach`` +1) has its joint at ``reading − b/2``, from above at ``reading + b/2``.
         Default: when any dataset has an ``approach`` column. With every pose approached from
         one side, b and the offsets trade off exactly; the prior then holds b.
+    hall_period : float or None
+        Estimate the abduction motor's Hall interpolation error, one harmonic of this period
+        (rad at the output; see :func:`hall_error`). None: not modelled.
     """
 
     def __init__(self, nominal: FingerParams, datasets: list[Dataset],
                  free: np.ndarray | None = None, priors: Priors | None = None,
                  use_prior: bool = True, default_sigma: float = 1.0,
-                 backlash: bool | None = None) -> None:
+                 backlash: bool | None = None, hall_period: float | None = None) -> None:
         if not datasets:
             raise CalibrationError("no dataset to calibrate from")
         self.nominal = nominal
@@ -96,7 +113,12 @@ class CalibrationProblem:
             backlash = any("approach" in d.extra for d in datasets)
         self.backlash = bool(backlash)
         self.b_cols = slice(self.free_idx.size, self.free_idx.size + 3 * self.backlash)
-        row, col = 0, self.b_cols.stop
+        if hall_period is not None and not hall_period > 0:
+            raise CalibrationError(f"the Hall period must be positive (got {hall_period})")
+        self.hall_period = hall_period
+        self.hall = hall_period is not None
+        self.h_cols = slice(self.b_cols.stop, self.b_cols.stop + 2 * self.hall)
+        row, col = 0, self.h_cols.stop
         for ds in datasets:
             mm = measurement_model_for(ds)
             n = len(ds)
@@ -115,6 +137,7 @@ class CalibrationProblem:
         """Names of the entries of z."""
         out = [PARAM_NAMES[i] for i in self.free_idx]
         out += list(BACKLASH_NAMES[: 3 * self.backlash])
+        out += list(HALL_NAMES[: 2 * self.hall])
         for b in self.blocks:
             out += list(b.model.param_names)
         return out
@@ -122,7 +145,8 @@ class CalibrationProblem:
     def with_free(self, free: np.ndarray) -> CalibrationProblem:
         """The same problem with another free set (measurement models are rebuilt)."""
         return CalibrationProblem(self.nominal, [b.dataset for b in self.blocks], free,
-                                  self.priors, self.use_prior, backlash=self.backlash)
+                                  self.priors, self.use_prior, backlash=self.backlash,
+                                  hall_period=self.hall_period)
 
     def params_at(self, z: np.ndarray) -> FingerParams:
         p = self.p0.copy()
@@ -167,7 +191,8 @@ class CalibrationProblem:
             x = z[b.cols]
             M, side = self.joint_side(z, ds)
             ev = model.evaluate(M, param_jacobian=jacobian,
-                                motor_jacobian=jacobian and side is not None, on_fail="mask")
+                                motor_jacobian=jacobian and (side is not None or self.hall),
+                                on_fail="mask")
             bad = ev.failed_loop > 0
             X = np.where(bad[:, None], 0.0, ev.tip)
             w = 1.0 / b.sigma[:, None]
@@ -179,10 +204,17 @@ class CalibrationProblem:
                 Jp = np.einsum("nij,njk->nik", dX, ev.d_tip_d_params[:, :, pcols])
                 Jb = np.zeros((len(ds), mm.dim, n_cols))
                 Jb[:, :, :q] = Jp * w[:, :, None]
+                if side is not None or self.hall:
+                    Jm = np.einsum("nij,njk->nik", dX, ev.d_tip_d_motors)
                 if side is not None:
                     # joint = reading − side·b/2: ∂pred/∂b_k = ∂pred/∂X · J[:, k] · (−side/2)
-                    Jm = np.einsum("nij,njk->nik", dX, ev.d_tip_d_motors)
                     Jb[:, :, q : q + 3] = Jm * (-0.5 * side)[:, None, None] * w[:, :, None]
+                if self.hall:
+                    # m1 = reading − a·sin − c·cos: ∂pred/∂(a, c) = ∂pred/∂m1 · (−sin, −cos)
+                    wr = 2.0 * np.pi * ds.motors[:, 0] / self.hall_period
+                    h0 = q + 3 * self.backlash
+                    for j, f in enumerate((np.sin(wr), np.cos(wr))):
+                        Jb[:, :, h0 + j] = Jm[:, :, 0] * (-f)[:, None] * w
                 c0 = q + (b.cols.start - self.free_idx.size)
                 Jb[:, :, c0 : c0 + mm.n_params] = dx * w[:, :, None]
                 Jb[bad] = 0.0
@@ -202,6 +234,13 @@ class CalibrationProblem:
                 Jbp = np.zeros((3, n_cols))
                 Jbp[np.arange(3), q + np.arange(3)] = 1.0 / sb
                 J_parts.append(Jbp)
+        if self.hall:
+            r_parts.append(z[self.h_cols] / HALL_PRIOR_SIGMA)
+            if jacobian:
+                Jhp = np.zeros((2, n_cols))
+                h0 = q + 3 * self.backlash
+                Jhp[np.arange(2), h0 + np.arange(2)] = 1.0 / HALL_PRIOR_SIGMA
+                J_parts.append(Jhp)
         for b in self.blocks:
             rp, Jpm = b.model.prior(z[b.cols])
             if rp.size:
@@ -218,12 +257,21 @@ class CalibrationProblem:
         """Estimated backlash (3,) rad, mm, mm (zeros when not estimated)."""
         return z[self.b_cols] if self.backlash else np.zeros(3)
 
+    def hall_at(self, z: np.ndarray) -> np.ndarray:
+        """Estimated Hall error coefficients (a, c) rad (zeros when not estimated)."""
+        return z[self.h_cols] if self.hall else np.zeros(2)
+
     def joint_side(self, z: np.ndarray, ds: Dataset) -> tuple[np.ndarray, np.ndarray | None]:
-        """Joint-side motor positions of a dataset's poses, and their approach sides."""
+        """Joint-side motor positions of a dataset's poses (the readings less the Hall
+        error, less half the backlash on the side approached from), and the sides."""
+        M = ds.motors
+        if self.hall:
+            M = M.copy()
+            M[:, 0] -= hall_error(ds.motors[:, 0], float(self.hall_period), self.hall_at(z))
         side = ds.extra.get("approach") if self.backlash else None
         if side is None:
-            return ds.motors, None
-        return ds.motors - side[:, None] * 0.5 * self.backlash_at(z)[None, :], side
+            return M, None
+        return M - side[:, None] * 0.5 * self.backlash_at(z)[None, :], side
 
     def residuals_mm(self, z: np.ndarray, block: Block, motors: np.ndarray | None = None,
                      points: np.ndarray | None = None) -> np.ndarray:

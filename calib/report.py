@@ -59,6 +59,13 @@ def summary_table(summary: dict[str, Any]) -> str:
         lines.append(f"  backlash: m1 {v[0]:.4f} ± {e[0]:.4f} rad ({math.degrees(v[0]):.2f}°), "
                      f"m2 {v[1]:.3f} ± {e[1]:.3f} mm, m3 {v[2]:.3f} ± {e[2]:.3f} mm "
                      f"({bl['identified_from']})")
+    hall = summary.get("hall")
+    if hall:
+        period = math.degrees(hall["period"])
+        lines.append(f"  Hall interpolation error (m1, period {period:.2f}°): "
+                     f"amplitude {hall['amplitude'] * 1000:.2f} mrad (sin {hall['sin'] * 1000:.2f}"
+                     f" ± {hall['std'][0] * 1000:.2f}, cos {hall['cos'] * 1000:.2f} ± "
+                     f"{hall['std'][1] * 1000:.2f} mrad)")
     for w in fit.get("warnings", []):
         lines.append(f"  WARNING: {w}")
     ws = summary["workspace"]

@@ -106,7 +106,8 @@ def identify(problem: CalibrationProblem, z0: np.ndarray | None = None, *,
     # backlash cannot be negative
     lo[problem.b_cols] = 0.0
     z0[problem.b_cols] = np.maximum(z0[problem.b_cols], 1e-9)
-    x_scale = np.concatenate([s, np.full(nb, 0.01),
+    nh = problem.h_cols.stop - problem.h_cols.start
+    x_scale = np.concatenate([s, np.full(nb, 0.01), np.full(nh, 0.001),
                               np.concatenate([_meas_scale(b) for b in problem.blocks])])
     res = least_squares(
         lambda z: both(z)[0], z0,

@@ -33,6 +33,9 @@ class AxisUnits:
         ``2π / miter_ratio`` (rad/rev).
     feedback : {"encoder", "hall"}
         Hall-only feedback is coarse and has a cyclic interpolation error (see sim).
+    hall_cycles_per_motor_rev : float
+        Periods of that interpolation error per motor revolution (the motor's pole pairs:
+        the analog Hall signals repeat once per electrical revolution).
     """
 
     name: str
@@ -41,6 +44,15 @@ class AxisUnits:
     gear_ratio: float
     output_per_rev: float
     feedback: str = "encoder"
+    hall_cycles_per_motor_rev: float = 2.0
+
+    @property
+    def hall_period(self) -> float | None:
+        """Output travel (rad or mm) of one period of the Hall interpolation error; None
+        for an encoder axis."""
+        if self.feedback != "hall":
+            return None
+        return self.output_per_rev / (self.gear_ratio * self.hall_cycles_per_motor_rev)
 
     @property
     def counts_per_unit(self) -> float:
@@ -62,7 +74,7 @@ class AxisUnits:
 
 FINGER_UNITS: tuple[AxisUnits, AxisUnits, AxisUnits] = (
     # abduction: analog Hall interpolation (3000/rev, assumed), 16:1 gearhead (assumed),
-    # 1:1 miter gears
+    # 1:1 miter gears; a 2-pole-pair BLDC (assumed): the Hall error repeats twice per rev
     AxisUnits("m1", "rad", 3000.0, 16.0, 2.0 * math.pi, feedback="hall"),
     # sliders: 4096-count encoder (paper), 16:1 gearhead and 0.5 mm lead-screw pitch (assumed)
     AxisUnits("m2", "mm", 4096.0, 16.0, 0.5),

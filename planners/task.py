@@ -35,7 +35,7 @@ from planners.joint import plan_min_duration, plan_paper
 from planners.paths import Path
 
 __all__ = ["BacklashState", "DriveInverse", "DriveModel", "PlannerError", "TrialLog",
-           "backlash_of", "drives_of", "move_joint_space", "run_path"]
+           "backlash_of", "drives_of", "hall_of", "move_joint_space", "run_path"]
 
 MAX_WAYPOINTS = 50
 TOLERANCE_MM = 0.1
@@ -52,11 +52,28 @@ class BacklashState:
     behind it beyond: ``y ← m − b/2`` when ``m − y > b/2``, ``y ← m + b/2`` when
     ``m − y < −b/2`` (the calibration's convention: approached from below, the joint sits at
     ``reading − b/2``). Fed every reading; starts centred until the motor has moved.
+
+    With ``hall`` (period, (a, c)) the abduction reading is first corrected for the Hall
+    interpolation error the calibration identified: the motor sits at
+    ``r − a·sin(2πr/P) − c·cos(2πr/P)``.
     """
 
-    def __init__(self, backlash: np.ndarray) -> None:
+    def __init__(self, backlash: np.ndarray,
+                 hall: tuple[float, np.ndarray] | None = None) -> None:
         self.b = np.asarray(backlash, dtype=float)
+        self.hall = hall
         self.y: np.ndarray | None = None
+
+    def motor(self, m: np.ndarray) -> np.ndarray:
+        """Motor positions (3,) from readings (3,): the Hall correction, when there is one."""
+        m = np.asarray(m, dtype=float)
+        if self.hall is None:
+            return m
+        period, (a, c) = self.hall
+        w = 2.0 * np.pi * m[0] / period
+        out = m.copy()
+        out[0] -= a * np.sin(w) + c * np.cos(w)
+        return out
 
     def take_up(self, step: StepResult, m: np.ndarray, vmax: np.ndarray,
                 crossing_s: np.ndarray, engage: float = 0.02,
@@ -78,13 +95,14 @@ class BacklashState:
         if directions is not None:
             d = np.where(d == directions, d, 0.0)
         # motor-side position the joint needs for moving in direction d, minus where it is
-        gap = d * 0.5 * self.b - (np.asarray(m, dtype=float) - self.y)
+        gap = d * 0.5 * self.b - (self.motor(m) - self.y)
         gap = np.where(d * gap > 0, gap, 0.0)
         v = np.clip(u + gap / crossing_s, -vmax, vmax)
         return StepResult(v, step.scale, step.sigma_min, step.damped, step.guarded)
 
     def joint(self, m: np.ndarray) -> np.ndarray:
-        m = np.asarray(m, dtype=float)
+        """Joint-side motor positions (3,) from readings (3,)."""
+        m = self.motor(m)
         if self.y is None:
             self.y = m.copy()
         half = 0.5 * self.b
@@ -139,6 +157,23 @@ def drives_of(params: object) -> DriveModel | None:
                           np.asarray(entry.get("delay_periods", [0, 0, 0])))
     except (KeyError, TypeError, ValueError) as exc:
         raise InputError(f"not a drive model ({exc})", column="drives") from None
+
+
+def hall_of(params: object) -> tuple[float, np.ndarray] | None:
+    """The calibrated Hall interpolation error of the abduction motor in a parameter file,
+    (period, (a, c)), or None when it has none."""
+    entry = getattr(params, "extra", {}).get("hall")
+    if entry is None:
+        return None
+    try:
+        period = float(entry["period"])
+        coef = np.array([float(entry["sin"]), float(entry["cos"])])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise InputError(f"not a Hall error model ({exc})", column="hall") from None
+    if not period > 0 or not np.all(np.isfinite(coef)):
+        raise InputError("the Hall error needs a positive period and finite coefficients",
+                         column="hall", value=entry)
+    return period, coef
 
 
 def backlash_of(params: object) -> np.ndarray:
@@ -391,8 +426,8 @@ def run_path(finger: Finger, kin: Kinematics, path: Path, speed: float, *,
     vmax, lim = params.speed_limits, params.limits
     log = TrialLog()
     limit = timeout if timeout is not None else 3 * path.length / speed + 5.0
-    bl = BacklashState(backlash_of(params) if backlash is None else backlash) \
-        if mode == "follow" else None
+    bl = BacklashState(backlash_of(params) if backlash is None else backlash,
+                       hall_of(params)) if mode == "follow" else None
     dm = drives_of(params) if drives is True else (drives or None)
     try:
         if mode == "follow" and approach_mm > 0:

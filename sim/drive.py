@@ -16,7 +16,7 @@ import math
 import random
 from dataclasses import dataclass, fields, replace
 
-from drivers.units import AxisUnits
+from drivers.units import FINGER_UNITS, AxisUnits
 
 __all__ = ["AxisDrive", "AxisDynamics", "DriveEffects", "default_dynamics"]
 
@@ -89,7 +89,10 @@ def default_dynamics(limits: object, speed_limits: object
         tau_s=0.060, velocity_gain=0.90, position_gain=1 / (4 * 0.060),
         speed_limit=1.2 * vmax[0],
         quick_stop_decel=20.0, backlash=math.radians(0.6), play_sigma=math.radians(0.02),
-        hall_error=math.radians(3.0) / 2 / 16, hall_period=2 * math.pi / (2 * 16),
+        # ±1.5° electrical of interpolation error, seen through the 16:1 gearhead, repeating
+        # with the Hall signals (the drive units say how often)
+        hall_error=math.radians(3.0) / 2 / FINGER_UNITS[0].gear_ratio,
+        hall_period=float(FINGER_UNITS[0].hall_period or 1.0),
         hall_noise_counts=1.0, travel=(lim[0][0] - math.radians(2), lim[0][1] + math.radians(2)))
     flex = [AxisDynamics(
         tau_s=0.015, velocity_gain=0.99, position_gain=1 / (4 * 0.015),

@@ -35,6 +35,10 @@ def register(sub: Any) -> None:
                    help="information (in units of the prior's) a parameter needs to count as "
                         "well determined (default 1)")
     p.add_argument("--folds", type=int, default=5, help="cross-validation folds (0: none)")
+    p.add_argument("--hall-period", default="auto", metavar="RAD|auto|off",
+                   help="also estimate the abduction motor's Hall interpolation error, one "
+                        "harmonic of this period (rad at the output); auto (default): the "
+                        "period the drive units give (drivers.units), off: not modelled")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.set_defaults(func=run_calibrate)
 
@@ -91,6 +95,7 @@ def run_calibrate(args: argparse.Namespace) -> int:
         loss=args.loss, f_scale=args.f_scale, use_prior=not args.no_prior,
         priors=Priors.load(args.priors) if args.priors else None,
         min_information=args.min_information, folds=args.folds, validation=val,
+        hall_period=hall_period(args.hall_period),
         progress=None if args.quiet else (lambda s: print(s, file=sys.stderr, flush=True)))
     result = calibrate(data, nominal, opts)
     if args.report:
@@ -111,6 +116,26 @@ def run_export(args: argparse.Namespace) -> int:
     export_params(params, args.format, args.out)
     print(f"wrote {args.out} ({args.format})")
     return 0
+
+
+def hall_period(text: str) -> float | None:
+    """``--hall-period``: a period in rad, ``auto`` (the drive units'), or ``off``."""
+    from drivers.units import FINGER_UNITS
+    from kinematics.errors import InputError
+
+    if text == "off":
+        return None
+    if text == "auto":
+        return FINGER_UNITS[0].hall_period
+    try:
+        v = float(text)
+    except ValueError:
+        raise InputError("--hall-period takes a period in rad, auto or off",
+                         column="--hall-period", value=text) from None
+    if not 0 < v < 2 * math.pi:
+        raise InputError("--hall-period must be between 0 and 2π rad",
+                         column="--hall-period", value=text)
+    return v
 
 
 def run_design(args: argparse.Namespace) -> int:

@@ -46,6 +46,7 @@ def run(args: argparse.Namespace) -> int:
     from kinematics import nominal_params, save_params
     from kinematics.design import check_design
     from sim.truth import resolve_truth
+    from spfinger.commands.calib_cmds import hall_period
     from spfinger.commands.run_cmds import run_path_cmd
     from spfinger.workflows import open_backend
 
@@ -63,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
     ds = load_dataset(data / "static_3d.csv", limits=params.limits)
     val = load_dataset(data / "static_3d_validation.csv", limits=params.limits)
     result = calibrate([ds], params, CalibrationOptions(
-        validation=[val], folds=5,
+        validation=[val], folds=5, hall_period=hall_period("auto"),
         progress=lambda s: print("      " + s.strip(), file=sys.stderr, flush=True)))
     files = write_report(result, out / "report")
     print("[3/6] identifying the drives' velocity loops over simulated CAN (velocity steps, "

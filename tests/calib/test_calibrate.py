@@ -149,3 +149,46 @@ def test_backlash_identified_from_both_approach_sides(truth):
                   np.full(60, 0.1), {}, "below", {"pose": s1.pose, "approach": s1.approach}, "")
     res1 = calibrate([one], NOM, CalibrationOptions(folds=0))
     assert "one approach side" in res1.summary["backlash"]["identified_from"]
+
+
+def test_hall_error_identified_and_its_jacobian_exact(truth):
+    from dataclasses import replace
+
+    from calib.problem import hall_error
+    from drivers.units import FINGER_UNITS
+    from sim.drive import default_dynamics
+
+    period = FINGER_UNITS[0].hall_period
+    eff = replace(DriveEffects.ideal(), hall_error=True)
+    ds, _ = make_3d(truth, 80, 21, eff, sigma=0.05)
+    val, val_true = make_3d(truth, 200, 22, eff, sigma=0.05)
+    # the problem's Jacobian, Hall columns included, against central differences
+    pb = CalibrationProblem(NOM, [ds], hall_period=period)
+    assert pb.names[pb.h_cols] == ["hall_sin_m1", "hall_cos_m1"]
+    z = pb.initial() + 1e-3
+    _, J = pb.evaluate(z)
+    h = 1e-6
+    for c in range(pb.h_cols.start, pb.h_cols.stop):
+        e = np.zeros(pb.n_z)
+        e[c] = h
+        fd = (pb.evaluate(z + e, jacobian=False)[0]
+              - pb.evaluate(z - e, jacobian=False)[0]) / (2 * h)
+        np.testing.assert_allclose(J[:, c], fd, atol=1e-6 * np.max(np.abs(J)))
+    res = calibrate([ds], NOM, CalibrationOptions(folds=0, validation=[val], hall_period=period))
+    hall = res.summary["hall"]
+    amp = default_dynamics(truth.limits, truth.speed_limits)[0].hall_error
+    # the simulated reading is x + A·sin(2πx/P): sin ≈ A, cos ≈ 0, within 3σ
+    assert abs(hall["sin"] - amp) <= 3 * hall["std"][0] and abs(hall["cos"]) <= 3 * hall["std"][1]
+    assert hall["std"][0] < 0.25 * amp
+    assert res.params.extra["hall"]["sin"] == hall["sin"]
+    without = calibrate([ds], NOM, CalibrationOptions(folds=0))
+
+    def rms_vs_truth(r):
+        # held-out poses predicted from their readings, against the true points
+        M, _ = r.problem.joint_side(r.fit.z, val)
+        e = r.problem.residuals_mm(r.fit.z, r.problem.blocks[0], M, val_true)
+        return float(np.sqrt(np.mean(np.sum(e**2, axis=1))))
+
+    assert rms_vs_truth(res) < 0.75 * rms_vs_truth(without)      # measured: 0.62×
+    np.testing.assert_allclose(hall_error(np.array([0.0, period / 4]), period,
+                                          np.array([2.0, 3.0])), [3.0, 2.0], atol=1e-12)

@@ -65,6 +65,7 @@ def test_c_header_against_python(tmp_path):
 @pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
 def test_c_header_carries_backlash_and_drives(tmp_path):
     extra = {"backlash": {"values": [0.0104, 0.02, 0.018]},
+             "hall": {"period": 0.19635, "sin": 0.0016, "cos": 0.0002},
              "drives": {"tau_s": [0.06, 0.015, 0.016], "velocity_gain": [0.9, 0.99, 0.98],
                         "delay_periods": [0, 1, 0]}}
     h = tmp_path / "spfinger_params.h"
@@ -73,13 +74,14 @@ def test_c_header_carries_backlash_and_drives(tmp_path):
     main.write_text('#include <stdio.h>\n#include "spfinger_params.h"\n'
                     "int main(void){ printf(\"%g %g %g %g %d\\n\", SPFINGER_M1_BACKLASH, "
                     "SPFINGER_M3_TAU_S, SPFINGER_M1_VELOCITY_GAIN, SPFINGER_M3_VELOCITY_GAIN, "
-                    "SPFINGER_M2_DELAY_PERIODS); return 0; }\n")
+                    "SPFINGER_M2_DELAY_PERIODS); printf(\"%g\\n\", SPFINGER_M1_HALL_SIN); "
+                    "return 0; }\n")
     exe = tmp_path / "k"
     subprocess.run(["gcc", "-std=c99", "-Wall", "-Werror", "-Wno-unused-function",
                     "-Wno-unused-parameter", "-o", str(exe), str(main), "-lm"],
                    check=True, capture_output=True)
     vals = subprocess.run([str(exe)], capture_output=True, text=True, check=True).stdout.split()
-    np.testing.assert_allclose([float(v) for v in vals], [0.0104, 0.016, 0.9, 0.98, 1],
+    np.testing.assert_allclose([float(v) for v in vals], [0.0104, 0.016, 0.9, 0.98, 1, 0.0016],
                                rtol=1e-6)
     assert "SPFINGER_HAS_DRIVES" not in c_header(PARAMS)
 

@@ -8,7 +8,15 @@ import pytest
 from kinematics import FingerModel, InputError
 from planners.control import Kinematics, motor_velocities
 from planners.paths import PAPER_SPEEDS, Polyline, paper_path
-from planners.task import DriveInverse, DriveModel, PlannerError, drives_of, run_path
+from planners.task import (
+    BacklashState,
+    DriveInverse,
+    DriveModel,
+    PlannerError,
+    drives_of,
+    hall_of,
+    run_path,
+)
 from sim.drive import DriveEffects
 from sim.finger import SimulatedFinger
 from sim.truth import default_truth
@@ -190,3 +198,21 @@ def test_drive_inverse_with_a_delay_predicts_the_commands_in_flight():
         for i, d in enumerate(model.delay_periods):
             want = targets[min((k - d) // 4, 2)][i]
             assert reached[k][i] == pytest.approx(want, abs=1e-12), (k, i)
+
+
+def test_hall_correction_of_the_readings():
+    P, a, c = 0.2, 0.0016, -0.0005
+    params = TRUTH.replace(extra={**TRUTH.extra,
+                                  "hall": {"period": P, "sin": a, "cos": c, "axis": "m1"}})
+    hall = hall_of(params)
+    assert hall is not None and hall[0] == P
+    bl = BacklashState(np.zeros(3), hall)
+    x = np.array([0.123, -4.0, -3.0])
+    r = x.copy()
+    r[0] += a * np.sin(2 * np.pi * x[0] / P) + c * np.cos(2 * np.pi * x[0] / P)
+    # first order in an error of a few mrad: back within (2π/P)·|h|² of the motor
+    assert abs(bl.motor(r)[0] - x[0]) < 2 * np.pi / P * (a**2 + c**2) * 2
+    np.testing.assert_array_equal(bl.motor(r)[1:], r[1:])
+    np.testing.assert_array_equal(BacklashState(np.zeros(3)).motor(r), r)
+    with pytest.raises(InputError, match=r"hall"):
+        hall_of(TRUTH.replace(extra={"hall": {"period": -1, "sin": 0, "cos": 0}}))

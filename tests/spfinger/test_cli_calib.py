@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from calib.datasets import load_dataset, write_dataset
 from kinematics import load_params
@@ -105,3 +106,16 @@ def test_export_refuses_a_finger_that_does_not_close(tmp_path, capsys):
     out = tmp_path / "x.h"
     assert main(["export", str(bad), "--format", "c", "--out", str(out)]) == 1
     assert "does not close" in capsys.readouterr().err and not out.exists()
+
+
+def test_hall_period_option(tmp_path, capsys):
+    src = str(DATA / "static_3d.csv")
+    auto, off = tmp_path / "auto.json", tmp_path / "off.json"
+    assert main(["calibrate", src, "--out", str(auto), "--quiet", "--folds", "0"]) == 0
+    assert main(["calibrate", src, "--out", str(off), "--quiet", "--folds", "0",
+                 "--hall-period", "off"]) == 0
+    assert "Hall interpolation error" in capsys.readouterr().out
+    hall = json.loads(auto.read_text())["hall"]
+    assert hall["period"] == pytest.approx(2 * np.pi / 32) and hall["amplitude"] > 0
+    assert "hall" not in json.loads(off.read_text())
+    _fails(tmp_path, capsys, [src, "--hall-period", "soon"], "--hall-period")
