@@ -39,6 +39,7 @@ __all__ = ["BacklashState", "DriveInverse", "DriveModel", "PlannerError", "Trial
 
 MAX_WAYPOINTS = 50
 TOLERANCE_MM = 0.1
+_DECEL_MM = 0.3     # an approach with a drive model slows to rest over this distance
 
 
 class PlannerError(RuntimeError):
@@ -275,7 +276,11 @@ def _approach(finger: Finger, kin: Kinematics, a: np.ndarray, b: np.ndarray, spe
         m = finger.read_encoders()
         X, J = kin.tip_and_jacobian(m if backlash is None else backlash.joint(m))
         ref = a + min(s, length) / length * line
-        ff = speed * line / length if s < length else np.zeros(3)
+        # with a drive model, slow to rest over the last _DECEL_MM: a prompt drive then stops
+        # at b instead of coasting past it and creeping back through its dead band
+        v = speed if inverse is None else \
+            min(speed, speed * float(np.sqrt(max(length - s, 0.0) / _DECEL_MM)))
+        ff = v * line / length if s < length else np.zeros(3)
         step = motor_velocities(J, ff + kp * (ref - X), m, lim, vmax)
         cmd = step.velocities
         if inverse is not None:
@@ -287,7 +292,7 @@ def _approach(finger: Finger, kin: Kinematics, a: np.ndarray, b: np.ndarray, spe
                                        directions=sense).velocities
             cmd = inverse.command(cmd, vmax)
             inverse.sent(cmd)
-        s += step.scale * speed * finger.period
+        s += step.scale * v * finger.period
         finger.command_velocities(cmd)
         t = finger.sync()
         _record(log, t, 2, m, cmd, X, ref, step.scale)
