@@ -266,7 +266,8 @@ def _approach(finger: Finger, kin: Kinematics, a: np.ndarray, b: np.ndarray, spe
     the commands go through its inverse, and a dead band that the move before left the
     wrong way round is crossed at once, in each motor's direction of approach: otherwise
     the feedback winds up while the joint stands still, the now prompt drive overshoots b,
-    and the way back leaves the backlash the wrong way round after all."""
+    and the way back leaves the backlash the wrong way round after all; for the same reason
+    the reference then slows to rest over the last ``_DECEL_MM``."""
     inverse = DriveInverse(drives, finger.period) if drives is not None else None
     line = b - a
     length = float(np.linalg.norm(line))
