@@ -19,8 +19,9 @@ from calib.measurement import Camera, MeasurementModel, Rigid
 from calib.priors import Priors
 from kinematics import FingerModel, FingerParams, ParameterError
 from kinematics.params import N_PARAMS, PARAM_NAMES
+from kinematics.readings import hall_error
 
-__all__ = ["BACKLASH_NAMES", "HALL_NAMES", "Block", "CalibrationProblem", "hall_error",
+__all__ = ["BACKLASH_NAMES", "HALL_NAMES", "Block", "CalibrationProblem",
            "measurement_model_for"]
 
 #: Backlash unknowns and their prior: printed 1:1 miter gears about half a degree, lead
@@ -34,13 +35,6 @@ BACKLASH_PRIOR_SIGMA = np.array([0.02, 0.05, 0.05])
 HALL_NAMES = ("hall_sin_m1", "hall_cos_m1")
 HALL_PRIOR_SIGMA = 0.003
 
-
-def hall_error(reading: np.ndarray, period: float, coef: np.ndarray) -> np.ndarray:
-    """The Hall interpolation error (n,) rad at m1 readings (n,): ``a·sin + c·cos`` of
-    ``2π·reading/period``. The motor sits at ``reading − hall_error(reading)`` (to first
-    order in the error, which is all a few-mrad error needs)."""
-    w = 2.0 * np.pi * np.asarray(reading, dtype=float) / period
-    return coef[0] * np.sin(w) + coef[1] * np.cos(w)
 
 #: Residual (in σ) given to a measurement whose loops cannot close at a trial step, so the
 #: trust-region solver rejects the step instead of seeing NaN.
@@ -91,7 +85,8 @@ class CalibrationProblem:
         one side, b and the offsets trade off exactly; the prior then holds b.
     hall_period : float or None
         Estimate the abduction motor's Hall interpolation error, one harmonic of this period
-        (rad at the output; see :func:`hall_error`). None: not modelled.
+        (rad at the output; see :func:`kinematics.readings.hall_error`). None: not
+        modelled.
     """
 
     def __init__(self, nominal: FingerParams, datasets: list[Dataset],

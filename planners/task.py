@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from kinematics.errors import InputError
+from kinematics.readings import hall_error
 from planners.control import Kinematics, StepResult, motor_velocities
 from planners.estimator import AbductionEstimator
 from planners.interface import Finger
@@ -70,10 +71,9 @@ class BacklashState:
         m = np.asarray(m, dtype=float)
         if self.hall is None:
             return m
-        period, (a, c) = self.hall
-        w = 2.0 * np.pi * m[0] / period
+        period, coef = self.hall
         out = m.copy()
-        out[0] -= a * np.sin(w) + c * np.cos(w)
+        out[0] -= hall_error(m[0], period, coef)
         return out
 
     def take_up(self, step: StepResult, m: np.ndarray, vmax: np.ndarray,

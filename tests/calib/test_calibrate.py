@@ -154,7 +154,6 @@ def test_backlash_identified_from_both_approach_sides(truth):
 def test_hall_error_identified_and_its_jacobian_exact(truth):
     from dataclasses import replace
 
-    from calib.problem import hall_error
     from drivers.units import FINGER_UNITS
     from sim.drive import default_dynamics
 
@@ -190,5 +189,3 @@ def test_hall_error_identified_and_its_jacobian_exact(truth):
         return float(np.sqrt(np.mean(np.sum(e**2, axis=1))))
 
     assert rms_vs_truth(res) < 0.75 * rms_vs_truth(without)      # measured: 0.62×
-    np.testing.assert_allclose(hall_error(np.array([0.0, period / 4]), period,
-                                          np.array([2.0, 3.0])), [3.0, 2.0], atol=1e-12)
