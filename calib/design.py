@@ -73,10 +73,14 @@ def _prior_info(priors: Priors) -> np.ndarray:
     return np.diag(np.concatenate([1.0 / priors.sigma**2, np.full(N_REG, 1e-6)]))
 
 
+def _information(prior: np.ndarray, J: np.ndarray) -> np.ndarray:
+    """Posterior information of poses with whitened Jacobians J (n, 3, k)."""
+    return prior + np.einsum("nij,nik->jk", J, J)
+
+
 def information_logdet(J: np.ndarray, priors: Priors) -> float:
     """The D-criterion of a pose set given its whitened Jacobians (n, 3, 47)."""
-    info = _prior_info(priors) + np.einsum("nij,nik->jk", J, J)
-    return float(np.linalg.slogdet(info)[1])
+    return DOptimal().value(_information(_prior_info(priors), J))
 
 
 class Criterion:
@@ -175,7 +179,7 @@ def design_poses(params: FingerParams, n: int, *, sigma_mm: float = 0.1,
         improved = False
         for slot in range(n):
             rest = chosen[:slot] + chosen[slot + 1:]
-            info_rest = prior + np.einsum("nij,nik->jk", Jc[rest], Jc[rest])
+            info_rest = _information(prior, Jc[rest])
             g = crit.gains(info_rest, Jc)
             g[rest] = -np.inf
             best = int(np.argmax(g))
@@ -186,7 +190,7 @@ def design_poses(params: FingerParams, n: int, *, sigma_mm: float = 0.1,
             break
 
     def value_of(idx: Sequence[int]) -> float:
-        return crit.value(prior + np.einsum("nij,nik->jk", Jc[idx], Jc[idx]))
+        return crit.value(_information(prior, Jc[idx]))
 
     rand = [value_of(list(rng.choice(candidates, n, replace=False))) for _ in range(20)]
     return PoseDesign(C[chosen], value_of(chosen), float(np.median(rand)), crit.name)
