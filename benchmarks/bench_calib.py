@@ -14,17 +14,16 @@ import statistics
 import time
 
 import numpy as np
-
-from calib.datasets import Dataset
-from calib.identifiability import analyse
-from calib.problem import CalibrationProblem
-from calib.solve import identify
-from kinematics import nominal_params
-from sim.collect import collect_static, random_poses
-from sim.drive import DriveEffects
-from sim.finger import SimulatedFinger
-from sim.measure import PointDevice
-from sim.truth import draw_truth
+from spfinger.calib.datasets import Dataset
+from spfinger.calib.identifiability import analyse
+from spfinger.calib.problem import CalibrationProblem
+from spfinger.calib.solve import identify
+from spfinger.kinematics import nominal_params
+from spfinger.sim.collect import collect_static, random_poses
+from spfinger.sim.drive import DriveEffects
+from spfinger.sim.finger import SimulatedFinger
+from spfinger.sim.measure import PointDevice
+from spfinger.sim.truth import draw_truth
 
 
 def dataset(truth, n, seed):

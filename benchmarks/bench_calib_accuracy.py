@@ -13,16 +13,15 @@ from __future__ import annotations
 import statistics
 
 import numpy as np
-
-from calib.datasets import Dataset
-from calib.pipeline import CalibrationOptions, calibrate
-from calib.uncertainty import crb_floor
-from calib.validate import fit_variants
-from drivers.units import FINGER_UNITS
-from kinematics import nominal_params
-from sim.collect import simulate_3d, simulate_planar
-from sim.drive import DriveEffects
-from sim.truth import DEFAULT_TRUTH_SEED, draw_truth
+from spfinger.calib.datasets import Dataset
+from spfinger.calib.pipeline import CalibrationOptions, calibrate
+from spfinger.calib.uncertainty import crb_floor
+from spfinger.calib.validate import fit_variants
+from spfinger.drivers.units import FINGER_UNITS
+from spfinger.kinematics import nominal_params
+from spfinger.sim.collect import simulate_3d, simulate_planar
+from spfinger.sim.drive import DriveEffects
+from spfinger.sim.truth import DEFAULT_TRUTH_SEED, draw_truth
 
 
 def rms_against(problem, z, block, motors, true, scale=1.0):

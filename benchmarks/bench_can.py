@@ -14,13 +14,12 @@ import itertools
 import statistics
 
 import numpy as np
-
-from drivers.bus import open_bus
-from drivers.finger import CANFinger
-from drivers.od import BusBudget
-from sim.can_drives import SimulatedBusDrives
-from sim.finger import SimulatedFinger
-from sim.truth import default_truth
+from spfinger.drivers.bus import open_bus
+from spfinger.drivers.finger import CANFinger
+from spfinger.drivers.od import BusBudget
+from spfinger.sim.can_drives import SimulatedBusDrives
+from spfinger.sim.finger import SimulatedFinger
+from spfinger.sim.truth import default_truth
 
 _ch = itertools.count()
 

@@ -16,9 +16,8 @@ import statistics
 import time
 
 import numpy as np
-
-from kinematics import FingerModel, nominal_params
-from kinematics.compiled import CompiledFK, CompilerUnavailable
+from spfinger.kinematics import FingerModel, nominal_params
+from spfinger.kinematics.compiled import CompiledFK, CompilerUnavailable
 
 
 def median_time(fn, repeat: int = 7, number: int = 1) -> float:

@@ -17,16 +17,15 @@ import statistics
 import time
 
 import numpy as np
-
-from calib.drives import identify_drives
-from kinematics import FingerModel
-from planners.control import Kinematics, motor_velocities
-from planners.joint import plan_min_duration, plan_paper
-from planners.metrics import score_track
-from planners.paths import PAPER_SPEEDS, PLANES, paper_path
-from planners.task import DriveModel, run_path
-from sim.finger import SimulatedFinger
-from sim.truth import default_truth
+from spfinger.calib.drives import identify_drives
+from spfinger.kinematics import FingerModel
+from spfinger.planners.control import Kinematics, motor_velocities
+from spfinger.planners.joint import plan_min_duration, plan_paper
+from spfinger.planners.metrics import score_track
+from spfinger.planners.paths import PAPER_SPEEDS, PLANES, paper_path
+from spfinger.planners.task import DriveModel, run_path
+from spfinger.sim.finger import SimulatedFinger
+from spfinger.sim.truth import default_truth
 
 
 def step_cost(kin: Kinematics, m: np.ndarray, lim, vmax, reps=3000) -> float:

@@ -12,9 +12,8 @@ import statistics
 import time
 
 import numpy as np
-
-from sim.drive import DriveEffects
-from sim.finger import SimulatedFinger
+from spfinger.sim.drive import DriveEffects
+from spfinger.sim.finger import SimulatedFinger
 
 
 def run(effects: DriveEffects, seconds: float = 20.0) -> float:

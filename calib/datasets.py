@@ -29,9 +29,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
-from kinematics.errors import InputError
-from kinematics.fileio import atomic_open, atomic_write_text, read_table
+from spfinger.kinematics.errors import InputError
+from spfinger.kinematics.fileio import atomic_open, atomic_write_text, read_table
 
 __all__ = ["DATASET_SCHEMA", "Dataset", "load_dataset", "sidecar_path", "write_dataset"]
 

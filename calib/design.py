@@ -26,10 +26,9 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
-
-from calib.priors import Priors
-from kinematics import FingerModel, FingerParams
-from kinematics.params import N_PARAMS
+from spfinger.calib.priors import Priors
+from spfinger.kinematics import FingerModel, FingerParams
+from spfinger.kinematics.params import N_PARAMS
 
 __all__ = ["Criterion", "DOptimal", "PathVariance", "PoseDesign", "TaskPath", "design_poses",
            "information_logdet"]

@@ -11,7 +11,7 @@ The same stages as the geometric calibration, on the drives instead of the linka
   ``v̇ = (g·u(t − d·T) − v)/τ`` (piecewise-constant commands) to the readings, for delays
   d = 0…3 periods, the best d kept; σ from the fit's Jacobian;
 - write: :meth:`DriveIdentification.to_extra` is the parameter file's ``drives`` entry,
-  which path following uses (:class:`planners.task.DriveModel`).
+  which path following uses (:class:`spfinger.planners.task.DriveModel`).
 
 The readings are the motor side, so the transmission's backlash does not enter; a Hall
 sensor's interpolation error does, as a small misfit (the RMS is reported).
@@ -26,8 +26,7 @@ from typing import Any, Protocol
 
 import numpy as np
 import scipy.optimize
-
-from calib.errors import CalibrationError
+from spfinger.calib.errors import CalibrationError
 
 __all__ = ["AxisFit", "DriveIdentification", "StepRecord", "collect_steps", "identify_axis",
            "identify_drives"]
@@ -35,7 +34,7 @@ __all__ = ["AxisFit", "DriveIdentification", "StepRecord", "collect_steps", "ide
 AXES = ("m1", "m2", "m3")
 
 
-class _Finger(Protocol):  # the part of planners.interface.Finger used here
+class _Finger(Protocol):  # the part of spfinger.planners.interface.Finger used here
     @property
     def period(self) -> float: ...
     def read_encoders(self) -> np.ndarray: ...

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from kinematics.errors import InputError, SpfingerError
+from spfinger.kinematics.errors import InputError, SpfingerError
 
 __all__ = ["CalibrationError", "IdentifiabilityError", "TooFewPosesError"]
 

@@ -18,10 +18,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.linalg
-
-from calib.errors import IdentifiabilityError, TooFewPosesError
-from calib.problem import CalibrationProblem
-from kinematics.params import N_PARAMS, PARAM_NAMES
+from spfinger.calib.errors import IdentifiabilityError, TooFewPosesError
+from spfinger.calib.problem import CalibrationProblem
+from spfinger.kinematics.params import N_PARAMS, PARAM_NAMES
 
 __all__ = ["Identifiability", "analyse", "choose"]
 
@@ -173,7 +172,7 @@ def reference_count(problem: CalibrationProblem, n_poses: int, seed: int = 0,
                     min_information: float = 1.0) -> int:
     """Identifiable count a random pose set of ``n_poses`` over the motor box gives with
     the same devices and noise: the yardstick for "degenerate"."""
-    from calib.datasets import Dataset
+    from spfinger.calib.datasets import Dataset
 
     rng = np.random.default_rng(seed)
     lim = problem.nominal.limits

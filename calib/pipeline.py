@@ -1,9 +1,9 @@
 """The calibration as stages: load → choose → identify → validate → report → write.
 
 Each stage is a function of its own module, callable and testable alone
-(:func:`calib.datasets.load_dataset`, :func:`calib.identifiability.choose`,
-:func:`calib.solve.identify`, :mod:`calib.validate`, :mod:`calib.report`,
-:func:`calib.export.export_params`); :func:`calibrate` chains them with sane defaults.
+(:func:`spfinger.calib.datasets.load_dataset`, :func:`spfinger.calib.identifiability.choose`,
+:func:`spfinger.calib.solve.identify`, :mod:`spfinger.calib.validate`, :mod:`spfinger.calib.report`,
+:func:`spfinger.calib.export.export_params`); :func:`calibrate` chains them with sane defaults.
 """
 
 from __future__ import annotations
@@ -16,17 +16,16 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-
-from calib.datasets import Dataset
-from calib.identifiability import Identifiability, choose
-from calib.measurement import Rigid
-from calib.priors import Priors
-from calib.problem import CalibrationProblem
-from calib.solve import Fit, identify
-from calib.uncertainty import Uncertainty, crb_floor, estimate_uncertainty, tip_sigma
-from calib.validate import cross_validate, fit_variants, score
-from kinematics import FingerParams, Registration
-from kinematics.params import PARAM_NAMES, dumps_params, param_unit
+from spfinger.calib.datasets import Dataset
+from spfinger.calib.identifiability import Identifiability, choose
+from spfinger.calib.measurement import Rigid
+from spfinger.calib.priors import Priors
+from spfinger.calib.problem import CalibrationProblem
+from spfinger.calib.solve import Fit, identify
+from spfinger.calib.uncertainty import Uncertainty, crb_floor, estimate_uncertainty, tip_sigma
+from spfinger.calib.validate import cross_validate, fit_variants, score
+from spfinger.kinematics import FingerParams, Registration
+from spfinger.kinematics.params import PARAM_NAMES, dumps_params, param_unit
 
 __all__ = ["CalibrationOptions", "CalibrationResult", "calibrate"]
 
@@ -45,7 +44,7 @@ class CalibrationOptions:
     use_given_sigma: bool = True
     progress: Callable[[str], None] | None = None
     #: estimate the abduction motor's Hall interpolation error with this period (rad at
-    #: the output; the drive units know it, ``drivers.units.AxisUnits.hall_period``)
+    #: the output; the drive units know it, ``spfinger.drivers.units.AxisUnits.hall_period``)
     hall_period: float | None = None
 
 
@@ -144,7 +143,7 @@ def _external(problem: CalibrationProblem, variants: dict, validation: list[Data
         match = [i for i, b in enumerate(problem.blocks)
                  if b.dataset.kind == ds.kind and b.dataset.plane == ds.plane and i not in used]
         if not match:
-            from calib.errors import CalibrationError
+            from spfinger.calib.errors import CalibrationError
 
             raise CalibrationError(f"{ds.source}: no calibration dataset was measured by the "
                                    f"same kind of device ({ds.kind}, {ds.plane})")

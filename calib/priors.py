@@ -19,9 +19,8 @@ import os
 from dataclasses import dataclass
 
 import numpy as np
-
-from kinematics.errors import InputError
-from kinematics.params import LENGTH_NAMES, PARAM_NAMES, VECTOR_NAMES
+from spfinger.kinematics.errors import InputError
+from spfinger.kinematics.params import LENGTH_NAMES, PARAM_NAMES, VECTOR_NAMES
 
 __all__ = ["Priors"]
 

@@ -1,7 +1,7 @@
 """The least-squares problem: whitened residuals and their exact Jacobian.
 
 Unknowns ``z = [δp_free, x_1, …, x_D]``: corrections to the free entries of the 41-entry
-parameter vector (the identifiable set chosen by :mod:`calib.identifiability`) and the
+parameter vector (the identifiable set chosen by :mod:`spfinger.calib.identifiability`) and the
 parameters of each dataset's measurement model. Residuals: every measured coordinate,
 ``(predicted − measured)/σ``; then, with priors on, ``δp_free/σ_prior`` (MAP) and each
 measurement model's own priors (the camera's prism ratio).
@@ -12,14 +12,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-
-from calib.datasets import Dataset
-from calib.errors import CalibrationError
-from calib.measurement import Camera, MeasurementModel, Rigid
-from calib.priors import Priors
-from kinematics import FingerModel, FingerParams, ParameterError
-from kinematics.params import N_PARAMS, PARAM_NAMES
-from kinematics.readings import hall_error
+from spfinger.calib.datasets import Dataset
+from spfinger.calib.errors import CalibrationError
+from spfinger.calib.measurement import Camera, MeasurementModel, Rigid
+from spfinger.calib.priors import Priors
+from spfinger.kinematics import FingerModel, FingerParams, ParameterError
+from spfinger.kinematics.params import N_PARAMS, PARAM_NAMES
+from spfinger.kinematics.readings import hall_error
 
 __all__ = ["BACKLASH_NAMES", "HALL_NAMES", "Block", "CalibrationProblem",
            "measurement_model_for"]
@@ -85,7 +84,7 @@ class CalibrationProblem:
         one side, b and the offsets trade off exactly; the prior then holds b.
     hall_period : float or None
         Estimate the abduction motor's Hall interpolation error, one harmonic of this period
-        (rad at the output; see :func:`kinematics.readings.hall_error`). None: not
+        (rad at the output; see :func:`spfinger.kinematics.readings.hall_error`). None: not
         modelled.
     """
 

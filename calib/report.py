@@ -13,8 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
-from kinematics.fileio import atomic_open, atomic_write_text
+from spfinger.kinematics.fileio import atomic_open, atomic_write_text
 
 __all__ = ["summary_table", "write_report"]
 
@@ -102,9 +101,8 @@ def _plots(result: Any, out: Path) -> list[Path]:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from calib.uncertainty import tip_sigma
-    from calib.validate import fit_variants
+    from spfinger.calib.uncertainty import tip_sigma
+    from spfinger.calib.validate import fit_variants
 
     pb, z = result.problem, result.fit.z
     files = []

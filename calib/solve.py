@@ -1,7 +1,7 @@
 """Stage "identify": the nonlinear least-squares fit.
 
 scipy ``least_squares`` (trust-region reflective) with the exact Jacobian of
-:class:`~calib.problem.CalibrationProblem` (forward-mode tangents through the loops — no
+:class:`~spfinger.calib.problem.CalibrationProblem` (forward-mode tangents through the loops — no
 finite differences), an optional robust loss with an outlier report, MAP priors, and bounds
 of a few tolerances around nominal on every free parameter. After the fit, the calibrated
 finger must close every loop at every dataset pose and over its whole motor box.
@@ -16,9 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import least_squares
-
-from calib.errors import CalibrationError
-from calib.problem import CalibrationProblem
+from spfinger.calib.errors import CalibrationError
+from spfinger.calib.problem import CalibrationProblem
 
 __all__ = ["Fit", "check_closable", "identify"]
 

@@ -19,9 +19,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-
-from calib.problem import Block, CalibrationProblem
-from kinematics.params import N_PARAMS
+from spfinger.calib.problem import Block, CalibrationProblem
+from spfinger.kinematics.params import N_PARAMS
 
 __all__ = ["Uncertainty", "crb_floor", "estimate_uncertainty", "tip_sigma"]
 

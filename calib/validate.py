@@ -17,11 +17,10 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-
-from calib.datasets import Dataset
-from calib.problem import CalibrationProblem
-from calib.solve import identify
-from calib.uncertainty import crb_floor
+from spfinger.calib.datasets import Dataset
+from spfinger.calib.problem import CalibrationProblem
+from spfinger.calib.solve import identify
+from spfinger.calib.uncertainty import crb_floor
 
 __all__ = ["Scores", "cross_validate", "fit_variants", "score", "summarise"]
 

@@ -9,15 +9,14 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
-
-from kinematics import FingerModel, nominal_params
+from spfinger.kinematics import FingerModel, nominal_params
 
 HERE = Path(__file__).parent / "img"
 
 
 def linkage_points(model: FingerModel, m: np.ndarray) -> dict[str, np.ndarray]:
     """Every joint centre in the base frame at motors m (for drawing)."""
-    from kinematics import _loops as L
+    from spfinger.kinematics import _loops as L
 
     q1, q2, q3, q4, b = model.joints_from_motors(m)
     g = model.params.vectors

@@ -2,8 +2,8 @@
 
 Configuration (PDO mapping, software limits, modes, state transitions) goes by SDO, every
 step checked and timed out with an error naming the node; the cyclic exchange uses raw PDO
-frames in the layout of :mod:`drivers.od` (the SYNC cycle is driven by
-:class:`drivers.finger.CANFinger`).
+frames in the layout of :mod:`spfinger.drivers.od` (the SYNC cycle is driven by
+:class:`spfinger.drivers.finger.CANFinger`).
 
 Known traps of the ``canopen`` package handled here: its SDO client is not thread-safe
 (one lock per drive), its default SDO timeout is short (raised), the op-mode setter only
@@ -19,9 +19,9 @@ import threading
 import time
 from typing import Any
 
-from drivers.errors import DriveTimeoutError, EmergencyError, SdoError
-from drivers.od import CW, EMCY_BASE, MODES, OD, RPDOS, TPDOS, object_dictionary, state_of
-from drivers.units import AxisUnits
+from spfinger.drivers.errors import DriveTimeoutError, EmergencyError, SdoError
+from spfinger.drivers.od import CW, EMCY_BASE, MODES, OD, RPDOS, TPDOS, object_dictionary, state_of
+from spfinger.drivers.units import AxisUnits
 
 __all__ = ["MC3001"]
 
@@ -108,7 +108,7 @@ class MC3001:
 
     # -- configuration ---------------------------------------------------------------------
     def configure_pdos(self) -> None:
-        """Write the PDO layout of :mod:`drivers.od` by SDO (each map disabled while it is
+        """Write the PDO layout of :mod:`spfinger.drivers.od` by SDO (each map disabled while it is
         rewritten, then enabled)."""
         for comm, mapping, table, ttype in ((OD.RPDO_COMM, OD.RPDO_MAP, RPDOS, 255),
                                             (OD.TPDO_COMM, OD.TPDO_MAP, TPDOS, 1)):

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from kinematics.errors import SpfingerError
+from spfinger.kinematics.errors import SpfingerError
 
 __all__ = ["DriveError", "DriveSilentError", "DriveTimeoutError", "EmergencyError",
            "SdoError"]

@@ -1,6 +1,6 @@
 """The finger interface over three MC3001 drives on CAN.
 
-Satisfies ``planners.interface.Finger`` (read encoders, command positions, command
+Satisfies ``spfinger.planners.interface.Finger`` (read encoders, command positions, command
 velocities, stop, sync) without importing the planners. Every ``sync()`` is one cycle:
 the pending RPDOs (targets), then SYNC, then the three TPDOs (statusword + position) are
 awaited.
@@ -15,7 +15,7 @@ Safety, whatever the caller asks:
 - ``with CANFinger(...)``: any exception or Ctrl-C inside the block stops the motors.
 
 Units and offsets: readings and commands are in the parameter file's reading frame
-(rad, mm; the encoders are zeroed in the jig), converted to counts by :mod:`drivers.units`.
+(rad, mm; the encoders are zeroed in the jig), converted to counts by :mod:`spfinger.drivers.units`.
 The calibrated zero offsets enter through the kinematic model (``q1 = r(m1 − o1)`` …), so a
 new calibration changes what the planners command without touching them, identically on
 the simulator and on CAN.
@@ -28,11 +28,10 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-
-from drivers.cia402 import MC3001
-from drivers.errors import DriveError, DriveSilentError
-from drivers.od import SYNC_ID, BusBudget
-from drivers.units import FINGER_UNITS, AxisUnits
+from spfinger.drivers.cia402 import MC3001
+from spfinger.drivers.errors import DriveError, DriveSilentError
+from spfinger.drivers.od import SYNC_ID, BusBudget
+from spfinger.drivers.units import FINGER_UNITS, AxisUnits
 
 __all__ = ["CANFinger"]
 
@@ -42,7 +41,7 @@ class CANFinger:
 
     Parameters
     ----------
-    bus : an open python-can bus (see :func:`drivers.bus.open_bus`).
+    bus : an open python-can bus (see :func:`spfinger.drivers.bus.open_bus`).
     limits : (3, 2) motor limits; speed_limits : (3,) (from the parameter file).
     node_ids : node ids of m1, m2, m3. units : per axis.
     period : control (SYNC) period, s. bitrate : the bus's, for the load budget.
@@ -229,7 +228,7 @@ class CANFinger:
                                            f"{self._missed[i]} cycles: motors stopped")
             if d.statusword is not None and self.started and \
                     (d.statusword & 0x6F) != 0x27:
-                from drivers.od import state_of
+                from spfinger.drivers.od import state_of
 
                 raise DriveError(f"node {d.node_id}: drive left 'operation enabled' "
                                  f"({state_of(d.statusword)}): motors stopped")

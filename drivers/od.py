@@ -13,7 +13,7 @@ acceleration/deceleration, 0x607D software position limits, 0x6085 quick-stop de
 PDO layout (the MC V3.0 defaults): RPDO1 controlword; RPDO2 controlword + target position;
 RPDO3 controlword + target velocity; TPDO1 statusword; TPDO2 statusword + position actual;
 TPDO3 statusword + velocity actual. Position in encoder counts, velocity in counts/s here
-(a deployment sets the drive's factor group to match, or changes ``drivers.units``).
+(a deployment sets the drive's factor group to match, or changes ``spfinger.drivers.units``).
 Receive PDOs are event-driven (transmission type 255: with a synchronous RPDO the canopen
 package does not send the controlword), transmit PDOs synchronous (type 1: one per SYNC).
 """

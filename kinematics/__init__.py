@@ -1,7 +1,7 @@
 """spfinger.kinematics: the parametric loop-closure model of the finger.
 
 The bottom of spfinger's dependency graph: numpy only at import time (CasADi is imported
-lazily by :mod:`kinematics.symbolic` and :mod:`kinematics.compiled`).
+lazily by :mod:`spfinger.kinematics.symbolic` and :mod:`spfinger.kinematics.compiled`).
 
 >>> from kinematics import FingerModel, nominal_params
 >>> model = FingerModel(nominal_params())
@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from importlib import resources
 
-from kinematics.errors import (
+from spfinger.kinematics.errors import (
     InputError,
     LimitError,
     LoopClosureError,
@@ -21,8 +21,8 @@ from kinematics.errors import (
     SpfingerError,
     UnreachableError,
 )
-from kinematics.model import Evaluation, FingerModel
-from kinematics.params import (
+from spfinger.kinematics.model import Evaluation, FingerModel
+from spfinger.kinematics.params import (
     PARAM_NAMES,
     FingerParams,
     Registration,
@@ -53,9 +53,9 @@ __all__ = [
 
 def nominal_params_path() -> str:
     """Path of the shipped nominal parameter file."""
-    return str(resources.files("kinematics") / "data" / "nominal.json")
+    return str(resources.files("spfinger.kinematics") / "data" / "nominal.json")
 
 
 def nominal_params() -> FingerParams:
-    """The shipped nominal finger (see :mod:`kinematics.design`)."""
+    """The shipped nominal finger (see :mod:`spfinger.kinematics.design`)."""
     return load_params(nominal_params_path())

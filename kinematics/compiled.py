@@ -6,7 +6,8 @@ folded in as constants, is generated as C, compiled once with the system C compi
 cached shared library, and called through ctypes with preallocated buffers.
 
 Needs a C compiler (``cc``/``gcc``, or ``$CC``). Without one, :class:`CompiledFK` raises
-:class:`CompilerUnavailable` and callers fall back to :class:`~kinematics.model.FingerModel`.
+:class:`CompilerUnavailable` and callers fall back to
+:class:`~spfinger.kinematics.model.FingerModel`.
 """
 
 from __future__ import annotations
@@ -20,9 +21,8 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
-
-from kinematics.errors import LoopClosureError, SpfingerError
-from kinematics.model import FingerModel
+from spfinger.kinematics.errors import LoopClosureError, SpfingerError
+from spfinger.kinematics.model import FingerModel
 
 __all__ = ["CompiledFK", "CompilerUnavailable", "c_compiler", "generate_c"]
 
@@ -49,8 +49,7 @@ def generate_c(model: FingerModel, name: str = "spfinger_fk_jac", real: str = "d
         ``casadi_real``: double on a host, float for the microcontroller.
     """
     import casadi as ca
-
-    from kinematics.symbolic import fk_jacobian_function
+    from spfinger.kinematics.symbolic import fk_jacobian_function
 
     f = fk_jacobian_function(model.p, model.branches, name=name)
     opts = {"with_header": False, "casadi_real": real, "verbose": False,
@@ -83,7 +82,7 @@ class CompiledFK:
     Notes
     -----
     A motor triple that cannot close a loop yields NaN in the C code; this wrapper turns
-    that into :class:`~kinematics.errors.LoopClosureError` (via the numpy model, which
+    that into :class:`~spfinger.kinematics.errors.LoopClosureError` (via the numpy model, which
     names the loop and the gap).
     """
 

@@ -4,7 +4,7 @@ The paper gives no dimensions, so spfinger designs a nominal geometry that fits 
 (DESIGN.md, "Nominal geometry"). :func:`nominal_design` constructs it deterministically and
 :func:`check_design` measures it against :class:`DesignTargets`; the shipped file
 ``kinematics/data/nominal.json`` is ``nominal_design()`` written out, and a test holds the
-two together. Run ``python -m kinematics.design --out FILE`` to regenerate it.
+two together. Run ``python -m spfinger.kinematics.design --out FILE`` to regenerate it.
 
 Construction (the reasoning is in ``docs/kinematics.md``):
 
@@ -32,9 +32,8 @@ import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
-
-from kinematics.model import FingerModel
-from kinematics.params import FingerParams, save_params
+from spfinger.kinematics.model import FingerModel
+from spfinger.kinematics.params import FingerParams, save_params
 
 __all__ = ["DesignReport", "DesignTargets", "check_design", "nominal_design"]
 
@@ -150,7 +149,7 @@ def nominal_design() -> FingerParams:
         extra={
             "name": "spfinger nominal finger",
             "units": {"length": "mm", "angle": "rad"},
-            "provenance": {"made_by": "kinematics.design.nominal_design",
+            "provenance": {"made_by": "spfinger.kinematics.design.nominal_design",
                            "basis": "DESIGN.md feasibility layout; motor box derived "
                                     "from the joint targets"},
             "speed_limits_source": "assumed (paper gives none); see kinematics/design.py",
@@ -253,7 +252,7 @@ def check_design(params: FingerParams, targets: DesignTargets | None = None,
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m kinematics.design",
+    ap = argparse.ArgumentParser(prog="python -m spfinger.kinematics.design",
                                  description="Build the nominal finger and check its targets.")
     ap.add_argument("--out", help="write the nominal parameter file here")
     ap.add_argument("--grid", type=int, default=25, help="samples per motor axis in the check")

@@ -82,7 +82,7 @@ def read_table(path: str | os.PathLike[str], required: tuple[str, ...],
     """
     import csv
 
-    from kinematics.errors import InputError
+    from spfinger.kinematics.errors import InputError
 
     src = str(path)
     try:

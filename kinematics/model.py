@@ -5,7 +5,7 @@ flexion about local x, abduction about base y. Motors ``M = (m1 rad, m2 mm, m3 m
 joints ``Q = (q1, q2, q3, q4, β)`` rad, fingertip ``X`` mm in the base frame.
 
 Every map accepts one pose, shape (3,), or a batch, shape (n, 3), and returns the same
-leading shape. A loop that cannot close raises :class:`~kinematics.errors.LoopClosureError`
+leading shape. A loop that cannot close raises :class:`~spfinger.kinematics.errors.LoopClosureError`
 (never NaN), unless the caller asks for a failure mask with ``on_fail="mask"``.
 """
 
@@ -15,16 +15,15 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
-
-from kinematics import _loops as L
-from kinematics.errors import (
+from spfinger.kinematics import _loops as L
+from spfinger.kinematics.errors import (
     InputError,
     LimitError,
     LoopClosureError,
     ParameterError,
     UnreachableError,
 )
-from kinematics.params import N_PARAMS, PARAM_NAMES, VECTOR_NAMES, FingerParams
+from spfinger.kinematics.params import N_PARAMS, PARAM_NAMES, VECTOR_NAMES, FingerParams
 
 __all__ = ["Evaluation", "FingerModel", "as_triples"]
 
@@ -208,7 +207,7 @@ class FingerModel:
             Also compute ``∂Q/∂M`` (n, 5, 3) and ``J = ∂X/∂M`` (n, 3, 3).
         param_jacobian : bool
             Also compute ``∂Q/∂p`` (n, 5, 41) and ``∂X/∂p`` (n, 3, 41), every parameter of
-            :data:`~kinematics.params.PARAM_NAMES` (offsets and abduction ratio included).
+            :data:`~spfinger.kinematics.params.PARAM_NAMES` (offsets and abduction ratio included).
         on_fail : {"raise", "mask"}
             ``"raise"``: a loop that cannot close raises LoopClosureError naming the loop,
             the first failing pose and the gap. ``"mask"``: failing rows are NaN and
@@ -374,7 +373,7 @@ class FingerModel:
         return J[0] if np.ndim(motors) == 1 else J
 
     def jacobian_tip_params(self, motors: object) -> np.ndarray:
-        """``∂X/∂p`` over :data:`~kinematics.params.PARAM_NAMES`, shape (3, 41) or (n, 3, 41)."""
+        """``∂X/∂p`` over :data:`~spfinger.kinematics.params.PARAM_NAMES`: (3, 41) or (n, 3, 41)."""
         ev = self.evaluate(motors, param_jacobian=True)
         D = ev.d_tip_d_params
         return D[0] if np.ndim(motors) == 1 else D

@@ -20,9 +20,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
-from kinematics.errors import ParameterError
-from kinematics.fileio import atomic_write_text
+from spfinger.kinematics.errors import ParameterError
+from spfinger.kinematics.fileio import atomic_write_text
 
 __all__ = [
     "LENGTH_NAMES",

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from kinematics.params import N_PARAMS, PARAM_NAMES, VECTOR_NAMES
+from spfinger.kinematics.params import N_PARAMS, PARAM_NAMES, VECTOR_NAMES
 
 __all__ = ["fk_expressions", "fk_function", "fk_jacobian_function"]
 
@@ -32,7 +32,7 @@ def _ry(ca: Any, a: Any, v: Any) -> Any:
 
 
 def _solve(ca: Any, U: Any, V: Any, length: Any, sign: int) -> Any:
-    """θ with ``|U - Rx(θ)V| = l`` on branch ``sign`` (see ``kinematics._loops``)."""
+    """θ with ``|U - Rx(θ)V| = l`` on branch ``sign`` (see ``spfinger.kinematics._loops``)."""
     A = U[2] * V[1] - U[1] * V[2]
     B = U[1] * V[1] + U[2] * V[2]
     C = U[0] * V[0] - 0.5 * (ca.dot(U, U) + ca.dot(V, V) - length * length)
@@ -48,7 +48,7 @@ def fk_expressions(m: Any, p: Any, branches: tuple[int, int, int, int]) -> tuple
     m : casadi SX/MX, 3×1
         Motor readings (rad, mm, mm).
     p : casadi SX/MX, 41×1
-        Parameter vector in :data:`~kinematics.params.PARAM_NAMES` order.
+        Parameter vector in :data:`~spfinger.kinematics.params.PARAM_NAMES` order.
     branches : tuple of four ±1
         Assembly mode.
     """

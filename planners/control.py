@@ -13,8 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-
-from kinematics import FingerModel
+from spfinger.kinematics import FingerModel
 
 __all__ = ["Kinematics", "StepResult", "motor_velocities"]
 
@@ -27,7 +26,7 @@ class Kinematics:
         self.params = model.params
         self._fast = None
         if compiled:
-            from kinematics.compiled import CompiledFK, CompilerUnavailable
+            from spfinger.kinematics.compiled import CompiledFK, CompilerUnavailable
 
             try:
                 self._fast = CompiledFK(model)

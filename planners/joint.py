@@ -22,8 +22,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-
-from kinematics import FingerModel
+from spfinger.kinematics import FingerModel
 
 __all__ = ["JointPlan", "plan_min_duration", "plan_paper", "steps_feasible"]
 

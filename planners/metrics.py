@@ -23,8 +23,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-
-from planners.paths import Path
+from spfinger.planners.paths import Path
 
 __all__ = ["TrialMetrics", "combine", "point_sigma", "rest_points", "score_track",
            "start_end_sigma"]

@@ -1,7 +1,7 @@
 """Task-space planners on a finger: Algorithm 2 as written, and path following.
 
-Both run on anything satisfying :class:`planners.interface.Finger`, call the shared
-:func:`planners.control.motor_velocities` every control period, and stop the motors (and
+Both run on anything satisfying :class:`spfinger.planners.interface.Finger`, call the shared
+:func:`spfinger.planners.control.motor_velocities` every control period, and stop the motors (and
 re-raise) if anything fails mid-run.
 
 - ``paper`` (Algorithm 2): steer at ``v_desired`` along the unit vector to the next waypoint,
@@ -26,14 +26,13 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
-
-from kinematics.errors import InputError
-from kinematics.readings import hall_error
-from planners.control import Kinematics, StepResult, motor_velocities
-from planners.estimator import AbductionEstimator
-from planners.interface import Finger
-from planners.joint import plan_min_duration, plan_paper
-from planners.paths import Path
+from spfinger.kinematics.errors import InputError
+from spfinger.kinematics.readings import hall_error
+from spfinger.planners.control import Kinematics, StepResult, motor_velocities
+from spfinger.planners.estimator import AbductionEstimator
+from spfinger.planners.interface import Finger
+from spfinger.planners.joint import plan_min_duration, plan_paper
+from spfinger.planners.paths import Path
 
 __all__ = ["BacklashState", "DriveInverse", "DriveModel", "PlannerError", "TrialLog",
            "backlash_of", "drives_of", "hall_of", "move_joint_space", "run_path"]
@@ -116,7 +115,7 @@ class BacklashState:
 class DriveModel:
     """What each motor's velocity loop does with a command: a steady-state gain, a
     first-order lag and a delay of whole control periods (``v̇ = (g·u(t − d·T) − v)/τ``), as
-    identified by :func:`calib.drives.identify_drives`.
+    identified by :func:`spfinger.calib.drives.identify_drives`.
 
     Path following sends its commands through the model's inverse
     (:class:`DriveInverse`), so a slow, weak drive (the Hall-only abduction motor) delivers
@@ -409,7 +408,7 @@ def run_path(finger: Finger, kin: Kinematics, path: Path, speed: float, *,
         joint's backlash sits on the side the path needs — and, on a closed path, on the same
         side at the start as at the end (0: straight to the start).
     damping, sigma_threshold : damped least squares (follow mode), mm/s of the speed-scaled
-        Jacobian (see :func:`planners.control.motor_velocities`).
+        Jacobian (see :func:`spfinger.planners.control.motor_velocities`).
     dwell_s : hold still this long at the start before the path and at the end after it
         (both planners): a camera then sees the start and end points at rest for several
         frames, so they are measured by averaging rather than from one frame that carries

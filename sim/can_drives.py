@@ -1,7 +1,7 @@
 """Simulated MC3001 drives on a CAN bus, backed by the simulated finger's motor physics.
 
 Each drive is a ``canopen.LocalNode`` whose object dictionary comes from
-:func:`drivers.od.object_dictionary`, with its own CiA 402 state machine and modes. The
+:func:`spfinger.drivers.od.object_dictionary`, with its own CiA 402 state machine and modes. The
 ``canopen`` package's LocalNode does not react to SYNC, does not link PDOs to its data and
 drops RTR, so the glue is here: RPDO frames are decoded into the drive's pending command,
 and on SYNC every drive applies its command, the finger's physics advance one period, and
@@ -18,10 +18,10 @@ import threading
 from dataclasses import dataclass, field
 from typing import Any
 
-from drivers.od import CW, EMCY_BASE, OD, RPDOS, STATUS, SYNC_ID, TPDOS, object_dictionary
-from drivers.units import AxisUnits
-from sim.drive import AxisDrive
-from sim.finger import SimulatedFinger
+from spfinger.drivers.od import CW, EMCY_BASE, OD, RPDOS, STATUS, SYNC_ID, TPDOS, object_dictionary
+from spfinger.drivers.units import AxisUnits
+from spfinger.sim.drive import AxisDrive
+from spfinger.sim.finger import SimulatedFinger
 
 __all__ = ["Faults", "SimulatedBusDrives", "SimulatedMC3001"]
 

@@ -1,4 +1,4 @@
-"""Simulated drives in their own process: ``python -m sim.can_server``.
+"""Simulated drives in their own process: ``python -m spfinger.sim.can_server``.
 
 Runs the simulated finger's three MC3001 drives on a python-can bus (``udp_multicast`` to
 reach a driver in another process) until stopped (SIGTERM/SIGINT) or ``--seconds`` pass.
@@ -14,7 +14,7 @@ import threading
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m sim.can_server", description=__doc__)
+    ap = argparse.ArgumentParser(prog="python -m spfinger.sim.can_server", description=__doc__)
     ap.add_argument("--interface", default="udp_multicast")
     ap.add_argument("--channel", default=None)
     ap.add_argument("--period", type=float, default=0.01, help="physics step per SYNC, s")
@@ -23,12 +23,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seconds", type=float, default=600.0, help="give up after this long")
     args = ap.parse_args(argv)
 
-    from drivers.bus import open_bus
-    from kinematics import load_params
-    from sim.can_drives import SimulatedBusDrives
-    from sim.drive import DriveEffects
-    from sim.finger import SimulatedFinger
-    from sim.truth import default_truth
+    from spfinger.drivers.bus import open_bus
+    from spfinger.kinematics import load_params
+    from spfinger.sim.can_drives import SimulatedBusDrives
+    from spfinger.sim.drive import DriveEffects
+    from spfinger.sim.finger import SimulatedFinger
+    from spfinger.sim.truth import default_truth
 
     truth = load_params(args.truth) if args.truth else default_truth()
     finger = SimulatedFinger(truth, period=args.period,

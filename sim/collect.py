@@ -10,11 +10,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-
-from kinematics import FingerParams
-from sim.drive import DriveEffects
-from sim.finger import SimulatedFinger
-from sim.measure import Camera, PointDevice
+from spfinger.kinematics import FingerParams
+from spfinger.sim.drive import DriveEffects
+from spfinger.sim.finger import SimulatedFinger
+from spfinger.sim.measure import Camera, PointDevice
 
 __all__ = ["StaticSamples", "collect_static", "grid_poses", "plane_poses", "random_poses",
            "simulate_3d", "simulate_planar"]

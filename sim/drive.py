@@ -16,7 +16,7 @@ import math
 import random
 from dataclasses import dataclass, fields, replace
 
-from drivers.units import FINGER_UNITS, AxisUnits
+from spfinger.drivers.units import FINGER_UNITS, AxisUnits
 
 __all__ = ["AxisDrive", "AxisDynamics", "DriveEffects", "default_dynamics"]
 

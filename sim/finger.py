@@ -1,6 +1,6 @@
 """The simulated finger: true geometry + three simulated drives, behind the finger interface.
 
-It satisfies ``planners.interface.Finger`` (read encoders, command positions, command
+It satisfies ``spfinger.planners.interface.Finger`` (read encoders, command positions, command
 velocities, stop, sync) without importing the planners. Time advances only in
 :meth:`SimulatedFinger.sync`, one control period at a time, in physics substeps; the
 joint-side motor positions of every step are kept so that a camera can film the run after
@@ -13,11 +13,10 @@ import random
 from collections.abc import Sequence
 
 import numpy as np
-
-from drivers.units import FINGER_UNITS, AxisUnits
-from kinematics import FingerModel, FingerParams
-from sim.drive import AxisDrive, AxisDynamics, DriveEffects, default_dynamics
-from sim.truth import default_truth
+from spfinger.drivers.units import FINGER_UNITS, AxisUnits
+from spfinger.kinematics import FingerModel, FingerParams
+from spfinger.sim.drive import AxisDrive, AxisDynamics, DriveEffects, default_dynamics
+from spfinger.sim.truth import default_truth
 
 __all__ = ["SimulatedFinger"]
 
@@ -28,7 +27,7 @@ class SimulatedFinger:
     Parameters
     ----------
     truth : FingerParams, optional
-        The true geometry (default: :func:`sim.truth.default_truth`, the finger behind the
+        The true geometry (default: :func:`spfinger.sim.truth.default_truth`, the finger behind the
         shipped datasets). Its limits and speed limits set the drives' hard stops and
         hardware speed limits.
     effects : DriveEffects

@@ -16,8 +16,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-
-from kinematics import FingerParams
+from spfinger.kinematics import FingerParams
 
 __all__ = ["PLANE_AXES", "Camera", "PointDevice"]
 

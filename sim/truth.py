@@ -14,9 +14,14 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
-
-from kinematics import FingerModel, FingerParams, ParameterError, Registration, nominal_params
-from kinematics.params import LENGTH_NAMES, VECTOR_NAMES
+from spfinger.kinematics import (
+    FingerModel,
+    FingerParams,
+    ParameterError,
+    Registration,
+    nominal_params,
+)
+from spfinger.kinematics.params import LENGTH_NAMES, VECTOR_NAMES
 
 __all__ = ["DEFAULT_TRUTH_SEED", "Tolerances", "camera_truth", "default_truth", "draw_truth",
            "resolve_truth"]
@@ -145,7 +150,7 @@ def resolve_truth(path: str | None = None, seed: int | None = None
     """The true geometry a command asked for, and a description of it: a truth file, a
     draw with ``seed``, or (neither) the default truth behind the shipped datasets."""
     if path:
-        from kinematics import load_params
+        from spfinger.kinematics import load_params
 
         return load_params(path), path
     if seed is None or seed == DEFAULT_TRUTH_SEED:

@@ -36,7 +36,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the console script; returns the exit code."""
-    from kinematics.errors import SpfingerError
+    from spfinger.kinematics.errors import SpfingerError
 
     parser = build_parser()
     args = parser.parse_args(argv)

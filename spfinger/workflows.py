@@ -18,10 +18,10 @@ from typing import Any
 
 import numpy as np
 
-from kinematics import FingerModel, FingerParams
-from planners.control import Kinematics
-from planners.paths import PLANES, Path
-from planners.task import TrialLog, run_path
+from spfinger.kinematics import FingerModel, FingerParams
+from spfinger.planners.control import Kinematics
+from spfinger.planners.paths import PLANES, Path
+from spfinger.planners.task import TrialLog, run_path
 
 __all__ = ["Trial", "camera_rotation", "combine_trials", "film", "open_backend", "run_trial",
            "score_camera_track", "score_trial", "track_in_path_frame", "trajectory_dataset"]
@@ -137,7 +137,7 @@ def camera_rotation(params_file: str, plane: str) -> np.ndarray:
 
     The path camera is the same mount zoomed in, so it shares R but not the pixel ratio
     (that still comes from the prism)."""
-    from kinematics import InputError, load_params
+    from spfinger.kinematics import InputError, load_params
 
     cams = load_params(params_file).extra.get("cameras", {})
     cam = cams.get(plane) if isinstance(cams, dict) else None
@@ -178,9 +178,9 @@ def open_backend(backend: str, truth: FingerParams, *, interface: str = "virtual
 
     ``sim``: the bare simulator. ``can``: the real CAN driver; on the ``virtual`` interface
     the simulated MC3001 drives answer in-process, on any other interface real drives do
-    (or simulated ones started with ``python -m sim.can_server``).
+    (or simulated ones started with ``python -m spfinger.sim.can_server``).
     """
-    from sim.finger import SimulatedFinger
+    from spfinger.sim.finger import SimulatedFinger
 
     if backend == "sim":
         f = SimulatedFinger(truth, period=period)
@@ -188,12 +188,12 @@ def open_backend(backend: str, truth: FingerParams, *, interface: str = "virtual
         return
     if backend != "can":
         raise ValueError(f"unknown backend {backend!r} (sim or can)")
-    from drivers.bus import open_bus
-    from drivers.finger import CANFinger
+    from spfinger.drivers.bus import open_bus
+    from spfinger.drivers.finger import CANFinger
 
     sim_finger = sim_drives = sim_bus = None
     if interface == "virtual":
-        from sim.can_drives import SimulatedBusDrives
+        from spfinger.sim.can_drives import SimulatedBusDrives
 
         channel = channel or f"spfinger-{next(_channels)}"
         sim_bus = open_bus("virtual", channel)
@@ -215,11 +215,11 @@ def score_camera_track(pixels: np.ndarray, path: Path, plane: str, speed: float,
                        meta: dict[str, Any], rest: tuple[int, int] = (0, 0),
                        moving: int | None = None, rotation: np.ndarray | None = None
                        ) -> tuple[Any, np.ndarray]:
-    """The paper's metrics (:class:`planners.metrics.TrialMetrics`) of a camera track
+    """The paper's metrics (:class:`spfinger.planners.metrics.TrialMetrics`) of a camera track
     (F, 2 px) with its sidecar ``meta`` (prism ratio and σ, pixel σ, fps), and the track in
     the path's frame (F, 3 mm). ``rest`` / ``moving``: see
-    :func:`planners.metrics.score_track`; ``rotation``: see :func:`track_in_path_frame`."""
-    from planners.metrics import point_sigma, rest_points, score_track, start_end_sigma
+    :func:`spfinger.planners.metrics.score_track`; ``rotation``: see :func:`track_in_path_frame`."""
+    from spfinger.planners.metrics import point_sigma, rest_points, score_track, start_end_sigma
 
     k, sk, spx = meta["px_per_mm"], meta["px_per_mm_sigma"], meta["pixel_sigma"]
     track = track_in_path_frame(pixels, path, plane, k, rotation, ref_frames=rest[0])
@@ -237,7 +237,7 @@ def score_trial(path: Path, plane: str, speed: float, trial: Trial,
     start aligned) and ``true_absolute`` (not aligned). The start is aligned, and the start
     and end points are taken, on the means of the frames at rest (``trial.rest_frames``);
     ``rotation`` is the camera's calibrated image-plane rotation (:func:`track_in_path_frame`)."""
-    from planners.metrics import rest_points, score_track
+    from spfinger.planners.metrics import rest_points, score_track
 
     out: dict[str, Any] = {}
     meta = trial.camera_meta
@@ -268,7 +268,7 @@ def score_trial(path: Path, plane: str, speed: float, trial: Trial,
 
 def combine_trials(scores: list[dict[str, Any]], which: str = "measured") -> dict[str, Any]:
     """Trials combined by inverse-variance weighting (the paper's Tables I–III)."""
-    from planners.metrics import combine
+    from spfinger.planners.metrics import combine
 
     rows = [s[which] for s in scores if which in s]
     out: dict[str, Any] = {"trials": len(rows)}

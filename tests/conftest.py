@@ -4,9 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from kinematics import FingerModel, nominal_params
-from kinematics.params import N_PARAMS
+from spfinger.kinematics import FingerModel, nominal_params
+from spfinger.kinematics.params import N_PARAMS
 
 
 def perturbed_params(seed: int = 7, scale_mm: float = 0.3):

@@ -38,7 +38,7 @@ def register(sub: Any) -> None:
     p.add_argument("--hall-period", default="auto", metavar="RAD|auto|off",
                    help="also estimate the abduction motor's Hall interpolation error, one "
                         "harmonic of this period (rad at the output); auto (default): the "
-                        "period the drive units give (drivers.units), off: not modelled")
+                        "period the drive units give (spfinger.drivers.units), off: not modelled")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.set_defaults(func=run_calibrate)
 
@@ -76,17 +76,17 @@ def register(sub: Any) -> None:
 
 
 def _nominal(path: str | None) -> Any:
-    from kinematics import load_params, nominal_params
+    from spfinger.kinematics import load_params, nominal_params
 
     return load_params(path) if path else nominal_params()
 
 
 def run_calibrate(args: argparse.Namespace) -> int:
-    from calib.datasets import load_dataset
-    from calib.export import export_params
-    from calib.pipeline import CalibrationOptions, calibrate
-    from calib.priors import Priors
-    from calib.report import summary_table, write_report
+    from spfinger.calib.datasets import load_dataset
+    from spfinger.calib.export import export_params
+    from spfinger.calib.pipeline import CalibrationOptions, calibrate
+    from spfinger.calib.priors import Priors
+    from spfinger.calib.report import summary_table, write_report
 
     nominal = _nominal(args.nominal)
     data = [load_dataset(p, limits=nominal.limits) for p in args.data]
@@ -108,8 +108,8 @@ def run_calibrate(args: argparse.Namespace) -> int:
 
 
 def run_export(args: argparse.Namespace) -> int:
-    from calib.export import export_params
-    from kinematics import FingerModel, load_params
+    from spfinger.calib.export import export_params
+    from spfinger.kinematics import FingerModel, load_params
 
     params = load_params(args.params)
     FingerModel(params)  # refuse to export a finger whose loops do not close
@@ -120,8 +120,8 @@ def run_export(args: argparse.Namespace) -> int:
 
 def hall_period(text: str) -> float | None:
     """``--hall-period``: a period in rad, ``auto`` (the drive units'), or ``off``."""
-    from drivers.units import FINGER_UNITS
-    from kinematics.errors import InputError
+    from spfinger.drivers.units import FINGER_UNITS
+    from spfinger.kinematics.errors import InputError
 
     if text == "off":
         return None
@@ -141,10 +141,10 @@ def hall_period(text: str) -> float | None:
 def run_design(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from calib.design import DOptimal, PathVariance, design_poses
-    from kinematics import FingerModel
-    from kinematics.errors import InputError
-    from kinematics.fileio import atomic_open
+    from spfinger.calib.design import DOptimal, PathVariance, design_poses
+    from spfinger.kinematics import FingerModel
+    from spfinger.kinematics.errors import InputError
+    from spfinger.kinematics.fileio import atomic_open
 
     if args.n < 1:
         raise InputError("-n must be at least 1", value=args.n)
@@ -179,13 +179,13 @@ def run_design(args: argparse.Namespace) -> int:
 
 
 def paper_task_paths(params: Any, planes: list[str], points: int = 40) -> list[Any]:
-    """The paper's six paths (those of ``planes``) as :class:`calib.design.TaskPath`:
+    """The paper's six paths (those of ``planes``) as :class:`spfinger.calib.design.TaskPath`:
     ``points`` points along each, their motors from the IK of ``params``."""
     import numpy as np
 
-    from calib.design import TaskPath
-    from kinematics import FingerModel
-    from planners.paths import PLANES, paper_path
+    from spfinger.calib.design import TaskPath
+    from spfinger.kinematics import FingerModel
+    from spfinger.planners.paths import PLANES, paper_path
 
     model = FingerModel(params)
     out = []

@@ -26,28 +26,18 @@ def register(sub: Any) -> None:
     p.set_defaults(func=run)
 
 
-def shipped_datasets() -> Path:
-    """The repository's ``datasets/`` (the demo's data)."""
-    here = Path(__file__).resolve().parents[2] / "datasets"
-    if not (here / "static_3d.csv").exists():
-        from kinematics.errors import InputError
-
-        raise InputError("the shipped datasets are not here (install from the source tree)",
-                         source=str(here))
-    return here
-
-
 def run(args: argparse.Namespace) -> int:
-    from calib.datasets import load_dataset
-    from calib.drives import AXES, identify_drives
-    from calib.export import export_params
-    from calib.pipeline import CalibrationOptions, calibrate
-    from calib.report import summary_table, write_report
-    from kinematics import nominal_params, save_params
-    from kinematics.design import check_design
-    from sim.truth import resolve_truth
+    from spfinger.calib.datasets import load_dataset
+    from spfinger.calib.drives import AXES, identify_drives
+    from spfinger.calib.export import export_params
+    from spfinger.calib.pipeline import CalibrationOptions, calibrate
+    from spfinger.calib.report import summary_table, write_report
     from spfinger.commands.calib_cmds import hall_period
     from spfinger.commands.run_cmds import run_path_cmd
+    from spfinger.datasets import shipped_dir
+    from spfinger.kinematics import nominal_params, save_params
+    from spfinger.kinematics.design import check_design
+    from spfinger.sim.truth import resolve_truth
     from spfinger.workflows import open_backend
 
     out = Path(args.out)
@@ -58,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"[1/6] nominal finger → {out / 'nominal.json'}; design targets: ", end="")
     rep = check_design(params, grid=15)
     print("met" if rep.ok else "MISSED: " + "; ".join(rep.failures))
-    data = shipped_datasets()
+    data = shipped_dir()
     print(f"[2/6] calibrating from {data / 'static_3d.csv'} (60 poses, 3-D device), "
           f"held-out check on {data / 'static_3d_validation.csv'}")
     ds = load_dataset(data / "static_3d.csv", limits=params.limits)

@@ -30,9 +30,9 @@ def register(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from calib.drives import AXES, identify_drives
-    from kinematics import InputError, load_params, save_params
-    from sim.truth import resolve_truth
+    from spfinger.calib.drives import AXES, identify_drives
+    from spfinger.kinematics import InputError, load_params, save_params
+    from spfinger.sim.truth import resolve_truth
     from spfinger.workflows import open_backend
 
     if not 0 < args.fraction <= 1:

@@ -17,7 +17,7 @@ def register(sub: Any) -> None:
     psub = p.add_subparsers(dest="params_command", metavar="ACTION", required=True)
     nom = psub.add_parser("nominal", help="write the nominal parameter file",
                           description="Write the nominal finger's parameter file (the design "
-                                      "of kinematics.design; see docs/kinematics.md).")
+                                      "of spfinger.kinematics.design; see docs/kinematics.md).")
     nom.add_argument("--out", required=True, help="output parameter file (JSON)")
     nom.set_defaults(func=run_params_nominal)
     chk = psub.add_parser("check", help="validate a parameter file and report its design "
@@ -62,7 +62,7 @@ def register(sub: Any) -> None:
 
 
 def _write_rows(path: str, header: list[str], rows: list[list[Any]]) -> None:
-    from kinematics.fileio import atomic_open
+    from spfinger.kinematics.fileio import atomic_open
 
     with atomic_open(path, "w") as fh:
         w = csv.writer(fh, lineterminator="\n")
@@ -75,7 +75,7 @@ def _fmt(x: float) -> str:
 
 
 def _registration(params: Any, frame: str, source: str) -> Any:
-    from kinematics.errors import ParameterError
+    from spfinger.kinematics.errors import ParameterError
 
     if frame == "base":
         return None
@@ -85,7 +85,7 @@ def _registration(params: Any, frame: str, source: str) -> Any:
 
 
 def run_params_nominal(args: argparse.Namespace) -> int:
-    from kinematics import nominal_params, save_params
+    from spfinger.kinematics import nominal_params, save_params
 
     save_params(nominal_params(), args.out)
     print(f"wrote {args.out}")
@@ -93,8 +93,8 @@ def run_params_nominal(args: argparse.Namespace) -> int:
 
 
 def run_params_check(args: argparse.Namespace) -> int:
-    from kinematics import load_params
-    from kinematics.design import check_design
+    from spfinger.kinematics import load_params
+    from spfinger.kinematics.design import check_design
 
     params = load_params(args.params)
     rep = check_design(params, grid=args.grid)
@@ -116,7 +116,7 @@ def run_params_check(args: argparse.Namespace) -> int:
 
 def _model_and_frame(args: argparse.Namespace) -> tuple[Any, Any]:
     """The model of ``--params`` and the registration ``--frame`` asks for (or None)."""
-    from kinematics import FingerModel, load_params
+    from spfinger.kinematics import FingerModel, load_params
 
     params = load_params(args.params)
     reg = _registration(params, args.frame, args.params)
@@ -126,7 +126,7 @@ def _model_and_frame(args: argparse.Namespace) -> tuple[Any, Any]:
 def run_fk(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from kinematics.fileio import read_table
+    from spfinger.kinematics.fileio import read_table
 
     model, reg = _model_and_frame(args)
     cols = read_table(args.motors, ("m1", "m2", "m3"))
@@ -155,7 +155,7 @@ def run_fk(args: argparse.Namespace) -> int:
 def run_ik(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from kinematics.fileio import read_table
+    from spfinger.kinematics.fileio import read_table
 
     model, reg = _model_and_frame(args)
     cols = read_table(args.points, ("x", "y", "z"))

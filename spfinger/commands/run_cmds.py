@@ -111,10 +111,10 @@ def run_trials(params: Any, truth: Any, path_name: str, plane: str, speed: float
     """Run and score ``trials`` trials; returns (scores, Trial objects)."""
     import numpy as np
 
-    from kinematics import FingerModel
-    from planners.control import Kinematics
-    from planners.paths import paper_path
-    from sim.measure import Camera
+    from spfinger.kinematics import FingerModel
+    from spfinger.planners.control import Kinematics
+    from spfinger.planners.paths import paper_path
+    from spfinger.sim.measure import Camera
     from spfinger.workflows import camera_rotation, open_backend, run_trial, score_trial
 
     path = paper_path(path_name, plane)
@@ -141,15 +141,15 @@ def run_trials(params: Any, truth: Any, path_name: str, plane: str, speed: float
 
 
 def run_path_cmd(args: argparse.Namespace) -> int:
-    from calib.datasets import write_dataset
-    from kinematics import load_params, nominal_params
-    from kinematics.fileio import atomic_write_text
-    from planners.paths import PAPER_SPEEDS, paper_path
-    from sim.truth import resolve_truth
+    from spfinger.calib.datasets import write_dataset
+    from spfinger.kinematics import load_params, nominal_params
+    from spfinger.kinematics.fileio import atomic_write_text
+    from spfinger.planners.paths import PAPER_SPEEDS, paper_path
+    from spfinger.sim.truth import resolve_truth
     from spfinger.workflows import combine_trials, trajectory_dataset
 
     if args.trials < 1:
-        from kinematics import InputError
+        from spfinger.kinematics import InputError
 
         raise InputError("--trials must be at least 1")
     params = load_params(args.params) if args.params else nominal_params()
@@ -228,8 +228,8 @@ def _plot_trials(file: Path, path: Any, scores: list[dict[str, Any]], title: str
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from kinematics.fileio import atomic_open
-    from planners.paths import PLANES
+    from spfinger.kinematics.fileio import atomic_open
+    from spfinger.planners.paths import PLANES
 
     eu, ev, _ = PLANES[path.plane]
     fig, ax = plt.subplots(figsize=(5.5, 5.5))
@@ -260,9 +260,9 @@ def _alignment(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def score_cmd(args: argparse.Namespace) -> int:
-    from calib.datasets import load_dataset
-    from kinematics.fileio import atomic_write_text
-    from planners.paths import Polyline
+    from spfinger.calib.datasets import load_dataset
+    from spfinger.kinematics.fileio import atomic_write_text
+    from spfinger.planners.paths import Polyline
     from spfinger.workflows import camera_rotation, score_camera_track
 
     ds = load_dataset(args.track, kind="trajectory")
@@ -281,10 +281,10 @@ def score_cmd(args: argparse.Namespace) -> int:
 
 
 def repeatability_cmd(args: argparse.Namespace) -> int:
-    from kinematics import load_params, nominal_params
-    from kinematics.fileio import atomic_write_text
-    from planners.paths import PAPER_SPEEDS
-    from sim.truth import resolve_truth
+    from spfinger.kinematics import load_params, nominal_params
+    from spfinger.kinematics.fileio import atomic_write_text
+    from spfinger.planners.paths import PAPER_SPEEDS
+    from spfinger.sim.truth import resolve_truth
     from spfinger.workflows import camera_rotation, combine_trials
 
     nominal = load_params(args.nominal) if args.nominal else nominal_params()

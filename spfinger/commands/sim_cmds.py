@@ -10,7 +10,7 @@ from spfinger.commands._args import dwell_seconds
 
 
 def register(sub: Any) -> None:
-    from sim.drive import DriveEffects
+    from spfinger.sim.drive import DriveEffects
 
     effects = ", ".join(f for f in DriveEffects.__dataclass_fields__)
     p = sub.add_parser(
@@ -67,15 +67,15 @@ def register(sub: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from calib.datasets import write_dataset
-    from kinematics import InputError, save_params
-    from kinematics.fileio import read_table
-    from kinematics.params import dumps_params
-    from sim.collect import collect_static, grid_poses, plane_poses, random_poses
-    from sim.drive import DriveEffects
-    from sim.finger import SimulatedFinger
-    from sim.measure import Camera, PointDevice
-    from sim.truth import resolve_truth
+    from spfinger.calib.datasets import write_dataset
+    from spfinger.kinematics import InputError, save_params
+    from spfinger.kinematics.fileio import read_table
+    from spfinger.kinematics.params import dumps_params
+    from spfinger.sim.collect import collect_static, grid_poses, plane_poses, random_poses
+    from spfinger.sim.drive import DriveEffects
+    from spfinger.sim.finger import SimulatedFinger
+    from spfinger.sim.measure import Camera, PointDevice
+    from spfinger.sim.truth import resolve_truth
     if args.kind == "trajectory":
         return _run_trajectory(args)
     if args.poses < 1 or args.repeats < 1:
@@ -142,13 +142,13 @@ def run(args: argparse.Namespace) -> int:
 def _run_trajectory(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from calib.datasets import write_dataset
-    from kinematics import load_params, nominal_params, save_params
-    from planners.paths import PAPER_SPEEDS, paper_path
-    from sim.drive import DriveEffects
-    from sim.finger import SimulatedFinger
-    from sim.measure import Camera
-    from sim.truth import resolve_truth
+    from spfinger.calib.datasets import write_dataset
+    from spfinger.kinematics import load_params, nominal_params, save_params
+    from spfinger.planners.paths import PAPER_SPEEDS, paper_path
+    from spfinger.sim.drive import DriveEffects
+    from spfinger.sim.finger import SimulatedFinger
+    from spfinger.sim.measure import Camera
+    from spfinger.sim.truth import resolve_truth
     from spfinger.workflows import run_trial, trajectory_dataset
 
     truth, truth_desc = resolve_truth(args.truth, args.truth_seed)

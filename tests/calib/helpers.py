@@ -3,9 +3,8 @@
 from __future__ import annotations
 
 import numpy as np
-
-from calib.datasets import Dataset
-from sim.collect import simulate_3d, simulate_planar
+from spfinger.calib.datasets import Dataset
+from spfinger.sim.collect import simulate_3d, simulate_planar
 
 
 def make_3d(truth, n, seed, effects=None, sigma=0.1):

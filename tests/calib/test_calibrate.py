@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from spfinger.calib.pipeline import CalibrationOptions, calibrate
+from spfinger.calib.problem import CalibrationProblem
+from spfinger.calib.uncertainty import crb_floor
+from spfinger.calib.validate import fit_variants
+from spfinger.kinematics import nominal_params
+from spfinger.sim.drive import DriveEffects
+from spfinger.sim.truth import draw_truth
 
-from calib.pipeline import CalibrationOptions, calibrate
-from calib.problem import CalibrationProblem
-from calib.uncertainty import crb_floor
-from calib.validate import fit_variants
-from kinematics import nominal_params
-from sim.drive import DriveEffects
-from sim.truth import draw_truth
 from tests.calib.helpers import make_3d, make_planar
 
 NOM = nominal_params()
@@ -29,7 +29,7 @@ def truth():
 
 @pytest.fixture(scope="module")
 def default():
-    from sim.truth import default_truth
+    from spfinger.sim.truth import default_truth
 
     return default_truth()          # behind the shipped data; the calibration never reads it
 
@@ -125,15 +125,15 @@ def test_problem_jacobian_matches_finite_differences(truth):
 
 
 def test_backlash_identified_from_both_approach_sides(truth):
-    from sim.collect import collect_static, random_poses
-    from sim.finger import SimulatedFinger
-    from sim.measure import PointDevice
+    from spfinger.sim.collect import collect_static, random_poses
+    from spfinger.sim.finger import SimulatedFinger
+    from spfinger.sim.measure import PointDevice
 
     rng = np.random.default_rng(12)
     f = SimulatedFinger(truth, effects=DriveEffects().without("play", "hall_error"), seed=12)
     s = collect_static(f, random_poses(truth.limits, 50, rng), approach="both")
     pts = PointDevice.of(truth, 0.1).measure(s.tips, rng)
-    from calib.datasets import Dataset
+    from spfinger.calib.datasets import Dataset
 
     ds = Dataset("3d", s.readings, pts, np.full(len(pts), 0.1), {}, "both",
                  {"pose": s.pose, "approach": s.approach}, "")
@@ -154,8 +154,8 @@ def test_backlash_identified_from_both_approach_sides(truth):
 def test_hall_error_identified_and_its_jacobian_exact(truth):
     from dataclasses import replace
 
-    from drivers.units import FINGER_UNITS
-    from sim.drive import default_dynamics
+    from spfinger.drivers.units import FINGER_UNITS
+    from spfinger.sim.drive import default_dynamics
 
     period = FINGER_UNITS[0].hall_period
     eff = replace(DriveEffects.ideal(), hall_error=True)

@@ -6,9 +6,8 @@ import json
 
 import numpy as np
 import pytest
-
-from calib.datasets import load_dataset, write_dataset
-from kinematics import InputError, nominal_params
+from spfinger.calib.datasets import load_dataset, write_dataset
+from spfinger.kinematics import InputError, nominal_params
 
 LIM = nominal_params().limits
 GOOD_3D = "m1,m2,m3,x,y,z\n0.1,-5,-3,10,20,30\n0.2,-6,-4,11,21,31\n"

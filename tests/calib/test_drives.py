@@ -6,12 +6,11 @@ import math
 
 import numpy as np
 import pytest
-
-from calib.drives import StepRecord, _response, identify_axis, identify_drives
-from calib.errors import CalibrationError
-from sim.drive import DriveEffects, default_dynamics
-from sim.finger import SimulatedFinger
-from sim.truth import default_truth
+from spfinger.calib.drives import StepRecord, _response, identify_axis, identify_drives
+from spfinger.calib.errors import CalibrationError
+from spfinger.sim.drive import DriveEffects, default_dynamics
+from spfinger.sim.finger import SimulatedFinger
+from spfinger.sim.truth import default_truth
 
 TRUTH = default_truth()
 

@@ -7,11 +7,11 @@ import subprocess
 
 import numpy as np
 import pytest
+from spfinger.calib.design import DOptimal, PathVariance, TaskPath, design_poses, information_logdet
+from spfinger.calib.export import c_header, export_params
+from spfinger.kinematics import FingerModel, load_params
+from spfinger.sim.truth import draw_truth
 
-from calib.design import DOptimal, PathVariance, TaskPath, design_poses, information_logdet
-from calib.export import c_header, export_params
-from kinematics import FingerModel, load_params
-from sim.truth import draw_truth
 from tests.conftest import box_samples
 
 PARAMS = draw_truth(seed=33).replace(registration=None)   # a non-planar finger
@@ -94,13 +94,13 @@ def test_pose_design_beats_random_and_stays_inside():
     again = design_poses(PARAMS, 25, candidates=1500, seed=1)
     np.testing.assert_array_equal(d.motors, again.motors)
     assert np.isfinite(information_logdet(np.zeros((1, 3, 47)), __import__(
-        "calib.priors", fromlist=["Priors"]).Priors.default()))
+        "spfinger.calib.priors", fromlist=["Priors"]).Priors.default()))
 
 
 def test_path_variance_gain_is_the_exact_drop_and_the_design_targets_the_path():
-    from calib.design import _pose_jacobians, _prior_info
-    from calib.priors import Priors
-    from kinematics import FingerModel
+    from spfinger.calib.design import _pose_jacobians, _prior_info
+    from spfinger.calib.priors import Priors
+    from spfinger.kinematics import FingerModel
 
     model = FingerModel(PARAMS)
     # a short flexion stroke (motors by IK of points along a line in the x = 0 plane)

@@ -3,8 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-
-from calib.measurement import Camera, Rigid, kabsch, so3_exp, umeyama_2d
+from spfinger.calib.measurement import Camera, Rigid, kabsch, so3_exp, umeyama_2d
 
 
 def test_kabsch_and_umeyama_recover_transforms():

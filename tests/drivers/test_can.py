@@ -10,15 +10,14 @@ import time
 
 import numpy as np
 import pytest
-
-from drivers.bus import open_bus
-from drivers.errors import DriveError, DriveSilentError, EmergencyError, SdoError
-from drivers.finger import CANFinger
-from drivers.od import BusBudget
-from sim.can_drives import Faults, SimulatedBusDrives
-from sim.drive import DriveEffects
-from sim.finger import SimulatedFinger
-from sim.truth import default_truth
+from spfinger.drivers.bus import open_bus
+from spfinger.drivers.errors import DriveError, DriveSilentError, EmergencyError, SdoError
+from spfinger.drivers.finger import CANFinger
+from spfinger.drivers.od import BusBudget
+from spfinger.sim.can_drives import Faults, SimulatedBusDrives
+from spfinger.sim.drive import DriveEffects
+from spfinger.sim.finger import SimulatedFinger
+from spfinger.sim.truth import default_truth
 
 TRUTH = default_truth()
 _channels = itertools.count()
@@ -163,10 +162,10 @@ def test_bus_budget():
 
 
 def test_planner_runs_unchanged_over_can(rig):
-    from kinematics import FingerModel
-    from planners.control import Kinematics
-    from planners.paths import paper_path
-    from planners.task import run_path
+    from spfinger.kinematics import FingerModel
+    from spfinger.planners.control import Kinematics
+    from spfinger.planners.paths import paper_path
+    from spfinger.planners.task import run_path
 
     cf, _, finger = rig
     path = paper_path("step", "flexion")
@@ -178,7 +177,7 @@ def test_planner_runs_unchanged_over_can(rig):
 def test_drives_in_a_separate_process():
     ch = "239.74.163.9"
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    proc = subprocess.Popen([sys.executable, "-m", "sim.can_server", "--interface",
+    proc = subprocess.Popen([sys.executable, "-m", "spfinger.sim.can_server", "--interface",
                              "udp_multicast", "--channel", ch, "--ideal", "--seconds", "60"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     try:
@@ -201,7 +200,7 @@ def test_drives_in_a_separate_process():
 
 
 def test_cia402_drive_errors(rig):
-    from drivers.cia402 import MC3001
+    from spfinger.drivers.cia402 import MC3001
 
     cf, sim, _ = rig
     drive: MC3001 = cf.drives[1]

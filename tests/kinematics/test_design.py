@@ -6,9 +6,8 @@ import math
 
 import numpy as np
 import pytest
-
-from kinematics import nominal_params
-from kinematics.design import DesignTargets, check_design, nominal_design
+from spfinger.kinematics import nominal_params
+from spfinger.kinematics.design import DesignTargets, check_design, nominal_design
 
 
 @pytest.fixture(scope="module")

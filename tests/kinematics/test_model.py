@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from spfinger.kinematics import FingerModel, LimitError, LoopClosureError, UnreachableError
+from spfinger.kinematics.params import N_PARAMS, PARAM_NAMES
 
-from kinematics import FingerModel, LimitError, LoopClosureError, UnreachableError
-from kinematics.params import N_PARAMS, PARAM_NAMES
 from tests.conftest import box_samples
 
 
@@ -80,7 +80,7 @@ def _beta_turning_point(model):
     betas = np.linspace(-1.2, 0.5, 4001)
     # q3 as a function of β through loop 3: find where dq3/dβ changes sign
     n = betas.size
-    from kinematics import _loops as L
+    from spfinger.kinematics import _loops as L
 
     AC = np.broadcast_to(model.AC, (n, 3))
     U3 = L.rot_x(np.cos(betas), np.sin(betas), AC) + model.OA - model.OD
@@ -239,7 +239,7 @@ _LIM = None
 def _limits():
     global _LIM
     if _LIM is None:
-        from kinematics import nominal_params
+        from spfinger.kinematics import nominal_params
 
         _LIM = nominal_params().limits
     return _LIM

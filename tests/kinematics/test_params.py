@@ -6,9 +6,14 @@ import json
 
 import numpy as np
 import pytest
-
-from kinematics import FingerModel, ParameterError, load_params, nominal_params, save_params
-from kinematics.params import N_PARAMS, PARAM_NAMES, SCHEMA, params_from_dict
+from spfinger.kinematics import (
+    FingerModel,
+    ParameterError,
+    load_params,
+    nominal_params,
+    save_params,
+)
+from spfinger.kinematics.params import N_PARAMS, PARAM_NAMES, SCHEMA, params_from_dict
 
 
 def test_round_trip_keeps_everything(tmp_path):

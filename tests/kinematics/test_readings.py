@@ -3,8 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-
-from kinematics.readings import hall_error
+from spfinger.kinematics.readings import hall_error
 
 
 def test_hall_error_is_one_harmonic_of_the_reading():

@@ -6,10 +6,15 @@ import math
 
 import numpy as np
 import pytest
-
-from planners.estimator import AbductionEstimator
-from planners.metrics import combine, point_sigma, rest_points, score_track, start_end_sigma
-from planners.paths import Polyline, circle, square
+from spfinger.planners.estimator import AbductionEstimator
+from spfinger.planners.metrics import (
+    combine,
+    point_sigma,
+    rest_points,
+    score_track,
+    start_end_sigma,
+)
+from spfinger.planners.paths import Polyline, circle, square
 
 
 def test_metrics_on_a_known_track():

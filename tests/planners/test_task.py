@@ -4,11 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from kinematics import FingerModel, InputError
-from planners.control import Kinematics, motor_velocities
-from planners.paths import PAPER_SPEEDS, Polyline, paper_path
-from planners.task import (
+from spfinger.kinematics import FingerModel, InputError
+from spfinger.planners.control import Kinematics, motor_velocities
+from spfinger.planners.paths import PAPER_SPEEDS, Polyline, paper_path
+from spfinger.planners.task import (
     BacklashState,
     DriveInverse,
     DriveModel,
@@ -17,9 +16,9 @@ from planners.task import (
     hall_of,
     run_path,
 )
-from sim.drive import DriveEffects
-from sim.finger import SimulatedFinger
-from sim.truth import default_truth
+from spfinger.sim.drive import DriveEffects
+from spfinger.sim.finger import SimulatedFinger
+from spfinger.sim.truth import default_truth
 
 TRUTH = default_truth()
 KIN = Kinematics(FingerModel(TRUTH))       # perfect calibration
@@ -129,7 +128,7 @@ def test_control_step_scaling_and_guard():
 
 
 def test_backlash_state_is_the_play_operator():
-    from planners.task import BacklashState
+    from spfinger.planners.task import BacklashState
 
     bs = BacklashState(np.array([0.2, 0.0, 0.0]))
     assert bs.joint(np.zeros(3))[0] == 0.0

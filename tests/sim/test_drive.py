@@ -7,9 +7,8 @@ import random
 
 import numpy as np
 import pytest
-
-from drivers.units import FINGER_UNITS
-from sim.drive import AxisDrive, AxisDynamics, DriveEffects
+from spfinger.drivers.units import FINGER_UNITS
+from spfinger.sim.drive import AxisDrive, AxisDynamics, DriveEffects
 
 DYN = AxisDynamics(tau_s=0.05, velocity_gain=0.9, position_gain=5.0, speed_limit=10.0,
                    quick_stop_decel=100.0, backlash=0.1, play_sigma=0.0,

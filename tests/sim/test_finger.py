@@ -6,14 +6,13 @@ import json
 from pathlib import Path
 
 import numpy as np
-
-from kinematics import FingerModel, load_params
-from planners.interface import Finger
-from sim.collect import collect_static, random_poses
-from sim.drive import DriveEffects
-from sim.finger import SimulatedFinger
-from sim.measure import Camera, PointDevice
-from sim.truth import default_truth, draw_truth
+from spfinger.kinematics import FingerModel, load_params
+from spfinger.planners.interface import Finger
+from spfinger.sim.collect import collect_static, random_poses
+from spfinger.sim.drive import DriveEffects
+from spfinger.sim.finger import SimulatedFinger
+from spfinger.sim.measure import Camera, PointDevice
+from spfinger.sim.truth import default_truth, draw_truth
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -26,7 +25,7 @@ def test_truth_is_reproducible_and_differs_from_nominal():
     a, b, c = draw_truth(seed=5), draw_truth(seed=5), draw_truth(seed=6)
     np.testing.assert_array_equal(a.to_vector(), b.to_vector())
     assert np.abs(a.to_vector() - c.to_vector()).max() > 0.01
-    from kinematics import nominal_params
+    from spfinger.kinematics import nominal_params
 
     d = a.to_vector() - nominal_params().to_vector()
     assert 0.05 < np.abs(d[:33]).max() < 1.5          # a few tenths of a mm
@@ -116,7 +115,7 @@ def test_shipped_dataset_readme_mentions_every_file():
 
 
 def test_shipped_trajectory_set_is_a_square_run():
-    from calib.datasets import load_dataset
+    from spfinger.calib.datasets import load_dataset
 
     d = load_dataset(ROOT / "datasets" / "flexion_square_trajectory.csv")
     assert d.kind == "trajectory" and d.meta["path"]["name"] == "square"

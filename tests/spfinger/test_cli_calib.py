@@ -8,9 +8,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from spfinger.calib.datasets import load_dataset, write_dataset
+from spfinger.kinematics import load_params
 
-from calib.datasets import load_dataset, write_dataset
-from kinematics import load_params
 from spfinger.cli import main
 
 ROOT = Path(__file__).resolve().parents[2]

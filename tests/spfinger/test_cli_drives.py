@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import json
 
-from kinematics import load_params
-from planners.task import drives_of
+from spfinger.kinematics import load_params
+from spfinger.planners.task import drives_of
+
 from spfinger.cli import main
 
 

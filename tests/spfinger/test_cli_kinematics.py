@@ -7,8 +7,8 @@ import json
 
 import numpy as np
 import pytest
+from spfinger.kinematics import FingerModel, nominal_params
 
-from kinematics import FingerModel, nominal_params
 from spfinger.cli import main
 
 

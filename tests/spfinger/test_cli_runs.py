@@ -49,7 +49,7 @@ def test_run_path_on_drives_in_another_process_without_camera(tmp_path, capsys):
     import sys
 
     ch = "239.74.163.11"
-    proc = subprocess.Popen([sys.executable, "-m", "sim.can_server", "--interface",
+    proc = subprocess.Popen([sys.executable, "-m", "spfinger.sim.can_server", "--interface",
                              "udp_multicast", "--channel", ch, "--seconds", "60"],
                             stdout=subprocess.PIPE, text=True)
     try:

@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import numpy as np
+from spfinger.calib.datasets import load_dataset
+from spfinger.kinematics import FingerModel, load_params
 
-from calib.datasets import load_dataset
-from kinematics import FingerModel, load_params
 from spfinger.cli import main
 
 
