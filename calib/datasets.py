@@ -15,7 +15,8 @@ Forms (DESIGN.md "Contracts"; the sidecar is ``NAME.json`` beside ``NAME.csv``):
     ``pixel_sigma``, ``fps``, ``path`` (``{"name", "waypoints" [[x,y,z] mm, base frame],
     "speed_mm_s"}``), optional ``trial``.
 
-Every error names file, row (1-based, header excluded), column and value.
+Every error names file, line (as an editor numbers it; the header is line 1), column and
+value.
 """
 
 from __future__ import annotations
@@ -30,7 +31,13 @@ from typing import Any
 
 import numpy as np
 from spfinger.kinematics.errors import InputError
-from spfinger.kinematics.fileio import atomic_open, atomic_write_text, read_table
+from spfinger.kinematics.fileio import (
+    atomic_open,
+    atomic_write_text,
+    read_json,
+    read_table,
+    read_text,
+)
 
 __all__ = ["DATASET_SCHEMA", "Dataset", "load_dataset", "sidecar_path", "write_dataset"]
 
@@ -74,6 +81,7 @@ class Dataset:
     source : the CSV path.
     extra : other optional columns that were present (``pose``, ``approach``, ``frame``).
     sha256 : hash of the CSV bytes (provenance).
+    lines : (n,) int, the CSV line (editor numbering) of each row, for messages.
     """
 
     kind: str
@@ -84,6 +92,7 @@ class Dataset:
     source: str
     extra: dict[str, np.ndarray] = field(default_factory=dict)
     sha256: str = ""
+    lines: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.points.shape[0])
@@ -98,7 +107,7 @@ class Dataset:
         return Dataset(self.kind, None if self.motors is None else self.motors[idx],
                        self.points[idx], None if self.sigma is None else self.sigma[idx],
                        self.meta, self.source, {k: v[idx] for k, v in self.extra.items()},
-                       self.sha256)
+                       self.sha256, None if self.lines is None else self.lines[idx])
 
 
 def sidecar_path(csv_path: str | os.PathLike[str]) -> Path:
@@ -110,11 +119,7 @@ def _read_sidecar(path: Path) -> dict[str, Any]:
     side = sidecar_path(path)
     if not side.exists():
         return {}
-    try:
-        meta = json.loads(side.read_text(encoding="utf-8"))
-    except json.JSONDecodeError as exc:
-        raise InputError(f"sidecar is not valid JSON: {exc.msg} at line {exc.lineno}",
-                         source=str(side)) from None
+    meta = read_json(side)
     if not isinstance(meta, dict):
         raise InputError("sidecar must hold a JSON object", source=str(side))
     return meta
@@ -127,8 +132,9 @@ def _guess_kind(path: Path, meta: dict[str, Any]) -> str:
             raise InputError(f"unknown dataset kind (expected one of {KINDS})",
                              source=str(sidecar_path(path)), column="kind", value=kind)
         return str(kind)
-    with open(path, encoding="utf-8") as fh:
-        header = [h.strip() for h in fh.readline().split(",")]
+    text = read_text(path)
+    first = next((ln for ln in text.split("\n") if ln.strip()), "")
+    header = [h.strip() for h in first.replace(";", ",").replace("\t", ",").split(",")]
     if "frame" in header:
         return "trajectory"
     if "u" in header and "x" not in header:
@@ -168,10 +174,7 @@ def load_dataset(path: str | os.PathLike[str], *, limits: np.ndarray | None = No
             raise InputError(f"plane must be one of {PLANES}", source=side, column="plane",
                              value=meta["plane"])
         for key in ("px_per_mm", "px_per_mm_sigma", "pixel_sigma", "fps"):
-            v = meta[key]
-            if not isinstance(v, (int, float)) or isinstance(v, bool) or not v > 0 \
-                    or not math.isfinite(v):
-                raise InputError("must be a positive number", source=side, column=key, value=v)
+            _positive_number(meta, key, side)
     cols = read_table(p, _REQUIRED[kind], _OPTIONAL[kind])
     n = cols[_REQUIRED[kind][0]].size
     has_motors = all(c in cols for c in ("m1", "m2", "m3"))
@@ -180,51 +183,61 @@ def load_dataset(path: str | os.PathLike[str], *, limits: np.ndarray | None = No
                          column=next(c for c in ("m1", "m2", "m3") if c not in cols))
     motors = np.column_stack([cols["m1"], cols["m2"], cols["m3"]]) if has_motors else None
     if motors is not None:
-        _check_motors(motors, src, limits)
+        _check_motors(motors, src, limits, cols.lines)
     if kind == "3d":
         points = np.column_stack([cols["x"], cols["y"], cols["z"]])
-        _check_points(points, ("x", "y", "z"), _POINT_MAX_MM, "mm", src)
+        _check_points(points, ("x", "y", "z"), _POINT_MAX_MM, "mm", src, cols.lines)
         if np.all(np.abs(points) < 1.0):
             raise InputError("every fingertip coordinate is below 1: x, y, z must be in mm "
-                             "(looks like metres)", source=src, column="x",
+                             "(looks like metres)", source=src, column="x", line=cols.line_of(0),
                              value=float(points[0, 0]))
     else:
         points = np.column_stack([cols["u"], cols["v"]])
-        _check_points(points, ("u", "v"), _PIXEL_MAX, "px", src)
+        _check_points(points, ("u", "v"), _PIXEL_MAX, "px", src, cols.lines)
     sigma = None
     if "sigma" in cols:
         sigma = cols["sigma"]
         bad = np.flatnonzero(sigma <= 0)
         if bad.size:
-            raise InputError("sigma must be positive", source=src, row=int(bad[0]) + 1,
+            raise InputError("sigma must be positive", source=src, line=cols.line_of(int(bad[0])),
                              column="sigma", value=float(sigma[bad[0]]))
     elif kind == "3d" and "sigma_mm" in meta:
-        sigma = np.full(n, float(meta["sigma_mm"]))
+        sigma = np.full(n, _positive_number(meta, "sigma_mm", side))
     elif kind != "3d":
         sigma = np.full(n, float(meta["pixel_sigma"]))
     extra = {k: cols[k] for k in ("pose", "approach", "frame", "t") if k in cols}
     if kind == "trajectory":
-        _check_trajectory(meta, cols["frame"], src, side)
+        _check_trajectory(meta, cols["frame"], src, side, cols.lines)
     else:
         table = np.column_stack([motors, points])
-        _check_duplicates(table, src)
+        _check_duplicates(table, src, cols.lines)
     digest = hashlib.sha256(p.read_bytes()).hexdigest()
-    return Dataset(kind, motors, points, sigma, meta, src, extra, digest)
+    return Dataset(kind, motors, points, sigma, meta, src, extra, digest, cols.lines)
 
 
-def _check_motors(M: np.ndarray, src: str, limits: np.ndarray | None) -> None:
+def _positive_number(meta: dict[str, Any], key: str, side: str) -> float:
+    """``meta[key]`` as a float, which must be a finite positive number (not a string)."""
+    v = meta[key]
+    if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v) \
+            or not v > 0:
+        raise InputError("must be a positive number", source=side, column=key, value=v)
+    return float(v)
+
+
+def _check_motors(M: np.ndarray, src: str, limits: np.ndarray | None,
+                  lines: np.ndarray) -> None:
     big = np.flatnonzero(np.abs(M[:, 0]) > _M1_MAX_RAD)
     if big.size:
         i = int(big[0])
         raise InputError(f"m1 must be in rad; |m1| > π looks like degrees (= "
-                         f"{math.radians(M[i, 0]):.4f} rad?)", source=src, row=i + 1,
+                         f"{math.radians(M[i, 0]):.4f} rad?)", source=src, line=int(lines[i]),
                          column="m1", value=float(M[i, 0]))
     for j in (1, 2):
         big = np.flatnonzero(np.abs(M[:, j]) > _SLIDER_MAX_MM)
         if big.size:
             i = int(big[0])
             raise InputError(f"implausible slider reading (|m| > {_SLIDER_MAX_MM:g} mm): must "
-                             "be in mm", source=src, row=i + 1, column=f"m{j + 1}",
+                             "be in mm", source=src, line=int(lines[i]), column=f"m{j + 1}",
                              value=float(M[i, j]))
     if limits is not None:
         lim = np.asarray(limits, dtype=float)
@@ -233,40 +246,41 @@ def _check_motors(M: np.ndarray, src: str, limits: np.ndarray | None) -> None:
         if out.any():
             i, j = (int(v) for v in np.argwhere(out)[0])
             raise InputError(f"motor reading outside the limits [{lim[j, 0]:.6g}, "
-                             f"{lim[j, 1]:.6g}]", source=src, row=i + 1, column=f"m{j + 1}",
-                             value=float(M[i, j]))
+                             f"{lim[j, 1]:.6g}]", source=src, line=int(lines[i]),
+                             column=f"m{j + 1}", value=float(M[i, j]))
 
 
 def _check_points(P: np.ndarray, names: tuple[str, ...], bound: float, unit: str,
-                  src: str) -> None:
+                  src: str, lines: np.ndarray) -> None:
     big = np.argwhere(np.abs(P) > bound)
     if big.size:
         i, j = (int(v) for v in big[0])
         raise InputError(f"implausible value (|value| > {bound:g} {unit})", source=src,
-                         row=i + 1, column=names[j], value=float(P[i, j]))
+                         line=int(lines[i]), column=names[j], value=float(P[i, j]))
 
 
-def _check_duplicates(table: np.ndarray, src: str) -> None:
+def _check_duplicates(table: np.ndarray, src: str, lines: np.ndarray) -> None:
     seen: dict[bytes, int] = {}
     for i, row in enumerate(table):
         key = row.tobytes()
         if key in seen:
-            raise InputError(f"row duplicates row {seen[key] + 1} exactly (motors and "
+            raise InputError(f"row duplicates line {int(lines[seen[key]])} exactly (motors and "
                              "measurement): a copied row, not a repeated pose",
-                             source=src, row=i + 1)
+                             source=src, line=int(lines[i]))
         seen[key] = i
 
 
-def _check_trajectory(meta: dict[str, Any], frames: np.ndarray, src: str, side: str) -> None:
+def _check_trajectory(meta: dict[str, Any], frames: np.ndarray, src: str, side: str,
+                      lines: np.ndarray) -> None:
     if np.any(frames != np.round(frames)) or np.any(frames < 0):
         i = int(np.flatnonzero((frames != np.round(frames)) | (frames < 0))[0])
-        raise InputError("frame must be a non-negative whole number", source=src, row=i + 1,
-                         column="frame", value=float(frames[i]))
+        raise InputError("frame must be a non-negative whole number", source=src,
+                         line=int(lines[i]), column="frame", value=float(frames[i]))
     d = np.diff(frames)
     if np.any(d <= 0):
         i = int(np.flatnonzero(d <= 0)[0]) + 1
         raise InputError("frames must increase (a duplicate or out-of-order frame)",
-                         source=src, row=i + 1, column="frame", value=float(frames[i]))
+                         source=src, line=int(lines[i]), column="frame", value=float(frames[i]))
     path = meta["path"]
     if not isinstance(path, dict) or "waypoints" not in path or "speed_mm_s" not in path:
         raise InputError("path needs 'waypoints' and 'speed_mm_s'", source=side,

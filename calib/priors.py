@@ -13,13 +13,13 @@ on the weakly observable directions and makes the printed Cramér–Rao floor co
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from dataclasses import dataclass
 
 import numpy as np
 from spfinger.kinematics.errors import InputError
+from spfinger.kinematics.fileio import read_json
 from spfinger.kinematics.params import LENGTH_NAMES, PARAM_NAMES, VECTOR_NAMES
 
 __all__ = ["Priors"]
@@ -55,19 +55,15 @@ class Priors:
     def load(path: str | os.PathLike[str]) -> Priors:
         """Defaults overridden by a JSON object ``{parameter name: sigma}``."""
         src = str(path)
-        try:
-            d = json.loads(open(path, encoding="utf-8").read())
-        except OSError as exc:
-            raise InputError(f"cannot read priors: {exc.strerror}", source=src) from None
-        except json.JSONDecodeError as exc:
-            raise InputError(f"not valid JSON: {exc.msg}", source=src) from None
+        d = read_json(path)
         if not isinstance(d, dict):
             raise InputError("priors must be a JSON object {name: sigma}", source=src)
         s = Priors.default().sigma.copy()
         for k, v in d.items():
             if k not in PARAM_NAMES:
                 raise InputError("unknown parameter name", source=src, column=k)
-            if not isinstance(v, (int, float)) or not v > 0:
+            if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v) \
+                    or not v > 0:
                 raise InputError("sigma must be a positive number", source=src, column=k,
                                  value=v)
             s[PARAM_NAMES.index(k)] = float(v)

@@ -30,8 +30,8 @@ class InputError(SpfingerError, ValueError):
         What is wrong, in one line.
     source : str, optional
         File (or other origin) of the bad input.
-    row : int, optional
-        1-based data row (header excluded) where the problem is.
+    line : int, optional
+        Line of the file as an editor numbers it (the header is line 1).
     column : str, optional
         Column or key that holds the bad value.
     value : object, optional
@@ -43,20 +43,20 @@ class InputError(SpfingerError, ValueError):
         message: str,
         *,
         source: str | None = None,
-        row: int | None = None,
+        line: int | None = None,
         column: str | None = None,
         value: object = None,
     ) -> None:
         self.message = message
         self.source = source
-        self.row = row
+        self.line = line
         self.column = column
         self.value = value
         where = []
         if source is not None:
             where.append(str(source))
-        if row is not None:
-            where.append(f"row {row}")
+        if line is not None:
+            where.append(f"line {line}")
         if column is not None:
             where.append(f"column {column!r}")
         prefix = ", ".join(where)

@@ -4,15 +4,24 @@ numeric CSV reader."""
 from __future__ import annotations
 
 import contextlib
+import csv
 import os
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
-from typing import IO
+from typing import IO, Any
 
 import numpy as np
 
-__all__ = ["atomic_open", "atomic_write_bytes", "atomic_write_text", "read_table"]
+__all__ = [
+    "Table",
+    "atomic_open",
+    "atomic_write_bytes",
+    "atomic_write_text",
+    "read_json",
+    "read_table",
+    "read_text",
+]
 
 
 @contextlib.contextmanager
@@ -59,72 +68,199 @@ def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> None:
         fh.write(data)
 
 
+class Table(dict):
+    """Columns of a validated numeric CSV: name → float array of shape (n,).
+
+    Attributes
+    ----------
+    source : str
+        The file.
+    lines : numpy.ndarray of int, shape (n,)
+        The line of the file (as an editor numbers it; the header is line 1) of each data
+        row, so that a later check can name the line of a bad value.
+    delimiter : str
+        The delimiter found in the header (``,``, ``;`` or a tab).
+    """
+
+    source: str
+    lines: np.ndarray
+    delimiter: str
+
+    def line_of(self, index: int) -> int:
+        """Editor line number of data row ``index`` (0-based)."""
+        return int(self.lines[index])
+
+
+_DELIMITERS = (",", ";", "\t")
+_DELIMITER_NAMES = {",": "comma", ";": "semicolon", "\t": "tab"}
+
+
+def read_text(path: str | os.PathLike[str]) -> str:
+    """The UTF-8 text of ``path`` (a leading BOM dropped, CRLF and CR turned into LF).
+
+    Raises
+    ------
+    InputError
+        If the file cannot be read, or is not UTF-8 (naming the line of the first bad
+        byte).
+    """
+    from spfinger.kinematics.errors import InputError
+
+    src = str(path)
+    try:
+        data = Path(path).read_bytes()
+    except IsADirectoryError:
+        raise InputError("is a directory, not a file", source=src) from None
+    except OSError as exc:
+        raise InputError(f"cannot read file: {exc.strerror or exc}", source=src) from None
+    try:
+        text = data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        line = data[: exc.start].count(b"\n") + 1
+        raise InputError(f"not UTF-8 text (byte 0x{data[exc.start]:02x}); save the file as "
+                         "UTF-8", source=src, line=line) from None
+    if "\x00" in text:
+        line = text[: text.index("\x00")].count("\n") + 1
+        raise InputError("holds a NUL byte: not a text file", source=src, line=line)
+    return text.replace("\r\n", "\n").replace("\r", "\n")
+
+
+def read_json(path: str | os.PathLike[str]) -> Any:
+    """The JSON document in ``path`` (UTF-8, BOM allowed).
+
+    Raises
+    ------
+    InputError
+        If the file cannot be read, is not UTF-8, or is not valid JSON (naming the line).
+    """
+    import json
+
+    from spfinger.kinematics.errors import InputError
+
+    text = read_text(path)
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise InputError(f"not valid JSON: {exc.msg} (column {exc.colno})", source=str(path),
+                         line=exc.lineno) from None
+    except RecursionError:
+        raise InputError("not valid JSON: nested too deeply", source=str(path)) from None
+
+
+def _choose_delimiter(header: str, required: tuple[str, ...]) -> str:
+    """The delimiter that splits the header into the most required names (comma on ties)."""
+    def score(d: str) -> tuple[int, int]:
+        names = [h.strip() for h in header.split(d)]
+        return (sum(c in names for c in required), len(names))
+    return max(_DELIMITERS, key=score)
+
+
 def read_table(path: str | os.PathLike[str], required: tuple[str, ...],
-               optional: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
+               optional: tuple[str, ...] = (), *, allow_extra_columns: bool = True) -> Table:
     """Read a numeric CSV with a header row; validate every cell.
+
+    The one CSV reader of spfinger (pandas underneath). It accepts what spreadsheets and
+    trackers write: a UTF-8 BOM (Excel's "CSV UTF-8"), CRLF line ends, and comma,
+    semicolon or tab delimiters (found from the header); with semicolons or tabs a decimal
+    comma (``1,25``) is read as a decimal point. Blank lines are skipped.
 
     Parameters
     ----------
     path : file path
     required : column names that must be present
     optional : column names read when present
+    allow_extra_columns : bool
+        Whether columns other than ``required`` and ``optional`` may be present (they are
+        ignored); False makes an unknown column an error.
 
     Returns
     -------
-    dict of column name to float array, shape (n,)
-        Only the required and present optional columns. Extra columns are ignored.
+    Table
+        The required and present optional columns as float arrays, shape (n,), with the
+        editor line number of each row.
 
     Raises
     ------
     InputError
-        Naming file, row (1-based, header excluded), column and value for a missing
-        column, an empty file, a non-numeric or non-finite cell, or a short row.
+        Naming file, line (editor numbering, header = line 1), column and value for a
+        missing column, an empty file, a row with too few or too many values, an empty,
+        non-numeric or non-finite cell, or a file that is not UTF-8 text.
     """
-    import csv
+    import io
 
+    import pandas as pd
     from spfinger.kinematics.errors import InputError
 
     src = str(path)
-    try:
-        fh = open(path, newline="", encoding="utf-8")
-    except OSError as exc:
-        raise InputError(f"cannot read file: {exc.strerror}", source=src) from None
-    with fh:
-        reader = csv.reader(fh)
-        try:
-            header = next(reader)
-        except StopIteration:
-            raise InputError("file is empty (no header row)", source=src) from None
-        except csv.Error as exc:
-            raise InputError(f"not valid CSV: {exc}", source=src) from None
-        names = [h.strip() for h in header]
-        for col in required:
-            if col not in names:
-                raise InputError(f"missing column (header has {names})", source=src,
-                                 column=col)
-        wanted = [c for c in (*required, *optional) if c in names]
-        index = {c: names.index(c) for c in wanted}
-        cols: dict[str, list[float]] = {c: [] for c in wanted}
-        try:
-            for row_no, row in enumerate(reader, start=1):
-                if not row or all(not cell.strip() for cell in row):
-                    continue
-                for c, j in index.items():
-                    if j >= len(row):
-                        raise InputError("row is too short", source=src, row=row_no,
-                                         column=c)
-                    cell = row[j].strip()
-                    try:
-                        val = float(cell)
-                    except ValueError:
-                        raise InputError("not a number", source=src, row=row_no, column=c,
-                                         value=cell) from None
-                    if not np.isfinite(val):
-                        raise InputError("must be finite", source=src, row=row_no, column=c,
-                                         value=cell)
-                    cols[c].append(val)
-        except csv.Error as exc:
-            raise InputError(f"not valid CSV: {exc}", source=src) from None
-    if required and not cols[required[0]]:
+    text = read_text(path)
+    lines = text.split("\n")
+    first = next((i for i, ln in enumerate(lines) if ln.strip()), None)
+    if first is None:
+        raise InputError("file is empty (no header row)", source=src)
+    header_line = first + 1
+    delim = _choose_delimiter(lines[first], required)
+    names = [h.strip().strip('"') for h in lines[first].split(delim)]
+    for col in required:
+        if col not in names:
+            hint = ""
+            for d in _DELIMITERS:
+                if d != delim and col in [h.strip() for h in lines[first].split(d)]:
+                    hint = f" (delimiter looks like {_DELIMITER_NAMES[d]})"
+            raise InputError(f"missing column (header has {names}){hint}", source=src,
+                             line=header_line, column=col)
+    dup = sorted({n for n in names if names.count(n) > 1 and n})
+    if dup:
+        raise InputError("column appears more than once in the header", source=src,
+                         line=header_line, column=dup[0])
+    if not allow_extra_columns:
+        unknown = [n for n in names if n not in (*required, *optional)]
+        if unknown:
+            raise InputError(f"unknown column (expected {[*required, *optional]})",
+                             source=src, line=header_line, column=unknown[0])
+    # Row lengths are checked here, line by line, so the message names the editor line
+    # (pandas would pad short rows silently and number long ones its own way).
+    body = lines[first + 1:]
+    keep = [i for i, ln in enumerate(body) if ln.strip()]
+    for i in keep:
+        n_cells = len(next(iter(_split_row(body[i], delim))))
+        if n_cells != len(names):
+            what = "too few" if n_cells < len(names) else "too many"
+            raise InputError(f"row has {what} values ({n_cells}, the header has "
+                             f"{len(names)})", source=src, line=header_line + 1 + i)
+    if not keep:
         raise InputError("file has a header but no data rows", source=src)
-    return {c: np.asarray(v, dtype=float) for c, v in cols.items()}
+    try:
+        frame = pd.read_csv(io.StringIO("\n".join(body[i] for i in keep)), sep=delim,
+                            header=None, names=names, dtype=str, keep_default_na=False,
+                            engine="python", quotechar='"', skipinitialspace=True)
+    except (pd.errors.ParserError, ValueError, csv.Error) as exc:
+        raise InputError(f"not valid CSV: {str(exc).splitlines()[0]}", source=src) from None
+    line_no = np.asarray([header_line + 1 + i for i in keep], dtype=int)
+    out = Table()
+    out.source, out.lines, out.delimiter = src, line_no, delim
+    for col in (*required, *optional):
+        if col not in names:
+            continue
+        cells = frame[col].astype(str).str.strip()
+        if delim != ",":
+            cells = cells.str.replace(",", ".", regex=False)
+        values = pd.to_numeric(cells, errors="coerce").to_numpy(dtype=float)
+        bad = np.flatnonzero(~np.isfinite(values))
+        if bad.size:
+            k = int(bad[0])
+            cell = frame[col].iloc[k]
+            if not cell.strip():
+                msg = "empty cell"
+            else:
+                try:
+                    float(cells.iloc[k])
+                    msg = "must be finite"
+                except ValueError:
+                    msg = "not a number"
+            raise InputError(msg, source=src, line=int(line_no[k]), column=col, value=cell)
+        out[col] = values
+    return out
+
+
+def _split_row(line: str, delim: str) -> Iterator[list[str]]:
+    return csv.reader([line], delimiter=delim, quotechar='"')

@@ -52,7 +52,7 @@ def as_triples(values: object, what: str = "motors") -> tuple[np.ndarray, bool]:
     bad = ~np.isfinite(arr)
     if bad.any():
         i, j = np.argwhere(bad)[0]
-        raise InputError(f"{what} must be finite", row=int(i) + 1, column=f"{what}[{j}]",
+        raise InputError(f"{what} must be finite (pose {int(i)})", column=f"{what}[{j}]",
                          value=float(arr[i, j]))
     return arr, single
 

@@ -16,11 +16,10 @@ import math
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 from typing import Any
 
 import numpy as np
-from spfinger.kinematics.errors import ParameterError
+from spfinger.kinematics.errors import InputError, ParameterError
 from spfinger.kinematics.fileio import atomic_write_text
 
 __all__ = [
@@ -294,24 +293,24 @@ def load_params(path: str | os.PathLike[str]) -> FingerParams:
     ParameterError
         On an unreadable file, bad JSON/YAML, or any malformed entry, naming file and key.
     """
+    from spfinger.kinematics.fileio import read_json, read_text
+
     src = str(path)
     try:
-        text = Path(path).read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ParameterError(f"cannot read parameter file: {exc.strerror}", source=src) from None
-    if src.endswith((".yaml", ".yml")):
-        import yaml  # lazy: only YAML users pay for it
+        if src.endswith((".yaml", ".yml")):
+            import yaml  # lazy: only YAML users pay for it
 
-        try:
-            d = yaml.safe_load(text)
-        except yaml.YAMLError as exc:
-            raise ParameterError(f"not valid YAML: {exc}".splitlines()[0], source=src) from None
-    else:
-        try:
-            d = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise ParameterError(f"not valid JSON: {exc.msg} at line {exc.lineno} column "
-                                 f"{exc.colno}", source=src) from None
+            try:
+                d = yaml.safe_load(read_text(path))
+            except yaml.YAMLError as exc:
+                raise ParameterError(f"not valid YAML: {exc}".splitlines()[0],
+                                     source=src) from None
+        else:
+            d = read_json(path)
+    except ParameterError:
+        raise
+    except InputError as exc:  # unreadable or not text: say it is the parameter file
+        raise ParameterError(exc.message, source=src, line=exc.line) from None
     return params_from_dict(d, source=src)
 
 

@@ -97,7 +97,8 @@ def run(args: argparse.Namespace) -> int:
         if out.any():
             i, j = (int(v) for v in np.argwhere(out)[0])
             raise InputError("pose outside the motor limits", source=args.pose_list,
-                             row=i + 1, column=f"m{j + 1}", value=float(targets[i, j]))
+                             line=cols.line_of(i), column=f"m{j + 1}",
+                             value=float(targets[i, j]))
     elif args.kind == "3d":
         targets = (grid_poses(lim, args.poses) if args.sampling == "grid"
                    else random_poses(lim, args.poses, rng))
@@ -120,14 +121,19 @@ def run(args: argparse.Namespace) -> int:
         sigma = 0.1 if args.noise_mm is None else args.noise_mm
         device = PointDevice.of(truth, sigma)
         points = device.measure(samples.tips, rng)
-        meta.update({"sigma_mm": sigma, "frame": "measurement (3-D device)",
-                     "points_unit": "mm"})
+        meta.update({"frame": "measurement (3-D device)", "points_unit": "mm"})
+        if sigma > 0:  # a noise-free set states no σ (the contract wants σ > 0)
+            meta["sigma_mm"] = sigma
         write_dataset(args.out, "3d", points=points, motors=samples.readings, meta=meta,
                       extra=extra)
     else:
         cam = Camera.of(truth, args.kind, pixel_sigma=args.noise_px)
         if args.noise_mm is not None:
             cam.pixel_sigma = args.noise_mm * cam.px_per_mm
+        if not cam.pixel_sigma > 0:
+            raise InputError("a camera set needs pixel noise > 0 (its sidecar states σ)",
+                             column="--noise-px" if args.noise_mm is None else "--noise-mm",
+                             value=0.0)
         points = cam.measure(samples.tips, rng)
         meta.update(cam.metadata(rng))
         write_dataset(args.out, "planar", points=points, motors=samples.readings, meta=meta,

@@ -52,18 +52,18 @@ def test_round_trip_all_forms(tmp_path):
 BAD = [
     # (name, csv text, sidecar, expected message fragments)
     ("missing column", "m1,m2,m3,x,y\n0,0,0,1,2\n", None, ["column 'z'", "missing column"]),
-    ("not a number", GOOD_3D + "0.1,x,0,1,2,3\n", None, ["row 3", "column 'm2'", "'x'"]),
-    ("nan", GOOD_3D + "0.1,0,0,nan,2,3\n", None, ["row 3", "column 'x'", "finite"]),
-    ("inf", GOOD_3D + "0.1,0,0,1,inf,3\n", None, ["row 3", "column 'y'", "finite"]),
+    ("not a number", GOOD_3D + "0.1,x,0,1,2,3\n", None, ["line 4", "column 'm2'", "'x'"]),
+    ("nan", GOOD_3D + "0.1,0,0,nan,2,3\n", None, ["line 4", "column 'x'", "finite"]),
+    ("inf", GOOD_3D + "0.1,0,0,1,inf,3\n", None, ["line 4", "column 'y'", "finite"]),
     ("m1 in degrees", "m1,m2,m3,x,y,z\n12.5,-5,-3,10,20,30\n", None,
-     ["row 1", "column 'm1'", "degrees", "12.5"]),
+     ["line 2", "column 'm1'", "degrees", "12.5"]),
     ("slider implausible", "m1,m2,m3,x,y,z\n0.1,-500,-3,10,20,30\n", None,
      ["column 'm2'", "implausible"]),
     ("points in metres", "m1,m2,m3,x,y,z\n0.1,-5,-3,0.01,0.02,0.03\n0.1,-4,-3,0.01,0.02,"
      "0.04\n", None, ["metres"]),
-    ("duplicate row", GOOD_3D + "0.1,-5,-3,10,20,30\n", None, ["row 3", "duplicates row 1"]),
+    ("duplicate row", GOOD_3D + "0.1,-5,-3,10,20,30\n", None, ["line 4", "duplicates line 2"]),
     ("outside limits", "m1,m2,m3,x,y,z\n0.1,-30,-3,10,20,30\n", None,
-     ["row 1", "column 'm2'", "outside the limits", "-30"]),
+     ["line 2", "column 'm2'", "outside the limits", "-30"]),
     ("bad sigma", "m1,m2,m3,x,y,z,sigma\n0.1,-5,-3,10,20,30,0\n", None,
      ["column 'sigma'", "positive"]),
     ("planar without sidecar key", "m1,m2,m3,u,v\n0,-5,-3,100,200\n",
@@ -73,8 +73,8 @@ BAD = [
     ("bad ratio", "m1,m2,m3,u,v\n0,-5,-3,100,200\n", {**CAM_META, "px_per_mm": -1},
      ["px_per_mm", "positive"]),
     ("frames out of order", "frame,u,v\n0,1,2\n2,1,2\n1,1,2\n", TRAJ_META,
-     ["row 3", "frame", "increase"]),
-    ("fractional frame", "frame,u,v\n0,1,2\n1.5,1,2\n", TRAJ_META, ["row 2", "whole"]),
+     ["line 4", "frame", "increase"]),
+    ("fractional frame", "frame,u,v\n0,1,2\n1.5,1,2\n", TRAJ_META, ["line 3", "whole"]),
     ("path without waypoints", "frame,u,v\n0,1,2\n", {**TRAJ_META, "path": {"speed_mm_s": 5}},
      ["waypoints"]),
     ("bad rest frames", "frame,u,v\n0,1,2\n1,1,2\n2,1,2\n", {**TRAJ_META, "rest_frames": [1]},
@@ -84,6 +84,20 @@ BAD = [
     ("bad moving frames", "frame,u,v\n0,1,2\n1,1,2\n2,1,2\n",
      {**TRAJ_META, "moving_frames": 9}, ["moving_frames", "9"]),
     ("unknown kind", GOOD_3D, {"kind": "video"}, ["kind", "video"]),
+    ("extra value in a row", GOOD_3D + "0.1,0,0,1,2,3,4\n", None,
+     ["line 4", "too many values", "7"]),
+    ("short row", GOOD_3D + "0.1,0,0,1,2\n", None, ["line 4", "too few values"]),
+    ("empty cell", GOOD_3D + "0.1,,0,1,2,3\n", None, ["line 4", "column 'm2'", "empty"]),
+    ("blank lines keep editor numbering", "m1,m2,m3,x,y,z\n\n0.1,-5,-3,10,20,30\n\n"
+     "0.1,q,0,1,2,3\n", None, ["line 5", "column 'm2'"]),
+    ("sidecar sigma zero", GOOD_3D, {"sigma_mm": 0}, ["sigma_mm", "positive"]),
+    ("sidecar sigma negative", GOOD_3D, {"sigma_mm": -0.1}, ["sigma_mm", "positive"]),
+    ("sidecar sigma text", GOOD_3D, {"sigma_mm": "abc"}, ["sigma_mm", "positive", "abc"]),
+    ("sidecar sigma NaN", GOOD_3D, {"sigma_mm": float("nan")}, ["sigma_mm", "positive"]),
+    ("semicolon file missing column", "m1;m2;m3;x;y\n0;0;0;1;2\n", None,
+     ["column 'z'", "missing"]),
+    ("comma header, semicolon rows", "m1,m2,m3,x,y,z\n0.1;-5;-3;10;20;30\n", None,
+     ["line 2", "too few values"]),
 ]
 
 
@@ -108,3 +122,49 @@ def test_bad_sidecar_json(tmp_path):
 def test_repeated_pose_is_not_a_duplicate(tmp_path):
     f = put(tmp_path, GOOD_3D + "0.1,-5,-3,10.1,20,30\n")
     assert len(load_dataset(f, limits=LIM)) == 3
+
+
+@pytest.mark.parametrize("dialect", ["bom", "crlf", "semicolon", "tab", "semicolon-decimal-comma",
+                                     "bom-crlf-semicolon"])
+def test_spreadsheet_dialects_read_the_same(tmp_path, dialect):
+    plain = load_dataset(put(tmp_path, GOOD_3D, name="plain.csv"), limits=LIM)
+    text = GOOD_3D
+    if "semicolon" in dialect:
+        text = text.replace(",", ";")
+    if dialect == "tab":
+        text = text.replace(",", "\t")
+    if "decimal-comma" in dialect:
+        text = text.replace(".", ",")
+    if "crlf" in dialect:
+        text = text.replace("\n", "\r\n")
+    raw = text.encode("utf-8")
+    if "bom" in dialect:
+        raw = b"\xef\xbb\xbf" + raw
+    f = tmp_path / "d.csv"
+    f.write_bytes(raw)
+    d = load_dataset(f, limits=LIM)
+    np.testing.assert_array_equal(d.motors, plain.motors)
+    np.testing.assert_array_equal(d.points, plain.points)
+
+
+def test_a_file_pandas_wrote_loads(tmp_path):
+    import pandas as pd
+
+    df = pd.DataFrame({"m1": [0.1, 0.2], "m2": [-5.0, -6.0], "m3": [-3.0, -4.0],
+                       "x": [10.0, 11.0], "y": [20.0, 21.0], "z": [30.0, 31.0]})
+    df.to_csv(tmp_path / "pd.csv", index=False, sep=";", decimal=",", encoding="utf-8-sig")
+    d = load_dataset(tmp_path / "pd.csv", limits=LIM)
+    np.testing.assert_allclose(d.points, df[["x", "y", "z"]].to_numpy())
+
+
+def test_not_utf8_names_the_line(tmp_path):
+    f = tmp_path / "d.csv"
+    f.write_bytes(GOOD_3D.encode() + "0.1,0,0,1,2,3 # café\n".encode("latin-1"))
+    with pytest.raises(InputError, match=r"d\.csv, line 4: not UTF-8"):
+        load_dataset(f, limits=LIM)
+
+
+def test_lines_follow_rows(tmp_path):
+    d = load_dataset(put(tmp_path, "m1,m2,m3,x,y,z\n\n" + GOOD_3D.split("\n", 1)[1]),
+                     limits=LIM)
+    assert d.lines.tolist() == [3, 4]

@@ -56,11 +56,11 @@ def test_failed_rows_get_error_entries_and_exit_3(tmp_path, pfile, capsys):
 
 BAD_CSV = [
     ("missing column", "m1,m2\n0,0\n", "column 'm3'"),
-    ("not a number", "m1,m2,m3\n0,0,0\n0,abc,0\n", "row 2, column 'm2'"),
+    ("not a number", "m1,m2,m3\n0,0,0\n0,abc,0\n", "line 3, column 'm2'"),
     ("nan", "m1,m2,m3\n0,nan,0\n", "must be finite"),
     ("empty", "", "empty"),
     ("header only", "m1,m2,m3\n", "no data rows"),
-    ("short row", "m1,m2,m3\n0,0\n", "too short"),
+    ("short row", "m1,m2,m3\n0,0\n", "too few values"),
 ]
 
 

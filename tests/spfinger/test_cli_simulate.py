@@ -42,4 +42,4 @@ def test_bad_options_one_line(tmp_path, capsys):
     pl.write_text("m1,m2,m3\n0,0,0\n0,-40,0\n")
     assert main(["simulate", "--pose-list", str(pl), "--out", str(out)]) == 1
     err = capsys.readouterr().err
-    assert "row 2" in err and "m2" in err and not out.exists()
+    assert "line 3" in err and "m2" in err and not out.exists()
