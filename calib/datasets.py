@@ -314,8 +314,12 @@ def _check_trajectory(meta: dict[str, Any], frames: np.ndarray, src: str, side: 
 def write_dataset(path: str | os.PathLike[str], kind: str, *, points: np.ndarray,
                   motors: np.ndarray | None = None, meta: dict[str, Any] | None = None,
                   extra: dict[str, np.ndarray] | None = None,
-                  sigma: np.ndarray | None = None) -> None:
+                  sigma: np.ndarray | None = None,
+                  sidecar: str | os.PathLike[str] | None = None) -> None:
     """Write a dataset CSV (and its sidecar when ``meta`` is given), both atomically.
+
+    ``sidecar`` is where the sidecar goes (default: :func:`sidecar_path` of ``path``; a
+    command staging its outputs under temporary names passes the staged name).
 
     Columns are written in the order of the form's definition; ``extra`` columns (pose,
     approach, frame, t) are written when given. Floats use ``repr`` (round-trip exact).
@@ -341,7 +345,8 @@ def write_dataset(path: str | os.PathLike[str], kind: str, *, points: np.ndarray
             fh.write(",".join(_cell(v[i]) for _, v in cols) + "\n")
     if meta is not None:
         full = {"schema": DATASET_SCHEMA, "kind": kind, **meta}
-        atomic_write_text(sidecar_path(path), json.dumps(full, indent=2) + "\n")
+        atomic_write_text(sidecar if sidecar is not None else sidecar_path(path),
+                          json.dumps(full, indent=2) + "\n")
 
 
 def _cell(v: Any) -> str:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from typing import Any
 
-__all__ = ["DEFAULT_CHANNELS", "open_bus"]
+__all__ = ["DEFAULT_CHANNELS", "open_bus", "parse_bus_kwargs"]
 
 DEFAULT_CHANNELS = {"virtual": "spfinger", "udp_multicast": "239.74.163.2"}
 
@@ -29,3 +29,33 @@ def open_bus(interface: str = "virtual", channel: str | None = None,
     except (can.CanError, OSError, ImportError, ValueError) as exc:
         raise DriveError(f"cannot open CAN interface {interface!r} channel {ch!r}: "
                          f"{exc}") from None
+
+
+def parse_bus_kwargs(items: list[str] | None) -> dict[str, Any]:
+    """``["port=43250", "fd=false"]`` → ``{"port": 43250, "fd": False}`` (python-can's own
+    ``--bus-kwargs`` convention: whole numbers, floats and true/false are converted).
+
+    Raises
+    ------
+    spfinger.kinematics.errors.InputError
+        On an item without ``=``.
+    """
+    from spfinger.kinematics.errors import InputError
+
+    out: dict[str, Any] = {}
+    for item in items or []:
+        key, sep, text = item.partition("=")
+        if not sep or not key.strip():
+            raise InputError("a bus argument is KEY=VALUE", column="--bus-kwargs", value=item)
+        value: Any = text
+        if text.lower() in ("true", "false"):
+            value = text.lower() == "true"
+        else:
+            for conv in (int, float):
+                try:
+                    value = conv(text)
+                    break
+                except ValueError:
+                    continue
+        out[key.strip()] = value
+    return out

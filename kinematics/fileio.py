@@ -6,6 +6,7 @@ from __future__ import annotations
 import contextlib
 import csv
 import os
+import shutil
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -14,6 +15,7 @@ from typing import IO, Any
 import numpy as np
 
 __all__ = [
+    "StagedOutputs",
     "Table",
     "atomic_open",
     "atomic_write_bytes",
@@ -21,6 +23,7 @@ __all__ = [
     "read_json",
     "read_table",
     "read_text",
+    "staged_outputs",
 ]
 
 
@@ -28,26 +31,148 @@ __all__ = [
 def atomic_open(path: str | os.PathLike[str], mode: str = "w") -> Iterator[IO]:
     """Open a temporary file beside ``path``; rename it over ``path`` only on success.
 
-    If the body raises, the temporary file is removed and ``path`` is left untouched
-    (absent if it did not exist before).
+    If the body raises (Ctrl-C included), the temporary file is removed, ``path`` is left
+    untouched (absent if it did not exist before) and so are folders this call created.
+
+    Raises
+    ------
+    InputError
+        If ``path`` is an existing directory.
     """
     target = Path(path)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    _refuse_directory(target)
+    with _parent_created(target):
+        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp",
+                                   dir=target.parent)
+        try:
+            # mkstemp makes the file 0600; give it the mode a plain open() would have
+            os.chmod(tmp, 0o666 & ~_umask())
+            encoding = None if "b" in mode else "utf-8"
+            newline = None if "b" in mode else ""
+            with os.fdopen(fd, mode, encoding=encoding, newline=newline) as fh:
+                yield fh
+                fh.flush()
+                os.fsync(fh.fileno())
+            os.replace(tmp, target)
+        except BaseException:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(tmp)
+            raise
+
+
+def _refuse_directory(target: Path) -> None:
+    if target.is_dir():
+        from spfinger.kinematics.errors import InputError
+
+        raise InputError("is a directory: give a file name for this output",
+                         source=str(target))
+
+
+@contextlib.contextmanager
+def _parent_created(target: Path) -> Iterator[None]:
+    """Create the missing folders above ``target``; remove them again if the body fails."""
+    missing = None
+    for parent in [target.parent, *target.parent.parents]:
+        if parent.exists():
+            break
+        missing = parent
     try:
-        # mkstemp makes the file 0600; give it the mode a plain open() would have
-        os.chmod(tmp, 0o666 & ~_umask())
-        encoding = None if "b" in mode else "utf-8"
-        newline = None if "b" in mode else ""
-        with os.fdopen(fd, mode, encoding=encoding, newline=newline) as fh:
-            yield fh
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, target)
+        target.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        from spfinger.kinematics.errors import InputError
+
+        raise InputError(f"cannot create the output folder: {exc.strerror or exc}",
+                         source=str(target.parent)) from None
+    try:
+        yield
     except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
+        if missing is not None:
+            shutil.rmtree(missing, ignore_errors=True)
         raise
+
+
+class StagedOutputs:
+    """Outputs of one command, built under temporary names and published together.
+
+    ``file(path)`` and ``dir(path)`` return where to write now (a temporary name beside the
+    target); :meth:`commit` renames them all into place. Until then a failure or Ctrl-C
+    leaves nothing: :func:`staged_outputs` removes every temporary and every folder it
+    created. An existing output directory gets the new files (same names replaced).
+    """
+
+    def __init__(self) -> None:
+        self._items: list[tuple[Path, Path]] = []
+        self._stack = contextlib.ExitStack()
+
+    def file(self, path: str | os.PathLike[str]) -> Path:
+        """A temporary path to write the file ``path`` to."""
+        target = Path(path)
+        _refuse_directory(target)
+        self._stack.enter_context(_parent_created(target))
+        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp",
+                                   dir=target.parent)
+        os.close(fd)
+        os.chmod(tmp, 0o666 & ~_umask())
+        self._items.append((Path(tmp), target))
+        return Path(tmp)
+
+    def dir(self, path: str | os.PathLike[str]) -> Path:
+        """A temporary directory to build the directory ``path`` in."""
+        target = Path(path)
+        if target.exists() and not target.is_dir():
+            from spfinger.kinematics.errors import InputError
+
+            raise InputError("exists and is not a directory", source=str(target))
+        self._stack.enter_context(_parent_created(target))
+        tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".tmp",
+                                    dir=target.parent))
+        self._items.append((tmp, target))
+        return tmp
+
+    def commit(self) -> None:
+        """Rename every staged output into place."""
+        for tmp, target in self._items:
+            if tmp.is_dir() and target.is_dir():
+                for f in tmp.iterdir():
+                    dest = target / f.name
+                    if dest.is_dir():
+                        shutil.rmtree(dest)
+                    elif f.is_dir() and dest.exists():
+                        dest.unlink()
+                    os.replace(f, dest)
+                tmp.rmdir()
+            else:
+                os.replace(tmp, target)
+        self._items.clear()
+
+    def _discard(self) -> None:
+        for tmp, _ in self._items:
+            if tmp.is_dir():
+                shutil.rmtree(tmp, ignore_errors=True)
+            else:
+                with contextlib.suppress(FileNotFoundError):
+                    tmp.unlink()
+        self._items.clear()
+
+
+@contextlib.contextmanager
+def staged_outputs() -> Iterator[StagedOutputs]:
+    """A :class:`StagedOutputs` committed when the body succeeds and discarded otherwise.
+
+    Examples
+    --------
+    >>> with staged_outputs() as out:          # doctest: +SKIP
+    ...     save_params(params, out.file("cal.json"))
+    ...     write_report(result, out.dir("report"))
+    """
+    staged = StagedOutputs()
+    with staged._stack:
+        try:
+            yield staged
+            staged.commit()
+        except BaseException:
+            staged._discard()
+            raise
 
 
 def _umask() -> int:

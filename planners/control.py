@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from spfinger.kinematics import FingerModel
+from spfinger.planners.paths import Path
 
 __all__ = ["Kinematics", "StepResult", "motor_velocities"]
 
@@ -98,3 +99,33 @@ def motor_velocities(J: np.ndarray, xdot: np.ndarray, motors: np.ndarray,
     ratio = np.max(np.abs(mdot) / vmax)
     scale = 1.0 if ratio <= 1.0 else 1.0 / float(ratio)
     return StepResult(mdot * scale, scale, smin, bool(damped), guarded)
+
+
+def max_path_speed(model: FingerModel, path: Path, speed_limits: np.ndarray,
+                   samples: int = 200) -> float:
+    """The highest constant fingertip speed (mm/s) along ``path`` that no motor exceeds
+    its speed limit for, by the model's Jacobian at ``samples`` points along the path.
+
+    Parameters
+    ----------
+    model : the controller's model (its IK places the samples).
+    path : the fingertip path (mm, base frame).
+    speed_limits : (3,) rad/s, mm/s, mm/s.
+
+    Returns
+    -------
+    float
+        mm/s; ``inf`` when no motor moves along the path.
+
+    Raises
+    ------
+    spfinger.kinematics.errors.UnreachableError
+        When a point of the path is outside the workspace.
+    """
+    s = np.linspace(0.0, path.length, samples)
+    motors = model.motors_from_tip(path.point_at(s), check_limits=False)
+    J = model.jacobian_tip_motors(motors)
+    dm_ds = np.linalg.solve(J, path.tangent_at(s)[..., None])[..., 0]   # per mm of arc
+    per_speed = np.max(np.abs(dm_ds) / np.asarray(speed_limits, dtype=float), axis=1)
+    worst = float(np.max(per_speed))
+    return float("inf") if worst == 0 else 1.0 / worst

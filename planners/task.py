@@ -26,7 +26,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
-from spfinger.kinematics.errors import InputError
+from spfinger.kinematics.errors import InputError, SpfingerError
 from spfinger.kinematics.readings import hall_error
 from spfinger.planners.control import Kinematics, StepResult, motor_velocities
 from spfinger.planners.estimator import AbductionEstimator
@@ -42,7 +42,7 @@ TOLERANCE_MM = 0.1
 _DECEL_MM = 0.3     # an approach with a drive model slows to rest over this distance
 
 
-class PlannerError(RuntimeError):
+class PlannerError(SpfingerError, RuntimeError):
     """The planner could not complete (timeout, unreachable start)."""
 
 

@@ -17,13 +17,15 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m spfinger.sim.can_server", description=__doc__)
     ap.add_argument("--interface", default="udp_multicast")
     ap.add_argument("--channel", default=None)
+    ap.add_argument("--bus-kwargs", nargs="*", default=[], metavar="KEY=VALUE",
+                    help="python-can bus arguments, e.g. port=43250 for udp_multicast")
     ap.add_argument("--period", type=float, default=0.01, help="physics step per SYNC, s")
     ap.add_argument("--truth", help="true geometry (default: the default truth)")
     ap.add_argument("--ideal", action="store_true", help="ideal drives")
     ap.add_argument("--seconds", type=float, default=600.0, help="give up after this long")
     args = ap.parse_args(argv)
 
-    from spfinger.drivers.bus import open_bus
+    from spfinger.drivers.bus import open_bus, parse_bus_kwargs
     from spfinger.kinematics import load_params
     from spfinger.sim.can_drives import SimulatedBusDrives
     from spfinger.sim.drive import DriveEffects
@@ -33,7 +35,7 @@ def main(argv: list[str] | None = None) -> int:
     truth = load_params(args.truth) if args.truth else default_truth()
     finger = SimulatedFinger(truth, period=args.period,
                              effects=DriveEffects.ideal() if args.ideal else DriveEffects())
-    bus = open_bus(args.interface, args.channel)
+    bus = open_bus(args.interface, args.channel, **parse_bus_kwargs(args.bus_kwargs))
     drives = SimulatedBusDrives(bus, finger)
     done = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):

@@ -9,8 +9,9 @@ registering is cheap (heavy imports happen inside the command's ``run``). Exit c
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 
 from spfinger import __version__
 from spfinger.commands import COMMAND_MODULES
@@ -35,23 +36,51 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the console script; returns the exit code."""
+    """Entry point of the console script; returns the exit code.
+
+    Every failure the toolchain expects (a :class:`SpfingerError`, an operating-system
+    error) becomes one line on stderr and exit code 1; argparse's usage errors exit 2;
+    Ctrl-C exits 130. Commands stage their outputs, so none of these leaves a file behind.
+    """
+    from spfinger.commands._args import clashing_paths
     from spfinger.kinematics.errors import SpfingerError
 
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        return int(args.func(args) or EXIT_OK)
+        clash = clashing_paths(args)
+        if clash is not None:
+            raise SpfingerError(f"the output {clash[0]} would overwrite the input {clash[1]}; "
+                                "choose another output path")
+        with _quiet_numpy():
+            return int(args.func(args) or EXIT_OK)
     except SpfingerError as exc:
-        print(f"spfinger {args.command}: error: {exc}", file=sys.stderr)
+        print(f"spfinger {args.command}: error: {_one_line(exc)}", file=sys.stderr)
         return EXIT_ERROR
     except OSError as exc:
-        where = f" {exc.filename}" if getattr(exc, "filename", None) else ""
+        where = f" {exc.filename}:" if getattr(exc, "filename", None) else ""
         print(f"spfinger {args.command}: error:{where} {exc.strerror or exc}", file=sys.stderr)
         return EXIT_ERROR
     except KeyboardInterrupt:
-        print(f"spfinger {args.command}: interrupted", file=sys.stderr)
+        print(f"spfinger {args.command}: interrupted; nothing was written", file=sys.stderr)
         return 130
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split())
+
+
+@contextlib.contextmanager
+def _quiet_numpy() -> Iterator[None]:
+    """Floating-point warnings never reach the user: every value a command reports is
+    validated (a loop that cannot close is an error with a message, not an overflow)."""
+    import warnings
+
+    import numpy as np
+
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        yield
 
 
 if __name__ == "__main__":

@@ -172,13 +172,14 @@ _channels = itertools.count()
 
 @contextlib.contextmanager
 def open_backend(backend: str, truth: FingerParams, *, interface: str = "virtual",
-                 channel: str | None = None, bitrate: int = 250_000, period: float = 0.01
-                 ) -> Iterator[tuple[Any, Any]]:
+                 channel: str | None = None, bitrate: int = 250_000, period: float = 0.01,
+                 bus_kwargs: dict[str, Any] | None = None) -> Iterator[tuple[Any, Any]]:
     """The finger to drive, and the simulated finger behind it (None on hardware).
 
     ``sim``: the bare simulator. ``can``: the real CAN driver; on the ``virtual`` interface
     the simulated MC3001 drives answer in-process, on any other interface real drives do
-    (or simulated ones started with ``python -m spfinger.sim.can_server``).
+    (or simulated ones started with ``python -m spfinger.sim.can_server``). ``bus_kwargs``
+    go to python-can's bus (``port`` for ``udp_multicast``).
     """
     from spfinger.sim.finger import SimulatedFinger
 
@@ -187,7 +188,9 @@ def open_backend(backend: str, truth: FingerParams, *, interface: str = "virtual
         yield f, f
         return
     if backend != "can":
-        raise ValueError(f"unknown backend {backend!r} (sim or can)")
+        from spfinger.kinematics.errors import InputError
+
+        raise InputError(f"unknown backend {backend!r} (sim or can)")
     from spfinger.drivers.bus import open_bus
     from spfinger.drivers.finger import CANFinger
 
@@ -199,7 +202,7 @@ def open_backend(backend: str, truth: FingerParams, *, interface: str = "virtual
         sim_bus = open_bus("virtual", channel)
         sim_finger = SimulatedFinger(truth, period=period)
         sim_drives = SimulatedBusDrives(sim_bus, sim_finger)
-    bus = open_bus(interface, channel, bitrate)
+    bus = open_bus(interface, channel, bitrate, **(bus_kwargs or {}))
     cf = CANFinger(bus, truth.limits, truth.speed_limits, period=period, bitrate=bitrate)
     try:
         with cf:

@@ -1,18 +1,164 @@
-"""Argument types shared by several commands."""
+"""Argument types and option groups shared by the commands.
+
+Every numeric option goes through a type here, so a bad value is an argparse usage error
+(exit 2, one line) rather than a silent default or a traceback. File options are marked as
+inputs (:class:`InPath`) or outputs (:class:`OutPath`): the CLI refuses a command whose
+output would overwrite one of its own inputs before anything runs.
+"""
 
 from __future__ import annotations
 
 import argparse
+import math
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
 
-__all__ = ["dwell_seconds"]
+__all__ = [
+    "InPath",
+    "OutPath",
+    "add_can_options",
+    "add_params_option",
+    "backend_from",
+    "clashing_paths",
+    "dwell_seconds",
+    "in_path",
+    "int_at_least",
+    "out_path",
+    "positive_float",
+]
+
+
+class InPath(str):
+    """A path the command reads (a dataset's sidecar counts as read too)."""
+
+
+class OutPath(str):
+    """A path the command writes (a file or a directory)."""
+
+
+def in_path(text: str) -> InPath:
+    return InPath(text)
+
+
+def out_path(text: str) -> OutPath:
+    if not text.strip():
+        raise argparse.ArgumentTypeError("an output path cannot be empty")
+    return OutPath(text)
+
+
+def _number(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"must be finite (got {text})")
+    return v
+
+
+def positive_float(unit: str = "", maximum: float | None = None) -> Callable[[str], float]:
+    """A type for a finite number > 0 (and ≤ ``maximum``), with its unit in the message."""
+    u = f" {unit}" if unit else ""
+
+    def parse(text: str) -> float:
+        v = _number(text)
+        if not v > 0:
+            raise argparse.ArgumentTypeError(f"must be > 0{u} (got {text})")
+        if maximum is not None and v > maximum:
+            raise argparse.ArgumentTypeError(f"must be at most {maximum:g}{u} (got {text})")
+        return v
+
+    return parse
+
+
+def int_at_least(lo: int, hi: int | None = None) -> Callable[[str], int]:
+    """A type for a whole number ≥ ``lo`` (and ≤ ``hi``)."""
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+        if v < lo or (hi is not None and v > hi):
+            rng = f"at least {lo}" if hi is None else f"{lo}-{hi}"
+            raise argparse.ArgumentTypeError(f"must be {rng} (got {text})")
+        return v
+
+    return parse
 
 
 def dwell_seconds(text: str) -> float:
     """``--dwell``: seconds of rest at the start and end of a filmed path, 0–10."""
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number of seconds: {text!r}") from None
+    v = _number(text)
     if not 0 <= v <= 10:
         raise argparse.ArgumentTypeError(f"dwell must be 0-10 s (got {text})")
     return v
+
+
+def add_params_option(p: argparse.ArgumentParser, help_text: str, *,
+                      required: bool = False, old: tuple[str, ...] = ()) -> None:
+    """``--params FILE``: the one spelling of the parameter file across commands.
+
+    ``old`` spellings (earlier releases) still work but are not shown in ``--help``.
+    """
+    p.add_argument("--params", type=in_path, required=required, metavar="PARAMS.json",
+                   help=help_text)
+    for flag in old:
+        p.add_argument(flag, type=in_path, dest="params", help=argparse.SUPPRESS)
+
+
+def add_can_options(p: argparse.ArgumentParser) -> None:
+    """--backend/--interface/--channel/--bitrate/--truth: which finger to drive."""
+    p.add_argument("--backend", choices=("sim", "can"), default="can",
+                   help="can: the CAN driver (default; simulated drives on the virtual bus); "
+                        "sim: the bare simulator")
+    p.add_argument("--interface", default="virtual",
+                   help="python-can interface for --backend can: virtual (default), "
+                        "udp_multicast, pcan, socketcan, ...")
+    p.add_argument("--channel", default=None,
+                   help="python-can channel (default: the interface's own default)")
+    p.add_argument("--bitrate", type=int_at_least(10_000, 1_000_000), default=250_000,
+                   help="CAN bit rate in bit/s (default 250000, the MC3001's)")
+    p.add_argument("--bus-kwargs", nargs="*", default=[], metavar="KEY=VALUE",
+                   help="more python-can bus arguments, e.g. port=43250 for udp_multicast "
+                        "(default: none)")
+    p.add_argument("--truth", type=in_path,
+                   help="the simulated finger's true geometry, a parameter file (default: "
+                        "the default truth, the one behind the shipped datasets)")
+
+
+def backend_from(args: argparse.Namespace) -> Any:
+    """The :class:`spfinger.studies.Backend` that :func:`add_can_options` describes."""
+    from spfinger.drivers.bus import parse_bus_kwargs
+    from spfinger.studies import Backend
+
+    return Backend(args.backend, args.interface, args.channel, args.bitrate,
+                   parse_bus_kwargs(args.bus_kwargs))
+
+
+def _paths(value: Any, kind: type) -> list[str]:
+    if isinstance(value, kind):
+        return [value]
+    if isinstance(value, list | tuple):
+        return [v for v in value if isinstance(v, kind)]
+    return []
+
+
+def clashing_paths(args: argparse.Namespace) -> tuple[str, str] | None:
+    """The first (output, input) pair where writing the output would destroy the input.
+
+    An output clashes with an input when it is the same file, or when it is the sidecar
+    (``NAME.json``) of an input ``NAME.csv`` or the other way round. (An output directory
+    may hold inputs: outputs are merged into it file by file.)
+    """
+    ins, outs = [], []
+    for v in vars(args).values():
+        ins += _paths(v, InPath)
+        outs += _paths(v, OutPath)
+    for o in outs:
+        po = Path(o).resolve()
+        for i in ins:
+            pi = Path(i).resolve()
+            if po in (pi, pi.with_suffix(".json")) or pi == po.with_suffix(".json"):
+                return o, i
+    return None

@@ -5,7 +5,16 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from pathlib import Path
 from typing import Any
+
+from spfinger.commands._args import (
+    add_params_option,
+    in_path,
+    int_at_least,
+    out_path,
+    positive_float,
+)
 
 
 def register(sub: Any) -> None:
@@ -18,28 +27,37 @@ def register(sub: Any) -> None:
                     "(baselines, k-fold cross-validation, the Cramér–Rao floor). Writes the "
                     "calibrated parameter file (with registration, covariance and provenance) "
                     "and, with --report, a report directory with JSON and plots.")
-    p.add_argument("data", nargs="+", help="dataset CSV(s); sidecars are read beside them")
-    p.add_argument("--nominal", help="nominal parameter file (default: the shipped nominal)")
-    p.add_argument("--out", required=True, help="calibrated parameter file (JSON)")
-    p.add_argument("--report", help="directory for report.json, summary.txt and plots")
-    p.add_argument("--validate", nargs="*", default=[], metavar="VAL.csv",
-                   help="held-out datasets measured by the same devices (never fitted)")
+    p.add_argument("data", nargs="+", type=in_path, metavar="DATA.csv",
+                   help="dataset CSV(s); sidecars are read beside them")
+    add_params_option(p, "the parameter file to start from and to refine (default: the "
+                         "shipped nominal)", old=("--nominal",))
+    p.add_argument("--out", type=out_path, required=True,
+                   help="calibrated parameter file to write (JSON)")
+    p.add_argument("--report", type=out_path, metavar="DIR",
+                   help="directory for report.json, summary.txt and plots (default: none)")
+    p.add_argument("--validate", nargs="*", type=in_path, default=[], metavar="VAL.csv",
+                   help="held-out datasets measured by the same devices, never fitted "
+                        "(default: none)")
     p.add_argument("--loss", choices=("linear", "soft_l1", "huber", "cauchy"),
                    default="linear", help="robust loss (default linear = plain least squares)")
-    p.add_argument("--f-scale", type=float, default=3.0,
-                   help="robust loss scale in σ (default 3)")
+    p.add_argument("--f-scale", type=positive_float("σ"), default=3.0,
+                   help="robust loss scale, in units of the measurement σ (default 3)")
     p.add_argument("--no-prior", action="store_true",
                    help="plain least squares on the well-determined set, no tolerance priors")
-    p.add_argument("--priors", help="JSON {parameter: sigma} overriding the default tolerances")
-    p.add_argument("--min-information", type=float, default=1.0,
+    p.add_argument("--priors", type=in_path, metavar="PRIORS.json",
+                   help="JSON {parameter: sigma (mm, rad)} overriding the default tolerances "
+                        "(default: the manufacturing tolerances in docs/calibration.md)")
+    p.add_argument("--min-information", type=positive_float(), default=1.0,
                    help="information (in units of the prior's) a parameter needs to count as "
                         "well determined (default 1)")
-    p.add_argument("--folds", type=int, default=5, help="cross-validation folds (0: none)")
+    p.add_argument("--folds", type=_folds, default=5,
+                   help="cross-validation folds: 0 (none) or 2-50 (default 5)")
     p.add_argument("--hall-period", default="auto", metavar="RAD|auto|off",
                    help="also estimate the abduction motor's Hall interpolation error, one "
                         "harmonic of this period (rad at the output); auto (default): the "
                         "period the drive units give (spfinger.drivers.units), off: not modelled")
-    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.add_argument("--quiet", action="store_true",
+                   help="no progress lines on stderr (default: progress shown)")
     p.set_defaults(func=run_calibrate)
 
     e = sub.add_parser(
@@ -47,9 +65,10 @@ def register(sub: Any) -> None:
         description="Export a (calibrated) parameter file: json or yaml for Python users; c "
                     "for the finger's microcontroller — a header with the constants and "
                     "CasADi-generated single-precision FK and Jacobian.")
-    e.add_argument("params", help="parameter file")
-    e.add_argument("--format", choices=("json", "yaml", "c"), required=True)
-    e.add_argument("--out", required=True, help="output file")
+    add_params_option(e, "parameter file to export", required=True)
+    e.add_argument("--format", choices=("json", "yaml", "c"), required=True,
+                   help="json or yaml (a parameter file), c (a header for the controller)")
+    e.add_argument("--out", type=out_path, required=True, help="output file")
     e.set_defaults(func=run_export)
 
     d = sub.add_parser(
@@ -62,17 +81,30 @@ def register(sub: Any) -> None:
                     "start-aligned metrics see: the fingertip's in-plane displacement from "
                     "each path's start along the paper's six paths. Writes m1,m2,m3 (usable "
                     "with 'spfinger simulate --pose-list').")
-    d.add_argument("--params", help="parameter file (default: the shipped nominal)")
-    d.add_argument("-n", type=int, required=True, help="number of poses")
+    add_params_option(d, "parameter file of the finger to design for (default: the shipped "
+                         "nominal)")
+    d.add_argument("--poses", type=int_at_least(1, 100_000), required=True, metavar="N",
+                   help="number of poses to choose")
+    d.add_argument("-n", type=int_at_least(1, 100_000), dest="poses", help=argparse.SUPPRESS)
     d.add_argument("--criterion", choices=("d-optimal", "paths"), default="d-optimal",
                    help="what the design optimises (default d-optimal)")
     d.add_argument("--planes", default="flexion,abduction",
-                   help="--criterion paths: the planes whose paths count (default both)")
-    d.add_argument("--sigma-mm", type=float, default=0.1, help="device noise σ (default 0.1)")
-    d.add_argument("--candidates", type=int, default=3000, help="random candidates (3000)")
-    d.add_argument("--seed", type=int, default=0)
-    d.add_argument("--out", required=True, help="output CSV")
+                   help="--criterion paths: the planes whose paths count, comma-separated "
+                        "(default flexion,abduction)")
+    d.add_argument("--sigma-mm", type=positive_float("mm"), default=0.1,
+                   help="device noise σ in mm (default 0.1)")
+    d.add_argument("--candidates", type=int_at_least(10, 1_000_000), default=3000,
+                   help="random candidate poses to choose from (default 3000)")
+    d.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    d.add_argument("--out", type=out_path, required=True, help="output CSV (m1,m2,m3)")
     d.set_defaults(func=run_design)
+
+
+def _folds(text: str) -> int:
+    v = int_at_least(0, 50)(text)
+    if v == 1:
+        raise argparse.ArgumentTypeError("one fold leaves nothing to hold out: 0 or 2-50")
+    return v
 
 
 def _nominal(path: str | None) -> Any:
@@ -87,8 +119,9 @@ def run_calibrate(args: argparse.Namespace) -> int:
     from spfinger.calib.pipeline import CalibrationOptions, calibrate
     from spfinger.calib.priors import Priors
     from spfinger.calib.report import summary_table, write_report
+    from spfinger.kinematics.fileio import staged_outputs
 
-    nominal = _nominal(args.nominal)
+    nominal = _nominal(args.params)
     data = [load_dataset(p, limits=nominal.limits) for p in args.data]
     val = [load_dataset(p, limits=nominal.limits) for p in args.validate]
     opts = CalibrationOptions(
@@ -98,10 +131,13 @@ def run_calibrate(args: argparse.Namespace) -> int:
         hall_period=hall_period(args.hall_period),
         progress=None if args.quiet else (lambda s: print(s, file=sys.stderr, flush=True)))
     result = calibrate(data, nominal, opts)
+    with staged_outputs() as out:
+        if args.report:
+            files = write_report(result, out.dir(args.report))
+            names = [str(Path(args.report) / f.name) for f in files]
+        export_params(result.params, "json", out.file(args.out))
     if args.report:
-        files = write_report(result, args.report)
-        print(f"report: {', '.join(str(f) for f in files)}", file=sys.stderr)
-    export_params(result.params, "json", args.out)
+        print(f"report: {', '.join(names)}", file=sys.stderr)
     print(summary_table(result.summary))
     print(f"wrote {args.out}")
     return 0
@@ -146,8 +182,6 @@ def run_design(args: argparse.Namespace) -> int:
     from spfinger.kinematics.errors import InputError
     from spfinger.kinematics.fileio import atomic_open
 
-    if args.n < 1:
-        raise InputError("-n must be at least 1", value=args.n)
     params = _nominal(args.params)
     if args.criterion == "paths":
         planes = [p.strip() for p in args.planes.split(",") if p.strip()]
@@ -158,7 +192,7 @@ def run_design(args: argparse.Namespace) -> int:
         criterion = PathVariance(FingerModel(params), paper_task_paths(params, planes))
     else:
         criterion = DOptimal()
-    d = design_poses(params, args.n, sigma_mm=args.sigma_mm, candidates=args.candidates,
+    d = design_poses(params, args.poses, sigma_mm=args.sigma_mm, candidates=args.candidates,
                      seed=args.seed, criterion=criterion)
     with atomic_open(args.out, "w") as fh:
         fh.write("m1,m2,m3\n")
@@ -166,13 +200,13 @@ def run_design(args: argparse.Namespace) -> int:
             fh.write(",".join(repr(float(v)) for v in m) + "\n")
     if args.criterion == "paths":
         ratio = math.sqrt(d.value / d.value_random)
-        print(f"wrote {args.n} poses to {args.out}: predicted RMS displacement error along "
+        print(f"wrote {args.poses} poses to {args.out}: predicted RMS displacement error along "
               f"the paths {math.sqrt(-d.value / criterion.points) * 1000:.1f} µm vs "
               f"{math.sqrt(-d.value_random / criterion.points) * 1000:.1f} µm for random "
               f"poses (×{ratio:.2f})")
     else:
         gain = (d.value - d.value_random) / (len(params.to_vector()) + 6)
-        print(f"wrote {args.n} poses to {args.out}: log det(information) {d.value:.1f} vs "
+        print(f"wrote {args.poses} poses to {args.out}: log det(information) {d.value:.1f} vs "
               f"{d.value_random:.1f} for random poses (per-direction uncertainty "
               f"×{np.exp(-gain / 2):.2f} on the geometric mean)")
     return 0

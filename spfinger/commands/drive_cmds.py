@@ -6,7 +6,13 @@ import argparse
 import sys
 from typing import Any
 
-from spfinger.commands.run_cmds import backend_args
+from spfinger.commands._args import (
+    add_can_options,
+    add_params_option,
+    backend_from,
+    out_path,
+    positive_float,
+)
 
 
 def register(sub: Any) -> None:
@@ -19,13 +25,15 @@ def register(sub: Any) -> None:
                     "which path following then uses (its commands go through the model's "
                     "inverse). Runs on the simulated finger (sim), over CAN (can, simulated "
                     "drives on the virtual bus by default) or on real drives.")
-    p.add_argument("--params", required=True,
-                   help="parameter file to add the drive model to (its limits bound the test)")
-    p.add_argument("--fraction", type=float, default=0.25,
-                   help="step speed as a fraction of each speed limit (default 0.25)")
-    p.add_argument("--hold", type=float, default=0.4, help="seconds per step (default 0.4)")
-    backend_args(p)
-    p.add_argument("--out", required=True, help="output parameter file (JSON)")
+    add_params_option(p, "parameter file to add the drive model to (its limits bound the "
+                         "test)", required=True)
+    p.add_argument("--fraction", type=positive_float("", 1.0), default=0.25,
+                   help="step speed as a fraction (0-1] of each speed limit (default 0.25)")
+    p.add_argument("--hold", type=positive_float("s", 5.0), default=0.4,
+                   help="seconds per step, 0.05-5 (default 0.4)")
+    add_can_options(p)
+    p.add_argument("--out", type=out_path, required=True,
+                   help="output parameter file (JSON)")
     p.set_defaults(func=run)
 
 
@@ -42,9 +50,11 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("--hold must be 0.05-5 s", column="--hold", value=args.hold)
     params = load_params(args.params)
     truth = resolve_truth(args.truth)[0]
-    print(f"identifying the drives on the {args.backend} backend", file=sys.stderr)
-    with open_backend(args.backend, truth, interface=args.interface, channel=args.channel,
-                      bitrate=args.bitrate) as (finger, _):
+    backend = backend_from(args)
+    print(f"identifying the drives on the {backend.describe()} backend", file=sys.stderr)
+    with open_backend(backend.kind, truth, interface=backend.interface,
+                      channel=backend.channel, bitrate=backend.bitrate,
+                      bus_kwargs=backend.bus_kwargs) as (finger, _):
         ident = identify_drives(finger, params.limits, params.speed_limits,
                                 fraction=args.fraction, hold_s=args.hold,
                                 progress=lambda s: print(s, file=sys.stderr))

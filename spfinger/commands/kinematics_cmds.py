@@ -7,6 +7,8 @@ import csv
 import sys
 from typing import Any
 
+from spfinger.commands._args import add_params_option, in_path, int_at_least, out_path
+
 JOINT_COLUMNS = ("q1", "q2", "q3", "q4", "beta")
 
 
@@ -18,7 +20,7 @@ def register(sub: Any) -> None:
     nom = psub.add_parser("nominal", help="write the nominal parameter file",
                           description="Write the nominal finger's parameter file (the design "
                                       "of spfinger.kinematics.design; see docs/kinematics.md).")
-    nom.add_argument("--out", required=True, help="output parameter file (JSON)")
+    nom.add_argument("--out", type=out_path, required=True, help="output parameter file (JSON)")
     nom.set_defaults(func=run_params_nominal)
     chk = psub.add_parser("check", help="validate a parameter file and report its design "
                                         "figures",
@@ -26,24 +28,28 @@ def register(sub: Any) -> None:
                                       "must close at the offsets) and measure closure margin, "
                                       "joint ranges, DIP coupling and conditioning over its "
                                       "motor box. Exit 1 if a design target is missed.")
-    chk.add_argument("params", help="parameter file")
-    chk.add_argument("--grid", type=int, default=21, help="samples per motor axis (default 21)")
+    add_params_option(chk, "parameter file to check", required=True)
+    chk.add_argument("--grid", type=int_at_least(3, 101), default=21,
+                     help="samples per motor axis, 3-101 (default 21)")
     chk.set_defaults(func=run_params_check)
 
     fk = sub.add_parser("fk", help="forward kinematics of motor readings in a CSV",
                         description="Read m1,m2,m3 (rad, mm, mm) per row; write the input "
                                     "columns plus x,y,z (mm, base frame) and "
-                                    "q1,q2,q3,q4,beta (rad). A row whose loops cannot close "
-                                    "gets an 'error' entry instead of numbers and the exit "
-                                    "code is 3.")
-    fk.add_argument("--params", required=True, help="parameter file")
-    fk.add_argument("--motors", required=True, help="input CSV with columns m1,m2,m3")
-    fk.add_argument("--out", required=True, help="output CSV")
+                                    "q1,q2,q3,q4,beta (rad). A row whose loops cannot close, "
+                                    "or whose readings lie outside the motor limits, gets an "
+                                    "'error' entry instead of numbers and the exit code is 3.")
+    add_params_option(fk, "parameter file", required=True)
+    fk.add_argument("--motors", type=in_path, required=True,
+                    help="input CSV with columns m1,m2,m3 (rad, mm, mm)")
+    fk.add_argument("--out", type=out_path, required=True, help="output CSV")
     fk.add_argument("--frame", choices=("base", "measurement"), default="base",
                     help="frame of x,y,z: the finger base (default) or the parameter file's "
                          "registration (measurement frame)")
-    fk.add_argument("--check-limits", action="store_true",
-                    help="treat readings outside the motor limits as failed rows")
+    fk.add_argument("--no-limits", action="store_true",
+                    help="compute rows outside the motor limits too (default: such rows fail)")
+    # --check-limits: an earlier opt-in spelling of what is now the default
+    fk.add_argument("--check-limits", action="store_true", help=argparse.SUPPRESS)
     fk.set_defaults(func=run_fk)
 
     ik = sub.add_parser("ik", help="inverse kinematics of fingertip points in a CSV",
@@ -51,13 +57,15 @@ def register(sub: Any) -> None:
                                     "m1,m2,m3 and q1,q2,q3,q4,beta. Unreachable points (outside "
                                     "the workspace or the motor limits) get an 'error' entry "
                                     "and the exit code is 3.")
-    ik.add_argument("--params", required=True, help="parameter file")
-    ik.add_argument("--points", required=True, help="input CSV with columns x,y,z")
-    ik.add_argument("--out", required=True, help="output CSV")
+    add_params_option(ik, "parameter file", required=True)
+    ik.add_argument("--points", type=in_path, required=True,
+                    help="input CSV with columns x,y,z (mm)")
+    ik.add_argument("--out", type=out_path, required=True, help="output CSV")
     ik.add_argument("--frame", choices=("base", "measurement"), default="base",
-                    help="frame of the input points (measurement uses the registration)")
+                    help="frame of the input points: the finger base (default) or the "
+                         "parameter file's registration (measurement frame)")
     ik.add_argument("--no-limits", action="store_true",
-                    help="accept solutions outside the motor limits")
+                    help="accept solutions outside the motor limits (default: such rows fail)")
     ik.set_defaults(func=run_ik)
 
 
@@ -140,7 +148,7 @@ def run_fk(args: argparse.Namespace) -> int:
         err = ""
         if ev.failed_loop[i]:
             err = f"loop {ev.failed_loop[i]} cannot close ({abs(ev.gap[i]):.4g} mm)"
-        elif args.check_limits and not inside[i]:
+        elif not args.no_limits and not inside[i]:
             err = "outside the motor limits"
         if err:
             n_bad += 1

@@ -6,7 +6,14 @@ import argparse
 import hashlib
 from typing import Any
 
-from spfinger.commands._args import dwell_seconds
+from spfinger.commands._args import (
+    add_params_option,
+    dwell_seconds,
+    in_path,
+    int_at_least,
+    out_path,
+    positive_float,
+)
 
 
 def register(sub: Any) -> None:
@@ -24,22 +31,31 @@ def register(sub: Any) -> None:
     p.add_argument("--kind", choices=("3d", "flexion", "abduction", "trajectory"),
                    default="3d", help="3d points, a static camera set in one plane, or a "
                    "filmed path run (trajectory: see --path/--plane/--planner)")
-    p.add_argument("--poses", type=int, default=60, help="number of poses (default 60)")
-    p.add_argument("--noise-mm", type=float, default=None,
+    p.add_argument("--poses", type=int_at_least(1, 100_000), default=60, metavar="N",
+                   help="number of poses (default 60)")
+    p.add_argument("--noise-mm", type=_noise("mm"), default=None,
                    help="measurement noise σ in mm (3d default 0.1; for the camera it is "
                         "converted to pixels with the true ratio)")
-    p.add_argument("--noise-px", type=float, default=2.0,
+    p.add_argument("--noise-px", type=_noise("px"), default=2.0,
                    help="camera localisation noise σ in px (default 2; the paper saw 1-3)")
     p.add_argument("--seed", type=int, default=0, help="seed of poses and noise (default 0)")
-    p.add_argument("--sampling", choices=("random", "grid"), default="random")
-    p.add_argument("--pose-list", help="CSV with columns m1,m2,m3: the poses to visit")
-    p.add_argument("--truth", help="true geometry to use (a parameter file; its "
-                                   "registration is the 3-D device frame)")
+    p.add_argument("--sampling", choices=("random", "grid"), default="random",
+                   help="3d sets: poses drawn uniformly in the motor box (random, default) "
+                        "or on a regular grid of about --poses points (grid)")
+    p.add_argument("--pose-list", type=in_path, metavar="POSES.csv",
+                   help="CSV with columns m1,m2,m3 (rad, mm, mm): the poses to visit, e.g. "
+                        "from 'design-poses' (default: drawn, see --sampling)")
+    p.add_argument("--truth", type=in_path, metavar="TRUTH.json",
+                   help="true geometry to use (a parameter file; its registration is the 3-D "
+                        "device frame). Default: the default truth")
     p.add_argument("--truth-seed", type=int, default=None,
                    help="draw the true geometry with this seed (default: the simulated "
                         "finger's default truth, the one behind the shipped datasets)")
-    p.add_argument("--truth-out", help="write the true geometry used here (kept apart)")
-    p.add_argument("--repeats", type=int, default=1, help="measurements per pose (default 1)")
+    p.add_argument("--truth-out", type=out_path, metavar="TRUTH.json",
+                   help="write the true geometry used here, kept apart from the data "
+                        "(default: not written)")
+    p.add_argument("--repeats", type=int_at_least(1, 1000), default=1,
+                   help="measurements per pose (default 1)")
     p.add_argument("--approach", choices=("direct", "below", "above", "both"),
                    default="direct", help="side from which each pose is approached, so "
                                           "backlash shows (default direct)")
@@ -47,28 +63,60 @@ def register(sub: Any) -> None:
                    help="switch off every non-ideal drive effect (with --noise-mm 0 a 3d set "
                         "then reproduces the truth's FK exactly)")
     p.add_argument("--without", default="", metavar="EFFECT[,EFFECT]",
-                   help=f"switch off some drive effects: {effects}")
+                   help=f"switch off some drive effects: {effects} (default: none)")
     t = p.add_argument_group("trajectory sets")
-    t.add_argument("--path", choices=("square", "circle", "step"), default="square")
-    t.add_argument("--plane", choices=("flexion", "abduction"), default="flexion")
-    t.add_argument("--speed", type=float, default=None,
-                   help="mm/s (default: the paper's, 5 for the flexion step, else 10)")
-    t.add_argument("--planner", choices=("paper", "follow"), default="paper")
-    t.add_argument("--params", help="the controller's parameter file (default: nominal, "
-                                    "i.e. uncalibrated as in the paper)")
-    t.add_argument("--trial", type=int, default=1, help="trial number (sidecar)")
+    t.add_argument("--path", choices=("square", "circle", "step"), default="square",
+                   help="which of the paper's paths (default square)")
+    t.add_argument("--plane", choices=("flexion", "abduction"), default="flexion",
+                   help="the plane of the path and the camera (default flexion)")
+    t.add_argument("--speed", type=positive_float("mm/s"), default=None,
+                   help="fingertip speed in mm/s (default: the paper's, 5 for the flexion "
+                        "step, else 10)")
+    t.add_argument("--planner", choices=("paper", "follow"), default="paper",
+                   help="paper: Algorithm 2 as in the paper (default); follow: path "
+                        "following")
+    add_params_option(t, "the controller's parameter file (default: the shipped nominal, "
+                         "i.e. uncalibrated as in the paper)")
+    t.add_argument("--trial", type=int_at_least(1), default=1,
+                   help="trial number, recorded in the sidecar (default 1)")
     t.add_argument("--dwell", type=dwell_seconds, default=0.5, metavar="S",
                    help="rest S seconds at the start and the end, filmed (default 0.5; the "
                         "sidecar's rest_frames says how many frames)")
-    p.add_argument("--out", required=True, help="output dataset CSV")
+    p.add_argument("--out", type=out_path, required=True, metavar="OUT.csv",
+                   help="output dataset CSV (its sidecar OUT.json beside it)")
     p.set_defaults(func=run)
+
+
+def _noise(unit: str) -> Any:
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+        if not 0 <= v <= (10.0 if unit == "mm" else 1000.0):
+            raise argparse.ArgumentTypeError(f"noise σ must be 0 or more {unit}, and "
+                                             f"plausible (got {text})")
+        return v
+    return parse
+
+
+def _write(args: argparse.Namespace, kind: str, truth: Any, **data: Any) -> None:
+    """The dataset, its sidecar and (asked for) the truth, published together."""
+    from spfinger.calib.datasets import sidecar_path, write_dataset
+    from spfinger.kinematics import save_params
+    from spfinger.kinematics.fileio import staged_outputs
+
+    with staged_outputs() as out:
+        write_dataset(out.file(args.out), kind, sidecar=out.file(sidecar_path(args.out)),
+                      **data)
+        if args.truth_out:
+            save_params(truth, out.file(args.truth_out))
 
 
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from spfinger.calib.datasets import write_dataset
-    from spfinger.kinematics import InputError, save_params
+    from spfinger.kinematics import InputError
     from spfinger.kinematics.fileio import read_table
     from spfinger.kinematics.params import dumps_params
     from spfinger.sim.collect import collect_static, grid_poses, plane_poses, random_poses
@@ -124,8 +172,8 @@ def run(args: argparse.Namespace) -> int:
         meta.update({"frame": "measurement (3-D device)", "points_unit": "mm"})
         if sigma > 0:  # a noise-free set states no σ (the contract wants σ > 0)
             meta["sigma_mm"] = sigma
-        write_dataset(args.out, "3d", points=points, motors=samples.readings, meta=meta,
-                      extra=extra)
+        _write(args, "3d", truth, points=points, motors=samples.readings, meta=meta,
+               extra=extra)
     else:
         cam = Camera.of(truth, args.kind, pixel_sigma=args.noise_px)
         if args.noise_mm is not None:
@@ -136,10 +184,8 @@ def run(args: argparse.Namespace) -> int:
                              value=0.0)
         points = cam.measure(samples.tips, rng)
         meta.update(cam.metadata(rng))
-        write_dataset(args.out, "planar", points=points, motors=samples.readings, meta=meta,
-                      extra=extra)
-    if args.truth_out:
-        save_params(truth, args.truth_out)
+        _write(args, "planar", truth, points=points, motors=samples.readings, meta=meta,
+               extra=extra)
     print(f"wrote {len(points)} measurements of {len(targets)} poses to {args.out} "
           f"(truth: {truth_desc}{'; saved to ' + args.truth_out if args.truth_out else ''})")
     return 0
@@ -148,19 +194,20 @@ def run(args: argparse.Namespace) -> int:
 def _run_trajectory(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from spfinger.calib.datasets import write_dataset
-    from spfinger.kinematics import load_params, nominal_params, save_params
+    from spfinger.kinematics import load_params, nominal_params
     from spfinger.planners.paths import PAPER_SPEEDS, paper_path
     from spfinger.sim.drive import DriveEffects
     from spfinger.sim.finger import SimulatedFinger
     from spfinger.sim.measure import Camera
     from spfinger.sim.truth import resolve_truth
+    from spfinger.studies import check_speed
     from spfinger.workflows import run_trial, trajectory_dataset
 
     truth, truth_desc = resolve_truth(args.truth, args.truth_seed)
     params = load_params(args.params) if args.params else nominal_params()
     path = paper_path(args.path, args.plane)
     speed = args.speed or PAPER_SPEEDS.get((args.plane, args.path), 10.0)
+    check_speed(params, args.path, args.plane, speed)
     rng = np.random.default_rng(args.seed)
     finger = SimulatedFinger(truth, effects=DriveEffects.ideal() if args.ideal
                              else DriveEffects(), seed=args.seed)
@@ -172,10 +219,7 @@ def _run_trajectory(args: argparse.Namespace) -> int:
         {"made_by": "spfinger simulate --kind trajectory", "planner": args.planner,
          "trial": args.trial, "controller_params": args.params or "nominal",
          "seed": args.seed})
-    write_dataset(args.out, "trajectory", points=points, motors=motors, meta=meta,
-                  extra=extra)
-    if args.truth_out:
-        save_params(truth, args.truth_out)
+    _write(args, "trajectory", truth, points=points, motors=motors, meta=meta, extra=extra)
     print(f"wrote {len(points)} frames of the {args.plane} {args.path} ({args.planner} "
           f"planner, {speed:g} mm/s) to {args.out} (truth: {truth_desc})")
     return 0

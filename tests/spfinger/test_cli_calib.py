@@ -35,7 +35,8 @@ def test_calibrate_shipped_3d_with_report(tmp_path, capsys):
     assert r["validation"]["heldout"]["nominal"]["rms"] > 1.0
     # export it three ways
     for fmt, name in (("json", "a.json"), ("yaml", "a.yaml"), ("c", "a.h")):
-        assert main(["export", str(out), "--format", fmt, "--out", str(tmp_path / name)]) == 0
+        assert main(["export", "--params", str(out), "--format", fmt,
+                     "--out", str(tmp_path / name)]) == 0
     assert "spfinger_fk_jac_f" in (tmp_path / "a.h").read_text()
 
 
@@ -82,18 +83,18 @@ def test_bad_dataset_is_an_input_error(tmp_path, capsys):
 
 def test_design_poses(tmp_path, capsys):
     out = tmp_path / "poses.csv"
-    assert main(["design-poses", "-n", "12", "--candidates", "800", "--out", str(out)]) == 0
+    assert main(["design-poses", "--poses", "12", "--candidates", "800", "--out", str(out)]) == 0
     assert "log det" in capsys.readouterr().out
     sim = tmp_path / "d.csv"
     assert main(["simulate", "--pose-list", str(out), "--out", str(sim)]) == 0
     assert len(load_dataset(sim)) == 12
     pv = tmp_path / "paths.csv"
-    assert main(["design-poses", "-n", "8", "--candidates", "400", "--criterion", "paths",
+    assert main(["design-poses", "--poses", "8", "--candidates", "400", "--criterion", "paths",
                  "--planes", "flexion", "--out", str(pv)]) == 0
     assert "along the paths" in capsys.readouterr().out
     assert len(pv.read_text().splitlines()) == 9
     bad = tmp_path / "bad.csv"
-    assert main(["design-poses", "-n", "8", "--criterion", "paths", "--planes", "sagittal",
+    assert main(["design-poses", "--poses", "8", "--criterion", "paths", "--planes", "sagittal",
                  "--out", str(bad)]) == 1
     assert "sagittal" in capsys.readouterr().err and not bad.exists()
 
@@ -104,7 +105,7 @@ def test_export_refuses_a_finger_that_does_not_close(tmp_path, capsys):
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps(d))
     out = tmp_path / "x.h"
-    assert main(["export", str(bad), "--format", "c", "--out", str(out)]) == 1
+    assert main(["export", "--params", str(bad), "--format", "c", "--out", str(out)]) == 1
     assert "does not close" in capsys.readouterr().err and not out.exists()
 
 

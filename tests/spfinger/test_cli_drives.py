@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import pytest
 from spfinger.kinematics import load_params
 from spfinger.planners.task import drives_of
 
@@ -26,6 +27,8 @@ def test_identify_drives_on_the_simulator(tmp_path, capsys):
 def test_identify_drives_bad_arguments(tmp_path, capsys):
     assert main(["params", "nominal", "--out", str(tmp_path / "n.json")]) == 0
     out = tmp_path / "p.json"
-    assert main(["identify-drives", "--params", str(tmp_path / "n.json"), "--fraction", "3",
-                 "--backend", "sim", "--out", str(out)]) == 1
+    with pytest.raises(SystemExit) as exc:   # a usage error: argparse's exit 2
+        main(["identify-drives", "--params", str(tmp_path / "n.json"), "--fraction", "3",
+              "--backend", "sim", "--out", str(out)])
+    assert exc.value.code == 2
     assert "--fraction" in capsys.readouterr().err and not out.exists()

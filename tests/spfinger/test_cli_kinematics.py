@@ -94,7 +94,7 @@ def test_bad_params_one_line_no_output(tmp_path, pfile, capsys, mutate, needle):
 
 
 def test_params_check(pfile, capsys):
-    assert main(["params", "check", str(pfile), "--grid", "9"]) == 0
+    assert main(["params", "check", "--params", str(pfile), "--grid", "9"]) == 0
     assert "closure margin" in capsys.readouterr().out
 
 

@@ -13,7 +13,7 @@ def test_calibrated_run_beats_nominal(tmp_path):
                  "--truth-out", str(truth), "--approach", "below", "--out", str(data)]) == 0
     assert main(["calibrate", str(data), "--out", str(cal), "--folds", "0", "--quiet"]) == 0
     exported = tmp_path / "exported.json"
-    assert main(["export", str(cal), "--format", "json", "--out", str(exported)]) == 0
+    assert main(["export", "--params", str(cal), "--format", "json", "--out", str(exported)]) == 0
     results = {}
     for label, params in (("nominal", []), ("calibrated", ["--params", str(exported)])):
         out = tmp_path / label
