@@ -42,3 +42,22 @@ def box_samples(model: FingerModel, n: int, seed: int = 0) -> np.ndarray:
     M = lim[:, 0] + rng.random((n, 3)) * (lim[:, 1] - lim[:, 0])
     corners = np.stack(np.meshgrid(*lim, indexing="ij"), -1).reshape(-1, 3)
     return np.vstack([corners, M])
+
+
+@pytest.fixture
+def multicast() -> tuple[str, int]:
+    """A udp_multicast group and port of this test's own.
+
+    python-can's udp_multicast binds one UDP port for every group, so two runs on one host
+    that share a port hear each other whatever their groups: each test takes a port the
+    kernel has just handed out (free now) and a random group.
+    """
+    import os
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("", 0))
+        port = s.getsockname()[1]
+    rnd = np.random.default_rng([os.getpid(), port])
+    group = "239." + ".".join(str(int(v)) for v in rnd.integers(1, 255, 3))
+    return group, port

@@ -29,8 +29,8 @@ def register(sub: Any) -> None:
                     "OUT (CSV) and its sidecar OUT.json. The true geometry is never written "
                     "next to the data: pass --truth-out to keep it.")
     p.add_argument("--kind", choices=("3d", "flexion", "abduction", "trajectory"),
-                   default="3d", help="3d points, a static camera set in one plane, or a "
-                   "filmed path run (trajectory: see --path/--plane/--planner)")
+                   default="3d", help="3d points (default), a static camera set in one "
+                   "plane, or a filmed path run (trajectory: see --path/--plane/--planner)")
     p.add_argument("--poses", type=int_at_least(1, 100_000), default=60, metavar="N",
                    help="number of poses (default 60)")
     p.add_argument("--noise-mm", type=_noise("mm"), default=None,

@@ -174,15 +174,16 @@ def test_planner_runs_unchanged_over_can(rig):
     assert np.linalg.norm(finger.tip() - path.waypoints[-1]) < 0.3
 
 
-def test_drives_in_a_separate_process():
-    ch = "239.74.163.9"
+def test_drives_in_a_separate_process(multicast):
+    ch, port = multicast
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     proc = subprocess.Popen([sys.executable, "-m", "spfinger.sim.can_server", "--interface",
-                             "udp_multicast", "--channel", ch, "--ideal", "--seconds", "60"],
+                             "udp_multicast", "--channel", ch, "--bus-kwargs", f"port={port}",
+                             "--ideal", "--seconds", "60"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     try:
         assert proc.stdout.readline().strip() == "ready"
-        bus = open_bus("udp_multicast", ch)
+        bus = open_bus("udp_multicast", ch, port=port)
         cf = CANFinger(bus, TRUTH.limits, TRUTH.speed_limits, response_timeout=0.2)
         try:
             cf.start()
@@ -212,3 +213,22 @@ def test_cia402_drive_errors(rig):
     drive.node.sdo.RESPONSE_TIMEOUT = 0.05
     with pytest.raises(SdoError, match=r"node 2: SDO read 0x6041:00 failed"):
         drive.state()
+
+
+def test_udp_multicast_runs_on_other_ports_do_not_hear_each_other(multicast):
+    """The isolation the tests rely on: same group, another port → nothing arrives."""
+    import can
+
+    group, port = multicast
+    other = port + 1 if port < 65535 else port - 1
+    tx = open_bus("udp_multicast", group, port=port)
+    same = open_bus("udp_multicast", group, port=port)
+    elsewhere = open_bus("udp_multicast", group, port=other)
+    try:
+        tx.send(can.Message(arbitration_id=0x123, data=b"\x01", is_extended_id=False))
+        got = same.recv(2.0)
+        assert got is not None and got.arbitration_id == 0x123
+        assert elsewhere.recv(0.3) is None
+    finally:
+        for b in (tx, same, elsewhere):
+            b.shutdown()

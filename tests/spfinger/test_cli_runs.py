@@ -42,21 +42,23 @@ def test_repeatability_contract(tmp_path, capsys):
             by[("square", plane, "nominal")]["true"]["traj_max_mm"]
 
 
-def test_run_path_on_drives_in_another_process_without_camera(tmp_path, capsys):
+def test_run_path_on_drives_in_another_process_without_camera(tmp_path, capsys, multicast):
     """Hardware-like: the CAN backend on udp_multicast, nothing to film: the logs are
     written and the user is told how to score tracks later."""
     import subprocess
     import sys
 
-    ch = "239.74.163.11"
+    ch, port = multicast
     proc = subprocess.Popen([sys.executable, "-m", "spfinger.sim.can_server", "--interface",
-                             "udp_multicast", "--channel", ch, "--seconds", "60"],
+                             "udp_multicast", "--channel", ch, "--bus-kwargs", f"port={port}",
+                             "--seconds", "60"],
                             stdout=subprocess.PIPE, text=True)
     try:
         assert proc.stdout.readline().strip() == "ready"
         out = tmp_path / "run"
         assert main(["run-path", "--path", "step", "--trials", "1", "--backend", "can",
-                     "--interface", "udp_multicast", "--channel", ch, "--out", str(out)]) == 0
+                     "--interface", "udp_multicast", "--channel", ch, "--bus-kwargs",
+                     f"port={port}", "--out", str(out)]) == 0
         m = json.loads((out / "metrics.json").read_text())
         assert m["combined"]["trials"] == 0 and m["combined"]["traj_max_mm"] is None
         assert (out / "trial1_log.csv").stat().st_size > 0
