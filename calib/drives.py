@@ -75,17 +75,17 @@ class DriveIdentification:
     axes: tuple[AxisFit, AxisFit, AxisFit]
 
     def to_extra(self, source: str) -> dict[str, Any]:
-        """The parameter file's ``drives`` entry."""
-        return {
-            "tau_s": [a.tau_s for a in self.axes],
-            "velocity_gain": [a.velocity_gain for a in self.axes],
-            "delay_periods": [a.delay_periods for a in self.axes],
-            "std": {"tau_s": [a.tau_sigma_s for a in self.axes],
-                    "velocity_gain": [a.gain_sigma for a in self.axes]},
-            "fit_rms": [a.rms for a in self.axes],
-            "model": "v' = (g*u(t - d*T) - v)/tau per motor (velocity mode)",
-            "identified_from": source,
-        }
+        """The parameter file's ``drives`` entry (written by its owner,
+        :class:`spfinger.kinematics.sections.DriveModel`)."""
+        from spfinger.kinematics.sections import DriveModel
+
+        return DriveModel(
+            [a.tau_s for a in self.axes], [a.velocity_gain for a in self.axes],
+            [a.delay_periods for a in self.axes],
+            info={"std": {"tau_s": [a.tau_sigma_s for a in self.axes],
+                          "velocity_gain": [a.gain_sigma for a in self.axes]},
+                  "fit_rms": [a.rms for a in self.axes], "identified_from": source},
+        ).to_dict()
 
 
 def _response(tau: float, gain: float, delay: int, rec: StepRecord) -> np.ndarray:

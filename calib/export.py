@@ -95,30 +95,31 @@ def c_header(params: FingerParams, guard: str = "SPFINGER_PARAMS_H") -> str:
 def _controller_constants(params: FingerParams) -> list[str]:
     """The calibrated backlash, Hall error and drive model, when the file has them, for a
     controller on the microcontroller (what ``spfinger.planners.task`` uses in Python)."""
+    from spfinger.kinematics.sections import Backlash, DriveModel, HallError, section_of
+
     out: list[str] = []
-    bl = params.extra.get("backlash")
-    if isinstance(bl, dict) and len(bl.get("values", [])) == 3:
+    bl = section_of(params, Backlash)
+    if isinstance(bl, Backlash):
         out += ["", "/* calibrated backlash per motor (rad, mm, mm): the joint sits b/2 behind "
                 "the motor */", "#define SPFINGER_HAS_BACKLASH 1"]
         out += [f"#define SPFINGER_M{k + 1}_BACKLASH {float(v)!r}f"
-                for k, v in enumerate(bl["values"])]
-    hall = params.extra.get("hall")
-    if isinstance(hall, dict) and {"period", "sin", "cos"} <= set(hall):
+                for k, v in enumerate(bl.values)]
+    hall = section_of(params, HallError)
+    if isinstance(hall, HallError):
         out += ["", "/* m1 Hall interpolation error: motor = reading - S*sin(2*pi*r/P) - "
                 "C*cos(2*pi*r/P) */", "#define SPFINGER_HAS_HALL 1",
-                f"#define SPFINGER_M1_HALL_PERIOD {float(hall['period'])!r}f",
-                f"#define SPFINGER_M1_HALL_SIN {float(hall['sin'])!r}f",
-                f"#define SPFINGER_M1_HALL_COS {float(hall['cos'])!r}f"]
-    dr = params.extra.get("drives")
-    if isinstance(dr, dict) and len(dr.get("tau_s", [])) == 3:
+                f"#define SPFINGER_M1_HALL_PERIOD {hall.period!r}f",
+                f"#define SPFINGER_M1_HALL_SIN {hall.sin!r}f",
+                f"#define SPFINGER_M1_HALL_COS {hall.cos!r}f"]
+    dr = section_of(params, DriveModel)
+    if isinstance(dr, DriveModel):
         out += ["", "/* identified velocity loops: v' = (g*u(t - d*T) - v)/tau */",
                 "#define SPFINGER_HAS_DRIVES 1"]
         for k in range(3):
-            out.append(f"#define SPFINGER_M{k + 1}_TAU_S {float(dr['tau_s'][k])!r}f")
+            out.append(f"#define SPFINGER_M{k + 1}_TAU_S {float(dr.tau_s[k])!r}f")
             out.append(f"#define SPFINGER_M{k + 1}_VELOCITY_GAIN "
-                       f"{float(dr['velocity_gain'][k])!r}f")
-            out.append(f"#define SPFINGER_M{k + 1}_DELAY_PERIODS "
-                       f"{int(dr.get('delay_periods', [0, 0, 0])[k])}")
+                       f"{float(dr.velocity_gain[k])!r}f")
+            out.append(f"#define SPFINGER_M{k + 1}_DELAY_PERIODS {int(dr.delay_periods[k])}")
     return out
 
 

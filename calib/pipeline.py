@@ -26,6 +26,7 @@ from spfinger.calib.uncertainty import Uncertainty, crb_floor, estimate_uncertai
 from spfinger.calib.validate import cross_validate, fit_variants, score
 from spfinger.kinematics import FingerParams, Registration
 from spfinger.kinematics.params import PARAM_NAMES, dumps_params, param_unit
+from spfinger.kinematics.sections import Backlash, Cameras, HallError
 
 __all__ = ["CalibrationOptions", "CalibrationResult", "calibrate"]
 
@@ -227,12 +228,13 @@ def _calibrated_params(problem: CalibrationProblem, z: np.ndarray, unc: Uncertai
     extra["covariance"] = {"names": [PARAM_NAMES[i] for i in problem.free_idx],
                            "units": [param_unit(PARAM_NAMES[i]) for i in problem.free_idx],
                            "matrix": unc.cov[:q, :q].tolist()}
+    # each section through its owner, so what is written is what every reader accepts
     if cameras:
-        extra["cameras"] = cameras
+        extra["cameras"] = Cameras.from_dict(cameras).to_dict()
     if summary.get("backlash"):
-        extra["backlash"] = summary["backlash"]
+        extra["backlash"] = Backlash.from_dict(summary["backlash"]).to_dict()
     if summary.get("hall"):
-        extra["hall"] = summary["hall"]
+        extra["hall"] = HallError.from_dict(summary["hall"]).to_dict()
     extra["calibration"] = {
         "free": summary["free"],
         "fixed_at_nominal": summary["identifiability"]["fixed_at_nominal"],

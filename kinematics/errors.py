@@ -58,7 +58,9 @@ class InputError(SpfingerError, ValueError):
         if line is not None:
             where.append(f"line {line}")
         if column is not None:
-            where.append(f"column {column!r}")
+            # a command-line option is named as one; anything else is a column or a key
+            where.append(f"option {column}" if column.startswith("--") else
+                         f"column {column!r}")
         prefix = ", ".join(where)
         text = f"{prefix}: {message}" if prefix else message
         if value is not None:

@@ -280,9 +280,23 @@ def params_from_dict(d: Mapping[str, Any], source: str | None = None) -> FingerP
         registration = Registration(R, t)
     known = {"schema", "geometry", "motors", "branches", "registration"}
     extra = {k: v for k, v in d.items() if k not in known}
+    _check_sections(extra, source)
     return FingerParams(vectors=vectors, lengths=lengths, offsets=offsets,
                         abduction_ratio=ratio, limits=limits, speed_limits=speed,
                         branches=branches, registration=registration, extra=extra)
+
+
+def _check_sections(extra: Mapping[str, Any], source: str | None) -> None:
+    """Refuse a malformed optional section now, not when a reader first needs it."""
+    from spfinger.kinematics.sections import SECTIONS
+
+    for key, cls in SECTIONS.items():
+        if key in extra:
+            try:
+                cls.from_dict(extra[key])
+            except ParameterError as exc:
+                raise ParameterError(exc.message, source=source, column=exc.column,
+                                     value=exc.value) from None
 
 
 def load_params(path: str | os.PathLike[str]) -> FingerParams:

@@ -22,20 +22,29 @@ so that the start and end points can be measured at rest.
 from __future__ import annotations
 
 import functools
+from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 from spfinger.kinematics.errors import InputError, SpfingerError
-from spfinger.kinematics.readings import hall_error
 from spfinger.planners.control import Kinematics, StepResult, motor_velocities
+from spfinger.planners.drive_model import (
+    BacklashState,
+    DriveInverse,
+    DriveModel,
+    backlash_of,
+    drives_of,
+    hall_of,
+)
 from spfinger.planners.estimator import AbductionEstimator
 from spfinger.planners.interface import Finger
 from spfinger.planners.joint import plan_min_duration, plan_paper
 from spfinger.planners.paths import Path
 
-__all__ = ["BacklashState", "DriveInverse", "DriveModel", "PlannerError", "TrialLog",
-           "backlash_of", "drives_of", "hall_of", "move_joint_space", "run_path"]
+__all__ = ["BacklashState", "DriveInverse", "DriveModel", "PaperPlanner", "PathFollower",
+           "PlannerError", "TaskPlanner", "TrialLog", "backlash_of", "drives_of", "hall_of",
+           "move_joint_space", "run_path", "run_planner"]
 
 MAX_WAYPOINTS = 50
 TOLERANCE_MM = 0.1
@@ -44,144 +53,6 @@ _DECEL_MM = 0.3     # an approach with a drive model slows to rest over this dis
 
 class PlannerError(SpfingerError, RuntimeError):
     """The planner could not complete (timeout, unreachable start)."""
-
-
-class BacklashState:
-    """Joint-side motor positions from motor-side readings: the play operator.
-
-    The joint stays put while the motor crosses its dead band ``b`` and is dragged ``b/2``
-    behind it beyond: ``y ← m − b/2`` when ``m − y > b/2``, ``y ← m + b/2`` when
-    ``m − y < −b/2`` (the calibration's convention: approached from below, the joint sits at
-    ``reading − b/2``). Fed every reading; starts centred until the motor has moved.
-
-    With ``hall`` (period, (a, c)) the abduction reading is first corrected for the Hall
-    interpolation error the calibration identified: the motor sits at
-    ``r − a·sin(2πr/P) − c·cos(2πr/P)``.
-    """
-
-    def __init__(self, backlash: np.ndarray,
-                 hall: tuple[float, np.ndarray] | None = None) -> None:
-        self.b = np.asarray(backlash, dtype=float)
-        self.hall = hall
-        self.y: np.ndarray | None = None
-
-    def motor(self, m: np.ndarray) -> np.ndarray:
-        """Motor positions (3,) from readings (3,): the Hall correction, when there is one."""
-        m = np.asarray(m, dtype=float)
-        if self.hall is None:
-            return m
-        period, coef = self.hall
-        out = m.copy()
-        out[0] -= hall_error(m[0], period, coef)
-        return out
-
-    def take_up(self, step: StepResult, m: np.ndarray, vmax: np.ndarray,
-                crossing_s: np.ndarray, engage: float = 0.02,
-                directions: np.ndarray | None = None) -> StepResult:
-        """Add to each motor's command the velocity that crosses what is left of its dead
-        band in the direction the joint is to move, within ``crossing_s`` (3,) s. With
-        ``directions`` (3,) of ±1/0, only towards those (an approach never takes up against
-        its own direction when it corrects a hair of overshoot).
-
-        Only motors commanded faster than ``engage`` × their speed limit take part, so a
-        motor the path barely uses (the abduction in the flexion plane) is not driven back
-        and forth across its dead band by the noise of its command. Each command stays
-        within its speed limit; the feedback sees the joint move again once engaged.
-        """
-        if self.y is None or not np.any(self.b > 0):
-            return step
-        u = step.velocities
-        d = np.where(np.abs(u) > engage * vmax, np.sign(u), 0.0)
-        if directions is not None:
-            d = np.where(d == directions, d, 0.0)
-        # motor-side position the joint needs for moving in direction d, minus where it is
-        gap = d * 0.5 * self.b - (self.motor(m) - self.y)
-        gap = np.where(d * gap > 0, gap, 0.0)
-        v = np.clip(u + gap / crossing_s, -vmax, vmax)
-        return StepResult(v, step.scale, step.sigma_min, step.damped, step.guarded)
-
-    def joint(self, m: np.ndarray) -> np.ndarray:
-        """Joint-side motor positions (3,) from readings (3,)."""
-        m = self.motor(m)
-        if self.y is None:
-            self.y = m.copy()
-        half = 0.5 * self.b
-        self.y = np.where(m - self.y > half, m - half,
-                          np.where(m - self.y < -half, m + half, self.y))
-        return self.y.copy()
-
-
-@dataclass(frozen=True)
-class DriveModel:
-    """What each motor's velocity loop does with a command: a steady-state gain, a
-    first-order lag and a delay of whole control periods (``v̇ = (g·u(t − d·T) − v)/τ``), as
-    identified by :func:`spfinger.calib.drives.identify_drives`.
-
-    Path following sends its commands through the model's inverse
-    (:class:`DriveInverse`), so a slow, weak drive (the Hall-only abduction motor) delivers
-    on time what the path needs.
-    """
-
-    tau_s: np.ndarray                       # (3,) s
-    velocity_gain: np.ndarray               # (3,)
-    delay_periods: np.ndarray = field(default_factory=lambda: np.zeros(3, int))
-
-    def __post_init__(self) -> None:
-        tau = np.asarray(self.tau_s, dtype=float)
-        g = np.asarray(self.velocity_gain, dtype=float)
-        d = np.asarray(self.delay_periods)
-        if tau.shape != (3,) or g.shape != (3,) or d.shape != (3,) or np.any(tau < 0) \
-                or np.any(g <= 0) or np.any(d < 0) or np.any(d != np.round(d)):
-            raise ValueError(f"a drive model needs three τ ≥ 0, three gains > 0 and three "
-                             f"whole delays ≥ 0 (got {self.tau_s}, {self.velocity_gain}, "
-                             f"{self.delay_periods})")
-        object.__setattr__(self, "tau_s", tau)
-        object.__setattr__(self, "velocity_gain", g)
-        object.__setattr__(self, "delay_periods", d.astype(int))
-
-
-def drives_of(params: object) -> DriveModel | None:
-    """The identified drive model in a parameter file (None when it has none).
-
-    Raises
-    ------
-    InputError
-        When the file's ``drives`` entry is not a usable model.
-    """
-    entry = getattr(params, "extra", {}).get("drives")
-    if entry is None:
-        return None
-    try:
-        return DriveModel(np.asarray(entry["tau_s"], dtype=float),
-                          np.asarray(entry["velocity_gain"], dtype=float),
-                          np.asarray(entry.get("delay_periods", [0, 0, 0])))
-    except (KeyError, TypeError, ValueError) as exc:
-        raise InputError(f"not a drive model ({exc})", column="drives") from None
-
-
-def hall_of(params: object) -> tuple[float, np.ndarray] | None:
-    """The calibrated Hall interpolation error of the abduction motor in a parameter file,
-    (period, (a, c)), or None when it has none."""
-    entry = getattr(params, "extra", {}).get("hall")
-    if entry is None:
-        return None
-    try:
-        period = float(entry["period"])
-        coef = np.array([float(entry["sin"]), float(entry["cos"])])
-    except (KeyError, TypeError, ValueError) as exc:
-        raise InputError(f"not a Hall error model ({exc})", column="hall") from None
-    if not period > 0 or not np.all(np.isfinite(coef)):
-        raise InputError("the Hall error needs a positive period and finite coefficients",
-                         column="hall", value=entry)
-    return period, coef
-
-
-def backlash_of(params: object) -> np.ndarray:
-    """The calibrated backlash in a parameter file (zeros when it has none)."""
-    entry = getattr(params, "extra", {}).get("backlash")
-    if isinstance(entry, dict) and len(entry.get("values", [])) == 3:
-        return np.asarray(entry["values"], dtype=float)
-    return np.zeros(3)
 
 
 @dataclass
@@ -313,6 +184,179 @@ def _hold(finger: Finger, kin: Kinematics, point: np.ndarray, seconds: float,
         _record(log, t, 3, m, zero, X, point, 1.0)
 
 
+class TaskPlanner(ABC):
+    """One task-space planner: how it reaches the start, what it commands each control
+    period, and how it ends. :func:`run_path` supplies everything around it (the joint
+    move, the dwells, logging, the timeout, stopping the motors on failure), so a new
+    planner is a small subclass.
+
+    Attributes
+    ----------
+    name : the mode's name (``paper``, ``follow``).
+    backlash : the joints' backlash state, or None when the planner does not model it.
+    """
+
+    name = "task"
+    backlash: BacklashState | None = None
+
+    def __init__(self, finger: Finger, kin: Kinematics, path: Path, speed: float,
+                 log: TrialLog) -> None:
+        self.finger, self.kin, self.path, self.speed, self.log = finger, kin, path, speed, log
+        self.lim, self.vmax = kin.params.limits, kin.params.speed_limits
+
+    def reach_start(self, joint_method: str) -> None:
+        """Bring the tip to the path's start (default: a joint-space move)."""
+        move_joint_space(self.finger, self.kin, self.path.waypoints[0], method=joint_method,
+                         log=self.log, backlash=self.backlash)
+
+    @abstractmethod
+    def step(self, m: np.ndarray, X: np.ndarray, J: np.ndarray, t: float
+             ) -> tuple[StepResult, np.ndarray] | None:
+        """The motor velocities for this period and the reference point, or None when the
+        path is complete. ``m``: readings (3,); ``X``: the model tip; ``J``: ∂X/∂M there."""
+
+    def sent(self, cmd: np.ndarray) -> None:  # noqa: B027 - an optional hook
+        """Told what was finally commanded this period."""
+
+    def finish(self) -> None:  # noqa: B027 - an optional hook
+        """After the path, before the end dwell (default: nothing)."""
+
+
+class PaperPlanner(TaskPlanner):
+    """Algorithm 2 as the paper wrote it: steer at the desired speed along the unit vector
+    to the next waypoint, ``Ṁ = J⁻¹ Ẋ`` scaled down uniformly to the speed limits; the next
+    waypoint once every Cartesian error is ≤ 0.1 mm; at most 50 waypoints."""
+
+    name = "paper"
+
+    def __init__(self, finger: Finger, kin: Kinematics, path: Path, speed: float,
+                 log: TrialLog) -> None:
+        if len(path.waypoints) > MAX_WAYPOINTS:
+            raise PlannerError(f"the paper's planner takes at most {MAX_WAYPOINTS} waypoints")
+        super().__init__(finger, kin, path, speed, log)
+        self.k_wp = 1
+
+    def step(self, m: np.ndarray, X: np.ndarray, J: np.ndarray, t: float
+             ) -> tuple[StepResult, np.ndarray] | None:
+        wp = self.path.waypoints
+        E = wp[self.k_wp] - X
+        while np.all(np.abs(E) <= TOLERANCE_MM):
+            self.k_wp += 1
+            self.log.waypoints_reached = self.k_wp - 1
+            if self.k_wp >= len(wp):
+                return None
+            E = wp[self.k_wp] - X
+        xdot = E / np.linalg.norm(E) * self.speed
+        return motor_velocities(J, xdot, m, self.lim, self.vmax), wp[self.k_wp]
+
+
+@dataclass
+class FollowSettings:
+    """Path following's gains and options (see :func:`run_path` for each)."""
+
+    kp: float = 8.0
+    damping: float = 2.0
+    sigma_threshold: float = 5.0
+    finish_tolerance: float = 0.01
+    approach_mm: float = 1.0
+    lead_s: float = 0.02
+    backlash: np.ndarray | None = None
+    drives: DriveModel | bool | None = True
+    take_up_backlash: bool = True
+
+
+class PathFollower(TaskPlanner):
+    """A reference point moves along the path at the desired speed; the command is the
+    feedforward ``v·t(s_ref)`` plus ``k_p·(X_ref − X)`` (capped), solved with damped least
+    squares near singularities and a joint-limit guard; the one speed-limit factor that
+    scales all motors also slows the reference. With the parameter file's backlash and drive
+    model, commands go through the model's inverse and dead bands are taken up at
+    reversals. Done when the reference reaches the end and the tip has caught up."""
+
+    name = "follow"
+
+    def __init__(self, finger: Finger, kin: Kinematics, path: Path, speed: float,
+                 log: TrialLog, settings: FollowSettings | None = None) -> None:
+        super().__init__(finger, kin, path, speed, log)
+        self.cfg = cfg = settings or FollowSettings()
+        params = kin.params
+        self.backlash = BacklashState(backlash_of(params) if cfg.backlash is None
+                                      else cfg.backlash, hall_of(params))
+        self.drives = drives_of(params) if cfg.drives is True else (cfg.drives or None)
+        self.inverse: DriveInverse | None = None
+        self.s_ref = 0.0
+
+    def _approach(self, a: np.ndarray, b: np.ndarray) -> None:
+        _approach(self.finger, self.kin, a, b, self.speed, self.cfg.kp, self.lim, self.vmax,
+                  self.log, backlash=self.backlash, drives=self.drives)
+
+    def reach_start(self, joint_method: str) -> None:
+        wp, cfg = self.path.waypoints, self.cfg
+        if cfg.approach_mm > 0:
+            # arrive at the start moving the way the path will (open path: its first
+            # segment) or the way it ends (closed path: its last segment, so that start and
+            # end see the same backlash)
+            d = (wp[-1] - wp[-2]) if self.path.closed else (wp[1] - wp[0])
+            d = d / np.linalg.norm(d)
+            pre = wp[0] - cfg.approach_mm * d
+            move_joint_space(self.finger, self.kin, pre, method=joint_method, log=self.log,
+                             backlash=self.backlash)
+            self._approach(pre, wp[0])
+        else:
+            super().reach_start(joint_method)
+        if self.drives is not None:
+            self.inverse = DriveInverse(self.drives, self.finger.period)
+
+    def step(self, m: np.ndarray, X: np.ndarray, J: np.ndarray, t: float
+             ) -> tuple[StepResult, np.ndarray] | None:
+        path, cfg, speed, period = self.path, self.cfg, self.speed, self.finger.period
+        ref = path.point_at(np.array([self.s_ref]))[0]
+        # the correction is capped: where the tip cannot follow (a limit, a singularity) a
+        # growing error must not turn into a lunge
+        corr = cfg.kp * (ref - X)
+        nc = float(np.linalg.norm(corr))
+        if nc > speed:
+            corr *= speed / nc
+        solve = functools.partial(_follow_step, path, self.s_ref, speed, corr, m, J,
+                                  self.lim, self.vmax, cfg.damping, cfg.sigma_threshold)
+        # with a drive model the inverse below cancels the lag: the target is the velocity
+        # when the command has acted; without, the preview makes up for it
+        step = solve(cfg.lead_s if self.drives is None
+                     else period * (1 + int(self.drives.delay_periods.max())))
+        if self.inverse is not None and cfg.take_up_backlash:
+            # (without a drive model the lag would turn the burst into a swing)
+            step = self.backlash.take_up(step, m, self.vmax, np.full(3, 3 * period))
+        if self.inverse is not None:
+            step = StepResult(self.inverse.command(step.velocities, self.vmax), step.scale,
+                              step.sigma_min, step.damped, step.guarded)
+        self.s_ref = min(path.length, self.s_ref + step.scale * speed * period)
+        log = self.log
+        if self.s_ref >= path.length and not log.path_done and \
+                np.all(np.abs(ref - X) <= TOLERANCE_MM):
+            log.path_done = t
+        if self.s_ref >= path.length and np.linalg.norm(ref - X) <= cfg.finish_tolerance:
+            log.waypoints_reached = len(path.waypoints) - 1
+            return None
+        return step, ref
+
+    def sent(self, cmd: np.ndarray) -> None:
+        if self.inverse is not None:
+            self.inverse.sent(cmd)
+
+    def finish(self) -> None:
+        wp = self.path.waypoints
+        if self.path.closed and self.cfg.approach_mm > 0:
+            # unidirectional positioning: land on the end the way the start was reached
+            # (back off along the last segment, come in again), so both see one backlash
+            d = (wp[-1] - wp[-2]) / np.linalg.norm(wp[-1] - wp[-2])
+            pre = wp[-1] - self.cfg.approach_mm * d
+            self._approach(wp[-1], pre)
+            self._approach(pre, wp[-1])
+
+
+PLANNERS: dict[str, type[TaskPlanner]] = {"paper": PaperPlanner, "follow": PathFollower}
+
+
 def _follow_step(path: Path, s: float, speed: float, corr: np.ndarray, m: np.ndarray,
                  J: np.ndarray, lim: np.ndarray, vmax: np.ndarray, damping: float,
                  sigma_threshold: float, lead: float) -> StepResult:
@@ -325,55 +369,6 @@ def _follow_step(path: Path, s: float, speed: float, corr: np.ndarray, m: np.nda
                             guard_margin=0.002 * (lim[:, 1] - lim[:, 0]))
 
 
-class DriveInverse:
-    """Commands that make the drives' velocity loops reach a target velocity at the end of
-    the period the command takes effect in: the discrete inverse of the :class:`DriveModel`,
-    ``u = (v* − α·v̂)/(g·(1 − α))`` with ``α = e^(−T/τ)``, where ``v̂`` is each motor's
-    velocity when the command starts to act — predicted by the same model from the commands
-    sent (the last ``d`` of which are still in flight). Clipped to the speed limits."""
-
-    def __init__(self, model: DriveModel, period: float) -> None:
-        tau = model.tau_s
-        with np.errstate(divide="ignore"):
-            self.alpha = np.where(tau > 0, np.exp(-period / np.where(tau > 0, tau, 1.0)), 0.0)
-        self.g = model.velocity_gain
-        self.delay = model.delay_periods
-        self.v = np.zeros(3)                      # velocity now
-        self.queue = np.zeros((int(self.delay.max()), 3))   # in flight, oldest first
-
-    def _advance(self, v: np.ndarray, u: np.ndarray) -> np.ndarray:
-        return self.g * u * (1.0 - self.alpha) + self.alpha * v
-
-    def _at_effect(self) -> np.ndarray:
-        """Velocity (3,) when a command sent now starts to act (after its delay)."""
-        v = self.v.copy()
-        n = self.queue.shape[0]
-        for i in range(n):
-            # motor k's command i of the queue acts before the new one iff i ≥ n − d_k
-            acts = i >= n - self.delay
-            v = np.where(acts, self._advance(v, self.queue[i]), v)
-        return v
-
-    def command(self, target: np.ndarray, vmax: np.ndarray) -> np.ndarray:
-        """The command (3,) for ``target`` velocities at the end of the period in which it
-        acts, within ``vmax``; call :meth:`sent` with what was finally sent."""
-        u = (target - self.alpha * self._at_effect()) / (self.g * (1.0 - self.alpha))
-        return np.clip(u, -vmax, vmax)
-
-    def sent(self, u: np.ndarray) -> None:
-        """Advance the model by one period after the command ``u`` was sent."""
-        u = np.asarray(u, dtype=float)
-        n = self.queue.shape[0]
-        if n == 0:
-            self.v = self._advance(self.v, u)
-            return
-        # what acts during this period: for motor k the command sent d_k periods ago
-        acting = np.array([u[k] if self.delay[k] == 0 else self.queue[n - self.delay[k], k]
-                           for k in range(3)])
-        self.v = self._advance(self.v, acting)
-        self.queue = np.vstack([self.queue[1:], u[None, :]])
-
-
 def run_path(finger: Finger, kin: Kinematics, path: Path, speed: float, *,
              mode: str = "follow", estimator: bool = False, joint_method: str = "min",
              kp: float = 8.0, damping: float = 2.0, sigma_threshold: float = 5.0,
@@ -383,6 +378,10 @@ def run_path(finger: Finger, kin: Kinematics, path: Path, speed: float, *,
              dwell_s: float = 0.5, timeout: float | None = None,
              on_step: Callable[[TrialLog], None] | None = None) -> TrialLog:
     """Run ``path`` at ``speed`` mm/s; returns the log.
+
+    A joint-space move (Algorithm 1, or its direct minimum duration) brings the finger to
+    the start, it rests there ``dwell_s``, the planner of ``mode`` runs the path
+    (:class:`PaperPlanner`, :class:`PathFollower`), and it rests ``dwell_s`` at the end.
 
     Parameters
     ----------
@@ -420,40 +419,40 @@ def run_path(finger: Finger, kin: Kinematics, path: Path, speed: float, *,
     PlannerError
         Timeout, or a start outside the limits. Any exception stops the motors first.
     """
-    if mode not in ("follow", "paper"):
-        raise ValueError(f"unknown mode {mode!r} (follow or paper)")
-    if dwell_s < 0:
-        raise ValueError(f"dwell_s must be ≥ 0 (got {dwell_s})")
-    wp = path.waypoints
-    if mode == "paper" and len(wp) > MAX_WAYPOINTS:
-        raise PlannerError(f"the paper's planner takes at most {MAX_WAYPOINTS} waypoints")
-    params = kin.params
-    vmax, lim = params.speed_limits, params.limits
+    if mode not in PLANNERS:
+        raise InputError(f"unknown planner {mode!r} ({' or '.join(PLANNERS)})")
+    if not dwell_s >= 0:
+        raise InputError(f"the dwell must be ≥ 0 s (got {dwell_s})")
+    if not (np.isfinite(speed) and speed > 0):
+        raise InputError(f"the path speed must be a positive number of mm/s (got {speed})")
     log = TrialLog()
-    limit = timeout if timeout is not None else 3 * path.length / speed + 5.0
-    bl = BacklashState(backlash_of(params) if backlash is None else backlash,
-                       hall_of(params)) if mode == "follow" else None
-    dm = drives_of(params) if drives is True else (drives or None)
+    if mode == "follow":
+        planner: TaskPlanner = PathFollower(finger, kin, path, speed, log, FollowSettings(
+            kp, damping, sigma_threshold, finish_tolerance, approach_mm, lead_s, backlash,
+            drives, take_up_backlash))
+    else:
+        planner = PaperPlanner(finger, kin, path, speed, log)
+    return run_planner(planner, estimator=estimator, joint_method=joint_method, dwell_s=dwell_s,
+                    timeout=timeout, on_step=on_step)
+
+
+def run_planner(planner: TaskPlanner, *, estimator: bool = False, joint_method: str = "min",
+                dwell_s: float = 0.5, timeout: float | None = None,
+                on_step: Callable[[TrialLog], None] | None = None) -> TrialLog:
+    """Run any :class:`TaskPlanner`: the start, the dwells, the control loop, logging and
+    the timeout around it (see :func:`run_path` for the arguments); the motors stop if
+    anything fails. Returns the planner's log."""
+    finger, kin, path, log = planner.finger, planner.kin, planner.path, planner.log
+    wp = path.waypoints
+    limit = timeout if timeout is not None else 3 * path.length / planner.speed + 5.0
     try:
-        if mode == "follow" and approach_mm > 0:
-            # arrive at the start moving the way the path will (open path: its first
-            # segment) or the way it ends (closed path: its last segment, so that start and
-            # end see the same backlash)
-            d = (wp[-1] - wp[-2]) if path.closed else (wp[1] - wp[0])
-            d = d / np.linalg.norm(d)
-            pre = wp[0] - approach_mm * d
-            move_joint_space(finger, kin, pre, method=joint_method, log=log, backlash=bl)
-            _approach(finger, kin, pre, wp[0], speed, kp, lim, vmax, log, backlash=bl, drives=dm)
-        else:
-            move_joint_space(finger, kin, wp[0], method=joint_method, log=log, backlash=bl)
+        planner.reach_start(joint_method)
+        bl = planner.backlash
         est = AbductionEstimator(finger.period) if estimator else None
-        inverse = DriveInverse(dm, finger.period) if dm is not None and mode == "follow" \
-            else None
         log.rest_start = log.t[-1] if log.t else 0.0
         _hold(finger, kin, wp[0], dwell_s, log, bl)
         log.task_start = log.t[-1] if log.t else 0.0
         cmd = np.zeros(3)
-        s_ref, k_wp = 0.0, 1
         t = log.task_start
         while True:
             m = finger.read_encoders()
@@ -461,67 +460,24 @@ def run_path(finger: Finger, kin: Kinematics, path: Path, speed: float, *,
                 m = m.copy()
                 m[0], _ = est.step(m[0], cmd[0])
             X, J = kin.tip_and_jacobian(m if bl is None else bl.joint(m))
-            if mode == "paper":
-                E = wp[k_wp] - X
-                while np.all(np.abs(E) <= TOLERANCE_MM):
-                    k_wp += 1
-                    log.waypoints_reached = k_wp - 1
-                    if k_wp >= len(wp):
-                        break
-                    E = wp[k_wp] - X
-                if k_wp >= len(wp):
-                    break
-                xdot = E / np.linalg.norm(E) * speed
-                step = motor_velocities(J, xdot, m, lim, vmax)
-                ref = wp[k_wp]
-            else:
-                ref = path.point_at(np.array([s_ref]))[0]
-                # the correction is capped: where the tip cannot follow (a limit, a
-                # singularity) a growing error must not turn into a lunge
-                corr = kp * (ref - X)
-                nc = float(np.linalg.norm(corr))
-                if nc > speed:
-                    corr *= speed / nc
-                solve = functools.partial(_follow_step, path, s_ref, speed, corr, m, J, lim,
-                                          vmax, damping, sigma_threshold)
-                # with a drive model the inverse below cancels the lag: the target is the
-                # velocity when the command has acted; without, the preview makes up for it
-                step = solve(lead_s if dm is None
-                             else finger.period * (1 + int(dm.delay_periods.max())))
-                if bl is not None and inverse is not None and take_up_backlash:
-                    # (without a drive model the lag would turn the burst into a swing)
-                    step = bl.take_up(step, m, vmax, np.full(3, 3 * finger.period))
-                if inverse is not None:
-                    step = StepResult(inverse.command(step.velocities, vmax), step.scale,
-                                      step.sigma_min, step.damped, step.guarded)
-                s_ref = min(path.length, s_ref + step.scale * speed * finger.period)
-                if s_ref >= path.length and not log.path_done and \
-                        np.all(np.abs(ref - X) <= TOLERANCE_MM):
-                    log.path_done = t
-                if s_ref >= path.length and np.linalg.norm(ref - X) <= finish_tolerance:
-                    log.waypoints_reached = len(wp) - 1
-                    break
+            out = planner.step(m, X, J, t)
+            if out is None:
+                break
+            step, ref = out
             cmd = step.velocities
-            if inverse is not None:
-                inverse.sent(cmd)
+            planner.sent(cmd)
             finger.command_velocities(cmd)
             t = finger.sync()
             _record(log, t, 1, m, cmd, X, ref, step.scale)
             if on_step is not None:
                 on_step(log)
             if t - log.task_start > limit:
-                raise PlannerError(f"{mode} planner did not finish {path.name} within "
-                                   f"{limit:.1f} s")
+                raise PlannerError(f"{planner.name} planner did not finish {path.name} "
+                                   f"within {limit:.1f} s")
         if not log.path_done:
             log.path_done = t
-        if mode == "follow" and path.closed and approach_mm > 0:
-            # unidirectional positioning: land on the end the way the start was reached
-            # (back off along the last segment, come in again), so both see one backlash
-            d = (wp[-1] - wp[-2]) / np.linalg.norm(wp[-1] - wp[-2])
-            pre = wp[-1] - approach_mm * d
-            _approach(finger, kin, wp[-1], pre, speed, kp, lim, vmax, log, backlash=bl, drives=dm)
-            _approach(finger, kin, pre, wp[-1], speed, kp, lim, vmax, log, backlash=bl, drives=dm)
-            t = log.t[-1]
+        planner.finish()
+        t = log.t[-1] if log.t else t
         finger.command_velocities(np.zeros(3))
         finger.sync()
         log.task_end = t

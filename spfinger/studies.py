@@ -164,7 +164,8 @@ def run_path_study(params: FingerParams, path_name: str, plane: str, *, trials: 
     camera_calibration : a parameter file from a static camera calibration of ``plane``:
         its image-plane rotation straightens the camera tracks.
     seed : seed of the camera noise.
-    progress : called with one line per trial.
+    progress : called with a line when the trials start (all inputs checked) and one per
+        trial.
 
     Raises
     ------
@@ -193,6 +194,9 @@ def run_path_study(params: FingerParams, path_name: str, plane: str, *, trials: 
     backend = backend or Backend()
     truth = truth or default_truth()
     rotation = camera_rotation(camera_calibration, plane) if camera_calibration else None
+    if progress is not None:
+        progress(f"running {trials} trials of the {plane} {path_name} at {speed:g} mm/s, "
+                 f"{planner} planner, {backend.describe()} backend")
     path = paper_path(path_name, plane)
     kin = Kinematics(FingerModel(params))
     rng = np.random.default_rng(seed)

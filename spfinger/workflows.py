@@ -137,18 +137,18 @@ def camera_rotation(params_file: str, plane: str) -> np.ndarray:
 
     The path camera is the same mount zoomed in, so it shares R but not the pixel ratio
     (that still comes from the prism)."""
-    from spfinger.kinematics import InputError, load_params
+    from spfinger.kinematics import load_params
+    from spfinger.kinematics.errors import ParameterError
+    from spfinger.kinematics.sections import Cameras, section_of
 
-    cams = load_params(params_file).extra.get("cameras", {})
-    cam = cams.get(plane) if isinstance(cams, dict) else None
-    if not isinstance(cam, dict) or "R" not in cam:
-        raise InputError(f"no calibrated {plane} camera (calibrate with a {plane} camera "
-                         "set to get one)", source=str(params_file), column="cameras")
-    R = np.asarray(cam["R"], dtype=float)
-    if R.shape != (3, 3) or not np.allclose(R @ R.T, np.eye(3), atol=1e-6):
-        raise InputError("camera R is not a rotation matrix", source=str(params_file),
-                         column=f"cameras.{plane}.R")
-    return R
+    cams = section_of(load_params(params_file), Cameras, source=str(params_file))
+    if not isinstance(cams, Cameras):
+        raise ParameterError(f"no calibrated {plane} camera (calibrate with a {plane} camera "
+                             "set to get one)", source=str(params_file), column="cameras")
+    try:
+        return cams.rotation(plane)
+    except ParameterError as exc:
+        raise ParameterError(exc.message, source=str(params_file), column=exc.column) from None
 
 
 def trajectory_dataset(trial: Trial, path: Path, plane: str, speed: float,

@@ -124,8 +124,6 @@ def run_path_cmd(args: argparse.Namespace) -> int:
     params = load_params(args.params) if args.params else nominal_params()
     truth = resolve_truth(args.truth)[0]
     backend = backend_from(args)
-    _stderr(f"running {args.trials} trials of the {args.plane} {args.path}, {args.planner} "
-            f"planner, {backend.describe()} backend")
     study = run_path_study(params, args.path, args.plane, trials=args.trials,
                            speed=args.speed, planner=args.planner, backend=backend,
                            truth=truth, dwell_s=args.dwell,

@@ -168,7 +168,7 @@ def test_identified_drives_make_abduction_follow_the_clock():
     assert errs["with"] < 0.6 * errs["without"], errs
     assert drives_of(TRUTH) is None
     bad = TRUTH.replace(extra={**TRUTH.extra, "drives": {"tau_s": [0.06, 0.01]}})
-    with pytest.raises(InputError, match=r"drives.*not a drive model"):
+    with pytest.raises(InputError, match=r"drives.velocity_gain.*missing"):
         drives_of(bad)
 
 
@@ -215,3 +215,38 @@ def test_hall_correction_of_the_readings():
     np.testing.assert_array_equal(BacklashState(np.zeros(3)).motor(r), r)
     with pytest.raises(InputError, match=r"hall"):
         hall_of(TRUTH.replace(extra={"hall": {"period": -1, "sin": 0, "cos": 0}}))
+
+
+def test_malformed_backlash_is_an_error_not_zeros():
+    from spfinger.planners.task import backlash_of
+
+    assert backlash_of(TRUTH.replace(extra={})).tolist() == [0.0, 0.0, 0.0]
+    good = TRUTH.replace(extra={"backlash": {"values": [0.01, 0.02, 0.03]}})
+    assert backlash_of(good).tolist() == [0.01, 0.02, 0.03]
+    for bad in ({"values": [0.1, 0.2]}, {"values": ["x", 0, 0]}, {"values": [-1, 0, 0]},
+                [0.1, 0.2, 0.3], {"vals": [0, 0, 0]}):
+        with pytest.raises(InputError, match="backlash"):
+            backlash_of(TRUTH.replace(extra={"backlash": bad}))
+
+
+def test_a_new_planner_is_a_small_subclass():
+    """The extension point: a planner that heads straight for the end point."""
+    from spfinger.planners.task import TaskPlanner, TrialLog, run_planner
+
+    class StraightToEnd(TaskPlanner):
+        name = "straight"
+
+        def step(self, m, X, J, t):
+            E = self.path.waypoints[-1] - X
+            if np.linalg.norm(E) < 0.05:
+                return None
+            return motor_velocities(J, E / np.linalg.norm(E) * self.speed, m, self.lim,
+                                    self.vmax), self.path.waypoints[-1]
+
+    finger = SimulatedFinger(TRUTH, effects=DriveEffects.ideal())
+    kin = Kinematics(FingerModel(TRUTH))
+    path = paper_path("step", "flexion")
+    log = TrialLog()
+    run_planner(StraightToEnd(finger, kin, path, 5.0, log), dwell_s=0.0)
+    assert np.linalg.norm(finger.tip() - path.waypoints[-1]) < 0.1
+    assert set(np.asarray(log.phase).tolist()) >= {0, 1}

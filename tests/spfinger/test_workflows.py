@@ -58,7 +58,7 @@ def test_camera_rotation_errors(tmp_path):
     with pytest.raises(InputError, match=r"nocam\.json.*cameras.*no calibrated flexion"):
         camera_rotation(str(f), "flexion")
     d = json.loads(f.read_text())
-    d["cameras"] = {"flexion": {"R": [[1, 0, 0], [0, 2, 0], [0, 0, 1]]}}
+    d["cameras"] = {"flexion": {"px_per_mm": 40.0, "R": [[1, 0, 0], [0, 2, 0], [0, 0, 1]]}}
     g = tmp_path / "bad.json"
     g.write_text(json.dumps(d))
     with pytest.raises(InputError, match=r"cameras\.flexion\.R.*not a rotation"):

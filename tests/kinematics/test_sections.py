@@ -1,0 +1,90 @@
+"""The parameter file's optional sections: one owner each, round trip, one-line errors."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from spfinger.kinematics import load_params, nominal_params, save_params
+from spfinger.kinematics.errors import ParameterError
+from spfinger.kinematics.sections import (
+    SECTIONS,
+    Backlash,
+    Cameras,
+    DriveModel,
+    HallError,
+    section_of,
+)
+
+GOOD = {
+    "backlash": {"values": [0.002, 0.03, 0.04], "std": [1e-4, 1e-3, 1e-3],
+                 "identified_from": "both approach sides"},
+    "hall": {"period": 0.19634954084936207, "sin": 0.001, "cos": -0.0005, "std": [1e-5, 1e-5]},
+    "drives": {"tau_s": [0.06, 0.015, 0.015], "velocity_gain": [0.9, 0.99, 0.99],
+               "delay_periods": [1, 0, 0], "identified_from": "test"},
+    "cameras": {"flexion": {"px_per_mm": 40.0, "R": np.eye(3).tolist(),
+                            "origin_px": [320.0, 240.0]}},
+}
+
+
+@pytest.mark.parametrize("key", sorted(GOOD))
+def test_round_trip_keeps_every_key(key):
+    cls = SECTIONS[key]
+    once = cls.from_dict(GOOD[key]).to_dict()
+    assert cls.from_dict(once).to_dict() == once
+    for k in GOOD[key]:
+        assert k in once or key == "cameras"
+
+
+BAD = [
+    ("backlash", {"values": [0.1, 0.2]}, "backlash.values"),
+    ("backlash", {"values": [0.1, "x", 0.2]}, "backlash.values"),
+    ("backlash", {"values": [0.1, -0.2, 0.2]}, "backlash.values"),
+    ("backlash", [0.1, 0.2, 0.3], "backlash"),
+    ("hall", {"period": 0, "sin": 0, "cos": 0}, "hall.period"),
+    ("hall", {"period": 0.2, "sin": "a", "cos": 0}, "hall.sin"),
+    ("drives", {"tau_s": [0.1, 0.1, 0.1], "velocity_gain": [1, 0, 1]}, "drives.velocity_gain"),
+    ("drives", {"tau_s": [0.1, 0.1, 0.1], "velocity_gain": [1, 1, 1],
+                "delay_periods": [0.5, 0, 0]}, "drives.delay_periods"),
+    ("cameras", {"sagittal": {}}, "cameras.sagittal"),
+    ("cameras", {"flexion": {"px_per_mm": 40, "R": [[1, 0], [0, 1]]}}, "cameras.flexion"),
+]
+
+
+@pytest.mark.parametrize("key,entry,needle", BAD)
+def test_malformed_section_refused_on_load(tmp_path, key, entry, needle):
+    f = tmp_path / "p.json"
+    save_params(nominal_params(), f)
+    d = json.loads(f.read_text())
+    d[key] = entry
+    f.write_text(json.dumps(d))
+    with pytest.raises(ParameterError) as exc:
+        load_params(f)
+    msg = str(exc.value)
+    assert "p.json" in msg and needle in msg and "\n" not in msg
+
+
+def test_files_without_sections_mean_what_they_meant():
+    p = nominal_params()
+    for cls in (Backlash, HallError, DriveModel, Cameras):
+        assert section_of(p, cls) is None
+
+
+def test_a_calibrated_file_is_read_back_by_every_owner(tmp_path):
+    """What the calibration writes, the owners accept (one serialiser, one parser)."""
+    from spfinger.calib.datasets import load_dataset
+    from spfinger.calib.pipeline import CalibrationOptions, calibrate
+    from spfinger.datasets import shipped_dataset
+
+    p0 = nominal_params()
+    ds = load_dataset(shipped_dataset("static_3d.csv"), limits=p0.limits)
+    cam = load_dataset(shipped_dataset("flexion_static.csv"), limits=p0.limits)
+    result = calibrate([ds, cam], p0, CalibrationOptions(folds=0, hall_period=0.19634954))
+    f = tmp_path / "cal.json"
+    save_params(result.params, f)
+    back = load_params(f)
+    assert isinstance(section_of(back, Backlash), Backlash)
+    assert isinstance(section_of(back, HallError), HallError)
+    cams = section_of(back, Cameras)
+    assert isinstance(cams, Cameras) and cams.rotation("flexion").shape == (3, 3)
