@@ -22,7 +22,7 @@ from spfinger.kinematics import FingerModel
 from spfinger.planners.control import Kinematics, motor_velocities
 from spfinger.planners.joint import plan_min_duration, plan_paper
 from spfinger.planners.metrics import score_track
-from spfinger.planners.paths import PAPER_SPEEDS, PLANES, paper_path
+from spfinger.planners.paths import PLANES, paper_path, paper_speed
 from spfinger.planners.task import DriveModel, run_path
 from spfinger.sim.finger import SimulatedFinger
 from spfinger.sim.truth import default_truth
@@ -81,7 +81,7 @@ def main() -> None:
     for plane in ("flexion", "abduction"):
         for name in ("square", "circle", "step"):
             path = paper_path(name, plane)
-            v = PAPER_SPEEDS.get((plane, name), 10.0)
+            v = paper_speed(plane, name)
             row = []
             eu, ev, c = PLANES[plane]
             for mode, kf, drives in (("paper", False, None), ("follow", False, None),

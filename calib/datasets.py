@@ -38,12 +38,13 @@ from spfinger.kinematics.fileio import (
     read_table,
     read_text,
 )
+from spfinger.kinematics.frames import PLANE_NAMES
 
 __all__ = ["DATASET_SCHEMA", "Dataset", "load_dataset", "sidecar_path", "write_dataset"]
 
 DATASET_SCHEMA = "spfinger.dataset/1"
 KINDS = ("3d", "planar", "trajectory")
-PLANES = ("flexion", "abduction")
+PLANES = PLANE_NAMES
 
 _REQUIRED = {
     "3d": ("m1", "m2", "m3", "x", "y", "z"),

@@ -22,26 +22,19 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import scipy.optimize
 from spfinger.calib.errors import CalibrationError
 
+if TYPE_CHECKING:  # the planners own the finger interface; calib uses it for typing only
+    from spfinger.planners.interface import Finger
+
 __all__ = ["AxisFit", "DriveIdentification", "StepRecord", "collect_steps", "identify_axis",
            "identify_drives"]
 
 AXES = ("m1", "m2", "m3")
-
-
-class _Finger(Protocol):  # the part of spfinger.planners.interface.Finger used here
-    @property
-    def period(self) -> float: ...
-    def read_encoders(self) -> np.ndarray: ...
-    def command_positions(self, motors: np.ndarray) -> None: ...
-    def command_velocities(self, velocities: np.ndarray) -> None: ...
-    def stop(self) -> None: ...
-    def sync(self) -> float: ...
 
 
 @dataclass(frozen=True)
@@ -137,7 +130,7 @@ def identify_axis(rec: StepRecord, max_delay: int = 3) -> AxisFit:
                    math.sqrt(cost / n), travel)
 
 
-def collect_steps(finger: _Finger, axis: int, centre: np.ndarray, speed: float,
+def collect_steps(finger: Finger, axis: int, centre: np.ndarray, speed: float,
                   hold_s: float = 0.4, settle_s: float = 1.0) -> StepRecord:
     """Run the velocity pattern on one motor from ``centre`` (see the module docstring).
 
@@ -168,7 +161,7 @@ def collect_steps(finger: _Finger, axis: int, centre: np.ndarray, speed: float,
     return StepRecord(axis, T, pattern, readings, start)
 
 
-def identify_drives(finger: _Finger, limits: np.ndarray, speed_limits: np.ndarray, *,
+def identify_drives(finger: Finger, limits: np.ndarray, speed_limits: np.ndarray, *,
                     fraction: float = 0.25, hold_s: float = 0.4,
                     progress: Callable[[str], None] | None = None,
                     axes: Sequence[int] = (0, 1, 2)) -> DriveIdentification:

@@ -15,6 +15,7 @@ from abc import ABC, abstractmethod
 from typing import Any
 
 import numpy as np
+from spfinger.kinematics.frames import plane_axes
 
 __all__ = ["Camera", "MeasurementModel", "Rigid", "kabsch", "so3_exp", "umeyama_2d"]
 
@@ -176,11 +177,7 @@ class Camera(MeasurementModel):
     unit = "px"
 
     def __init__(self, plane: str, k_hat: float, k_sigma: float) -> None:
-        axes = {"flexion": ((0.0, 1.0, 0.0), (0.0, 0.0, 1.0)),
-                "abduction": ((1.0, 0.0, 0.0), (0.0, 0.0, 1.0))}
-        if plane not in axes:
-            raise ValueError(f"unknown plane {plane!r}")
-        eu, ev = (np.array(a) for a in axes[plane])
+        eu, ev = plane_axes(plane)
         self.plane = plane
         self.S = np.stack([eu, -ev])
         self.normal = np.cross(eu, ev)

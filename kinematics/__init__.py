@@ -3,7 +3,7 @@
 The bottom of spfinger's dependency graph: numpy only at import time (CasADi is imported
 lazily by :mod:`spfinger.kinematics.symbolic` and :mod:`spfinger.kinematics.compiled`).
 
->>> from kinematics import FingerModel, nominal_params
+>>> from spfinger.kinematics import FingerModel, nominal_params
 >>> model = FingerModel(nominal_params())
 >>> model.tip_from_motors([0.0, 0.0, 0.0]).round(6)  # straight finger, mm
 array([ 0.,  0., 93.])

@@ -21,19 +21,26 @@ import math
 from abc import ABC, abstractmethod
 
 import numpy as np
+from spfinger.kinematics.frames import PLANE_AXES
 
-__all__ = ["PAPER_SPEEDS", "PLANES", "Path", "Polyline", "circle", "paper_path", "square",
-           "step"]
+__all__ = ["PAPER_SPEED", "PAPER_SPEEDS", "PLANES", "Path", "Polyline", "circle", "paper_path",
+           "paper_speed", "square", "step"]
 
-#: In-plane axes (u, v) and a point of each plane, base frame.
+#: In-plane axes (u, v) (:data:`spfinger.kinematics.frames.PLANE_AXES`) and a point of
+#: each plane where the paper's paths lie, base frame.
 PLANES = {
-    "flexion": (np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 1.0]),
-                np.array([0.0, -60.0, 30.0])),
-    "abduction": (np.array([1.0, 0.0, 0.0]), np.array([0.0, 0.0, 1.0]),
-                  np.array([0.0, -50.0, 50.0])),
+    "flexion": (*PLANE_AXES["flexion"], np.array([0.0, -60.0, 30.0])),
+    "abduction": (*PLANE_AXES["abduction"], np.array([0.0, -50.0, 50.0])),
 }
-#: The paper's speeds: flexion step at 5 mm/s, everything else at 10 mm/s.
+#: The paper's speeds: the flexion step at 5 mm/s (listed here), everything else at
+#: :data:`PAPER_SPEED` (use :func:`paper_speed`).
 PAPER_SPEEDS = {("flexion", "step"): 5.0}
+PAPER_SPEED = 10.0
+
+
+def paper_speed(plane: str, name: str) -> float:
+    """The speed (mm/s) the paper ran ``name`` at in ``plane``."""
+    return PAPER_SPEEDS.get((plane, name), PAPER_SPEED)
 
 
 class Path(ABC):

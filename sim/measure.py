@@ -17,15 +17,12 @@ from typing import Any
 
 import numpy as np
 from spfinger.kinematics import FingerParams
+from spfinger.kinematics.frames import PLANE_AXES
 
 __all__ = ["PLANE_AXES", "Camera", "PointDevice"]
 
-#: Image axes of each plane in the base frame: u along the first, v along the second
-#: (v is flipped: image rows grow downwards).
-PLANE_AXES = {
-    "flexion": (np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 1.0])),     # looks along x
-    "abduction": (np.array([1.0, 0.0, 0.0]), np.array([0.0, 0.0, 1.0])),   # looks along y
-}
+# image axes of each plane: u along the first, v along the second (flipped in pixels:
+# image rows grow downwards); the flexion camera looks along x, the abduction one along y
 
 
 @dataclass

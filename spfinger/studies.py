@@ -25,6 +25,7 @@ import numpy as np
 from spfinger.kinematics import FingerModel, FingerParams
 from spfinger.kinematics.errors import InputError
 from spfinger.kinematics.fileio import atomic_open, atomic_write_text
+from spfinger.kinematics.frames import PLANE_NAMES as _PLANES
 
 __all__ = [
     "PAPER_TABLES",
@@ -54,7 +55,7 @@ PAPER_TABLES = {
 }
 
 PATH_NAMES = ("square", "circle", "step")
-PLANE_NAMES = ("flexion", "abduction")
+PLANE_NAMES = _PLANES
 
 
 @dataclass(frozen=True)
@@ -173,7 +174,7 @@ def run_path_study(params: FingerParams, path_name: str, plane: str, *, trials: 
         On a bad path, plane, trial count or speed, before anything runs.
     """
     from spfinger.planners.control import Kinematics
-    from spfinger.planners.paths import PAPER_SPEEDS, paper_path
+    from spfinger.planners.paths import paper_path, paper_speed
     from spfinger.sim.measure import Camera
     from spfinger.sim.truth import default_truth
     from spfinger.workflows import (
@@ -189,7 +190,7 @@ def run_path_study(params: FingerParams, path_name: str, plane: str, *, trials: 
                          f"{PLANE_NAMES})")
     if trials < 1:
         raise InputError("at least one trial", column="--trials", value=trials)
-    speed = PAPER_SPEEDS.get((plane, path_name), 10.0) if speed is None else speed
+    speed = paper_speed(plane, path_name) if speed is None else speed
     check_speed(params, path_name, plane, speed)
     backend = backend or Backend()
     truth = truth or default_truth()

@@ -3,13 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import csv
 import sys
 from typing import Any
 
 from spfinger.commands._args import add_params_option, in_path, int_at_least, out_path
-
-JOINT_COLUMNS = ("q1", "q2", "q3", "q4", "beta")
 
 
 def register(sub: Any) -> None:
@@ -69,19 +66,6 @@ def register(sub: Any) -> None:
     ik.set_defaults(func=run_ik)
 
 
-def _write_rows(path: str, header: list[str], rows: list[list[Any]]) -> None:
-    from spfinger.kinematics.fileio import atomic_open
-
-    with atomic_open(path, "w") as fh:
-        w = csv.writer(fh, lineterminator="\n")
-        w.writerow(header)
-        w.writerows(rows)
-
-
-def _fmt(x: float) -> str:
-    return repr(float(x))
-
-
 def _registration(params: Any, frame: str, source: str) -> Any:
     from spfinger.kinematics.errors import ParameterError
 
@@ -135,63 +119,28 @@ def run_fk(args: argparse.Namespace) -> int:
     import numpy as np
 
     from spfinger.kinematics.fileio import read_table
+    from spfinger.tables import tip_table_from_motors
 
     model, reg = _model_and_frame(args)
     cols = read_table(args.motors, ("m1", "m2", "m3"))
     M = np.column_stack([cols["m1"], cols["m2"], cols["m3"]])
-    ev = model.evaluate(M, on_fail="mask")
-    tip = ev.tip if reg is None else reg.apply(ev.tip)
-    inside = model.within_limits(M)
-    rows, n_bad = [], 0
-    for i in range(M.shape[0]):
-        base = [_fmt(v) for v in M[i]]
-        err = ""
-        if ev.failed_loop[i]:
-            err = f"loop {ev.failed_loop[i]} cannot close ({abs(ev.gap[i]):.4g} mm)"
-        elif not args.no_limits and not inside[i]:
-            err = "outside the motor limits"
-        if err:
-            n_bad += 1
-            rows.append([*base, "", "", "", "", "", "", "", "", err])
-        else:
-            rows.append([*base, *(_fmt(v) for v in tip[i]), *(_fmt(v) for v in ev.joints[i]),
-                         ""])
-    _write_rows(args.out, ["m1", "m2", "m3", "x", "y", "z", *JOINT_COLUMNS, "error"], rows)
-    return _summary(args.out, M.shape[0], n_bad)
+    table = tip_table_from_motors(model, M, reg, check_limits=not args.no_limits)
+    table.write(args.out)
+    return _summary(args.out, M.shape[0], table.failed)
 
 
 def run_ik(args: argparse.Namespace) -> int:
     import numpy as np
 
     from spfinger.kinematics.fileio import read_table
+    from spfinger.tables import motor_table_from_tips
 
     model, reg = _model_and_frame(args)
     cols = read_table(args.points, ("x", "y", "z"))
     P = np.column_stack([cols["x"], cols["y"], cols["z"]])
-    X = P if reg is None else reg.inverse_apply(P)
-    Q = model.joints_from_tip(X, on_fail="mask")
-    ok = np.all(np.isfinite(Q), axis=1)
-    M = np.full((X.shape[0], 3), np.nan)
-    if ok.any():
-        M[ok] = model.motors_from_joints(Q[ok], on_fail="mask")
-    ok_m = np.all(np.isfinite(M), axis=1)
-    inside = np.zeros(X.shape[0], dtype=bool)
-    inside[ok_m] = model.within_limits(M[ok_m])
-    rows, n_bad = [], 0
-    for i in range(X.shape[0]):
-        base = [_fmt(v) for v in P[i]]
-        err = ""
-        if not ok[i] or not ok_m[i]:
-            err = f"outside the workspace (distance {np.linalg.norm(X[i]):.3f} mm from MCP)"
-        elif not args.no_limits and not inside[i]:
-            err = "needs motors outside the limits " + " ".join(f"{v:.4g}" for v in M[i])
-        if err:
-            n_bad += 1
-            rows.append([*base, "", "", "", "", "", "", "", "", err])
-        else:
-            rows.append([*base, *(_fmt(v) for v in M[i]), *(_fmt(v) for v in Q[i]), ""])
-    _write_rows(args.out, ["x", "y", "z", "m1", "m2", "m3", *JOINT_COLUMNS, "error"], rows)
-    return _summary(args.out, X.shape[0], n_bad)
+    table = motor_table_from_tips(model, P, reg, check_limits=not args.no_limits)
+    table.write(args.out)
+    return _summary(args.out, P.shape[0], table.failed)
 
 
 def _summary(out: str, n: int, n_bad: int) -> int:

@@ -195,7 +195,7 @@ def _run_trajectory(args: argparse.Namespace) -> int:
     import numpy as np
 
     from spfinger.kinematics import load_params, nominal_params
-    from spfinger.planners.paths import PAPER_SPEEDS, paper_path
+    from spfinger.planners.paths import paper_path, paper_speed
     from spfinger.sim.drive import DriveEffects
     from spfinger.sim.finger import SimulatedFinger
     from spfinger.sim.measure import Camera
@@ -206,7 +206,7 @@ def _run_trajectory(args: argparse.Namespace) -> int:
     truth, truth_desc = resolve_truth(args.truth, args.truth_seed)
     params = load_params(args.params) if args.params else nominal_params()
     path = paper_path(args.path, args.plane)
-    speed = args.speed or PAPER_SPEEDS.get((args.plane, args.path), 10.0)
+    speed = args.speed or paper_speed(args.plane, args.path)
     check_speed(params, args.path, args.plane, speed)
     rng = np.random.default_rng(args.seed)
     finger = SimulatedFinger(truth, effects=DriveEffects.ideal() if args.ideal

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from spfinger.kinematics import FingerModel, InputError
 from spfinger.planners.control import Kinematics, motor_velocities
-from spfinger.planners.paths import PAPER_SPEEDS, Polyline, paper_path
+from spfinger.planners.paths import Polyline, paper_path, paper_speed
 from spfinger.planners.task import (
     BacklashState,
     DriveInverse,
@@ -31,7 +31,7 @@ def runs():
     for name, plane in PATHS:
         for mode in ("paper", "follow"):
             f = SimulatedFinger(TRUTH)
-            speed = PAPER_SPEEDS.get((plane, name), 10.0)
+            speed = paper_speed(plane, name)
             log = run_path(f, KIN, paper_path(name, plane), speed, mode=mode)
             out[(name, plane, mode)] = (f, log)
     return out
@@ -64,7 +64,7 @@ def test_follow_mode_tracks_the_clock_better(runs):
         for mode in ("paper", "follow"):
             f, log = runs[(name, plane, mode)]
             path = paper_path(name, plane)
-            speed = PAPER_SPEEDS.get((plane, name), 10.0)
+            speed = paper_speed(plane, name)
             ts = np.arange(log.task_start, log.path_done, 1 / 30)   # while the path runs
             exp = path.point_at((ts - log.task_start) * speed)
             errs[mode] = np.max(np.linalg.norm(f.tips_at(ts) - exp, axis=1))

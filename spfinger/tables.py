@@ -1,0 +1,115 @@
+"""Forward and inverse kinematics of whole CSV tables (what ``spfinger fk`` and
+``spfinger ik`` do), callable from Python.
+
+A row that fails (a loop that cannot close, a point outside the workspace, motors outside
+the limits) keeps its input values, gets empty result cells and a message in the ``error``
+column, so one bad row never hides the others.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from spfinger.kinematics import FingerModel, Registration
+from spfinger.kinematics.fileio import atomic_open
+
+__all__ = ["JOINT_COLUMNS", "ResultTable", "motor_table_from_tips", "tip_table_from_motors"]
+
+JOINT_COLUMNS = ("q1", "q2", "q3", "q4", "beta")
+
+
+@dataclass(frozen=True)
+class ResultTable:
+    """Rows of a kinematics table: ``header`` and ``rows`` (strings, round-trip floats);
+    ``failed`` counts the rows with an ``error`` entry."""
+
+    header: list[str]
+    rows: list[list[str]]
+    failed: int
+
+    def write(self, path: str | os.PathLike[str]) -> None:
+        """Write the table as CSV, atomically."""
+        with atomic_open(path, "w") as fh:
+            w = csv.writer(fh, lineterminator="\n")
+            w.writerow(self.header)
+            w.writerows(self.rows)
+
+
+def _fmt(x: float) -> str:
+    return repr(float(x))
+
+
+def tip_table_from_motors(model: FingerModel, motors: np.ndarray,
+                          registration: Registration | None = None,
+                          check_limits: bool = True) -> ResultTable:
+    """FK of every row: m1,m2,m3 → x,y,z (mm) and q1..q4, β (rad).
+
+    Parameters
+    ----------
+    model : the finger.
+    motors : (n, 3) rad, mm, mm.
+    registration : when given, x,y,z in the measurement frame (else the base frame).
+    check_limits : readings outside the motor limits fail (True, default) or are computed.
+    """
+    M = np.asarray(motors, dtype=float)
+    ev = model.evaluate(M, on_fail="mask")
+    tip = ev.tip if registration is None else registration.apply(ev.tip)
+    inside = model.within_limits(M)
+    rows, bad = [], 0
+    for i in range(M.shape[0]):
+        base = [_fmt(v) for v in M[i]]
+        err = ""
+        if ev.failed_loop[i]:
+            err = f"loop {ev.failed_loop[i]} cannot close ({abs(ev.gap[i]):.4g} mm)"
+        elif check_limits and not inside[i]:
+            err = "outside the motor limits"
+        if err:
+            bad += 1
+            rows.append([*base, *[""] * 8, err])
+        else:
+            rows.append([*base, *(_fmt(v) for v in tip[i]), *(_fmt(v) for v in ev.joints[i]),
+                         ""])
+    return ResultTable(["m1", "m2", "m3", "x", "y", "z", *JOINT_COLUMNS, "error"], rows, bad)
+
+
+def motor_table_from_tips(model: FingerModel, points: np.ndarray,
+                          registration: Registration | None = None,
+                          check_limits: bool = True) -> ResultTable:
+    """IK of every row: x,y,z (mm) → m1,m2,m3 and q1..q4, β.
+
+    Parameters
+    ----------
+    model : the finger.
+    points : (n, 3) mm, in the base frame, or in the measurement frame of ``registration``.
+    check_limits : solutions outside the motor limits fail (True, default) or are kept.
+    """
+    P = np.asarray(points, dtype=float)
+    X = P if registration is None else registration.inverse_apply(P)
+    Q = model.joints_from_tip(X, on_fail="mask")
+    ok = np.all(np.isfinite(Q), axis=1)
+    M = np.full((X.shape[0], 3), np.nan)
+    if ok.any():
+        M[ok] = model.motors_from_joints(Q[ok], on_fail="mask")
+    ok_m = np.all(np.isfinite(M), axis=1)
+    inside = np.zeros(X.shape[0], dtype=bool)
+    inside[ok_m] = model.within_limits(M[ok_m])
+    rows, bad = [], 0
+    for i in range(X.shape[0]):
+        base = [_fmt(v) for v in P[i]]
+        err = ""
+        if not ok[i] or not ok_m[i]:
+            err = f"outside the workspace (distance {np.linalg.norm(X[i]):.3f} mm from MCP)"
+        elif check_limits and not inside[i]:
+            err = "needs motors outside the limits " + " ".join(f"{v:.4g}" for v in M[i])
+        if err:
+            bad += 1
+            rows.append([*base, *[""] * 8, err])
+        else:
+            rows.append([*base, *(_fmt(v) for v in M[i]), *(_fmt(v) for v in Q[i]), ""])
+    return ResultTable(["x", "y", "z", "m1", "m2", "m3", *JOINT_COLUMNS, "error"], rows, bad)
+
+
