@@ -14,6 +14,7 @@ import statistics
 import time
 
 import numpy as np
+
 from spfinger.calib.datasets import Dataset
 from spfinger.calib.identifiability import analyse
 from spfinger.calib.problem import CalibrationProblem

@@ -13,6 +13,7 @@ from __future__ import annotations
 import statistics
 
 import numpy as np
+
 from spfinger.calib.datasets import Dataset
 from spfinger.calib.pipeline import CalibrationOptions, calibrate
 from spfinger.calib.uncertainty import crb_floor

@@ -14,6 +14,7 @@ import itertools
 import statistics
 
 import numpy as np
+
 from spfinger.drivers.bus import open_bus
 from spfinger.drivers.finger import CANFinger
 from spfinger.drivers.od import BusBudget

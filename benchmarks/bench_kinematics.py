@@ -16,6 +16,7 @@ import statistics
 import time
 
 import numpy as np
+
 from spfinger.kinematics import FingerModel, nominal_params
 from spfinger.kinematics.compiled import CompiledFK, CompilerUnavailable
 

@@ -17,6 +17,7 @@ import statistics
 import time
 
 import numpy as np
+
 from spfinger.calib.drives import identify_drives
 from spfinger.kinematics import FingerModel
 from spfinger.planners.control import Kinematics, motor_velocities

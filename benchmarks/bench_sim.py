@@ -12,6 +12,7 @@ import statistics
 import time
 
 import numpy as np
+
 from spfinger.sim.drive import DriveEffects
 from spfinger.sim.finger import SimulatedFinger
 

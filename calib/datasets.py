@@ -1,6 +1,6 @@
 """Calibration datasets: the file forms, one validating loader, and writers.
 
-Forms (DESIGN.md "Contracts"; the sidecar is ``NAME.json`` beside ``NAME.csv``):
+Forms (docs/architecture.md, "File contracts"; the sidecar is ``NAME.json`` beside ``NAME.csv``):
 
 ``3d``
     CSV ``m1,m2,m3,x,y,z`` (rad, mm, mm; fingertip mm in the measurement frame), optional
@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
 from spfinger.kinematics.errors import InputError
 from spfinger.kinematics.fileio import (
     atomic_open,

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
+
 from spfinger.calib.priors import Priors
 from spfinger.kinematics import FingerModel, FingerParams
 from spfinger.kinematics.params import N_PARAMS

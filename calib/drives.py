@@ -26,6 +26,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import scipy.optimize
+
 from spfinger.calib.errors import CalibrationError
 
 if TYPE_CHECKING:  # the planners own the finger interface; calib uses it for typing only

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.linalg
+
 from spfinger.calib.errors import IdentifiabilityError, TooFewPosesError
 from spfinger.calib.problem import CalibrationProblem
 from spfinger.kinematics.params import N_PARAMS, PARAM_NAMES

@@ -15,6 +15,7 @@ from abc import ABC, abstractmethod
 from typing import Any
 
 import numpy as np
+
 from spfinger.kinematics.frames import plane_axes
 
 __all__ = ["Camera", "MeasurementModel", "Rigid", "kabsch", "so3_exp", "umeyama_2d"]

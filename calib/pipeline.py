@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+
 from spfinger.calib.datasets import Dataset
 from spfinger.calib.identifiability import Identifiability, choose
 from spfinger.calib.measurement import Rigid

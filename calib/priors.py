@@ -18,6 +18,7 @@ import os
 from dataclasses import dataclass
 
 import numpy as np
+
 from spfinger.kinematics.errors import InputError
 from spfinger.kinematics.fileio import read_json
 from spfinger.kinematics.params import LENGTH_NAMES, PARAM_NAMES, VECTOR_NAMES

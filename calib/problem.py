@@ -12,6 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
 from spfinger.calib.datasets import Dataset
 from spfinger.calib.errors import CalibrationError
 from spfinger.calib.measurement import Camera, MeasurementModel, Rigid

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
 from spfinger.kinematics.fileio import atomic_open, atomic_write_text
 
 __all__ = ["summary_table", "write_report"]
@@ -101,6 +102,7 @@ def _plots(result: Any, out: Path) -> list[Path]:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
     from spfinger.calib.uncertainty import tip_sigma
     from spfinger.calib.validate import fit_variants
 

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import least_squares
+
 from spfinger.calib.errors import CalibrationError
 from spfinger.calib.problem import CalibrationProblem
 

@@ -19,6 +19,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+
 from spfinger.calib.problem import Block, CalibrationProblem
 from spfinger.kinematics.params import N_PARAMS
 

@@ -17,6 +17,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+
 from spfinger.calib.datasets import Dataset
 from spfinger.calib.problem import CalibrationProblem
 from spfinger.calib.solve import identify

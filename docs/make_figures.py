@@ -9,6 +9,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+
 from spfinger.kinematics import FingerModel, nominal_params
 
 HERE = Path(__file__).parent / "img"

@@ -19,6 +19,7 @@ def open_bus(interface: str = "virtual", channel: str | None = None,
              bitrate: int = 250_000, **kwargs: Any) -> Any:
     """Open a python-can bus; raises DriveError with the interface named on failure."""
     import can
+
     from spfinger.drivers.errors import DriveError
 
     ch = channel if channel is not None else DEFAULT_CHANNELS.get(interface)

@@ -28,6 +28,7 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+
 from spfinger.drivers.cia402 import MC3001
 from spfinger.drivers.errors import DriveError, DriveSilentError
 from spfinger.drivers.od import SYNC_ID, BusBudget

@@ -3,7 +3,7 @@
 One definition for the driver and for the simulated drives (``sim`` builds its
 ``canopen.LocalNode`` object dictionary from :func:`object_dictionary`).
 
-Facts (DESIGN.md "CAN facts", checked against CiA 402 where they matter here): 0x6040
+Facts (docs/drivers.md, checked against CiA 402 where they matter here): 0x6040
 controlword, 0x6041 statusword, 0x6060/0x6061 modes of operation (1 PP, 3 PV, 6 homing,
 8 CSP, 9 CSV, 10 CST), 0x6064 position actual, 0x606C velocity actual, 0x607A target
 position, 0x60FF target velocity, 0x6081 profile velocity, 0x6083/0x6084 profile

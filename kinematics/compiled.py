@@ -21,6 +21,7 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+
 from spfinger.kinematics.errors import LoopClosureError, SpfingerError
 from spfinger.kinematics.model import FingerModel
 
@@ -49,6 +50,7 @@ def generate_c(model: FingerModel, name: str = "spfinger_fk_jac", real: str = "d
         ``casadi_real``: double on a host, float for the microcontroller.
     """
     import casadi as ca
+
     from spfinger.kinematics.symbolic import fk_jacobian_function
 
     f = fk_jacobian_function(model.p, model.branches, name=name)

@@ -1,14 +1,15 @@
 """The nominal finger: how it is built, and the check of every design target.
 
 The paper gives no dimensions, so spfinger designs a nominal geometry that fits it
-(DESIGN.md, "Nominal geometry"). :func:`nominal_design` constructs it deterministically and
-:func:`check_design` measures it against :class:`DesignTargets`; the shipped file
+(docs/kinematics.md, "The nominal finger"). :func:`nominal_design` constructs it
+deterministically and :func:`check_design` measures it against :class:`DesignTargets`; the
+shipped file
 ``kinematics/data/nominal.json`` is ``nominal_design()`` written out, and a test holds the
 two together. Run ``python -m spfinger.kinematics.design --out FILE`` to regenerate it.
 
 Construction (the reasoning is in ``docs/kinematics.md``):
 
-1. The planar linkage of the feasibility study (DESIGN.md), which closes every loop over
+1. The planar linkage of the feasibility study (docs/kinematics.md), which closes every loop over
    its motor box with margin ≤ 0.92, is the flexion-plane layout.
 2. The joint centres stay in the mid-plane (x = 0). Rods l2 and l3 overlap in z (−4…8 mm)
    and must pass each other, but that is done with cranked rods or offset clevises: only
@@ -32,6 +33,7 @@ import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
+
 from spfinger.kinematics.model import FingerModel
 from spfinger.kinematics.params import FingerParams, save_params
 
@@ -56,7 +58,7 @@ SPEED_LIMITS = (1.0, 10.0, 10.0)
 
 @dataclass(frozen=True)
 class DesignTargets:
-    """What the nominal finger must meet (DESIGN.md, "Nominal geometry")."""
+    """What the nominal finger must meet (docs/kinematics.md, "The nominal finger")."""
 
     envelope_mm: tuple[float, float, float] = (23.0, 20.0, 95.0)
     material_mm: float = 3.0          # link material around each joint centre (x and y)
@@ -150,8 +152,8 @@ def nominal_design() -> FingerParams:
             "name": "spfinger nominal finger",
             "units": {"length": "mm", "angle": "rad"},
             "provenance": {"made_by": "spfinger.kinematics.design.nominal_design",
-                           "basis": "DESIGN.md feasibility layout; motor box derived "
-                                    "from the joint targets"},
+                           "basis": "the feasibility layout of docs/kinematics.md; motor box "
+                                    "derived from the joint targets"},
             "speed_limits_source": "assumed (paper gives none); see kinematics/design.py",
         },
     )

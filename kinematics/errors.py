@@ -78,7 +78,7 @@ class LoopClosureError(SpfingerError, ValueError):
     Attributes
     ----------
     loop : int
-        Which loop (1..4, DESIGN.md numbering; 1 = rod l2 / q2 ... 4 = rod l5 / q4).
+        Which loop (1..4, docs/kinematics.md numbering; 1 = rod l2 / q2 ... 4 = rod l5 / q4).
     index : int or None
         Index of the first failing pose in a batch (0-based), None for a single pose.
     pose : numpy.ndarray

@@ -314,6 +314,7 @@ def read_table(path: str | os.PathLike[str], required: tuple[str, ...],
     import io
 
     import pandas as pd
+
     from spfinger.kinematics.errors import InputError
 
     src = str(path)

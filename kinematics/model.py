@@ -1,6 +1,6 @@
 """The finger's loop-closure kinematics (numpy, batched).
 
-Conventions are DESIGN.md's: base frame O at the MCP joint, finger along +z when straight,
+Conventions (docs/kinematics.md): base frame O at the MCP joint, finger along +z when straight,
 flexion about local x, abduction about base y. Motors ``M = (m1 rad, m2 mm, m3 mm)``,
 joints ``Q = (q1, q2, q3, q4, β)`` rad, fingertip ``X`` mm in the base frame.
 
@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
+
 from spfinger.kinematics import _loops as L
 from spfinger.kinematics.errors import (
     InputError,
@@ -127,7 +128,7 @@ class FingerModel:
     params : FingerParams
         Geometry, motor calibration, limits. When ``params.branches`` is None the assembly
         mode is derived: in each loop the solution nearest zero at the motor offsets (the
-        straight finger), as DESIGN.md fixes it.
+        straight finger), as docs/kinematics.md fixes it.
 
     Raises
     ------

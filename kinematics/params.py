@@ -1,6 +1,6 @@
 """Finger parameters: the geometry, motor calibration and limits, and the parameter file.
 
-The parameter file is a contract (DESIGN.md, "Contracts"): ``schema`` =
+The parameter file is a contract (docs/architecture.md, "File contracts"): ``schema`` =
 ``spfinger.params/1``; ``geometry`` holds every vector as ``[x, y, z]`` in mm and ``l2..l5``
 in mm; ``motors`` holds ``offset`` ``[o1, o2, o3]``, ``abduction_ratio``, ``limits``
 ``[[lo1, hi1], [lo2, hi2], [lo3, hi3]]`` (rad, mm, mm) and ``speed_limits`` (rad/s, mm/s,
@@ -19,6 +19,7 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
+
 from spfinger.kinematics.errors import InputError, ParameterError
 from spfinger.kinematics.fileio import atomic_write_text
 
@@ -100,7 +101,7 @@ class FingerParams:
     ----------
     vectors : dict of str to numpy.ndarray, shape (3,)
         The geometry vectors of :data:`VECTOR_NAMES` in mm, each in its frame
-        (DESIGN.md, "The kinematic model").
+        (docs/kinematics.md, "Conventions").
     lengths : dict of str to float
         Rod lengths ``l2..l5`` in mm.
     offsets : numpy.ndarray, shape (3,)

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 import numpy as np
+
 from spfinger.kinematics.errors import ParameterError
 
 __all__ = ["SECTIONS", "Backlash", "CameraModel", "Cameras", "DriveModel", "HallError",

@@ -13,6 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
 from spfinger.kinematics import FingerModel
 from spfinger.planners.paths import Path
 

@@ -13,6 +13,7 @@ inverse of the identified velocity loops.
 from __future__ import annotations
 
 import numpy as np
+
 from spfinger.kinematics.readings import hall_error
 from spfinger.kinematics.sections import Backlash, DriveModel, HallError, section_of
 from spfinger.planners.control import StepResult

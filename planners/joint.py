@@ -22,6 +22,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+
 from spfinger.kinematics import FingerModel
 
 __all__ = ["JointPlan", "plan_min_duration", "plan_paper", "steps_feasible"]

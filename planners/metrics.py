@@ -1,4 +1,4 @@
-"""Tracking metrics with the paper's definitions (DESIGN.md, "Metrics").
+"""Tracking metrics with the paper's definitions (docs/planners.md, "Metrics").
 
 Inputs are measured tracks: one point per video frame (mm, in the path's frame), from the
 simulated camera now and from any real tracker later, with a per-point σ.
@@ -23,6 +23,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+
 from spfinger.planners.paths import Path
 
 __all__ = ["TrialMetrics", "combine", "point_sigma", "rest_points", "score_track",

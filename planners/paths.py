@@ -21,6 +21,7 @@ import math
 from abc import ABC, abstractmethod
 
 import numpy as np
+
 from spfinger.kinematics.frames import PLANE_AXES
 
 __all__ = ["PAPER_SPEED", "PAPER_SPEEDS", "PLANES", "Path", "Polyline", "circle", "paper_path",

@@ -27,6 +27,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
+
 from spfinger.kinematics.errors import InputError, SpfingerError
 from spfinger.planners.control import Kinematics, StepResult, motor_velocities
 from spfinger.planners.drive_model import (

@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
 from spfinger.kinematics import FingerParams
 from spfinger.sim.drive import DriveEffects
 from spfinger.sim.finger import SimulatedFinger

@@ -13,6 +13,7 @@ import random
 from collections.abc import Sequence
 
 import numpy as np
+
 from spfinger.drivers.units import FINGER_UNITS, AxisUnits
 from spfinger.kinematics import FingerModel, FingerParams
 from spfinger.sim.drive import AxisDrive, AxisDynamics, DriveEffects, default_dynamics

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+
 from spfinger.kinematics import FingerParams
 from spfinger.kinematics.frames import PLANE_AXES
 

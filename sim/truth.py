@@ -14,6 +14,7 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
+
 from spfinger.kinematics import (
     FingerModel,
     FingerParams,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from spfinger.kinematics import FingerModel, nominal_params
 from spfinger.kinematics.params import N_PARAMS
 

@@ -44,3 +44,57 @@ def test_the_installed_package_maps_every_folder():
     assert Path(spfinger.sim.__file__).parent.name == "sim"
     assert (spfinger.datasets.shipped_dir() / "static_3d.csv").is_file()
     assert (spfinger.datasets.shipped_dir() / "truth" / "default_truth.json").is_file()
+
+
+#: package → the spfinger packages its modules may import at run time
+ALLOWED = {
+    "kinematics": {"kinematics"},
+    "calib": {"kinematics", "calib"},
+    "planners": {"kinematics", "planners"},
+    "drivers": {"drivers", "kinematics.errors"},
+    "sim": {"kinematics", "drivers", "sim"},
+}
+
+
+def _runtime_imports(path: Path) -> list[tuple[int, str]]:
+    """spfinger modules imported by ``path``, outside ``if TYPE_CHECKING:`` blocks."""
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    skip: set[int] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test):
+            skip |= {id(n) for b in node.body for n in ast.walk(b)}
+    out = []
+    for node in ast.walk(tree):
+        if id(node) in skip:
+            continue
+        if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names = [node.module]
+        elif isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        else:
+            continue
+        out += [(node.lineno, n[len("spfinger."):]) for n in names
+                if n.startswith("spfinger.")]
+    return out
+
+
+def test_dependencies_point_one_way():
+    bad = []
+    for pkg, allowed in ALLOWED.items():
+        for f in (ROOT / pkg).rglob("*.py"):
+            for line, mod in _runtime_imports(f):
+                if not any(mod == a or mod.startswith(a + ".") for a in allowed):
+                    bad.append(f"{f.relative_to(ROOT)}:{line} imports spfinger.{mod}")
+    assert bad == []
+
+
+def test_docs_and_code_stand_alone():
+    """Nothing in the product points at the developers' notes outside the repository."""
+    hits = []
+    for f in [*ROOT.glob("*.md"), *(ROOT / "docs").rglob("*.md"),
+              *[f for d in SOURCES for f in (ROOT / d).rglob("*.py")]]:
+        text = f.read_text(encoding="utf-8")
+        for needle in ("DESIGN.md", "../shared", "shared/seed"):
+            if needle in text and f.name != "test_layout.py":
+                hits.append(f"{f.relative_to(ROOT)}: {needle}")
+    assert hits == []

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+
 from spfinger.calib.datasets import Dataset
 from spfinger.sim.collect import simulate_3d, simulate_planar
 

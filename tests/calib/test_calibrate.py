@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from spfinger.calib.pipeline import CalibrationOptions, calibrate
 from spfinger.calib.problem import CalibrationProblem
 from spfinger.calib.uncertainty import crb_floor
@@ -11,7 +12,6 @@ from spfinger.calib.validate import fit_variants
 from spfinger.kinematics import nominal_params
 from spfinger.sim.drive import DriveEffects
 from spfinger.sim.truth import draw_truth
-
 from tests.calib.helpers import make_3d, make_planar
 
 NOM = nominal_params()

@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pytest
+
 from spfinger.calib.datasets import load_dataset, write_dataset
 from spfinger.kinematics import InputError, nominal_params
 

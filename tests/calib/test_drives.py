@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+
 from spfinger.calib.drives import StepRecord, _response, identify_axis, identify_drives
 from spfinger.calib.errors import CalibrationError
 from spfinger.sim.drive import DriveEffects, default_dynamics

@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from spfinger.calib.errors import IdentifiabilityError, TooFewPosesError
 from spfinger.calib.identifiability import analyse, choose
 from spfinger.calib.problem import CalibrationProblem
 from spfinger.kinematics import nominal_params
 from spfinger.kinematics.params import PARAM_NAMES
 from spfinger.sim.truth import draw_truth
-
 from tests.calib.helpers import make_3d
 
 NOM = nominal_params()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+
 from spfinger.calib.measurement import Camera, Rigid, kabsch, so3_exp, umeyama_2d
 
 

@@ -10,6 +10,7 @@ import time
 
 import numpy as np
 import pytest
+
 from spfinger.drivers.bus import open_bus
 from spfinger.drivers.errors import DriveError, DriveSilentError, EmergencyError, SdoError
 from spfinger.drivers.finger import CANFinger

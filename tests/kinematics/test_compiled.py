@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from spfinger.kinematics import LoopClosureError
 from spfinger.kinematics.compiled import CompiledFK, CompilerUnavailable
-
 from tests.conftest import box_samples
 
 

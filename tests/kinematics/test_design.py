@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+
 from spfinger.kinematics import nominal_params
 from spfinger.kinematics.design import DesignTargets, check_design, nominal_design
 

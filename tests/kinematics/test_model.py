@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+
 from spfinger.kinematics import FingerModel, LimitError, LoopClosureError, UnreachableError
 from spfinger.kinematics.params import N_PARAMS, PARAM_NAMES
-
 from tests.conftest import box_samples
 
 
@@ -23,7 +23,7 @@ def ry(a):
 
 
 def loop_residuals(model: FingerModel, m, q) -> np.ndarray:
-    """The four loop equations of DESIGN.md written out directly (independent of the
+    """The four loop equations of docs/kinematics.md written out directly (independent of the
     solver's reduced forms): rod length minus the distance between its ends, mm."""
     g = model.params.vectors
     L = model.params.lengths

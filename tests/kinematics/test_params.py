@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pytest
+
 from spfinger.kinematics import (
     FingerModel,
     ParameterError,

@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pytest
+
 from spfinger.kinematics import load_params, nominal_params, save_params
 from spfinger.kinematics.errors import ParameterError
 from spfinger.kinematics.sections import (

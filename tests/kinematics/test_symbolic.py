@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import numpy as np
-from spfinger.kinematics import symbolic
 
+from spfinger.kinematics import symbolic
 from tests.conftest import box_samples
 
 

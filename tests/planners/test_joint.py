@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from spfinger.kinematics import FingerModel, nominal_params
 from spfinger.planners.joint import DELTA, plan_min_duration, plan_paper, steps_feasible
-
 from tests.conftest import perturbed_params
 
 CASES = 150

@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+
 from spfinger.planners.estimator import AbductionEstimator
 from spfinger.planners.metrics import (
     combine,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from spfinger.kinematics import FingerModel, InputError
 from spfinger.planners.control import Kinematics, motor_velocities
 from spfinger.planners.paths import Polyline, paper_path, paper_speed

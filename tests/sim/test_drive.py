@@ -7,6 +7,7 @@ import random
 
 import numpy as np
 import pytest
+
 from spfinger.drivers.units import FINGER_UNITS
 from spfinger.sim.drive import AxisDrive, AxisDynamics, DriveEffects
 

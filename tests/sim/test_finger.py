@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+
 from spfinger.kinematics import FingerModel, load_params
 from spfinger.planners.interface import Finger
 from spfinger.sim.collect import collect_static, random_poses

@@ -8,10 +8,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from spfinger.calib.datasets import load_dataset, write_dataset
-from spfinger.kinematics import load_params
 
+from spfinger.calib.datasets import load_dataset, write_dataset
 from spfinger.cli import main
+from spfinger.kinematics import load_params
 
 ROOT = Path(__file__).resolve().parents[2]
 DATA = ROOT / "datasets"

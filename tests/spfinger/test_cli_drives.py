@@ -5,10 +5,10 @@ from __future__ import annotations
 import json
 
 import pytest
-from spfinger.kinematics import load_params
-from spfinger.planners.task import drives_of
 
 from spfinger.cli import main
+from spfinger.kinematics import load_params
+from spfinger.planners.task import drives_of
 
 
 def test_identify_drives_on_the_simulator(tmp_path, capsys):

@@ -16,11 +16,11 @@ from pathlib import Path
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+
+from spfinger.cli import main
 from spfinger.datasets import shipped_dir
 from spfinger.kinematics import nominal_params
 from spfinger.kinematics.params import dumps_params
-
-from spfinger.cli import main
 
 DATA = shipped_dir()
 NOMINAL = dumps_params(nominal_params()).encode()

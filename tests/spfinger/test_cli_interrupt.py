@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pytest
+
 from spfinger.cli import main
 from spfinger.datasets import shipped_dataset
 

@@ -7,9 +7,9 @@ import json
 
 import numpy as np
 import pytest
-from spfinger.kinematics import FingerModel, nominal_params
 
 from spfinger.cli import main
+from spfinger.kinematics import FingerModel, nominal_params
 
 
 def _rows(path):

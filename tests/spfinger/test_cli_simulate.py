@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import numpy as np
-from spfinger.calib.datasets import load_dataset
-from spfinger.kinematics import FingerModel, load_params
 
+from spfinger.calib.datasets import load_dataset
 from spfinger.cli import main
+from spfinger.kinematics import FingerModel, load_params
 
 
 def test_ideal_zero_noise_3d_set_is_truth_fk(tmp_path):

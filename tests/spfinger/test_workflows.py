@@ -8,10 +8,10 @@ import json
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
+
 from spfinger.kinematics import InputError, nominal_params, save_params
 from spfinger.planners.paths import paper_path
 from spfinger.sim.measure import Camera
-
 from spfinger.workflows import camera_rotation, track_in_path_frame
 
 
