@@ -1,5 +1,13 @@
 """The command modules of the ``spfinger`` CLI, in ``--help`` order."""
 
-from spfinger.commands import calib_cmds, demo, drive_cmds, kinematics_cmds, run_cmds, sim_cmds
+from spfinger.commands import (
+    calib_cmds,
+    data_cmds,
+    demo,
+    drive_cmds,
+    kinematics_cmds,
+    run_cmds,
+    sim_cmds,
+)
 
-COMMAND_MODULES = (demo, kinematics_cmds, sim_cmds, calib_cmds, drive_cmds, run_cmds)
+COMMAND_MODULES = (demo, data_cmds, kinematics_cmds, sim_cmds, calib_cmds, drive_cmds, run_cmds)
