@@ -21,7 +21,6 @@ import numpy as np
 from spfinger.calib.datasets import Dataset
 from spfinger.calib.design import DOptimal, PathVariance, design_poses
 from spfinger.calib.pipeline import CalibrationOptions, calibrate
-from spfinger.commands.calib_cmds import paper_task_paths
 from spfinger.kinematics import FingerModel, nominal_params
 from spfinger.planners.paths import PLANES, paper_path
 from spfinger.sim.collect import collect_static, random_poses
@@ -29,6 +28,7 @@ from spfinger.sim.drive import DriveEffects
 from spfinger.sim.finger import SimulatedFinger
 from spfinger.sim.measure import PointDevice
 from spfinger.sim.truth import DEFAULT_TRUTH_SEED, draw_truth
+from spfinger.studies import paper_task_paths
 
 
 def measure(truth, poses, seed, effects):

@@ -34,6 +34,7 @@ __all__ = [
     "check_speed",
     "format_combined",
     "format_scores",
+    "paper_task_paths",
     "paper_trial_counts",
     "plot_trials",
     "repeatability_study",
@@ -424,3 +425,20 @@ def repeatability_tables(rows: Sequence[dict[str, Any]], planners: Sequence[str]
                 out.append(line)
         out.append("")
     return "\n".join(out)
+
+
+def paper_task_paths(params: Any, planes: list[str], points: int = 40) -> list[Any]:
+    """The paper's six paths (those of ``planes``) as :class:`spfinger.calib.design.TaskPath`:
+    ``points`` points along each, their motors from the IK of ``params``."""
+    from spfinger.calib.design import TaskPath
+    from spfinger.planners.paths import PLANES, paper_path
+
+    model = FingerModel(params)
+    out = []
+    for plane in planes:
+        eu, ev, _ = PLANES[plane]
+        for name in ("square", "circle", "step"):
+            path = paper_path(name, plane)
+            tips = path.point_at(np.linspace(0.0, path.length, points))
+            out.append(TaskPath(model.motors_from_tip(tips), np.stack([eu, ev])))
+    return out

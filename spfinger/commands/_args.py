@@ -22,6 +22,7 @@ __all__ = [
     "backend_from",
     "clashing_paths",
     "dwell_seconds",
+    "hall_period",
     "in_path",
     "int_at_least",
     "out_path",
@@ -92,6 +93,24 @@ def dwell_seconds(text: str) -> float:
     v = _number(text)
     if not 0 <= v <= 10:
         raise argparse.ArgumentTypeError(f"dwell must be 0-10 s (got {text})")
+    return v
+
+
+def hall_period(text: str) -> float | None:
+    """``--hall-period``: a period in rad, ``auto`` (the drive units'), or ``off``."""
+    from spfinger.drivers.units import FINGER_UNITS
+
+    if text == "off":
+        return None
+    if text == "auto":
+        return FINGER_UNITS[0].hall_period
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"takes a period in rad, auto or off (got {text!r})"
+                                         ) from None
+    if not 0 < v < 2 * math.pi:
+        raise argparse.ArgumentTypeError(f"must be between 0 and 2π rad (got {text})")
     return v
 
 

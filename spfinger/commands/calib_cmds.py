@@ -10,6 +10,7 @@ from typing import Any
 
 from spfinger.commands._args import (
     add_params_option,
+    hall_period,
     in_path,
     int_at_least,
     out_path,
@@ -52,7 +53,7 @@ def register(sub: Any) -> None:
                         "well determined (default 1)")
     p.add_argument("--folds", type=_folds, default=5,
                    help="cross-validation folds: 0 (none) or 2-50 (default 5)")
-    p.add_argument("--hall-period", default="auto", metavar="RAD|auto|off",
+    p.add_argument("--hall-period", type=hall_period, default="auto", metavar="RAD|auto|off",
                    help="also estimate the abduction motor's Hall interpolation error, one "
                         "harmonic of this period (rad at the output); auto (default): the "
                         "period the drive units give (spfinger.drivers.units), off: not modelled")
@@ -128,7 +129,7 @@ def run_calibrate(args: argparse.Namespace) -> int:
         loss=args.loss, f_scale=args.f_scale, use_prior=not args.no_prior,
         priors=Priors.load(args.priors) if args.priors else None,
         min_information=args.min_information, folds=args.folds, validation=val,
-        hall_period=hall_period(args.hall_period),
+        hall_period=args.hall_period,
         progress=None if args.quiet else (lambda s: print(s, file=sys.stderr, flush=True)))
     result = calibrate(data, nominal, opts)
     with staged_outputs() as out:
@@ -154,26 +155,6 @@ def run_export(args: argparse.Namespace) -> int:
     return 0
 
 
-def hall_period(text: str) -> float | None:
-    """``--hall-period``: a period in rad, ``auto`` (the drive units'), or ``off``."""
-    from spfinger.drivers.units import FINGER_UNITS
-    from spfinger.kinematics.errors import InputError
-
-    if text == "off":
-        return None
-    if text == "auto":
-        return FINGER_UNITS[0].hall_period
-    try:
-        v = float(text)
-    except ValueError:
-        raise InputError("--hall-period takes a period in rad, auto or off",
-                         column="--hall-period", value=text) from None
-    if not 0 < v < 2 * math.pi:
-        raise InputError("--hall-period must be between 0 and 2π rad",
-                         column="--hall-period", value=text)
-    return v
-
-
 def run_design(args: argparse.Namespace) -> int:
     import numpy as np
 
@@ -189,6 +170,8 @@ def run_design(args: argparse.Namespace) -> int:
         if bad or not planes:
             raise InputError("--planes takes flexion and/or abduction", column="--planes",
                              value=args.planes)
+        from spfinger.studies import paper_task_paths
+
         criterion = PathVariance(FingerModel(params), paper_task_paths(params, planes))
     else:
         criterion = DOptimal()
@@ -210,23 +193,3 @@ def run_design(args: argparse.Namespace) -> int:
               f"{d.value_random:.1f} for random poses (per-direction uncertainty "
               f"×{np.exp(-gain / 2):.2f} on the geometric mean)")
     return 0
-
-
-def paper_task_paths(params: Any, planes: list[str], points: int = 40) -> list[Any]:
-    """The paper's six paths (those of ``planes``) as :class:`spfinger.calib.design.TaskPath`:
-    ``points`` points along each, their motors from the IK of ``params``."""
-    import numpy as np
-
-    from spfinger.calib.design import TaskPath
-    from spfinger.kinematics import FingerModel
-    from spfinger.planners.paths import PLANES, paper_path
-
-    model = FingerModel(params)
-    out = []
-    for plane in planes:
-        eu, ev, _ = PLANES[plane]
-        for name in ("square", "circle", "step"):
-            path = paper_path(name, plane)
-            tips = path.point_at(np.linspace(0.0, path.length, points))
-            out.append(TaskPath(model.motors_from_tip(tips), np.stack([eu, ev])))
-    return out

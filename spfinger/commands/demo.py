@@ -32,7 +32,7 @@ def run(args: argparse.Namespace) -> int:
     from spfinger.calib.export import export_params
     from spfinger.calib.pipeline import CalibrationOptions, calibrate
     from spfinger.calib.report import summary_table, write_report
-    from spfinger.commands.calib_cmds import hall_period
+    from spfinger.commands._args import hall_period
     from spfinger.datasets import shipped_dir
     from spfinger.kinematics import nominal_params, save_params
     from spfinger.kinematics.design import check_design

@@ -119,4 +119,6 @@ def test_hall_period_option(tmp_path, capsys):
     hall = json.loads(auto.read_text())["hall"]
     assert hall["period"] == pytest.approx(2 * np.pi / 32) and hall["amplitude"] > 0
     assert "hall" not in json.loads(off.read_text())
-    _fails(tmp_path, capsys, [src, "--hall-period", "soon"], "--hall-period")
+    with pytest.raises(SystemExit) as exc:          # a usage error
+        main(["calibrate", src, "--hall-period", "soon", "--out", str(tmp_path / "x.json")])
+    assert exc.value.code == 2 and "--hall-period" in capsys.readouterr().err
