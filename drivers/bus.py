@@ -8,6 +8,8 @@ python-can interface (``pcan`` with channel ``PCAN_USBBUS1``, ``socketcan`` ``ca
 
 from __future__ import annotations
 
+import gc
+import logging
 from typing import Any
 
 __all__ = ["DEFAULT_CHANNELS", "open_bus", "parse_bus_kwargs"]
@@ -23,13 +25,22 @@ def open_bus(interface: str = "virtual", channel: str | None = None,
     from spfinger.drivers.errors import DriveError
 
     ch = channel if channel is not None else DEFAULT_CHANNELS.get(interface)
+    # a bus whose constructor fails half-way warns "not properly shut down" when it is
+    # collected, a second line after the error: keep python-can quiet until it is gone
+    log = logging.getLogger("can")
+    level = log.level
+    log.setLevel(logging.ERROR)
     try:
-        if interface in ("virtual", "udp_multicast"):
-            return can.Bus(interface=interface, channel=ch, **kwargs)
-        return can.Bus(interface=interface, channel=ch, bitrate=bitrate, **kwargs)
-    except (can.CanError, OSError, ImportError, ValueError) as exc:
-        raise DriveError(f"cannot open CAN interface {interface!r} channel {ch!r}: "
-                         f"{exc}") from None
+        try:
+            if interface in ("virtual", "udp_multicast"):
+                return can.Bus(interface=interface, channel=ch, **kwargs)
+            return can.Bus(interface=interface, channel=ch, bitrate=bitrate, **kwargs)
+        except (can.CanError, OSError, ImportError, ValueError, TypeError) as exc:
+            message = f"cannot open CAN interface {interface!r} channel {ch!r}: {exc}"
+        gc.collect()
+    finally:
+        log.setLevel(level)
+    raise DriveError(message)
 
 
 def parse_bus_kwargs(items: list[str] | None) -> dict[str, Any]:

@@ -42,8 +42,7 @@ def atomic_open(path: str | os.PathLike[str], mode: str = "w") -> Iterator[IO]:
     target = Path(path)
     _refuse_directory(target)
     with _parent_created(target):
-        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp",
-                                   dir=target.parent)
+        fd, tmp = _mkstemp(target)
         try:
             # mkstemp makes the file 0600; give it the mode a plain open() would have
             os.chmod(tmp, 0o666 & ~_umask())
@@ -76,11 +75,15 @@ def _parent_created(target: Path) -> Iterator[None]:
         if parent.exists():
             break
         missing = parent
+    from spfinger.kinematics.errors import InputError
+
+    blocker = next((p for p in [target.parent, *target.parent.parents]
+                    if p.exists() and not p.is_dir()), None)
+    if blocker is not None:
+        raise InputError("is a file, so no output can go inside it", source=str(blocker))
     try:
         target.parent.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        from spfinger.kinematics.errors import InputError
-
         raise InputError(f"cannot create the output folder: {exc.strerror or exc}",
                          source=str(target.parent)) from None
     try:
@@ -89,6 +92,17 @@ def _parent_created(target: Path) -> Iterator[None]:
         if missing is not None:
             shutil.rmtree(missing, ignore_errors=True)
         raise
+
+
+def _mkstemp(target: Path) -> tuple[int, str]:
+    """A temporary file beside ``target``; an error names ``target``, not the temporary."""
+    try:
+        return tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    except OSError as exc:
+        from spfinger.kinematics.errors import InputError
+
+        raise InputError(f"cannot write here: {exc.strerror or exc}",
+                         source=str(target)) from None
 
 
 class StagedOutputs:
@@ -109,8 +123,7 @@ class StagedOutputs:
         target = Path(path)
         _refuse_directory(target)
         self._stack.enter_context(_parent_created(target))
-        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp",
-                                   dir=target.parent)
+        fd, tmp = _mkstemp(target)
         os.close(fd)
         os.chmod(tmp, 0o666 & ~_umask())
         self._items.append((Path(tmp), target))
@@ -124,8 +137,14 @@ class StagedOutputs:
 
             raise InputError("exists and is not a directory", source=str(target))
         self._stack.enter_context(_parent_created(target))
-        tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".tmp",
-                                    dir=target.parent))
+        try:
+            tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".tmp",
+                                        dir=target.parent))
+        except OSError as exc:
+            from spfinger.kinematics.errors import InputError
+
+            raise InputError(f"cannot write here: {exc.strerror or exc}",
+                             source=str(target)) from None
         self._items.append((tmp, target))
         return tmp
 

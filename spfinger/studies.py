@@ -166,8 +166,8 @@ def run_path_study(params: FingerParams, path_name: str, plane: str, *, trials: 
     camera_calibration : a parameter file from a static camera calibration of ``plane``:
         its image-plane rotation straightens the camera tracks.
     seed : seed of the camera noise.
-    progress : called with a line when the trials start (all inputs checked) and one per
-        trial.
+    progress : called with a line when the trials start (inputs checked, the finger
+        ready) and one per trial.
 
     Raises
     ------
@@ -196,9 +196,6 @@ def run_path_study(params: FingerParams, path_name: str, plane: str, *, trials: 
     backend = backend or Backend()
     truth = truth or default_truth()
     rotation = camera_rotation(camera_calibration, plane) if camera_calibration else None
-    if progress is not None:
-        progress(f"running {trials} trials of the {plane} {path_name} at {speed:g} mm/s, "
-                 f"{planner} planner, {backend.describe()} backend")
     path = paper_path(path_name, plane)
     kin = Kinematics(FingerModel(params))
     rng = np.random.default_rng(seed)
@@ -206,6 +203,9 @@ def run_path_study(params: FingerParams, path_name: str, plane: str, *, trials: 
     with open_backend(backend.kind, truth, interface=backend.interface,
                       channel=backend.channel, bitrate=backend.bitrate,
                       bus_kwargs=backend.bus_kwargs) as (finger, sim_finger):
+        if progress is not None:
+            progress(f"running {trials} trials of the {plane} {path_name} at {speed:g} "
+                     f"mm/s, {planner} planner, {backend.describe()} backend")
         cam = None
         if sim_finger is not None:
             cam = Camera.for_paths(truth, plane, path.waypoints.mean(axis=0))

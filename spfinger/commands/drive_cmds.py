@@ -51,10 +51,10 @@ def run(args: argparse.Namespace) -> int:
     params = load_params(args.params)
     truth = resolve_truth(args.truth)[0]
     backend = backend_from(args)
-    print(f"identifying the drives on the {backend.describe()} backend", file=sys.stderr)
     with open_backend(backend.kind, truth, interface=backend.interface,
                       channel=backend.channel, bitrate=backend.bitrate,
                       bus_kwargs=backend.bus_kwargs) as (finger, _):
+        print(f"identifying the drives on the {backend.describe()} backend", file=sys.stderr)
         ident = identify_drives(finger, params.limits, params.speed_limits,
                                 fraction=args.fraction, hold_s=args.hold,
                                 progress=lambda s: print(s, file=sys.stderr))
