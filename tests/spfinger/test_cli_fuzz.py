@@ -74,7 +74,18 @@ def corrupted(draw: Callable, data: bytes) -> bytes:
     return bytes(out)
 
 
-def _run(capsys, files: dict[str, bytes], argv: list[str]) -> None:
+@pytest.fixture(scope="module")
+def outcomes():
+    """Exit codes seen per command: the fuzzing must have hit real errors, not only files
+    that stayed valid (else it tested nothing)."""
+    seen: dict[str, set[int]] = {}
+    yield seen
+    for command, codes in seen.items():
+        assert 1 in codes, f"no corrupted input made {command} fail: {codes}"
+
+
+def _run(capsys, files: dict[str, bytes], argv: list[str],
+         seen: dict[str, set[int]] | None = None) -> None:
     """Run ``argv`` (``{name}`` → a path in a fresh folder holding ``files``) and check the
     contract."""
     work = Path(tempfile.mkdtemp(prefix="spf-fuzz-"))
@@ -86,6 +97,8 @@ def _run(capsys, files: dict[str, bytes], argv: list[str]) -> None:
         capsys.readouterr()
         rc = main(args)
         err = capsys.readouterr().err.strip()
+        if seen is not None:
+            seen.setdefault(argv[0], set()).add(rc)
         if rc in (0, 3):
             return
         assert rc == 1, (rc, err)
@@ -104,63 +117,66 @@ SETTINGS = settings(max_examples=40, deadline=None, derandomize=True,
 
 @SETTINGS
 @given(motors=corrupted(MOTORS), params=st.one_of(st.just(NOMINAL), corrupted(NOMINAL)))
-def test_fk(capsys, motors, params):
+def test_fk(capsys, outcomes, motors, params):
     _run(capsys, {"m.csv": motors, "p.json": params},
-         ["fk", "--params", "{d}/p.json", "--motors", "{d}/m.csv", "--out", "{d}/out/fk.csv"])
+         ["fk", "--params", "{d}/p.json", "--motors", "{d}/m.csv", "--out", "{d}/out/fk.csv"],
+         outcomes)
 
 
 @SETTINGS
 @given(points=corrupted(POINTS))
-def test_ik(capsys, points):
+def test_ik(capsys, outcomes, points):
     _run(capsys, {"x.csv": points, "p.json": NOMINAL},
-         ["ik", "--params", "{d}/p.json", "--points", "{d}/x.csv", "--out", "{d}/ik.csv"])
+         ["ik", "--params", "{d}/p.json", "--points", "{d}/x.csv", "--out", "{d}/ik.csv"],
+         outcomes)
 
 
 @settings(SETTINGS, max_examples=25)
 @given(data=st.one_of(corrupted(STATIC_3D), st.just(STATIC_3D)),
        meta=st.one_of(st.just(STATIC_META), corrupted(STATIC_META)))
-def test_calibrate(capsys, data, meta):
+def test_calibrate(capsys, outcomes, data, meta):
     _run(capsys, {"d.csv": data, "d.json": meta},
          ["calibrate", "{d}/d.csv", "--folds", "0", "--quiet", "--out", "{d}/new/cal.json",
-          "--report", "{d}/new/report"])
+          "--report", "{d}/new/report"], outcomes)
 
 
 @SETTINGS
 @given(params=corrupted(NOMINAL), fmt=st.sampled_from(["json", "yaml"]))
-def test_export(capsys, params, fmt):
+def test_export(capsys, outcomes, params, fmt):
     _run(capsys, {"p.json": params},
-         ["export", "--params", "{d}/p.json", "--format", fmt, "--out", f"{{d}}/e.{fmt}"])
+         ["export", "--params", "{d}/p.json", "--format", fmt, "--out", f"{{d}}/e.{fmt}"],
+         outcomes)
 
 
 @settings(SETTINGS, max_examples=25)
 @given(track=corrupted(TRACK), meta=st.one_of(st.just(TRACK_META), corrupted(TRACK_META)))
-def test_score(capsys, track, meta):
+def test_score(capsys, outcomes, track, meta):
     _run(capsys, {"t.csv": track, "t.json": meta},
-         ["score", "{d}/t.csv", "--out", "{d}/m.json"])
+         ["score", "{d}/t.csv", "--out", "{d}/m.json"], outcomes)
 
 
 @settings(SETTINGS, max_examples=25)
 @given(poses=corrupted(MOTORS))
-def test_simulate_pose_list(capsys, poses):
+def test_simulate_pose_list(capsys, outcomes, poses):
     _run(capsys, {"poses.csv": poses},
          ["simulate", "--pose-list", "{d}/poses.csv", "--ideal", "--out", "{d}/s/d.csv",
-          "--truth-out", "{d}/s/truth.json"])
+          "--truth-out", "{d}/s/truth.json"], outcomes)
 
 
 @settings(SETTINGS, max_examples=15)
 @given(params=corrupted(NOMINAL))
-def test_design_poses(capsys, params):
+def test_design_poses(capsys, outcomes, params):
     _run(capsys, {"p.json": params},
          ["design-poses", "--params", "{d}/p.json", "--poses", "4", "--candidates", "40",
-          "--out", "{d}/poses.csv"])
+          "--out", "{d}/poses.csv"], outcomes)
 
 
 @settings(SETTINGS, max_examples=10)
 @given(params=corrupted(NOMINAL))
-def test_run_path(capsys, params):
+def test_run_path(capsys, outcomes, params):
     _run(capsys, {"p.json": params},
          ["run-path", "--params", "{d}/p.json", "--path", "step", "--trials", "1",
-          "--backend", "sim", "--dwell", "0", "--no-plots", "--out", "{d}/run"])
+          "--backend", "sim", "--dwell", "0", "--no-plots", "--out", "{d}/run"], outcomes)
 
 
 # ---- the cases of the list, by name ---------------------------------------------------------
