@@ -12,6 +12,7 @@ import argparse
 import contextlib
 import sys
 from collections.abc import Iterator, Sequence
+from typing import NoReturn
 
 from spfinger import __version__
 from spfinger.commands import COMMAND_MODULES
@@ -21,8 +22,15 @@ EXIT_ERROR = 1
 EXIT_PARTIAL = 3
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with usage errors in one line (the usage is one ``--help`` away)."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="spfinger",
         description="Calibration and identification toolchain for the 3-DoF linkage-driven "
                     "series-parallel robotic finger.",
@@ -39,7 +47,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the console script; returns the exit code.
 
     Every failure the toolchain expects (a :class:`SpfingerError`, an operating-system
-    error) becomes one line on stderr and exit code 1; argparse's usage errors exit 2;
+    error) becomes one line on stderr and exit code 1; usage errors are one line too and
+    exit 2;
     Ctrl-C exits 130. Commands stage their outputs, so none of these leaves a file behind.
     """
     from spfinger.commands._args import clashing_paths

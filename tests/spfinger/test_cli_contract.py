@@ -80,5 +80,5 @@ def test_bad_numbers_are_usage_errors(tmp_path, capsys, monkeypatch, argv, needl
     with pytest.raises(SystemExit) as exc:
         main(argv)
     err = capsys.readouterr().err
-    assert exc.value.code == 2 and needle in err.splitlines()[-1]
+    assert exc.value.code == 2 and len(err.strip().splitlines()) == 1 and needle in err
     assert list(tmp_path.iterdir()) == []
