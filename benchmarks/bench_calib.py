@@ -14,6 +14,7 @@ import statistics
 import time
 
 import numpy as np
+from _machine import describe
 
 from spfinger.calib.datasets import Dataset
 from spfinger.calib.identifiability import analyse
@@ -72,4 +73,6 @@ def main() -> None:
 
 
 if __name__ == "__main__":
+    print(describe("start"), flush=True)
     main()
+    print(describe("end"))

@@ -13,6 +13,7 @@ from __future__ import annotations
 import statistics
 
 import numpy as np
+from _machine import describe
 
 from spfinger.calib.datasets import Dataset
 from spfinger.calib.pipeline import CalibrationOptions, calibrate
@@ -87,4 +88,6 @@ def main() -> None:
 
 
 if __name__ == "__main__":
+    print(describe("start"), flush=True)
     main()
+    print(describe("end"))

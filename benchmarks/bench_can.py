@@ -14,6 +14,7 @@ import itertools
 import statistics
 
 import numpy as np
+from _machine import describe
 
 from spfinger.drivers.bus import open_bus
 from spfinger.drivers.finger import CANFinger
@@ -71,4 +72,6 @@ def main() -> None:
 
 
 if __name__ == "__main__":
+    print(describe("start"), flush=True)
     main()
+    print(describe("end"))

@@ -16,6 +16,7 @@ import statistics
 import time
 
 import numpy as np
+from _machine import describe
 
 from spfinger.kinematics import FingerModel, nominal_params
 from spfinger.kinematics.compiled import CompiledFK, CompilerUnavailable
@@ -94,4 +95,6 @@ def main() -> None:
 
 
 if __name__ == "__main__":
+    print(describe("start"), flush=True)
     main()
+    print(describe("end"))

@@ -17,6 +17,7 @@ import statistics
 import time
 
 import numpy as np
+from _machine import describe
 
 from spfinger.calib.drives import identify_drives
 from spfinger.kinematics import FingerModel
@@ -100,4 +101,6 @@ def main() -> None:
 
 
 if __name__ == "__main__":
+    print(describe("start"), flush=True)
     main()
+    print(describe("end"))

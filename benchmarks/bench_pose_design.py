@@ -17,6 +17,7 @@ import statistics
 import time
 
 import numpy as np
+from _machine import describe
 
 from spfinger.calib.datasets import Dataset
 from spfinger.calib.design import DOptimal, PathVariance, design_poses
@@ -93,4 +94,6 @@ def main() -> None:
 
 
 if __name__ == "__main__":
+    print(describe("start"), flush=True)
     main()
+    print(describe("end"))

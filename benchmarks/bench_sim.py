@@ -12,6 +12,7 @@ import statistics
 import time
 
 import numpy as np
+from _machine import describe
 
 from spfinger.sim.drive import DriveEffects
 from spfinger.sim.finger import SimulatedFinger
@@ -38,4 +39,6 @@ def main() -> None:
 
 
 if __name__ == "__main__":
+    print(describe("start"), flush=True)
     main()
+    print(describe("end"))
