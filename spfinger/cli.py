@@ -51,11 +51,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     exit 2;
     Ctrl-C exits 130. Commands stage their outputs, so none of these leaves a file behind.
     """
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    # imported after parsing: --help and usage errors need no numpy
     from spfinger.commands._args import clashing_paths
     from spfinger.kinematics.errors import SpfingerError
 
-    parser = build_parser()
-    args = parser.parse_args(argv)
     try:
         clash = clashing_paths(args)
         if clash is not None:

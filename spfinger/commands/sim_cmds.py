@@ -16,10 +16,14 @@ from spfinger.commands._args import (
 )
 
 
-def register(sub: Any) -> None:
-    from spfinger.sim.drive import DriveEffects
+#: the fields of spfinger.sim.drive.DriveEffects (a test holds them equal): listed here so
+#: that building the parser, and so `spfinger --help`, imports no numpy
+EFFECT_NAMES = ("lag", "velocity_gain", "speed_limit", "quantisation", "hall_error",
+                "backlash", "play")
 
-    effects = ", ".join(f for f in DriveEffects.__dataclass_fields__)
+
+def register(sub: Any) -> None:
+    effects = ", ".join(EFFECT_NAMES)
     p = sub.add_parser(
         "simulate", help="make a calibration or trajectory dataset on the simulated finger",
         description="Drive the simulated finger to N poses, let it settle, read its encoders "

@@ -82,3 +82,20 @@ def test_bad_numbers_are_usage_errors(tmp_path, capsys, monkeypatch, argv, needl
     err = capsys.readouterr().err
     assert exc.value.code == 2 and len(err.strip().splitlines()) == 1 and needle in err
     assert list(tmp_path.iterdir()) == []
+
+
+def test_help_needs_no_numpy():
+    """Building the parser and --help import no numpy (the names of the drive effects are
+    listed in the CLI, and must match the simulator's)."""
+    import subprocess
+    import sys
+
+    from spfinger.commands.sim_cmds import EFFECT_NAMES
+    from spfinger.sim.drive import DriveEffects
+
+    assert EFFECT_NAMES == tuple(DriveEffects.__dataclass_fields__)
+    code = ("import sys; from spfinger.cli import main\n"
+            "try:\n    main(['--help'])\nexcept SystemExit:\n    pass\n"
+            "assert 'numpy' not in sys.modules, 'numpy imported'")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
