@@ -30,6 +30,7 @@ import scipy.linalg
 from spfinger.calib.priors import Priors
 from spfinger.kinematics import FingerModel, FingerParams
 from spfinger.kinematics.params import N_PARAMS
+from spfinger.kinematics.threads import single_threaded_blas
 
 __all__ = ["Criterion", "DOptimal", "PathVariance", "PoseDesign", "TaskPath", "design_poses",
            "information_logdet"]
@@ -149,6 +150,7 @@ class PathVariance(Criterion):
         return np.einsum("nii->n", np.linalg.solve(S, T))
 
 
+@single_threaded_blas()
 def design_poses(params: FingerParams, n: int, *, sigma_mm: float = 0.1,
                  candidates: int = 3000, exchange_passes: int = 2, seed: int = 0,
                  priors: Priors | None = None, criterion: Criterion | None = None

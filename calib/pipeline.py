@@ -28,6 +28,7 @@ from spfinger.calib.validate import cross_validate, fit_variants, score
 from spfinger.kinematics import FingerParams, Registration
 from spfinger.kinematics.params import PARAM_NAMES, dumps_params, param_unit
 from spfinger.kinematics.sections import Backlash, Cameras, HallError
+from spfinger.kinematics.threads import single_threaded_blas
 
 __all__ = ["CalibrationOptions", "CalibrationResult", "calibrate"]
 
@@ -67,6 +68,7 @@ def _say(opts: CalibrationOptions, text: str) -> None:
         opts.progress(text)
 
 
+@single_threaded_blas()
 def calibrate(datasets: list[Dataset], nominal: FingerParams,
               options: CalibrationOptions | None = None) -> CalibrationResult:
     """Calibrate the finger from datasets (any mix of 3-D and camera sets).

@@ -15,7 +15,6 @@ from spfinger.commands._args import (
     positive_float,
 )
 
-
 #: the fields of spfinger.sim.drive.DriveEffects (a test holds them equal): listed here so
 #: that building the parser, and so `spfinger --help`, imports no numpy
 EFFECT_NAMES = ("lag", "velocity_gain", "speed_limit", "quantisation", "hall_error",
