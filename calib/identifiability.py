@@ -138,7 +138,9 @@ def analyse(problem: CalibrationProblem, z: np.ndarray | None = None,
     free[perm[:k]] = True
     weak = [PARAM_NAMES[i] for i in perm[k:rank]]
     # null directions of the scaled Jacobian, named (in physical units)
-    _, s, Vt = np.linalg.svd(Js, full_matrices=True)
+    # thin unless there are fewer rows than parameters: the full U of a dense scan would
+    # be rows × rows (1.4 GB at 3000 poses) for nothing; Vt is the same either way
+    _, s, Vt = np.linalg.svd(Js, full_matrices=Js.shape[0] < N_PARAMS)
     s_full = np.concatenate([s, np.zeros(N_PARAMS - s.size)])
     nulls = []
     for j in range(N_PARAMS):
