@@ -172,17 +172,24 @@ class CalibrationProblem:
         only the free ones) followed by the measurement-model columns, and no prior rows
         for them: what the identifiability analysis and the Cramér–Rao floor need.
         """
-        try:
-            model = FingerModel(self.params_at(z))
-        except ParameterError:
-            r = np.full(self.n_data, _OPEN_LOOP_PENALTY)
-            return r, (np.zeros((r.size, self.n_z)) if jacobian else None)
         q = N_PARAMS if all_params else self.free_idx.size
         pcols = np.arange(N_PARAMS) if all_params else self.free_idx
         n_cols = q + (self.n_z - self.free_idx.size)
+        try:
+            model: FingerModel | None = FingerModel(self.params_at(z))
+        except ParameterError:
+            # a trial step where a loop cannot close even at the offsets: every data row
+            # gets the penalty, and the prior rows below are still there, so the residual
+            # keeps its length whatever the step (a robust loss needs that)
+            model = None
         r_parts, J_parts = [], []
         for b in self.blocks:
             ds, mm = b.dataset, b.model
+            if model is None:
+                r_parts.append(np.full(len(ds) * mm.dim, _OPEN_LOOP_PENALTY))
+                if jacobian:
+                    J_parts.append(np.zeros((len(ds) * mm.dim, n_cols)))
+                continue
             x = z[b.cols]
             M, side = self.joint_side(z, ds)
             ev = model.evaluate(M, param_jacobian=jacobian,

@@ -189,3 +189,23 @@ def test_hall_error_identified_and_its_jacobian_exact(truth):
         return float(np.sqrt(np.mean(np.sum(e**2, axis=1))))
 
     assert rms_vs_truth(res) < 0.75 * rms_vs_truth(without)      # measured: 0.62×
+
+
+def test_a_step_that_cannot_close_keeps_the_residual_length():
+    """A trial step where a loop cannot close even at the offsets gets penalty rows, and
+    the prior rows stay: a robust loss compares residual vectors of one length."""
+    from spfinger.calib.datasets import load_dataset
+    from spfinger.calib.problem import CalibrationProblem
+    from spfinger.datasets import shipped_dataset
+
+    ds = load_dataset(shipped_dataset("static_3d.csv"))
+    pb = CalibrationProblem(NOM, [ds])
+    z = pb.initial()
+    r, J = pb.evaluate(z)
+    broken = z.copy()
+    broken[list(pb.names).index("l3")] += 30.0       # rod l3 far too long: no assembly
+    r2, J2 = pb.evaluate(broken)
+    assert r2.shape == r.shape and J2.shape == J.shape
+    assert np.all(r2[: pb.n_data] == r2[0]) and r2[0] > 100
+    prior = broken[:3] / pb.priors.sigma[pb.free_idx][:3]
+    np.testing.assert_allclose(r2[pb.n_data:][:3], prior)
