@@ -181,15 +181,24 @@ def reference_count(problem: CalibrationProblem, n_poses: int, seed: int = 0,
     lim = problem.nominal.limits
     fake = []
     for b in problem.blocks:
-        M = lim[:, 0] + rng.random((n_poses, 3)) * (lim[:, 1] - lim[:, 0])
-        if b.dataset.kind != "3d" and b.dataset.plane == "flexion":
-            M[:, 0] = np.median(b.dataset.motors[:, 0])
+        # draw until n_poses close: a box larger than the linkage can close (generous
+        # limits) still gets a reference of the same size, from where the finger can go
+        M = np.empty((0, 3))
+        for _ in range(20):
+            C = lim[:, 0] + rng.random((n_poses, 3)) * (lim[:, 1] - lim[:, 0])
+            if b.dataset.kind != "3d" and b.dataset.plane == "flexion":
+                C[:, 0] = np.median(b.dataset.motors[:, 0])
+            ok = problem.nominal_model.evaluate(C, on_fail="mask").failed_loop == 0
+            M = np.vstack([M, C[ok]])
+            if len(M) >= n_poses:
+                break
+        M = M[:n_poses]
         X = problem.nominal_model.tip_from_motors(M)
         x0 = b.model.initial(problem.nominal_model.tip_from_motors(b.dataset.motors),
                              b.dataset.points)
         pts = b.model.predict(X, x0)
         ds = b.dataset
-        fake.append(Dataset(ds.kind, M, pts, np.full(n_poses, float(np.median(b.sigma))),
+        fake.append(Dataset(ds.kind, M, pts, np.full(len(M), float(np.median(b.sigma))),
                             ds.meta, "reference", {}, ""))
     ref = CalibrationProblem(problem.nominal, fake, None, problem.priors, problem.use_prior,
                              backlash=False)

@@ -108,6 +108,14 @@ def calibrate(datasets: list[Dataset], nominal: FingerParams,
     lim = nominal.limits
     rng = np.random.default_rng(0)
     Mw = lim[:, 0] + rng.random((2000, 3)) * (lim[:, 1] - lim[:, 0])
+    # the map covers where the calibrated finger closes: a random sample near a lock of
+    # the fitted geometry (not a measured pose) is counted and skipped, not fatal
+    closes = problem.model_at(fit.z).evaluate(Mw, on_fail="mask").failed_loop == 0
+    n_open = int(np.count_nonzero(~closes))
+    Mw = Mw[closes]
+    if n_open:
+        _say(opts, f"      {n_open} of {closes.size} workspace samples do not close with the "
+                   "calibrated geometry: left out of the map (see fit warnings)")
     sig_w = tip_sigma(problem, fit.z, unc.cov, problem.blocks[0], Mw)
     floors_w = [crb_floor(problem, fit.z, b, Mw)[0] for b in problem.blocks]
     summary = {
@@ -126,6 +134,7 @@ def calibrate(datasets: list[Dataset], nominal: FingerParams,
         "workspace": {"device": problem.blocks[0].dataset.source,
                       "tip_sigma_median_mm": float(np.median(sig_w)),
                       "tip_sigma_max_mm": float(np.max(sig_w)),
+                      "samples": int(Mw.shape[0]), "unclosable_samples": n_open,
                       "floor_prediction_rms_mm": [float(f) for f in floors_w]},
         "correlations": unc.correlations,
         "corrections": _corrections(problem, fit.z, unc),

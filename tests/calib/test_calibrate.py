@@ -209,3 +209,19 @@ def test_a_step_that_cannot_close_keeps_the_residual_length():
     assert np.all(r2[: pb.n_data] == r2[0]) and r2[0] > 100
     prior = broken[:3] / pb.priors.sigma[pb.free_idx][:3]
     np.testing.assert_allclose(r2[pb.n_data:][:3], prior)
+
+
+def test_workspace_samples_that_do_not_close_are_skipped_not_fatal():
+    """A motor box larger than the linkage can close (a user's generous limits): the
+    uncertainty map leaves the unclosable samples out and says how many."""
+    from spfinger.calib.datasets import load_dataset
+    from spfinger.datasets import shipped_dataset
+
+    lim = NOM.limits.copy()
+    lim[1:, 1] += 8.0                     # sliders 8 mm past where loops 1 and 2 close
+    wide = NOM.replace(limits=lim)
+    ds = load_dataset(shipped_dataset("static_3d.csv"), limits=wide.limits)
+    res = calibrate([ds], wide, CalibrationOptions(folds=0))
+    ws = res.summary["workspace"]
+    assert ws["unclosable_samples"] > 100 and ws["samples"] + ws["unclosable_samples"] == 2000
+    assert np.isfinite(ws["tip_sigma_max_mm"])
