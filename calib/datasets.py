@@ -41,7 +41,8 @@ from spfinger.kinematics.fileio import (
 )
 from spfinger.kinematics.frames import PLANE_NAMES
 
-__all__ = ["DATASET_SCHEMA", "Dataset", "load_dataset", "sidecar_path", "write_dataset"]
+__all__ = ["DATASET_SCHEMA", "Dataset", "check_length_unit", "load_dataset", "sidecar_path",
+           "write_dataset"]
 
 DATASET_SCHEMA = "spfinger.dataset/1"
 KINDS = ("3d", "planar", "trajectory")
@@ -311,6 +312,48 @@ def _check_trajectory(meta: dict[str, Any], frames: np.ndarray, src: str, side: 
         raise InputError(f"moving_frames must be a whole number from 2 to the {n - sum(rest)} "
                          "frames of motion", source=side, column="moving_frames",
                          value=moving)
+
+
+#: length units a tracker may export in, as mm per unit
+_UNITS = {"metres": 1000.0, "centimetres": 10.0, "inches": 25.4, "millimetres": 1.0}
+
+
+def check_length_unit(ds: Dataset, tips_mm: np.ndarray) -> None:
+    """Refuse 3-D points in another unit than mm, whatever the tracker's frame origin.
+
+    A registration is rigid: it moves and turns the points but keeps their distances. So
+    the median distance between measured points, against the median distance between the
+    same poses' fingertips by the nominal model (``tips_mm``, (n, 3), NaN where a loop did
+    not close), is the unit's factor: about 1 for mm, 0.001 for metres, 0.1 for cm.
+
+    Raises
+    ------
+    InputError
+        When the ratio is far from 1, naming the likely unit.
+    """
+    if ds.kind != "3d" or len(ds) < 4:
+        return
+    ok = np.all(np.isfinite(tips_mm), axis=1)
+    if np.count_nonzero(ok) < 4:
+        return
+    rng = np.random.default_rng(0)
+    idx = np.flatnonzero(ok)
+    idx = idx if idx.size <= 300 else rng.choice(idx, 300, replace=False)
+    i, j = np.triu_indices(idx.size, 1)
+    d_meas = np.linalg.norm(ds.points[idx[i]] - ds.points[idx[j]], axis=1)
+    d_model = np.linalg.norm(tips_mm[idx[i]] - tips_mm[idx[j]], axis=1)
+    if not np.median(d_model) > 0:
+        return
+    ratio = float(np.median(d_meas) / np.median(d_model))
+    if 0.5 <= ratio <= 2.0:
+        return
+    unit = min(_UNITS, key=lambda u: abs(math.log(ratio * _UNITS[u])))
+    likely = (f"x, y, z look like {unit} (×{_UNITS[unit]:g} gives mm)"
+              if abs(math.log(ratio * _UNITS[unit])) < math.log(1.5) and unit != "millimetres"
+              else "the points do not match the finger's size: wrong units, or the motors "
+                   "of another finger?")
+    raise InputError(f"the measured points lie {ratio:.3g}× as far apart as the nominal "
+                     f"finger puts the same poses: {likely}", source=ds.source, column="x")
 
 
 def write_dataset(path: str | os.PathLike[str], kind: str, *, points: np.ndarray,

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from spfinger.calib.datasets import Dataset
+from spfinger.calib.datasets import Dataset, check_length_unit
 from spfinger.calib.identifiability import Identifiability, choose
 from spfinger.calib.measurement import Rigid
 from spfinger.calib.priors import Priors
@@ -25,7 +25,7 @@ from spfinger.calib.problem import CalibrationProblem
 from spfinger.calib.solve import Fit, identify
 from spfinger.calib.uncertainty import Uncertainty, crb_floor, estimate_uncertainty, tip_sigma
 from spfinger.calib.validate import cross_validate, fit_variants, score
-from spfinger.kinematics import FingerParams, Registration
+from spfinger.kinematics import FingerModel, FingerParams, Registration
 from spfinger.kinematics.params import PARAM_NAMES, dumps_params, param_unit
 from spfinger.kinematics.sections import Backlash, Cameras, HallError
 from spfinger.kinematics.threads import single_threaded_blas
@@ -80,6 +80,11 @@ def calibrate(datasets: list[Dataset], nominal: FingerParams,
     """
     opts = options or CalibrationOptions()
     priors = opts.priors or Priors.default()
+    nominal_model = FingerModel(nominal)
+    for d in [*datasets, *opts.validation]:
+        if d.kind == "3d":
+            ev = nominal_model.evaluate(d.motors, on_fail="mask")
+            check_length_unit(d, np.where((ev.failed_loop > 0)[:, None], np.nan, ev.tip))
     _say(opts, f"[1/5] choose: identifiability at {sum(len(d) for d in datasets)} poses")
     problem = CalibrationProblem(nominal, datasets, None, priors, opts.use_prior,
                                  hall_period=opts.hall_period)

@@ -225,3 +225,32 @@ def test_workspace_samples_that_do_not_close_are_skipped_not_fatal():
     ws = res.summary["workspace"]
     assert ws["unclosable_samples"] > 100 and ws["samples"] + ws["unclosable_samples"] == 2000
     assert np.isfinite(ws["tip_sigma_max_mm"])
+
+
+@pytest.mark.parametrize("unit,factor", [("metres", 1e-3), ("centimetres", 0.1),
+                                         ("inches", 1 / 25.4)])
+def test_points_in_another_unit_are_named_whatever_the_origin(unit, factor):
+    """Distances survive any registration, so a tracker's origin 1.5 m away does not hide
+    metres; the message names the unit."""
+    from spfinger.calib.datasets import Dataset, load_dataset
+    from spfinger.datasets import shipped_dataset
+    from spfinger.kinematics.errors import InputError
+
+    ds = load_dataset(shipped_dataset("static_3d.csv"))
+    moved = Dataset("3d", ds.motors, ds.points * factor + 1500.0 * factor, ds.sigma,
+                    ds.meta, "tracker.csv", ds.extra)
+    with pytest.raises(InputError, match=rf"tracker\.csv.*look like {unit}"):
+        calibrate([moved], NOM, CalibrationOptions(folds=0))
+
+
+def test_millimetres_far_from_the_tracker_origin_calibrate():
+    from spfinger.calib.datasets import Dataset, load_dataset
+    from spfinger.datasets import shipped_dataset
+
+    ds = load_dataset(shipped_dataset("static_3d.csv"))
+    far = Dataset("3d", ds.motors, ds.points + np.array([1500.0, -800.0, 300.0]), ds.sigma,
+                  ds.meta, "far.csv", ds.extra)
+    near = calibrate([ds], NOM, CalibrationOptions(folds=0))
+    res = calibrate([far], NOM, CalibrationOptions(folds=0))
+    assert res.summary["fit"]["data_rms_sigma"] == pytest.approx(
+        near.summary["fit"]["data_rms_sigma"], rel=1e-3)
