@@ -80,14 +80,15 @@ def summary_table(summary: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def write_report(result: Any, directory: str | Path) -> list[Path]:
+def write_report(result: Any, directory: str | Path, *, plots: bool = True) -> list[Path]:
     """Write ``report.json`` and the plots into ``directory``; return the files written."""
     out = Path(directory)
     out.mkdir(parents=True, exist_ok=True)
     files = [out / "report.json", out / "summary.txt"]
     atomic_write_text(files[0], json.dumps(result.summary, indent=2, default=float) + "\n")
     atomic_write_text(files[1], summary_table(result.summary) + "\n")
-    files += _plots(result, out)
+    if plots:   # matplotlib is imported only here
+        files += _plots(result, out)
     return files
 
 

@@ -57,6 +57,8 @@ def register(sub: Any) -> None:
                    help="also estimate the abduction motor's Hall interpolation error, one "
                         "harmonic of this period (rad at the output); auto (default): the "
                         "period the drive units give (spfinger.drivers.units), off: not modelled")
+    p.add_argument("--no-plots", action="store_true",
+                   help="--report without the PNG plots (default: plots written)")
     p.add_argument("--quiet", action="store_true",
                    help="no progress lines on stderr (default: progress shown)")
     p.set_defaults(func=run_calibrate)
@@ -134,7 +136,7 @@ def run_calibrate(args: argparse.Namespace) -> int:
     result = calibrate(data, nominal, opts)
     with staged_outputs() as out:
         if args.report:
-            files = write_report(result, out.dir(args.report))
+            files = write_report(result, out.dir(args.report), plots=not args.no_plots)
             names = [str(Path(args.report) / f.name) for f in files]
         export_params(result.params, "json", out.file(args.out))
     if args.report:

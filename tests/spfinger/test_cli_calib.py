@@ -122,3 +122,10 @@ def test_hall_period_option(tmp_path, capsys):
     with pytest.raises(SystemExit) as exc:          # a usage error
         main(["calibrate", src, "--hall-period", "soon", "--out", str(tmp_path / "x.json")])
     assert exc.value.code == 2 and "--hall-period" in capsys.readouterr().err
+
+
+def test_report_without_plots(tmp_path):
+    rep = tmp_path / "rep"
+    assert main(["calibrate", str(DATA / "static_3d.csv"), "--out", str(tmp_path / "c.json"),
+                 "--report", str(rep), "--no-plots", "--quiet", "--folds", "0"]) == 0
+    assert sorted(p.name for p in rep.iterdir()) == ["report.json", "summary.txt"]
