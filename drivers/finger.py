@@ -85,6 +85,7 @@ class CANFinger:
         self._t0 = None
         self._next = None
         self.cycle_times: list[float] = []
+        self.overruns: list[int] = []      # the cycle indices that started a period late
         self.started = False
 
     # -- lifecycle -------------------------------------------------------------------------
@@ -173,6 +174,23 @@ class CANFinger:
             self.stop()
             raise
 
+    def timing(self, since: int = 0) -> dict[str, float | int | bool]:
+        """The control loop as it ran from cycle ``since`` on (a run's first cycle: idle
+        time before it does not count): cycles, mean rate (Hz), cycle-interval jitter
+        (median and 99th percentile of |interval − period|, s), overruns (cycles that
+        started a whole period late), and whether it was paced to wall-clock time."""
+        t = np.asarray(self.cycle_times[since:])
+        out: dict[str, float | int | bool] = {
+            "cycles": int(t.size), "paced": self.realtime,
+            "overruns": sum(1 for i in self.overruns if i > since)}
+        if t.size > 2:
+            dt = np.diff(t)
+            dev = np.abs(dt - self._period)
+            out.update(rate_hz=float((t.size - 1) / (t[-1] - t[0])),
+                       jitter_p50_s=float(np.median(dev)),
+                       jitter_p99_s=float(np.quantile(dev, 0.99)))
+        return out
+
     # -- the cycle -------------------------------------------------------------------------
     def _switch_mode(self, kind: str) -> None:
         mode = "cyclic_position" if kind == "position" else "cyclic_velocity"
@@ -188,6 +206,11 @@ class CANFinger:
             wait = self._next - now
             if wait > 0:
                 time.sleep(wait)
+            elif -wait > self._period:
+                # a whole period late: count the overrun and keep the period from here,
+                # rather than bursting cycles to catch up with a schedule already lost
+                self.overruns.append(len(self.cycle_times))
+                self._next = now
             self._next += self._period
         if self._pending is not None:
             kind, values = self._pending

@@ -97,6 +97,9 @@ class PathStudy:
     combined : the trials combined by inverse-variance weighting (measured; ``true`` and
         ``true_absolute`` in simulation).
     alignment : how the camera tracks were put into the path's frame.
+    control_loop : over CAN, how the control loop ran in each trial
+        (``{"per_trial": [...]}`` of :meth:`spfinger.drivers.finger.CANFinger.timing`:
+        cycles, rate, jitter, overruns, paced or not); None on the bare simulator.
     """
 
     path_name: str
@@ -108,6 +111,7 @@ class PathStudy:
     trials: list[Any]
     combined: dict[str, Any]
     alignment: dict[str, Any]
+    control_loop: dict[str, Any] | None = None
 
     @property
     def path(self) -> Any:
@@ -200,9 +204,11 @@ def run_path_study(params: FingerParams, path_name: str, plane: str, *, trials: 
     kin = Kinematics(FingerModel(params))
     rng = np.random.default_rng(seed)
     scores, runs = [], []
+    loops: list[dict[str, Any]] = []
     with open_backend(backend.kind, truth, interface=backend.interface,
                       channel=backend.channel, bitrate=backend.bitrate,
-                      bus_kwargs=backend.bus_kwargs) as (finger, sim_finger):
+                      bus_kwargs=backend.bus_kwargs, limits=params.limits,
+                      speed_limits=params.speed_limits) as (finger, sim_finger):
         if progress is not None:
             progress(f"running {trials} trials of the {plane} {path_name} at {speed:g} "
                      f"mm/s, {planner} planner, {backend.describe()} backend")
@@ -212,14 +218,18 @@ def run_path_study(params: FingerParams, path_name: str, plane: str, *, trials: 
         for k in range(1, trials + 1):
             if sim_finger is not None:
                 sim_finger.clear_history()
+            first_cycle = len(getattr(finger, "cycle_times", ()))
             # the bare simulator or the simulated drives behind the bus (filmed), or
             # hardware (no camera: attach a track afterwards with `spfinger score`)
             trial = run_trial(finger, params, path, speed, mode=planner, camera=cam,
                               rng=rng, kin=kin, filmed=sim_finger, dwell_s=dwell_s)
             scores.append(score_trial(path, plane, speed, trial, rotation))
             runs.append(trial)
+            if hasattr(finger, "timing"):
+                loops.append(finger.timing(first_cycle))
             if progress is not None:
                 progress(f"  trial {k}: " + format_scores(scores[-1]))
+        timing = {"per_trial": loops} if loops else None
     label = "calibrated" if "calibration" in params.extra else "nominal"
     combined = {"path": path_name, "plane": plane, "params": label, "planner": planner,
                 **combine_trials(scores)}
@@ -227,7 +237,7 @@ def run_path_study(params: FingerParams, path_name: str, plane: str, *, trials: 
         combined["true"] = combine_trials(scores, "true")
         combined["true_absolute"] = combine_trials(scores, "true_absolute")
     return PathStudy(path_name, plane, speed, planner, label, scores, runs, combined,
-                     _alignment(dwell_s, camera_calibration))
+                     _alignment(dwell_s, camera_calibration), timing)
 
 
 _LOG_HEADER = "t,phase,m1,m2,m3,c1,c2,c3,x_model,y_model,z_model,x_ref,y_ref,z_ref,scale"
@@ -269,8 +279,8 @@ def write_path_study(study: PathStudy, directory: str | Path, *, plot: bool = Tr
     trials_json = [{k: v for k, v in s.items() if k != "track"} for s in study.scores]
     files.append(out / "metrics.json")
     atomic_write_text(files[-1], json.dumps(
-        {"trials": trials_json, "combined": {**study.combined, "alignment": study.alignment}},
-        indent=2) + "\n")
+        {"trials": trials_json, "combined": {**study.combined, "alignment": study.alignment},
+         "control_loop": study.control_loop}, indent=2) + "\n")
     if plot:
         files.append(out / "trials.png")
         plot_trials(files[-1], study.path, study.scores,

@@ -173,13 +173,21 @@ _channels = itertools.count()
 @contextlib.contextmanager
 def open_backend(backend: str, truth: FingerParams, *, interface: str = "virtual",
                  channel: str | None = None, bitrate: int = 250_000, period: float = 0.01,
-                 bus_kwargs: dict[str, Any] | None = None) -> Iterator[tuple[Any, Any]]:
+                 bus_kwargs: dict[str, Any] | None = None,
+                 limits: np.ndarray | None = None, speed_limits: np.ndarray | None = None,
+                 realtime: bool | None = None) -> Iterator[tuple[Any, Any]]:
     """The finger to drive, and the simulated finger behind it (None on hardware).
 
     ``sim``: the bare simulator. ``can``: the real CAN driver; on the ``virtual`` interface
     the simulated MC3001 drives answer in-process, on any other interface real drives do
     (or simulated ones started with ``python -m spfinger.sim.can_server``). ``bus_kwargs``
     go to python-can's bus (``port`` for ``udp_multicast``).
+
+    ``limits`` / ``speed_limits``: what the CAN driver enforces — the controller's parameter
+    file in use (default: the truth's, for a bare drive test). ``realtime``: pace the
+    control loop to wall-clock periods; default on for every interface but the in-process
+    ``virtual`` bus, whose simulated drives run on simulated time (there a study runs
+    faster than real time, with the same frames).
     """
     from spfinger.sim.finger import SimulatedFinger
 
@@ -203,7 +211,10 @@ def open_backend(backend: str, truth: FingerParams, *, interface: str = "virtual
         sim_finger = SimulatedFinger(truth, period=period)
         sim_drives = SimulatedBusDrives(sim_bus, sim_finger)
     bus = open_bus(interface, channel, bitrate, **(bus_kwargs or {}))
-    cf = CANFinger(bus, truth.limits, truth.speed_limits, period=period, bitrate=bitrate)
+    paced = interface != "virtual" if realtime is None else realtime
+    cf = CANFinger(bus, truth.limits if limits is None else limits,
+                   truth.speed_limits if speed_limits is None else speed_limits,
+                   period=period, bitrate=bitrate, realtime=paced)
     try:
         with cf:
             yield cf, sim_finger

@@ -53,7 +53,8 @@ def run(args: argparse.Namespace) -> int:
     backend = backend_from(args)
     with open_backend(backend.kind, truth, interface=backend.interface,
                       channel=backend.channel, bitrate=backend.bitrate,
-                      bus_kwargs=backend.bus_kwargs) as (finger, _):
+                      bus_kwargs=backend.bus_kwargs, limits=params.limits,
+                      speed_limits=params.speed_limits) as (finger, _):
         print(f"identifying the drives on the {backend.describe()} backend", file=sys.stderr)
         ident = identify_drives(finger, params.limits, params.speed_limits,
                                 fraction=args.fraction, hold_s=args.hold,
