@@ -127,6 +127,16 @@ class MC3001:
         self.sdo_write(OD.SOFTWARE_LIMITS, 1, self.units.to_counts(lo))
         self.sdo_write(OD.SOFTWARE_LIMITS, 2, self.units.to_counts(hi))
 
+    def arm_connection_watch(self, host_id: int, timeout_ms: int, action: int = 3) -> None:
+        """Make the drive stop on its own when the host falls silent: consume the host's
+        heartbeat (0x1016:01 = host id << 16 | timeout in ms) and, on its loss, run the
+        abort-connection option 0x6007 (3: quick stop, CiA 402)."""
+        if not (1 <= host_id <= 127 and 1 <= timeout_ms <= 0xFFFF and action in (1, 2, 3)):
+            raise ValueError(f"bad connection watch: host {host_id}, {timeout_ms} ms, "
+                             f"action {action}")
+        self.sdo_write(OD.ABORT_CONNECTION, 0, action)
+        self.sdo_write(OD.CONSUMER_HEARTBEAT, 1, (host_id << 16) | timeout_ms)
+
     def state(self) -> str:
         return state_of(self.sdo_read(OD.STATUSWORD))
 

@@ -12,7 +12,11 @@ Safety, whatever the caller asks:
   own software limits (0x607D) are set too;
 - watchdog: a drive that misses ``watchdog_cycles`` TPDOs in a row, an EMCY, or a drive
   leaving "operation enabled" quick-stops all three drives and raises;
-- ``with CANFinger(...)``: any exception or Ctrl-C inside the block stops the motors.
+- ``with CANFinger(...)``: any exception or Ctrl-C inside the block stops the motors;
+- when the host dies (SIGKILL, a crash, a pulled cable) the drives stop on their own: the
+  finger produces a heartbeat (node ``host_id``) every ``heartbeat_s`` and arms each drive
+  to consume it (0x1016) and to quick-stop on its loss (0x6007 = 3) after
+  ``heartbeat_timeout_s``.
 
 Units and offsets: readings and commands are in the parameter file's reading frame
 (rad, mm; the encoders are zeroed in the jig), converted to counts by :mod:`spfinger.drivers.units`.
@@ -31,7 +35,7 @@ import numpy as np
 
 from spfinger.drivers.cia402 import MC3001
 from spfinger.drivers.errors import DriveError, DriveSilentError
-from spfinger.drivers.od import SYNC_ID, BusBudget
+from spfinger.drivers.od import OD, SYNC_ID, BusBudget
 from spfinger.drivers.units import FINGER_UNITS, AxisUnits
 
 __all__ = ["CANFinger"]
@@ -49,13 +53,18 @@ class CANFinger:
     realtime : pace ``sync()`` to wall-clock periods (off: as fast as the drives answer,
         which simulated drives allow).
     watchdog_cycles : missed TPDO cycles before the finger stops and raises.
+    host_id : the host's node id for its heartbeat (127, outside the drives' 1..3).
+    heartbeat_s : period of the host heartbeat (None: no heartbeat, drives not armed).
+    heartbeat_timeout_s : a drive that hears no host heartbeat this long quick-stops.
     """
 
     def __init__(self, bus: Any, limits: np.ndarray, speed_limits: np.ndarray, *,
                  node_ids: Sequence[int] = (1, 2, 3),
                  units: Sequence[AxisUnits] = FINGER_UNITS, period: float = 0.01,
                  bitrate: int = 250_000, realtime: bool = False, watchdog_cycles: int = 3,
-                 response_timeout: float = 0.05, sdo_timeout: float = 0.5) -> None:
+                 response_timeout: float = 0.05, sdo_timeout: float = 0.5,
+                 host_id: int = 0x7F, heartbeat_s: float | None = 0.02,
+                 heartbeat_timeout_s: float = 0.1) -> None:
         import canopen
 
         self.budget = BusBudget(bitrate)
@@ -86,6 +95,10 @@ class CANFinger:
         self._next = None
         self.cycle_times: list[float] = []
         self.overruns: list[int] = []      # the cycle indices that started a period late
+        self.host_id = host_id
+        self.heartbeat_s = heartbeat_s
+        self.heartbeat_timeout_s = heartbeat_timeout_s
+        self._heartbeat: Any = None
         self.started = False
 
     # -- lifecycle -------------------------------------------------------------------------
@@ -93,9 +106,24 @@ class CANFinger:
         """NMT pre-operational, PDO mapping and software limits by SDO, NMT operational,
         modes, enable all three drives; then one cycle to get positions."""
         self.network.nmt.send_command(0x80)          # all nodes pre-operational
+        if self.heartbeat_s is not None:
+            # the heartbeat runs in python-can's own periodic thread: it dies with the
+            # process, and then every drive quick-stops on its own
+            if self.heartbeat_timeout_s < 2 * self.heartbeat_s:
+                raise DriveError("the heartbeat timeout must be at least two heartbeat "
+                                 f"periods ({self.heartbeat_timeout_s} s < 2 × "
+                                 f"{self.heartbeat_s} s)")
+            import can
+
+            self._heartbeat = self.network.bus.send_periodic(
+                can.Message(arbitration_id=0x700 + self.host_id, data=[0x05],
+                            is_extended_id=False), self.heartbeat_s)
         for d, (lo, hi) in zip(self.drives, self.limits, strict=True):
             d.configure_pdos()
             d.set_software_limits(lo, hi)
+            if self.heartbeat_s is not None:
+                d.arm_connection_watch(self.host_id,
+                                       int(round(1000 * self.heartbeat_timeout_s)))
             d.set_mode("cyclic_velocity")
         self._mode = "velocity"
         self.network.nmt.send_command(0x01)          # all nodes operational
@@ -117,6 +145,16 @@ class CANFinger:
                         pass
         finally:
             self.started = False
+            if self._heartbeat is not None:
+                # a deliberate close: disarm before going quiet, so the drives do not
+                # take the end of the heartbeat for a dead host
+                for d in self.drives:
+                    try:
+                        d.sdo_write(OD.CONSUMER_HEARTBEAT, 1, 0)
+                    except DriveError:
+                        pass
+                self._heartbeat.stop()
+                self._heartbeat = None
             if self.network.notifier is not None:
                 self.network.notifier.stop()
 

@@ -45,6 +45,8 @@ class OD:
     TARGET_VELOCITY = 0x60FF
     SUPPORTED_MODES = 0x6502
     HEARTBEAT_TIME = 0x1017
+    CONSUMER_HEARTBEAT = 0x1016       # sub 1: (node id << 16) | time in ms (CiA 301)
+    ABORT_CONNECTION = 0x6007         # CiA 402: what a lost connection does (3 quick stop)
     ERROR_WORD = 0x2320
     RPDO_COMM = 0x1400
     RPDO_MAP = 0x1600
@@ -126,7 +128,14 @@ def object_dictionary(node_id: int):  # -> canopen.ObjectDictionary
             parent.add_member(v)  # type: ignore[attr-defined]
         return v
 
-    from canopen.objectdictionary import INTEGER8, INTEGER32, UNSIGNED8, UNSIGNED16, UNSIGNED32
+    from canopen.objectdictionary import (
+        INTEGER8,
+        INTEGER16,
+        INTEGER32,
+        UNSIGNED8,
+        UNSIGNED16,
+        UNSIGNED32,
+    )
 
     var(OD.CONTROLWORD, "Controlword", UNSIGNED16)
     var(OD.STATUSWORD, "Statusword", UNSIGNED16, 0x0040)
@@ -143,6 +152,11 @@ def object_dictionary(node_id: int):  # -> canopen.ObjectDictionary
     var(OD.SUPPORTED_MODES, "Supported drive modes", UNSIGNED32,
         sum(1 << (m - 1) for m in (1, 3, 6, 8, 9)))
     var(OD.HEARTBEAT_TIME, "Producer heartbeat time", UNSIGNED16)
+    hb = ODArray("Consumer heartbeat time", OD.CONSUMER_HEARTBEAT)
+    od.add_object(hb)
+    var(OD.CONSUMER_HEARTBEAT, "Number of entries", UNSIGNED8, 1, 0, hb)
+    var(OD.CONSUMER_HEARTBEAT, "Consumer heartbeat time 1", UNSIGNED32, 0, 1, hb)
+    var(OD.ABORT_CONNECTION, "Abort connection option code", INTEGER16, 1)
     var(OD.ERROR_WORD, "Faulhaber error word", UNSIGNED16)
     lim = ODArray("Software position limit", OD.SOFTWARE_LIMITS)
     od.add_object(lim)

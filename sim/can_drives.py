@@ -8,6 +8,15 @@ and on SYNC every drive applies its command, the finger's physics advance one pe
 every drive answers with TPDO2 (statusword + position actual).
 
 Fault injection (:class:`Faults`): drop or delay TPDOs, fall silent, send an EMCY.
+
+Connection watch (CiA 301 heartbeat consumer, CiA 402 abort connection): once the host
+writes 0x1016:01 (its node id and a timeout) a drive watches the host's heartbeat; from the
+first heartbeat on, a gap longer than the timeout runs the abort-connection option 0x6007
+(1 fault, 2 disable voltage, 3 quick stop) and sends EMCY 0x8130, on wall-clock time. With
+``clock="wall"`` (drives in a process of their own) the motors also move on wall-clock time,
+whether or not SYNC comes, so a dead host is a real event for them: they run on at their
+last command until the watch stops them. With ``clock="sync"`` (in-process studies) the
+physics step once per SYNC, on simulated time.
 """
 
 from __future__ import annotations
@@ -15,6 +24,7 @@ from __future__ import annotations
 import random
 import struct
 import threading
+import time
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -66,6 +76,11 @@ class SimulatedMC3001:
         self.frames_applied = 0
         self._late: list[tuple[int, bytes]] = []
         self._lock = threading.Lock()
+        self.abort_option = 1
+        self.watch_host: int | None = None       # host node id whose heartbeat is watched
+        self.watch_timeout = 0.0                 # s
+        self.last_heartbeat: float | None = None
+        self.connection_lost_at: float | None = None
         for n, (cob, _) in RPDOS.items():
             network.subscribe(cob + node_id, self._rpdo_handler(n))
         # a silent node answers no SDO either: gate the SDO server's request handler
@@ -95,12 +110,55 @@ class SimulatedMC3001:
                 if value not in _SUPPORTED:
                     raise SdoAbortedError(0x06090030)  # value range of parameter exceeded
                 self.mode = value
+            elif index == OD.ABORT_CONNECTION:
+                if value not in (0, 1, 2, 3):
+                    raise SdoAbortedError(0x06090030)
+                self.abort_option = value
+            elif index == OD.CONSUMER_HEARTBEAT and subindex == 1:
+                self._watch(value >> 16 & 0x7F, (value & 0xFFFF) / 1000.0)
             elif index == OD.CONTROLWORD:
                 self._controlword(value)
             elif index == OD.TARGET_POSITION:
                 self.target_position = value
             elif index == OD.TARGET_VELOCITY:
                 self.target_velocity = value
+
+    # -- connection watch -------------------------------------------------------------------
+    def _watch(self, host: int, timeout_s: float) -> None:
+        """Arm (or, with a zero time, disarm) the heartbeat consumer of ``host``."""
+        if self.watch_host is not None:
+            self.network.unsubscribe(0x700 + self.watch_host)
+        self.last_heartbeat = None
+        if host == 0 or timeout_s == 0:
+            self.watch_host = None
+            return
+        self.watch_host, self.watch_timeout = host, timeout_s
+        self.network.subscribe(0x700 + host, self._on_heartbeat)
+
+    def _on_heartbeat(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        self.last_heartbeat = time.monotonic()
+
+    def check_connection(self, now: float) -> None:
+        """Called every few ms: run the abort-connection option when the host fell silent."""
+        if self.watch_host is None or self.last_heartbeat is None or self.faults.silent:
+            return
+        if now - self.last_heartbeat <= self.watch_timeout:
+            return
+        with self._lock:
+            self.last_heartbeat = None          # one event per loss; a new heartbeat re-arms
+            self.connection_lost_at = now
+            if self.state == "operation enabled":
+                if self.abort_option == 3:
+                    self.state = "quick stop active"
+                    self.axis.quick_stop()
+                elif self.abort_option == 2:
+                    self.state = "switch on disabled"
+                    self.axis.command_velocity(0.0)
+                elif self.abort_option == 1:
+                    self.state = "fault"
+                    self.axis.quick_stop()
+        self.network.send_message(EMCY_BASE + self.node_id,
+                                  struct.pack("<HB5s", 0x8130, 0x11, b"\0" * 5))
 
     # -- PDO --------------------------------------------------------------------------------
     def _rpdo_handler(self, n: int):
@@ -199,9 +257,14 @@ class SimulatedBusDrives:
 
     def __init__(self, bus: Any, finger: SimulatedFinger,
                  node_ids: tuple[int, int, int] = (1, 2, 3),
-                 faults: dict[int, Faults] | None = None) -> None:
+                 faults: dict[int, Faults] | None = None, clock: str = "sync") -> None:
         import canopen
 
+        if clock not in ("sync", "wall"):
+            raise ValueError(f"clock is 'sync' or 'wall' (got {clock!r})")
+        self.clock = clock
+        self._physics = threading.Lock()
+        self._stop = threading.Event()
         self.finger = finger
         self.network = canopen.Network(bus)
         # the notifier's receive timeout is how long stopping it can take (default 1 s)
@@ -212,18 +275,53 @@ class SimulatedBusDrives:
                        for i, nid in enumerate(node_ids)]
         self.syncs = 0
         self.network.subscribe(SYNC_ID, self._on_sync)
+        self._threads = [threading.Thread(target=self._watch_loop, daemon=True,
+                                          name="sim-drives-watch")]
+        if clock == "wall":
+            self._threads.append(threading.Thread(target=self._physics_loop, daemon=True,
+                                                  name="sim-drives-physics"))
+        for t in self._threads:
+            t.start()
+
+    def _step(self) -> None:
+        with self._physics:
+            for d in self.drives:
+                d.apply()
+            self.finger.sync()
 
     def _on_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:
-        for d in self.drives:
-            d.apply()
-        self.finger.sync()
+        if self.clock == "sync":
+            self._step()
         self.syncs += 1
-        for d in self.drives:
-            d.send_tpdo()
+        with self._physics:
+            for d in self.drives:
+                d.send_tpdo()
+
+    def _physics_loop(self) -> None:
+        """clock="wall": the motors move every period of wall-clock time, SYNC or not."""
+        period = self.finger.period
+        nxt = time.monotonic()
+        while not self._stop.is_set():
+            nxt += period
+            self._step()
+            wait = nxt - time.monotonic()
+            if wait > 0:
+                self._stop.wait(wait)
+            else:
+                nxt = time.monotonic()          # fell behind: keep the period from here
+
+    def _watch_loop(self) -> None:
+        while not self._stop.wait(0.002):
+            now = time.monotonic()
+            for d in self.drives:
+                d.check_connection(now)
 
     def drive(self, node_id: int) -> SimulatedMC3001:
         return next(d for d in self.drives if d.node_id == node_id)
 
     def close(self) -> None:
+        self._stop.set()
+        for t in self._threads:
+            t.join(1.0)
         if self.network.notifier is not None:
             self.network.notifier.stop()

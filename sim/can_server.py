@@ -23,6 +23,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--truth", help="true geometry (default: the default truth)")
     ap.add_argument("--ideal", action="store_true", help="ideal drives")
     ap.add_argument("--seconds", type=float, default=600.0, help="give up after this long")
+    ap.add_argument("--clock", choices=("wall", "sync"), default="wall",
+                    help="wall (default): the motors move on wall-clock time, SYNC or not, "
+                         "like real drives; sync: one physics step per SYNC")
     args = ap.parse_args(argv)
 
     from spfinger.drivers.bus import open_bus, parse_bus_kwargs
@@ -36,7 +39,7 @@ def main(argv: list[str] | None = None) -> int:
     finger = SimulatedFinger(truth, period=args.period,
                              effects=DriveEffects.ideal() if args.ideal else DriveEffects())
     bus = open_bus(args.interface, args.channel, **parse_bus_kwargs(args.bus_kwargs))
-    drives = SimulatedBusDrives(bus, finger)
+    drives = SimulatedBusDrives(bus, finger, clock=args.clock)
     done = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: done.set())

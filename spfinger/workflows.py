@@ -212,9 +212,13 @@ def open_backend(backend: str, truth: FingerParams, *, interface: str = "virtual
         sim_drives = SimulatedBusDrives(sim_bus, sim_finger)
     bus = open_bus(interface, channel, bitrate, **(bus_kwargs or {}))
     paced = interface != "virtual" if realtime is None else realtime
+    # the drives quick-stop 100 ms after the host's heartbeat stops; in-process simulated
+    # drives step only on SYNC (a dead host cannot leave them moving), so there the watch
+    # is armed with a second's patience that a loaded machine never trips by accident
     cf = CANFinger(bus, truth.limits if limits is None else limits,
                    truth.speed_limits if speed_limits is None else speed_limits,
-                   period=period, bitrate=bitrate, realtime=paced)
+                   period=period, bitrate=bitrate, realtime=paced,
+                   heartbeat_timeout_s=0.1 if interface != "virtual" else 1.0)
     try:
         with cf:
             yield cf, sim_finger

@@ -185,14 +185,17 @@ def test_drives_in_a_separate_process(multicast):
     try:
         assert proc.stdout.readline().strip() == "ready"
         bus = open_bus("udp_multicast", ch, port=port)
-        cf = CANFinger(bus, TRUTH.limits, TRUTH.speed_limits, response_timeout=0.2)
+        # drives in another process move on wall-clock time: the loop is paced as on hardware
+        cf = CANFinger(bus, TRUTH.limits, TRUTH.speed_limits, response_timeout=0.2,
+                       realtime=True)
         try:
             cf.start()
             m0 = cf.read_encoders()
             cf.command_velocities([0.0, -2.0, 0.0])
             for _ in range(50):
                 cf.sync()
-            assert cf.read_encoders()[1] - m0[1] == pytest.approx(-1.0, abs=0.02)
+            # 0.5 s at 2 mm/s, give or take the few ms between the first command and SYNC
+            assert cf.read_encoders()[1] - m0[1] == pytest.approx(-1.0, abs=0.06)
         finally:
             cf.close()
             bus.shutdown()
