@@ -77,6 +77,7 @@ class SimulatedMC3001:
         self._late: list[tuple[int, bytes]] = []
         self._lock = threading.Lock()
         self.abort_option = 1
+        self.position_limits: list[int | None] = [None, None]   # 0x607D:01/02, counts
         self.watch_host: int | None = None       # host node id whose heartbeat is watched
         self.watch_timeout = 0.0                 # s
         self.last_heartbeat: float | None = None
@@ -110,6 +111,8 @@ class SimulatedMC3001:
                 if value not in _SUPPORTED:
                     raise SdoAbortedError(0x06090030)  # value range of parameter exceeded
                 self.mode = value
+            elif index == OD.SOFTWARE_LIMITS and subindex in (1, 2):
+                self.position_limits[subindex - 1] = value
             elif index == OD.ABORT_CONNECTION:
                 if value not in (0, 1, 2, 3):
                     raise SdoAbortedError(0x06090030)
@@ -214,10 +217,21 @@ class SimulatedMC3001:
                     self.axis.command_velocity(0.0)
                 return
             cpu = self.units.counts_per_unit
+            lo, hi = self.position_limits
             if self.mode in (1, 8):
-                self.axis.command_position(self.target_position / cpu)
+                # 0x607D, the drive's own last line of defence: a target past a software
+                # limit is held at the limit
+                target = self.target_position
+                if lo is not None and hi is not None and lo <= hi:
+                    target = min(max(target, lo), hi)
+                self.axis.command_position(self.units.from_counts(target))
             elif self.mode in (3, 9):
-                self.axis.command_velocity(self.target_velocity / cpu)
+                v = self.target_velocity / cpu
+                pos = self.units.to_counts(self.axis.read())
+                if (hi is not None and pos >= hi and v > 0) or \
+                        (lo is not None and pos <= lo and v < 0):
+                    v = 0.0          # at a software limit: no further out
+                self.axis.command_velocity(v)
 
     def send_tpdo(self) -> None:
         """After the physics step: TPDO2, statusword + position actual (counts)."""

@@ -236,3 +236,20 @@ def test_udp_multicast_runs_on_other_ports_do_not_hear_each_other(multicast):
     finally:
         for b in (tx, same, elsewhere):
             b.shutdown()
+
+
+def test_the_drive_enforces_its_software_limits(rig):
+    """0x607D is the last line of defence: a raw velocity RPDO that bypasses the finger's
+    own clipping still stops at the limit the finger wrote."""
+    from spfinger.drivers.od import SYNC_ID
+
+    cf, _, finger = rig
+    d = cf.drives[1]
+    hi = TRUTH.limits[1, 1]
+    for _ in range(400):                       # 4 s at full speed outwards, far past hi
+        d.send_velocity(int(TRUTH.speed_limits[1] * d.units.counts_per_unit))
+        cf.network.send_message(SYNC_ID, b"")
+        time.sleep(0.0005)
+    m2 = finger.axes[1].read()
+    assert m2 <= hi + TRUTH.speed_limits[1] * 0.011, (m2, hi)
+    assert m2 > hi - 0.5                       # it did drive out to the limit
