@@ -187,14 +187,20 @@ class CANFinger:
 
     def command_velocities(self, velocities: Sequence[float]) -> None:
         v = np.clip(np.asarray(velocities, dtype=float), -self.vmax, self.vmax)
+        self._last_position = None
+        self._pending = ("velocity", v)       # cut at the limits every cycle (_cycle)
+
+    def _within_limits(self, v: np.ndarray) -> np.ndarray:
+        """Never run past a limit within one period: stop at it instead. Checked on every
+        cycle against the latest readings, so a velocity held for many cycles stops at the
+        limit too. Before the first positions have arrived nothing moves."""
+        if any(d.position_counts is None for d in self.drives):
+            return np.zeros(3)
         m = self.read_encoders()
-        # never run past a limit within one period: stop at it instead
         room_hi = (self.limits[:, 1] - m) / self._period
         room_lo = (self.limits[:, 0] - m) / self._period
         v = np.minimum(v, np.maximum(room_hi, 0.0))
-        v = np.maximum(v, np.minimum(room_lo, 0.0))
-        self._last_position = None
-        self._pending = ("velocity", v)
+        return np.maximum(v, np.minimum(room_lo, 0.0))
 
     def stop(self) -> None:
         """Quick stop all three drives now (RPDO1, no SDO round trip)."""
@@ -262,6 +268,8 @@ class CANFinger:
                 step = self.vmax * self._period
                 values = np.clip(values, ref - step, ref + step)
                 self._last_position = values
+            if kind == "velocity":
+                values = self._within_limits(values)
             for d, val in zip(self.drives, values, strict=True):
                 if kind == "position":
                     d.send_position(d.units.to_counts(val))

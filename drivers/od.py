@@ -85,7 +85,23 @@ _STATES = (
 
 STATUS = {"switch on disabled": 0x0040, "ready to switch on": 0x0021,
           "switched on": 0x0023, "operation enabled": 0x0027, "quick stop active": 0x0007,
-          "fault": 0x0008}
+          "fault reaction active": 0x000F, "fault": 0x0008}
+
+
+def command_of(controlword: int) -> str:
+    """The CiA 402 device-control command a controlword gives (bits 0-3 and 7; bit 3
+    does not matter for shutdown, disable voltage and quick stop)."""
+    if controlword & 0x0082 == 0x0000:
+        return "disable voltage"
+    if controlword & 0x0086 == 0x0002:
+        return "quick stop"
+    if controlword & 0x0087 == 0x0006:
+        return "shutdown"
+    if controlword & 0x008F == 0x0007:
+        return "switch on"                 # also "disable operation" from operation enabled
+    if controlword & 0x008F == 0x000F:
+        return "enable operation"
+    return "fault reset" if controlword & 0x0080 else "none"
 
 
 def state_of(statusword: int) -> str:

@@ -28,7 +28,17 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
-from spfinger.drivers.od import CW, EMCY_BASE, OD, RPDOS, STATUS, SYNC_ID, TPDOS, object_dictionary
+from spfinger.drivers.od import (
+    CW,
+    EMCY_BASE,
+    OD,
+    RPDOS,
+    STATUS,
+    SYNC_ID,
+    TPDOS,
+    command_of,
+    object_dictionary,
+)
 from spfinger.drivers.units import AxisUnits
 from spfinger.sim.drive import AxisDrive
 from spfinger.sim.finger import SimulatedFinger
@@ -158,7 +168,7 @@ class SimulatedMC3001:
                     self.state = "switch on disabled"
                     self.axis.command_velocity(0.0)
                 elif self.abort_option == 1:
-                    self.state = "fault"
+                    self.state = "fault reaction active"
                     self.axis.quick_stop()
         self.network.send_message(EMCY_BASE + self.node_id,
                                   struct.pack("<HB5s", 0x8130, 0x11, b"\0" * 5))
@@ -179,28 +189,34 @@ class SimulatedMC3001:
         return handler
 
     def _controlword(self, cw: int) -> None:
-        s = self.state
+        """The CiA 402 state table (transitions 2-16): bits 0-3 and 7 by mask, fault reset
+        on the rising edge of bit 7 only."""
+        s, previous = self.state, self.controlword
         self.controlword = cw
         if s == "fault":
-            if cw & CW.FAULT_RESET:
-                self.state = "switch on disabled"
+            if cw & CW.FAULT_RESET and not previous & CW.FAULT_RESET:
+                self.state = "switch on disabled"                      # 15
             return
-        if not cw & 0x0002:                                   # disable voltage
-            self.state = "switch on disabled"
-        elif not cw & 0x0004:                                 # quick stop
+        if s == "fault reaction active":
+            return                      # the reaction runs to its end whatever is commanded
+        cmd = command_of(cw)
+        if cmd == "disable voltage":
+            self.state = "switch on disabled"                          # 7, 9, 10, 12
+        elif cmd == "quick stop":
             if s == "operation enabled":
-                self.state = "quick stop active"
+                self.state = "quick stop active"                       # 11
                 self.axis.quick_stop()
-            elif s != "quick stop active":
-                self.state = "switch on disabled"
-        elif cw & 0x000F == CW.SHUTDOWN:
-            self.state = "ready to switch on"
-        elif cw & 0x000F == CW.SWITCH_ON and s in ("ready to switch on", "operation enabled",
-                                                   "switched on"):
-            self.state = "switched on"
-        elif cw & 0x000F == CW.ENABLE_OPERATION and s in ("switched on", "ready to switch on",
-                                                          "operation enabled"):
-            self.state = "operation enabled"
+            elif s in ("ready to switch on", "switched on"):
+                self.state = "switch on disabled"                      # 7, 10
+        elif cmd == "shutdown" and s in ("switch on disabled", "switched on",
+                                         "operation enabled"):
+            self.state = "ready to switch on"                          # 2, 6, 8
+        elif cmd == "switch on" and s in ("ready to switch on", "operation enabled"):
+            self.state = "switched on"                                 # 3, 5
+        elif cmd == "enable operation" and s in ("switched on", "quick stop active"):
+            self.state = "operation enabled"                           # 4, 16
+        elif cmd == "enable operation" and s == "ready to switch on":
+            self.state = "operation enabled"       # 3 + 4 in one frame, as drives accept
         if self.state != "operation enabled" and s == "operation enabled" \
                 and self.state != "quick stop active":
             self.axis.command_velocity(0.0)
@@ -212,6 +228,8 @@ class SimulatedMC3001:
                 # quick-stop option code 2 (the CiA 402 default): once stopped, the drive
                 # passes to "switch on disabled"
                 self.state = "switch on disabled"
+            if self.state == "fault reaction active" and abs(self.axis.v) < 1e-12:
+                self.state = "fault"                                   # 14
             if self.state != "operation enabled":
                 if self.state != "quick stop active":
                     self.axis.command_velocity(0.0)
@@ -251,9 +269,10 @@ class SimulatedMC3001:
         self.network.send_message(cob, data)
 
     def send_emcy(self, code: int = 0x2310, register: int = 0x01) -> None:
-        """An emergency frame (default: overcurrent), and the drive goes to fault."""
+        """An emergency frame (default: overcurrent), and the drive reacts to the fault: it
+        brakes on the quick-stop ramp ("fault reaction active"), then sits in "fault"."""
         with self._lock:
-            self.state = "fault"
+            self.state = "fault reaction active" if abs(self.axis.v) > 1e-12 else "fault"
             self.axis.quick_stop()
         self.network.send_message(EMCY_BASE + self.node_id,
                                   struct.pack("<HB5s", code, register, b"\0" * 5))

@@ -62,7 +62,11 @@ def test_velocity_and_position_reach_the_motors_in_units(rig):
         cf.sync()
     assert [d.mode for d in sim.drives] == [9, 9, 9]            # cyclic sync. velocity
     res = [d.units.resolution for d in cf.drives]
-    np.testing.assert_allclose(finger.joint_side_motors() - m0, v * 1.0, atol=2 * max(res))
+    # 1 s at v, except where a limit comes first: a velocity held over many cycles is cut
+    # at the limit on every cycle (m3 has 0.58 mm of room above its jig zero)
+    expect = np.minimum(v * 1.0, TRUTH.limits[:, 1] - m0)
+    np.testing.assert_allclose(finger.joint_side_motors() - m0, expect, atol=2 * max(res))
+    assert expect[2] < 0.99
     target = np.array([-0.05, -6.0, -4.0])
     cf.command_positions(target)
     for _ in range(300):
@@ -119,8 +123,10 @@ def test_emcy_stops_everything(rig):
     with pytest.raises(EmergencyError, match=r"node 3: EMCY 0x2310"):
         cf.sync()
     time.sleep(0.05)
-    assert [d.state for d in sim.drives] == ["quick stop active", "quick stop active",
-                                             "fault"]
+    # the faulty drive brakes on its quick-stop ramp ("fault reaction active", CiA 402
+    # transition 13), then sits in "fault" (14)
+    assert [d.state for d in sim.drives][:2] == ["quick stop active", "quick stop active"]
+    assert sim.drive(3).state in ("fault reaction active", "fault")
 
 
 def test_dropped_frames_are_tolerated_up_to_the_watchdog():
