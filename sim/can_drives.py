@@ -245,7 +245,7 @@ class SimulatedMC3001:
                 self.axis.command_position(self.units.from_counts(target))
             elif self.mode in (3, 9):
                 v = self.target_velocity / cpu
-                pos = self.units.to_counts(self.axis.read())
+                pos = self.units.to_counts(self.axis.feedback())
                 if (hi is not None and pos >= hi and v > 0) or \
                         (lo is not None and pos <= lo and v < 0):
                     v = 0.0          # at a software limit: no further out

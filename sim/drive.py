@@ -185,6 +185,12 @@ class AxisDrive:
             return self.x + d.hall_error * math.sin(2 * math.pi * self.x / d.hall_period)
         return self.x
 
+    def feedback(self) -> float:
+        """The drive's own position feedback, without the reading's random noise (what its
+        position loop and its software limits act on; drawing no random number, so asking
+        does not change the simulation)."""
+        return self._feedback()
+
     def read(self) -> float:
         """The encoder reading in the axis' unit (what the drive reports)."""
         d, eff = self.dyn, self.effects
