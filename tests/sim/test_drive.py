@@ -99,3 +99,27 @@ def test_quick_stop_decelerates_to_rest():
     assert 0 < ax.v < 5.0
     run(ax, 0.01)
     assert ax.v == 0.0
+
+
+def test_asking_for_the_feedback_does_not_change_the_simulation():
+    """The simulated drive's own checks (software limits) use ``feedback()``, which draws
+    no random number: the readings a run produces are the same whether or not it is asked
+    (a reading in its place changed every simulated run)."""
+    def readings(ask: bool) -> list[float]:
+        dyn = AxisDynamics(tau_s=0.05, velocity_gain=0.9, position_gain=5.0,
+                           speed_limit=1.0, quick_stop_decel=10.0, backlash=0.0,
+                           play_sigma=0.0, hall_noise_counts=1.0, travel=(-1.0, 1.0))
+        ax = AxisDrive(dyn, FINGER_UNITS[0], DriveEffects(), 0.0, random.Random(3))
+        ax.command_velocity(0.2)
+        out = []
+        for _ in range(50):
+            run(ax, 0.01)
+            if ask:
+                ax.feedback()
+            out.append(ax.read())
+        return out
+
+    assert readings(True) == readings(False)
+    ax = make()
+    run(ax, 0.1)
+    assert ax.feedback() == pytest.approx(ax.x)
