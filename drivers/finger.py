@@ -10,8 +10,11 @@ Safety, whatever the caller asks:
   the previous target, velocity commands to the speed limits, and a velocity that would
   carry a motor past a limit within one period is cut so it stops at the limit; the drives'
   own software limits (0x607D) are set too;
-- watchdog: a drive that misses ``watchdog_cycles`` TPDOs in a row, an EMCY, or a drive
-  leaving "operation enabled" quick-stops all three drives and raises;
+- watchdog: a drive that misses ``watchdog_cycles`` TPDOs in a row (8 by default: 80 ms at
+  10 ms; with 10 % of TPDOs lost at random a false stop is a 1e-8 event per drive and
+  cycle), an EMCY, or a drive leaving "operation enabled" quick-stops all three drives and
+  raises; a lost TPDO leaves the last reading in place for that cycle, and a reading that
+  jumps further than the drive could have moved is refused like a lost one;
 - ``with CANFinger(...)``: any exception or Ctrl-C inside the block stops the motors;
 - when the host dies (SIGKILL, a crash, a pulled cable) the drives stop on their own: the
   finger produces a heartbeat (node ``host_id``) every ``heartbeat_s`` and arms each drive
@@ -61,7 +64,7 @@ class CANFinger:
     def __init__(self, bus: Any, limits: np.ndarray, speed_limits: np.ndarray, *,
                  node_ids: Sequence[int] = (1, 2, 3),
                  units: Sequence[AxisUnits] = FINGER_UNITS, period: float = 0.01,
-                 bitrate: int = 250_000, realtime: bool = False, watchdog_cycles: int = 3,
+                 bitrate: int = 250_000, realtime: bool = False, watchdog_cycles: int = 8,
                  response_timeout: float = 0.05, sdo_timeout: float = 0.5,
                  host_id: int = 0x7F, heartbeat_s: float | None = 0.02,
                  heartbeat_timeout_s: float = 0.1) -> None:
@@ -89,6 +92,8 @@ class CANFinger:
         self._last_position: np.ndarray | None = None
         self._seen = [0, 0, 0]
         self._missed = [0, 0, 0]
+        self._counts: list[int | None] = [None, None, None]   # the accepted positions
+        self.rejected_total = 0
         self.cycles = 0
         self.missed_total = 0
         self._t0 = None
@@ -131,7 +136,11 @@ class CANFinger:
             d.enable()
         self.started = True
         self._pending = ("velocity", np.zeros(3))
+        # a TPDO lost in the first cycles is no reason to abort: cycle until every drive
+        # has reported a position (the watchdog still stops a drive that never answers)
         self.sync()
+        while any(c is None for c in self._counts):
+            self.sync()
 
     def close(self) -> None:
         """Stop, disable, and leave the bus."""
@@ -176,9 +185,10 @@ class CANFinger:
     def read_encoders(self) -> np.ndarray:
         out = np.empty(3)
         for i, d in enumerate(self.drives):
-            if d.position_counts is None:
+            counts = self._counts[i]
+            if counts is None:
                 raise DriveError(f"node {d.node_id}: no position received yet (call start)")
-            out[i] = d.units.from_counts(d.position_counts)
+            out[i] = d.units.from_counts(counts)
         return out
 
     def command_positions(self, motors: Sequence[float]) -> None:
@@ -194,13 +204,23 @@ class CANFinger:
         """Never run past a limit within one period: stop at it instead. Checked on every
         cycle against the latest readings, so a velocity held for many cycles stops at the
         limit too. Before the first positions have arrived nothing moves."""
-        if any(d.position_counts is None for d in self.drives):
+        if any(c is None for c in self._counts):
             return np.zeros(3)
         m = self.read_encoders()
         room_hi = (self.limits[:, 1] - m) / self._period
         room_lo = (self.limits[:, 0] - m) / self._period
         v = np.minimum(v, np.maximum(room_hi, 0.0))
         return np.maximum(v, np.minimum(room_lo, 0.0))
+
+    def _plausible(self, i: int, counts: int | None) -> bool:
+        """Whether a reported position is one the drive could have reached: within twice
+        its top speed over the cycles since the last accepted reading, plus 16 counts."""
+        last = self._counts[i]
+        if counts is None or last is None:
+            return counts is not None
+        d = self.drives[i]
+        reach = 2.0 * self.vmax[i] * self._period * (1 + self._missed[i])
+        return abs(counts - last) <= reach * d.units.counts_per_unit + 16
 
     def stop(self) -> None:
         """Quick stop all three drives now (RPDO1, no SDO round trip)."""
@@ -287,8 +307,13 @@ class CANFinger:
                     d._cond.wait(left)
                 fresh = d.tpdo_count > self._seen[i]
                 self._seen[i] = d.tpdo_count
+                counts = d.position_counts
             d.raise_if_emergency()
+            if fresh and not self._plausible(i, counts):
+                fresh = False
+                self.rejected_total += 1
             if fresh:
+                self._counts[i] = counts
                 self._missed[i] = 0
             else:
                 self._missed[i] += 1

@@ -55,6 +55,7 @@ class Faults:
     drop_probability: float = 0.0     # each TPDO lost with this probability
     delay_cycles: int = 0             # TPDOs sent this many SYNCs late
     silent: bool = False              # no TPDO, no SDO answer: a dead node
+    corrupt_probability: float = 0.0  # a TPDO's position with one high bit flipped
     seed: int = 0
     _rng: random.Random = field(default_factory=random.Random, repr=False)
 
@@ -266,6 +267,10 @@ class SimulatedMC3001:
             cob, data = self._late.pop(0)
         if f.drop_probability and f._rng.random() < f.drop_probability:
             return
+        if f.corrupt_probability and f._rng.random() < f.corrupt_probability:
+            # a bit error the CRC missed (or a faulty encoder): bit 20-27 of the position
+            pos = struct.unpack_from("<i", data, 2)[0] ^ (1 << f._rng.randrange(20, 28))
+            data = data[:2] + struct.pack("<i", pos)
         self.network.send_message(cob, data)
 
     def send_emcy(self, code: int = 0x2310, register: int = 0x01) -> None:

@@ -259,3 +259,67 @@ def test_the_drive_enforces_its_software_limits(rig):
     m2 = finger.axes[1].read()
     assert m2 <= hi + TRUTH.speed_limits[1] * 0.011, (m2, hi)
     assert m2 > hi - 0.5                       # it did drive out to the limit
+
+
+def _square_over_can(faults, seed=0):
+    """The flexion square, path following, over CAN with ``faults`` on the drives: the max
+    distance of the true tip from where it should be (mm), and the finger's loss counts."""
+    from spfinger.kinematics import FingerModel
+    from spfinger.planners.control import Kinematics
+    from spfinger.planners.paths import paper_path
+    from spfinger.planners.task import run_path
+
+    ch = f"loss-{next(_channels)}"
+    a, b = open_bus("virtual", ch), open_bus("virtual", ch)
+    finger = SimulatedFinger(TRUTH, seed=seed)
+    sim = SimulatedBusDrives(a, finger, faults=faults)
+    cf = CANFinger(b, TRUTH.limits, TRUTH.speed_limits, response_timeout=0.01)
+    path = paper_path("square", "flexion")
+    try:
+        cf.start()
+        log = run_path(cf, Kinematics(FingerModel(TRUTH)), path, 10.0, mode="follow",
+                       dwell_s=0.0)
+    finally:
+        cf.close()
+        sim.close()
+        a.shutdown()
+        b.shutdown()
+    # the finger's clock and the simulator's run together: one SYNC, one physics step
+    t0 = finger.t - (log.t[-1] - log.task_start) - cf.period
+    ts = np.arange(0.0, log.path_done - log.task_start, 1 / 30)
+    err = np.linalg.norm(finger.tips_at(t0 + ts) - path.point_at(ts * 10.0), axis=1)
+    return float(np.max(err)), cf.missed_total
+
+
+def test_ten_percent_tpdo_loss_completes_the_square_without_a_false_stop():
+    clean, missed0 = _square_over_can(None)
+    lossy, missed = _square_over_can({n: Faults(drop_probability=0.1, seed=n)
+                                      for n in (1, 2, 3)})
+    assert missed0 == 0 and missed > 100          # frames were really lost, no false stop
+    assert lossy <= 1.1 * clean + 0.02, (lossy, clean)
+
+
+def test_an_implausible_reading_is_refused_not_used():
+    """Corrupted TPDOs (a high bit of the position flipped) are refused like lost ones: the
+    run completes and no reading the finger accepted jumps further than the motor can go."""
+    ch = f"corrupt-{next(_channels)}"
+    a, b = open_bus("virtual", ch), open_bus("virtual", ch)
+    finger = SimulatedFinger(TRUTH, effects=DriveEffects.ideal())
+    sim = SimulatedBusDrives(a, finger, faults={2: Faults(corrupt_probability=0.05, seed=4)})
+    cf = CANFinger(b, TRUTH.limits, TRUTH.speed_limits, response_timeout=0.01)
+    readings = []
+    try:
+        cf.start()
+        cf.command_velocities([0.0, -5.0, 0.0])
+        for _ in range(300):
+            cf.sync()
+            readings.append(cf.read_encoders()[1])
+    finally:
+        cf.close()
+        sim.close()
+        a.shutdown()
+        b.shutdown()
+    assert cf.rejected_total > 5
+    steps = np.abs(np.diff(readings))
+    assert steps.max() < 2 * 5.0 * cf.period * 3, steps.max()   # mm; a flip is ≥ 8 mm
+    assert readings[-1] == pytest.approx(finger.axes[1].read(), abs=1e-3)
