@@ -126,7 +126,7 @@ def identify(problem: CalibrationProblem, z0: np.ndarray | None = None, *,
         raise CalibrationError(f"the fit diverged: data residual RMS {rms:.1f} σ after "
                                f"{res.nfev} evaluations (wrong units, wrong nominal, or data "
                                "from another finger?)")
-    warnings = check_closable(problem, res.x)
+    warnings = check_closable(problem, res.x) + _at_bounds(problem, res.x, lo, hi)
     outliers = _outliers(problem, rd)
     return Fit(res.x, float(res.cost), rms, int(res.nfev), int(res.njev or 0),
                int(res.status), str(res.message), time.perf_counter() - t0, outliers,
@@ -165,6 +165,26 @@ def check_closable(problem: CalibrationProblem, z: np.ndarray, grid: int = 9
     return (f"the calibrated loops lock at {int(bad.sum())} of {len(box)} motor-box grid "
             f"points (first: loop {ev.failed_loop[i]} at {np.round(box[i], 3).tolist()}): "
             "narrow the motor limits there",)
+
+
+def _at_bounds(problem: CalibrationProblem, z: np.ndarray, lo: np.ndarray, hi: np.ndarray
+               ) -> tuple[str, ...]:
+    """Parameters the fit left on their bounds: there the data wanted more than the bounds
+    (``BOUND_SIGMAS`` prior σ) allow, so the result is not the data's optimum."""
+    from spfinger.kinematics.params import PARAM_NAMES, param_unit
+
+    q = problem.free_idx.size
+    span = hi[:q] - lo[:q]
+    hit = np.flatnonzero((z[:q] <= lo[:q] + 1e-3 * span) | (z[:q] >= hi[:q] - 1e-3 * span))
+    if not hit.size:
+        return ()
+    names = []
+    for j in hit:
+        name = PARAM_NAMES[problem.free_idx[j]]
+        names.append(f"{name} ({z[j]:+.3g} {param_unit(name)})")
+    return (f"{len(hit)} parameter(s) ended on their bounds (±{BOUND_SIGMAS:g} prior σ from "
+            f"nominal): {', '.join(names)}; the nominal is far from this finger or the "
+            "tolerances too tight (--priors): the result there is not what the data say",)
 
 
 def _outliers(problem: CalibrationProblem, rd: np.ndarray, limit: float = 3.0) -> list[dict]:

@@ -254,3 +254,22 @@ def test_millimetres_far_from_the_tracker_origin_calibrate():
     res = calibrate([far], NOM, CalibrationOptions(folds=0))
     assert res.summary["fit"]["data_rms_sigma"] == pytest.approx(
         near.summary["fit"]["data_rms_sigma"], rel=1e-3)
+
+
+def test_a_parameter_on_its_bound_is_reported():
+    """A nominal rod 2 mm off (20 of its 0.1 mm tolerances): the fit stops at the ±10 σ
+    bound, and says so in the summary the user reads."""
+    from spfinger.calib.datasets import load_dataset
+    from spfinger.calib.report import summary_table
+    from spfinger.datasets import shipped_dataset
+    from spfinger.kinematics.params import PARAM_NAMES
+
+    ds = load_dataset(shipped_dataset("static_3d.csv"))
+    v = NOM.to_vector().copy()
+    v[PARAM_NAMES.index("l3")] += 2.0
+    res = calibrate([ds], NOM.with_vector(v), CalibrationOptions(folds=0))
+    warned = [w for w in res.fit.warnings if "ended on their bounds" in w]
+    assert warned and "l3" in warned[0]
+    assert "ended on their bounds" in summary_table(res.summary)
+    near = calibrate([ds], NOM, CalibrationOptions(folds=0))
+    assert not [w for w in near.fit.warnings if "bounds" in w]
