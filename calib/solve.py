@@ -36,7 +36,9 @@ class Fit:
     cost : final ½·Σ r² (robust loss applied).
     data_rms_sigma : RMS of the whitened data residuals (≈ 1 when σ is right).
     nfev, njev : evaluations; status, message : from scipy; seconds : wall time.
-    outliers : list of ``{"dataset", "row", "residual_sigma"}`` beyond 3σ (per point).
+    outliers : list of ``{"dataset", "row", "line", "residual_sigma"}`` beyond 3σ (per
+        point; ``row`` counts the data rows, ``line`` is the file's line as an editor shows
+        it, None for data not read from a file).
     warnings : lines for the user (e.g. motor-box corners where the fitted loops lock).
     """
 
@@ -151,9 +153,12 @@ def check_closable(problem: CalibrationProblem, z: np.ndarray, grid: int = 9
         ev = model.evaluate(M, on_fail="mask")
         if ev.failed_loop.any():
             i = int(np.argmax(ev.failed_loop > 0))
+            # the file's own line (a cross-validation fold is a subset of the rows)
+            where = (f"line {int(b.dataset.lines[i])}" if b.dataset.lines is not None
+                     else f"pose {i + 1}")
             raise CalibrationError(
-                f"the fit leaves loop {ev.failed_loop[i]} unclosable at measured pose "
-                f"{i + 1} of {b.dataset.source} (motors {np.round(M[i], 4).tolist()})")
+                f"the fit leaves loop {ev.failed_loop[i]} unclosable at {where} of "
+                f"{b.dataset.source} (motors {np.round(M[i], 4).tolist()})")
     lim = problem.nominal.limits
     axes = [np.linspace(a, b, grid) for a, b in lim]
     box = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
@@ -193,6 +198,8 @@ def _outliers(problem: CalibrationProblem, rd: np.ndarray, limit: float = 3.0) -
         r = rd[b.rows].reshape(-1, b.model.dim)
         per_point = np.sqrt(np.mean(r**2, axis=1))
         for i in np.flatnonzero(per_point > limit):
+            lines = b.dataset.lines
             out.append({"dataset": b.dataset.source, "row": int(i) + 1,
+                        "line": None if lines is None else int(lines[i]),
                         "residual_sigma": float(per_point[i])})
     return out

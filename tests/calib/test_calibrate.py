@@ -273,3 +273,21 @@ def test_a_parameter_on_its_bound_is_reported():
     assert "ended on their bounds" in summary_table(res.summary)
     near = calibrate([ds], NOM, CalibrationOptions(folds=0))
     assert not [w for w in near.fit.warnings if "bounds" in w]
+
+
+def test_outliers_name_the_line_of_the_file(tmp_path):
+    from spfinger.calib.datasets import load_dataset
+    from spfinger.datasets import shipped_dataset
+
+    text = shipped_dataset("static_3d.csv").read_text().splitlines()
+    header, rows = text[0], text[1:]
+    cols = header.split(",")
+    bad = rows[40].split(",")
+    bad[cols.index("x")] = repr(float(bad[cols.index("x")]) + 3.0)   # a 3 mm gross error
+    rows[40] = ",".join(bad)
+    f = tmp_path / "d.csv"
+    f.write_text("\n".join([header, "", *rows]) + "\n")     # a blank line after the header
+    (tmp_path / "d.json").write_text(shipped_dataset("static_3d.json").read_text())
+    res = calibrate([load_dataset(f)], NOM, CalibrationOptions(folds=0))
+    worst = max(res.fit.outliers, key=lambda o: o["residual_sigma"])
+    assert worst["row"] == 41 and worst["line"] == 43
