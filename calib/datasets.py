@@ -318,6 +318,24 @@ def _check_trajectory(meta: dict[str, Any], frames: np.ndarray, src: str, side: 
 _UNITS = {"metres": 1000.0, "centimetres": 10.0, "inches": 25.4, "millimetres": 1.0}
 
 
+def distance_ratio(points: np.ndarray, tips_mm: np.ndarray) -> float | None:
+    """Median distance between ``points`` over that between ``tips_mm`` (same rows; NaN
+    rows skipped), over up to 300 rows: a rigid registration leaves it at 1. None when
+    fewer than four rows are usable."""
+    ok = np.all(np.isfinite(tips_mm), axis=1)
+    if np.count_nonzero(ok) < 4:
+        return None
+    rng = np.random.default_rng(0)
+    idx = np.flatnonzero(ok)
+    idx = idx if idx.size <= 300 else rng.choice(idx, 300, replace=False)
+    i, j = np.triu_indices(idx.size, 1)
+    d_meas = np.linalg.norm(points[idx[i]] - points[idx[j]], axis=1)
+    d_model = np.linalg.norm(tips_mm[idx[i]] - tips_mm[idx[j]], axis=1)
+    if not np.median(d_model) > 0:
+        return None
+    return float(np.median(d_meas) / np.median(d_model))
+
+
 def check_length_unit(ds: Dataset, tips_mm: np.ndarray) -> None:
     """Refuse 3-D points in another unit than mm, whatever the tracker's frame origin.
 
@@ -333,19 +351,8 @@ def check_length_unit(ds: Dataset, tips_mm: np.ndarray) -> None:
     """
     if ds.kind != "3d" or len(ds) < 4:
         return
-    ok = np.all(np.isfinite(tips_mm), axis=1)
-    if np.count_nonzero(ok) < 4:
-        return
-    rng = np.random.default_rng(0)
-    idx = np.flatnonzero(ok)
-    idx = idx if idx.size <= 300 else rng.choice(idx, 300, replace=False)
-    i, j = np.triu_indices(idx.size, 1)
-    d_meas = np.linalg.norm(ds.points[idx[i]] - ds.points[idx[j]], axis=1)
-    d_model = np.linalg.norm(tips_mm[idx[i]] - tips_mm[idx[j]], axis=1)
-    if not np.median(d_model) > 0:
-        return
-    ratio = float(np.median(d_meas) / np.median(d_model))
-    if 0.5 <= ratio <= 2.0:
+    ratio = distance_ratio(ds.points, tips_mm)
+    if ratio is None or 0.5 <= ratio <= 2.0:
         return
     unit = min(_UNITS, key=lambda u: abs(math.log(ratio * _UNITS[u])))
     likely = (f"x, y, z look like {unit} (×{_UNITS[unit]:g} gives mm)"

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from spfinger.calib.datasets import Dataset, check_length_unit
+from spfinger.calib.datasets import Dataset, check_length_unit, distance_ratio
 from spfinger.calib.identifiability import Identifiability, choose
 from spfinger.calib.measurement import Rigid
 from spfinger.calib.priors import Priors
@@ -26,6 +26,7 @@ from spfinger.calib.solve import Fit, identify
 from spfinger.calib.uncertainty import Uncertainty, crb_floor, estimate_uncertainty, tip_sigma
 from spfinger.calib.validate import cross_validate, fit_variants, score
 from spfinger.kinematics import FingerModel, FingerParams, Registration
+from spfinger.kinematics.errors import InputError
 from spfinger.kinematics.params import PARAM_NAMES, dumps_params, param_unit
 from spfinger.kinematics.sections import Backlash, Cameras, HallError
 from spfinger.kinematics.threads import single_threaded_blas
@@ -68,6 +69,26 @@ def _say(opts: CalibrationOptions, text: str) -> None:
         opts.progress(text)
 
 
+def _check_units(ds: Dataset, model: FingerModel) -> None:
+    """The points' length unit, and when the points are fine but the finger's size is not,
+    the sliders' unit (readings in cm or inches put the poses too close together)."""
+    def tips(M: np.ndarray) -> np.ndarray:
+        ev = model.evaluate(M, on_fail="mask")
+        return np.where((ev.failed_loop > 0)[:, None], np.nan, ev.tip)
+
+    try:
+        check_length_unit(ds, tips(ds.motors))
+    except InputError as exc:
+        for unit, k in (("centimetres", 10.0), ("inches", 25.4)):
+            M = ds.motors * np.array([1.0, k, k])
+            ratio = distance_ratio(ds.points, tips(M))
+            if ratio is not None and 0.8 <= ratio <= 1.25:
+                raise InputError(f"the slider readings m2, m3 look like {unit} (×{k:g} "
+                                 f"makes the poses match the points); give them in mm",
+                                 source=ds.source, column="m2") from None
+        raise exc from None
+
+
 @single_threaded_blas()
 def calibrate(datasets: list[Dataset], nominal: FingerParams,
               options: CalibrationOptions | None = None) -> CalibrationResult:
@@ -83,8 +104,7 @@ def calibrate(datasets: list[Dataset], nominal: FingerParams,
     nominal_model = FingerModel(nominal)
     for d in [*datasets, *opts.validation]:
         if d.kind == "3d":
-            ev = nominal_model.evaluate(d.motors, on_fail="mask")
-            check_length_unit(d, np.where((ev.failed_loop > 0)[:, None], np.nan, ev.tip))
+            _check_units(d, nominal_model)
     _say(opts, f"[1/5] choose: identifiability at {sum(len(d) for d in datasets)} poses")
     problem = CalibrationProblem(nominal, datasets, None, priors, opts.use_prior,
                                  hall_period=opts.hall_period)

@@ -291,3 +291,16 @@ def test_outliers_name_the_line_of_the_file(tmp_path):
     res = calibrate([load_dataset(f)], NOM, CalibrationOptions(folds=0))
     worst = max(res.fit.outliers, key=lambda o: o["residual_sigma"])
     assert worst["row"] == 41 and worst["line"] == 43
+
+
+@pytest.mark.parametrize("unit,factor", [("centimetres", 0.1), ("inches", 1 / 25.4)])
+def test_slider_readings_in_another_unit_are_named(unit, factor):
+    from spfinger.calib.datasets import Dataset, load_dataset
+    from spfinger.datasets import shipped_dataset
+    from spfinger.kinematics.errors import InputError
+
+    ds = load_dataset(shipped_dataset("static_3d.csv"))
+    M = ds.motors * np.array([1.0, factor, factor])
+    odd = Dataset("3d", M, ds.points, ds.sigma, ds.meta, "sliders.csv", ds.extra)
+    with pytest.raises(InputError, match=rf"sliders\.csv.*m2, m3 look like {unit}"):
+        calibrate([odd], NOM, CalibrationOptions(folds=0))
