@@ -88,13 +88,16 @@ def test_dependencies_point_one_way():
     assert bad == []
 
 
+#: what a pointer at the developers' notes outside the repository looks like; spelled in
+#: pieces so that this file, which is checked too, does not contain them
+NOTES_POINTERS = ("DESIGN" + ".md", ".." + "/shared", "shared" + "/seed")
+
+
 def test_docs_and_code_stand_alone():
     """Nothing in the product points at the developers' notes outside the repository."""
     hits = []
     for f in [*ROOT.glob("*.md"), *(ROOT / "docs").rglob("*.md"),
               *[f for d in SOURCES for f in (ROOT / d).rglob("*.py")]]:
         text = f.read_text(encoding="utf-8")
-        for needle in ("DESIGN.md", "../shared", "shared/seed"):
-            if needle in text and f.name != "test_layout.py":
-                hits.append(f"{f.relative_to(ROOT)}: {needle}")
+        hits += [f"{f.relative_to(ROOT)}: {n}" for n in NOTES_POINTERS if n in text]
     assert hits == []
