@@ -14,6 +14,8 @@ from typing import IO, Any
 
 import numpy as np
 
+from spfinger.kinematics.errors import InputError
+
 __all__ = [
     "StagedOutputs",
     "Table",
@@ -42,13 +44,11 @@ def atomic_open(path: str | os.PathLike[str], mode: str = "w") -> Iterator[IO]:
     target = Path(path)
     _refuse_directory(target)
     with _parent_created(target):
-        fd, tmp = _mkstemp(target)
+        tmp = _temporary(target)
         try:
-            # mkstemp makes the file 0600; give it the mode a plain open() would have
-            os.chmod(tmp, 0o666 & ~_umask())
             encoding = None if "b" in mode else "utf-8"
             newline = None if "b" in mode else ""
-            with os.fdopen(fd, mode, encoding=encoding, newline=newline) as fh:
+            with open(tmp, mode, encoding=encoding, newline=newline) as fh:
                 yield fh
                 fh.flush()
                 os.fsync(fh.fileno())
@@ -61,8 +61,6 @@ def atomic_open(path: str | os.PathLike[str], mode: str = "w") -> Iterator[IO]:
 
 def _refuse_directory(target: Path) -> None:
     if target.is_dir():
-        from spfinger.kinematics.errors import InputError
-
         raise InputError("is a directory: give a file name for this output",
                          source=str(target))
 
@@ -73,14 +71,11 @@ def _parent_created(target: Path) -> Iterator[None]:
     missing = None
     for parent in [target.parent, *target.parent.parents]:
         if parent.exists():
+            if not parent.is_dir():
+                raise InputError("is a file, so no output can go inside it",
+                                 source=str(parent))
             break
         missing = parent
-    from spfinger.kinematics.errors import InputError
-
-    blocker = next((p for p in [target.parent, *target.parent.parents]
-                    if p.exists() and not p.is_dir()), None)
-    if blocker is not None:
-        raise InputError("is a file, so no output can go inside it", source=str(blocker))
     try:
         target.parent.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -94,15 +89,22 @@ def _parent_created(target: Path) -> Iterator[None]:
         raise
 
 
-def _mkstemp(target: Path) -> tuple[int, str]:
-    """A temporary file beside ``target``; an error names ``target``, not the temporary."""
+def _temporary(target: Path, folder: bool = False) -> str:
+    """A temporary file (closed, with the mode a plain ``open()`` would give it) or folder
+    beside ``target``; an error names ``target``, not the temporary."""
     try:
-        return tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+        if folder:
+            return tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".tmp",
+                                    dir=target.parent)
+        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp",
+                                   dir=target.parent)
     except OSError as exc:
-        from spfinger.kinematics.errors import InputError
-
         raise InputError(f"cannot write here: {exc.strerror or exc}",
                          source=str(target)) from None
+    os.close(fd)
+    # mkstemp makes the file 0600; give it the mode a plain open() would have
+    os.chmod(tmp, 0o666 & ~_umask())
+    return tmp
 
 
 class StagedOutputs:
@@ -123,28 +125,17 @@ class StagedOutputs:
         target = Path(path)
         _refuse_directory(target)
         self._stack.enter_context(_parent_created(target))
-        fd, tmp = _mkstemp(target)
-        os.close(fd)
-        os.chmod(tmp, 0o666 & ~_umask())
-        self._items.append((Path(tmp), target))
-        return Path(tmp)
+        tmp = Path(_temporary(target))
+        self._items.append((tmp, target))
+        return tmp
 
     def dir(self, path: str | os.PathLike[str]) -> Path:
         """A temporary directory to build the directory ``path`` in."""
         target = Path(path)
         if target.exists() and not target.is_dir():
-            from spfinger.kinematics.errors import InputError
-
             raise InputError("exists and is not a directory", source=str(target))
         self._stack.enter_context(_parent_created(target))
-        try:
-            tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".tmp",
-                                        dir=target.parent))
-        except OSError as exc:
-            from spfinger.kinematics.errors import InputError
-
-            raise InputError(f"cannot write here: {exc.strerror or exc}",
-                             source=str(target)) from None
+        tmp = Path(_temporary(target, folder=True))
         self._items.append((tmp, target))
         return tmp
 
@@ -248,8 +239,6 @@ def read_text(path: str | os.PathLike[str]) -> str:
         If the file cannot be read, or is not UTF-8 (naming the line of the first bad
         byte).
     """
-    from spfinger.kinematics.errors import InputError
-
     src = str(path)
     try:
         data = Path(path).read_bytes()
@@ -278,9 +267,6 @@ def read_json(path: str | os.PathLike[str]) -> Any:
         If the file cannot be read, is not UTF-8, or is not valid JSON (naming the line).
     """
     import json
-
-    from spfinger.kinematics.errors import InputError
-
     text = read_text(path)
     try:
         return json.loads(text)
@@ -330,12 +316,7 @@ def read_table(path: str | os.PathLike[str], required: tuple[str, ...],
         missing column, an empty file, a row with too few or too many values, an empty,
         non-numeric or non-finite cell, or a file that is not UTF-8 text.
     """
-    import io
-
     import pandas as pd
-
-    from spfinger.kinematics.errors import InputError
-
     src = str(path)
     text = read_text(path)
     lines = text.split("\n")
@@ -362,31 +343,31 @@ def read_table(path: str | os.PathLike[str], required: tuple[str, ...],
         if unknown:
             raise InputError(f"unknown column (expected {[*required, *optional]})",
                              source=src, line=header_line, column=unknown[0])
-    # Row lengths are checked here, line by line, so the message names the editor line
-    # (pandas would pad short rows silently and number long ones its own way).
+    # The rows are split here, once, line by line, so that a row of the wrong length is
+    # named by its editor line (pandas would pad short rows silently and number long ones
+    # its own way); pandas then converts the cells.
     body = lines[first + 1:]
     keep = [i for i, ln in enumerate(body) if ln.strip()]
-    for i in keep:
-        n_cells = len(next(iter(_split_row(body[i], delim))))
-        if n_cells != len(names):
-            what = "too few" if n_cells < len(names) else "too many"
-            raise InputError(f"row has {what} values ({n_cells}, the header has "
-                             f"{len(names)})", source=src, line=header_line + 1 + i)
     if not keep:
         raise InputError("file has a header but no data rows", source=src)
     try:
-        frame = pd.read_csv(io.StringIO("\n".join(body[i] for i in keep)), sep=delim,
-                            header=None, names=names, dtype=str, keep_default_na=False,
-                            engine="python", quotechar='"', skipinitialspace=True)
-    except (pd.errors.ParserError, ValueError, csv.Error) as exc:
-        raise InputError(f"not valid CSV: {str(exc).splitlines()[0]}", source=src) from None
+        rows = [next(csv.reader([body[i]], delimiter=delim, quotechar='"',
+                                skipinitialspace=True)) for i in keep]
+    except csv.Error as exc:
+        raise InputError(f"not valid CSV: {exc}", source=src) from None
+    for i, row in zip(keep, rows, strict=True):
+        if len(row) != len(names):
+            what = "too few" if len(row) < len(names) else "too many"
+            raise InputError(f"row has {what} values ({len(row)}, the header has "
+                             f"{len(names)})", source=src, line=header_line + 1 + i)
+    frame = pd.DataFrame(rows, columns=names, dtype=str)
     line_no = np.asarray([header_line + 1 + i for i in keep], dtype=int)
     out = Table()
     out.source, out.lines, out.delimiter = src, line_no, delim
     for col in (*required, *optional):
         if col not in names:
             continue
-        cells = frame[col].astype(str).str.strip()
+        cells = frame[col].str.strip()
         if delim != ",":
             cells = cells.str.replace(",", ".", regex=False)
         values = pd.to_numeric(cells, errors="coerce").to_numpy(dtype=float)
@@ -406,6 +387,3 @@ def read_table(path: str | os.PathLike[str], required: tuple[str, ...],
         out[col] = values
     return out
 
-
-def _split_row(line: str, delim: str) -> Iterator[list[str]]:
-    return csv.reader([line], delimiter=delim, quotechar='"')
