@@ -40,6 +40,7 @@ from spfinger.kinematics.fileio import (
     read_text,
 )
 from spfinger.kinematics.frames import PLANE_NAMES
+from spfinger.kinematics.params import is_real_number
 
 __all__ = ["DATASET_SCHEMA", "Dataset", "check_length_unit", "load_dataset", "sidecar_path",
            "write_dataset"]
@@ -221,8 +222,7 @@ def load_dataset(path: str | os.PathLike[str], *, limits: np.ndarray | None = No
 def _positive_number(meta: dict[str, Any], key: str, side: str) -> float:
     """``meta[key]`` as a float, which must be a finite positive number (not a string)."""
     v = meta[key]
-    if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v) \
-            or not v > 0:
+    if not is_real_number(v) or not v > 0:
         raise InputError("must be a positive number", source=side, column=key, value=v)
     return float(v)
 

@@ -99,20 +99,20 @@ def _controller_constants(params: FingerParams) -> list[str]:
 
     out: list[str] = []
     bl = section_of(params, Backlash)
-    if isinstance(bl, Backlash):
+    if bl is not None:
         out += ["", "/* calibrated backlash per motor (rad, mm, mm): the joint sits b/2 behind "
                 "the motor */", "#define SPFINGER_HAS_BACKLASH 1"]
         out += [f"#define SPFINGER_M{k + 1}_BACKLASH {float(v)!r}f"
                 for k, v in enumerate(bl.values)]
     hall = section_of(params, HallError)
-    if isinstance(hall, HallError):
+    if hall is not None:
         out += ["", "/* m1 Hall interpolation error: motor = reading - S*sin(2*pi*r/P) - "
                 "C*cos(2*pi*r/P) */", "#define SPFINGER_HAS_HALL 1",
                 f"#define SPFINGER_M1_HALL_PERIOD {hall.period!r}f",
                 f"#define SPFINGER_M1_HALL_SIN {hall.sin!r}f",
                 f"#define SPFINGER_M1_HALL_COS {hall.cos!r}f"]
     dr = section_of(params, DriveModel)
-    if isinstance(dr, DriveModel):
+    if dr is not None:
         out += ["", "/* identified velocity loops: v' = (g*u(t - d*T) - v)/tau */",
                 "#define SPFINGER_HAS_DRIVES 1"]
         for k in range(3):

@@ -21,7 +21,7 @@ import numpy as np
 
 from spfinger.kinematics.errors import InputError
 from spfinger.kinematics.fileio import read_json
-from spfinger.kinematics.params import LENGTH_NAMES, PARAM_NAMES, VECTOR_NAMES
+from spfinger.kinematics.params import LENGTH_NAMES, PARAM_NAMES, VECTOR_NAMES, is_real_number
 
 __all__ = ["Priors"]
 
@@ -63,8 +63,7 @@ class Priors:
         for k, v in d.items():
             if k not in PARAM_NAMES:
                 raise InputError("unknown parameter name", source=src, column=k)
-            if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v) \
-                    or not v > 0:
+            if not is_real_number(v) or not v > 0:
                 raise InputError("sigma must be a positive number", source=src, column=k,
                                  value=v)
             s[PARAM_NAMES.index(k)] = float(v)

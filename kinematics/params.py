@@ -33,6 +33,7 @@ __all__ = [
     "FingerParams",
     "Registration",
     "dumps_params",
+    "is_real_number",
     "load_params",
     "param_unit",
     "params_from_dict",
@@ -185,6 +186,13 @@ class FingerParams:
         return out
 
 
+def is_real_number(value: Any) -> bool:
+    """Whether a parsed JSON/YAML value is a finite number (an int or float, not a bool,
+    not a string): the test every numeric entry of spfinger's files passes."""
+    return isinstance(value, int | float) and not isinstance(value, bool) \
+        and math.isfinite(value)
+
+
 def _finite_array(value: Any, shape: tuple[int, ...], key: str, source: str | None) -> np.ndarray:
     try:
         arr = np.asarray(value, dtype=float)
@@ -289,15 +297,11 @@ def params_from_dict(d: Mapping[str, Any], source: str | None = None) -> FingerP
 
 def _check_sections(extra: Mapping[str, Any], source: str | None) -> None:
     """Refuse a malformed optional section now, not when a reader first needs it."""
-    from spfinger.kinematics.sections import SECTIONS
+    from spfinger.kinematics.sections import SECTIONS, parse_section
 
     for key, cls in SECTIONS.items():
         if key in extra:
-            try:
-                cls.from_dict(extra[key])
-            except ParameterError as exc:
-                raise ParameterError(exc.message, source=source, column=exc.column,
-                                     value=exc.value) from None
+            parse_section(cls, extra[key], source)
 
 
 def load_params(path: str | os.PathLike[str]) -> FingerParams:

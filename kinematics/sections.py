@@ -17,22 +17,22 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, ClassVar
+from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 
 from spfinger.kinematics.errors import ParameterError
+from spfinger.kinematics.params import is_real_number
 
 __all__ = ["SECTIONS", "Backlash", "CameraModel", "Cameras", "DriveModel", "HallError",
-           "Section", "section_of"]
+           "Section", "parse_section", "section_of"]
 
 
 def _triple(entry: Mapping[str, Any], key: str, where: str, *, lo: float | None = None,
             strict: bool = False, integer: bool = False) -> np.ndarray:
     """``entry[key]`` as three finite numbers (≥ lo, or > lo when ``strict``)."""
     v = entry.get(key)
-    ok = isinstance(v, list | tuple) and len(v) == 3 and all(
-        isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x) for x in v)
+    ok = isinstance(v, list | tuple) and len(v) == 3 and all(is_real_number(x) for x in v)
     if ok and lo is not None:
         ok = all((x > lo) if strict else (x >= lo) for x in v)
     if ok and integer:
@@ -48,8 +48,7 @@ def _triple(entry: Mapping[str, Any], key: str, where: str, *, lo: float | None 
 def _number(entry: Mapping[str, Any], key: str, where: str, *, positive: bool = False
             ) -> float:
     v = entry.get(key)
-    if not isinstance(v, int | float) or isinstance(v, bool) or not math.isfinite(v) \
-            or (positive and not v > 0):
+    if not is_real_number(v) or (positive and not v > 0):
         raise ParameterError(f"must be a {'positive ' if positive else ''}number",
                              column=f"{where}.{key}", value=v)
     return float(v)
@@ -128,9 +127,8 @@ class HallError(Section):
         std = None
         if "std" in e:
             s = e["std"]
-            if not (isinstance(s, list | tuple) and len(s) == 2 and all(
-                    isinstance(x, int | float) and not isinstance(x, bool)
-                    and math.isfinite(x) and x >= 0 for x in s)):
+            if not (isinstance(s, list | tuple) and len(s) == 2
+                    and all(is_real_number(x) and x >= 0 for x in s)):
                 raise ParameterError("must be two numbers ≥ 0 (sin, cos)",
                                      column="hall.std", value=s)
             std = (float(s[0]), float(s[1]))
@@ -285,8 +283,22 @@ SECTIONS: dict[str, type[Section]] = {c.key: c for c in (Backlash, HallError, Dr
                                                          Cameras)}
 
 
-def section_of(params: Any, cls: type[Section], *, source: str | None = None
-               ) -> Section | None:
+S = TypeVar("S", bound=Section)
+
+
+def parse_section(cls: type[S], entry: Any, source: str | None = None) -> S:
+    """``entry`` parsed by ``cls``; a malformed one raises :class:`ParameterError` naming
+    the key, and the file when ``source`` is given."""
+    try:
+        return cls.from_dict(entry)  # type: ignore[return-value]
+    except ParameterError as exc:
+        if source is None:
+            raise
+        raise ParameterError(exc.message, source=source, column=exc.column,
+                             value=exc.value) from None
+
+
+def section_of(params: Any, cls: type[S], *, source: str | None = None) -> S | None:
     """The parsed ``cls`` section of a parameter set (None when the file has none).
 
     Raises
@@ -295,12 +307,4 @@ def section_of(params: Any, cls: type[Section], *, source: str | None = None
         When the entry is malformed (naming the key, and ``source`` when given).
     """
     entry = getattr(params, "extra", {}).get(cls.key)
-    if entry is None:
-        return None
-    try:
-        return cls.from_dict(entry)
-    except ParameterError as exc:
-        if source is None:
-            raise
-        raise ParameterError(exc.message, source=source, column=exc.column,
-                             value=exc.value) from None
+    return None if entry is None else parse_section(cls, entry, source)

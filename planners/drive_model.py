@@ -30,9 +30,7 @@ def drives_of(params: object) -> DriveModel | None:
     spfinger.kinematics.errors.ParameterError
         When the file's ``drives`` entry is not a usable model.
     """
-    model = section_of(params, DriveModel)
-    assert model is None or isinstance(model, DriveModel)
-    return model
+    return section_of(params, DriveModel)
 
 
 def hall_of(params: object) -> tuple[float, np.ndarray] | None:
@@ -45,10 +43,7 @@ def hall_of(params: object) -> tuple[float, np.ndarray] | None:
         When the file's ``hall`` entry is malformed.
     """
     hall = section_of(params, HallError)
-    if hall is None:
-        return None
-    assert isinstance(hall, HallError)
-    return hall.period, hall.coefficients
+    return None if hall is None else (hall.period, hall.coefficients)
 
 
 def backlash_of(params: object) -> np.ndarray:
@@ -60,10 +55,7 @@ def backlash_of(params: object) -> np.ndarray:
         When the file's ``backlash`` entry is malformed (never read as zeros).
     """
     bl = section_of(params, Backlash)
-    if bl is None:
-        return np.zeros(3)
-    assert isinstance(bl, Backlash)
-    return bl.values.copy()
+    return np.zeros(3) if bl is None else bl.values.copy()
 
 
 class BacklashState:

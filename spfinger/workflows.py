@@ -141,10 +141,8 @@ def camera_rotation(params_file: str, plane: str) -> np.ndarray:
     from spfinger.kinematics.errors import ParameterError
     from spfinger.kinematics.sections import Cameras, section_of
 
-    cams = section_of(load_params(params_file), Cameras, source=str(params_file))
-    if not isinstance(cams, Cameras):
-        raise ParameterError(f"no calibrated {plane} camera (calibrate with a {plane} camera "
-                             "set to get one)", source=str(params_file), column="cameras")
+    # load_params has validated the section; a file without one has no camera of any plane
+    cams = section_of(load_params(params_file), Cameras) or Cameras({})
     try:
         return cams.rotation(plane)
     except ParameterError as exc:
