@@ -92,7 +92,6 @@ class SimulatedMC3001:
         self.watch_host: int | None = None       # host node id whose heartbeat is watched
         self.watch_timeout = 0.0                 # s
         self.last_heartbeat: float | None = None
-        self.connection_lost_at: float | None = None
         for n, (cob, _) in RPDOS.items():
             network.subscribe(cob + node_id, self._rpdo_handler(n))
         # a silent node answers no SDO either: gate the SDO server's request handler
@@ -160,7 +159,6 @@ class SimulatedMC3001:
             return
         with self._lock:
             self.last_heartbeat = None          # one event per loss; a new heartbeat re-arms
-            self.connection_lost_at = now
             if self.state == "operation enabled":
                 if self.abort_option == 3:
                     self.state = "quick stop active"
@@ -169,10 +167,8 @@ class SimulatedMC3001:
                     self.state = "switch on disabled"
                     self.axis.command_velocity(0.0)
                 elif self.abort_option == 1:
-                    self.state = "fault reaction active"
-                    self.axis.quick_stop()
-        self.network.send_message(EMCY_BASE + self.node_id,
-                                  struct.pack("<HB5s", 0x8130, 0x11, b"\0" * 5))
+                    self._fault_reaction()
+        self._send_emcy_frame(0x8130, 0x11)     # heartbeat (life guard) error
 
     # -- PDO --------------------------------------------------------------------------------
     def _rpdo_handler(self, n: int):
@@ -274,11 +270,18 @@ class SimulatedMC3001:
         self.network.send_message(cob, data)
 
     def send_emcy(self, code: int = 0x2310, register: int = 0x01) -> None:
-        """An emergency frame (default: overcurrent), and the drive reacts to the fault: it
-        brakes on the quick-stop ramp ("fault reaction active"), then sits in "fault"."""
+        """An emergency frame (default: overcurrent), and the drive reacts to the fault."""
         with self._lock:
-            self.state = "fault reaction active" if abs(self.axis.v) > 1e-12 else "fault"
-            self.axis.quick_stop()
+            self._fault_reaction()
+        self._send_emcy_frame(code, register)
+
+    def _fault_reaction(self) -> None:
+        """A fault (the caller holds the lock): brake on the quick-stop ramp ("fault
+        reaction active"), then sit in "fault" once stopped (CiA 402 transitions 13, 14)."""
+        self.state = "fault reaction active" if abs(self.axis.v) > 1e-12 else "fault"
+        self.axis.quick_stop()
+
+    def _send_emcy_frame(self, code: int, register: int) -> None:
         self.network.send_message(EMCY_BASE + self.node_id,
                                   struct.pack("<HB5s", code, register, b"\0" * 5))
 
