@@ -120,8 +120,14 @@ class PathStudy:
         return paper_path(self.path_name, self.plane)
 
 
-def check_speed(params: FingerParams, path_name: str, plane: str, speed: float) -> None:
-    """Refuse a path speed the motors cannot follow with ``params``' speed limits.
+def check_speed(model: FingerModel, path: Any, speed: float) -> None:
+    """Refuse a path speed the motors cannot follow with the model's speed limits.
+
+    Parameters
+    ----------
+    model : the controller's model (its parameter file's speed limits count).
+    path : the fingertip path (:func:`spfinger.planners.paths.paper_path`).
+    speed : mm/s.
 
     Raises
     ------
@@ -130,17 +136,15 @@ def check_speed(params: FingerParams, path_name: str, plane: str, speed: float) 
         (:func:`spfinger.planners.control.max_path_speed`), naming that limit.
     """
     from spfinger.planners.control import max_path_speed
-    from spfinger.planners.paths import paper_path
 
     if not (np.isfinite(speed) and speed > 0):
         raise InputError("the path speed must be a positive number of mm/s",
                          column="--speed", value=speed)
-    vmax = max_path_speed(FingerModel(params), paper_path(path_name, plane),
-                          params.speed_limits)
+    vmax = max_path_speed(model, path, model.params.speed_limits)
     if speed > vmax:
-        raise InputError(f"the {plane} {path_name} can be followed at most at {vmax:.1f} mm/s "
-                         "with the parameter file's motor speed limits", column="--speed",
-                         value=speed)
+        raise InputError(f"the {path.plane} {path.name} can be followed at most at "
+                         f"{vmax:.1f} mm/s with the parameter file's motor speed limits",
+                         column="--speed", value=speed)
 
 
 def _alignment(dwell_s: float, camera_calibration: str | None) -> dict[str, Any]:
@@ -196,12 +200,13 @@ def run_path_study(params: FingerParams, path_name: str, plane: str, *, trials: 
     if trials < 1:
         raise InputError("at least one trial", column="--trials", value=trials)
     speed = paper_speed(plane, path_name) if speed is None else speed
-    check_speed(params, path_name, plane, speed)
+    path = paper_path(path_name, plane)
+    model = FingerModel(params)
+    check_speed(model, path, speed)
     backend = backend or Backend()
     truth = truth or default_truth()
     rotation = camera_rotation(camera_calibration, plane) if camera_calibration else None
-    path = paper_path(path_name, plane)
-    kin = Kinematics(FingerModel(params))
+    kin = Kinematics(model)
     rng = np.random.default_rng(seed)
     scores, runs = [], []
     loops: list[dict[str, Any]] = []

@@ -197,7 +197,8 @@ def run(args: argparse.Namespace) -> int:
 def _run_trajectory(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from spfinger.kinematics import load_params, nominal_params
+    from spfinger.kinematics import FingerModel, load_params, nominal_params
+    from spfinger.planners.control import Kinematics
     from spfinger.planners.paths import paper_path, paper_speed
     from spfinger.sim.drive import DriveEffects
     from spfinger.sim.finger import SimulatedFinger
@@ -210,13 +211,14 @@ def _run_trajectory(args: argparse.Namespace) -> int:
     params = load_params(args.params) if args.params else nominal_params()
     path = paper_path(args.path, args.plane)
     speed = args.speed or paper_speed(args.plane, args.path)
-    check_speed(params, args.path, args.plane, speed)
+    model = FingerModel(params)
+    check_speed(model, path, speed)
     rng = np.random.default_rng(args.seed)
     finger = SimulatedFinger(truth, effects=DriveEffects.ideal() if args.ideal
                              else DriveEffects(), seed=args.seed)
     cam = Camera.of(truth, args.plane, pixel_sigma=args.noise_px)
     trial = run_trial(finger, params, path, speed, mode=args.planner, camera=cam, rng=rng,
-                      dwell_s=args.dwell)
+                      kin=Kinematics(model), dwell_s=args.dwell)
     points, motors, extra, meta = trajectory_dataset(
         trial, path, args.plane, speed,
         {"made_by": "spfinger simulate --kind trajectory", "planner": args.planner,
