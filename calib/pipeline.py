@@ -101,13 +101,12 @@ def calibrate(datasets: list[Dataset], nominal: FingerParams,
     """
     opts = options or CalibrationOptions()
     priors = opts.priors or Priors.default()
-    nominal_model = FingerModel(nominal)
-    for d in [*datasets, *opts.validation]:
-        if d.kind == "3d":
-            _check_units(d, nominal_model)
-    _say(opts, f"[1/5] choose: identifiability at {sum(len(d) for d in datasets)} poses")
     problem = CalibrationProblem(nominal, datasets, None, priors, opts.use_prior,
                                  hall_period=opts.hall_period)
+    for d in [*datasets, *opts.validation]:
+        if d.kind == "3d":
+            _check_units(d, problem.nominal_model)
+    _say(opts, f"[1/5] choose: identifiability at {sum(len(d) for d in datasets)} poses")
     ident = choose(problem, min_information=opts.min_information)
     free = np.zeros_like(ident.free)
     k = ident.rank if opts.use_prior else ident.count
