@@ -59,21 +59,15 @@ def tip_table_from_motors(model: FingerModel, motors: np.ndarray,
     ev = model.evaluate(M, on_fail="mask")
     tip = ev.tip if registration is None else registration.apply(ev.tip)
     inside = model.within_limits(M)
-    rows, bad = [], 0
+    errors = []
     for i in range(M.shape[0]):
-        base = [_fmt(v) for v in M[i]]
-        err = ""
         if ev.failed_loop[i]:
-            err = f"loop {ev.failed_loop[i]} cannot close ({abs(ev.gap[i]):.4g} mm)"
+            errors.append(f"loop {ev.failed_loop[i]} cannot close ({abs(ev.gap[i]):.4g} mm)")
         elif check_limits and not inside[i]:
-            err = "outside the motor limits"
-        if err:
-            bad += 1
-            rows.append([*base, *[""] * 8, err])
+            errors.append("outside the motor limits")
         else:
-            rows.append([*base, *(_fmt(v) for v in tip[i]), *(_fmt(v) for v in ev.joints[i]),
-                         ""])
-    return ResultTable(["m1", "m2", "m3", "x", "y", "z", *JOINT_COLUMNS, "error"], rows, bad)
+            errors.append("")
+    return _result_table(["m1", "m2", "m3", "x", "y", "z"], M, tip, ev.joints, errors)
 
 
 def motor_table_from_tips(model: FingerModel, points: np.ndarray,
@@ -97,19 +91,27 @@ def motor_table_from_tips(model: FingerModel, points: np.ndarray,
     ok_m = np.all(np.isfinite(M), axis=1)
     inside = np.zeros(X.shape[0], dtype=bool)
     inside[ok_m] = model.within_limits(M[ok_m])
-    rows, bad = [], 0
+    errors = []
     for i in range(X.shape[0]):
-        base = [_fmt(v) for v in P[i]]
-        err = ""
         if not ok[i] or not ok_m[i]:
-            err = f"outside the workspace (distance {np.linalg.norm(X[i]):.3f} mm from MCP)"
+            errors.append(f"outside the workspace (distance {np.linalg.norm(X[i]):.3f} mm "
+                          "from MCP)")
         elif check_limits and not inside[i]:
-            err = "needs motors outside the limits " + " ".join(f"{v:.4g}" for v in M[i])
-        if err:
-            bad += 1
-            rows.append([*base, *[""] * 8, err])
+            errors.append("needs motors outside the limits "
+                          + " ".join(f"{v:.4g}" for v in M[i]))
         else:
-            rows.append([*base, *(_fmt(v) for v in M[i]), *(_fmt(v) for v in Q[i]), ""])
-    return ResultTable(["x", "y", "z", "m1", "m2", "m3", *JOINT_COLUMNS, "error"], rows, bad)
+            errors.append("")
+    return _result_table(["x", "y", "z", "m1", "m2", "m3"], P, M, Q, errors)
 
 
+def _result_table(columns: list[str], inputs: np.ndarray, outputs: np.ndarray,
+                  joints: np.ndarray, errors: list[str]) -> ResultTable:
+    """Rows of inputs, outputs (3 values) and joints (5), or of inputs and the row's error
+    with the result cells left empty."""
+    rows = []
+    for x, y, q, err in zip(inputs, outputs, joints, errors, strict=True):
+        base = [_fmt(v) for v in x]
+        rows.append([*base, *[""] * 8, err] if err else
+                    [*base, *(_fmt(v) for v in y), *(_fmt(v) for v in q), ""])
+    return ResultTable([*columns, *JOINT_COLUMNS, "error"], rows,
+                       sum(1 for e in errors if e))
