@@ -25,6 +25,7 @@ __all__ = [
     "hall_period",
     "in_path",
     "int_at_least",
+    "number_in",
     "out_path",
     "positive_float",
 ]
@@ -88,12 +89,20 @@ def int_at_least(lo: int, hi: int | None = None) -> Callable[[str], int]:
     return parse
 
 
-def dwell_seconds(text: str) -> float:
-    """``--dwell``: seconds of rest at the start and end of a filmed path, 0–10."""
-    v = _number(text)
-    if not 0 <= v <= 10:
-        raise argparse.ArgumentTypeError(f"dwell must be 0-10 s (got {text})")
-    return v
+def number_in(lo: float, hi: float, what: str, unit: str) -> Callable[[str], float]:
+    """A type for a finite number from ``lo`` to ``hi`` (bounds included)."""
+    def parse(text: str) -> float:
+        v = _number(text)
+        if not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(f"{what} must be {lo:g}-{hi:g} {unit} "
+                                             f"(got {text})")
+        return v
+
+    return parse
+
+
+#: ``--dwell``: seconds of rest at the start and end of a filmed path
+dwell_seconds = number_in(0.0, 10.0, "dwell", "s")
 
 
 def hall_period(text: str) -> float | None:

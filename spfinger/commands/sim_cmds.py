@@ -11,6 +11,7 @@ from spfinger.commands._args import (
     dwell_seconds,
     in_path,
     int_at_least,
+    number_in,
     out_path,
     positive_float,
 )
@@ -36,10 +37,10 @@ def register(sub: Any) -> None:
                    "plane, or a filmed path run (trajectory: see --path/--plane/--planner)")
     p.add_argument("--poses", type=int_at_least(1, 100_000), default=60, metavar="N",
                    help="number of poses (default 60)")
-    p.add_argument("--noise-mm", type=_noise("mm"), default=None,
+    p.add_argument("--noise-mm", type=number_in(0.0, 10.0, "noise σ", "mm"), default=None,
                    help="measurement noise σ in mm (3d default 0.1; for the camera it is "
                         "converted to pixels with the true ratio)")
-    p.add_argument("--noise-px", type=_noise("px"), default=2.0,
+    p.add_argument("--noise-px", type=number_in(0.0, 1000.0, "noise σ", "px"), default=2.0,
                    help="camera localisation noise σ in px (default 2; the paper saw 1-3)")
     p.add_argument("--seed", type=int, default=0, help="seed of poses and noise (default 0)")
     p.add_argument("--sampling", choices=("random", "grid"), default="random",
@@ -88,19 +89,6 @@ def register(sub: Any) -> None:
     p.add_argument("--out", type=out_path, required=True, metavar="OUT.csv",
                    help="output dataset CSV (its sidecar OUT.json beside it)")
     p.set_defaults(func=run)
-
-
-def _noise(unit: str) -> Any:
-    def parse(text: str) -> float:
-        try:
-            v = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-        if not 0 <= v <= (10.0 if unit == "mm" else 1000.0):
-            raise argparse.ArgumentTypeError(f"noise σ must be 0 or more {unit}, and "
-                                             f"plausible (got {text})")
-        return v
-    return parse
 
 
 def _write(args: argparse.Namespace, kind: str, truth: Any, **data: Any) -> None:
