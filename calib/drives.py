@@ -81,6 +81,11 @@ class DriveIdentification:
                   "fit_rms": [a.rms for a in self.axes], "identified_from": source},
         ).to_dict()
 
+    def applied_to(self, params: Any, source: str) -> Any:
+        """A copy of the parameter set ``params`` with this model as its ``drives``
+        section (any earlier one replaced)."""
+        return params.replace(extra={**params.extra, "drives": self.to_extra(source)})
+
 
 def _response(tau: float, gain: float, delay: int, rec: StepRecord) -> np.ndarray:
     """Readings the model predicts (k,) for the record's commands."""

@@ -68,9 +68,8 @@ def run(args: argparse.Namespace) -> int:
         for a in drives.axes:
             print(f"      {AXES[a.axis]}: lag {1000 * a.tau_s:.1f} ms, velocity gain "
                   f"{a.velocity_gain:.3f}, delay {a.delay_periods} periods")
-        extra = dict(result.params.extra)
-        extra["drives"] = drives.to_extra("spfinger demo: identify-drives over simulated CAN")
-        calibrated = result.params.replace(extra=extra)
+        calibrated = drives.applied_to(result.params,
+                                       "spfinger demo: identify-drives over simulated CAN")
         export_params(calibrated, "json", out / "calibrated.json")
         export_params(calibrated, "c", out / "spfinger_params.h")
         print("[4/6] calibrated parameters (geometry, backlash, drives) → "

@@ -61,9 +61,7 @@ def run(args: argparse.Namespace) -> int:
                                 progress=lambda s: print(s, file=sys.stderr))
     source = f"spfinger identify-drives, {args.backend} backend" + (
         f" ({args.interface})" if args.backend == "can" else "")
-    extra = dict(params.extra)
-    extra["drives"] = ident.to_extra(source)
-    save_params(params.replace(extra=extra), args.out)
+    save_params(ident.applied_to(params, source), args.out)
     units = ("rad", "mm", "mm")
     print("motor   tau (ms)          velocity gain       delay   fit RMS")
     for a, u in zip(ident.axes, units, strict=True):
