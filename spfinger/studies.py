@@ -82,6 +82,16 @@ class Backend:
     def describe(self) -> str:
         return self.kind if self.kind == "sim" else f"{self.kind} ({self.interface})"
 
+    def open(self, truth: FingerParams, params: FingerParams) -> Any:
+        """:func:`spfinger.workflows.open_backend` on this backend, the driver enforcing
+        the limits of ``params`` (the controller's parameter file)."""
+        from spfinger.workflows import open_backend
+
+        return open_backend(self.kind, truth, interface=self.interface,
+                            channel=self.channel, bitrate=self.bitrate,
+                            bus_kwargs=self.bus_kwargs, limits=params.limits,
+                            speed_limits=params.speed_limits)
+
 
 @dataclass
 class PathStudy:
@@ -189,7 +199,6 @@ def run_path_study(params: FingerParams, path_name: str, plane: str, *, trials: 
     from spfinger.workflows import (
         camera_rotation,
         combine_trials,
-        open_backend,
         run_trial,
         score_trial,
     )
@@ -210,10 +219,7 @@ def run_path_study(params: FingerParams, path_name: str, plane: str, *, trials: 
     rng = np.random.default_rng(seed)
     scores, runs = [], []
     loops: list[dict[str, Any]] = []
-    with open_backend(backend.kind, truth, interface=backend.interface,
-                      channel=backend.channel, bitrate=backend.bitrate,
-                      bus_kwargs=backend.bus_kwargs, limits=params.limits,
-                      speed_limits=params.speed_limits) as (finger, sim_finger):
+    with backend.open(truth, params) as (finger, sim_finger):
         if progress is not None:
             progress(f"running {trials} trials of the {plane} {path_name} at {speed:g} "
                      f"mm/s, {planner} planner, {backend.describe()} backend")

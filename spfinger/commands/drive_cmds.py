@@ -41,7 +41,6 @@ def run(args: argparse.Namespace) -> int:
     from spfinger.calib.drives import AXES, identify_drives
     from spfinger.kinematics import InputError, load_params, save_params
     from spfinger.sim.truth import resolve_truth
-    from spfinger.workflows import open_backend
 
     if not 0 < args.fraction <= 1:
         raise InputError("--fraction must be in (0, 1]", column="--fraction",
@@ -51,10 +50,7 @@ def run(args: argparse.Namespace) -> int:
     params = load_params(args.params)
     truth = resolve_truth(args.truth)[0]
     backend = backend_from(args)
-    with open_backend(backend.kind, truth, interface=backend.interface,
-                      channel=backend.channel, bitrate=backend.bitrate,
-                      bus_kwargs=backend.bus_kwargs, limits=params.limits,
-                      speed_limits=params.speed_limits) as (finger, _):
+    with backend.open(truth, params) as (finger, _):
         print(f"identifying the drives on the {backend.describe()} backend", file=sys.stderr)
         ident = identify_drives(finger, params.limits, params.speed_limits,
                                 fraction=args.fraction, hold_s=args.hold,
