@@ -86,6 +86,8 @@ class Dataset:
     extra : other optional columns that were present (``pose``, ``approach``, ``frame``).
     sha256 : hash of the CSV bytes (provenance).
     lines : (n,) int, the CSV line (editor numbering) of each row, for messages.
+    rows : (n,) int, each row's number among the data rows of the original set (from 1):
+        kept through :meth:`subset`, so a fold or the inliers still name the right row.
     """
 
     kind: str
@@ -97,6 +99,7 @@ class Dataset:
     extra: dict[str, np.ndarray] = field(default_factory=dict)
     sha256: str = ""
     lines: np.ndarray | None = None
+    rows: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.points.shape[0])
@@ -111,7 +114,19 @@ class Dataset:
         return Dataset(self.kind, None if self.motors is None else self.motors[idx],
                        self.points[idx], None if self.sigma is None else self.sigma[idx],
                        self.meta, self.source, {k: v[idx] for k, v in self.extra.items()},
-                       self.sha256, None if self.lines is None else self.lines[idx])
+                       self.sha256, None if self.lines is None else self.lines[idx],
+                       self.row_numbers()[idx])
+
+    def row_numbers(self) -> np.ndarray:
+        """(n,) each row's number in the original set, from 1."""
+        return np.arange(1, len(self) + 1) if self.rows is None else self.rows
+
+    def where(self, i: int) -> str:
+        """Row i named for a message: the file's line when read from a file, else the
+        data row."""
+        if self.lines is not None:
+            return f"line {int(self.lines[i])}"
+        return f"row {int(self.row_numbers()[i])}"
 
 
 def sidecar_path(csv_path: str | os.PathLike[str]) -> Path:

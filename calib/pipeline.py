@@ -13,13 +13,15 @@ import hashlib
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from spfinger.calib.datasets import Dataset, check_length_unit, distance_ratio
-from spfinger.calib.identifiability import Identifiability, choose
+from spfinger.calib.identifiability import Identifiability, analyse, choose
 from spfinger.calib.measurement import Rigid
+from spfinger.calib.noise import NoiseModel, estimate_noise
 from spfinger.calib.priors import Priors
 from spfinger.calib.problem import CalibrationProblem
 from spfinger.calib.solve import Fit, identify
@@ -46,6 +48,8 @@ class CalibrationOptions:
     folds: int = 5
     validation: list[Dataset] = field(default_factory=list)
     use_given_sigma: bool = True
+    #: leave out the points the outlier test rejects (False: fit every row)
+    reject_outliers: bool = True
     progress: Callable[[str], None] | None = None
     #: estimate the abduction motor's Hall interpolation error with this period (rad at
     #: the output; the drive units know it, ``spfinger.drivers.units.AxisUnits.hall_period``)
@@ -106,29 +110,46 @@ def calibrate(datasets: list[Dataset], nominal: FingerParams,
     for d in [*datasets, *opts.validation]:
         if d.kind == "3d":
             _check_units(d, problem.nominal_model)
-    _say(opts, f"[1/5] choose: identifiability at {sum(len(d) for d in datasets)} poses")
+    _say(opts, f"[1/6] choose: identifiability at {sum(len(d) for d in datasets)} poses")
+    choose(problem, min_information=opts.min_information)   # the pose-set checks, early
+
+    def fit_rows(active: list[Dataset]) -> tuple[CalibrationProblem, np.ndarray]:
+        pb = problem.with_datasets(active)
+        pb = pb.with_free(_free_set(analyse(pb, min_information=opts.min_information), opts))
+        return pb, identify(pb, loss=opts.loss, f_scale=opts.f_scale, max_rms_sigma=None).z
+
+    _say(opts, "[2/6] noise: σ per dataset and outliers, with the fit")
+    noise = estimate_noise(datasets, fit_rows, reject_outliers=opts.reject_outliers,
+                           progress=opts.progress)
+    for s in noise.sigma:
+        _say(opts, f"      {s['source']}: σ {', '.join(f'{v:.4g}' for v in s['sigma'])} "
+                   f"({s['from']})")
+    if noise.outliers:
+        _say(opts, f"      {len(noise.outliers)} outlier(s) left out: " + ", ".join(
+            _row_text(o) for o in noise.outliers[:10])
+            + (" …" if len(noise.outliers) > 10 else ""))
+    _check_explained(noise)
+    problem = problem.with_datasets(noise.datasets)
     ident = choose(problem, min_information=opts.min_information)
-    free = np.zeros_like(ident.free)
-    k = ident.rank if opts.use_prior else ident.count
-    free[ident.order[:k]] = True
-    problem = problem.with_free(free)
+    problem = problem.with_free(_free_set(ident, opts))
+    k = len(problem.free_idx)
     _say(opts, f"      {k} parameters free ({ident.count} well determined, rank "
                f"{ident.rank}); {len(ident.null_directions)} null directions stay nominal")
-    _say(opts, "[2/5] identify")
+    _say(opts, "[3/6] identify")
     fit = identify(problem, loss=opts.loss, f_scale=opts.f_scale, progress=opts.progress)
     _say(opts, f"      converged in {fit.nfev} evaluations, {fit.seconds:.2f} s; data RMS "
                f"{fit.data_rms_sigma:.3f} σ")
-    for w in fit.warnings:
+    for w in (*noise.warnings, *fit.warnings):
         _say(opts, f"      warning: {w}")
     unc = estimate_uncertainty(problem, fit.z, use_given_sigma=opts.use_given_sigma)
-    _say(opts, "[3/5] validate: baselines and cross-validation")
+    _say(opts, "[4/6] validate: baselines and cross-validation")
     fit_opts = {"loss": opts.loss, "f_scale": opts.f_scale}
     variants = fit_variants(problem, fit.z)
     train = score(variants).stats()
     cv = cross_validate(problem, k=opts.folds, progress=opts.progress, **fit_opts) \
         if opts.folds >= 2 else None
     external = _external(problem, variants, opts.validation)
-    _say(opts, "[4/5] uncertainty over the workspace")
+    _say(opts, "[5/6] uncertainty over the workspace")
     lim = nominal.limits
     rng = np.random.default_rng(0)
     Mw = lim[:, 0] + rng.random((2000, 3)) * (lim[:, 1] - lim[:, 0])
@@ -146,11 +167,12 @@ def calibrate(datasets: list[Dataset], nominal: FingerParams,
         "datasets": [{"path": d.source, "kind": d.kind, "plane": d.plane, "points": len(d),
                       "sha256": d.sha256} for d in datasets],
         "identifiability": ident.to_dict(),
+        "noise": noise.to_dict(),
         "free": [PARAM_NAMES[i] for i in problem.free_idx],
         "fit": {"evaluations": fit.nfev, "seconds": fit.seconds, "status": fit.message,
                 "data_rms_sigma": fit.data_rms_sigma, "loss": opts.loss,
                 "prior": opts.use_prior, "outliers": fit.outliers,
-                "warnings": list(fit.warnings),
+                "warnings": [*noise.warnings, *fit.warnings],
                 "noise_ratio": unc.noise_ratio, "dof": unc.dof},
         "train": train,
         "crossval": cv,
@@ -165,9 +187,52 @@ def calibrate(datasets: list[Dataset], nominal: FingerParams,
         "backlash": _backlash(problem, fit.z, unc),
         "hall": _hall(problem, fit.z, unc),
     }
-    _say(opts, "[5/5] write")
+    _say(opts, "[6/6] write")
     params = _calibrated_params(problem, fit.z, unc, summary)
     return CalibrationResult(params, problem, ident, fit, unc, summary)
+
+
+#: a fit whose noise is this large against the spread of the points explains nothing
+_MAX_NOISE_TO_SPREAD = 0.2
+#: a stated σ this many times too small means the fit failed, not that σ was optimistic
+_MAX_STATED_RATIO = 10.0
+
+
+def _check_explained(noise: NoiseModel) -> None:
+    """The fit must explain the data: σ estimated from residuals (or the residual scale
+    against a stated σ) that is a sizeable part of the points' own spread means wrong
+    units, the wrong nominal, motors paired with the wrong points, or another finger."""
+    from spfinger.calib.errors import CalibrationError
+
+    for ds, info in zip(noise.datasets, noise.sigma, strict=True):
+        spread = float(np.sqrt(np.mean(np.sum((ds.points - ds.points.mean(0)) ** 2, 1))))
+        s = float(np.sqrt(np.sum(np.square(info["sigma"]) * (
+            1 if info["per_axis"] else ds.points.shape[1]))))
+        ratio = info["ratio"]
+        if ratio is not None and ratio > _MAX_STATED_RATIO:
+            why = (f"data residual RMS {ratio:.1f}× the stated σ "
+                   f"{info['stated']:.3g}")
+        elif s > _MAX_NOISE_TO_SPREAD * spread:
+            why = (f"the residuals ({s:.3g} RMS) are {100 * s / spread:.0f} % of the "
+                   f"points' own spread ({spread:.3g})")
+        else:
+            continue
+        raise CalibrationError(f"the fit diverged on {info['source']}: {why} (wrong units, "
+                               "wrong nominal, motors paired with the wrong points, or data "
+                               "from another finger?)")
+
+
+def _free_set(ident: Identifiability, opts: CalibrationOptions) -> np.ndarray:
+    """Free parameters: with priors every direction the data see (MAP keeps the weak ones
+    near nominal), without only the well-determined ones."""
+    free = np.zeros_like(ident.free)
+    free[ident.order[: ident.rank if opts.use_prior else ident.count]] = True
+    return free
+
+
+def _row_text(o: dict) -> str:
+    where = f"line {o['line']}" if o.get("line") is not None else f"row {o['row']}"
+    return f"{Path(o['dataset']).name} {where} ({o['residual_mm']:.2f} mm)"
 
 
 def _external(problem: CalibrationProblem, variants: dict, validation: list[Dataset]

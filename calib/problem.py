@@ -57,7 +57,7 @@ class Block:
 
     dataset: Dataset
     model: MeasurementModel
-    sigma: np.ndarray           # (n,) per-point σ in the measurement's unit
+    sigma: np.ndarray           # (n, dim) per-point, per-axis σ in the measurement's unit
     rows: slice                 # its residual rows
     cols: slice                 # its measurement-model columns of z
 
@@ -103,6 +103,7 @@ class CalibrationProblem:
         self.free_idx = np.flatnonzero(self.free)
         self.priors = priors or Priors.default()
         self.use_prior = use_prior
+        self.default_sigma = default_sigma
         self.blocks: list[Block] = []
         if backlash is None:
             backlash = any("approach" in d.extra for d in datasets)
@@ -117,8 +118,11 @@ class CalibrationProblem:
         for ds in datasets:
             mm = measurement_model_for(ds)
             n = len(ds)
-            sigma = ds.sigma if ds.sigma is not None else np.full(n, default_sigma)
-            self.blocks.append(Block(ds, mm, np.asarray(sigma, float),
+            sigma = np.asarray(ds.sigma if ds.sigma is not None else np.full(n, default_sigma),
+                               float)
+            # a σ per point applies to every axis; a σ per point and axis as it is
+            sigma = np.broadcast_to(sigma.reshape(n, -1), (n, mm.dim)).copy()
+            self.blocks.append(Block(ds, mm, sigma,
                                      slice(row, row + n * mm.dim),
                                      slice(col, col + mm.n_params)))
             row += n * mm.dim
@@ -139,8 +143,16 @@ class CalibrationProblem:
 
     def with_free(self, free: np.ndarray) -> CalibrationProblem:
         """The same problem with another free set (measurement models are rebuilt)."""
-        return CalibrationProblem(self.nominal, [b.dataset for b in self.blocks], free,
-                                  self.priors, self.use_prior, backlash=self.backlash,
+        return self.with_datasets([b.dataset for b in self.blocks], free=free)
+
+    def with_datasets(self, datasets: list[Dataset], *, free: np.ndarray | None = None,
+                      priors: Priors | None = None) -> CalibrationProblem:
+        """The same problem (nominal, priors, options) on other datasets measured by the
+        same devices — a subset of the rows, or the rows with another σ."""
+        return CalibrationProblem(self.nominal, datasets,
+                                  self.free if free is None else free,
+                                  priors or self.priors, self.use_prior,
+                                  default_sigma=self.default_sigma, backlash=self.backlash,
                                   hall_period=self.hall_period)
 
     def params_at(self, z: np.ndarray) -> FingerParams:
@@ -197,7 +209,7 @@ class CalibrationProblem:
                                 on_fail="mask")
             bad = ev.failed_loop > 0
             X = np.where(bad[:, None], 0.0, ev.tip)
-            w = 1.0 / b.sigma[:, None]
+            w = 1.0 / b.sigma
             r = (mm.predict(X, x) - ds.points) * w
             r[bad] = _OPEN_LOOP_PENALTY
             r_parts.append(r.ravel())

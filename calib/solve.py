@@ -154,10 +154,8 @@ def check_closable(problem: CalibrationProblem, z: np.ndarray, grid: int = 9
         if ev.failed_loop.any():
             i = int(np.argmax(ev.failed_loop > 0))
             # the file's own line (a cross-validation fold is a subset of the rows)
-            where = (f"line {int(b.dataset.lines[i])}" if b.dataset.lines is not None
-                     else f"pose {i + 1}")
             raise CalibrationError(
-                f"the fit leaves loop {ev.failed_loop[i]} unclosable at {where} of "
+                f"the fit leaves loop {ev.failed_loop[i]} unclosable at {b.dataset.where(i)} of "
                 f"{b.dataset.source} (motors {np.round(M[i], 4).tolist()})")
     lim = problem.nominal.limits
     axes = [np.linspace(a, b, grid) for a, b in lim]
@@ -199,7 +197,7 @@ def _outliers(problem: CalibrationProblem, rd: np.ndarray, limit: float = 3.0) -
         per_point = np.sqrt(np.mean(r**2, axis=1))
         for i in np.flatnonzero(per_point > limit):
             lines = b.dataset.lines
-            out.append({"dataset": b.dataset.source, "row": int(i) + 1,
+            out.append({"dataset": b.dataset.source, "row": int(b.dataset.row_numbers()[i]),
                         "line": None if lines is None else int(lines[i]),
                         "residual_sigma": float(per_point[i])})
     return out

@@ -128,5 +128,5 @@ def crb_floor(problem: CalibrationProblem, z: np.ndarray, block: Block,
     var = np.einsum("nij,jk,nik->n", Jh, cov, Jh)
     mm = fb.model.mm_per_unit(x)
     pred = math.sqrt(float(np.mean(var))) * mm
-    noise = float(np.median(block.sigma)) * mm
-    return pred, math.sqrt(pred**2 + fb.model.dim * noise**2)
+    noise2 = float(np.sum(np.median(block.sigma, axis=0) ** 2)) * mm**2  # over the axes
+    return pred, math.sqrt(pred**2 + noise2)

@@ -111,9 +111,7 @@ def cross_validate(problem: CalibrationProblem, k: int = 5, seed: int = 0,
                                                             strict=True)]
         test = [b.dataset.subset(fo == f) for b, fo in zip(problem.blocks, folds,
                                                            strict=True)]
-        sub = CalibrationProblem(problem.nominal, train, problem.free, problem.priors,
-                                 problem.use_prior, backlash=problem.backlash,
-                                 hall_period=problem.hall_period)
+        sub = problem.with_datasets(train)
         variants = fit_variants(sub, **fit_options)
         held = [(i, ds) for i, ds in enumerate(test) if len(ds)]
         for v, n in score(variants, held).norms.items():

@@ -20,3 +20,19 @@ def make_planar(truth, plane, n, seed, effects=None, pixel_sigma=2.0):
     M, px, true_px, meta, k = simulate_planar(truth, plane, n, seed, effects, pixel_sigma)
     return Dataset("planar", M, px, np.full(n, pixel_sigma), meta, f"sim-{plane}-{seed}",
                    {"pose": np.arange(n)}, ""), true_px, k
+
+
+def quick_3d(truth, n, seed, sigma=0.1):
+    """A 3-D set straight from the true FK (ideal drives, no settling simulated): for tests
+    that need many sets fast. σ may be a number or one per axis. Returns the dataset
+    without σ (as a plain tracker CSV gives it) and the true points."""
+    from spfinger.kinematics import FingerModel
+    from spfinger.sim.collect import random_poses
+    from spfinger.sim.measure import PointDevice
+
+    rng = np.random.default_rng(seed)
+    M = random_poses(truth.limits, n, rng)
+    dev = PointDevice.of(truth, 0.0)
+    true = FingerModel(truth).tip_from_motors(M) @ dev.R.T + dev.t
+    P = true + rng.normal(size=true.shape) * np.asarray(sigma, float)
+    return Dataset("3d", M, P, None, {}, f"quick3d-{seed}", {}, ""), true

@@ -289,7 +289,13 @@ def test_outliers_name_the_line_of_the_file(tmp_path):
     f.write_text("\n".join([header, "", *rows]) + "\n")     # a blank line after the header
     (tmp_path / "d.json").write_text(shipped_dataset("static_3d.json").read_text())
     res = calibrate([load_dataset(f)], NOM, CalibrationOptions(folds=0))
-    worst = max(res.fit.outliers, key=lambda o: o["residual_sigma"])
+    (left_out,) = res.summary["noise"]["outliers"]
+    assert left_out["row"] == 41 and left_out["line"] == 43
+    assert left_out["residual_mm"] == pytest.approx(3.0, abs=0.3)
+    # kept in the fit, it is flagged there by the same row and line
+    kept = calibrate([load_dataset(f)], NOM, CalibrationOptions(folds=0,
+                                                                reject_outliers=False))
+    worst = max(kept.fit.outliers, key=lambda o: o["residual_sigma"])
     assert worst["row"] == 41 and worst["line"] == 43
 
 

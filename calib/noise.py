@@ -1,0 +1,281 @@
+"""Stage "noise": each dataset's σ and its outliers, from the data where the data do not say.
+
+A tracker CSV seldom states its noise, and a stated σ is often a datasheet figure. Both
+matter: σ weighs the data against the tolerance priors (MAP), decides which parameters
+count as determined, and scales the covariance and the Cramér–Rao floor. So σ is estimated
+jointly with the fit by variance-component estimation (Förstner's iteration, the REML
+estimate of a linear model's variance components): for dataset k and axis d,
+
+    σ̂²_kd = σ²_kd · Σ r_i² / Σ (1 − h_ii)       (rows i of k on axis d),
+
+where r are the residuals whitened by the current σ and h_ii the leverages of the whitened
+problem, priors included, so the redundancy counts what the fit and the priors absorb.
+Fit, re-estimate, refit, to a fixed point. An axis gets its own σ only where the axes differ
+beyond chance (Bartlett's test); otherwise one σ per dataset.
+
+Outliers are found in the same loop (Baarda-style data snooping): a point whose whitened
+residual, corrected for its redundancy, exceeds the χ²(dim) quantile at ``alpha`` leaves the
+fit; every point (left-out ones too) is tested again at each round, so a point that was
+only pulled off by others comes back. The first round uses a robust scale (the median
+absolute residual), since gross errors would inflate a plain estimate.
+
+The stage returns the datasets as the fit should see them: inliers only, with σ filled in.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from spfinger.calib.datasets import Dataset
+from spfinger.calib.problem import CalibrationProblem
+
+__all__ = ["NoiseModel", "estimate_noise", "leverages", "variance_components"]
+
+#: σ assumed for the first round when a dataset states none (mm or px): large enough that
+#: the first fit leans on the priors, not on noise it does not know
+START_SIGMA = 1.0
+#: a stated σ is kept unless the residuals put s/σ outside this band with χ² significance
+STATED_BAND = (0.8, 1.25)
+#: outlier test level, per dataset: the chance that any good point of it is left out
+#: (Bonferroni: each point is tested at OUTLIER_ALPHA / n). Gross errors sit tens of σ out;
+#: a stricter per-point level would cut good points from the tails of unmodelled effects
+OUTLIER_ALPHA = 0.01
+
+FitFunction = Callable[[list[Dataset]], tuple[CalibrationProblem, np.ndarray]]
+
+
+@dataclass(frozen=True)
+class NoiseModel:
+    """Result of :func:`estimate_noise`.
+
+    Attributes
+    ----------
+    datasets : the datasets to fit: inliers only, σ filled in (per point, or (n, dim) per
+        axis where the axes differ).
+    fit : (problem, z) of the last round: the fit on ``datasets``.
+    sigma : per dataset ``{"source", "sigma" [per axis], "per_axis", "from", "stated",
+        "ratio", "redundancy"}``: the σ used (mm or px), where it came from ("stated",
+        "estimated", or "estimated: the stated σ was contradicted"), the stated σ (median,
+        or None), the residuals' s/σ_stated, and the redundancy the estimate rests on.
+    outliers : rows left out, ``{"dataset", "row", "line", "residual_mm", "test"}`` (row
+        counts the data rows from 1; ``test`` is the point's statistic over its threshold).
+    rounds : fit rounds run; converged : whether σ and the inlier set reached a fixed point.
+    warnings : lines for the user.
+    """
+
+    datasets: list[Dataset]
+    fit: tuple[CalibrationProblem, np.ndarray]
+    sigma: list[dict]
+    outliers: list[dict]
+    rounds: int
+    converged: bool
+    warnings: tuple[str, ...] = ()
+
+    def to_dict(self) -> dict:
+        return {"datasets": self.sigma, "outliers": self.outliers, "rounds": self.rounds,
+                "converged": self.converged}
+
+
+def leverages(problem: CalibrationProblem, z: np.ndarray) -> np.ndarray:
+    """Leverage h_ii (n_data,) of each data row in the whitened problem at z (prior rows
+    included in the fit, so h counts what the priors hold as well)."""
+    _, J = problem.evaluate(z, jacobian=True)
+    assert J is not None
+    # thin SVD: memory linear in the rows (a dense scan has tens of thousands)
+    U, s, _ = np.linalg.svd(J, full_matrices=False)
+    keep = s > s[0] * max(J.shape) * np.finfo(float).eps if s.size else s > 0
+    return np.sum(U[: problem.n_data, keep] ** 2, axis=1)
+
+
+def variance_components(problem: CalibrationProblem, z: np.ndarray
+                        ) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Per block: (Σ r², Σ (1 − h)) per axis (dim,) of the whitened residuals at z."""
+    r, _ = problem.evaluate(z, jacobian=False)
+    red = 1.0 - leverages(problem, z)
+    out = []
+    for b in problem.blocks:
+        rb = r[b.rows].reshape(-1, b.model.dim)
+        hb = red[b.rows].reshape(-1, b.model.dim)
+        out.append((np.sum(rb**2, axis=0), np.sum(hb, axis=0)))
+    return out
+
+
+def _bartlett_p(ssq: np.ndarray, dof: np.ndarray) -> float:
+    """p-value of Bartlett's test that the axes share one variance."""
+    from scipy.stats import chi2
+
+    k = ssq.size
+    if k < 2 or np.any(dof < 2):
+        return 1.0
+    s2 = ssq / dof
+    n = float(dof.sum())
+    pooled = float(ssq.sum()) / n
+    if pooled <= 0 or np.any(s2 <= 0):
+        return 1.0
+    stat = (n * math.log(pooled) - float(np.sum(dof * np.log(s2)))) / (
+        1.0 + (float(np.sum(1.0 / dof)) - 1.0 / n) / (3.0 * (k - 1)))
+    return float(chi2.sf(stat, k - 1))
+
+
+def _contradicts(ratio: float, redundancy: float) -> bool:
+    """Whether s/σ = ratio over ``redundancy`` degrees of freedom says the stated σ is
+    wrong: outside the band, and outside the χ² 99.9 % interval."""
+    from scipy.stats import chi2
+
+    if STATED_BAND[0] <= ratio <= STATED_BAND[1] or redundancy < 1:
+        return False
+    lo, hi = chi2.ppf([5e-4, 1 - 5e-4], redundancy) / redundancy
+    return not lo <= ratio**2 <= hi
+
+
+def estimate_noise(datasets: list[Dataset], fit: FitFunction, *,
+                   reject_outliers: bool = True, alpha: float = OUTLIER_ALPHA,
+                   max_rounds: int = 12, tol: float = 0.01,
+                   progress: Callable[[str], None] | None = None) -> NoiseModel:
+    """Stage "noise": σ per dataset (and axis) and the outliers, jointly with the fit.
+
+    Parameters
+    ----------
+    datasets : the calibration datasets; ``sigma`` None means "not stated".
+    fit : ``fit(datasets) -> (problem, z)``, the calibration fit on the given rows
+        (the pipeline's choose + identify).
+    reject_outliers : leave out points the test rejects (default); False keeps every row.
+    alpha : the test's level per dataset (chance of rejecting any good point of it).
+    max_rounds, tol : stop when the σ change is below ``tol`` (relative) and the inlier set
+        is unchanged, or after ``max_rounds`` rounds.
+    """
+    from scipy.stats import chi2
+
+    stated = [d.sigma is not None for d in datasets]
+    estimating = [not s for s in stated]
+    # σ of dataset k is base[k] · scale[k]: base the stated per-point σ (its relative
+    # weights are kept) or ones, scale (dim,) the factor estimated per axis
+    base: list[np.ndarray] = []
+    scale: list[np.ndarray] = []
+    for d in datasets:
+        n, dim = d.points.shape
+        b = np.ones(n) if d.sigma is None else np.asarray(d.sigma, float)
+        base.append(np.broadcast_to(b.reshape(n, -1), (n, dim)).copy())
+        scale.append(np.full(dim, 1.0 if stated[len(scale)] else START_SIGMA))
+    inl = [np.ones(len(d), bool) for d in datasets]
+    per_axis = [False] * len(datasets)
+    ratio = [math.nan] * len(datasets)
+    redundancy = [0.0] * len(datasets)
+    warnings: list[str] = []
+    converged = False
+    rounds = 0
+    problem = z = None
+    for rounds in range(1, max_rounds + 1):
+        sig = [b * s[None, :] for b, s in zip(base, scale, strict=True)]
+        active = [dataclasses.replace(d, sigma=s).subset(m)
+                  for d, s, m in zip(datasets, sig, inl, strict=True)]
+        problem, z = fit(active)
+        comps = variance_components(problem, z)
+        red_active = 1.0 - leverages(problem, z)
+        change = 0.0
+        new_inl = []
+        for k, (b, (ssq, red)) in enumerate(zip(problem.blocks, comps, strict=True)):
+            dim = b.model.dim
+            old = scale[k]
+            rk = _whitened(problem, z, k, datasets[k]) / sig[k]
+            rho = np.ones_like(rk)     # left-out points: predicted, not fitted
+            rho[inl[k]] = np.clip(red_active[b.rows].reshape(-1, dim), 1e-3, None)
+            # the squared scale each axis (or all together) asks for, in absolute terms
+            v_axis = scale[k] ** 2 * ssq / np.maximum(red, 1e-9)
+            v_pool = float(np.sum(red * v_axis) / max(red.sum(), 1e-9))
+            redundancy[k] = float(red.sum())
+            if stated[k] and not estimating[k]:
+                ratio[k] = math.sqrt(v_pool)
+                if _contradicts(ratio[k], redundancy[k]):
+                    estimating[k] = True
+            if rounds == 1 and reject_outliers:
+                # gross errors inflate Σr²: the first scale is the robust one, per axis
+                t = np.abs(rk[inl[k]] / np.sqrt(rho[inl[k]]))
+                v_test = scale[k] ** 2 * (1.4826 * np.median(t, axis=0)) ** 2
+            else:
+                v_test = v_axis if per_axis[k] else np.full(dim, v_pool)
+            if estimating[k]:
+                per_axis[k] = (dim > 1 and float(red.min()) >= 10
+                               and _bartlett_p(v_axis * red, red) < 0.01)
+                new = v_axis if per_axis[k] else np.full(dim, v_pool)
+                if rounds == 1 and reject_outliers:
+                    new = v_test
+                new = np.sqrt(new)
+                change = max(change, float(np.max(np.abs(new / scale[k] - 1.0))))
+                scale[k] = new
+            if reject_outliers:
+                # rk is whitened by this round's σ; v_test / old² is the noise in its units
+                stat = np.sum(rk**2 / (rho * (v_test / old**2)[None, :]), axis=1)
+                new_inl.append(stat <= chi2.ppf(1.0 - alpha / len(rk), dim))
+            else:
+                new_inl.append(inl[k])
+        same = all(np.array_equal(a, b) for a, b in zip(inl, new_inl, strict=True))
+        sig = [b * s[None, :] for b, s in zip(base, scale, strict=True)]
+        if progress:
+            desc = ", ".join(_sigma_text(s, pa) for s, pa in zip(sig, per_axis, strict=True))
+            progress(f"      noise round {rounds}: σ {desc}; "
+                     f"{sum(int((~m).sum()) for m in new_inl)} outlier(s)")
+        inl = new_inl
+        if same and change < tol:
+            converged = True
+            break
+    assert problem is not None and z is not None
+    if not converged:
+        warnings.append(f"the noise estimate did not settle in {max_rounds} rounds (σ or "
+                        "the outlier set still changing): treat σ and the outlier list as "
+                        "approximate")
+    final = [dataclasses.replace(d, sigma=s if pa else s[:, 0]).subset(m)
+             for d, s, m, pa in zip(datasets, sig, inl, per_axis, strict=True)]
+    if not (same and change < 1e-9):
+        problem, z = fit(final)
+    report, outliers = [], []
+    for k, d in enumerate(datasets):
+        sk = np.median(sig[k], axis=0)
+        if stated[k] and estimating[k]:
+            source = "estimated: the stated σ was contradicted by the residuals"
+            warnings.append(
+                f"{d.source}: the stated σ ({float(np.median(d.sigma)):.4g}) is contradicted "
+                f"by the residuals (s/σ = {ratio[k]:.2f} over {redundancy[k]:.0f} degrees of "
+                f"freedom); the estimate {_sigma_text(sig[k], per_axis[k])} was used")
+        else:
+            source = "stated" if stated[k] else "estimated"
+        report.append({
+            "source": d.source, "sigma": [float(v) for v in (sk if per_axis[k] else sk[:1])],
+            "per_axis": per_axis[k], "from": source,
+            "stated": None if d.sigma is None else float(np.median(d.sigma)),
+            "ratio": None if not stated[k] else ratio[k], "redundancy": redundancy[k]})
+        rk = _whitened(problem, z, k, d)
+        mm = problem.blocks[k].model.mm_per_unit(z[problem.blocks[k].cols])
+        for i in np.flatnonzero(~inl[k]):
+            outliers.append({"dataset": d.source, "row": int(d.row_numbers()[i]),
+                             "line": None if d.lines is None else int(d.lines[i]),
+                             "residual_mm": float(np.linalg.norm(rk[i]) * mm)})
+    n_out = len(outliers)
+    n_all = sum(len(d) for d in datasets)
+    if n_out > 0.3 * n_all:
+        warnings.append(f"{n_out} of {n_all} points were left out as outliers: the model "
+                        "or the pairing of motors and points is likely wrong, not the points")
+    return NoiseModel(final, (problem, z), report, outliers, rounds, converged,
+                      tuple(warnings))
+
+
+def _whitened(problem: CalibrationProblem, z: np.ndarray, k: int, ds: Dataset
+              ) -> np.ndarray:
+    """Residuals (n, dim) in the measurement's unit of every row of ``ds`` (fitted or
+    left out) as block k's device sees them at z."""
+    b = problem.blocks[k]
+    M, _ = problem.joint_side(z, ds)
+    return problem.residuals_mm(z, b, M, ds.points) / b.model.mm_per_unit(z[b.cols])
+
+
+def _sigma_text(s: np.ndarray, per_axis: bool) -> str:
+    """σ (n, dim) as a user reads it: the median, per axis or one number."""
+    med = np.median(s, axis=0)
+    if per_axis:
+        return "(" + ", ".join(f"{v:.4g}" for v in med) + ")"
+    return f"{float(med[0]):.4g}"
