@@ -194,8 +194,11 @@ def reference_count(problem: CalibrationProblem, n_poses: int, seed: int = 0,
                 break
         M = M[:n_poses]
         X = problem.nominal_model.tip_from_motors(M)
-        x0 = b.model.initial(problem.nominal_model.tip_from_motors(b.dataset.motors),
-                             b.dataset.points)
+        # the device's closed-form frame from the poses the nominal closes (a nominal far
+        # from the finger may not reach every measured pose)
+        ev = problem.nominal_model.evaluate(b.dataset.motors, on_fail="mask")
+        ok = ev.failed_loop == 0
+        x0 = b.model.initial(ev.tip[ok], b.dataset.points[ok])
         pts = b.model.predict(X, x0)
         ds = b.dataset
         fake.append(Dataset(ds.kind, M, pts, np.full(len(M), float(np.median(b.sigma))),

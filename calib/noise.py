@@ -38,7 +38,7 @@ __all__ = ["NoiseModel", "estimate_noise", "leverages", "variance_components"]
 
 #: σ assumed for the first round when a dataset states none (mm or px): large enough that
 #: the first fit leans on the priors, not on noise it does not know
-START_SIGMA = 1.0
+START_SIGMA = 0.01
 #: a stated σ is kept unless the residuals put s/σ outside this band with χ² significance
 STATED_BAND = (0.8, 1.25)
 #: outlier test level, per dataset: the chance that any good point of it is left out
@@ -182,7 +182,8 @@ def estimate_noise(datasets: list[Dataset], fit: FitFunction, *,
         for k, (b, (ssq, red)) in enumerate(zip(problem.blocks, comps, strict=True)):
             dim = b.model.dim
             old = scale[k]
-            rk = _whitened(problem, z, k, datasets[k]) / sig[k]
+            # a pose the trial finger cannot close is as unexplained as a gross error
+            rk = np.nan_to_num(_whitened(problem, z, k, datasets[k]) / sig[k], nan=1e6)
             rho = np.ones_like(rk)     # left-out points: predicted, not fitted
             rho[inl[k]] = np.clip(red_active[b.rows].reshape(-1, dim), 1e-3, None)
             # the squared scale each axis (or all together) asks for, in absolute terms
@@ -252,9 +253,11 @@ def estimate_noise(datasets: list[Dataset], fit: FitFunction, *,
         rk = _whitened(problem, z, k, d)
         mm = problem.blocks[k].model.mm_per_unit(z[problem.blocks[k].cols])
         for i in np.flatnonzero(~inl[k]):
+            size = float(np.linalg.norm(rk[i]) * mm)
             outliers.append({"dataset": d.source, "row": int(d.row_numbers()[i]),
                              "line": None if d.lines is None else int(d.lines[i]),
-                             "residual_mm": float(np.linalg.norm(rk[i]) * mm)})
+                             # None: the fitted finger cannot close its loops there
+                             "residual_mm": size if math.isfinite(size) else None})
     n_out = len(outliers)
     n_all = sum(len(d) for d in datasets)
     if n_out > 0.3 * n_all:

@@ -24,7 +24,7 @@ from spfinger.calib.measurement import Rigid
 from spfinger.calib.noise import NoiseModel, estimate_noise
 from spfinger.calib.priors import Priors
 from spfinger.calib.problem import CalibrationProblem
-from spfinger.calib.solve import Fit, identify
+from spfinger.calib.solve import PRIOR_CONTRADICTED, Fit, identify_staged
 from spfinger.calib.uncertainty import Uncertainty, crb_floor, estimate_uncertainty, tip_sigma
 from spfinger.calib.validate import cross_validate, fit_variants, score
 from spfinger.kinematics import FingerModel, FingerParams, Registration
@@ -113,10 +113,28 @@ def calibrate(datasets: list[Dataset], nominal: FingerParams,
     _say(opts, f"[1/6] choose: identifiability at {sum(len(d) for d in datasets)} poses")
     choose(problem, min_information=opts.min_information)   # the pose-set checks, early
 
+    widened: dict[str, Any] = {"scale": 1.0, "contradicted": ()}
+
     def fit_rows(active: list[Dataset]) -> tuple[CalibrationProblem, np.ndarray]:
         pb = problem.with_datasets(active)
-        pb = pb.with_free(_free_set(analyse(pb, min_information=opts.min_information), opts))
-        return pb, identify(pb, loss=opts.loss, f_scale=opts.f_scale, max_rms_sigma=None).z
+        free = _free_set(analyse(pb, min_information=opts.min_information), opts)
+        staged = identify_staged(pb.with_free(free), loss=opts.loss, f_scale=opts.f_scale,
+                                 max_rms_sigma=None, final=False)
+        scale, contradicted = staged.prior_scale, staged.contradicted
+        # the free set was chosen at nominal; far from it the data see other directions:
+        # choose again at the fitted finger, and refit with both sets free
+        at_fit = staged.problem.with_free(np.ones_like(free))
+        again = free | _free_set(analyse(at_fit, staged.problem.z_in(at_fit, staged.fit.z),
+                                         min_information=opts.min_information), opts)
+        if not np.array_equal(again, free):
+            wider = staged.problem.with_free(again)
+            staged = identify_staged(wider, staged.problem.z_in(wider, staged.fit.z),
+                                     loss=opts.loss, f_scale=opts.f_scale, max_rms_sigma=None,
+                                     final=False)
+            scale *= staged.prior_scale
+            contradicted = contradicted or staged.contradicted
+        widened.update(scale=scale, contradicted=contradicted)
+        return staged.problem, staged.fit.z
 
     _say(opts, "[2/6] noise: σ per dataset and outliers, with the fit")
     noise = estimate_noise(datasets, fit_rows, reject_outliers=opts.reject_outliers,
@@ -129,17 +147,27 @@ def calibrate(datasets: list[Dataset], nominal: FingerParams,
             _row_text(o) for o in noise.outliers[:10])
             + (" …" if len(noise.outliers) > 10 else ""))
     _check_explained(noise)
-    problem = problem.with_datasets(noise.datasets)
-    ident = choose(problem, min_information=opts.min_information)
-    problem = problem.with_free(_free_set(ident, opts))
+    # the last round's problem: its priors as widened, its device frames for a warm start
+    last, z_last = noise.fit
+    # the pose-set checks on the rows kept; the free set is the last round's (chosen at
+    # nominal, widened at the fitted finger)
+    ident = choose(last.with_datasets(noise.datasets, free=np.ones_like(last.free)),
+                   min_information=opts.min_information)
+    problem = last.with_datasets(noise.datasets)
     k = len(problem.free_idx)
     _say(opts, f"      {k} parameters free ({ident.count} well determined, rank "
                f"{ident.rank}); {len(ident.null_directions)} null directions stay nominal")
     _say(opts, "[3/6] identify")
-    fit = identify(problem, loss=opts.loss, f_scale=opts.f_scale, progress=opts.progress)
+    staged = identify_staged(problem, z_last, loss=opts.loss, f_scale=opts.f_scale,
+                             progress=opts.progress)
+    problem, fit = staged.problem, staged.fit
+    # the rounds' priors were widened from the given ones; this fit started from those
+    widened["scale"] *= staged.prior_scale
+    widened["contradicted"] = widened["contradicted"] or staged.contradicted
+    notes = [_widened_text(widened)] if widened["contradicted"] else []
     _say(opts, f"      converged in {fit.nfev} evaluations, {fit.seconds:.2f} s; data RMS "
                f"{fit.data_rms_sigma:.3f} σ")
-    for w in (*noise.warnings, *fit.warnings):
+    for w in (*noise.warnings, *notes, *fit.warnings):
         _say(opts, f"      warning: {w}")
     unc = estimate_uncertainty(problem, fit.z, use_given_sigma=opts.use_given_sigma)
     _say(opts, "[4/6] validate: baselines and cross-validation")
@@ -172,7 +200,9 @@ def calibrate(datasets: list[Dataset], nominal: FingerParams,
         "fit": {"evaluations": fit.nfev, "seconds": fit.seconds, "status": fit.message,
                 "data_rms_sigma": fit.data_rms_sigma, "loss": opts.loss,
                 "prior": opts.use_prior, "outliers": fit.outliers,
-                "warnings": [*noise.warnings, *fit.warnings],
+                "warnings": [*noise.warnings, *notes, *fit.warnings],
+                "prior_scale": widened["scale"],
+                "prior_contradicted": list(widened["contradicted"]),
                 "noise_ratio": unc.noise_ratio, "dof": unc.dof},
         "train": train,
         "crossval": cv,
@@ -230,9 +260,21 @@ def _free_set(ident: Identifiability, opts: CalibrationOptions) -> np.ndarray:
     return free
 
 
+def _widened_text(widened: dict[str, Any]) -> str:
+    names = widened["contradicted"]
+    head = (f"the estimate of {len(names)} parameter(s) lies more than "
+            f"{PRIOR_CONTRADICTED:g} tolerances from nominal ({', '.join(names[:8])}"
+            f"{' …' if len(names) > 8 else ''}): ")
+    if widened["scale"] > 1:
+        return head + (f"the tolerances were widened ×{widened['scale']:g}, which the data "
+                       "support better; the nominal is far from this finger")
+    return head + "wider tolerances fit no better, so they were kept"
+
+
 def _row_text(o: dict) -> str:
     where = f"line {o['line']}" if o.get("line") is not None else f"row {o['row']}"
-    return f"{Path(o['dataset']).name} {where} ({o['residual_mm']:.2f} mm)"
+    size = ("does not close" if o["residual_mm"] is None else f"{o['residual_mm']:.2f} mm")
+    return f"{Path(o['dataset']).name} {where} ({size})"
 
 
 def _external(problem: CalibrationProblem, variants: dict, validation: list[Dataset]

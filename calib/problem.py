@@ -9,6 +9,7 @@ measurement model's own priors (the camera's prism ratio).
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import numpy as np
@@ -36,8 +37,8 @@ HALL_NAMES = ("hall_sin_m1", "hall_cos_m1")
 HALL_PRIOR_SIGMA = 0.003
 
 
-#: Residual (in σ) given to a measurement whose loops cannot close at a trial step, so the
-#: trust-region solver rejects the step instead of seeing NaN.
+#: Residual (in σ) given to a measurement whose loops cannot close at a trial step even at
+#: the dead centre (a degenerate geometry), so the solver rejects the step, not sees NaN.
 _OPEN_LOOP_PENALTY = 1e3
 
 
@@ -148,12 +149,32 @@ class CalibrationProblem:
     def with_datasets(self, datasets: list[Dataset], *, free: np.ndarray | None = None,
                       priors: Priors | None = None) -> CalibrationProblem:
         """The same problem (nominal, priors, options) on other datasets measured by the
-        same devices — a subset of the rows, or the rows with another σ."""
-        return CalibrationProblem(self.nominal, datasets,
-                                  self.free if free is None else free,
-                                  priors or self.priors, self.use_prior,
-                                  default_sigma=self.default_sigma, backlash=self.backlash,
-                                  hall_period=self.hall_period)
+        same devices — a subset of the rows, or the rows with another σ. The measurement
+        models are copies of this problem's, references included, so a z of this problem
+        means the same finger and device frames in the new one."""
+        out = CalibrationProblem(self.nominal, datasets, self.free if free is None else free,
+                                 priors or self.priors, self.use_prior,
+                                 default_sigma=self.default_sigma, backlash=self.backlash,
+                                 hall_period=self.hall_period)
+        if len(datasets) == len(self.blocks):
+            for new, old in zip(out.blocks, self.blocks, strict=True):
+                new.model = copy.deepcopy(old.model)
+        return out
+
+    def corrections(self, z: np.ndarray) -> np.ndarray:
+        """The (41,) parameter corrections of z (zero where not free)."""
+        dp = np.zeros(N_PARAMS)
+        dp[self.free_idx] = z[: self.free_idx.size]
+        return dp
+
+    def z_in(self, other: CalibrationProblem, z: np.ndarray) -> np.ndarray:
+        """z of this problem as a z of ``other``, the same problem with another free set
+        (from :meth:`with_free`): corrections of parameters ``other`` does not free are
+        dropped, the rest (backlash, Hall, devices) carried over."""
+        out = np.empty(other.n_z)
+        out[: other.free_idx.size] = self.corrections(z)[other.free_idx]
+        out[other.free_idx.size:] = z[self.free_idx.size:]
+        return out
 
     def params_at(self, z: np.ndarray) -> FingerParams:
         p = self.p0.copy()
@@ -166,13 +187,31 @@ class CalibrationProblem:
         except ParameterError as exc:
             raise CalibrationError(f"the fit left the loops unclosable: {exc}") from None
 
-    def initial(self) -> np.ndarray:
-        """z at the nominal finger with closed-form measurement-model starts."""
+    def initial(self, corrections: np.ndarray | None = None) -> np.ndarray:
+        """z at the nominal finger (or at nominal + ``corrections``, a (41,) vector: a warm
+        start from another fit) with closed-form measurement-model starts from that
+        finger's tips. Poses whose loops do not close there are left out of the closed
+        form (a nominal far from the finger may not reach every measured pose)."""
         z = np.zeros(self.n_z)
+        model = self.nominal_model
+        if corrections is not None:
+            dp = np.asarray(corrections, float)
+            z[: self.free_idx.size] = dp[self.free_idx]
+            try:
+                model = FingerModel(self.nominal.with_vector(self.p0 + dp)
+                                    .replace(branches=self.branches))
+            except ParameterError:
+                z[: self.free_idx.size] = 0.0
         z[self.b_cols] = BACKLASH_PRIOR_MEAN[: 3 * self.backlash]
         for b in self.blocks:
-            X = self.nominal_model.tip_from_motors(b.dataset.motors)
-            z[b.cols] = b.model.initial(X, b.dataset.points)
+            ev = model.evaluate(b.dataset.motors, on_fail="mask")
+            ok = ev.failed_loop == 0
+            if np.count_nonzero(ok) < 3:
+                raise CalibrationError(
+                    f"{b.dataset.source}: the starting finger closes its loops at "
+                    f"{np.count_nonzero(ok)} of {len(ok)} poses; is the parameter file this "
+                    "finger's?")
+            z[b.cols] = b.model.initial(ev.tip[ok], b.dataset.points[ok])
         return z
 
     # -- evaluation ------------------------------------------------------------------------
@@ -204,10 +243,13 @@ class CalibrationProblem:
                 continue
             x = z[b.cols]
             M, side = self.joint_side(z, ds)
+            # a pose a trial geometry cannot close sits at its loop's dead centre: the
+            # residual stays continuous, so the solver can step past the lock (the
+            # result must close every pose: check_closable)
             ev = model.evaluate(M, param_jacobian=jacobian,
                                 motor_jacobian=jacobian and (side is not None or self.hall),
-                                on_fail="mask")
-            bad = ev.failed_loop > 0
+                                on_fail="clamp")
+            bad = ~np.all(np.isfinite(ev.tip), axis=1)   # degenerate: no dead centre
             X = np.where(bad[:, None], 0.0, ev.tip)
             w = 1.0 / b.sigma
             r = (mm.predict(X, x) - ds.points) * w
@@ -290,7 +332,8 @@ class CalibrationProblem:
     def residuals_mm(self, z: np.ndarray, block: Block, motors: np.ndarray | None = None,
                      points: np.ndarray | None = None) -> np.ndarray:
         """Unweighted residual vectors (n, dim) in mm of a block at z (or of other
-        motors/points measured by the same device)."""
+        motors/points measured by the same device); NaN rows where the loops of the
+        finger at z do not close."""
         model = self.model_at(z)
         if motors is None:
             M, _ = self.joint_side(z, block.dataset)
@@ -298,5 +341,8 @@ class CalibrationProblem:
             M = motors
         P = block.dataset.points if points is None else points
         x = z[block.cols]
-        pred = block.model.predict(model.tip_from_motors(M), x)
+        ev = model.evaluate(M, on_fail="mask")
+        bad = ev.failed_loop > 0
+        pred = block.model.predict(np.where(bad[:, None], 0.0, ev.tip), x)
+        pred[bad] = np.nan
         return (pred - P) * block.model.mm_per_unit(x)

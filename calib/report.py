@@ -145,8 +145,9 @@ def _plots(result: Any, out: Path) -> list[Path]:
     n = 40
     m2, m3 = np.meshgrid(np.linspace(*lim[1], n), np.linspace(*lim[2], n), indexing="ij")
     M = np.stack([np.full(m2.size, pb.nominal.offsets[0]), m2.ravel(), m3.ravel()], 1)
-    model = pb.model_at(z)
-    X = model.tip_from_motors(M)
+    ev = pb.model_at(z).evaluate(M, on_fail="mask")
+    M = M[ev.failed_loop == 0]      # the map covers where the calibrated finger closes
+    X = ev.tip[ev.failed_loop == 0]
     s = tip_sigma(pb, z, result.uncertainty.cov, pb.blocks[0], M)
     fig, ax = plt.subplots(figsize=(5.5, 5.5))
     sc = ax.scatter(X[:, 1], X[:, 2], c=s, s=8, cmap="viridis")

@@ -9,10 +9,12 @@ finger must close every loop at every dataset pose and over its whole motor box.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -20,10 +22,17 @@ from scipy.optimize import least_squares
 from spfinger.calib.errors import CalibrationError
 from spfinger.calib.problem import CalibrationProblem
 
-__all__ = ["Fit", "check_closable", "identify"]
+__all__ = ["Fit", "StagedFit", "check_closable", "identify", "identify_staged", "log_evidence"]
 
 #: Bounds on each free parameter, in tolerances around nominal.
 BOUND_SIGMAS = 10.0
+#: a prior the estimate sits this many of its σ from is contradicted by the data
+PRIOR_CONTRADICTED = 3.0
+#: each widening multiplies the prior σ by this, at most MAX_WIDENINGS times
+WIDEN_FACTOR = 4.0
+MAX_WIDENINGS = 3
+#: the zeros' search range of the first stage: a hand-zeroed jig can be a few degrees off
+ZERO_SEARCH_SIGMA = {"o1": math.radians(3.0), "o2": 1.0, "o3": 2.0}
 
 
 @dataclass(frozen=True)
@@ -57,7 +66,7 @@ class Fit:
 def identify(problem: CalibrationProblem, z0: np.ndarray | None = None, *,
              loss: str = "linear", f_scale: float = 3.0, max_nfev: int = 100,
              jacobian: str = "exact", max_rms_sigma: float | None = 10.0,
-             progress: Callable[[str], None] | None = None) -> Fit:
+             progress: Callable[[str], None] | None = None, partial: bool = False) -> Fit:
     """Fit the free parameters and the measurement models.
 
     Parameters
@@ -72,6 +81,10 @@ def identify(problem: CalibrationProblem, z0: np.ndarray | None = None, *,
         check (baselines such as registration-only are expected to fit badly).
     progress : callable, optional
         Receives a line now and then while the fit runs.
+    partial : bool
+        An intermediate stage of :func:`identify_staged`, continued from its result: return
+        the fit where ``max_nfev`` stopped it (``status`` 0) and do not require every
+        measured pose to close, instead of raising.
 
     Raises
     ------
@@ -120,7 +133,7 @@ def identify(problem: CalibrationProblem, z0: np.ndarray | None = None, *,
     r_start, _ = problem.evaluate(z0, jacobian=False)
     rd = r[: problem.n_data]
     rms = float(math.sqrt(np.mean(rd**2)))
-    if res.status <= 0 or not np.isfinite(rms):
+    if res.status < 0 or not np.isfinite(rms) or (res.status == 0 and not partial):
         raise CalibrationError(f"the fit did not converge: {res.message}")
     if float(r @ r) > float(r_start @ r_start) * (1 + 1e-9):
         raise CalibrationError("the fit diverged: its cost rose from the start")
@@ -128,11 +141,153 @@ def identify(problem: CalibrationProblem, z0: np.ndarray | None = None, *,
         raise CalibrationError(f"the fit diverged: data residual RMS {rms:.1f} σ after "
                                f"{res.nfev} evaluations (wrong units, wrong nominal, or data "
                                "from another finger?)")
-    warnings = check_closable(problem, res.x) + _at_bounds(problem, res.x, lo, hi)
+    # an intermediate stage may stop where a measured pose does not close yet
+    warnings = () if partial else check_closable(problem, res.x)
+    warnings += _at_bounds(problem, res.x, lo, hi)
     outliers = _outliers(problem, rd)
     return Fit(res.x, float(res.cost), rms, int(res.nfev), int(res.njev or 0),
                int(res.status), str(res.message), time.perf_counter() - t0, outliers,
                warnings)
+
+
+@dataclass(frozen=True)
+class StagedFit:
+    """Result of :func:`identify_staged`: the fit, the problem it solved (its priors
+    widened when the data contradicted them) and the prior scale used (1: as given)."""
+
+    problem: CalibrationProblem
+    fit: Fit
+    prior_scale: float = 1.0
+    #: parameters whose estimate contradicted the given prior (> PRIOR_CONTRADICTED σ)
+    contradicted: tuple[str, ...] = ()
+
+
+def identify_staged(problem: CalibrationProblem, z0: np.ndarray | None = None, *,
+                    loss: str = "linear", f_scale: float = 3.0,
+                    max_rms_sigma: float | None = 10.0,
+                    progress: Callable[[str], None] | None = None,
+                    final: bool = True) -> StagedFit:
+    """:func:`identify` made to hold from a nominal far from the finger.
+
+    1. Unless a warm start ``z0`` is given: the zero offsets and the registration alone
+       first, over a few degrees (a jig zeroed by hand, a device anywhere), from the closed
+       form; the loops that close at nominal carry this stage.
+    2. Every free parameter from there.
+    3. When the result puts a parameter more than ``PRIOR_CONTRADICTED`` of its prior σ
+       from nominal, the tolerances were the user's guess and the data say otherwise: the
+       priors are widened together ×``WIDEN_FACTOR`` (one scale for all, since the
+       parameters that compensate a far-off rod sit well inside their own tolerance) as
+       long as the Laplace evidence of the fit rises, at most ``MAX_WIDENINGS`` times.
+       A finger that matches its tolerances keeps them: the evidence falls.
+
+    ``final=False`` makes the result an intermediate one (a round of the noise stage): a
+    measured pose may be left unclosed, for the caller to judge.
+    """
+    from spfinger.kinematics.params import N_PARAMS, PARAM_NAMES
+
+    if z0 is None:
+        zeros = np.isin(np.arange(N_PARAMS),
+                        [PARAM_NAMES.index(n) for n in ZERO_SEARCH_SIGMA])
+        sig = problem.priors.sigma.copy()
+        for n, v in ZERO_SEARCH_SIGMA.items():
+            sig[PARAM_NAMES.index(n)] = max(sig[PARAM_NAMES.index(n)], v)
+        first = problem.with_datasets([b.dataset for b in problem.blocks], free=zeros,
+                                      priors=dataclasses.replace(problem.priors, sigma=sig))
+        za = identify(first, loss=loss, f_scale=f_scale, max_rms_sigma=None, partial=True).z
+        dp = np.zeros(N_PARAMS)
+        dp[first.free_idx] = za[: first.free_idx.size]
+        z0 = problem.initial(dp)
+    fit = _fit_past_locks(problem, z0, loss=loss, f_scale=f_scale, progress=progress)
+    q = problem.free_idx.size
+    s = problem.priors.sigma[problem.free_idx]
+    far = np.flatnonzero(np.abs(fit.z[:q]) > PRIOR_CONTRADICTED * s)
+    best = StagedFit(problem, fit, 1.0,
+                     tuple(PARAM_NAMES[problem.free_idx[j]] for j in far))
+    if far.size and problem.use_prior:
+        best_e = log_evidence(problem, fit.z)
+        for k in range(1, MAX_WIDENINGS + 1):
+            scale = WIDEN_FACTOR**k
+            wide = problem.with_datasets(
+                [b.dataset for b in problem.blocks],
+                priors=dataclasses.replace(problem.priors, sigma=problem.priors.sigma * scale))
+            try:
+                fw = _fit_past_locks(wide, best.fit.z, loss=loss, f_scale=f_scale,
+                                     progress=progress)
+            except CalibrationError:
+                break
+            e = log_evidence(wide, fw.z)
+            if e <= best_e:
+                break
+            best, best_e = dataclasses.replace(best, problem=wide, fit=fw,
+                                               prior_scale=scale), e
+    # the last word: every measured pose closes, the motor box is checked, bounds reported
+    best = dataclasses.replace(best, fit=identify(best.problem, best.fit.z, loss=loss,
+                                                  f_scale=f_scale, max_rms_sigma=None,
+                                                  partial=not final))
+    rms = best.fit.data_rms_sigma
+    if max_rms_sigma is not None and rms > max_rms_sigma:
+        raise CalibrationError(f"the fit diverged: data residual RMS {rms:.1f} σ after "
+                               f"{best.fit.nfev} evaluations (wrong units, wrong nominal, or "
+                               "data from another finger?)")
+    return best
+
+
+#: a measured pose whose loop margin the fit drives past this is at a lock of the trial
+#: geometry (it was measured on a finger where it closes): a wall for the solver
+LOCK_MARGIN = 0.995
+
+
+def _fit_past_locks(problem: CalibrationProblem, z0: np.ndarray, *, max_rounds: int = 4,
+                    **options: Any) -> Fit:
+    """:func:`identify` (as a partial stage), continued past the locks of intermediate
+    geometries.
+
+    From far away the path to the optimum can lead through geometries where a measured
+    pose sits at a loop's dead centre: its Jacobian blows up there and the trust region
+    crawls along that wall. Such poses are left out while the others carry the fit past
+    it, then every pose is fitted again from there.
+    """
+    keep = [np.ones(len(b.dataset), bool) for b in problem.blocks]
+    z = z0
+    for _ in range(max_rounds):
+        every = all(k.all() for k in keep)
+        sub = problem if every else problem.with_datasets(
+            [b.dataset.subset(k) for b, k in zip(problem.blocks, keep, strict=True)])
+        fit = identify(sub, z, max_rms_sigma=None, partial=True, **options)
+        z = fit.z
+        locked = _near_lock(problem, z)
+        if every and fit.status > 0 and not any(lk.any() for lk in locked):
+            return fit
+        keep = [~lk for lk in locked] if any(lk.any() for lk in locked) else \
+            [np.ones_like(k) for k in keep]
+    # what is left: the caller's final fit decides (a wider prior may get past it)
+    return identify(problem, z, max_rms_sigma=None, partial=True, **options)
+
+
+def _near_lock(problem: CalibrationProblem, z: np.ndarray) -> list[np.ndarray]:
+    """Per block, the poses at (or past) a loop lock of the geometry at z."""
+    try:
+        model = problem.model_at(z)
+    except CalibrationError:
+        return [np.zeros(len(b.dataset), bool) for b in problem.blocks]
+    out = []
+    for b in problem.blocks:
+        M, _ = problem.joint_side(z, b.dataset)
+        ev = model.evaluate(M, on_fail="mask")
+        with np.errstate(invalid="ignore"):
+            out.append((ev.failed_loop > 0) | (np.nanmax(ev.margin, axis=1) > LOCK_MARGIN))
+    return out
+
+
+def log_evidence(problem: CalibrationProblem, z: np.ndarray) -> float:
+    """Laplace approximation of the log marginal likelihood of the data under the
+    problem's priors, at its MAP estimate z (constants dropped): what decides between two
+    prior widths, the fit against the prior's own cost."""
+    r, J = problem.evaluate(z, jacobian=True)
+    assert J is not None
+    _, logdet = np.linalg.slogdet(J.T @ J)
+    return float(-0.5 * (r @ r) - 0.5 * logdet
+                 - np.sum(np.log(problem.priors.sigma[problem.free_idx])))
 
 
 def _meas_scale(block: object) -> np.ndarray:

@@ -39,11 +39,15 @@ class Scores:
 
 
 def summarise(norms: np.ndarray) -> dict[str, float]:
-    """RMS and max of residual norms."""
-    if norms.size == 0:
-        return {"rms": math.nan, "max": math.nan, "n": 0}
-    return {"rms": float(np.sqrt(np.mean(norms**2))), "max": float(np.max(norms)),
-            "n": int(norms.size)}
+    """RMS and max of residual norms; NaN norms (poses the model cannot close) are counted
+    apart as ``unclosable``."""
+    ok = np.isfinite(norms)
+    out = {"rms": math.nan, "max": math.nan, "n": int(np.count_nonzero(ok))}
+    if ok.any():
+        out.update(rms=float(np.sqrt(np.mean(norms[ok] ** 2))), max=float(np.max(norms[ok])))
+    if not ok.all():
+        out["unclosable"] = int(np.count_nonzero(~ok))
+    return out
 
 
 Variant = tuple[CalibrationProblem, np.ndarray]

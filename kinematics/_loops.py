@@ -136,8 +136,16 @@ def loop_coefficients(U: np.ndarray, V: np.ndarray, length: float | np.ndarray
     return A, B, C
 
 
+def _component(t: Tangent, i: int, n: int, k: int) -> np.ndarray:
+    """Component i (n, k) of a vector tangent (zero for None)."""
+    if t is None:
+        return np.zeros((n, k))
+    return np.broadcast_to(t[:, i, :], (n, k))
+
+
 def solve_loop(U: np.ndarray, dU: Tangent, V: np.ndarray, dV: Tangent,
-               length: float, dlength: np.ndarray | None, sign: int) -> LoopSolution:
+               length: float, dlength: np.ndarray | None, sign: int,
+               clamp: bool = False) -> LoopSolution:
     """Solve ``|U - Rx(θ) V| = l`` for θ on branch ``sign`` and differentiate it.
 
     Parameters
@@ -149,23 +157,31 @@ def solve_loop(U: np.ndarray, dU: Tangent, V: np.ndarray, dV: Tangent,
     dlength : (k,) tangent of l or None.
     sign : +1 or -1, the branch ``θ = atan2(A, B) ± acos(-C / √(A²+B²))``.
 
+    clamp : bool
+        Where the loop does not close, return the nearest configuration instead of NaN:
+        the dead centre ``θ = atan2(A, B)`` (or + π) where the rod's ends come closest to
+        (or go furthest from) their distance, with its tangent. Continuous across the
+        closing boundary, so a solver can step past geometries where a pose locks; the
+        ``gap`` still says how far the loop is from closing.
+
     Returns
     -------
     LoopSolution
-        θ wrapped to (-π, π], NaN where the loop does not close. Its tangent, by the
-        implicit function theorem on ``f = |W|² - l²``, ``W = U - Rx(θ)V``:
+        θ wrapped to (-π, π], NaN where the loop does not close (unless ``clamp``).
+        Its tangent, by the implicit function theorem on ``f = |W|² - l²``, ``W = U - Rx(θ)V``:
         ``dθ = (W·dU - (Rx(θ)ᵀW)·dV - l dl) / (W · Rx(θ) kx(V))``.
     """
     A, B, C = loop_coefficients(U, V, length)
     R = np.hypot(A, B)
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = -C / R
-        theta = np.arctan2(A, B) + sign * np.arccos(ratio)  # NaN where |ratio| > 1
+        theta = np.arctan2(A, B) + sign * np.arccos(
+            np.clip(ratio, -1.0, 1.0) if clamp else ratio)  # NaN where |ratio| > 1
     # atan2 ∈ (-π, π] and acos ∈ [0, π]: one shift of 2π at most wraps into (-π, π]
     theta -= 2 * np.pi * (theta > np.pi)
     theta += 2 * np.pi * (theta <= -np.pi)
     gap = np.zeros_like(theta)
-    bad = np.isnan(theta)
+    bad = ~(np.abs(ratio) <= 1.0)
     if bad.any():
         # distance |U - Rx V| ranges over sqrt(|U|²+|V|²-2UxVx ∓ 2R): the gap is how far l
         # lies outside that range (positive: rod too long)
@@ -185,5 +201,16 @@ def solve_loop(U: np.ndarray, dU: Tangent, V: np.ndarray, dV: Tangent,
         num = add(_dot(W, dU), None if dV is None else -_dot(RtW, dV),
                   None if dlength is None else -length * np.broadcast_to(
                       dlength, (U.shape[0], dlength.shape[-1])))
-        dtheta = num / denom[:, None]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            dtheta = num / denom[:, None]
+        if clamp and bad.any():
+            # θ = atan2(A, B) + const there: dθ = (B dA − A dB) / (A² + B²)
+            n, k = dtheta.shape
+            Uy, Uz, Vy, Vz = U[:, 1:2], U[:, 2:3], V[:, 1:2], V[:, 2:3]
+            dUy, dUz = _component(dU, 1, n, k), _component(dU, 2, n, k)
+            dVy, dVz = _component(dV, 1, n, k), _component(dV, 2, n, k)
+            dA = dUz * Vy + Uz * dVy - dUy * Vz - Uy * dVz
+            dB = dUy * Vy + Uy * dVy + dUz * Vz + Uz * dVz
+            dc = (B[:, None] * dA - A[:, None] * dB) / (R * R)[:, None]
+            dtheta = np.where(bad[:, None], dc, dtheta)
     return LoopSolution(theta, dtheta, ratio, gap)

@@ -29,6 +29,7 @@ from spfinger.kinematics.params import N_PARAMS, PARAM_NAMES, VECTOR_NAMES, Fing
 __all__ = ["Evaluation", "FingerModel", "as_triples"]
 
 OnFail = Literal["raise", "mask"]
+EvalOnFail = Literal["raise", "mask", "clamp"]
 
 _VEC_INDEX = {v: 3 * i for i, v in enumerate(VECTOR_NAMES)}
 _LEN_INDEX = {n: PARAM_NAMES.index(n) for n in ("l2", "l3", "l4", "l5")}
@@ -197,7 +198,7 @@ class FingerModel:
 
     # -- forward ---------------------------------------------------------------------------
     def evaluate(self, motors: object, *, motor_jacobian: bool = False,
-                 param_jacobian: bool = False, on_fail: OnFail = "raise") -> Evaluation:
+                 param_jacobian: bool = False, on_fail: EvalOnFail = "raise") -> Evaluation:
         """Run M2Q and FK on a batch, optionally with both Jacobians.
 
         Parameters
@@ -209,10 +210,13 @@ class FingerModel:
         param_jacobian : bool
             Also compute ``∂Q/∂p`` (n, 5, 41) and ``∂X/∂p`` (n, 3, 41), every parameter of
             :data:`~spfinger.kinematics.params.PARAM_NAMES` (offsets and abduction ratio included).
-        on_fail : {"raise", "mask"}
+        on_fail : {"raise", "mask", "clamp"}
             ``"raise"``: a loop that cannot close raises LoopClosureError naming the loop,
             the first failing pose and the gap. ``"mask"``: failing rows are NaN and
-            reported in ``failed_loop``.
+            reported in ``failed_loop``. ``"clamp"``: failing rows are reported the same
+            way but hold the nearest configuration (each open loop at its dead centre) with
+            its Jacobians, continuous across the closing boundary: what a fit stepping
+            through geometries where a measured pose locks needs.
 
         Returns
         -------
@@ -229,9 +233,11 @@ class FingerModel:
         gap = np.zeros(n)
         margin = np.zeros((n, 4))
 
+        clamp = on_fail == "clamp"
+
         def check(loop: int, sol: L.LoopSolution) -> None:
             margin[:, loop - 1] = np.abs(sol.ratio)
-            bad = ~np.isfinite(sol.theta) & (failed == 0)
+            bad = ~(np.abs(sol.ratio) <= 1.0) & (failed == 0)
             if bad.any():
                 if on_fail == "raise":
                     i = int(np.argmax(bad))
@@ -263,7 +269,7 @@ class FingerModel:
         S2, dS2 = slider(self.P2, 1, "P2")
         U1, dU1 = L.rotate_y(c1, s1, S2, dS2, dq1, sign=-1.0)
         sol = L.solve_loop(U1, dU1, self.OA[None, :], pvec("OA"), self.l2,
-                           pscalar(_LEN_INDEX["l2"]), self.branches[0])
+                           pscalar(_LEN_INDEX["l2"]), self.branches[0], clamp)
         check(1, sol)
         q2, dq2 = sol.theta, sol.dtheta
         c2, s2 = np.cos(q2), np.sin(q2)
@@ -275,7 +281,7 @@ class FingerModel:
         U2 = T - self.OA
         dU2 = L.add(dT, None if pvec("OA") is None else -pvec("OA"))
         sol = L.solve_loop(U2, dU2, self.AB[None, :], pvec("AB"), self.l3,
-                           pscalar(_LEN_INDEX["l3"]), self.branches[1])
+                           pscalar(_LEN_INDEX["l3"]), self.branches[1], clamp)
         check(2, sol)
         beta, dbeta = sol.theta, sol.dtheta
         cb, sb = np.cos(beta), np.sin(beta)
@@ -286,13 +292,13 @@ class FingerModel:
         U3 = RAC + (self.OA - self.OD)
         dU3 = L.add(dRAC, pvec("OA"), None if pvec("OD") is None else -pvec("OD"))
         sol = L.solve_loop(U3, dU3, self.DF[None, :], pvec("DF"), self.l4,
-                           pscalar(_LEN_INDEX["l4"]), self.branches[2])
+                           pscalar(_LEN_INDEX["l4"]), self.branches[2], clamp)
         check(3, sol)
         q3, dq3 = sol.theta, sol.dtheta
         c3, s3 = np.cos(q3), np.sin(q3)
 
         # loop 4 and the distal chain (depends on q3 only)
-        sol4, tipm, dtipm = self._distal(c3, s3, dq3, seeds)
+        sol4, tipm, dtipm = self._distal(c3, s3, dq3, seeds, clamp)
         check(4, sol4)
         q4, dq4 = sol4.theta, sol4.dtheta
 
@@ -318,7 +324,8 @@ class FingerModel:
         )
 
     def _distal(self, c3: np.ndarray, s3: np.ndarray, dq3: np.ndarray | None,
-                seeds: _Seeds) -> tuple[L.LoopSolution, np.ndarray, np.ndarray | None]:
+                seeds: _Seeds, clamp: bool = False
+                ) -> tuple[L.LoopSolution, np.ndarray, np.ndarray | None]:
         """Loop 4 and the fingertip in the proximal frame (both depend on q3 only).
 
         Loop 4 in the middle frame: ``|Rx(-q3) DE - DG - Rx(q4) GH| = l5``; then
@@ -330,7 +337,7 @@ class FingerModel:
         dDG = seeds.vec("DG")
         sol = L.solve_loop(RDE - self.DG, L.add(dRDE, None if dDG is None else -dDG),
                            self.GH[None, :], seeds.vec("GH"), self.l5,
-                           seeds.scalar(_LEN_INDEX["l5"]), self.branches[3])
+                           seeds.scalar(_LEN_INDEX["l5"]), self.branches[3], clamp)
         q4, dq4 = sol.theta, sol.dtheta
         c4, s4 = np.cos(q4), np.sin(q4)
         GI = np.broadcast_to(self.GI, (n, 3))

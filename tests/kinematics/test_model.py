@@ -223,6 +223,40 @@ def test_non_closing_pose_raises_typed_error(nominal_model):
     assert np.isnan(ev.tip[1]).all() and np.isfinite(ev.tip[[0, 2]]).all()
 
 
+def test_clamped_open_loops_are_continuous_with_exact_jacobians(nominal_model):
+    model = nominal_model
+    # loop 2 opens as m3 passes its closable end: walk across the boundary
+    m3 = np.linspace(5.0, 60.0, 400)
+    M = np.column_stack([np.zeros_like(m3), np.full_like(m3, -5.0), m3])
+    ev = model.evaluate(M, on_fail="clamp", motor_jacobian=True, param_jacobian=True)
+    mask = model.evaluate(M, on_fail="mask")
+    opened = ev.failed_loop > 0
+    assert opened.any() and not opened.all()
+    np.testing.assert_array_equal(ev.failed_loop, mask.failed_loop)
+    np.testing.assert_array_equal(ev.tip[~opened], mask.tip[~opened])
+    assert np.isfinite(ev.tip).all() and np.isfinite(ev.d_tip_d_params).all()
+    # no jump where the loop opens: steps there are as small as the closed side's
+    i = int(np.argmax(opened))
+    steps = np.linalg.norm(np.diff(ev.tip, axis=0), axis=1)
+    assert steps[i - 1] < 20 * np.median(steps[:i - 1])
+    # on the open side the Jacobians are those of the dead-centre configuration
+    Mo = M[opened][5:8]
+
+    def tip(m):
+        return model.evaluate(m[None, :], on_fail="clamp").tip[0]
+
+    for m, Jm in zip(Mo, ev.d_tip_d_motors[opened][5:8], strict=True):
+        np.testing.assert_allclose(Jm, _central(tip, m, 1e-6), atol=1e-6 * np.abs(Jm).max())
+
+    def tips(p):
+        return FingerModel(model.params.with_vector(p).replace(branches=model.branches)) \
+            .evaluate(Mo, on_fail="clamp").tip
+
+    D = model.evaluate(Mo, on_fail="clamp", param_jacobian=True).d_tip_d_params
+    Dfd = _central(lambda p: tips(p).ravel(), model.p, 1e-6).reshape(len(Mo), 3, N_PARAMS)
+    assert np.max(np.abs(D - Dfd)) <= 1e-5 * np.max(np.abs(D))
+
+
 def test_unreachable_point_and_limits(nominal_model):
     with pytest.raises(UnreachableError, match="outside the workspace"):
         nominal_model.joints_from_tip([0, 0, 120.0])

@@ -1,0 +1,67 @@
+"""Convergence from a nominal far from the finger: the zeros first, priors widened when the
+data contradict them, poses past loop locks on the way."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from spfinger.calib.pipeline import CalibrationOptions, calibrate
+from spfinger.kinematics import FingerModel, ParameterError, nominal_params
+from spfinger.kinematics.params import PARAM_NAMES
+from spfinger.sim.truth import draw_truth
+from tests.calib.helpers import quick_3d
+
+NOM = nominal_params()
+
+
+def far_nominal(seed: int, rod_mm: float = 2.0, zero_deg: float = 5.0):
+    """The nominal with every rod ±rod_mm and every zero ±zero_deg of its joint off (random
+    signs), drawn until its loops close: a drawing that is wrong, not broken."""
+    # slider millimetres per degree of the joint each moves, near the straight finger
+    per_deg = {"o1": math.radians(1.0), "o2": 0.14, "o3": 0.29}
+    rng = np.random.default_rng(seed)
+    for _ in range(200):
+        v = NOM.to_vector().copy()
+        for n in ("l2", "l3", "l4", "l5"):
+            v[PARAM_NAMES.index(n)] += rod_mm * rng.choice([-1, 1])
+        for n, k in per_deg.items():
+            v[PARAM_NAMES.index(n)] += zero_deg * k * rng.choice([-1, 1])
+        p = NOM.with_vector(v)
+        try:
+            FingerModel(p)
+            return p
+        except ParameterError:
+            continue
+    raise AssertionError("no closable far nominal drawn")
+
+
+def _heldout(res, truth):
+    held, true = quick_3d(truth, 300, 99, sigma=0.0)
+    pb, z = res.problem, res.fit.z
+    b = pb.blocks[0]
+    ev = pb.model_at(z).evaluate(held.motors, on_fail="mask")
+    ok = ev.failed_loop == 0
+    assert ok.mean() > 0.95
+    pred = b.model.predict(ev.tip[ok], z[b.cols])
+    return float(np.sqrt(np.mean(np.sum((pred - true[ok]) ** 2, 1))))
+
+
+@pytest.fixture(scope="module")
+def truth():
+    return draw_truth(seed=61)
+
+
+def test_far_nominal_converges_near_the_close_one(truth):
+    ds, _ = quick_3d(truth, 60, 1, sigma=0.1)
+    close = calibrate([ds], NOM, CalibrationOptions(folds=0))
+    far = calibrate([ds], far_nominal(5), CalibrationOptions(folds=0))
+    # a plain fit from there ends 5–17× worse (bounds at 10 tolerances, the prior's pull)
+    assert _heldout(far, truth) <= 1.3 * _heldout(close, truth)
+    assert far.summary["fit"]["prior_scale"] > 1
+    assert any("widened" in w for w in far.summary["fit"]["warnings"])
+    # a nominal that matches its tolerances keeps them
+    assert close.summary["fit"]["prior_scale"] == 1
+    assert not any("widened" in w for w in close.summary["fit"]["warnings"])
