@@ -162,7 +162,8 @@ def _guess_kind(path: Path, meta: dict[str, Any]) -> str:
 
 
 def load_dataset(path: str | os.PathLike[str], *, limits: np.ndarray | None = None,
-                 kind: str | None = None) -> Dataset:
+                 kind: str | None = None, length_unit: str = "mm", angle_unit: str = "rad",
+                 slider_unit: str = "mm") -> Dataset:
     """Load and validate a dataset of any form.
 
     Parameters
@@ -171,6 +172,9 @@ def load_dataset(path: str | os.PathLike[str], *, limits: np.ndarray | None = No
     limits : (3, 2), optional
         Motor limits: a reading outside them is an error (naming row, column, value).
     kind : force a form instead of reading it from the sidecar/header.
+    length_unit, angle_unit, slider_unit : the file's units of x, y, z (and σ), of m1, and
+        of m2, m3 (keys of :data:`LENGTH_UNITS` and :data:`ANGLE_UNITS`); the dataset is
+        converted to mm and rad on load, before any check.
 
     Raises
     ------
@@ -194,6 +198,12 @@ def load_dataset(path: str | os.PathLike[str], *, limits: np.ndarray | None = No
                              value=meta["plane"])
         for key in ("px_per_mm", "px_per_mm_sigma", "pixel_sigma", "fps"):
             _positive_number(meta, key, side)
+    for name, unit, table in (("length_unit", length_unit, LENGTH_UNITS),
+                              ("slider_unit", slider_unit, LENGTH_UNITS),
+                              ("angle_unit", angle_unit, ANGLE_UNITS)):
+        if unit not in table:
+            raise InputError(f"unknown unit (one of {', '.join(table)})",
+                             column=f"--{name.replace('_', '-')}", value=unit)
     cols = read_table(p, _REQUIRED[kind], _OPTIONAL[kind])
     n = cols[_REQUIRED[kind][0]].size
     has_motors = all(c in cols for c in ("m1", "m2", "m3"))
@@ -202,20 +212,24 @@ def load_dataset(path: str | os.PathLike[str], *, limits: np.ndarray | None = No
                          column=next(c for c in ("m1", "m2", "m3") if c not in cols))
     motors = np.column_stack([cols["m1"], cols["m2"], cols["m3"]]) if has_motors else None
     if motors is not None:
+        motors = motors * np.array([ANGLE_UNITS[angle_unit], LENGTH_UNITS[slider_unit],
+                                    LENGTH_UNITS[slider_unit]])
         _check_motors(motors, src, limits, cols.lines)
+    mm = LENGTH_UNITS[length_unit] if kind == "3d" else 1.0
     if kind == "3d":
-        points = np.column_stack([cols["x"], cols["y"], cols["z"]])
+        points = np.column_stack([cols["x"], cols["y"], cols["z"]]) * mm
         _check_points(points, ("x", "y", "z"), _POINT_MAX_MM, "mm", src, cols.lines)
         if np.all(np.abs(points) < 1.0):
             raise InputError("every fingertip coordinate is below 1: x, y, z must be in mm "
-                             "(looks like metres)", source=src, column="x", line=cols.line_of(0),
+                             "(looks like metres: --length-unit m)", source=src, column="x",
+                             line=cols.line_of(0),
                              value=float(points[0, 0]))
     else:
         points = np.column_stack([cols["u"], cols["v"]])
         _check_points(points, ("u", "v"), _PIXEL_MAX, "px", src, cols.lines)
     sigma = None
     if "sigma" in cols:
-        sigma = cols["sigma"]
+        sigma = cols["sigma"] * mm
         bad = np.flatnonzero(sigma <= 0)
         if bad.size:
             raise InputError("sigma must be positive", source=src, line=cols.line_of(int(bad[0])),
@@ -248,8 +262,8 @@ def _check_motors(M: np.ndarray, src: str, limits: np.ndarray | None,
     if big.size:
         i = int(big[0])
         raise InputError(f"m1 must be in rad; |m1| > π looks like degrees (= "
-                         f"{math.radians(M[i, 0]):.4f} rad?)", source=src, line=int(lines[i]),
-                         column="m1", value=float(M[i, 0]))
+                         f"{math.radians(M[i, 0]):.4f} rad? say so with --angle-unit deg)",
+                         source=src, line=int(lines[i]), column="m1", value=float(M[i, 0]))
     for j in (1, 2):
         big = np.flatnonzero(np.abs(M[:, j]) > _SLIDER_MAX_MM)
         if big.size:
@@ -263,8 +277,11 @@ def _check_motors(M: np.ndarray, src: str, limits: np.ndarray | None,
         out = (M < lim[:, 0] - tol) | (M > lim[:, 1] + tol)
         if out.any():
             i, j = (int(v) for v in np.argwhere(out)[0])
+            m1 = np.radians(M[:, 0])
+            hint = ("; m1 looks like degrees (--angle-unit deg)" if j == 0 and np.all(
+                (m1 >= lim[0, 0] - tol) & (m1 <= lim[0, 1] + tol)) else "")
             raise InputError(f"motor reading outside the limits [{lim[j, 0]:.6g}, "
-                             f"{lim[j, 1]:.6g}]", source=src, line=int(lines[i]),
+                             f"{lim[j, 1]:.6g}]{hint}", source=src, line=int(lines[i]),
                              column=f"m{j + 1}", value=float(M[i, j]))
 
 
@@ -331,6 +348,10 @@ def _check_trajectory(meta: dict[str, Any], frames: np.ndarray, src: str, side: 
 
 #: length units a tracker may export in, as mm per unit
 _UNITS = {"metres": 1000.0, "centimetres": 10.0, "inches": 25.4, "millimetres": 1.0}
+#: the unit names the options take (``--length-unit``, ``--slider-unit``), as mm per unit
+LENGTH_UNITS = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "in": 25.4}
+#: ``--angle-unit``: rad per unit
+ANGLE_UNITS = {"rad": 1.0, "deg": math.pi / 180.0}
 
 
 def distance_ratio(points: np.ndarray, tips_mm: np.ndarray) -> float | None:
@@ -349,6 +370,9 @@ def distance_ratio(points: np.ndarray, tips_mm: np.ndarray) -> float | None:
     if not np.median(d_model) > 0:
         return None
     return float(np.median(d_meas) / np.median(d_model))
+
+
+_FLAG = {"metres": "m", "centimetres": "cm", "inches": "in", "millimetres": "mm"}
 
 
 def check_length_unit(ds: Dataset, tips_mm: np.ndarray) -> None:
@@ -370,7 +394,8 @@ def check_length_unit(ds: Dataset, tips_mm: np.ndarray) -> None:
     if ratio is None or 0.5 <= ratio <= 2.0:
         return
     unit = min(_UNITS, key=lambda u: abs(math.log(ratio * _UNITS[u])))
-    likely = (f"x, y, z look like {unit} (×{_UNITS[unit]:g} gives mm)"
+    likely = (f"x, y, z look like {unit} (×{_UNITS[unit]:g} gives mm; say so with "
+              f"--length-unit {_FLAG[unit]})"
               if abs(math.log(ratio * _UNITS[unit])) < math.log(1.5) and unit != "millimetres"
               else "the points do not match the finger's size: wrong units, or the motors "
                    "of another finger?")

@@ -71,7 +71,10 @@ def _pose_jacobians(model: FingerModel, motors: np.ndarray, sigma_mm: float) -> 
 
 
 def _prior_info(priors: Priors) -> np.ndarray:
-    return np.diag(np.concatenate([1.0 / priors.sigma**2, np.full(N_REG, 1e-6)]))
+    info = np.diag(np.concatenate([np.zeros_like(priors.sigma), np.full(N_REG, 1e-6)]))
+    k = priors.sigma.size
+    info[:k, :k] = priors.information()   # a refit's prior is a calibration's covariance
+    return info
 
 
 def _information(prior: np.ndarray, J: np.ndarray) -> np.ndarray:

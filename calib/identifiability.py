@@ -13,6 +13,7 @@ directions behind them (e.g. the gauge ``P2z`` ↔ ``o2``).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -44,6 +45,8 @@ class Identifiability:
     condition : condition number of the identifiable columns.
     observability : O1..O5 (Sun & Hollerbach) of the identifiable columns.
     n_measurement_params : registration/camera unknowns estimated with them.
+    partial : None, or for a pose set accepted as covering part of the motor box,
+        ``{"identified", "random_poses_identify"}``.
     """
 
     free: np.ndarray
@@ -58,6 +61,7 @@ class Identifiability:
     n_equations: int
     min_information: float = 1.0
     identified: list[str] = field(default_factory=list)
+    partial: dict | None = None
 
     @property
     def count(self) -> int:
@@ -74,6 +78,7 @@ class Identifiability:
             "min_information": self.min_information,
             "measurement_params": self.n_measurement_params,
             "equations": self.n_equations,
+            "partial": self.partial,
         }
 
 
@@ -209,8 +214,13 @@ def reference_count(problem: CalibrationProblem, n_poses: int, seed: int = 0,
 
 
 def choose(problem: CalibrationProblem, min_information: float = 1.0,
-           reference_poses: int = 300) -> Identifiability:
+           reference_poses: int = 300, allow_partial: bool = False) -> Identifiability:
     """Stage "choose": the identifiable set, with the checks a user needs.
+
+    ``allow_partial``: a pose set that covers only part of the motor box (a finger that
+    cannot reach the rest) is accepted; the result's ``partial`` says what as many random
+    poses would have identified, and the parameters the data leave to the prior are in
+    ``weak`` and the null directions as always.
 
     Raises
     ------
@@ -235,9 +245,13 @@ def choose(problem: CalibrationProblem, min_information: float = 1.0,
     ident = analyse(problem, min_information=min_information)
     same = reference_count(problem, max(n_poses // len(problem.blocks), 1),
                            min_information=min_information)
+    if ident.count < 0.6 * same and allow_partial:
+        return dataclasses.replace(ident, partial={"identified": ident.count,
+                                                   "random_poses_identify": same})
     if ident.count < 0.6 * same:
         raise IdentifiabilityError(
             f"degenerate pose set: it identifies {ident.count} parameters where {n_poses} "
             f"random poses over the motor box identify {same}; unobservable here: "
-            f"{', '.join(ident.weak[:8]) or 'see the null directions'}")
+            f"{', '.join(ident.weak[:8]) or 'see the null directions'} (a finger that "
+            "reaches only part of its box: --allow-partial)")
     return ident

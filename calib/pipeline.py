@@ -50,6 +50,12 @@ class CalibrationOptions:
     use_given_sigma: bool = True
     #: leave out the points the outlier test rejects (False: fit every row)
     reject_outliers: bool = True
+    #: accept poses that cover only part of the motor box (predictions outside extrapolate)
+    allow_partial: bool = False
+    #: a free set given by name (a refit of a few parameters: ``--only``) instead of the
+    #: identifiable one; the pose-set checks then only ask that the data determine the
+    #: device frames
+    free: list[str] | None = None
     progress: Callable[[str], None] | None = None
     #: estimate the abduction motor's Hall interpolation error with this period (rad at
     #: the output; the drive units know it, ``spfinger.drivers.units.AxisUnits.hall_period``)
@@ -83,14 +89,41 @@ def _check_units(ds: Dataset, model: FingerModel) -> None:
     try:
         check_length_unit(ds, tips(ds.motors))
     except InputError as exc:
-        for unit, k in (("centimetres", 10.0), ("inches", 25.4)):
+        for unit, k, flag in (("centimetres", 10.0, "cm"), ("inches", 25.4, "in")):
             M = ds.motors * np.array([1.0, k, k])
             ratio = distance_ratio(ds.points, tips(M))
             if ratio is not None and 0.8 <= ratio <= 1.25:
                 raise InputError(f"the slider readings m2, m3 look like {unit} (×{k:g} "
-                                 f"makes the poses match the points); give them in mm",
+                                 f"makes the poses match the points); give them in mm or "
+                                 f"say so with --slider-unit {flag}",
                                  source=ds.source, column="m2") from None
         raise exc from None
+    _check_angle_unit(ds, model, tips)
+
+
+def _check_angle_unit(ds: Dataset, model: FingerModel, tips: Callable) -> None:
+    """m1 in degrees that happen to lie inside the rad limits (a small abduction range):
+    the fit would be poor; the points say which reading explains them."""
+    from spfinger.calib.measurement import kabsch
+
+    M = ds.motors.copy()
+    M[:, 0] = np.radians(M[:, 0])
+    if np.ptp(ds.motors[:, 0]) < 1e-9:
+        return
+
+    def misfit(X: np.ndarray) -> float:
+        ok = np.all(np.isfinite(X), axis=1)
+        if np.count_nonzero(ok) < 4:
+            return math.inf
+        R, t = kabsch(X[ok], ds.points[ok])
+        return float(np.sqrt(np.mean(np.sum((X[ok] @ R.T + t - ds.points[ok]) ** 2, 1))))
+
+    as_rad, as_deg = misfit(tips(ds.motors)), misfit(tips(M))
+    if as_deg < 0.25 * as_rad and as_rad > 1.0:
+        raise InputError(f"m1 looks like degrees: read as degrees the poses match the points "
+                         f"{as_rad / as_deg:.0f}× better ({as_deg:.2f} mm RMS against "
+                         f"{as_rad:.2f} mm); give m1 in rad or say so with --angle-unit deg",
+                         source=ds.source, column="m1")
 
 
 @single_threaded_blas()
@@ -111,16 +144,25 @@ def calibrate(datasets: list[Dataset], nominal: FingerParams,
         if d.kind == "3d":
             _check_units(d, problem.nominal_model)
     _say(opts, f"[1/6] choose: identifiability at {sum(len(d) for d in datasets)} poses")
-    choose(problem, min_information=opts.min_information)   # the pose-set checks, early
+    forced = None
+    if opts.free is not None:
+        forced = np.isin(np.array(PARAM_NAMES), opts.free)
+    else:
+        choose(problem, min_information=opts.min_information,   # the pose-set checks, early
+               allow_partial=opts.allow_partial)
 
     widened: dict[str, Any] = {"scale": 1.0, "contradicted": ()}
 
     def fit_rows(active: list[Dataset]) -> tuple[CalibrationProblem, np.ndarray]:
         pb = problem.with_datasets(active)
-        free = _free_set(analyse(pb, min_information=opts.min_information), opts)
+        free = forced if forced is not None else _free_set(
+            analyse(pb, min_information=opts.min_information), opts)
         staged = identify_staged(pb.with_free(free), loss=opts.loss, f_scale=opts.f_scale,
                                  max_rms_sigma=None, final=False)
         scale, contradicted = staged.prior_scale, staged.contradicted
+        if forced is not None:
+            widened.update(scale=scale, contradicted=contradicted)
+            return staged.problem, staged.fit.z
         # the free set was chosen at nominal; far from it the data see other directions:
         # choose again at the fitted finger, and refit with both sets free
         at_fit = staged.problem.with_free(np.ones_like(free))
@@ -151,8 +193,10 @@ def calibrate(datasets: list[Dataset], nominal: FingerParams,
     last, z_last = noise.fit
     # the pose-set checks on the rows kept; the free set is the last round's (chosen at
     # nominal, widened at the fitted finger)
-    ident = choose(last.with_datasets(noise.datasets, free=np.ones_like(last.free)),
-                   min_information=opts.min_information)
+    every = last.with_datasets(noise.datasets, free=np.ones_like(last.free))
+    ident = (analyse(every, min_information=opts.min_information) if forced is not None
+             else choose(every, min_information=opts.min_information,
+                         allow_partial=opts.allow_partial))
     problem = last.with_datasets(noise.datasets)
     k = len(problem.free_idx)
     _say(opts, f"      {k} parameters free ({ident.count} well determined, rank "
@@ -191,6 +235,10 @@ def calibrate(datasets: list[Dataset], nominal: FingerParams,
                    "calibrated geometry: left out of the map (see fit warnings)")
     sig_w = tip_sigma(problem, fit.z, unc.cov, problem.blocks[0], Mw)
     floors_w = [crb_floor(problem, fit.z, b, Mw)[0] for b in problem.blocks]
+    coverage = _coverage(problem, Mw, sig_w, ident)
+    if coverage["warning"]:
+        notes.append(coverage["warning"])
+        _say(opts, f"      warning: {coverage['warning']}")
     summary = {
         "datasets": [{"path": d.source, "kind": d.kind, "plane": d.plane, "points": len(d),
                       "sha256": d.sha256} for d in datasets],
@@ -212,6 +260,7 @@ def calibrate(datasets: list[Dataset], nominal: FingerParams,
                       "tip_sigma_max_mm": float(np.max(sig_w)),
                       "samples": int(Mw.shape[0]), "unclosable_samples": n_open,
                       "floor_prediction_rms_mm": [float(f) for f in floors_w]},
+        "coverage": {k: v for k, v in coverage.items() if k != "warning"},
         "correlations": unc.correlations,
         "corrections": _corrections(problem, fit.z, unc),
         "backlash": _backlash(problem, fit.z, unc),
@@ -258,6 +307,38 @@ def _free_set(ident: Identifiability, opts: CalibrationOptions) -> np.ndarray:
     free = np.zeros_like(ident.free)
     free[ident.order[: ident.rank if opts.use_prior else ident.count]] = True
     return free
+
+
+def _coverage(problem: CalibrationProblem, Mw: np.ndarray, sig_w: np.ndarray,
+              ident: Identifiability) -> dict[str, Any]:
+    """Where the data are: the motor box the poses span, the share of the workspace
+    outside it (where predictions extrapolate) and the fingertip σ in and out."""
+    M = np.vstack([b.dataset.motors for b in problem.blocks])
+    box = np.stack([M.min(0), M.max(0)], 1)
+    lim = problem.nominal.limits
+    span = np.maximum(lim[:, 1] - lim[:, 0], 1e-12)
+    inside = np.all((Mw >= box[:, 0]) & (Mw <= box[:, 1]), axis=1)
+    out: dict[str, Any] = {
+        "data_box": box.tolist(),
+        "box_fraction": float(np.prod((box[:, 1] - box[:, 0]) / span)),
+        "workspace_outside": float(np.mean(~inside)) if inside.size else 0.0,
+        "tip_sigma_median_inside_mm": float(np.median(sig_w[inside])) if inside.any()
+        else None,
+        "tip_sigma_median_outside_mm": float(np.median(sig_w[~inside])) if (~inside).any()
+        else None,
+        "partial": ident.partial, "warning": None}
+    if ident.partial:
+        ranges = ", ".join(f"m{j + 1} [{box[j, 0]:.3g}, {box[j, 1]:.3g}]" for j in range(3))
+        held = ", ".join(ident.weak[:8]) or "see the null directions"
+        out["warning"] = (
+            f"partial range: the poses cover {ranges} ({100 * out['box_fraction']:.0f} % of "
+            f"the motor box) and identify {ident.partial['identified']} parameters where as "
+            f"many random poses identify {ident.partial['random_poses_identify']}; held by "
+            f"the prior: {held}. Predictions outside that box ("
+            f"{100 * out['workspace_outside']:.0f} % of the workspace) extrapolate: "
+            f"fingertip σ median {out['tip_sigma_median_outside_mm'] or 0:.3f} mm there, "
+            f"{out['tip_sigma_median_inside_mm'] or 0:.3f} mm inside")
+    return out
 
 
 def _widened_text(widened: dict[str, Any]) -> str:
@@ -383,6 +464,7 @@ def _calibrated_params(problem: CalibrationProblem, z: np.ndarray, unc: Uncertai
         "fixed_at_nominal": summary["identifiability"]["fixed_at_nominal"],
         "train": summary["train"], "crossval": summary["crossval"],
         "validation": summary["validation"], "noise_ratio": unc.noise_ratio,
+        "data_box": summary["coverage"]["data_box"], "noise": summary["noise"]["datasets"],
     }
     extra["provenance"] = {
         "made_by": "spfinger calibrate", "version": _version(),

@@ -23,7 +23,42 @@ from spfinger.kinematics.errors import InputError
 from spfinger.kinematics.fileio import read_json
 from spfinger.kinematics.params import LENGTH_NAMES, PARAM_NAMES, VECTOR_NAMES, is_real_number
 
-__all__ = ["Priors"]
+__all__ = ["PARAMETER_GROUPS", "Priors", "parameter_names"]
+
+#: names ``--only`` takes for groups of parameters
+PARAMETER_GROUPS = {
+    "offsets": ("o1", "o2", "o3"),
+    "rods": LENGTH_NAMES,
+    "palm": tuple(v + c for v in ("P2", "P3") for c in "xyz"),
+    "joints": tuple(v + c for v in VECTOR_NAMES if v not in ("P2", "P3") for c in "xyz"),
+    "ratio": ("abduction_ratio",),
+}
+
+
+def parameter_names(text: str) -> list[str]:
+    """Comma-separated parameter names and group names (:data:`PARAMETER_GROUPS`) as the
+    parameter names they stand for, in PARAM_NAMES order.
+
+    Raises
+    ------
+    InputError
+        For a name that is neither.
+    """
+    chosen: set[str] = set()
+    for item in (t.strip() for t in text.split(",")):
+        if not item:
+            continue
+        if item in PARAMETER_GROUPS:
+            chosen.update(PARAMETER_GROUPS[item])
+        elif item in PARAM_NAMES:
+            chosen.add(item)
+        else:
+            raise InputError(f"not a parameter or group (groups: "
+                             f"{', '.join(PARAMETER_GROUPS)}; names as in the parameter "
+                             "file)", column="--only", value=item)
+    if not chosen:
+        raise InputError("no parameter named", column="--only", value=text)
+    return [n for n in PARAM_NAMES if n in chosen]
 
 
 @dataclass(frozen=True)
@@ -33,9 +68,71 @@ class Priors:
     Attributes
     ----------
     sigma : (41,) in the parameter's unit (mm, rad, 1), in PARAM_NAMES order.
+    cov : (41, 41) or None: a full prior covariance (a previous calibration's, for a
+        refit), whose diagonal is ``sigma²``; None: independent tolerances.
     """
 
     sigma: np.ndarray
+    cov: np.ndarray | None = None
+
+    def scaled(self, k: float) -> Priors:
+        """Every tolerance ×k (the covariance ×k²)."""
+        return Priors(self.sigma * k, None if self.cov is None else self.cov * k * k)
+
+    def with_sigma(self, sigma: dict[int, float]) -> Priors:
+        """These parameters (index → σ) independent of the rest with the given σ."""
+        s = self.sigma.copy()
+        cov = None if self.cov is None else self.cov.copy()
+        for i, v in sigma.items():
+            s[i] = v
+            if cov is not None:
+                cov[i, :] = cov[:, i] = 0.0
+                cov[i, i] = v * v
+        return Priors(s, cov)
+
+    def sqrt_information(self, idx: np.ndarray) -> np.ndarray:
+        """W (k, k) with WᵀW the prior information of the parameters ``idx`` (their
+        marginal prior): the whitening of the MAP prior rows ``W·δp``."""
+        idx = np.asarray(idx, dtype=int)
+        if self.cov is None:
+            return np.diag(1.0 / self.sigma[idx])
+        L = np.linalg.cholesky(self.cov[np.ix_(idx, idx)])
+        return np.linalg.inv(L)
+
+    def information(self) -> np.ndarray:
+        """(41, 41) prior information of every parameter."""
+        if self.cov is None:
+            return np.diag(1.0 / self.sigma**2)
+        return np.linalg.inv(self.cov)
+
+    @staticmethod
+    def from_calibration(params: object, free: list[str],
+                         base: Priors | None = None) -> Priors:
+        """Priors for a refit of a calibrated finger: its parameters at their calibrated
+        values with the covariance it carries, except ``free`` (names), which get ``base``'s
+        tolerances (default :meth:`default`), independent of the rest. Parameters the
+        calibration held at nominal keep ``base``'s tolerance.
+
+        Raises
+        ------
+        InputError
+            When the file carries no covariance (not written by ``spfinger calibrate``).
+        """
+        base = base or Priors.default()
+        extra = getattr(params, "extra", {}) or {}
+        cv = extra.get("covariance")
+        if not isinstance(cv, dict) or "names" not in cv or "matrix" not in cv:
+            raise InputError("the parameter file carries no covariance: --from needs a file "
+                             "written by 'spfinger calibrate'", column="--from")
+        names = [n for n in cv["names"] if n in PARAM_NAMES]
+        C = np.asarray(cv["matrix"], dtype=float)[: len(names), : len(names)]
+        cov = np.diag(base.sigma**2)
+        idx = [PARAM_NAMES.index(n) for n in names]
+        cov[np.ix_(idx, idx)] = 0.5 * (C + C.T)
+        sigma = np.sqrt(np.diag(cov))
+        out = Priors(sigma, cov)
+        return out.with_sigma({PARAM_NAMES.index(n): float(base.sigma[PARAM_NAMES.index(n)])
+                               for n in free})
 
     @staticmethod
     def default() -> Priors:

@@ -103,6 +103,7 @@ class CalibrationProblem:
         self.free = np.ones(N_PARAMS, bool) if free is None else np.asarray(free, bool)
         self.free_idx = np.flatnonzero(self.free)
         self.priors = priors or Priors.default()
+        self._prior_w = self.priors.sqrt_information(self.free_idx)
         self.use_prior = use_prior
         self.default_sigma = default_sigma
         self.blocks: list[Block] = []
@@ -277,11 +278,11 @@ class CalibrationProblem:
                 J_parts.append(Jb.reshape(-1, n_cols))
         # priors: on the free parameters (MAP), and each measurement model's own
         if self.use_prior and not all_params:
-            s = self.priors.sigma[self.free_idx]
-            r_parts.append(z[: q] / s)
+            W = self._prior_w
+            r_parts.append(W @ z[: q])
             if jacobian:
                 Jpr = np.zeros((q, n_cols))
-                Jpr[np.arange(q), np.arange(q)] = 1.0 / s
+                Jpr[:, :q] = W
                 J_parts.append(Jpr)
         if self.backlash:
             sb = BACKLASH_PRIOR_SIGMA

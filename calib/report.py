@@ -51,8 +51,26 @@ def summary_table(summary: dict[str, Any]) -> str:
     lines.append(f"  identifiable: {len(summary['free'])} free of 41 ({ident['count']} well "
                  f"determined, rank {ident['rank']}); {len(ident['null_directions'])} null "
                  f"directions at nominal; condition number {ident['condition_number']:.1f}")
-    lines.append(f"  noise check s/σ = {fit['noise_ratio']:.2f} (1 = the datasets' σ and the "
-                 f"model explain the residuals); outliers > 3σ: {len(fit['outliers'])}")
+    noise = summary.get("noise") or {"datasets": [], "outliers": []}
+    for d in noise["datasets"]:
+        unit = "px" if d["source"] in {x["path"] for x in summary["datasets"]
+                                       if x["kind"] != "3d"} else "mm"
+        sig = ", ".join(f"{v:.4g}" for v in d["sigma"])
+        how = {"stated": "as stated", "estimated": "estimated from the residuals"}.get(
+            d["from"], d["from"])
+        axes = " (per axis)" if d["per_axis"] else ""
+        lines.append(f"  σ {Path(d['source']).name}: {sig} {unit}{axes} — {how}, "
+                     f"{d['redundancy']:.0f} degrees of freedom")
+    if noise["outliers"]:
+        rows = ", ".join(
+            (f"line {o['line']}" if o["line"] is not None else f"row {o['row']}")
+            + (f" ({o['residual_mm']:.2f} mm)" if o["residual_mm"] is not None
+               else " (does not close)") for o in noise["outliers"][:12])
+        more = len(noise["outliers"]) - 12
+        lines.append(f"  outliers left out: {len(noise['outliers'])}: {rows}"
+                     + (f" and {more} more" if more > 0 else ""))
+    lines.append(f"  noise check s/σ = {fit['noise_ratio']:.2f} (1 = σ and the model explain "
+                 f"the residuals); fitted points beyond 3σ: {len(fit['outliers'])}")
     bl = summary.get("backlash")
     if bl:
         v, e = bl["values"], bl["std"]

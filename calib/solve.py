@@ -188,11 +188,12 @@ def identify_staged(problem: CalibrationProblem, z0: np.ndarray | None = None, *
     if z0 is None:
         zeros = np.isin(np.arange(N_PARAMS),
                         [PARAM_NAMES.index(n) for n in ZERO_SEARCH_SIGMA])
-        sig = problem.priors.sigma.copy()
-        for n, v in ZERO_SEARCH_SIGMA.items():
-            sig[PARAM_NAMES.index(n)] = max(sig[PARAM_NAMES.index(n)], v)
-        first = problem.with_datasets([b.dataset for b in problem.blocks], free=zeros,
-                                      priors=dataclasses.replace(problem.priors, sigma=sig))
+        ps = problem.priors.sigma
+        first = problem.with_datasets(
+            [b.dataset for b in problem.blocks], free=zeros,
+            priors=problem.priors.with_sigma({
+                PARAM_NAMES.index(n): max(float(ps[PARAM_NAMES.index(n)]), v)
+                for n, v in ZERO_SEARCH_SIGMA.items()}))
         za = identify(first, loss=loss, f_scale=f_scale, max_rms_sigma=None, partial=True).z
         dp = np.zeros(N_PARAMS)
         dp[first.free_idx] = za[: first.free_idx.size]
@@ -209,7 +210,7 @@ def identify_staged(problem: CalibrationProblem, z0: np.ndarray | None = None, *
             scale = WIDEN_FACTOR**k
             wide = problem.with_datasets(
                 [b.dataset for b in problem.blocks],
-                priors=dataclasses.replace(problem.priors, sigma=problem.priors.sigma * scale))
+                priors=problem.priors.scaled(scale))
             try:
                 fw = _fit_past_locks(wide, best.fit.z, loss=loss, f_scale=f_scale,
                                      progress=progress)
@@ -286,8 +287,9 @@ def log_evidence(problem: CalibrationProblem, z: np.ndarray) -> float:
     r, J = problem.evaluate(z, jacobian=True)
     assert J is not None
     _, logdet = np.linalg.slogdet(J.T @ J)
-    return float(-0.5 * (r @ r) - 0.5 * logdet
-                 - np.sum(np.log(problem.priors.sigma[problem.free_idx])))
+    # the prior's normalisation: log det of its square-root information
+    _, logw = np.linalg.slogdet(problem.priors.sqrt_information(problem.free_idx))
+    return float(-0.5 * (r @ r) - 0.5 * logdet + logw)
 
 
 def _meas_scale(block: object) -> np.ndarray:

@@ -114,7 +114,7 @@ def crb_floor(problem: CalibrationProblem, z: np.ndarray, block: Block,
     _, J = full.evaluate(zf, jacobian=True, all_params=True)
     assert J is not None
     info = J.T @ J
-    info[np.arange(N_PARAMS), np.arange(N_PARAMS)] += 1.0 / full.priors.sigma**2
+    info[:N_PARAMS, :N_PARAMS] += full.priors.information()
     cov = np.linalg.pinv(info, rcond=1e-14)
     # held-out Jacobian of the device's prediction w.r.t. all unknowns
     model = full.model_at(zf)

@@ -57,11 +57,52 @@ def register(sub: Any) -> None:
                    help="also estimate the abduction motor's Hall interpolation error, one "
                         "harmonic of this period (rad at the output); auto (default): the "
                         "period the drive units give (spfinger.drivers.units), off: not modelled")
+    p.add_argument("--keep-outliers", action="store_true",
+                   help="fit every row (default: points the outlier test rejects are left "
+                        "out and listed)")
+    p.add_argument("--allow-partial", action="store_true",
+                   help="accept poses that cover only part of the motor box (a finger that "
+                        "cannot reach the rest): report what the data could not determine "
+                        "and where predictions extrapolate (default: refused)")
+    p.add_argument("--from", dest="from_cal", type=in_path, metavar="CAL.json",
+                   help="refit a calibrated finger: start from CAL.json and use its "
+                        "covariance as the prior of every parameter it calibrated (with "
+                        "--only: those parameters get the default tolerances instead)")
+    p.add_argument("--only", metavar="NAMES",
+                   help="refit only these parameters, comma-separated names or groups "
+                        "(offsets, rods, palm, joints, ratio), e.g. after re-zeroing the "
+                        "motors: --from CAL.json --only offsets (default: the identifiable "
+                        "set)")
+    p.add_argument("--length-unit", choices=("mm", "cm", "m", "in"), default="mm",
+                   help="unit of the datasets' x, y, z and sigma (default mm)")
+    p.add_argument("--angle-unit", choices=("rad", "deg"), default="rad",
+                   help="unit of the datasets' m1 (default rad)")
+    p.add_argument("--slider-unit", choices=("mm", "cm", "in"), default="mm",
+                   help="unit of the datasets' m2, m3 (default mm)")
     p.add_argument("--no-plots", action="store_true",
                    help="--report without the PNG plots (default: plots written)")
     p.add_argument("--quiet", action="store_true",
                    help="no progress lines on stderr (default: progress shown)")
     p.set_defaults(func=run_calibrate)
+
+    c = sub.add_parser(
+        "compare", help="compare two parameter files: parameters and fingertip",
+        description="Print each parameter's change from A to B, in mm/rad and in units of "
+                    "the combined σ of the two calibrations (from their covariances, where "
+                    "they carry one), and the fingertip difference over the motor box "
+                    "(max and RMS, base frame); --plot draws it over the flexion plane.")
+    c.add_argument("a", type=in_path, metavar="A.json", help="first parameter file")
+    c.add_argument("b", type=in_path, metavar="B.json", help="second parameter file")
+    c.add_argument("--samples", type=int_at_least(10, 1_000_000), default=5000,
+                   help="random motor triples over the box for the fingertip figures "
+                        "(default 5000)")
+    c.add_argument("--all", action="store_true",
+                   help="list every parameter, not only those that changed by more than "
+                        "1e-9 (default: changed ones)")
+    c.add_argument("--plot", type=out_path, metavar="FILE.png",
+                   help="write the fingertip difference over the flexion plane (default: "
+                        "none)")
+    c.set_defaults(func=run_compare)
 
     e = sub.add_parser(
         "export", help="write a parameter file as JSON, YAML or a C header",
@@ -98,6 +139,12 @@ def register(sub: Any) -> None:
                    help="device noise σ in mm (default 0.1)")
     d.add_argument("--candidates", type=int_at_least(10, 1_000_000), default=3000,
                    help="random candidate poses to choose from (default 3000)")
+    d.add_argument("--from", dest="from_cal", type=in_path, metavar="CAL.json",
+                   help="design for a refit of this calibrated finger (its covariance is "
+                        "the prior; use with --only, e.g. --only offsets after a re-zero)")
+    d.add_argument("--only", metavar="NAMES",
+                   help="with --from: the parameters the refit frees, as in 'calibrate "
+                        "--only' (default: none, the calibration's covariance alone)")
     d.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     d.add_argument("--out", type=out_path, required=True, help="output CSV (m1,m2,m3)")
     d.set_defaults(func=run_design)
@@ -120,18 +167,31 @@ def run_calibrate(args: argparse.Namespace) -> int:
     from spfinger.calib.datasets import load_dataset
     from spfinger.calib.export import export_params
     from spfinger.calib.pipeline import CalibrationOptions, calibrate
-    from spfinger.calib.priors import Priors
+    from spfinger.calib.priors import Priors, parameter_names
     from spfinger.calib.report import summary_table, write_report
+    from spfinger.kinematics.errors import InputError
     from spfinger.kinematics.fileio import staged_outputs
 
-    nominal = _nominal(args.params)
-    data = [load_dataset(p, limits=nominal.limits) for p in args.data]
-    val = [load_dataset(p, limits=nominal.limits) for p in args.validate]
+    if args.from_cal and args.params:
+        raise InputError("--from is the parameter file to start from: give it or --params, "
+                         "not both", column="--from")
+    nominal = _nominal(args.from_cal or args.params)
+    units = {"length_unit": args.length_unit, "angle_unit": args.angle_unit,
+             "slider_unit": args.slider_unit}
+    data = [load_dataset(p, limits=nominal.limits, **units) for p in args.data]
+    val = [load_dataset(p, limits=nominal.limits, **units) for p in args.validate]
+    priors = Priors.load(args.priors) if args.priors else None
+    only = parameter_names(args.only) if args.only else None
+    free = only
+    if args.from_cal:
+        priors = Priors.from_calibration(nominal, only or [], priors)
+        calibrated = list(nominal.extra["covariance"]["names"])
+        free = [n for n in calibrated if n not in (only or [])] + (only or [])
     opts = CalibrationOptions(
-        loss=args.loss, f_scale=args.f_scale, use_prior=not args.no_prior,
-        priors=Priors.load(args.priors) if args.priors else None,
+        loss=args.loss, f_scale=args.f_scale, use_prior=not args.no_prior, priors=priors,
         min_information=args.min_information, folds=args.folds, validation=val,
-        hall_period=args.hall_period,
+        hall_period=args.hall_period, reject_outliers=not args.keep_outliers,
+        allow_partial=args.allow_partial, free=free,
         progress=None if args.quiet else (lambda s: print(s, file=sys.stderr, flush=True)))
     result = calibrate(data, nominal, opts)
     with staged_outputs() as out:
@@ -143,6 +203,21 @@ def run_calibrate(args: argparse.Namespace) -> int:
         print(f"report: {', '.join(names)}", file=sys.stderr)
     print(summary_table(result.summary))
     print(f"wrote {args.out}")
+    return 0
+
+
+def run_compare(args: argparse.Namespace) -> int:
+    from spfinger.calib.compare import compare_params, compare_table, plot_difference
+    from spfinger.kinematics import load_params
+    from spfinger.kinematics.fileio import staged_outputs
+
+    a, b = load_params(args.a), load_params(args.b)
+    cmp = compare_params(a, b, samples=args.samples)
+    print(compare_table(cmp, args.a, args.b, every=args.all))
+    if args.plot:
+        with staged_outputs() as out:
+            plot_difference(a, b, out.file(args.plot))
+        print(f"wrote {args.plot}")
     return 0
 
 
@@ -161,11 +236,22 @@ def run_design(args: argparse.Namespace) -> int:
     import numpy as np
 
     from spfinger.calib.design import DOptimal, PathVariance, design_poses
+    from spfinger.calib.priors import Priors, parameter_names
     from spfinger.kinematics import FingerModel
     from spfinger.kinematics.errors import InputError
     from spfinger.kinematics.fileio import atomic_open
 
-    params = _nominal(args.params)
+    if args.from_cal and args.params:
+        raise InputError("--from is the finger to design for: give it or --params, not both",
+                         column="--from")
+    if args.only and not args.from_cal:
+        raise InputError("--only needs --from CAL.json (the calibration it refits)",
+                         column="--only")
+    params = _nominal(args.from_cal or args.params)
+    priors = None
+    if args.from_cal:
+        priors = Priors.from_calibration(
+            params, parameter_names(args.only) if args.only else [])
     if args.criterion == "paths":
         planes = [p.strip() for p in args.planes.split(",") if p.strip()]
         bad = [p for p in planes if p not in ("flexion", "abduction")]
@@ -178,7 +264,7 @@ def run_design(args: argparse.Namespace) -> int:
     else:
         criterion = DOptimal()
     d = design_poses(params, args.poses, sigma_mm=args.sigma_mm, candidates=args.candidates,
-                     seed=args.seed, criterion=criterion)
+                     seed=args.seed, criterion=criterion, priors=priors)
     with atomic_open(args.out, "w") as fh:
         fh.write("m1,m2,m3\n")
         for m in d.motors:

@@ -129,3 +129,60 @@ def test_report_without_plots(tmp_path):
     assert main(["calibrate", str(DATA / "static_3d.csv"), "--out", str(tmp_path / "c.json"),
                  "--report", str(rep), "--no-plots", "--quiet", "--folds", "0"]) == 0
     assert sorted(p.name for p in rep.iterdir()) == ["report.json", "summary.txt"]
+
+
+def test_units_are_detected_and_can_be_stated(tmp_path, capsys):
+    ds = load_dataset(DATA / "static_3d.csv")
+    m = tmp_path / "metres.csv"          # a plain tracker export in metres, no σ column
+    write_dataset(m, "3d", points=ds.points / 1000.0, motors=ds.motors)
+    _fails(tmp_path, capsys, [str(m)], "--length-unit m")
+    out = tmp_path / "ok.json"
+    assert main(["calibrate", str(m), "--length-unit", "m", "--out", str(out), "--quiet",
+                 "--folds", "0"]) == 0
+    # σ estimated, in mm, and said so
+    text = capsys.readouterr().out
+    assert "σ" in text and "estimated" in text
+    d = tmp_path / "deg.csv"             # m1 in degrees: inside ±π, outside the limits
+    write_dataset(d, "3d", points=ds.points, motors=ds.motors * [180 / np.pi, 1, 1])
+    _fails(tmp_path, capsys, [str(d)], "--angle-unit deg")
+    assert main(["calibrate", str(d), "--angle-unit", "deg", "--out", str(out), "--quiet",
+                 "--folds", "0"]) == 0
+
+
+def test_m1_in_degrees_inside_the_limits_is_named(tmp_path, capsys):
+    ds = load_dataset(DATA / "static_3d.csv")
+    small = ds.motors.copy()
+    small[:, 0] *= 0.05                  # a finger abducted by a few tenths of a degree…
+    from spfinger.kinematics import FingerModel, nominal_params
+
+    truth = load_params(DATA / "truth" / "default_truth.json") \
+        if (DATA / "truth" / "default_truth.json").exists() else nominal_params()
+    P = FingerModel(truth).tip_from_motors(small)
+    f = tmp_path / "small_deg.csv"       # …logged in degrees: every value inside ±0.35
+    write_dataset(f, "3d", points=P, motors=small * [180 / np.pi, 1, 1])
+    _fails(tmp_path, capsys, [str(f)], "m1 looks like degrees")
+
+
+def test_refit_after_a_rezero_and_compare(tmp_path, capsys):
+    cal = tmp_path / "cal.json"
+    assert main(["calibrate", str(DATA / "static_3d.csv"), "--out", str(cal), "--quiet",
+                 "--folds", "0"]) == 0
+    poses = tmp_path / "re.csv"
+    assert main(["design-poses", "--from", str(cal), "--only", "offsets", "--poses", "10",
+                 "--candidates", "600", "--out", str(poses)]) == 0
+    sim = tmp_path / "re_data.csv"
+    assert main(["simulate", "--pose-list", str(poses), "--out", str(sim)]) == 0
+    re = tmp_path / "re.json"
+    assert main(["calibrate", str(sim), "--from", str(cal), "--only", "offsets", "--out",
+                 str(re), "--quiet", "--folds", "0"]) == 0
+    capsys.readouterr()
+    plot = tmp_path / "d.png"
+    assert main(["compare", str(cal), str(re), "--plot", str(plot)]) == 0
+    text = capsys.readouterr().out
+    assert "o1 (rad)" in text and "fingertip difference" in text
+    assert plot.stat().st_size > 0
+    # the same finger measured again: nothing moved beyond its uncertainty
+    rows = [ln for ln in text.splitlines() if ln.startswith(("o1 ", "o2 ", "o3 "))]
+    assert rows and all(abs(float(r.split()[-1])) < 3 for r in rows)
+    assert main(["calibrate", str(sim), "--from", str(cal), "--params", str(cal), "--out",
+                 str(tmp_path / "x.json")]) == 1
