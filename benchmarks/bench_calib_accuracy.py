@@ -5,12 +5,23 @@ calibration never reads; printed: the RMS error (norm, mm) of the predicted held
 points against the *true* points (in the device's frame; in the camera plane for camera
 sets), for the nominal model with a fitted registration and for the calibrated model,
 next to the Cramér–Rao floor of that prediction, for three truths (medians quoted).
-Run: ``python benchmarks/bench_calib_accuracy.py``.
+Then the cases real data bring (``--cases real``; hidden truths drawn afresh, data from the
+true FK with ideal drives so that 30 truths take minutes, not an hour): no σ column,
+gross outliers, a nominal far from the finger, a re-zero refitted from ten designed poses;
+and a scaling row at 10 000 poses (``--cases scale``: wall time and peak memory of
+``calibrate`` at default settings, in a fresh process).
+Run: ``python benchmarks/bench_calib_accuracy.py [--cases paper,real,scale] [--seeds 30]``.
 """
 
 from __future__ import annotations
 
+import argparse
+import dataclasses
+import math
 import statistics
+import subprocess
+import sys
+import time
 
 import numpy as np
 from _machine import describe
@@ -66,7 +77,7 @@ def case_planar(truth, effects):
     return out
 
 
-def main() -> None:
+def paper_rows() -> None:
     truths = [draw_truth(seed=s) for s in (DEFAULT_TRUTH_SEED, 51, 52)]
     print("held-out RMS error against the true points, mm (median of 3 truths)")
     print(f"{'data':28s} {'drives':18s} {'reg-only':>9} {'calibrated':>11} {'CR floor':>9} "
@@ -85,6 +96,146 @@ def main() -> None:
                 ratio = statistics.median(r[j][1] / r[j][2] for r in rows)
                 print(f"{label + (': ' + name if len(names) > 1 else ''):28s} "
                       f"{eff_name:18s} {reg:9.3f} {cal:11.3f} {flo:9.3f} {ratio:6.2f}")
+
+
+# -- the cases real data bring ----------------------------------------------------------
+
+def _heldout(res, truth, seed=2):
+    """RMS (mm) of held-out predictions against the true points, device frame; held-out
+    poses the calibrated finger cannot close are left out (and counted)."""
+    from spfinger.sim.collect import ideal_3d
+
+    Mv, _, Tv = ideal_3d(truth, 300, seed, 0.0)
+    pb, z = res.problem, res.fit.z
+    b = pb.blocks[0]
+    ev = pb.model_at(z).evaluate(Mv, on_fail="mask")
+    ok = ev.failed_loop == 0
+    pred = b.model.predict(ev.tip[ok], z[b.cols])
+    return float(np.sqrt(np.mean(np.sum((pred - Tv[ok]) ** 2, 1))))
+
+
+def _set(truth, n, seed, sigma=0.1, given=None):
+    from spfinger.sim.collect import ideal_3d
+
+    M, P, _ = ideal_3d(truth, n, seed, sigma)
+    return Dataset("3d", M, P, None if given is None else np.full(n, given), {}, f"s{seed}",
+                   {}, "")
+
+
+def _fit(ds, nominal=None, **kw):
+    return calibrate([ds], nominal or nominal_params(), CalibrationOptions(folds=0, **kw))
+
+
+def _stats(label, ratios, failures, limit):
+    ok = sum(r <= limit for r in ratios)
+    text = (f"median {statistics.median(ratios):.3f}, worst {max(ratios):.3f}, "
+            f"{ok}/{len(ratios) + failures} within {limit}×") if ratios else "no fit"
+    print(f"  {label:54s} {text}" + (f"; {failures} failed" if failures else ""), flush=True)
+
+
+def real_rows(seeds: int) -> None:
+    from spfinger.calib.design import design_poses
+    from spfinger.calib.errors import CalibrationError
+    from spfinger.calib.priors import PARAMETER_GROUPS, Priors
+    from spfinger.kinematics import FingerModel
+    from spfinger.kinematics.params import PARAM_NAMES
+    from spfinger.sim.measure import PointDevice
+    from spfinger.sim.truth import far_nominal
+
+    truths = [draw_truth(seed=100 + i) for i in range(seeds)]
+    print(f"\nreal-data cases: {seeds} hidden truths (seeds 100–{99 + seeds}), 60 poses, "
+          "σ 0.1 mm, ideal drives; held-out RMS against the true points (300 poses)")
+    no_sigma, floor, out5, out15, far, t0 = [], [], [], [], [], time.perf_counter()
+    fails = {"far": 0}
+    for t in truths:
+        given = _fit(_set(t, 60, 1, given=0.1))
+        ref = _heldout(given, t)
+        no_sigma.append(_heldout(_fit(_set(t, 60, 1)), t) / ref)
+        floor.append(ref / crb_floor(given.problem, given.fit.z, given.problem.blocks[0],
+                                     _set(t, 300, 2).motors)[0])
+        plain = _heldout(_fit(_set(t, 60, 1)), t)
+        for frac, bucket in ((0.05, out5), (0.15, out15)):
+            ds = _set(t, 60, 1)
+            rng = np.random.default_rng(int(frac * 100))
+            bad = rng.choice(60, round(frac * 60), replace=False)
+            d = rng.normal(size=(bad.size, 3))
+            P = ds.points.copy()
+            P[bad] += d / np.linalg.norm(d, axis=1)[:, None] * rng.uniform(3, 10, bad.size)[
+                :, None]
+            bucket.append(_heldout(_fit(dataclasses.replace(ds, points=P)), t) / plain)
+        try:
+            far.append(_heldout(_fit(_set(t, 60, 1), far_nominal(len(far) + fails["far"])),
+                                t) / plain)
+        except CalibrationError:
+            fails["far"] += 1
+    _stats("no σ column vs the true σ given (limit 1.1×)", no_sigma, 0, 1.1)
+    _stats("true σ given vs the Cramér–Rao floor (limit 1.0×)", floor, 0, 1.0)
+    _stats("5 % outliers of 3–10 mm vs outlier-free, no σ (1.3×)", out5, 0, 1.3)
+    _stats("15 % outliers of 3–10 mm vs outlier-free, no σ (1.3×)", out15, 0, 1.3)
+    _stats("nominal rods ±2 mm, zeros ±5° vs close nominal (1.2×)", far, fails["far"], 1.2)
+    # re-zero: a calibration, the zeros moved (o1 +2°, o2 +0.3 mm, o3 −0.4 mm), ten poses
+    # designed for the refit, against a fresh 60-pose calibration of the moved finger
+    rz = []
+    for t in truths[: max(3, seeds // 3)]:
+        cal = _fit(_set(t, 60, 1)).params
+        v = t.to_vector().copy()
+        for name, dv in (("o1", math.radians(2.0)), ("o2", 0.3), ("o3", -0.4)):
+            v[PARAM_NAMES.index(name)] += dv
+        moved = t.with_vector(v)
+        only = list(PARAMETER_GROUPS["offsets"])
+        priors = Priors.from_calibration(cal, only)
+        M = design_poses(cal, 10, priors=priors).motors
+        dev = PointDevice.of(moved, 0.0)
+        P = FingerModel(moved).tip_from_motors(M) @ dev.R.T + dev.t + \
+            np.random.default_rng(5).normal(size=(10, 3)) * 0.1
+        ten = Dataset("3d", M, P, None, {}, "ten", {}, "")
+        free = [n for n in cal.extra["covariance"]["names"] if n not in only] + only
+        refit = calibrate([ten], cal, CalibrationOptions(folds=0, priors=priors, free=free))
+        rz.append(_heldout(refit, moved) / _heldout(_fit(_set(moved, 60, 3)), moved))
+    _stats("--only offsets from 10 designed poses vs full 60 (1.2×)", rz, 0, 1.2)
+    print(f"  ({time.perf_counter() - t0:.0f} s)")
+
+
+_SCALE = """
+import resource, sys, time
+import numpy as np
+from spfinger.calib.datasets import Dataset
+from spfinger.calib.pipeline import CalibrationOptions, calibrate
+from spfinger.kinematics import nominal_params
+from spfinger.sim.collect import ideal_3d
+from spfinger.sim.truth import draw_truth
+n = int(sys.argv[1])
+M, P, _ = ideal_3d(draw_truth(seed=5), n, 1, 0.1)
+t = time.perf_counter()
+calibrate([Dataset("3d", M, P, None, {}, "scan", {}, "")], nominal_params(),
+          CalibrationOptions())
+print(time.perf_counter() - t, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+"""
+
+
+def scale_rows(sizes: list[int]) -> None:
+    print("\nscaling: calibrate at default settings (5-fold cross-validation), no σ column, "
+          "fresh process; peak resident memory of the whole process")
+    for n in sizes:
+        out = subprocess.run([sys.executable, "-c", _SCALE, str(n)], check=True,
+                             capture_output=True, text=True).stdout.split()
+        print(f"  {n:6d} poses: {float(out[0]):6.1f} s, peak {float(out[1]):6.0f} MB "
+              f"(limits 30 s, 1024 MB at 10 000)", flush=True)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--cases", default="paper,real,scale",
+                    help="comma-separated: paper, real, scale (default all)")
+    ap.add_argument("--seeds", type=int, default=30, help="hidden truths of --cases real")
+    args = ap.parse_args()
+    cases = args.cases.split(",")
+    if "paper" in cases:
+        paper_rows()
+    if "real" in cases:
+        real_rows(args.seeds)
+    if "scale" in cases:
+        scale_rows([1000, 10_000])
 
 
 if __name__ == "__main__":

@@ -46,7 +46,10 @@ STATED_BAND = (0.8, 1.25)
 #: a stricter per-point level would cut good points from the tails of unmodelled effects
 OUTLIER_ALPHA = 0.01
 
-FitFunction = Callable[[list[Dataset]], tuple[CalibrationProblem, np.ndarray]]
+#: ``fit(datasets, previous) -> (problem, z)``: the calibration fit on these rows;
+#: ``previous`` is the last round's (problem, z), a warm start (None in the first round)
+FitFunction = Callable[[list[Dataset], "tuple[CalibrationProblem, np.ndarray] | None"],
+                       tuple[CalibrationProblem, np.ndarray]]
 
 
 @dataclass(frozen=True)
@@ -142,8 +145,8 @@ def estimate_noise(datasets: list[Dataset], fit: FitFunction, *,
     Parameters
     ----------
     datasets : the calibration datasets; ``sigma`` None means "not stated".
-    fit : ``fit(datasets) -> (problem, z)``, the calibration fit on the given rows
-        (the pipeline's choose + identify).
+    fit : ``fit(datasets, previous) -> (problem, z)``, the calibration fit on the given
+        rows (the pipeline's choose + identify), warm-started from ``previous``.
     reject_outliers : leave out points the test rejects (default); False keeps every row.
     alpha : the test's level per dataset (chance of rejecting any good point of it).
     max_rounds, tol : stop when the σ change is below ``tol`` (relative) and the inlier set
@@ -174,7 +177,7 @@ def estimate_noise(datasets: list[Dataset], fit: FitFunction, *,
         sig = [b * s[None, :] for b, s in zip(base, scale, strict=True)]
         active = [dataclasses.replace(d, sigma=s).subset(m)
                   for d, s, m in zip(datasets, sig, inl, strict=True)]
-        problem, z = fit(active)
+        problem, z = fit(active, None if problem is None else (problem, z))
         comps = variance_components(problem, z)
         red_active = 1.0 - leverages(problem, z)
         change = 0.0
@@ -233,7 +236,7 @@ def estimate_noise(datasets: list[Dataset], fit: FitFunction, *,
     final = [dataclasses.replace(d, sigma=s if pa else s[:, 0]).subset(m)
              for d, s, m, pa in zip(datasets, sig, inl, per_axis, strict=True)]
     if not (same and change < 1e-9):
-        problem, z = fit(final)
+        problem, z = fit(final, (problem, z))
     report, outliers = [], []
     for k, d in enumerate(datasets):
         sk = np.median(sig[k], axis=0)

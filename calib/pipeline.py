@@ -153,7 +153,18 @@ def calibrate(datasets: list[Dataset], nominal: FingerParams,
 
     widened: dict[str, Any] = {"scale": 1.0, "contradicted": ()}
 
-    def fit_rows(active: list[Dataset]) -> tuple[CalibrationProblem, np.ndarray]:
+    def fit_rows(active: list[Dataset], previous: tuple[CalibrationProblem, np.ndarray] | None
+                 ) -> tuple[CalibrationProblem, np.ndarray]:
+        if previous is not None and opts.use_prior:
+            # the free set (the numerical rank) does not move with σ: start where the last
+            # round ended, with the priors as given (the evidence judges them again at
+            # this σ: a first round's σ can make any width look right)
+            last, z_last = previous
+            staged = identify_staged(last.with_datasets(active, priors=problem.priors),
+                                     z_last, loss=opts.loss, f_scale=opts.f_scale,
+                                     max_rms_sigma=None, final=False)
+            widened.update(scale=staged.prior_scale, contradicted=staged.contradicted)
+            return staged.problem, staged.fit.z
         pb = problem.with_datasets(active)
         free = forced if forced is not None else _free_set(
             analyse(pb, min_information=opts.min_information), opts)
@@ -218,8 +229,8 @@ def calibrate(datasets: list[Dataset], nominal: FingerParams,
     fit_opts = {"loss": opts.loss, "f_scale": opts.f_scale}
     variants = fit_variants(problem, fit.z)
     train = score(variants).stats()
-    cv = cross_validate(problem, k=opts.folds, progress=opts.progress, **fit_opts) \
-        if opts.folds >= 2 else None
+    cv = cross_validate(problem, k=opts.folds, progress=opts.progress, start=fit.z,
+                        **fit_opts) if opts.folds >= 2 else None
     external = _external(problem, variants, opts.validation)
     _say(opts, "[5/6] uncertainty over the workspace")
     lim = nominal.limits

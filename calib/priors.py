@@ -105,13 +105,17 @@ class Priors:
             return np.diag(1.0 / self.sigma**2)
         return np.linalg.inv(self.cov)
 
+    #: how much wider than its tolerance a refitted parameter's prior is: a re-zero moves
+    #: the zeros by whatever the jig gives, the data decide them
+    REFIT_WIDTH = 10.0
+
     @staticmethod
     def from_calibration(params: object, free: list[str],
                          base: Priors | None = None) -> Priors:
         """Priors for a refit of a calibrated finger: its parameters at their calibrated
         values with the covariance it carries, except ``free`` (names), which get ``base``'s
-        tolerances (default :meth:`default`), independent of the rest. Parameters the
-        calibration held at nominal keep ``base``'s tolerance.
+        tolerances (default :meth:`default`) ×``REFIT_WIDTH``, independent of the rest.
+        Parameters the calibration held at nominal keep ``base``'s tolerance.
 
         Raises
         ------
@@ -131,8 +135,9 @@ class Priors:
         cov[np.ix_(idx, idx)] = 0.5 * (C + C.T)
         sigma = np.sqrt(np.diag(cov))
         out = Priors(sigma, cov)
-        return out.with_sigma({PARAM_NAMES.index(n): float(base.sigma[PARAM_NAMES.index(n)])
-                               for n in free})
+        return out.with_sigma({
+            PARAM_NAMES.index(n): Priors.REFIT_WIDTH * float(base.sigma[PARAM_NAMES.index(n)])
+            for n in free})
 
     @staticmethod
     def default() -> Priors:

@@ -247,7 +247,8 @@ class CalibrationProblem:
             # a pose a trial geometry cannot close sits at its loop's dead centre: the
             # residual stays continuous, so the solver can step past the lock (the
             # result must close every pose: check_closable)
-            ev = model.evaluate(M, param_jacobian=jacobian,
+            # seed the free parameters' tangents alone: a fit of a few pays for those
+            ev = model.evaluate(M, param_jacobian=pcols if jacobian else False,
                                 motor_jacobian=jacobian and (side is not None or self.hall),
                                 on_fail="clamp")
             bad = ~np.all(np.isfinite(ev.tip), axis=1)   # degenerate: no dead centre
@@ -258,7 +259,8 @@ class CalibrationProblem:
             r_parts.append(r.ravel())
             if jacobian:
                 dX, dx = mm.jacobians(X, x)
-                Jp = np.einsum("nij,njk->nik", dX, ev.d_tip_d_params[:, :, pcols])
+                Jp = (np.zeros((len(ds), mm.dim, 0)) if ev.d_tip_d_params is None
+                      else np.einsum("nij,njk->nik", dX, ev.d_tip_d_params))
                 Jb = np.zeros((len(ds), mm.dim, n_cols))
                 Jb[:, :, :q] = Jp * w[:, :, None]
                 if side is not None or self.hall:

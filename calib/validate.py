@@ -95,9 +95,13 @@ def _folds(ds: Dataset, k: int, rng: np.random.Generator) -> np.ndarray:
 
 def cross_validate(problem: CalibrationProblem, k: int = 5, seed: int = 0,
                    progress: Callable[[str], None] | None = None,
+                   start: np.ndarray | None = None,
                    **fit_options: object) -> dict[str, object]:
     """k-fold cross-validation of all three variants, with the Cramér–Rao floor of the
     held-out predictions fold by fold.
+
+    ``start``: a z of ``problem`` (the fit on all the data) each fold's fit starts from,
+    instead of the nominal: the same optimum, a fraction of the evaluations.
 
     Returns
     -------
@@ -116,7 +120,10 @@ def cross_validate(problem: CalibrationProblem, k: int = 5, seed: int = 0,
         test = [b.dataset.subset(fo == f) for b, fo in zip(problem.blocks, folds,
                                                            strict=True)]
         sub = problem.with_datasets(train)
-        variants = fit_variants(sub, **fit_options)
+        z0 = None if start is None else sub.initial(problem.corrections(start))
+        variants = fit_variants(sub, None if z0 is None else
+                                identify(sub, z0, **fit_options).z,  # type: ignore[arg-type]
+                                **fit_options)
         held = [(i, ds) for i, ds in enumerate(test) if len(ds)]
         for v, n in score(variants, held).norms.items():
             norms[v] += n

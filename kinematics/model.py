@@ -92,26 +92,44 @@ class Evaluation:
 
 
 class _Seeds:
-    """Tangent seeds of a forward pass: k = 3 motor columns then 41 parameter columns."""
+    """Tangent seeds of a forward pass: 3 motor columns, then one column per parameter
+    seeded (all 41, or a chosen few: a fit of a few parameters pays for those alone)."""
 
     NONE: _Seeds
 
-    def __init__(self, motors: bool, params: bool) -> None:
+    def __init__(self, motors: bool, params: bool | np.ndarray) -> None:
         self.k_m = 3 if motors else 0
-        self.params = params
-        self.k = self.k_m + (N_PARAMS if params else 0)
+        if params is True:
+            idx = np.arange(N_PARAMS)
+        elif params is False or params is None:
+            idx = np.zeros(0, dtype=int)
+        else:
+            idx = np.asarray(params, dtype=int).ravel()
+        self.params = idx.size > 0
+        #: column of each of the 41 parameters among the seeds, -1 where not seeded
+        self.col = np.full(N_PARAMS, -1)
+        self.col[idx] = np.arange(idx.size)
+        self.k = self.k_m + idx.size
         self.eye = np.eye(self.k) if self.k else None
 
     def vec(self, name: str) -> np.ndarray | None:
-        """Tangent (1, 3, k) of the constant geometry vector ``name``."""
+        """Tangent (1, 3, k) of the constant geometry vector ``name`` (None if no component
+        of it is seeded)."""
         if not self.params:
             return None
-        i = self.k_m + _VEC_INDEX[name]
-        return self.eye[i : i + 3][None, :, :]
+        cols = self.col[_VEC_INDEX[name] : _VEC_INDEX[name] + 3]
+        if np.all(cols < 0):
+            return None
+        out = np.zeros((1, 3, self.k))
+        for c, j in enumerate(cols):
+            if j >= 0:
+                out[0, c, self.k_m + j] = 1.0
+        return out
 
     def scalar(self, index: int) -> np.ndarray | None:
         """Tangent (k,) of the scalar parameter at ``index`` of the parameter vector."""
-        return self.eye[self.k_m + index] if self.params else None
+        j = self.col[index]
+        return self.eye[self.k_m + j] if j >= 0 else None
 
     def motor(self, i: int) -> np.ndarray | None:
         """Tangent (1, k) of motor reading i."""
@@ -198,7 +216,8 @@ class FingerModel:
 
     # -- forward ---------------------------------------------------------------------------
     def evaluate(self, motors: object, *, motor_jacobian: bool = False,
-                 param_jacobian: bool = False, on_fail: EvalOnFail = "raise") -> Evaluation:
+                 param_jacobian: bool | np.ndarray = False, on_fail: EvalOnFail = "raise"
+                 ) -> Evaluation:
         """Run M2Q and FK on a batch, optionally with both Jacobians.
 
         Parameters
@@ -207,9 +226,11 @@ class FingerModel:
             Motor readings (rad, mm, mm).
         motor_jacobian : bool
             Also compute ``∂Q/∂M`` (n, 5, 3) and ``J = ∂X/∂M`` (n, 3, 3).
-        param_jacobian : bool
+        param_jacobian : bool or array of int
             Also compute ``∂Q/∂p`` (n, 5, 41) and ``∂X/∂p`` (n, 3, 41), every parameter of
-            :data:`~spfinger.kinematics.params.PARAM_NAMES` (offsets and abduction ratio included).
+            :data:`~spfinger.kinematics.params.PARAM_NAMES` (offsets and abduction ratio
+            included); an index array computes the columns of those parameters alone, in
+            its order (n, ·, len(index)).
         on_fail : {"raise", "mask", "clamp"}
             ``"raise"``: a loop that cannot close raises LoopClosureError naming the loop,
             the first failing pose and the gap. ``"mask"``: failing rows are NaN and
@@ -249,10 +270,10 @@ class FingerModel:
         # q1 = r (m1 - o1)
         d1 = M[:, 0] - self.o[0]
         q1 = self.r * d1
+        do1, dr = pscalar(_O_INDEX), pscalar(_R_INDEX)
         dq1 = L.add(None if mseed(0) is None else self.r * mseed(0),
-                    None if pscalar(_O_INDEX) is None else
-                    -self.r * pscalar(_O_INDEX)[None, :]
-                    + d1[:, None] * pscalar(_R_INDEX)[None, :])
+                    None if do1 is None else -self.r * do1[None, :],
+                    None if dr is None else d1[:, None] * dr[None, :])
         c1, s1 = np.cos(q1), np.sin(q1)
 
         def slider(P: np.ndarray, idx: int, name: str) -> tuple[np.ndarray, np.ndarray | None]:
@@ -319,8 +340,8 @@ class FingerModel:
             motors=M, joints=joints, tip=X, margin=margin, failed_loop=failed, gap=gap,
             d_joints_d_motors=None if not motor_jacobian else dQ[:, :, :3],
             d_tip_d_motors=None if not motor_jacobian else dX[:, :, :3],
-            d_joints_d_params=None if not param_jacobian else dQ[:, :, k_m:],
-            d_tip_d_params=None if not param_jacobian else dX[:, :, k_m:],
+            d_joints_d_params=None if not seeds.params else dQ[:, :, k_m:],
+            d_tip_d_params=None if not seeds.params else dX[:, :, k_m:],
         )
 
     def _distal(self, c3: np.ndarray, s3: np.ndarray, dq3: np.ndarray | None,

@@ -16,8 +16,8 @@ from spfinger.sim.drive import DriveEffects
 from spfinger.sim.finger import SimulatedFinger
 from spfinger.sim.measure import Camera, PointDevice
 
-__all__ = ["StaticSamples", "collect_static", "grid_poses", "plane_poses", "random_poses",
-           "simulate_3d", "simulate_planar"]
+__all__ = ["StaticSamples", "collect_static", "grid_poses", "ideal_3d", "plane_poses",
+           "random_poses", "simulate_3d", "simulate_planar"]
 
 
 @dataclass(frozen=True)
@@ -131,6 +131,27 @@ def simulate_3d(truth: FingerParams, n: int, seed: int, effects: DriveEffects | 
     s = collect_static(f, random_poses(truth.limits, n, rng), approach="below")
     dev = PointDevice.of(truth, sigma_mm)
     return s.readings, dev.measure(s.tips, rng), s.tips @ dev.R.T + dev.t
+
+
+def ideal_3d(truth: FingerParams, n: int, seed: int, sigma_mm: float | np.ndarray = 0.1,
+             limits: np.ndarray | None = None
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A static 3-D set straight from the true FK: ideal drives, no settling simulated —
+    for sweeps over many truths, where :func:`simulate_3d`'s drive simulation costs
+    seconds a set. Poses uniform in ``limits`` (default the truth's); ``sigma_mm`` a
+    number or one per axis of the device frame.
+
+    Returns
+    -------
+    readings (n, 3), measured points (n, 3) mm in the device frame, true points (n, 3).
+    """
+    from spfinger.kinematics import FingerModel
+
+    rng = np.random.default_rng(seed)
+    M = random_poses(truth.limits if limits is None else limits, n, rng)
+    dev = PointDevice.of(truth, 0.0)
+    true = FingerModel(truth).tip_from_motors(M) @ dev.R.T + dev.t
+    return M, true + rng.normal(size=true.shape) * np.asarray(sigma_mm, float), true
 
 
 def simulate_planar(truth: FingerParams, plane: str, n: int, seed: int,

@@ -25,7 +25,7 @@ from spfinger.kinematics import (
 from spfinger.kinematics.params import LENGTH_NAMES, VECTOR_NAMES
 
 __all__ = ["DEFAULT_TRUTH_SEED", "Tolerances", "camera_truth", "default_truth", "draw_truth",
-           "resolve_truth"]
+           "far_nominal", "resolve_truth"]
 
 DEFAULT_TRUTH_SEED = 2026
 
@@ -157,3 +157,29 @@ def resolve_truth(path: str | None = None, seed: int | None = None
     if seed is None or seed == DEFAULT_TRUTH_SEED:
         return default_truth(), f"default truth (seed {DEFAULT_TRUTH_SEED})"
     return draw_truth(seed=seed), f"drawn with seed {seed}"
+
+
+def far_nominal(seed: int, rod_mm: float = 2.0, zero_deg: float = 5.0,
+                nominal: FingerParams | None = None) -> FingerParams:
+    """A nominal drawing far from any drawn finger: every rod ±``rod_mm`` and every motor
+    zero ±``zero_deg`` of its joint off (random signs), drawn until its loops close — a
+    drawing that is wrong, not broken. For testing convergence from far away."""
+    from spfinger.kinematics.params import PARAM_NAMES
+
+    base = nominal or nominal_params()
+    # motor units per degree of the joint each drives, near the straight finger
+    per_deg = {"o1": math.radians(1.0), "o2": 0.14, "o3": 0.29}
+    rng = np.random.default_rng(seed)
+    for _ in range(200):
+        v = base.to_vector().copy()
+        for n in LENGTH_NAMES:
+            v[PARAM_NAMES.index(n)] += rod_mm * rng.choice([-1, 1])
+        for n, k in per_deg.items():
+            v[PARAM_NAMES.index(n)] += zero_deg * k * rng.choice([-1, 1])
+        p = base.with_vector(v)
+        try:
+            FingerModel(p)
+        except ParameterError:
+            continue
+        return p
+    raise ParameterError(f"no closable nominal {rod_mm} mm / {zero_deg}° off in 200 draws")

@@ -26,13 +26,7 @@ def quick_3d(truth, n, seed, sigma=0.1):
     """A 3-D set straight from the true FK (ideal drives, no settling simulated): for tests
     that need many sets fast. σ may be a number or one per axis. Returns the dataset
     without σ (as a plain tracker CSV gives it) and the true points."""
-    from spfinger.kinematics import FingerModel
-    from spfinger.sim.collect import random_poses
-    from spfinger.sim.measure import PointDevice
+    from spfinger.sim.collect import ideal_3d
 
-    rng = np.random.default_rng(seed)
-    M = random_poses(truth.limits, n, rng)
-    dev = PointDevice.of(truth, 0.0)
-    true = FingerModel(truth).tip_from_motors(M) @ dev.R.T + dev.t
-    P = true + rng.normal(size=true.shape) * np.asarray(sigma, float)
+    M, P, true = ideal_3d(truth, n, seed, sigma)
     return Dataset("3d", M, P, None, {}, f"quick3d-{seed}", {}, ""), true

@@ -3,39 +3,15 @@ data contradict them, poses past loop locks on the way."""
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pytest
 
 from spfinger.calib.pipeline import CalibrationOptions, calibrate
-from spfinger.kinematics import FingerModel, ParameterError, nominal_params
-from spfinger.kinematics.params import PARAM_NAMES
-from spfinger.sim.truth import draw_truth
+from spfinger.kinematics import nominal_params
+from spfinger.sim.truth import draw_truth, far_nominal
 from tests.calib.helpers import quick_3d
 
 NOM = nominal_params()
-
-
-def far_nominal(seed: int, rod_mm: float = 2.0, zero_deg: float = 5.0):
-    """The nominal with every rod ±rod_mm and every zero ±zero_deg of its joint off (random
-    signs), drawn until its loops close: a drawing that is wrong, not broken."""
-    # slider millimetres per degree of the joint each moves, near the straight finger
-    per_deg = {"o1": math.radians(1.0), "o2": 0.14, "o3": 0.29}
-    rng = np.random.default_rng(seed)
-    for _ in range(200):
-        v = NOM.to_vector().copy()
-        for n in ("l2", "l3", "l4", "l5"):
-            v[PARAM_NAMES.index(n)] += rod_mm * rng.choice([-1, 1])
-        for n, k in per_deg.items():
-            v[PARAM_NAMES.index(n)] += zero_deg * k * rng.choice([-1, 1])
-        p = NOM.with_vector(v)
-        try:
-            FingerModel(p)
-            return p
-        except ParameterError:
-            continue
-    raise AssertionError("no closable far nominal drawn")
 
 
 def _heldout(res, truth):
