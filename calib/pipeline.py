@@ -72,6 +72,8 @@ class CalibrationResult:
     fit: Fit
     uncertainty: Uncertainty
     summary: dict[str, Any]
+    #: the datasets as given (outliers included; ``problem`` holds the inliers)
+    datasets: list[Dataset] = field(default_factory=list)
 
 
 def _say(opts: CalibrationOptions, text: str) -> None:
@@ -279,7 +281,7 @@ def calibrate(datasets: list[Dataset], nominal: FingerParams,
     }
     _say(opts, "[6/6] write")
     params = _calibrated_params(problem, fit.z, unc, summary)
-    return CalibrationResult(params, problem, ident, fit, unc, summary)
+    return CalibrationResult(params, problem, ident, fit, unc, summary, list(datasets))
 
 
 #: a fit whose noise is this large against the spread of the points explains nothing

@@ -1,8 +1,9 @@
 """Stage "report": the summary table, ``report.json`` and plots.
 
-Plots (matplotlib, imported only here): residuals before/after per dataset, parameter
-corrections with 1σ error bars (in units of each parameter's tolerance), and the fingertip
-uncertainty over the workspace in the flexion plane.
+Plots (matplotlib, imported only here): residuals before/after per dataset, each residual
+axis against each motor with ±3σ and the outliers left out marked, parameter corrections
+with 1σ error bars (in units of each parameter's tolerance), and the fingertip uncertainty
+over the workspace in the flexion plane.
 """
 
 from __future__ import annotations
@@ -116,6 +117,46 @@ def _save(fig: Any, path: Path) -> Path:
     return path
 
 
+def _residual_grids(result: Any, out: Path, plt: Any) -> list[Path]:
+    """Per dataset: each residual axis against each motor, with ±3σ and the outliers that
+    were left out marked (they are predicted, not fitted)."""
+    pb, z = result.problem, result.fit.z
+    files = []
+    left = {(o["dataset"], o["row"]) for o in result.summary["noise"]["outliers"]}
+    for k, ds in enumerate(result.datasets or [b.dataset for b in pb.blocks]):
+        b = pb.blocks[k]
+        M, _ = pb.joint_side(z, ds)
+        r = pb.residuals_mm(z, b, M, ds.points)
+        mm = b.model.mm_per_unit(z[b.cols])
+        sig = np.median(b.sigma, axis=0) * mm
+        out_rows = np.array([(ds.source, int(n)) in left for n in ds.row_numbers()])
+        axes_names = ("x", "y", "z") if b.model.dim == 3 else ("u", "v")
+        fig, axes = plt.subplots(b.model.dim, 3, figsize=(11, 2.6 * b.model.dim),
+                                 squeeze=False, sharey="row")
+        for i, an in enumerate(axes_names):
+            for j, mn in enumerate(("m1 (rad)", "m2 (mm)", "m3 (mm)")):
+                ax = axes[i, j]
+                ax.plot(ds.motors[~out_rows, j], r[~out_rows, i], ".", ms=3,
+                        color="tab:blue", label="fitted")
+                if out_rows.any():
+                    ax.plot(ds.motors[out_rows, j], r[out_rows, i], "x", ms=6,
+                            color="tab:red", label="left out")
+                for sgn in (-3, 3):
+                    ax.axhline(sgn * sig[i], color="0.5", lw=0.8, ls="--")
+                ax.axhline(0, color="k", lw=0.5)
+                if i == b.model.dim - 1:
+                    ax.set_xlabel(mn)
+                if j == 0:
+                    ax.set_ylabel(f"residual {an} (mm)")
+        axes[0, 0].legend(fontsize=7)
+        fig.suptitle(f"{Path(ds.source).name}: calibrated residuals, ±3σ (σ "
+                     f"{', '.join(f'{v:.3g}' for v in sig)} mm)", fontsize=9)
+        fig.tight_layout()
+        files.append(_save(fig, out / f"residuals_by_motor_{k + 1}.png"))
+        plt.close(fig)
+    return files
+
+
 def _plots(result: Any, out: Path) -> list[Path]:
     import matplotlib
 
@@ -144,6 +185,8 @@ def _plots(result: Any, out: Path) -> list[Path]:
     fig.tight_layout()
     files.append(_save(fig, out / "residuals.png"))
     plt.close(fig)
+
+    files += _residual_grids(result, out, plt)
 
     corr = result.summary["corrections"]
     fig, ax = plt.subplots(figsize=(max(8, 0.3 * len(corr)), 4))

@@ -27,8 +27,8 @@ def test_calibrate_shipped_3d_with_report(tmp_path, capsys):
     assert "calibrated" in text and "Cramér–Rao floor" in text
     cal = load_params(out)
     assert cal.registration is not None and "covariance" in cal.extra
-    for f in ("report.json", "summary.txt", "residuals.png", "corrections.png",
-              "uncertainty_map.png"):
+    for f in ("report.json", "summary.txt", "residuals.png", "residuals_by_motor_1.png",
+              "corrections.png", "uncertainty_map.png"):
         assert (rep / f).stat().st_size > 0
     r = json.loads((rep / "report.json").read_text())
     assert r["validation"]["heldout"]["calibrated"]["rms"] < 0.3
