@@ -41,6 +41,11 @@ __all__ = ["NoiseModel", "estimate_noise", "leverages", "variance_components"]
 START_SIGMA = 0.01
 #: a stated σ is kept unless the residuals put s/σ outside this band with χ² significance
 STATED_BAND = (0.8, 1.25)
+#: below this redundancy (equations less what the fit absorbs) a dataset's points cannot
+#: be told from its fit: no outlier test (a refit from ten poses)
+MIN_TEST_REDUNDANCY = 10.0
+#: at most this share of a dataset is left out
+MAX_OUTLIER_SHARE = 0.3
 #: outlier test level, per dataset: the chance that any good point of it is left out
 #: (Bonferroni: each point is tested at OUTLIER_ALPHA / n). Gross errors sit tens of σ out;
 #: a stricter per-point level would cut good points from the tails of unmodelled effects
@@ -108,10 +113,23 @@ def variance_components(problem: CalibrationProblem, z: np.ndarray
     return out
 
 
+def _chi2_sf(x: float, k: float) -> float:
+    """χ²(k) survival function (scipy.special: scipy.stats costs a third of a second to
+    import, more than the whole calibration of a small set)."""
+    from scipy.special import gammaincc
+
+    return float(gammaincc(0.5 * k, 0.5 * x))
+
+
+def _chi2_ppf(q: float, k: float) -> float:
+    """χ²(k) quantile function."""
+    from scipy.special import gammaincinv
+
+    return float(2.0 * gammaincinv(0.5 * k, q))
+
+
 def _bartlett_p(ssq: np.ndarray, dof: np.ndarray) -> float:
     """p-value of Bartlett's test that the axes share one variance."""
-    from scipy.stats import chi2
-
     k = ssq.size
     if k < 2 or np.any(dof < 2):
         return 1.0
@@ -122,17 +140,15 @@ def _bartlett_p(ssq: np.ndarray, dof: np.ndarray) -> float:
         return 1.0
     stat = (n * math.log(pooled) - float(np.sum(dof * np.log(s2)))) / (
         1.0 + (float(np.sum(1.0 / dof)) - 1.0 / n) / (3.0 * (k - 1)))
-    return float(chi2.sf(stat, k - 1))
+    return _chi2_sf(stat, k - 1)
 
 
 def _contradicts(ratio: float, redundancy: float) -> bool:
     """Whether s/σ = ratio over ``redundancy`` degrees of freedom says the stated σ is
     wrong: outside the band, and outside the χ² 99.9 % interval."""
-    from scipy.stats import chi2
-
     if STATED_BAND[0] <= ratio <= STATED_BAND[1] or redundancy < 1:
         return False
-    lo, hi = chi2.ppf([5e-4, 1 - 5e-4], redundancy) / redundancy
+    lo, hi = (_chi2_ppf(q, redundancy) / redundancy for q in (5e-4, 1 - 5e-4))
     return not lo <= ratio**2 <= hi
 
 
@@ -152,8 +168,6 @@ def estimate_noise(datasets: list[Dataset], fit: FitFunction, *,
     max_rounds, tol : stop when the σ change is below ``tol`` (relative) and the inlier set
         is unchanged, or after ``max_rounds`` rounds.
     """
-    from scipy.stats import chi2
-
     stated = [d.sigma is not None for d in datasets]
     estimating = [not s for s in stated]
     # σ of dataset k is base[k] · scale[k]: base the stated per-point σ (its relative
@@ -212,10 +226,17 @@ def estimate_noise(datasets: list[Dataset], fit: FitFunction, *,
                 new = np.sqrt(new)
                 change = max(change, float(np.max(np.abs(new / scale[k] - 1.0))))
                 scale[k] = new
-            if reject_outliers:
+            if reject_outliers and redundancy[k] >= MIN_TEST_REDUNDANCY:
                 # rk is whitened by this round's σ; v_test / old² is the noise in its units
                 stat = np.sum(rk**2 / (rho * (v_test / old**2)[None, :]), axis=1)
-                new_inl.append(stat <= chi2.ppf(1.0 - alpha / len(rk), dim))
+                keep = stat <= _chi2_ppf(1.0 - alpha / len(rk), dim)
+                cap = int(MAX_OUTLIER_SHARE * len(rk))
+                if np.count_nonzero(~keep) > cap:
+                    # more than that is not a few gross errors but a model that does not
+                    # fit: leave out only the worst, and let the checks downstream judge
+                    keep = np.ones_like(keep)
+                    keep[np.argsort(stat)[len(rk) - cap:]] = False
+                new_inl.append(keep)
             else:
                 new_inl.append(inl[k])
         same = all(np.array_equal(a, b) for a, b in zip(inl, new_inl, strict=True))
@@ -263,9 +284,10 @@ def estimate_noise(datasets: list[Dataset], fit: FitFunction, *,
                              "residual_mm": size if math.isfinite(size) else None})
     n_out = len(outliers)
     n_all = sum(len(d) for d in datasets)
-    if n_out > 0.3 * n_all:
-        warnings.append(f"{n_out} of {n_all} points were left out as outliers: the model "
-                        "or the pairing of motors and points is likely wrong, not the points")
+    if n_out >= MAX_OUTLIER_SHARE * n_all - len(datasets):
+        warnings.append(f"{n_out} of {n_all} points were left out as outliers (at most "
+                        f"{100 * MAX_OUTLIER_SHARE:.0f} % are): the model or the pairing of "
+                        "motors and points is likely wrong, not the points")
     return NoiseModel(final, (problem, z), report, outliers, rounds, converged,
                       tuple(warnings))
 

@@ -120,6 +120,8 @@ class CalibrationProblem:
         for ds in datasets:
             mm = measurement_model_for(ds)
             n = len(ds)
+            if n == 0:
+                raise CalibrationError(f"{ds.source}: no rows left to fit")
             sigma = np.asarray(ds.sigma if ds.sigma is not None else np.full(n, default_sigma),
                                float)
             # a σ per point applies to every axis; a σ per point and axis as it is

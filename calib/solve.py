@@ -257,6 +257,10 @@ def _fit_past_locks(problem: CalibrationProblem, z0: np.ndarray, *, max_rounds: 
         fit = identify(sub, z, max_rms_sigma=None, partial=True, **options)
         z = fit.z
         locked = _near_lock(problem, z)
+        if sum(int(lk.sum()) for lk in locked) > 0.25 * sum(lk.size for lk in locked):
+            # not a wall some poses hit: a geometry far from every pose; dropping them
+            # would leave nothing to fit
+            return identify(problem, z, max_rms_sigma=None, partial=True, **options)
         if every and fit.status > 0 and not any(lk.any() for lk in locked):
             return fit
         keep = [~lk for lk in locked] if any(lk.any() for lk in locked) else \

@@ -115,3 +115,14 @@ def test_leverages_sum_to_the_unknowns_the_data_carry(truth):
     assert np.all((h >= -1e-12) & (h <= 1 + 1e-12))
     # no prior rows: the trace of the hat matrix is the number of unknowns
     assert h.sum() == pytest.approx(pb.n_z, abs=1e-8)
+
+
+def test_chi2_helpers_match_scipy_stats():
+    from scipy.stats import chi2
+
+    from spfinger.calib.noise import _chi2_ppf, _chi2_sf
+
+    for q, k in ((0.999, 3), (5e-4, 150.5), (1 - 1e-5, 2)):
+        assert _chi2_ppf(q, k) == pytest.approx(chi2.ppf(q, k), rel=1e-10)
+    for x, k in ((7.3, 2), (0.5, 1), (200.0, 150.5)):
+        assert _chi2_sf(x, k) == pytest.approx(chi2.sf(x, k), rel=1e-10)
