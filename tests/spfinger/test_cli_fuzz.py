@@ -137,7 +137,7 @@ def test_ik(capsys, outcomes, points):
 def test_calibrate(capsys, outcomes, data, meta):
     _run(capsys, {"d.csv": data, "d.json": meta},
          ["calibrate", "{d}/d.csv", "--folds", "0", "--quiet", "--out", "{d}/new/cal.json",
-          "--report", "{d}/new/report"], outcomes)
+          "--report", "{d}/new/report", "--no-plots"], outcomes)
 
 
 @SETTINGS
