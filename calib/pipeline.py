@@ -24,7 +24,7 @@ from spfinger.calib.measurement import Rigid
 from spfinger.calib.noise import NoiseModel, estimate_noise
 from spfinger.calib.priors import Priors
 from spfinger.calib.problem import CalibrationProblem
-from spfinger.calib.solve import PRIOR_CONTRADICTED, Fit, identify_staged
+from spfinger.calib.solve import PRIOR_CONTRADICTED, Fit, StagedFit, identify_staged
 from spfinger.calib.uncertainty import Uncertainty, crb_floor, estimate_uncertainty, tip_sigma
 from spfinger.calib.validate import cross_validate, fit_variants, score
 from spfinger.kinematics import FingerModel, FingerParams, Registration
@@ -153,46 +153,9 @@ def calibrate(datasets: list[Dataset], nominal: FingerParams,
         choose(problem, min_information=opts.min_information,   # the pose-set checks, early
                allow_partial=opts.allow_partial)
 
-    widened: dict[str, Any] = {"scale": 1.0, "contradicted": ()}
-
-    def fit_rows(active: list[Dataset], previous: tuple[CalibrationProblem, np.ndarray] | None
-                 ) -> tuple[CalibrationProblem, np.ndarray]:
-        if previous is not None and opts.use_prior:
-            # the free set (the numerical rank) does not move with σ: start where the last
-            # round ended, with the priors as given (the evidence judges them again at
-            # this σ: a first round's σ can make any width look right)
-            last, z_last = previous
-            staged = identify_staged(last.with_datasets(active, priors=problem.priors),
-                                     z_last, loss=opts.loss, f_scale=opts.f_scale,
-                                     max_rms_sigma=None, final=False)
-            widened.update(scale=staged.prior_scale, contradicted=staged.contradicted)
-            return staged.problem, staged.fit.z
-        pb = problem.with_datasets(active)
-        free = forced if forced is not None else _free_set(
-            analyse(pb, min_information=opts.min_information), opts)
-        staged = identify_staged(pb.with_free(free), loss=opts.loss, f_scale=opts.f_scale,
-                                 max_rms_sigma=None, final=False)
-        scale, contradicted = staged.prior_scale, staged.contradicted
-        if forced is not None:
-            widened.update(scale=scale, contradicted=contradicted)
-            return staged.problem, staged.fit.z
-        # the free set was chosen at nominal; far from it the data see other directions:
-        # choose again at the fitted finger, and refit with both sets free
-        at_fit = staged.problem.with_free(np.ones_like(free))
-        again = free | _free_set(analyse(at_fit, staged.problem.z_in(at_fit, staged.fit.z),
-                                         min_information=opts.min_information), opts)
-        if not np.array_equal(again, free):
-            wider = staged.problem.with_free(again)
-            staged = identify_staged(wider, staged.problem.z_in(wider, staged.fit.z),
-                                     loss=opts.loss, f_scale=opts.f_scale, max_rms_sigma=None,
-                                     final=False)
-            scale *= staged.prior_scale
-            contradicted = contradicted or staged.contradicted
-        widened.update(scale=scale, contradicted=contradicted)
-        return staged.problem, staged.fit.z
-
+    rows = _RowFitter(problem, opts, forced)
     _say(opts, "[2/6] noise: σ per dataset and outliers, with the fit")
-    noise = estimate_noise(datasets, fit_rows, reject_outliers=opts.reject_outliers,
+    noise = estimate_noise(datasets, rows.fit, reject_outliers=opts.reject_outliers,
                            progress=opts.progress)
     for s in noise.sigma:
         _say(opts, f"      {s['source']}: σ {', '.join(f'{v:.4g}' for v in s['sigma'])} "
@@ -219,9 +182,9 @@ def calibrate(datasets: list[Dataset], nominal: FingerParams,
                              progress=opts.progress)
     problem, fit = staged.problem, staged.fit
     # the rounds' priors were widened from the given ones; this fit started from those
-    widened["scale"] *= staged.prior_scale
-    widened["contradicted"] = widened["contradicted"] or staged.contradicted
-    notes = [_widened_text(widened)] if widened["contradicted"] else []
+    prior_scale = rows.scale * staged.prior_scale
+    contradicted = rows.contradicted or staged.contradicted
+    notes = [_widened_text(contradicted, prior_scale)] if contradicted else []
     _say(opts, f"      converged in {fit.nfev} evaluations, {fit.seconds:.2f} s; data RMS "
                f"{fit.data_rms_sigma:.3f} σ")
     for w in (*noise.warnings, *notes, *fit.warnings):
@@ -262,8 +225,7 @@ def calibrate(datasets: list[Dataset], nominal: FingerParams,
                 "data_rms_sigma": fit.data_rms_sigma, "loss": opts.loss,
                 "prior": opts.use_prior, "outliers": fit.outliers,
                 "warnings": [*noise.warnings, *notes, *fit.warnings],
-                "prior_scale": widened["scale"],
-                "prior_contradicted": list(widened["contradicted"]),
+                "prior_scale": prior_scale, "prior_contradicted": list(contradicted),
                 "noise_ratio": unc.noise_ratio, "dof": unc.dof},
         "train": train,
         "crossval": cv,
@@ -354,13 +316,58 @@ def _coverage(problem: CalibrationProblem, Mw: np.ndarray, sig_w: np.ndarray,
     return out
 
 
-def _widened_text(widened: dict[str, Any]) -> str:
-    names = widened["contradicted"]
+class _RowFitter:
+    """The fit the noise stage repeats on the rows it keeps: the free set chosen (at nominal,
+    then again at the fitted finger), :func:`identify_staged` from there; later rounds start
+    where the last one ended. Remembers how the last round set the priors' width."""
+
+    def __init__(self, problem: CalibrationProblem, opts: CalibrationOptions,
+                 forced: np.ndarray | None) -> None:
+        self.problem, self.opts, self.forced = problem, opts, forced
+        self.scale: float = 1.0
+        self.contradicted: tuple[str, ...] = ()
+
+    def _staged(self, pb: CalibrationProblem, z0: np.ndarray | None) -> StagedFit:
+        return identify_staged(pb, z0, loss=self.opts.loss, f_scale=self.opts.f_scale,
+                               max_rms_sigma=None, final=False)
+
+    def fit(self, active: list[Dataset], previous: tuple[CalibrationProblem, np.ndarray] | None
+            ) -> tuple[CalibrationProblem, np.ndarray]:
+        opts = self.opts
+        if previous is not None and opts.use_prior:
+            # the free set (the numerical rank) does not move with σ: start where the last
+            # round ended, with the priors as given (the evidence judges them again at
+            # this σ: a first round's σ can make any width look right)
+            last, z_last = previous
+            staged = self._staged(last.with_datasets(active, priors=self.problem.priors),
+                                  z_last)
+            self.scale, self.contradicted = staged.prior_scale, staged.contradicted
+            return staged.problem, staged.fit.z
+        pb = self.problem.with_datasets(active)
+        free = self.forced if self.forced is not None else _free_set(
+            analyse(pb, min_information=opts.min_information), opts)
+        staged = self._staged(pb.with_free(free), None)
+        self.scale, self.contradicted = staged.prior_scale, staged.contradicted
+        if self.forced is None:
+            # the free set was chosen at nominal; far from it the data see other
+            # directions: choose again at the fitted finger, refit with both sets free
+            at_fit = staged.problem.with_free(np.ones_like(free))
+            again = free | _free_set(analyse(at_fit, staged.problem.z_in(at_fit, staged.fit.z),
+                                             min_information=opts.min_information), opts)
+            if not np.array_equal(again, free):
+                wider = staged.problem.with_free(again)
+                staged = self._staged(wider, staged.problem.z_in(wider, staged.fit.z))
+                self.scale *= staged.prior_scale
+                self.contradicted = self.contradicted or staged.contradicted
+        return staged.problem, staged.fit.z
+
+
+def _widened_text(names: tuple[str, ...], scale: float) -> str:
     head = (f"the estimate of {len(names)} parameter(s) lies more than "
             f"{PRIOR_CONTRADICTED:g} tolerances from nominal ({', '.join(names[:8])}"
             f"{' …' if len(names) > 8 else ''}): ")
-    if widened["scale"] > 1:
-        return head + (f"the tolerances were widened ×{widened['scale']:g}, which the data "
+    if scale > 1:
+        return head + (f"the tolerances were widened ×{scale:g}, which the data "
                        "support better; the nominal is far from this finger")
     return head + "wider tolerances fit no better, so they were kept"
 
