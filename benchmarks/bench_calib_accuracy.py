@@ -146,6 +146,8 @@ def real_rows(seeds: int) -> None:
     print(f"\nreal-data cases: {seeds} hidden truths (seeds 100–{99 + seeds}), 60 poses, "
           "σ 0.1 mm, ideal drives; held-out RMS against the true points (300 poses)")
     no_sigma, floor, out5, out15, far, t0 = [], [], [], [], [], time.perf_counter()
+    oracle: dict[float, list[float]] = {0.05: [], 0.15: []}
+    found: dict[float, int] = {0.05: 0, 0.15: 0}
     fails = {"far": 0}
     for t in truths:
         given = _fit(_set(t, 60, 1, given=0.1))
@@ -162,7 +164,14 @@ def real_rows(seeds: int) -> None:
             P = ds.points.copy()
             P[bad] += d / np.linalg.norm(d, axis=1)[:, None] * rng.uniform(3, 10, bad.size)[
                 :, None]
-            bucket.append(_heldout(_fit(dataclasses.replace(ds, points=P)), t) / plain)
+            res = _fit(dataclasses.replace(ds, points=P))
+            err = _heldout(res, t)
+            bucket.append(err / plain)
+            # the best any estimator can do: the fit on the good points alone
+            oracle[frac].append(err / _heldout(_fit(ds.subset(
+                np.setdiff1d(np.arange(60), bad))), t))
+            found[frac] += sorted(o["row"] - 1 for o in res.summary["noise"]["outliers"]) \
+                == sorted(bad.tolist())
         try:
             far.append(_heldout(_fit(_set(t, 60, 1), far_nominal(len(far) + fails["far"])),
                                 t) / plain)
@@ -172,6 +181,10 @@ def real_rows(seeds: int) -> None:
     _stats("true σ given vs the Cramér–Rao floor (limit 1.0×)", floor, 0, 1.0)
     _stats("5 % outliers of 3–10 mm vs outlier-free, no σ (1.3×)", out5, 0, 1.3)
     _stats("15 % outliers of 3–10 mm vs outlier-free, no σ (1.3×)", out15, 0, 1.3)
+    for frac in (0.05, 0.15):
+        _stats(f"{frac:.0%} outliers vs the fit on the good points alone (1.05×)",
+               oracle[frac], 0, 1.05)
+        print(f"  {'':54s} outlier rows listed exactly: {found[frac]}/{len(truths)}")
     _stats("nominal rods ±2 mm, zeros ±5° vs close nominal (1.2×)", far, fails["far"], 1.2)
     # re-zero: a calibration, the zeros moved (o1 +2°, o2 +0.3 mm, o3 −0.4 mm), ten poses
     # designed for the refit, against a fresh 60-pose calibration of the moved finger
