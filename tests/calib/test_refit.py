@@ -99,3 +99,31 @@ def test_compare_in_sigma_and_at_the_fingertip(calibrated):
     text = compare_table(cmp)
     assert "l3 (mm)" in text and "fingertip difference" in text
     assert "P2x" not in text            # unchanged parameters are left out by default
+
+
+def test_a_correlated_prior_whitens_its_rows(calibrated):
+    from spfinger.calib.problem import CalibrationProblem
+
+    _, cal = calibrated
+    pri = Priors.from_calibration(cal, ["o1"])
+    idx = np.array([PARAM_NAMES.index(n) for n in ("l2", "o2", "o1")])
+    W = pri.sqrt_information(idx)
+    np.testing.assert_allclose(W.T @ W, np.linalg.inv(pri.cov[np.ix_(idx, idx)]),
+                               rtol=1e-8, atol=1e-8)
+    # o1 freed: independent of the rest, ten times its tolerance
+    assert pri.cov[idx[2], idx[0]] == 0 and pri.sigma[idx[2]] == pytest.approx(
+        10 * Priors.default().sigma[idx[2]])
+    # l2 and o2 keep the calibration's correlation (0.9+ on the shipped kind of data)
+    rho = pri.cov[idx[0], idx[1]] / (pri.sigma[idx[0]] * pri.sigma[idx[1]])
+    assert abs(rho) > 0.5
+    ds, _ = quick_3d(draw_truth(seed=61), 20, 9)
+    free = np.isin(np.arange(41), idx)
+    pb = CalibrationProblem(cal, [dataclasses.replace(ds, sigma=np.full(20, 0.1))], free,
+                            pri)
+    z = np.zeros(pb.n_z)
+    z[:3] = [0.05, -0.02, 0.001]
+    r, J = pb.evaluate(z)
+    prior = r[pb.n_data:pb.n_data + 3]
+    order = np.argsort(idx)          # z follows PARAM_NAMES order
+    np.testing.assert_allclose(prior @ prior, z[:3] @ np.linalg.inv(
+        pri.cov[np.ix_(idx[order], idx[order])]) @ z[:3], rtol=1e-8)
