@@ -122,7 +122,7 @@ def test_a_correlated_prior_whitens_its_rows(calibrated):
                             pri)
     z = np.zeros(pb.n_z)
     z[:3] = [0.05, -0.02, 0.001]
-    r, J = pb.evaluate(z)
+    r, _ = pb.evaluate(z, jacobian=False)
     prior = r[pb.n_data:pb.n_data + 3]
     order = np.argsort(idx)          # z follows PARAM_NAMES order
     np.testing.assert_allclose(prior @ prior, z[:3] @ np.linalg.inv(
