@@ -136,7 +136,7 @@ def _stats(label, ratios, failures, limit):
 def real_rows(seeds: int) -> None:
     from spfinger.calib.design import design_poses
     from spfinger.calib.errors import CalibrationError
-    from spfinger.calib.priors import PARAMETER_GROUPS, Priors
+    from spfinger.calib.priors import PARAMETER_GROUPS, Priors, refit_free
     from spfinger.kinematics import FingerModel
     from spfinger.kinematics.params import PARAM_NAMES
     from spfinger.sim.measure import PointDevice
@@ -202,7 +202,7 @@ def real_rows(seeds: int) -> None:
         P = FingerModel(moved).tip_from_motors(M) @ dev.R.T + dev.t + \
             np.random.default_rng(5).normal(size=(10, 3)) * 0.1
         ten = Dataset("3d", M, P, None, {}, "ten", {}, "")
-        free = [n for n in cal.extra["covariance"]["names"] if n not in only] + only
+        free = refit_free(cal, only)
         refit = calibrate([ten], cal, CalibrationOptions(folds=0, priors=priors, free=free))
         rz.append(_heldout(refit, moved) / _heldout(_fit(_set(moved, 60, 3)), moved))
     _stats("--only offsets from 10 designed poses vs full 60 (1.2×)", rz, 0, 1.2)

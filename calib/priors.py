@@ -23,7 +23,7 @@ from spfinger.kinematics.errors import InputError
 from spfinger.kinematics.fileio import read_json
 from spfinger.kinematics.params import LENGTH_NAMES, PARAM_NAMES, VECTOR_NAMES, is_real_number
 
-__all__ = ["PARAMETER_GROUPS", "Priors", "parameter_names"]
+__all__ = ["PARAMETER_GROUPS", "Priors", "parameter_names", "refit_free"]
 
 #: names ``--only`` takes for groups of parameters
 PARAMETER_GROUPS = {
@@ -170,3 +170,11 @@ class Priors:
                                  value=v)
             s[PARAM_NAMES.index(k)] = float(v)
         return Priors(s)
+
+
+def refit_free(params: object, only: list[str]) -> list[str]:
+    """The free set of a refit of a calibrated finger (``--from CAL.json --only ...``):
+    every parameter the calibration estimated (its covariance's names), and ``only``."""
+    cv = (getattr(params, "extra", {}) or {}).get("covariance") or {}
+    calibrated = [n for n in cv.get("names", []) if n in PARAM_NAMES]
+    return [n for n in PARAM_NAMES if n in calibrated or n in only]

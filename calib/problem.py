@@ -146,7 +146,7 @@ class CalibrationProblem:
         return out
 
     def with_free(self, free: np.ndarray) -> CalibrationProblem:
-        """The same problem with another free set (measurement models are rebuilt)."""
+        """The same problem with another free set (see :meth:`with_datasets`)."""
         return self.with_datasets([b.dataset for b in self.blocks], free=free)
 
     def with_datasets(self, datasets: list[Dataset], *, free: np.ndarray | None = None,

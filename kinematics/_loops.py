@@ -156,7 +156,6 @@ def solve_loop(U: np.ndarray, dU: Tangent, V: np.ndarray, dV: Tangent,
     length : rod length l, mm.
     dlength : (k,) tangent of l or None.
     sign : +1 or -1, the branch ``θ = atan2(A, B) ± acos(-C / √(A²+B²))``.
-
     clamp : bool
         Where the loop does not close, return the nearest configuration instead of NaN:
         the dead centre ``θ = atan2(A, B)`` (or + π) where the rod's ends come closest to

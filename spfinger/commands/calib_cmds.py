@@ -67,7 +67,7 @@ def register(sub: Any) -> None:
     p.add_argument("--from", dest="from_cal", type=in_path, metavar="CAL.json",
                    help="refit a calibrated finger: start from CAL.json and use its "
                         "covariance as the prior of every parameter it calibrated (with "
-                        "--only: those parameters get the default tolerances instead)")
+                        "--only: those get ten times their default tolerance instead)")
     p.add_argument("--only", metavar="NAMES",
                    help="refit only these parameters, comma-separated names or groups "
                         "(offsets, rods, palm, joints, ratio), e.g. after re-zeroing the "
@@ -167,7 +167,7 @@ def run_calibrate(args: argparse.Namespace) -> int:
     from spfinger.calib.datasets import load_dataset
     from spfinger.calib.export import export_params
     from spfinger.calib.pipeline import CalibrationOptions, calibrate
-    from spfinger.calib.priors import Priors, parameter_names
+    from spfinger.calib.priors import Priors, parameter_names, refit_free
     from spfinger.calib.report import summary_table, write_report
     from spfinger.kinematics.errors import InputError
     from spfinger.kinematics.fileio import staged_outputs
@@ -185,8 +185,7 @@ def run_calibrate(args: argparse.Namespace) -> int:
     free = only
     if args.from_cal:
         priors = Priors.from_calibration(nominal, only or [], priors)
-        calibrated = list(nominal.extra["covariance"]["names"])
-        free = [n for n in calibrated if n not in (only or [])] + (only or [])
+        free = refit_free(nominal, only or [])
     opts = CalibrationOptions(
         loss=args.loss, f_scale=args.f_scale, use_prior=not args.no_prior, priors=priors,
         min_information=args.min_information, folds=args.folds, validation=val,

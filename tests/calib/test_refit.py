@@ -13,7 +13,7 @@ from spfinger.calib.compare import compare_params, compare_table
 from spfinger.calib.design import design_poses
 from spfinger.calib.errors import IdentifiabilityError
 from spfinger.calib.pipeline import CalibrationOptions, calibrate
-from spfinger.calib.priors import PARAMETER_GROUPS, Priors, parameter_names
+from spfinger.calib.priors import PARAMETER_GROUPS, Priors, parameter_names, refit_free
 from spfinger.kinematics import FingerModel, nominal_params
 from spfinger.kinematics.errors import InputError
 from spfinger.kinematics.params import PARAM_NAMES
@@ -49,7 +49,7 @@ def test_rezero_from_ten_designed_poses_matches_a_full_calibration(calibrated):
     P = FingerModel(moved).tip_from_motors(M) @ dev.R.T + dev.t \
         + np.random.default_rng(5).normal(size=(10, 3)) * 0.1
     ten = dataclasses.replace(quick_3d(moved, 10, 2)[0], motors=M, points=P)
-    free = [n for n in cal.extra["covariance"]["names"] if n not in only] + only
+    free = refit_free(cal, only)
     refit = calibrate([ten], cal, CalibrationOptions(folds=0, priors=priors, free=free))
     full = calibrate([quick_3d(moved, 60, 3)[0]], NOM, CalibrationOptions(folds=0))
     assert _heldout(refit, moved) <= 1.2 * _heldout(full, moved)
