@@ -100,6 +100,21 @@ def leverages(problem: CalibrationProblem, z: np.ndarray) -> np.ndarray:
     return np.sum(U[: problem.n_data, keep] ** 2, axis=1)
 
 
+def _leverages_of(problem: CalibrationProblem, z: np.ndarray, every: CalibrationProblem
+                  ) -> np.ndarray:
+    """``J_i (JᵀJ)⁻¹ J_iᵀ`` for each data row of ``every`` (the same devices and free set as
+    ``problem``, more rows), J the whitened Jacobian of ``problem``'s fit at z: the
+    leverage of a fitted row, the prediction variance factor of one left out."""
+    _, J = problem.evaluate(z, jacobian=True)
+    _, Je = every.evaluate(z, jacobian=True)
+    assert J is not None and Je is not None
+    # thin SVD of the fit's Jacobian: (JᵀJ)⁻¹ = V S⁻² Vᵀ on its range
+    _, s, Vt = np.linalg.svd(J, full_matrices=False)
+    keep = s > s[0] * max(J.shape) * np.finfo(float).eps if s.size else s > 0
+    A = Je[: every.n_data] @ (Vt[keep].T / s[keep])
+    return np.sum(A**2, axis=1)
+
+
 def variance_components(problem: CalibrationProblem, z: np.ndarray
                         ) -> list[tuple[np.ndarray, np.ndarray]]:
     """Per block: (Σ r², Σ (1 − h)) per axis (dim,) of the whitened residuals at z."""
@@ -193,7 +208,9 @@ def estimate_noise(datasets: list[Dataset], fit: FitFunction, *,
                   for d, s, m in zip(datasets, sig, inl, strict=True)]
         problem, z = fit(active, None if problem is None else (problem, z))
         comps = variance_components(problem, z)
-        red_active = 1.0 - leverages(problem, z)
+        every = problem.with_datasets([dataclasses.replace(d, sigma=s)
+                                       for d, s in zip(datasets, sig, strict=True)])
+        h_all = _leverages_of(problem, z, every)
         change = 0.0
         new_inl = []
         for k, (b, (ssq, red)) in enumerate(zip(problem.blocks, comps, strict=True)):
@@ -201,8 +218,10 @@ def estimate_noise(datasets: list[Dataset], fit: FitFunction, *,
             old = scale[k]
             # a pose the trial finger cannot close is as unexplained as a gross error
             rk = np.nan_to_num(_whitened(problem, z, k, datasets[k]) / sig[k], nan=1e6)
-            rho = np.ones_like(rk)     # left-out points: predicted, not fitted
-            rho[inl[k]] = np.clip(red_active[b.rows].reshape(-1, dim), 1e-3, None)
+            # a fitted point's residual has variance σ²(1 − h), a left-out one's, predicted
+            # by the others' fit, σ²(1 + h): a good point left out by mistake comes back
+            hk = h_all[every.blocks[k].rows].reshape(-1, dim)
+            rho = np.where(inl[k][:, None], np.clip(1.0 - hk, 1e-3, None), 1.0 + hk)
             # the squared scale each axis (or all together) asks for, in absolute terms
             v_axis = scale[k] ** 2 * ssq / np.maximum(red, 1e-9)
             v_pool = float(np.sum(red * v_axis) / max(red.sum(), 1e-9))

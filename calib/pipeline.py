@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from spfinger.calib.datasets import Dataset, check_length_unit, distance_ratio
+from spfinger.calib.errors import IdentifiabilityError
 from spfinger.calib.identifiability import Identifiability, analyse, choose
 from spfinger.calib.measurement import Rigid
 from spfinger.calib.noise import NoiseModel, estimate_noise
@@ -327,8 +328,9 @@ class _RowFitter:
         self.scale: float = 1.0
         self.contradicted: tuple[str, ...] = ()
 
-    def _staged(self, pb: CalibrationProblem, z0: np.ndarray | None) -> StagedFit:
-        return identify_staged(pb, z0, loss=self.opts.loss, f_scale=self.opts.f_scale,
+    def _staged(self, pb: CalibrationProblem, z0: np.ndarray | None, loss: str | None = None
+                ) -> StagedFit:
+        return identify_staged(pb, z0, loss=loss or self.opts.loss, f_scale=self.opts.f_scale,
                                max_rms_sigma=None, final=False)
 
     def fit(self, active: list[Dataset], previous: tuple[CalibrationProblem, np.ndarray] | None
@@ -346,17 +348,26 @@ class _RowFitter:
         pb = self.problem.with_datasets(active)
         free = self.forced if self.forced is not None else _free_set(
             analyse(pb, min_information=opts.min_information), opts)
-        staged = self._staged(pb.with_free(free), None)
+        # the first round fits every row, gross errors included, at a σ it does not know
+        # yet: a robust loss keeps them from throwing the geometry off (the later rounds
+        # fit the inliers with the loss asked for)
+        first = "soft_l1" if opts.reject_outliers and opts.loss == "linear" else None
+        staged = self._staged(pb.with_free(free), None, first)
         self.scale, self.contradicted = staged.prior_scale, staged.contradicted
         if self.forced is None:
             # the free set was chosen at nominal; far from it the data see other
             # directions: choose again at the fitted finger, refit with both sets free
             at_fit = staged.problem.with_free(np.ones_like(free))
-            again = free | _free_set(analyse(at_fit, staged.problem.z_in(at_fit, staged.fit.z),
-                                             min_information=opts.min_information), opts)
+            try:
+                again = free | _free_set(analyse(
+                    at_fit, staged.problem.z_in(at_fit, staged.fit.z),
+                    min_information=opts.min_information), opts)
+            except IdentifiabilityError:
+                # a round's fit the outliers threw far off: no reliable second choice
+                again = free
             if not np.array_equal(again, free):
                 wider = staged.problem.with_free(again)
-                staged = self._staged(wider, staged.problem.z_in(wider, staged.fit.z))
+                staged = self._staged(wider, staged.problem.z_in(wider, staged.fit.z), first)
                 self.scale *= staged.prior_scale
                 self.contradicted = self.contradicted or staged.contradicted
         return staged.problem, staged.fit.z

@@ -135,7 +135,8 @@ def identify(problem: CalibrationProblem, z0: np.ndarray | None = None, *,
     rms = float(math.sqrt(np.mean(rd**2)))
     if res.status < 0 or not np.isfinite(rms) or (res.status == 0 and not partial):
         raise CalibrationError(f"the fit did not converge: {res.message}")
-    if float(r @ r) > float(r_start @ r_start) * (1 + 1e-9):
+    if robust_cost(r, loss, f_scale) > robust_cost(r_start, loss, f_scale) * (1 + 1e-9):
+        # the loss the fit minimised: under a robust loss the plain Σr² may rise
         raise CalibrationError("the fit diverged: its cost rose from the start")
     if max_rms_sigma is not None and rms > max_rms_sigma:
         raise CalibrationError(f"the fit diverged: data residual RMS {rms:.1f} σ after "
@@ -294,6 +295,22 @@ def log_evidence(problem: CalibrationProblem, z: np.ndarray) -> float:
     # the prior's normalisation: log det of its square-root information
     _, logw = np.linalg.slogdet(problem.priors.sqrt_information(problem.free_idx))
     return float(-0.5 * (r @ r) - 0.5 * logdet + logw)
+
+
+def robust_cost(r: np.ndarray, loss: str = "linear", f_scale: float = 1.0) -> float:
+    """½·Σ f²·ρ((r/f)²): the cost scipy's ``least_squares`` minimises with that loss."""
+    zz = (np.asarray(r, float) / f_scale) ** 2
+    if loss == "linear":
+        rho = zz
+    elif loss == "soft_l1":
+        rho = 2.0 * (np.sqrt(1.0 + zz) - 1.0)
+    elif loss == "huber":
+        rho = np.where(zz <= 1.0, zz, 2.0 * np.sqrt(zz) - 1.0)
+    elif loss == "cauchy":
+        rho = np.log1p(zz)
+    else:
+        raise ValueError(f"unknown loss {loss!r}")
+    return float(0.5 * f_scale**2 * np.sum(rho))
 
 
 def _meas_scale(block: object) -> np.ndarray:
