@@ -25,7 +25,13 @@ from spfinger.calib.measurement import Rigid
 from spfinger.calib.noise import NoiseModel, estimate_noise
 from spfinger.calib.priors import Priors
 from spfinger.calib.problem import CalibrationProblem
-from spfinger.calib.solve import PRIOR_CONTRADICTED, Fit, StagedFit, identify_staged
+from spfinger.calib.solve import (
+    BOUND_SIGMAS,
+    PRIOR_CONTRADICTED,
+    Fit,
+    StagedFit,
+    identify_staged,
+)
 from spfinger.calib.uncertainty import Uncertainty, crb_floor, estimate_uncertainty, tip_sigma
 from spfinger.calib.validate import cross_validate, fit_variants, score
 from spfinger.kinematics import FingerModel, FingerParams, Registration
@@ -339,19 +345,24 @@ class _RowFitter:
         if previous is not None and opts.use_prior:
             # the free set (the numerical rank) does not move with σ: start where the last
             # round ended, with the priors as given (the evidence judges them again at
-            # this σ: a first round's σ can make any width look right)
+            # this σ: a first round's σ can make any width look right) — unless that start
+            # lies beyond the given priors' bounds, where clipping it back could leave a
+            # geometry that does not assemble: then a fresh start
             last, z_last = previous
-            staged = self._staged(last.with_datasets(active, priors=self.problem.priors),
-                                  z_last)
-            self.scale, self.contradicted = staged.prior_scale, staged.contradicted
-            return staged.problem, staged.fit.z
+            given = self.problem.priors
+            if np.all(np.abs(z_last[: last.free_idx.size])
+                      < 0.99 * BOUND_SIGMAS * given.sigma[last.free_idx]):
+                staged = self._staged(last.with_datasets(active, priors=given), z_last)
+                self.scale, self.contradicted = staged.prior_scale, staged.contradicted
+                return staged.problem, staged.fit.z
         pb = self.problem.with_datasets(active)
         free = self.forced if self.forced is not None else _free_set(
             analyse(pb, min_information=opts.min_information), opts)
         # the first round fits every row, gross errors included, at a σ it does not know
         # yet: a robust loss keeps them from throwing the geometry off (the later rounds
         # fit the inliers with the loss asked for)
-        first = "soft_l1" if opts.reject_outliers and opts.loss == "linear" else None
+        first = ("soft_l1" if previous is None and opts.reject_outliers
+                 and opts.loss == "linear" else None)
         staged = self._staged(pb.with_free(free), None, first)
         self.scale, self.contradicted = staged.prior_scale, staged.contradicted
         if self.forced is None:

@@ -129,6 +129,14 @@ def identify(problem: CalibrationProblem, z0: np.ndarray | None = None, *,
         jac=(lambda z: both(z)[1]) if jacobian == "exact" else "2-point",
         method="trf", loss=loss, f_scale=f_scale, bounds=(lo, hi), x_scale=x_scale,
         max_nfev=max_nfev, xtol=1e-10, ftol=1e-10, gtol=1e-10)
+    try:
+        problem.model_at(res.x)
+    except CalibrationError:
+        # the solver stopped on a geometry that cannot be assembled (a loop locks at the
+        # offsets): no result; an intermediate stage goes on from where it started
+        if not partial:
+            raise
+        res.x = z0
     r, _ = problem.evaluate(res.x, jacobian=False)
     r_start, _ = problem.evaluate(z0, jacobian=False)
     rd = r[: problem.n_data]
