@@ -89,37 +89,34 @@ class NoiseModel:
                 "converged": self.converged}
 
 
-def leverages(problem: CalibrationProblem, z: np.ndarray) -> np.ndarray:
-    """Leverage h_ii (n_data,) of each data row in the whitened problem at z (prior rows
-    included in the fit, so h counts what the priors hold as well)."""
+def leverages(problem: CalibrationProblem, z: np.ndarray,
+              every: CalibrationProblem | None = None) -> np.ndarray:
+    """``h_i = J_i (JᵀJ)⁻¹ J_iᵀ`` of each data row, J the whitened Jacobian of ``problem``
+    at z (prior rows included in the fit, so h counts what the priors hold as well).
+
+    For the rows of ``problem`` (default) h is the leverage: a fitted residual has variance
+    σ²(1 − h). For the rows of ``every`` — the same devices and free set with more rows —
+    a row ``problem`` leaves out has h as its prediction variance factor: σ²(1 + h).
+    """
     _, J = problem.evaluate(z, jacobian=True)
     assert J is not None
-    # thin SVD: memory linear in the rows (a dense scan has tens of thousands)
-    U, s, _ = np.linalg.svd(J, full_matrices=False)
-    keep = s > s[0] * max(J.shape) * np.finfo(float).eps if s.size else s > 0
-    return np.sum(U[: problem.n_data, keep] ** 2, axis=1)
-
-
-def _leverages_of(problem: CalibrationProblem, z: np.ndarray, every: CalibrationProblem
-                  ) -> np.ndarray:
-    """``J_i (JᵀJ)⁻¹ J_iᵀ`` for each data row of ``every`` (the same devices and free set as
-    ``problem``, more rows), J the whitened Jacobian of ``problem``'s fit at z: the
-    leverage of a fitted row, the prediction variance factor of one left out."""
-    _, J = problem.evaluate(z, jacobian=True)
-    _, Je = every.evaluate(z, jacobian=True)
-    assert J is not None and Je is not None
-    # thin SVD of the fit's Jacobian: (JᵀJ)⁻¹ = V S⁻² Vᵀ on its range
+    # thin SVD: memory linear in the rows (a dense scan has tens of thousands);
+    # (JᵀJ)⁻¹ = V S⁻² Vᵀ on its range
     _, s, Vt = np.linalg.svd(J, full_matrices=False)
     keep = s > s[0] * max(J.shape) * np.finfo(float).eps if s.size else s > 0
-    A = Je[: every.n_data] @ (Vt[keep].T / s[keep])
+    target = problem if every is None else every
+    Je = J if every is None else every.evaluate(z, jacobian=True)[1]
+    assert Je is not None
+    A = Je[: target.n_data] @ (Vt[keep].T / s[keep])
     return np.sum(A**2, axis=1)
 
 
-def variance_components(problem: CalibrationProblem, z: np.ndarray
-                        ) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Per block: (Σ r², Σ (1 − h)) per axis (dim,) of the whitened residuals at z."""
+def variance_components(problem: CalibrationProblem, z: np.ndarray,
+                        h: np.ndarray | None = None) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Per block: (Σ r², Σ (1 − h)) per axis (dim,) of the whitened residuals at z;
+    ``h`` the rows' leverages when already computed (:func:`leverages`)."""
     r, _ = problem.evaluate(z, jacobian=False)
-    red = 1.0 - leverages(problem, z)
+    red = 1.0 - (leverages(problem, z) if h is None else h)
     out = []
     for b in problem.blocks:
         rb = r[b.rows].reshape(-1, b.model.dim)
@@ -207,10 +204,13 @@ def estimate_noise(datasets: list[Dataset], fit: FitFunction, *,
         active = [dataclasses.replace(d, sigma=s).subset(m)
                   for d, s, m in zip(datasets, sig, inl, strict=True)]
         problem, z = fit(active, None if problem is None else (problem, z))
-        comps = variance_components(problem, z)
         every = problem.with_datasets([dataclasses.replace(d, sigma=s)
                                        for d, s in zip(datasets, sig, strict=True)])
-        h_all = _leverages_of(problem, z, every)
+        # one SVD for both: the fitted rows' leverages, the left-out ones' prediction factor
+        h_all = leverages(problem, z, every)
+        h_fit = np.concatenate([h_all[eb.rows].reshape(-1, eb.model.dim)[m].ravel()
+                                for eb, m in zip(every.blocks, inl, strict=True)])
+        comps = variance_components(problem, z, h_fit)
         change = 0.0
         new_inl = []
         for k, (b, (ssq, red)) in enumerate(zip(problem.blocks, comps, strict=True)):
