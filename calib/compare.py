@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from spfinger.calib.priors import calibration_covariance
 from spfinger.kinematics import FingerModel, FingerParams
 from spfinger.kinematics.fileio import atomic_open
 from spfinger.kinematics.params import PARAM_NAMES, param_unit
@@ -40,13 +41,10 @@ class Comparison:
 
 
 def _std(params: FingerParams) -> dict[str, float]:
-    cv = (params.extra or {}).get("covariance")
-    if not isinstance(cv, dict):
+    found = calibration_covariance(params)
+    if found is None:
         return {}
-    C = np.asarray(cv.get("matrix", []), dtype=float)
-    names = list(cv.get("names", []))
-    if C.ndim != 2 or C.shape[0] < len(names):
-        return {}
+    names, C = found
     return {n: math.sqrt(max(float(C[i, i]), 0.0)) for i, n in enumerate(names)}
 
 

@@ -23,7 +23,8 @@ from spfinger.kinematics.errors import InputError
 from spfinger.kinematics.fileio import read_json
 from spfinger.kinematics.params import LENGTH_NAMES, PARAM_NAMES, VECTOR_NAMES, is_real_number
 
-__all__ = ["PARAMETER_GROUPS", "Priors", "parameter_names", "refit_free"]
+__all__ = ["PARAMETER_GROUPS", "Priors", "calibration_covariance", "parameter_names",
+           "refit_free"]
 
 #: names ``--only`` takes for groups of parameters
 PARAMETER_GROUPS = {
@@ -123,13 +124,11 @@ class Priors:
             When the file carries no covariance (not written by ``spfinger calibrate``).
         """
         base = base or Priors.default()
-        extra = getattr(params, "extra", {}) or {}
-        cv = extra.get("covariance")
-        if not isinstance(cv, dict) or "names" not in cv or "matrix" not in cv:
+        found = calibration_covariance(params)
+        if found is None:
             raise InputError("the parameter file carries no covariance: --from needs a file "
                              "written by 'spfinger calibrate'", column="--from")
-        names = [n for n in cv["names"] if n in PARAM_NAMES]
-        C = np.asarray(cv["matrix"], dtype=float)[: len(names), : len(names)]
+        names, C = found
         cov = np.diag(base.sigma**2)
         idx = [PARAM_NAMES.index(n) for n in names]
         cov[np.ix_(idx, idx)] = 0.5 * (C + C.T)
@@ -172,9 +171,23 @@ class Priors:
         return Priors(s)
 
 
+def calibration_covariance(params: object) -> tuple[list[str], np.ndarray] | None:
+    """The covariance a calibrated parameter file carries (its ``covariance`` section):
+    the parameter names it covers and their (k, k) block; None when the file has none."""
+    cv = (getattr(params, "extra", {}) or {}).get("covariance")
+    if not isinstance(cv, dict) or "names" not in cv or "matrix" not in cv:
+        return None
+    C = np.asarray(cv["matrix"], dtype=float)
+    names = list(cv["names"])
+    if C.ndim != 2 or C.shape[0] < len(names) or C.shape[1] < len(names):
+        return None
+    keep = [i for i, n in enumerate(names) if n in PARAM_NAMES]
+    return [names[i] for i in keep], C[np.ix_(keep, keep)]
+
+
 def refit_free(params: object, only: list[str]) -> list[str]:
     """The free set of a refit of a calibrated finger (``--from CAL.json --only ...``):
     every parameter the calibration estimated (its covariance's names), and ``only``."""
-    cv = (getattr(params, "extra", {}) or {}).get("covariance") or {}
-    calibrated = [n for n in cv.get("names", []) if n in PARAM_NAMES]
+    found = calibration_covariance(params)
+    calibrated = found[0] if found else []
     return [n for n in PARAM_NAMES if n in calibrated or n in only]
