@@ -28,13 +28,14 @@ import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
 from spfinger.calib.datasets import Dataset
 from spfinger.calib.problem import CalibrationProblem
 
-__all__ = ["NoiseModel", "estimate_noise", "leverages", "variance_components"]
+__all__ = ["NoiseModel", "estimate_noise", "leverages", "outlier_text", "variance_components"]
 
 #: σ assumed for the first round when a dataset states none (mm or px): large enough that
 #: the first fit leans on the priors, not on noise it does not know
@@ -309,6 +310,14 @@ def estimate_noise(datasets: list[Dataset], fit: FitFunction, *,
                         "motors and points is likely wrong, not the points")
     return NoiseModel(final, (problem, z), report, outliers, rounds, converged,
                       tuple(warnings))
+
+
+def outlier_text(o: dict, with_file: bool = True) -> str:
+    """A left-out row of :attr:`NoiseModel.outliers` as a user reads it: its file (by
+    name), its line (or data row), and its residual or that it does not close."""
+    where = f"line {o['line']}" if o.get("line") is not None else f"row {o['row']}"
+    size = "does not close" if o["residual_mm"] is None else f"{o['residual_mm']:.2f} mm"
+    return (f"{Path(o['dataset']).name} " if with_file else "") + f"{where} ({size})"
 
 
 def _whitened(problem: CalibrationProblem, z: np.ndarray, k: int, ds: Dataset

@@ -13,7 +13,6 @@ import hashlib
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -22,7 +21,7 @@ from spfinger.calib.datasets import Dataset, check_length_unit, distance_ratio
 from spfinger.calib.errors import IdentifiabilityError
 from spfinger.calib.identifiability import Identifiability, analyse, choose
 from spfinger.calib.measurement import Rigid
-from spfinger.calib.noise import NoiseModel, estimate_noise
+from spfinger.calib.noise import NoiseModel, estimate_noise, outlier_text
 from spfinger.calib.priors import Priors
 from spfinger.calib.problem import CalibrationProblem
 from spfinger.calib.solve import (
@@ -169,7 +168,7 @@ def calibrate(datasets: list[Dataset], nominal: FingerParams,
                    f"({s['from']})")
     if noise.outliers:
         _say(opts, f"      {len(noise.outliers)} outlier(s) left out: " + ", ".join(
-            _row_text(o) for o in noise.outliers[:10])
+            outlier_text(o) for o in noise.outliers[:10])
             + (" …" if len(noise.outliers) > 10 else ""))
     _check_explained(noise)
     # the last round's problem: its priors as widened, its device frames for a warm start
@@ -392,12 +391,6 @@ def _widened_text(names: tuple[str, ...], scale: float) -> str:
         return head + (f"the tolerances were widened ×{scale:g}, which the data "
                        "support better; the nominal is far from this finger")
     return head + "wider tolerances fit no better, so they were kept"
-
-
-def _row_text(o: dict) -> str:
-    where = f"line {o['line']}" if o.get("line") is not None else f"row {o['row']}"
-    size = ("does not close" if o["residual_mm"] is None else f"{o['residual_mm']:.2f} mm")
-    return f"{Path(o['dataset']).name} {where} ({size})"
 
 
 def _external(problem: CalibrationProblem, variants: dict, validation: list[Dataset]

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from spfinger.calib.noise import outlier_text
 from spfinger.kinematics.fileio import atomic_open, atomic_write_text
 
 __all__ = ["summary_table", "write_report"]
@@ -63,10 +64,7 @@ def summary_table(summary: dict[str, Any]) -> str:
         lines.append(f"  σ {Path(d['source']).name}: {sig} {unit}{axes} — {how}, "
                      f"{d['redundancy']:.0f} degrees of freedom")
     if noise["outliers"]:
-        rows = ", ".join(
-            (f"line {o['line']}" if o["line"] is not None else f"row {o['row']}")
-            + (f" ({o['residual_mm']:.2f} mm)" if o["residual_mm"] is not None
-               else " (does not close)") for o in noise["outliers"][:12])
+        rows = ", ".join(outlier_text(o, with_file=False) for o in noise["outliers"][:12])
         more = len(noise["outliers"]) - 12
         lines.append(f"  outliers left out: {len(noise['outliers'])}: {rows}"
                      + (f" and {more} more" if more > 0 else ""))
