@@ -346,10 +346,11 @@ def _check_trajectory(meta: dict[str, Any], frames: np.ndarray, src: str, side: 
                          value=moving)
 
 
-#: length units a tracker may export in, as mm per unit
-_UNITS = {"metres": 1000.0, "centimetres": 10.0, "inches": 25.4, "millimetres": 1.0}
-#: the unit names the options take (``--length-unit``, ``--slider-unit``), as mm per unit
+#: length units a tracker may export in, as the options name them (``--length-unit``,
+#: ``--slider-unit``), in mm per unit
 LENGTH_UNITS = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "in": 25.4}
+#: the same units as a message spells them
+LENGTH_UNIT_WORDS = {"mm": "millimetres", "cm": "centimetres", "m": "metres", "in": "inches"}
 #: ``--angle-unit``: rad per unit
 ANGLE_UNITS = {"rad": 1.0, "deg": math.pi / 180.0}
 
@@ -372,9 +373,6 @@ def distance_ratio(points: np.ndarray, tips_mm: np.ndarray) -> float | None:
     return float(np.median(d_meas) / np.median(d_model))
 
 
-_FLAG = {"metres": "m", "centimetres": "cm", "inches": "in", "millimetres": "mm"}
-
-
 def check_length_unit(ds: Dataset, tips_mm: np.ndarray) -> None:
     """Refuse 3-D points in another unit than mm, whatever the tracker's frame origin.
 
@@ -393,10 +391,10 @@ def check_length_unit(ds: Dataset, tips_mm: np.ndarray) -> None:
     ratio = distance_ratio(ds.points, tips_mm)
     if ratio is None or 0.5 <= ratio <= 2.0:
         return
-    unit = min(_UNITS, key=lambda u: abs(math.log(ratio * _UNITS[u])))
-    likely = (f"x, y, z look like {unit} (×{_UNITS[unit]:g} gives mm; say so with "
-              f"--length-unit {_FLAG[unit]})"
-              if abs(math.log(ratio * _UNITS[unit])) < math.log(1.5) and unit != "millimetres"
+    unit = min(LENGTH_UNITS, key=lambda u: abs(math.log(ratio * LENGTH_UNITS[u])))
+    likely = (f"x, y, z look like {LENGTH_UNIT_WORDS[unit]} (×{LENGTH_UNITS[unit]:g} gives mm; say "
+              f"so with --length-unit {unit})"
+              if abs(math.log(ratio * LENGTH_UNITS[unit])) < math.log(1.5) and unit != "mm"
               else "the points do not match the finger's size: wrong units, or the motors "
                    "of another finger?")
     raise InputError(f"the measured points lie {ratio:.3g}× as far apart as the nominal "

@@ -17,7 +17,13 @@ from typing import Any
 
 import numpy as np
 
-from spfinger.calib.datasets import Dataset, check_length_unit, distance_ratio
+from spfinger.calib.datasets import (
+    LENGTH_UNIT_WORDS,
+    LENGTH_UNITS,
+    Dataset,
+    check_length_unit,
+    distance_ratio,
+)
 from spfinger.calib.errors import IdentifiabilityError
 from spfinger.calib.identifiability import Identifiability, analyse, choose
 from spfinger.calib.measurement import Rigid
@@ -97,7 +103,8 @@ def _check_units(ds: Dataset, model: FingerModel) -> None:
     try:
         check_length_unit(ds, tips(ds.motors))
     except InputError as exc:
-        for unit, k, flag in (("centimetres", 10.0, "cm"), ("inches", 25.4, "in")):
+        for flag in ("cm", "in"):
+            k, unit = LENGTH_UNITS[flag], LENGTH_UNIT_WORDS[flag]
             M = ds.motors * np.array([1.0, k, k])
             ratio = distance_ratio(ds.points, tips(M))
             if ratio is not None and 0.8 <= ratio <= 1.25:
