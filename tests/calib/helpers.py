@@ -30,3 +30,16 @@ def quick_3d(truth, n, seed, sigma=0.1):
 
     M, P, true = ideal_3d(truth, n, seed, sigma)
     return Dataset("3d", M, P, None, {}, f"quick3d-{seed}", {}, ""), true
+
+
+def heldout_rms(res, truth, n=300, seed=99):
+    """RMS (mm) of a calibration's predictions at n held-out poses against the true points
+    (device frame); nearly every held-out pose must close in the calibrated finger."""
+    held, true = quick_3d(truth, n, seed, sigma=0.0)
+    pb, z = res.problem, res.fit.z
+    b = pb.blocks[0]
+    ev = pb.model_at(z).evaluate(held.motors, on_fail="mask")
+    ok = ev.failed_loop == 0
+    assert ok.mean() > 0.95
+    pred = b.model.predict(ev.tip[ok], z[b.cols])
+    return float(np.sqrt(np.mean(np.sum((pred - true[ok]) ** 2, 1))))

@@ -3,26 +3,14 @@ data contradict them, poses past loop locks on the way."""
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
 
 from spfinger.calib.pipeline import CalibrationOptions, calibrate
 from spfinger.kinematics import nominal_params
 from spfinger.sim.truth import draw_truth, far_nominal
-from tests.calib.helpers import quick_3d
+from tests.calib.helpers import heldout_rms, quick_3d
 
 NOM = nominal_params()
-
-
-def _heldout(res, truth):
-    held, true = quick_3d(truth, 300, 99, sigma=0.0)
-    pb, z = res.problem, res.fit.z
-    b = pb.blocks[0]
-    ev = pb.model_at(z).evaluate(held.motors, on_fail="mask")
-    ok = ev.failed_loop == 0
-    assert ok.mean() > 0.95
-    pred = b.model.predict(ev.tip[ok], z[b.cols])
-    return float(np.sqrt(np.mean(np.sum((pred - true[ok]) ** 2, 1))))
 
 
 @pytest.fixture(scope="module")
@@ -35,7 +23,7 @@ def test_far_nominal_converges_near_the_close_one(truth):
     close = calibrate([ds], NOM, CalibrationOptions(folds=0))
     far = calibrate([ds], far_nominal(5), CalibrationOptions(folds=0))
     # a plain fit from there ends 5–17× worse (bounds at 10 tolerances, the prior's pull)
-    assert _heldout(far, truth) <= 1.3 * _heldout(close, truth)
+    assert heldout_rms(far, truth) <= 1.3 * heldout_rms(close, truth)
     assert far.summary["fit"]["prior_scale"] > 1
     assert any("widened" in w for w in far.summary["fit"]["warnings"])
     # a nominal that matches its tolerances keeps them

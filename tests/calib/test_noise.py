@@ -16,7 +16,7 @@ from spfinger.calib.pipeline import CalibrationOptions, calibrate
 from spfinger.calib.problem import CalibrationProblem
 from spfinger.kinematics import nominal_params
 from spfinger.sim.truth import draw_truth
-from tests.calib.helpers import quick_3d
+from tests.calib.helpers import heldout_rms, quick_3d
 
 NOM = nominal_params()
 
@@ -24,14 +24,6 @@ NOM = nominal_params()
 @pytest.fixture(scope="module")
 def truth():
     return draw_truth(seed=73)
-
-
-def _heldout(res, truth, seed=99):
-    held, true = quick_3d(truth, 300, seed, sigma=0.0)
-    pb, z = res.problem, res.fit.z
-    b = pb.blocks[0]
-    pred = b.model.predict(pb.model_at(z).tip_from_motors(held.motors), z[b.cols])
-    return float(np.sqrt(np.mean(np.sum((pred - true) ** 2, 1))))
 
 
 def _with_sigma(ds, s):
@@ -46,7 +38,7 @@ def test_unknown_sigma_is_estimated_and_fits_as_well_as_the_true_one(truth):
     assert info["from"] == "estimated" and not info["per_axis"]
     assert info["sigma"][0] == pytest.approx(0.1, rel=0.2)
     # the old behaviour (σ = 1 mm assumed) gave 2.7–3.9× the given-σ error here
-    assert _heldout(est, truth) <= 1.1 * _heldout(given, truth)
+    assert heldout_rms(est, truth) <= 1.1 * heldout_rms(given, truth)
     assert est.uncertainty.noise_ratio == pytest.approx(1.0, abs=0.1)
 
 
@@ -95,14 +87,14 @@ def test_gross_outliers_are_left_out_and_listed(truth, fraction):
     rows = sorted(o["row"] for o in res.summary["noise"]["outliers"])
     assert rows == (bad + 1).tolist()
     ref = calibrate([clean], NOM, CalibrationOptions(folds=0))
-    assert _heldout(res, truth) <= 1.3 * _heldout(ref, truth)
+    assert heldout_rms(res, truth) <= 1.3 * heldout_rms(ref, truth)
     # cross-validation scores the inliers: near the noise, not the outliers' size
     assert res.summary["crossval"]["heldout"]["calibrated"]["rms"] < 0.3
     assert res.summary["noise"]["datasets"][0]["sigma"][0] == pytest.approx(0.1, rel=0.25)
     # and the user can keep every row
     kept = calibrate([dirty], NOM, CalibrationOptions(folds=0, reject_outliers=False))
     assert not kept.summary["noise"]["outliers"]
-    assert _heldout(kept, truth) > 2 * _heldout(res, truth)
+    assert heldout_rms(kept, truth) > 2 * heldout_rms(res, truth)
 
 
 def test_leverages_sum_to_the_unknowns_the_data_carry(truth):

@@ -19,8 +19,7 @@ from spfinger.kinematics.errors import InputError
 from spfinger.kinematics.params import PARAM_NAMES
 from spfinger.sim.measure import PointDevice
 from spfinger.sim.truth import draw_truth
-from tests.calib.helpers import quick_3d
-from tests.calib.test_convergence import _heldout
+from tests.calib.helpers import heldout_rms, quick_3d
 
 NOM = nominal_params()
 
@@ -52,7 +51,7 @@ def test_rezero_from_ten_designed_poses_matches_a_full_calibration(calibrated):
     free = refit_free(cal, only)
     refit = calibrate([ten], cal, CalibrationOptions(folds=0, priors=priors, free=free))
     full = calibrate([quick_3d(moved, 60, 3)[0]], NOM, CalibrationOptions(folds=0))
-    assert _heldout(refit, moved) <= 1.2 * _heldout(full, moved)
+    assert heldout_rms(refit, moved) <= 1.2 * heldout_rms(full, moved)
     # the zeros moved by what the re-zero did, the rest stayed
     cmp = {r["name"]: r for r in compare_params(cal, refit.params).params}
     assert cmp["o1"]["change"] == pytest.approx(math.radians(2.0), abs=math.radians(0.3))
