@@ -24,32 +24,54 @@ def _cs(c: np.ndarray, v: np.ndarray) -> np.ndarray:
     return c[:, None] if v.ndim == 3 else c
 
 
+def _rows(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """``stack([x, y, z], axis=1)`` for y, z of one shape (N[, k]) and x broadcasting to it.
+
+    Written out because np.stack and np.broadcast_to cost more than the arithmetic on the
+    batches a fit evaluates (they were a quarter of a calibration's profile).
+    """
+    out = np.empty((y.shape[0], 3, *y.shape[1:]))
+    out[:, 0] = x
+    out[:, 1] = y
+    out[:, 2] = z
+    return out
+
+
 def rot_x(c: np.ndarray, s: np.ndarray, v: np.ndarray) -> np.ndarray:
     """``Rx(θ) v`` for ``c = cos θ``, ``s = sin θ``; ``v`` of shape (n|1, 3[, k])."""
     cc, ss = _cs(c, v), _cs(s, v)
-    y = cc * v[:, 1] - ss * v[:, 2]
-    z = ss * v[:, 1] + cc * v[:, 2]
-    x = np.broadcast_to(v[:, 0], y.shape)
-    return np.stack([x, y, z], axis=1)
+    v1, v2 = v[:, 1], v[:, 2]
+    return _rows(v[:, 0], cc * v1 - ss * v2, ss * v1 + cc * v2)
 
 
 def rot_y(c: np.ndarray, s: np.ndarray, v: np.ndarray) -> np.ndarray:
     """``Ry(θ) v`` for ``c = cos θ``, ``s = sin θ``; ``v`` of shape (n|1, 3[, k])."""
     cc, ss = _cs(c, v), _cs(s, v)
-    x = cc * v[:, 0] + ss * v[:, 2]
-    z = -ss * v[:, 0] + cc * v[:, 2]
-    y = np.broadcast_to(v[:, 1], x.shape)
-    return np.stack([x, y, z], axis=1)
+    v0, v2 = v[:, 0], v[:, 2]
+    x = cc * v0 + ss * v2
+    out = np.empty((x.shape[0], 3, *x.shape[1:]))
+    out[:, 0] = x
+    out[:, 1] = v[:, 1]
+    out[:, 2] = cc * v2 - ss * v0
+    return out
 
 
 def kx(v: np.ndarray) -> np.ndarray:
     """``d/dθ Rx(θ) v`` at θ = 0, i.e. ``x̂ × v`` = (0, -v_z, v_y)."""
-    return np.stack([np.zeros_like(v[:, 0]), -v[:, 2], v[:, 1]], axis=1)
+    out = np.empty(v.shape)
+    out[:, 0] = 0.0
+    out[:, 1] = -v[:, 2]
+    out[:, 2] = v[:, 1]
+    return out
 
 
 def ky(v: np.ndarray) -> np.ndarray:
     """``d/dθ Ry(θ) v`` at θ = 0, i.e. ``ŷ × v`` = (v_z, 0, -v_x)."""
-    return np.stack([v[:, 2], np.zeros_like(v[:, 0]), -v[:, 0]], axis=1)
+    out = np.empty(v.shape)
+    out[:, 0] = v[:, 2]
+    out[:, 1] = 0.0
+    out[:, 2] = -v[:, 0]
+    return out
 
 
 def add(*tangents: Tangent) -> Tangent:
@@ -94,7 +116,8 @@ def _dot(a: np.ndarray, da: Tangent) -> Tangent:
     """``a · da`` for a (n, 3) value and a (n|1, 3, k) tangent → (n, k)."""
     if da is None:
         return None
-    return np.einsum("ni,nik->nk", a, np.broadcast_to(da, (a.shape[0], *da.shape[1:])))
+    out = a[:, 0, None] * da[:, 0] + a[:, 1, None] * da[:, 1] + a[:, 2, None] * da[:, 2]
+    return out if out.shape[0] == a.shape[0] else np.broadcast_to(out, (a.shape[0], out.shape[1]))
 
 
 class LoopSolution:
@@ -195,7 +218,8 @@ def solve_loop(U: np.ndarray, dU: Tangent, V: np.ndarray, dV: Tangent,
         c, s = np.cos(theta), np.sin(theta)
         RV = rot_x(c, s, V)
         W = U - RV
-        denom = np.einsum("ni,ni->n", W, rot_x(c, s, kx(V)))
+        KV = rot_x(c, s, kx(V))
+        denom = W[:, 0] * KV[:, 0] + W[:, 1] * KV[:, 1] + W[:, 2] * KV[:, 2]
         RtW = rot_x(c, -s, W)
         num = add(_dot(W, dU), None if dV is None else -_dot(RtW, dV),
                   None if dlength is None else -length * np.broadcast_to(

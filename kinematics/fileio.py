@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import math
 import os
 import shutil
 import tempfile
@@ -289,7 +290,8 @@ def read_table(path: str | os.PathLike[str], required: tuple[str, ...],
                optional: tuple[str, ...] = (), *, allow_extra_columns: bool = True) -> Table:
     """Read a numeric CSV with a header row; validate every cell.
 
-    The one CSV reader of spfinger (pandas underneath). It accepts what spreadsheets and
+    The one CSV reader of spfinger (the csv module; no pandas, whose import alone costs
+    more than a small calibration). It accepts what spreadsheets and
     trackers write: a UTF-8 BOM (Excel's "CSV UTF-8"), CRLF line ends, and comma,
     semicolon or tab delimiters (found from the header); with semicolons or tabs a decimal
     comma (``1,25``) is read as a decimal point. Blank lines are skipped.
@@ -316,7 +318,6 @@ def read_table(path: str | os.PathLike[str], required: tuple[str, ...],
         missing column, an empty file, a row with too few or too many values, an empty,
         non-numeric or non-finite cell, or a file that is not UTF-8 text.
     """
-    import pandas as pd
     src = str(path)
     text = read_text(path)
     lines = text.split("\n")
@@ -360,30 +361,43 @@ def read_table(path: str | os.PathLike[str], required: tuple[str, ...],
             what = "too few" if len(row) < len(names) else "too many"
             raise InputError(f"row has {what} values ({len(row)}, the header has "
                              f"{len(names)})", source=src, line=header_line + 1 + i)
-    frame = pd.DataFrame(rows, columns=names, dtype=str)
     line_no = np.asarray([header_line + 1 + i for i in keep], dtype=int)
     out = Table()
     out.source, out.lines, out.delimiter = src, line_no, delim
     for col in (*required, *optional):
         if col not in names:
             continue
-        cells = frame[col].str.strip()
-        if delim != ",":
-            cells = cells.str.replace(",", ".", regex=False)
-        values = pd.to_numeric(cells, errors="coerce").to_numpy(dtype=float)
-        bad = np.flatnonzero(~np.isfinite(values))
-        if bad.size:
-            k = int(bad[0])
-            cell = frame[col].iloc[k]
-            if not cell.strip():
-                msg = "empty cell"
-            else:
-                try:
-                    float(cells.iloc[k])
-                    msg = "must be finite"
-                except ValueError:
-                    msg = "not a number"
-            raise InputError(msg, source=src, line=int(line_no[k]), column=col, value=cell)
+        j = names.index(col)
+        values = np.empty(len(rows))
+        for k, row in enumerate(rows):
+            cell = row[j]
+            try:
+                values[k] = _number(cell, decimal_comma=delim != ",")
+            except ValueError as exc:
+                raise InputError(str(exc), source=src, line=int(line_no[k]), column=col,
+                                 value=cell) from None
         out[col] = values
     return out
+
+
+def _number(cell: str, *, decimal_comma: bool) -> float:
+    """One cell as a finite float; ValueError naming what is wrong with it.
+
+    Plain ``float`` with the spellings it accepts beyond a CSV number refused: digit
+    underscores (``1_000``), and ``nan``/``inf`` as "must be finite".
+    """
+    text = cell.strip()
+    if not text:
+        raise ValueError("empty cell")
+    if decimal_comma:
+        text = text.replace(",", ".")
+    if "_" in text:
+        raise ValueError("not a number")
+    try:
+        value = float(text)
+    except ValueError:
+        raise ValueError("not a number") from None
+    if not math.isfinite(value):
+        raise ValueError("must be finite")
+    return value
 

@@ -12,7 +12,7 @@ leading shape. A loop that cannot close raises :class:`~spfinger.kinematics.erro
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
@@ -25,6 +25,9 @@ from spfinger.kinematics.errors import (
     UnreachableError,
 )
 from spfinger.kinematics.params import N_PARAMS, PARAM_NAMES, VECTOR_NAMES, FingerParams
+
+if TYPE_CHECKING:
+    from spfinger.kinematics.single import SinglePose
 
 __all__ = ["Evaluation", "FingerModel", "as_triples"]
 
@@ -179,6 +182,16 @@ class FingerModel:
         self._slider_side3 = 1.0 if self.P3[2] - B[0, 2] >= 0 else -1.0
         self._beta_branch = self._derive_beta_branch(self.home_joints[2], beta)
         self._ik_table: tuple[np.ndarray, np.ndarray] | None = None
+        self._one_pose: SinglePose | None = None
+
+    @property
+    def one_pose(self) -> SinglePose:
+        """This finger's one-pose maps in plain floats (:class:`SinglePose`, built on first
+        use): FK, M2Q, Q2M and IK of a single pose in tens of µs instead of milliseconds."""
+        if self._one_pose is None:
+            from spfinger.kinematics.single import SinglePose
+            self._one_pose = SinglePose(self)
+        return self._one_pose
 
     # -- set-up ----------------------------------------------------------------------------
     def _unpack(self, p: np.ndarray) -> None:
@@ -281,9 +294,11 @@ class FingerModel:
             S[:, 2] += M[:, idx] - self.o[idx]
             dz = L.add(mseed(idx), None if pscalar(_O_INDEX + idx) is None
                        else -pscalar(_O_INDEX + idx)[None, :])
-            dS = L.add(pvec(name), None if dz is None else
-                       np.einsum("i,nk->nik", np.array([0.0, 0.0, 1.0]),
-                                 np.broadcast_to(dz, (n, k))))
+            dzv = None
+            if dz is not None:
+                dzv = np.zeros((n, 3, k))
+                dzv[:, 2] = dz
+            dS = L.add(pvec(name), dzv)
             return S, dS
 
         # loop 1: |Ry(-q1) S2 - Rx(q2) OA| = l2, in the J1 frame

@@ -110,8 +110,8 @@ def move_joint_space(finger: Finger, kin: Kinematics, target_tip: np.ndarray, *,
     """Bring the tip to ``target_tip`` with a joint-space plan streamed as positions."""
     model = kin.model
     m0 = finger.read_encoders()
-    q_goal = model.joints_from_tip(target_tip)
-    m_goal = model.motors_from_joints(q_goal)
+    q_goal = model.one_pose.joints_from_tip(target_tip)
+    m_goal = model.one_pose.motors_from_joints(q_goal)
     if not model.within_limits(m_goal)[0]:
         raise PlannerError(f"the path start {np.round(target_tip, 3).tolist()} needs motors "
                            f"outside the limits")
