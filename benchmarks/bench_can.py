@@ -5,13 +5,20 @@ bus, with the three simulated MC3001 drives answering each SYNC: at the paper's 
 at the fastest period the 70 % bus-load budget allows at 1 Mbit/s. Printed: achieved rate,
 period jitter (p50/p99 of |period − nominal|), missed TPDO cycles, and the bus load the
 budget computes for that period (worst-case bit stuffing). Medians of 3 runs of 5 s.
-Run: ``python benchmarks/bench_can.py``.
+
+Then an in-process study (one trial of each paper path, path following, the calibrated
+controller = the truth) on the bare simulator, on the CAN driver over the synchronous bus
+and over python-can's threaded virtual bus: wall time (median of 5 interleaved rounds) and
+the largest difference of the scored trajectory errors against the bare simulator.
+Run: ``python benchmarks/bench_can.py [--studies-only]``.
 """
 
 from __future__ import annotations
 
 import itertools
 import statistics
+import sys
+import time
 
 import numpy as np
 from _machine import describe
@@ -71,7 +78,39 @@ def main() -> None:
               f"{100 * med['load']:8.1f}%")
 
 
+def studies() -> None:
+    from spfinger.studies import PATH_NAMES, PLANE_NAMES, Backend, run_path_study
+
+    truth = default_truth()
+    backends = {"bare simulator": Backend("sim"),
+                "CAN, synchronous bus": Backend("can", interface="synchronous"),
+                "CAN, virtual bus": Backend("can", interface="virtual")}
+    times: dict[str, list[float]] = {k: [] for k in backends}
+    errors: dict[str, list[float]] = {k: [] for k in backends}
+    for rnd in range(5):
+        for name, backend in backends.items():
+            t = time.perf_counter()
+            errs = []
+            for plane in PLANE_NAMES:
+                for path in PATH_NAMES:
+                    st = run_path_study(truth, path, plane, trials=1, backend=backend,
+                                        truth=truth)
+                    errs.append(st.scores[0]["true"]["traj_max_mm"])
+            times[name].append(time.perf_counter() - t)
+            if rnd == 0:
+                errors[name] = errs
+    base = statistics.median(times["bare simulator"])
+    print("in-process study, six paper paths × 1 trial (median of 5 rounds)")
+    for name, ts in times.items():
+        diff = max(abs(a - b) for a, b in zip(errors[name], errors["bare simulator"],
+                                              strict=True))
+        print(f"  {name:24s} {statistics.median(ts):7.2f} s   {statistics.median(ts) / base:5.2f}x"
+              f"   max |Δ traj max| vs bare {diff:.4f} mm   (target ≤ 1.5x, ≤ 0.01 mm)")
+
+
 if __name__ == "__main__":
     print(describe("start"), flush=True)
-    main()
+    if "--studies-only" not in sys.argv:
+        main()
+    studies()
     print(describe("end"))

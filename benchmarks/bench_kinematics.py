@@ -5,7 +5,9 @@ Each figure is printed beside the baseline it beats, measured in the same proces
   numpy FK + central-difference J (7 FK calls);
 - batch FK: numpy model, poses/s;
 - batch FK + J + ∂X/∂p (forward-mode tangents) vs central differences over the 41
-  parameters and 3 motors (88 extra batch FK passes).
+  parameters and 3 motors (88 extra batch FK passes);
+- one-pose IK: plain floats vs the batched model on one point vs scipy's fsolve on the
+  same loops.
 Medians of repeated runs are quoted (these machines are noisy).
 Run: ``python benchmarks/bench_kinematics.py``.
 """
@@ -14,6 +16,7 @@ from __future__ import annotations
 
 import statistics
 import time
+import warnings
 
 import numpy as np
 from _machine import describe
@@ -92,6 +95,54 @@ def main() -> None:
                        repeat=3)
     print("batch IK (X2Q, incl. the FK making the points), n = 50000")
     print(f"  safeguarded Newton + polish     {50_000 / t_ik / 1e3:8.1f} k points/s")
+    one_pose_ik(model, M[:200])
+
+
+def one_pose_ik(model: FingerModel, M: np.ndarray) -> None:
+    """One-pose IK (tip → motors): the plain-float path against the batched model on one
+    point and against scipy's fsolve on the same loops (the plain-float FK), started where
+    a controller would start it (the motors of a nearby pose: the answer moved by 1 % of
+    each motor's range) and from the straight finger. Medians over 200 points."""
+    from scipy.optimize import fsolve
+
+    one = model.one_pose
+    ok = model.evaluate(M, on_fail="mask").failed_loop == 0
+    M = M[ok]
+    X = model.tip_from_motors(M)
+    span = np.diff(model.params.limits, axis=1)[:, 0]
+    rng = np.random.default_rng(2)
+    near = M + 0.01 * span * rng.standard_normal(M.shape)
+    home = np.asarray(model.params.offsets, dtype=float)
+
+    def residual(m: np.ndarray, x: np.ndarray) -> np.ndarray:
+        try:
+            return one.tip_from_motors(m) - x
+        except ValueError:          # a trial triple that opens a loop
+            return np.full(3, 1e3)
+
+    def per_point(fn) -> tuple[float, float]:
+        times, errs = [], []
+        for i, x in enumerate(X):
+            t = time.perf_counter()
+            m = fn(i, x)
+            times.append(time.perf_counter() - t)
+            errs.append(float(np.max(np.abs(one.tip_from_motors(m) - x))))
+        return statistics.median(times), float(np.max(errs))
+
+    rows = {
+        "plain floats (SinglePose)": lambda i, x: one.motors_from_tip(x, check_limits=False),
+        "batched model, one point": lambda i, x: model.motors_from_tip(x, check_limits=False),
+        "fsolve, from a nearby pose": lambda i, x: fsolve(residual, near[i], args=(x,)),
+        "fsolve, from the straight finger": lambda i, x: fsolve(residual, home, args=(x,)),
+    }
+    with warnings.catch_warnings():   # fsolve's "not making good progress" from far starts
+        warnings.simplefilter("ignore", RuntimeWarning)
+        res = {name: per_point(fn) for name, fn in rows.items()}
+    base = res["plain floats (SinglePose)"][0]
+    print(f"one-pose IK, {len(X)} points (median time; worst tip error of the answer)")
+    for name, (t, err) in res.items():
+        print(f"  {name:34s} {t * 1e6:8.1f} µs   ratio {t / base:6.1f}x   "
+              f"worst {err:.1e} mm" + ("   (target ≤ 100 µs)" if t == base else ""))
 
 
 if __name__ == "__main__":

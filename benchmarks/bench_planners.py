@@ -3,7 +3,8 @@
 1. one control step (compiled FK + J, speed-scaled solve, guard, scaling), µs, against the
    same step on the numpy model;
 2. joint planner: the direct minimum duration against the paper's δ-search — wall time
-   ratio and how much shorter the motion is (200 random moves);
+   ratio (the search as implemented on the batched model, and on the same one-pose
+   primitives as the direct plan) and how much shorter the motion is (200 random moves);
 3. the six paper paths on the simulated finger with perfect calibration (the controller
    knows the true geometry; every drive imperfection on): max trajectory and path errors
    of the true tip in the path's plane (30 fps, until the path is complete) for the paper's
@@ -13,6 +14,7 @@ Run: ``python benchmarks/bench_planners.py``.
 
 from __future__ import annotations
 
+import math
 import statistics
 import time
 
@@ -22,7 +24,7 @@ from _machine import describe
 from spfinger.calib.drives import identify_drives
 from spfinger.kinematics import FingerModel
 from spfinger.planners.control import Kinematics, motor_velocities
-from spfinger.planners.joint import plan_min_duration, plan_paper
+from spfinger.planners.joint import plan_min_duration, plan_paper, steps_feasible
 from spfinger.planners.metrics import score_track
 from spfinger.planners.paths import PLANES, paper_path, paper_speed
 from spfinger.planners.task import DriveModel, run_path
@@ -42,6 +44,22 @@ def step_cost(kin: Kinematics, m: np.ndarray, lim, vmax, reps=3000) -> float:
     return statistics.median(times)
 
 
+def paper_on_one_pose(model: FingerModel, m_cur: np.ndarray, q_goal: np.ndarray,
+                      dt: float = 0.01, delta: float = 0.25):
+    """Algorithm 1 on the same one-pose primitives as the direct plan (M2Q in plain floats,
+    the path in one numpy pass), so the comparison separates algorithm from primitives."""
+    one, vmax = model.one_pose, model.params.speed_limits
+    q_cur = one.joints_from_motors(m_cur)
+    m_goal = one.motors_from_joints(q_goal)
+    t = float(np.max(np.abs(m_goal - m_cur) / vmax))
+    while True:
+        n = max(1, math.ceil(t / dt - 1e-9))
+        M = one.motors_on_joint_line(q_cur, q_goal, n)
+        if steps_feasible(M, vmax, dt):
+            return M
+        t += delta
+
+
 def main() -> None:
     truth = default_truth()
     model = FingerModel(truth)
@@ -55,23 +73,31 @@ def main() -> None:
     print(f"   numpy FK+J         {c_slow * 1e6:7.1f} µs   ratio {c_slow / c_fast:5.1f}x")
 
     rng = np.random.default_rng(0)
-    tp, tc, saved = [], [], []
+    moves = []
     for _ in range(200):
         a = lim[:, 0] + rng.random(3) * (lim[:, 1] - lim[:, 0])
         b = lim[:, 0] + rng.random(3) * (lim[:, 1] - lim[:, 0])
-        q = model.joints_from_motors(b)
-        t = time.perf_counter()
-        p = plan_paper(model, a, q)
-        tp.append(time.perf_counter() - t)
-        t = time.perf_counter()
-        c = plan_min_duration(model, a, q)
-        tc.append(time.perf_counter() - t)
-        saved.append(p.duration - c.duration)
-    print("2. joint planner, 200 random moves (medians)")
-    print(f"   paper δ-search     {statistics.median(tp) * 1e3:7.2f} ms")
-    print(f"   direct minimum     {statistics.median(tc) * 1e3:7.2f} ms   ratio "
-          f"{statistics.median(tc) / statistics.median(tp):5.2f}x the search's time; motion "
-          f"shorter by {statistics.median(saved):.3f} s median, {max(saved):.3f} s max")
+        moves.append((a, model.joints_from_motors(b)))
+    planners = {"paper δ-search (batched model)": plan_paper,
+                "paper δ-search (one-pose maps)": paper_on_one_pose,
+                "direct minimum": plan_min_duration}
+    times: dict[str, list[float]] = {k: [] for k in planners}
+    saved = []
+    for _ in range(5):              # interleaved rounds: every planner sees the same load
+        for name, plan in planners.items():
+            t = time.perf_counter()
+            for a, q in moves:
+                plan(model, a, q)
+            times[name].append((time.perf_counter() - t) / len(moves))
+    for a, q in moves:
+        saved.append(plan_paper(model, a, q).duration - plan_min_duration(model, a, q).duration)
+    direct = statistics.median(times["direct minimum"])
+    print("2. joint planner, 200 random moves (median of 5 rounds, per move)")
+    for name, ts in times.items():
+        t = statistics.median(ts)
+        print(f"   {name:32s} {t * 1e3:7.3f} ms   {t / direct:5.2f}x the direct plan's time")
+    print(f"   the direct plan's motion is shorter by {statistics.median(saved):.3f} s median, "
+          f"{max(saved):.3f} s max (target: the search ≥ 3x the direct plan's time)")
 
     ident = identify_drives(SimulatedFinger(truth), truth.limits, truth.speed_limits)
     dm = DriveModel(np.array([a.tau_s for a in ident.axes]),

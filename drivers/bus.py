@@ -1,9 +1,12 @@
 """Transports chosen by name, like python-can itself.
 
-``virtual`` (in-process, the default), ``udp_multicast`` (simulated drives in another
-process; it echoes a sender's own frames, which the driver ignores by COB-ID), or any real
-python-can interface (``pcan`` with channel ``PCAN_USBBUS1``, ``socketcan`` ``can0``,
-``kvaser`` ...). SocketCAN/vcan is not available on the build machines.
+``synchronous`` (in-process, the default for studies:
+:class:`~spfinger.drivers.sync_bus.SynchronousBus`), ``virtual``
+(python-can's in-process bus: a thread hand-off per frame, as with real adapters),
+``udp_multicast`` (simulated drives in another process; it echoes a sender's own frames,
+which the driver ignores by COB-ID), or any real python-can interface (``pcan`` with
+channel ``PCAN_USBBUS1``, ``socketcan`` ``can0``, ``kvaser`` ...). SocketCAN/vcan is not
+available on the build machines.
 """
 
 from __future__ import annotations
@@ -12,14 +15,18 @@ import gc
 import logging
 from typing import Any
 
-__all__ = ["DEFAULT_CHANNELS", "open_bus", "parse_bus_kwargs"]
+__all__ = ["DEFAULT_CHANNELS", "IN_PROCESS", "open_bus", "parse_bus_kwargs"]
 
-DEFAULT_CHANNELS = {"virtual": "spfinger", "udp_multicast": "239.74.163.2"}
+DEFAULT_CHANNELS = {"synchronous": "spfinger", "virtual": "spfinger",
+                    "udp_multicast": "239.74.163.2"}
+#: the interfaces on which simulated drives answer in this process
+IN_PROCESS = ("synchronous", "virtual")
 
 
-def open_bus(interface: str = "virtual", channel: str | None = None,
+def open_bus(interface: str = "synchronous", channel: str | None = None,
              bitrate: int = 250_000, **kwargs: Any) -> Any:
-    """Open a python-can bus; raises DriveError with the interface named on failure."""
+    """Open a python-can bus (a :class:`~spfinger.drivers.sync_bus.SynchronousBus` for
+    ``synchronous``); raises DriveError with the interface named on failure."""
     import can
 
     from spfinger.drivers.errors import DriveError
@@ -32,6 +39,10 @@ def open_bus(interface: str = "virtual", channel: str | None = None,
     log.setLevel(logging.ERROR)
     try:
         try:
+            if interface == "synchronous":
+                from spfinger.drivers.sync_bus import SynchronousBus
+
+                return SynchronousBus(channel=ch, **kwargs)
             if interface in ("virtual", "udp_multicast"):
                 return can.Bus(interface=interface, channel=ch, **kwargs)
             return can.Bus(interface=interface, channel=ch, bitrate=bitrate, **kwargs)

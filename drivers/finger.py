@@ -77,6 +77,7 @@ class CANFinger:
             raise DriveError(str(exc)) from None
         self.limits = np.asarray(limits, dtype=float)
         self.vmax = np.asarray(speed_limits, dtype=float)
+        self._limit_pairs = [(float(lo), float(hi)) for lo, hi in self.limits]
         self._period = float(period)
         self.realtime = realtime
         self.watchdog_cycles = watchdog_cycles
@@ -204,13 +205,16 @@ class CANFinger:
         """Never run past a limit within one period: stop at it instead. Checked on every
         cycle against the latest readings, so a velocity held for many cycles stops at the
         limit too. Before the first positions have arrived nothing moves."""
+        out = np.zeros(3)
         if any(c is None for c in self._counts):
-            return np.zeros(3)
-        m = self.read_encoders()
-        room_hi = (self.limits[:, 1] - m) / self._period
-        room_lo = (self.limits[:, 0] - m) / self._period
-        v = np.minimum(v, np.maximum(room_hi, 0.0))
-        return np.maximum(v, np.minimum(room_lo, 0.0))
+            return out
+        # per axis in floats: numpy on three numbers costs more than the arithmetic
+        for i, (d, counts) in enumerate(zip(self.drives, self._counts, strict=True)):
+            m = d.units.from_counts(counts)  # type: ignore[arg-type]
+            lo, hi = self._limit_pairs[i]
+            room_hi, room_lo = (hi - m) / self._period, (lo - m) / self._period
+            out[i] = max(min(v[i], max(room_hi, 0.0)), min(room_lo, 0.0))
+        return out
 
     def _plausible(self, i: int, counts: int | None) -> bool:
         """Whether a reported position is one the drive could have reached: within twice
@@ -300,6 +304,7 @@ class CANFinger:
         deadline = t_sent + self.response_timeout
         for i, d in enumerate(self.drives):
             with d._cond:
+                # (on an in-process synchronous bus the answer is there already)
                 while d.tpdo_count <= self._seen[i] and d.emcy is None:
                     left = deadline - time.perf_counter()
                     if left <= 0:

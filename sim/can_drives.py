@@ -256,6 +256,9 @@ class SimulatedMC3001:
         sw = STATUS.get(self.state, 0) | 0x0200
         data = struct.pack("<Hi", sw, self.units.to_counts(self.axis.read()))
         cob = TPDOS[2][0] + self.node_id
+        if not (f.delay_cycles or f.drop_probability or f.corrupt_probability):
+            self.network.send_message(cob, data)
+            return
         if f.delay_cycles:
             self._late.append((cob, data))
             if len(self._late) <= f.delay_cycles:
@@ -291,7 +294,7 @@ class SimulatedBusDrives:
 
     Parameters
     ----------
-    bus : a python-can bus (e.g. ``can.Bus(interface="virtual", channel="spfinger")``).
+    bus : a python-can bus (e.g. ``open_bus("synchronous", "spfinger")`` or python-can's ``virtual``).
     finger : the simulated finger whose axes the drives move (its period is the cycle).
     node_ids : drive node ids for m1, m2, m3.
     """
@@ -331,10 +334,12 @@ class SimulatedBusDrives:
             self.finger.sync()
 
     def _on_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:
-        if self.clock == "sync":
-            self._step()
-        self.syncs += 1
         with self._physics:
+            if self.clock == "sync":
+                for d in self.drives:
+                    d.apply()
+                self.finger.sync()
+            self.syncs += 1
             for d in self.drives:
                 d.send_tpdo()
 
@@ -352,10 +357,16 @@ class SimulatedBusDrives:
                 nxt = time.monotonic()          # fell behind: keep the period from here
 
     def _watch_loop(self) -> None:
-        while not self._stop.wait(0.002):
+        # a tenth of the shortest armed timeout (2-50 ms): a loss is caught within 10 % of
+        # its timeout, and in-process studies (1 s timeouts) are not woken every 2 ms
+        while not self._stop.wait(self._watch_interval()):
             now = time.monotonic()
             for d in self.drives:
                 d.check_connection(now)
+
+    def _watch_interval(self) -> float:
+        armed = [d.watch_timeout for d in self.drives if d.watch_host is not None]
+        return min(max(0.1 * min(armed), 0.002), 0.05) if armed else 0.05
 
     def drive(self, node_id: int) -> SimulatedMC3001:
         return next(d for d in self.drives if d.node_id == node_id)

@@ -66,15 +66,16 @@ class Backend:
     Attributes
     ----------
     kind : {"can", "sim"}
-        ``can``: the CAN driver (simulated drives on the in-process ``virtual`` bus, or
-        real ones on any other interface); ``sim``: the bare simulator.
+        ``can``: the CAN driver (simulated drives on an in-process bus, ``synchronous``
+        by default or python-can's ``virtual``, or real ones on any other interface);
+        ``sim``: the bare simulator.
     interface, channel, bitrate : python-can's bus settings (bitrate in bit/s).
     bus_kwargs : further python-can bus arguments (``{"port": 43250}`` for
         ``udp_multicast``).
     """
 
     kind: str = "can"
-    interface: str = "virtual"
+    interface: str = "synchronous"
     channel: str | None = None
     bitrate: int = 250_000
     bus_kwargs: dict[str, Any] = field(default_factory=dict)

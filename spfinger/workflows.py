@@ -169,23 +169,25 @@ _channels = itertools.count()
 
 
 @contextlib.contextmanager
-def open_backend(backend: str, truth: FingerParams, *, interface: str = "virtual",
+def open_backend(backend: str, truth: FingerParams, *, interface: str = "synchronous",
                  channel: str | None = None, bitrate: int = 250_000, period: float = 0.01,
                  bus_kwargs: dict[str, Any] | None = None,
                  limits: np.ndarray | None = None, speed_limits: np.ndarray | None = None,
                  realtime: bool | None = None) -> Iterator[tuple[Any, Any]]:
     """The finger to drive, and the simulated finger behind it (None on hardware).
 
-    ``sim``: the bare simulator. ``can``: the real CAN driver; on the ``virtual`` interface
-    the simulated MC3001 drives answer in-process, on any other interface real drives do
-    (or simulated ones started with ``python -m spfinger.sim.can_server``). ``bus_kwargs``
-    go to python-can's bus (``port`` for ``udp_multicast``).
+    ``sim``: the bare simulator. ``can``: the real CAN driver; on the in-process interfaces
+    (``synchronous``: each frame delivered on the sender's thread, the default; ``virtual``:
+    python-can's, a thread hand-off per frame as with a real adapter) the simulated MC3001
+    drives answer in this process, on any other interface real drives do (or simulated
+    ones started with ``python -m spfinger.sim.can_server``). ``bus_kwargs`` go to
+    python-can's bus (``port`` for ``udp_multicast``).
 
     ``limits`` / ``speed_limits``: what the CAN driver enforces — the controller's parameter
     file in use (default: the truth's, for a bare drive test). ``realtime``: pace the
     control loop to wall-clock periods; default on for every interface but the in-process
-    ``virtual`` bus, whose simulated drives run on simulated time (there a study runs
-    faster than real time, with the same frames).
+    ones, whose simulated drives run on simulated time (there a study runs faster than
+    real time, with the same frames).
     """
     from spfinger.sim.finger import SimulatedFinger
 
@@ -197,26 +199,29 @@ def open_backend(backend: str, truth: FingerParams, *, interface: str = "virtual
         from spfinger.kinematics.errors import InputError
 
         raise InputError(f"unknown backend {backend!r} (sim or can)")
-    from spfinger.drivers.bus import open_bus
+    from spfinger.drivers.bus import IN_PROCESS, open_bus
     from spfinger.drivers.finger import CANFinger
 
     sim_finger = sim_drives = sim_bus = None
-    if interface == "virtual":
+    in_process = interface in IN_PROCESS
+    if in_process:
         from spfinger.sim.can_drives import SimulatedBusDrives
 
         channel = channel or f"spfinger-{next(_channels)}"
-        sim_bus = open_bus("virtual", channel)
+        sim_bus = open_bus(interface, channel)
         sim_finger = SimulatedFinger(truth, period=period)
         sim_drives = SimulatedBusDrives(sim_bus, sim_finger)
     bus = open_bus(interface, channel, bitrate, **(bus_kwargs or {}))
-    paced = interface != "virtual" if realtime is None else realtime
+    paced = not in_process if realtime is None else realtime
     # the drives quick-stop 100 ms after the host's heartbeat stops; in-process simulated
     # drives step only on SYNC (a dead host cannot leave them moving), so there the watch
-    # is armed with a second's patience that a loaded machine never trips by accident
+    # is armed with a second's patience that a loaded machine never trips by accident,
+    # and the heartbeat every 0.1 s (its thread takes the GIL from the study each time)
     cf = CANFinger(bus, truth.limits if limits is None else limits,
                    truth.speed_limits if speed_limits is None else speed_limits,
                    period=period, bitrate=bitrate, realtime=paced,
-                   heartbeat_timeout_s=0.1 if interface != "virtual" else 1.0)
+                   heartbeat_s=0.1 if in_process else 0.02,
+                   heartbeat_timeout_s=1.0 if in_process else 0.1)
     try:
         with cf:
             yield cf, sim_finger

@@ -138,11 +138,13 @@ def add_params_option(p: argparse.ArgumentParser, help_text: str, *,
 def add_can_options(p: argparse.ArgumentParser) -> None:
     """--backend/--interface/--channel/--bitrate/--truth: which finger to drive."""
     p.add_argument("--backend", choices=("sim", "can"), default="can",
-                   help="can: the CAN driver (default; simulated drives on the virtual bus); "
-                        "sim: the bare simulator")
-    p.add_argument("--interface", default="virtual",
-                   help="python-can interface for --backend can: virtual (default), "
-                        "udp_multicast, pcan, socketcan, ...")
+                   help="can: the CAN driver (default; simulated drives on an in-process "
+                        "bus); sim: the bare simulator")
+    p.add_argument("--interface", default="synchronous",
+                   help="python-can interface for --backend can: synchronous (default; "
+                        "in-process simulated drives, each frame delivered at once), "
+                        "virtual (in-process, python-can's threaded bus), udp_multicast, "
+                        "pcan, socketcan, ...")
     p.add_argument("--channel", default=None,
                    help="python-can channel (default: the interface's own default)")
     p.add_argument("--bitrate", type=int_at_least(10_000, 1_000_000), default=250_000,

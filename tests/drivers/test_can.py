@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import os
 import subprocess
@@ -24,12 +25,20 @@ TRUTH = default_truth()
 _channels = itertools.count()
 
 
+@pytest.fixture(params=["virtual", "synchronous"])
+def interface(request) -> str:
+    """Both in-process buses: python-can's threaded one and the synchronous one."""
+    return request.param
+
+
 @pytest.fixture()
-def rig(request):
+def rig(request, interface):
     """A started CANFinger and the simulated drives behind it (fresh bus per test)."""
-    faults = getattr(request, "param", None)
+    # a fresh copy per test: a test that changes a drive's faults (silent = True) must
+    # not hand them to the next interface's run of the same parameters
+    faults = {n: dataclasses.replace(f) for n, f in getattr(request, "param", {}).items()}
     ch = f"test-{next(_channels)}"
-    sim_bus, drv_bus = open_bus("virtual", ch), open_bus("virtual", ch)
+    sim_bus, drv_bus = open_bus(interface, ch), open_bus(interface, ch)
     finger = SimulatedFinger(TRUTH, effects=DriveEffects.ideal())
     sim = SimulatedBusDrives(sim_bus, finger, faults=faults)
     cf = CANFinger(drv_bus, TRUTH.limits, TRUTH.speed_limits)

@@ -1,0 +1,105 @@
+"""An in-process CAN bus with synchronous delivery (the ``synchronous`` interface)."""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+from typing import Any
+
+import can
+
+__all__ = ["SynchronousBus"]
+
+_log = logging.getLogger(__name__)
+_READER_SLICE = 0.02   # s
+
+
+class SynchronousBus(can.BusABC):
+    """An in-process bus that hands every frame to the other buses on its channel at once,
+    on the sender's thread.
+
+    python-can's ``virtual`` bus queues a deep copy of each frame for every receiver,
+    whose notifier thread then wakes to take it: an in-process study spent 42 % of its
+    time in those hand-offs. Here ``send`` calls the receivers' listeners (those of the
+    :class:`can.Notifier` that canopen attaches, found through python-can's notifier
+    registry) directly, so a SYNC returns with the simulated drives' answers already
+    delivered; without a notifier, frames queue for ``recv``. The order of delivery is
+    the order of sending, so in-process studies are reproducible frame for frame.
+
+    The frame object itself is delivered (no copy): listeners must not modify it, which
+    canopen's do not.
+
+    Parameters
+    ----------
+    channel : str
+        Buses on the same channel hear each other (never themselves).
+    """
+
+    # channel → its buses, replaced (never changed in place) on join and leave, so that
+    # send reads it without a lock
+    _channels: dict[str, tuple[SynchronousBus, ...]] = {}
+    _registry_lock = threading.Lock()
+
+    def __init__(self, channel: str = "spfinger", **kwargs: Any) -> None:
+        super().__init__(channel=channel, **kwargs)
+        self.channel_info = f"synchronous in-process channel {channel!r}"
+        self._channel = str(channel)
+        self._queue: queue.SimpleQueue[can.Message] = queue.SimpleQueue()
+        # one delivery at a time into this bus (the heartbeat thread sends too); reentrant
+        # because a delivery can make this bus's own node answer, which delivers back
+        self._delivering = threading.RLock()
+        self._open = True
+        self._closed = threading.Event()
+        with self._registry_lock:
+            self._channels[self._channel] = (*self._channels.get(self._channel, ()), self)
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if not self._open:
+            raise can.CanOperationError(f"{self.channel_info} is shut down")
+        for peer in self._channels.get(self._channel, ()):
+            if peer is not self:
+                peer._deliver(msg)
+
+    def _deliver(self, msg: can.Message) -> None:
+        with self._delivering:
+            if not self._open:
+                return
+            notifiers = can.Notifier.find_instances(self)
+            if not notifiers:
+                self._queue.put(msg)
+                return
+            for notifier in notifiers:
+                for listener in tuple(notifier.listeners):
+                    try:
+                        listener(msg)
+                    except Exception as exc:       # as a notifier thread would: log it
+                        _log.error("listener %r failed on %s: %s", listener, msg, exc)
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        if can.Notifier.find_instances(self):
+            # the notifier's reader thread: deliveries go straight to its listeners and
+            # nothing ever queues here. It looks for its stop between calls, so the slice
+            # is what closing a network can take; each wake takes the GIL from the study
+            # (a wake every 5 ms made a study 10 % slower), hence 20 ms.
+            self._closed.wait(_READER_SLICE if timeout is None
+                              else min(timeout, _READER_SLICE))
+            return None
+        return super().recv(timeout)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        try:
+            return self._queue.get(timeout=timeout), False
+        except queue.Empty:
+            return None, False
+
+    def shutdown(self) -> None:
+        self._open = False
+        self._closed.set()
+        with self._registry_lock:
+            rest = tuple(b for b in self._channels.get(self._channel, ()) if b is not self)
+            if rest:
+                self._channels[self._channel] = rest
+            else:
+                self._channels.pop(self._channel, None)
+        super().shutdown()

@@ -1,0 +1,104 @@
+"""The synchronous in-process bus: python-can's interface, canopen's own client on it, and
+the same study frames as python-can's threaded virtual bus."""
+
+from __future__ import annotations
+
+import itertools
+
+import can
+import numpy as np
+import pytest
+
+from spfinger.drivers.bus import open_bus
+from spfinger.sim.truth import default_truth
+from spfinger.workflows import open_backend
+
+_channels = itertools.count()
+
+
+def _channel() -> str:
+    return f"sync-test-{next(_channels)}"
+
+
+def _msg(can_id: int, *data: int) -> can.Message:
+    return can.Message(arbitration_id=can_id, data=list(data), is_extended_id=False)
+
+
+def test_frames_reach_the_other_buses_on_the_channel_in_order_and_at_once():
+    ch = _channel()
+    a, b, c = open_bus("synchronous", ch), open_bus("synchronous", ch), \
+        open_bus("synchronous", _channel())
+    heard: list[int] = []
+    notifier = can.Notifier(b, [lambda m: heard.append(m.arbitration_id)])
+    try:
+        for i in range(1, 6):
+            a.send(_msg(0x100 + i, i))
+            assert heard[-1] == 0x100 + i        # delivered before send returned
+        b.send(_msg(0x200))                      # never to the sender itself
+        assert heard == [0x101, 0x102, 0x103, 0x104, 0x105]
+        assert a.recv(0.01).arbitration_id == 0x200   # a has no notifier: queued
+        assert a.recv(0.01) is None
+        assert c.recv(0.01) is None              # another channel hears nothing
+    finally:
+        notifier.stop()
+        for bus in (a, b, c):
+            bus.shutdown()
+
+
+def test_a_shut_down_bus_refuses_to_send_and_is_not_delivered_to():
+    ch = _channel()
+    a, b = open_bus("synchronous", ch), open_bus("synchronous", ch)
+    b.shutdown()
+    a.send(_msg(0x123))                          # nobody listening: no error, no queue
+    a.shutdown()
+    with pytest.raises(can.CanOperationError):
+        a.send(_msg(0x123))
+
+
+def test_canopens_own_sdo_client_talks_to_a_local_node():
+    canopen = pytest.importorskip("canopen")
+    from spfinger.drivers.od import OD, object_dictionary
+
+    ch = _channel()
+    server_net, client_net = canopen.Network(open_bus("synchronous", ch)), \
+        canopen.Network(open_bus("synchronous", ch))
+    server_net.connect()
+    client_net.connect()
+    try:
+        local = canopen.LocalNode(5, object_dictionary(5))
+        server_net.add_node(local)
+        remote = canopen.RemoteNode(5, object_dictionary(5))
+        client_net.add_node(remote)
+        remote.sdo.RESPONSE_TIMEOUT = 0.2     # an answer is there at once, or never
+        remote.sdo[OD.SOFTWARE_LIMITS][1].raw = -12345
+        assert local.sdo[OD.SOFTWARE_LIMITS][1].raw == -12345
+        assert remote.sdo[OD.SOFTWARE_LIMITS][1].raw == -12345
+    finally:
+        for net in (server_net, client_net):
+            bus = net.bus
+            net.disconnect()
+            bus.shutdown()
+
+
+def _encoder_log(interface: str, cycles: int = 150) -> np.ndarray:
+    truth = default_truth()
+    out = []
+    with open_backend("can", truth, interface=interface, channel=_channel()) as (finger, _):
+        for k in range(cycles):
+            if k < 60:
+                finger.command_velocities([0.05 * np.sin(0.1 * k), -2.0, 1.5])
+            else:
+                finger.command_positions([-0.05, -4.0, -3.0])
+            finger.sync()
+            out.append(finger.read_encoders())
+    return np.array(out)
+
+
+def test_the_same_frames_as_the_threaded_virtual_bus():
+    # the driver waits for every drive's answer each cycle, so python-can's threaded
+    # virtual bus and the synchronous one must give the same readings to the last count:
+    # a bus that delivered SYNC before the targets sent ahead of it would not
+    sync = _encoder_log("synchronous")
+    np.testing.assert_array_equal(sync, _encoder_log("synchronous"))    # reproducible
+    np.testing.assert_array_equal(sync, _encoder_log("virtual"))
+    assert np.ptp(sync, axis=0).min() > 0    # every motor moved
