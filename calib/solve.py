@@ -102,6 +102,8 @@ def identify(problem: CalibrationProblem, z0: np.ndarray | None = None, *,
     z0 = z0.copy()
     z0[:q] = np.clip(z0[:q], 0.999 * lo[:q], 0.999 * hi[:q])
     cache: dict[str, object] = {}
+    # the residuals at the start and at the last few points the solver tried, by z
+    residuals: dict[bytes, np.ndarray] = {}
     t0 = time.perf_counter()
     calls = [0]
 
@@ -110,6 +112,9 @@ def identify(problem: CalibrationProblem, z0: np.ndarray | None = None, *,
         if cache.get("key") != key:
             r, J = problem.evaluate(z, jacobian=(jacobian == "exact"))
             cache.update(key=key, r=r, J=J)
+            if len(residuals) > 4:      # drop the oldest but the start
+                del residuals[next(k for k in residuals if k != start_key)]
+            residuals[key] = r
             calls[0] += 1
             if progress and calls[0] % 5 == 1:
                 rd = r[: problem.n_data]
@@ -124,6 +129,7 @@ def identify(problem: CalibrationProblem, z0: np.ndarray | None = None, *,
     nh = problem.h_cols.stop - problem.h_cols.start
     x_scale = np.concatenate([s, np.full(nb, 0.01), np.full(nh, 0.001),
                               np.concatenate([_meas_scale(b) for b in problem.blocks])])
+    start_key = z0.tobytes()
     res = least_squares(
         lambda z: both(z)[0], z0,
         jac=(lambda z: both(z)[1]) if jacobian == "exact" else "2-point",
@@ -137,8 +143,12 @@ def identify(problem: CalibrationProblem, z0: np.ndarray | None = None, *,
         if not partial:
             raise
         res.x = z0
-    r, _ = problem.evaluate(res.x, jacobian=False)
-    r_start, _ = problem.evaluate(z0, jacobian=False)
+    def residual(z: np.ndarray) -> np.ndarray:
+        # the solver evaluated its start and (nearly always) its end already
+        seen = residuals.get(z.tobytes())
+        return seen if seen is not None else problem.evaluate(z, jacobian=False)[0]
+
+    r, r_start = residual(res.x), residual(z0)
     rd = r[: problem.n_data]
     rms = float(math.sqrt(np.mean(rd**2)))
     if res.status < 0 or not np.isfinite(rms) or (res.status == 0 and not partial):

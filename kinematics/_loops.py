@@ -116,8 +116,7 @@ def _dot(a: np.ndarray, da: Tangent) -> Tangent:
     """``a · da`` for a (n, 3) value and a (n|1, 3, k) tangent → (n, k)."""
     if da is None:
         return None
-    out = a[:, 0, None] * da[:, 0] + a[:, 1, None] * da[:, 1] + a[:, 2, None] * da[:, 2]
-    return out if out.shape[0] == a.shape[0] else np.broadcast_to(out, (a.shape[0], out.shape[1]))
+    return a[:, 0, None] * da[:, 0] + a[:, 1, None] * da[:, 1] + a[:, 2, None] * da[:, 2]
 
 
 class LoopSolution:
@@ -212,7 +211,6 @@ def solve_loop(U: np.ndarray, dU: Tangent, V: np.ndarray, dV: Tangent,
         dmin = np.sqrt(np.maximum(base - 2 * R, 0.0))
         dmax = np.sqrt(np.maximum(base + 2 * R, 0.0))
         gap = np.where(bad, np.where(length > dmax, length - dmax, length - dmin), 0.0)
-    V = np.broadcast_to(V, U.shape)
     dtheta = None
     if dU is not None or dV is not None or dlength is not None:
         c, s = np.cos(theta), np.sin(theta)
@@ -222,8 +220,7 @@ def solve_loop(U: np.ndarray, dU: Tangent, V: np.ndarray, dV: Tangent,
         denom = W[:, 0] * KV[:, 0] + W[:, 1] * KV[:, 1] + W[:, 2] * KV[:, 2]
         RtW = rot_x(c, -s, W)
         num = add(_dot(W, dU), None if dV is None else -_dot(RtW, dV),
-                  None if dlength is None else -length * np.broadcast_to(
-                      dlength, (U.shape[0], dlength.shape[-1])))
+                  None if dlength is None else -length * dlength[None, :])
         with np.errstate(divide="ignore", invalid="ignore"):
             dtheta = num / denom[:, None]
         if clamp and bad.any():

@@ -167,22 +167,41 @@ class FingerModel:
         if branches is None:
             branches = self._derive_branches(home)
         self.branches: tuple[int, int, int, int] = tuple(int(b) for b in branches)  # type: ignore[assignment]
-        try:
-            ev = self.evaluate(home)
-        except LoopClosureError as exc:
-            raise ParameterError(f"geometry does not close at the motor offsets: {exc}") from None
-        self.home_joints = ev.joints[0]
-        self.home_tip = ev.tip[0]
-        # Q2M needs the side of each slider rod and the branch of loop 3 run backwards;
-        # both follow from the home pose, so they are derived rather than stored.
-        q1, q2, _, _, beta = self.home_joints
-        A = self._point_A(np.array([q1]), np.array([q2]))
-        self._slider_side2 = 1.0 if self.P2[2] - A[0, 2] >= 0 else -1.0
-        B = self._point_B(A, np.array([q1]), np.array([q2]), np.array([beta]))
-        self._slider_side3 = 1.0 if self.P3[2] - B[0, 2] >= 0 else -1.0
-        self._beta_branch = self._derive_beta_branch(self.home_joints[2], beta)
+        self._inverse_modes: tuple[float, float, int] | None = None
         self._ik_table: tuple[np.ndarray, np.ndarray] | None = None
         self._one_pose: SinglePose | None = None
+        # the home pose on the one-pose path: a fit builds hundreds of models, and the
+        # batched evaluation of one pose cost most of their construction
+        try:
+            self.home_joints = self.one_pose.joints_from_motors(home[0])
+            self.home_tip = self.one_pose.tip_from_motors(home[0])
+        except LoopClosureError as exc:
+            raise ParameterError(f"geometry does not close at the motor offsets: {exc}") from None
+
+    @property
+    def _slider_side2(self) -> float:
+        return self._inverse()[0]
+
+    @property
+    def _slider_side3(self) -> float:
+        return self._inverse()[1]
+
+    @property
+    def _beta_branch(self) -> int:
+        return self._inverse()[2]
+
+    def _inverse(self) -> tuple[float, float, int]:
+        """The side of each slider rod and the branch of loop 3 run backwards, which Q2M
+        and IK need. Both follow from the home pose, so they are derived rather than
+        stored; on first use, since a fit builds hundreds of models that never invert."""
+        if self._inverse_modes is None:
+            q1, q2, _, _, beta = self.home_joints
+            A = self._point_A(np.array([q1]), np.array([q2]))
+            B = self._point_B(A, np.array([q1]), np.array([q2]), np.array([beta]))
+            self._inverse_modes = (1.0 if self.P2[2] - A[0, 2] >= 0 else -1.0,
+                                   1.0 if self.P3[2] - B[0, 2] >= 0 else -1.0,
+                                   self._derive_beta_branch(self.home_joints[2], beta))
+        return self._inverse_modes
 
     @property
     def one_pose(self) -> SinglePose:
@@ -323,7 +342,7 @@ class FingerModel:
         cb, sb = np.cos(beta), np.sin(beta)
 
         # loop 3: |OA + Rx(β) AC - OD - Rx(q3) DF| = l4 (depends on β only)
-        AC = np.broadcast_to(self.AC, (n, 3))
+        AC = self.AC[None, :]       # a constant row broadcasts over the batch
         RAC, dRAC = L.rotate_x(cb, sb, AC, pvec("AC"), dbeta)
         U3 = RAC + (self.OA - self.OD)
         dU3 = L.add(dRAC, pvec("OA"), None if pvec("OD") is None else -pvec("OD"))
@@ -368,7 +387,7 @@ class FingerModel:
         ``p = OD + Rx(q3)(DG + Rx(q4) GI)``.
         """
         n = c3.shape[0]
-        DE = np.broadcast_to(self.DE, (n, 3))
+        DE = self.DE[None, :]
         RDE, dRDE = L.rotate_x(c3, s3, DE, seeds.vec("DE"), dq3, sign=-1.0)
         dDG = seeds.vec("DG")
         sol = L.solve_loop(RDE - self.DG, L.add(dRDE, None if dDG is None else -dDG),
@@ -376,7 +395,7 @@ class FingerModel:
                            seeds.scalar(_LEN_INDEX["l5"]), self.branches[3], clamp)
         q4, dq4 = sol.theta, sol.dtheta
         c4, s4 = np.cos(q4), np.sin(q4)
-        GI = np.broadcast_to(self.GI, (n, 3))
+        GI = self.GI[None, :]
         w2, dw2 = L.rotate_x(c4, s4, GI, seeds.vec("GI"), dq4)
         w3, dw3 = L.rotate_x(c3, s3, w2 + self.DG, L.add(dw2, dDG), dq3)
         return sol, w3 + self.OD, L.add(dw3, seeds.vec("OD"))

@@ -99,7 +99,8 @@ class SinglePose:
     ----------
     model : FingerModel
         The finger; its geometry, branches, slider sides and IK table are used as they
-        are, so both give the same answers (to rounding; tested).
+        are, so both give the same answers (to rounding; tested). The model builds its
+        home pose with this class, so only its geometry may be read here at construction.
     """
 
     def __init__(self, model: FingerModel) -> None:
@@ -113,15 +114,12 @@ class SinglePose:
         self._o = tuple(float(x) for x in model.o)
         self._r = model.r
         self._b = model.branches
-        self._beta_branch = model._beta_branch
-        self._side2, self._side3 = model._slider_side2, model._slider_side3
         self._OA_OD = _sub(self._OA, self._OD)
         # per rod (row 0: l2 at A, row 1: l3 at B), as (2, 1) columns that broadcast
         (self._Vx, self._Vy, self._Vz) = (np.array([[self._OA[i]], [self._AB[i]]])
                                           for i in range(3))
         self._Px, self._Py = (np.array([[self._P2[i]], [self._P3[i]]]) for i in range(2))
         self._rods_L2 = np.array([[self._l2 ** 2], [self._l3 ** 2]])
-        self._rods_side = np.array([[self._side2], [self._side3]])
         self._rods_offset = np.array([[self._o[1] - self._P2[2]], [self._o[2] - self._P3[2]]])
         lim = model.params.limits
         self._lim = [(float(a) - 1e-9, float(b) + 1e-9) for a, b in lim]
@@ -226,8 +224,9 @@ class SinglePose:
         A = _ry(c1, s1, _rx(c2, s2, self._OA))
         B = _add(A, _ry(c1, s1, _rx(c2, s2, _rx(math.cos(beta), math.sin(beta), self._AB))))
         out = [self._o[0] + q1 / self._r]
-        for P, pt, length, side, col, loop in ((self._P2, A, self._l2, self._side2, 1, 1),
-                                               (self._P3, B, self._l3, self._side3, 2, 2)):
+        side2, side3, _ = self.model._inverse()
+        for P, pt, length, side, col, loop in ((self._P2, A, self._l2, side2, 1, 1),
+                                               (self._P3, B, self._l3, side3, 2, 2)):
             dx, dy = P[0] - pt[0], P[1] - pt[1]
             disc = length * length - dx * dx - dy * dy
             if disc < 0.0:
@@ -298,7 +297,7 @@ class SinglePose:
             q1, q2, q3 = q1 + step3[0], q2 + step3[1], q3 + step3[2]
         q4, _, _ = self._distal(q3)
         F = _add(_rx(math.cos(q3), math.sin(q3), self._DF), self._OD)
-        beta, _ = _loop(_sub(F, self._OA), self._AC, self._l4, self._beta_branch)
+        beta, _ = _loop(_sub(F, self._OA), self._AC, self._l4, self.model._beta_branch)
         if beta != beta:
             raise UnreachableError(f"fingertip point {list(X)} mm: loop 3 cannot be run "
                                    "backwards there")
@@ -357,7 +356,8 @@ class SinglePose:
             raise LoopClosureError(int(rod) + 1, int(k), f"sample {k} of the joint line",
                                    math.sqrt(self._rods_L2[rod, 0])
                                    - math.hypot(dx[rod, k], dy[rod, k]), what="at")
-        return dx, dy, self._rods_side * np.sqrt(disc)
+        side2, side3, _ = self.model._inverse()
+        return dx, dy, np.array([[side2], [side3]]) * np.sqrt(disc)
 
     def motors_on_joint_line(self, q_cur: object, q_goal: object, n: int) -> np.ndarray:
         """Q2M at ``Q_cur + (k/n)(Q_goal − Q_cur)``, k = 0..n: the joint planner's path.
