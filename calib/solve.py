@@ -66,7 +66,8 @@ class Fit:
 def identify(problem: CalibrationProblem, z0: np.ndarray | None = None, *,
              loss: str = "linear", f_scale: float = 3.0, max_nfev: int = 100,
              jacobian: str = "exact", max_rms_sigma: float | None = 10.0,
-             progress: Callable[[str], None] | None = None, partial: bool = False) -> Fit:
+             progress: Callable[[str], None] | None = None, partial: bool = False,
+             box_warning: bool = True, tol: float = 1e-10) -> Fit:
     """Fit the free parameters and the measurement models.
 
     Parameters
@@ -85,6 +86,13 @@ def identify(problem: CalibrationProblem, z0: np.ndarray | None = None, *,
         An intermediate stage of :func:`identify_staged`, continued from its result: return
         the fit where ``max_nfev`` stopped it (``status`` 0) and do not require every
         measured pose to close, instead of raising.
+    box_warning : bool
+        Look over a grid of the motor box for poses the fitted finger cannot close (a
+        warning); off for fits nobody reads the warnings of (cross-validation folds).
+    tol : float
+        scipy's ``ftol``, ``xtol`` and ``gtol``. A fold of cross-validation, started at the
+        fit on all the data, needs far less than the final fit: its held-out residuals
+        change in the fifth decimal of a mm between 1e-6 and 1e-10.
 
     Raises
     ------
@@ -134,7 +142,7 @@ def identify(problem: CalibrationProblem, z0: np.ndarray | None = None, *,
         lambda z: both(z)[0], z0,
         jac=(lambda z: both(z)[1]) if jacobian == "exact" else "2-point",
         method="trf", loss=loss, f_scale=f_scale, bounds=(lo, hi), x_scale=x_scale,
-        max_nfev=max_nfev, xtol=1e-10, ftol=1e-10, gtol=1e-10)
+        max_nfev=max_nfev, xtol=tol, ftol=tol, gtol=tol)
     try:
         problem.model_at(res.x)
     except CalibrationError:
@@ -161,7 +169,7 @@ def identify(problem: CalibrationProblem, z0: np.ndarray | None = None, *,
                                f"{res.nfev} evaluations (wrong units, wrong nominal, or data "
                                "from another finger?)")
     # an intermediate stage may stop where a measured pose does not close yet
-    warnings = () if partial else check_closable(problem, res.x)
+    warnings = () if partial else check_closable(problem, res.x, box=box_warning)
     warnings += _at_bounds(problem, res.x, lo, hi)
     outliers = _outliers(problem, rd)
     return Fit(res.x, float(res.cost), rms, int(res.nfev), int(res.njev or 0),
@@ -337,12 +345,12 @@ def _meas_scale(block: object) -> np.ndarray:
     return np.full(n, 0.01) if n != 6 else np.array([0.01, 0.01, 0.01, 1.0, 1.0, 1.0])
 
 
-def check_closable(problem: CalibrationProblem, z: np.ndarray, grid: int = 9
-                   ) -> tuple[str, ...]:
+def check_closable(problem: CalibrationProblem, z: np.ndarray, grid: int = 9,
+                   box: bool = True) -> tuple[str, ...]:
     """The finger at z must close every loop at every measured pose (else CalibrationError:
-    the data came from there). Over a grid of the motor box, poses where it would not are
-    returned as a warning: the limits reach further than this finger can (or the fit is
-    uncertain there), and should be narrowed."""
+    the data came from there). With ``box``, poses of a grid over the motor box where it
+    would not are returned as a warning: the limits reach further than this finger can (or
+    the fit is uncertain there), and should be narrowed."""
     model = problem.model_at(z)
     for b in problem.blocks:
         M, _ = problem.joint_side(z, b.dataset)
@@ -353,6 +361,8 @@ def check_closable(problem: CalibrationProblem, z: np.ndarray, grid: int = 9
             raise CalibrationError(
                 f"the fit leaves loop {ev.failed_loop[i]} unclosable at {b.dataset.where(i)} of "
                 f"{b.dataset.source} (motors {np.round(M[i], 4).tolist()})")
+    if not box:
+        return ()
     lim = problem.nominal.limits
     axes = [np.linspace(a, b, grid) for a, b in lim]
     box = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)

@@ -26,6 +26,8 @@ from spfinger.calib.uncertainty import crb_floor
 __all__ = ["Scores", "cross_validate", "fit_variants", "score", "summarise"]
 
 VARIANTS = ("nominal", "registration_only", "calibrated")
+#: solver tolerance of the fold fits (see :func:`spfinger.calib.solve.identify`)
+FOLD_TOL = 1e-6
 
 
 @dataclass(frozen=True)
@@ -61,7 +63,8 @@ def fit_variants(problem: CalibrationProblem, z_cal: np.ndarray | None = None,
     (a z of ``problem``) is given."""
     none_free = problem.with_free(np.zeros_like(problem.free))
     z_nom = none_free.initial()
-    z_reg = identify(none_free, z_nom, max_rms_sigma=None).z
+    z_reg = identify(none_free, z_nom, max_rms_sigma=None, box_warning=False,
+                     tol=FOLD_TOL).z
     if z_cal is None:
         z_cal = identify(problem, **fit_options).z  # type: ignore[arg-type]
     return {"nominal": (none_free, z_nom), "registration_only": (none_free, z_reg),
@@ -122,7 +125,8 @@ def cross_validate(problem: CalibrationProblem, k: int = 5, seed: int = 0,
         sub = problem.with_datasets(train)
         z0 = None if start is None else sub.initial(problem.corrections(start))
         variants = fit_variants(sub, None if z0 is None else
-                                identify(sub, z0, **fit_options).z,  # type: ignore[arg-type]
+                                identify(sub, z0, box_warning=False,  # type: ignore[arg-type]
+                                         tol=FOLD_TOL, **fit_options).z,
                                 **fit_options)
         held = [(i, ds) for i, ds in enumerate(test) if len(ds)]
         for v, n in score(variants, held).norms.items():
