@@ -5,7 +5,7 @@ from __future__ import annotations
 import logging
 import queue
 import threading
-from typing import Any
+from typing import Any, ClassVar
 
 import can
 
@@ -38,7 +38,7 @@ class SynchronousBus(can.BusABC):
 
     # channel → its buses, replaced (never changed in place) on join and leave, so that
     # send reads it without a lock
-    _channels: dict[str, tuple[SynchronousBus, ...]] = {}
+    _channels: ClassVar[dict[str, tuple[SynchronousBus, ...]]] = {}
     _registry_lock = threading.Lock()
 
     def __init__(self, channel: str = "spfinger", **kwargs: Any) -> None:

@@ -345,8 +345,8 @@ def read_table(path: str | os.PathLike[str], required: tuple[str, ...],
             raise InputError(f"unknown column (expected {[*required, *optional]})",
                              source=src, line=header_line, column=unknown[0])
     # The rows are split here, once, line by line, so that a row of the wrong length is
-    # named by its editor line (pandas would pad short rows silently and number long ones
-    # its own way); pandas then converts the cells.
+    # named by its editor line; each cell is then converted on its own, so that a bad one
+    # is named by line, column and value.
     body = lines[first + 1:]
     keep = [i for i, ln in enumerate(body) if ln.strip()]
     if not keep:

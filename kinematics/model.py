@@ -386,7 +386,6 @@ class FingerModel:
         Loop 4 in the middle frame: ``|Rx(-q3) DE - DG - Rx(q4) GH| = l5``; then
         ``p = OD + Rx(q3)(DG + Rx(q4) GI)``.
         """
-        n = c3.shape[0]
         DE = self.DE[None, :]
         RDE, dRDE = L.rotate_x(c3, s3, DE, seeds.vec("DE"), dq3, sign=-1.0)
         dDG = seeds.vec("DG")

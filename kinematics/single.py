@@ -148,7 +148,7 @@ class SinglePose:
         c3, s3 = math.cos(q3), math.sin(q3)
         RDE = _rx(c3, -s3, self._DE)
         U = _sub(RDE, self._DG)
-        q4, ratio = _loop(U, self._GH, self._l5, self._b[3])
+        q4, _ = _loop(U, self._GH, self._l5, self._b[3])
         if q4 != q4:
             raise LoopClosureError(4, None, np.array([q3]), self._gap(U, self._GH, self._l5),
                                    what="q3")

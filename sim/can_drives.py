@@ -294,7 +294,7 @@ class SimulatedBusDrives:
 
     Parameters
     ----------
-    bus : a python-can bus (e.g. ``open_bus("synchronous", "spfinger")`` or python-can's ``virtual``).
+    bus : a python-can bus (``open_bus("synchronous", ch)``, python-can's ``virtual``, ...).
     finger : the simulated finger whose axes the drives move (its period is the cycle).
     node_ids : drive node ids for m1, m2, m3.
     """

@@ -4,10 +4,12 @@ from spfinger.commands import (
     calib_cmds,
     data_cmds,
     demo,
+    device_cmds,
     drive_cmds,
     kinematics_cmds,
     run_cmds,
     sim_cmds,
 )
 
-COMMAND_MODULES = (demo, data_cmds, kinematics_cmds, sim_cmds, calib_cmds, drive_cmds, run_cmds)
+COMMAND_MODULES = (demo, data_cmds, kinematics_cmds, sim_cmds, device_cmds, calib_cmds,
+                   drive_cmds, run_cmds)

@@ -1,0 +1,489 @@
+"""Stage "collect", the device side: read a measuring device's recording and pair it with
+the motor log of a ``spfinger collect`` run into a calibration dataset.
+
+Formats (:func:`read_recording`):
+
+- ``generic``: a CSV with a time column (``t`` or ``time``, s) and ``x,y,z``; an empty
+  cell is a missing sample; an optional ``pose`` column pairs by pose id instead of time;
+- ``motive``: an OptiTrack Motive CSV export (its metadata line with ``Length Units``, the
+  Type/Name/ID and Position rows, ``Frame,Time (Seconds),X,Y,Z``; blank cells where the
+  marker was occluded), one marker or rigid body chosen by name;
+- ``c3d``: a C3D file (read with the ``c3d`` library): one point label, its rate and first
+  frame, residual < 0 = missing.
+
+The device's own frame and axis convention (Motive's Y up) need no handling: the
+calibration fits the device's registration. Lengths are converted to mm.
+
+Time alignment (:func:`align`): the finger rests at every pose and the log says when (its
+settle windows, on the control loop's clock); the device sees the rests too. A coarse clock
+offset comes from cross-correlating the device's motion with the log's; then, pose by pose,
+the moment the tip leaves its rest (the log's window end: the next move starts there) is
+found in the device's track, and a line through those moments gives the offset and the
+drift of the device's clock, with the scatter as their uncertainty.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+import struct
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from spfinger.kinematics.errors import InputError
+from spfinger.kinematics.fileio import read_table, read_text
+
+__all__ = ["FORMATS", "Alignment", "Recording", "align", "pair", "read_motor_log",
+           "read_recording"]
+
+FORMATS = ("generic", "motive", "c3d")
+_LENGTH = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "in": 25.4}
+_MOTIVE_UNITS = {"millimeters": 1.0, "centimeters": 10.0, "meters": 1000.0}
+LOG_COLUMNS = ("pose", "approach", "m1", "m2", "m3", "t_start", "t_end", "t_leave")
+
+
+@dataclass(frozen=True)
+class Recording:
+    """A device's samples of the fingertip.
+
+    Attributes
+    ----------
+    t : (n,) s on the device's clock. points : (n, 3) mm in the device's frame, NaN rows
+    where the point was not seen. source : the file. rate : Hz if the file states it.
+    pose : (n,) pose ids when the device recorded them (pairing by pose id), else None.
+    """
+
+    t: np.ndarray
+    points: np.ndarray
+    source: str
+    rate: float | None = None
+    pose: np.ndarray | None = None
+
+
+def _float_cell(cell: str, src: str, line: int, column: str) -> float:
+    text = cell.strip()
+    if not text:
+        return math.nan
+    try:
+        v = float(text)
+    except ValueError:
+        raise InputError("not a number", source=src, line=line, column=column,
+                         value=cell) from None
+    if not math.isfinite(v):
+        raise InputError("must be finite", source=src, line=line, column=column, value=cell)
+    return v
+
+
+def _rows(path: str) -> list[list[str]]:
+    return list(csv.reader(read_text(path).splitlines()))
+
+
+def _read_generic(path: str, length_unit: str) -> Recording:
+    rows = _rows(path)
+    first = next((i for i, r in enumerate(rows) if any(c.strip() for c in r)), None)
+    if first is None:
+        raise InputError("file is empty (no header row)", source=path)
+    names = [c.strip().lower() for c in rows[first]]
+    tcol = next((c for c in ("t", "time") if c in names), None)
+    for col in (tcol or "t", "x", "y", "z"):
+        if col not in names:
+            raise InputError(f"missing column (header has {rows[first]})", source=path,
+                             line=first + 1, column=col)
+    idx = [names.index(c) for c in (tcol, "x", "y", "z")]  # type: ignore[arg-type]
+    pidx = names.index("pose") if "pose" in names else None
+    t, pts, pose = [], [], []
+    for k, row in enumerate(rows[first + 1:], start=first + 2):
+        if not any(c.strip() for c in row):
+            continue
+        if len(row) != len(names):
+            raise InputError(f"row has {len(row)} values, the header {len(names)}",
+                             source=path, line=k)
+        tv = _float_cell(row[idx[0]], path, k, tcol)  # type: ignore[arg-type]
+        if math.isnan(tv):
+            raise InputError("empty cell", source=path, line=k, column=tcol)
+        t.append(tv)
+        pts.append([_float_cell(row[j], path, k, c) for j, c in zip(idx[1:], "xyz",
+                                                                   strict=True)])
+        if pidx is not None:
+            pose.append(_float_cell(row[pidx], path, k, "pose"))
+    if not t:
+        raise InputError("file has a header but no data rows", source=path)
+    return Recording(np.array(t), np.array(pts) * _LENGTH[length_unit], path,
+                     pose=np.array(pose) if pidx is not None else None)
+
+
+def _read_motive(path: str, marker: str | None) -> Recording:
+    rows = _rows(path)
+    if not rows or len(rows[0]) < 2 or rows[0][0].strip() != "Format Version":
+        raise InputError("not a Motive CSV export (its first line starts with "
+                         "'Format Version')", source=path, line=1)
+    meta = dict(zip(rows[0][0::2], rows[0][1::2], strict=False))
+    unit = meta.get("Length Units", "Millimeters").strip().lower()
+    if unit not in _MOTIVE_UNITS:
+        raise InputError("unknown Length Units (Millimeters, Centimeters or Meters)",
+                         source=path, line=1, column="Length Units", value=unit)
+    head = next((i for i, r in enumerate(rows) if len(r) > 1 and r[0].strip() == "Frame"
+                 and r[1].strip().startswith("Time")), None)
+    label = {r[1].strip(): (i, r) for i, r in enumerate(rows[:head] if head else [])
+             if len(r) > 1 and not r[0].strip()}
+    if head is None or not {"Type", "Name"} <= label.keys():
+        raise InputError("Motive header rows not found (Type, Name, ... then "
+                         "'Frame,Time (Seconds),X,Y,Z')", source=path)
+    types, names = label["Type"][1], label["Name"][1]
+    kinds = rows[head - 1]                 # Position / Rotation / Mean Marker Error ...
+    axes = [c.strip() for c in rows[head]]
+    found = sorted({names[j].strip() for j in range(2, len(names))
+                    if types[j].strip() in ("Marker", "Rigid Body")
+                    and j < len(kinds) and kinds[j].strip() == "Position"})
+    if not found:
+        raise InputError("no marker or rigid body position in the export", source=path,
+                         line=head)
+    if marker is None and len(found) > 1:
+        raise InputError(f"several markers/rigid bodies ({', '.join(found)}): name one with "
+                         "--marker", source=path, line=head)
+    name = marker or found[0]
+    if name not in found:
+        raise InputError(f"no marker or rigid body {name!r} (there are {', '.join(found)})",
+                         source=path, line=label["Name"][0] + 1, column="--marker")
+    cols = {}
+    for j in range(2, len(names)):
+        if names[j].strip() == name and kinds[j].strip() == "Position" and axes[j] in "XYZ":
+            cols.setdefault(axes[j], j)
+    if sorted(cols) != ["X", "Y", "Z"]:
+        raise InputError(f"{name!r} has no X, Y and Z position columns", source=path,
+                         line=head + 1)
+    t, pts = [], []
+    for k, row in enumerate(rows[head + 1:], start=head + 2):
+        if not any(c.strip() for c in row):
+            continue
+        if len(row) < len(axes):
+            row = row + [""] * (len(axes) - len(row))    # Motive trims trailing blanks
+        t.append(_float_cell(row[1], path, k, "Time (Seconds)"))
+        pts.append([_float_cell(row[cols[a]], path, k, f"{name} {a}") for a in "XYZ"])
+    if not t:
+        raise InputError("the export has no frames", source=path)
+    rate = None
+    try:
+        rate = float(meta.get("Export Frame Rate", ""))
+    except ValueError:
+        pass
+    return Recording(np.array(t), np.array(pts) * _MOTIVE_UNITS[unit], path, rate)
+
+
+def _read_c3d(path: str, marker: str | None) -> Recording:
+    import warnings
+
+    import c3d
+
+    try:
+        with open(path, "rb") as fh, warnings.catch_warnings():
+            warnings.simplefilter("ignore")          # "no analog data": not needed here
+            reader = c3d.Reader(fh)
+            labels = [s.strip() for s in reader.point_labels]
+            if marker is None and len(labels) > 1:
+                raise InputError(f"several points ({', '.join(labels)}): name one with "
+                                 "--marker", source=path)
+            name = marker or labels[0]
+            if name not in labels:
+                raise InputError(f"no point {name!r} (there are {', '.join(labels)})",
+                                 source=path, column="--marker")
+            j = labels.index(name)
+            units = reader.get("POINT:UNITS")
+            unit = units.string_value.strip().lower() if units is not None else "mm"
+            rate, first = float(reader.point_rate), int(reader.first_frame)
+            frames, pts = [], []
+            for frame, points, _ in reader.read_frames():
+                frames.append(frame)
+                p = points[j]
+                pts.append(p[:3] if p[3] >= 0 else [math.nan] * 3)
+    except InputError:
+        raise
+    except (OSError, ValueError, KeyError, IndexError, struct.error) as exc:
+        raise InputError(f"not a readable C3D file ({exc})", source=path) from None
+    if unit not in _LENGTH:
+        raise InputError("unknown POINT:UNITS (mm, cm, m)", source=path, column="POINT:UNITS",
+                         value=unit)
+    if not frames:
+        raise InputError("the C3D file has no frames", source=path)
+    t = (np.array(frames, dtype=float) - first) / rate
+    return Recording(t, np.array(pts, dtype=float) * _LENGTH[unit], path, rate)
+
+
+def read_recording(path: str | os.PathLike[str], fmt: str, *, marker: str | None = None,
+                   length_unit: str = "mm") -> Recording:
+    """Read a device recording (see the module docstring for the formats).
+
+    Parameters
+    ----------
+    fmt : one of :data:`FORMATS`.
+    marker : the marker / rigid body / point label (Motive, C3D) when there are several.
+    length_unit : the generic CSV's unit (mm, cm, m, in); Motive and C3D state theirs.
+
+    Raises
+    ------
+    InputError
+        One line naming the file (line, column, value where there is one).
+    """
+    src = os.fspath(path)
+    if fmt not in FORMATS:
+        raise InputError(f"unknown format {fmt!r} ({', '.join(FORMATS)})", column="--from",
+                         value=fmt)
+    if not os.path.isfile(src):
+        raise InputError("no such file", source=src)
+    if fmt == "generic":
+        if length_unit not in _LENGTH:
+            raise InputError(f"unknown length unit ({', '.join(_LENGTH)})",
+                             column="--length-unit", value=length_unit)
+        rec = _read_generic(src, length_unit)
+    elif fmt == "motive":
+        rec = _read_motive(src, marker)
+    else:
+        rec = _read_c3d(src, marker)
+    if np.any(np.diff(rec.t) <= 0):
+        k = int(np.argmax(np.diff(rec.t) <= 0)) + 1
+        raise InputError(f"time does not increase at sample {k} ({rec.t[k]} s after "
+                         f"{rec.t[k - 1]} s)", source=src)
+    return rec
+
+
+@dataclass(frozen=True)
+class MotorLog:
+    """The rest windows of a ``spfinger collect`` run (one row per recorded pose).
+
+    Attributes: pose, approach (n,); motors (n, 3); t_start, t_end (n,) s on the control
+    loop's clock, the window the readings were averaged over; t_leave (n,) s, when the
+    move away from the pose was commanded (after a dwell past t_end); lines (n,) the log's
+    line of each row; source.
+    """
+
+    pose: np.ndarray
+    approach: np.ndarray
+    motors: np.ndarray
+    t_start: np.ndarray
+    t_end: np.ndarray
+    t_leave: np.ndarray
+    lines: np.ndarray
+    source: str
+
+
+def read_motor_log(path: str | os.PathLike[str]) -> MotorLog:
+    """Read a ``spfinger collect`` log (columns :data:`LOG_COLUMNS`, others ignored)."""
+    cols = read_table(path, LOG_COLUMNS)
+    src = os.fspath(path)
+    for early, late in (("t_start", "t_end"), ("t_end", "t_leave")):
+        bad = np.flatnonzero(cols[late] < cols[early])
+        if bad.size:
+            raise InputError(f"{late} must not come before {early}", source=src,
+                             line=cols.line_of(int(bad[0])), column=late,
+                             value=float(cols[late][bad[0]]))
+    return MotorLog(cols["pose"].astype(int), cols["approach"].astype(int),
+                    np.column_stack([cols["m1"], cols["m2"], cols["m3"]]),
+                    cols["t_start"], cols["t_end"], cols["t_leave"], cols.lines, src)
+
+
+@dataclass(frozen=True)
+class Alignment:
+    """``t_device = offset + scale · t_log``.
+
+    Attributes
+    ----------
+    offset : s. scale : 1 + drift. offset_sigma : s (standard error at the log's mid-run).
+    drift_ppm : (scale − 1)·1e6. residual_s : RMS of the per-pose edge times about the
+    line. poses : how many rest edges the line went through.
+    """
+
+    offset: float
+    scale: float
+    offset_sigma: float
+    residual_s: float
+    poses: int
+    t_mid: float = 0.0
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def drift_ppm(self) -> float:
+        return (self.scale - 1.0) * 1e6
+
+    def to_device(self, t: np.ndarray | float) -> np.ndarray:
+        return self.offset + self.scale * np.asarray(t, dtype=float)
+
+
+def _filled(rec: Recording) -> np.ndarray:
+    """The points with missing samples filled from the last seen (for motion signals)."""
+    p = rec.points.copy()
+    ok = np.all(np.isfinite(p), axis=1)
+    if not ok.any():
+        raise InputError("the recording never sees the point", source=rec.source)
+    idx = np.where(ok, np.arange(len(p)), 0)
+    np.maximum.accumulate(idx, out=idx)
+    p = p[idx]
+    p[: int(np.argmax(ok))] = p[int(np.argmax(ok))]
+    return p
+
+
+def _coarse_offset(rec: Recording, log: MotorLog, step: float = 0.01) -> float:
+    """The offset that best lines up the device's motion with the log's moves (the time
+    between rest windows), by cross-correlation on a common grid of ``step`` s."""
+    p = _filled(rec)
+    grid_d = np.arange(rec.t[0], rec.t[-1], step)
+    pd = np.stack([np.interp(grid_d, rec.t, p[:, k]) for k in range(3)], axis=1)
+    w = max(int(round(0.05 / step)), 1)
+    speed = np.linalg.norm(pd[2 * w:] - pd[:-2 * w], axis=1)
+    dev = np.zeros(len(grid_d))
+    dev[w:-w] = speed
+    dev = np.minimum(dev, np.quantile(dev, 0.9))   # spikes and long moves weigh alike
+    grid_l = np.arange(log.t_start[0] - 2.0, log.t_leave[-1] + 2.0, step)
+    moving = np.ones(len(grid_l))
+    for a, b in zip(log.t_start, log.t_leave, strict=True):
+        moving[(grid_l >= a) & (grid_l <= b)] = 0.0
+    x, y = dev - dev.mean(), moving - moving.mean()
+    n = len(x) + len(y)
+    c = np.fft.irfft(np.fft.rfft(x, n) * np.conj(np.fft.rfft(y, n)), n)
+    lag = int(np.argmax(c))
+    if lag > len(x):
+        lag -= n
+    return float(grid_d[0] + lag * step - grid_l[0])
+
+
+def _leave_times(rec: Recording, log: MotorLog, offset: float, scale: float
+                 ) -> np.ndarray:
+    """Device time at which the tip leaves the rest of each window (NaN where not found).
+
+    Along the direction it leaves in, the tip's displacement from its rest point is noise
+    until the move starts at t0 and grows like (t − t0)² at first (the drives accelerate).
+    A crossing of five times the rest noise (for three samples running) brackets t0; the
+    hinge ``c·max(t − t0, 0)²`` fitted to the samples up to the crossing then places it
+    (a threshold alone would find the move late by the time it takes to cross).
+    """
+    out = np.full(len(log.t_end), np.nan)
+    ok = np.all(np.isfinite(rec.points), axis=1)
+    for i, (a, b, leave) in enumerate(zip(log.t_start, log.t_end, log.t_leave, strict=True)):
+        ta, tb, tl = (offset + scale * v for v in (a, b, leave))
+        inside = ok & (rec.t >= ta + 0.1 * (tb - ta)) & (rec.t <= tb)
+        if np.count_nonzero(inside) < 5:
+            continue
+        rest = rec.points[inside].mean(axis=0)
+        near = np.flatnonzero(ok & (rec.t > tb) & (rec.t < tl + 1.0))
+        if near.size < 10:
+            continue
+        far = rec.points[near[-5:]].mean(axis=0) - rest
+        if np.linalg.norm(far) < 0.05:          # it hardly moves: no edge to find
+            continue
+        u = far / np.linalg.norm(far)
+        noise = float(np.std((rec.points[inside] - rest) @ u)) + 1e-6
+        s = (rec.points[near] - rest) @ u
+        above = s > 5 * noise
+        k = next((j for j in range(len(s) - 2) if above[j] and above[j + 1] and above[j + 2]),
+                 None)
+        if k is None:
+            continue
+        t, y = rec.t[near[: k + 1]], s[: k + 1]
+        best = (math.inf, math.nan)
+        for t0 in np.linspace(t[-1] - 0.25, t[-1], 51):
+            h = np.maximum(t - t0, 0.0) ** 2
+            hh = float(h @ h)
+            if hh == 0.0:
+                continue
+            c = max(float(h @ y) / hh, 0.0)
+            r = float(np.sum((y - c * h) ** 2))
+            if r < best[0]:
+                best = (r, float(t0))
+        out[i] = best[1]
+    return out
+
+
+def align(rec: Recording, log: MotorLog) -> Alignment:
+    """The device clock against the log's (see the module docstring).
+
+    Raises
+    ------
+    InputError
+        When fewer than three rests can be found in the recording.
+    """
+    offset, scale = _coarse_offset(rec, log), 1.0
+    for _ in range(3):
+        edges = _leave_times(rec, log, offset, scale)
+        good = np.isfinite(edges)
+        for _trim in range(3):       # a robust line: drop edges far off it, refit
+            if np.count_nonzero(good) < 3:
+                raise InputError(f"only {int(np.count_nonzero(good))} rests of the "
+                                 f"{len(edges)} in the log found in the recording: is it "
+                                 "the same run?", source=rec.source)
+            te, td = log.t_leave[good], edges[good]
+            A = np.column_stack([np.ones_like(te), te])
+            (offset, scale), *_ = np.linalg.lstsq(A, td, rcond=None)
+            res = td - (offset + scale * te)
+            s = float(np.sqrt(np.mean(res**2)))
+            keep = np.abs(edges - (offset + scale * log.t_leave)) <= max(4 * s, 0.02)
+            if np.array_equal(keep & good, good):
+                break
+            good &= keep
+    te = log.t_leave[good]
+    n = te.size
+    resid = float(np.sqrt(np.sum(res**2) / max(n - 2, 1)))
+    t_mid = float(te.mean())
+    # standard error of the line at the mean time (offset there, drift taken out)
+    sigma = resid / math.sqrt(n)
+    return Alignment(float(offset), float(scale), sigma, resid, int(n), t_mid)
+
+
+@dataclass(frozen=True)
+class Paired:
+    """The dataset rows :func:`pair` made, and what it left out and why."""
+
+    motors: np.ndarray
+    points: np.ndarray
+    sigma: np.ndarray
+    pose: np.ndarray
+    approach: np.ndarray
+    samples: np.ndarray
+    spread: np.ndarray
+    rejected: list[str]
+    alignment: Alignment | None
+
+
+def pair(rec: Recording, log: MotorLog, alignment: Alignment | None = None, *,
+         margin: float = 0.1, min_samples: int = 5) -> Paired:
+    """One dataset row per log window: the device's mean point over the window (shrunk by
+    ``margin`` of its length at both ends), with σ = the spread / √samples.
+
+    Without a pose column in the recording the windows are placed by ``alignment``
+    (default: :func:`align`). A window is left out (and named in ``rejected``) when fewer
+    than ``min_samples`` samples see the point, or when the point moved during it: the
+    means of its first and last thirds differ by more than five of their standard errors
+    (and 0.01 mm).
+    """
+    if rec.pose is None and alignment is None:
+        alignment = align(rec, log)
+    ok = np.all(np.isfinite(rec.points), axis=1)
+    rows, rejected = [], []
+    for i in range(len(log.pose)):
+        if rec.pose is not None:
+            inside = ok & (rec.pose == log.pose[i])
+        else:
+            assert alignment is not None
+            a, b = alignment.to_device(log.t_start[i]), alignment.to_device(log.t_end[i])
+            inside = ok & (rec.t >= a + margin * (b - a)) & (rec.t <= b - margin * (b - a))
+        pts = rec.points[inside]
+        where = f"{log.source} line {int(log.lines[i])} (pose {int(log.pose[i])})"
+        if len(pts) < min_samples:
+            rejected.append(f"{where}: {len(pts)} samples see the point")
+            continue
+        third = max(len(pts) // 3, 1)
+        first, last = pts[:third], pts[-third:]
+        se = np.sqrt(first.var(axis=0) / len(first) + last.var(axis=0) / len(last))
+        step = np.abs(first.mean(axis=0) - last.mean(axis=0))
+        if np.any(step > np.maximum(5 * se, 0.01)):
+            rejected.append(f"{where}: the point moved {float(np.linalg.norm(step)):.3f} mm "
+                            "during the window")
+            continue
+        spread = float(np.sqrt(np.mean(pts.var(axis=0))))
+        rows.append((log.motors[i], pts.mean(axis=0), spread / math.sqrt(len(pts)),
+                     log.pose[i], log.approach[i], len(pts), spread))
+    if not rows:
+        raise InputError("no log window could be paired with the recording "
+                         f"({rejected[0] if rejected else 'empty log'})", source=rec.source)
+    M, X, s, p, ap, n, sp = (np.array(v) for v in zip(*rows, strict=True))
+    return Paired(M, X, np.maximum(s, 1e-6), p, ap, n, sp, rejected, alignment)

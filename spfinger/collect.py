@@ -1,0 +1,251 @@
+"""Stage "collect" on a finger: visit poses, settle, record the rest windows in a motor log.
+
+The same code drives the simulated finger, the CAN driver on simulated drives and real
+drives (anything with the planners' finger interface). For every pose (and repeat, and
+approach side) the finger is brought there in position mode, approached from the stated
+side, held until its readings are still, then held on for a recording window (its readings
+averaged) and a short dwell, and only then moved on: a device that records all the time
+sees every pose at rest, and the log says when, on the control loop's clock. A triggered
+device is triggered at the start of each window instead (``trigger``).
+
+The log (CSV, rewritten atomically after each pose, so an interrupted run keeps every
+pose it finished and ``resume`` carries on from there) has one row per recorded pose:
+``pose, repeat, approach, target_m1..3, m1..m3`` (mean readings over the window),
+``m1_std..m3_std``, ``t_start, t_end`` (the window) and ``t_leave`` (the move on was
+commanded), loop clock, s; ``host_start, host_end``: the host's monotonic clock, s.
+CAN hardware timestamps of the adapter are not recorded (not available through the
+finger interface).
+"""
+
+from __future__ import annotations
+
+import collections
+import csv
+import io
+import os
+import shlex
+import subprocess
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from spfinger.kinematics.errors import InputError, SpfingerError
+from spfinger.kinematics.fileio import atomic_write_text, read_table
+
+__all__ = ["CollectError", "CollectOptions", "collect", "command_trigger", "prompt_trigger",
+           "read_poses", "trigger_from"]
+
+LOG_HEADER = ("pose", "repeat", "approach", "target_m1", "target_m2", "target_m3",
+              "m1", "m2", "m3", "m1_std", "m2_std", "m3_std", "t_start", "t_end", "t_leave",
+              "host_start", "host_end")
+SIDES = {"direct": (0,), "below": (1,), "above": (-1,), "both": (1, -1)}
+
+
+class CollectError(SpfingerError, RuntimeError):
+    """A pose could not be reached or held; the motors were stopped."""
+
+
+@dataclass(frozen=True)
+class CollectOptions:
+    """How each pose is visited.
+
+    Attributes
+    ----------
+    approach : {"direct", "below", "above", "both"}
+        ``below``: every axis arrives from below (first to ``target − delta``); ``both``
+        records each pose from both sides (backlash shows).
+    repeats : visits of each pose.
+    delta : (3,) the pre-approach distance (rad, mm, mm).
+    tol : (3,) a reading within this of its target counts as arrived.
+    still : (3,) the readings count as still when their range over ``settle_s`` is below.
+    settle_s : the readings must be arrived and still this long before the window.
+    window_s : the recording window.
+    dwell_s : held on after the window before moving (a device sees rest past its end).
+    timeout_s : the longest a move may take.
+    """
+
+    approach: str = "below"
+    repeats: int = 1
+    delta: tuple[float, float, float] = (0.02, 0.5, 0.5)
+    tol: tuple[float, float, float] = (5e-4, 2e-3, 2e-3)
+    still: tuple[float, float, float] = (5e-4, 5e-4, 5e-4)
+    settle_s: float = 0.2
+    window_s: float = 0.5
+    dwell_s: float = 0.3
+    timeout_s: float = 10.0
+
+    def __post_init__(self) -> None:
+        if self.approach not in SIDES:
+            raise InputError(f"approach is one of {', '.join(SIDES)}", column="--approach",
+                             value=self.approach)
+        if self.repeats < 1:
+            raise InputError("at least one repeat", column="--repeats", value=self.repeats)
+
+
+def read_poses(path: str | os.PathLike[str], limits: np.ndarray) -> np.ndarray:
+    """Motor targets (n, 3) from a CSV with m1,m2,m3 (``design-poses`` writes one),
+    each checked against the limits (the line of the first one outside named)."""
+    cols = read_table(path, ("m1", "m2", "m3"))
+    M = np.column_stack([cols["m1"], cols["m2"], cols["m3"]])
+    lim = np.asarray(limits, dtype=float)
+    out = (M < lim[:, 0] - 1e-9) | (M > lim[:, 1] + 1e-9)
+    if out.any():
+        i, j = np.argwhere(out)[0]
+        raise InputError(f"outside the motor limits [{lim[j, 0]:g}, {lim[j, 1]:g}]",
+                         source=os.fspath(path), line=cols.line_of(int(i)),
+                         column=f"m{j + 1}", value=float(M[i, j]))
+    return M
+
+
+def _done(log_path: str) -> tuple[list[dict[str, str]], set[tuple[int, int, int]]]:
+    if not os.path.exists(log_path):
+        return [], set()
+    with open(log_path, encoding="utf-8", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    if rows and set(LOG_HEADER) - set(rows[0]):
+        raise InputError("not a collect log (cannot resume it)", source=log_path)
+    return rows, {(int(r["pose"]), int(r["repeat"]), int(r["approach"])) for r in rows}
+
+
+def _write_log(path: str, rows: list[dict[str, Any]]) -> None:
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=LOG_HEADER, lineterminator="\n")
+    w.writeheader()
+    w.writerows(rows)
+    atomic_write_text(path, buf.getvalue())
+
+
+class _Mover:
+    """Position moves that end when the readings are arrived and still."""
+
+    def __init__(self, finger: Any, opts: CollectOptions) -> None:
+        self.finger, self.opts = finger, opts
+        self.tol, self.still = np.asarray(opts.tol), np.asarray(opts.still)
+        self.t = 0.0
+
+    def cycle(self, target: np.ndarray) -> np.ndarray:
+        self.finger.command_positions(target)
+        self.t = float(self.finger.sync())
+        return np.asarray(self.finger.read_encoders(), dtype=float)
+
+    def settle(self, target: np.ndarray) -> None:
+        need = max(int(round(self.opts.settle_s / self.finger.period)), 2)
+        t0 = self.t
+        recent: collections.deque[np.ndarray] = collections.deque(maxlen=need)
+        while True:
+            m = self.cycle(target)
+            recent.append(m)
+            if len(recent) == need:
+                r = np.array(recent)
+                # arrived, and still: the readings' range over the settle time (a
+                # Hall-interpolated axis dithers by a count or two at rest)
+                if np.all(np.abs(r - target) <= self.tol) and \
+                        np.all(np.ptp(r, axis=0) <= self.still):
+                    return
+            if self.t - t0 > self.opts.timeout_s:
+                raise CollectError(
+                    f"the finger did not settle at {np.round(target, 4).tolist()} within "
+                    f"{self.opts.timeout_s:g} s (readings {np.round(m, 4).tolist()}): "
+                    "motors stopped")
+
+    def hold(self, target: np.ndarray, seconds: float) -> np.ndarray:
+        n = max(int(round(seconds / self.finger.period)), 1)
+        return np.array([self.cycle(target) for _ in range(n)])
+
+
+def collect(finger: Any, poses: np.ndarray, log_path: str | os.PathLike[str], *,
+            options: CollectOptions | None = None, limits: np.ndarray | None = None,
+            trigger: Callable[[int, int, int], None] | None = None, resume: bool = False,
+            progress: Callable[[str], None] | None = None) -> list[dict[str, Any]]:
+    """Visit every pose, write the motor log (see the module docstring); return its rows.
+
+    Parameters
+    ----------
+    finger : the finger interface (simulated, or the CAN driver, started).
+    poses : (n, 3) motor targets.
+    limits : (3, 2) the pre-approach never goes past them (default: no clipping).
+    trigger : called as ``trigger(pose, repeat, approach)`` at the start of each window
+        (a camera shot, a digitiser reading); its failure stops the run.
+    resume : keep the rows of an existing log and visit only the poses it lacks.
+
+    Raises
+    ------
+    CollectError
+        A pose not reached in time; any failure stops the motors first.
+    """
+    opts = options or CollectOptions()
+    path = os.fspath(log_path)
+    rows, done = _done(path) if resume else ([], set())
+    mover = _Mover(finger, opts)
+    delta = np.asarray(opts.delta, dtype=float)
+    visits = [(i, r, side) for i in range(len(poses)) for r in range(opts.repeats)
+              for side in SIDES[opts.approach] if (i, r, side) not in done]
+    if progress and done:
+        progress(f"resuming: {len(done)} poses in {path} already, {len(visits)} to go")
+    try:
+        for k, (i, rep, side) in enumerate(visits, start=1):
+            target = np.asarray(poses[i], dtype=float)
+            if side:
+                pre = target - side * delta
+                if limits is not None:
+                    pre = np.clip(pre, limits[:, 0], limits[:, 1])
+                mover.settle(pre)
+            mover.settle(target)
+            if trigger is not None:
+                trigger(i, rep, side)
+            host0, t_start = time.monotonic(), mover.t
+            readings = mover.hold(target, opts.window_s)
+            t_end, host1 = mover.t, time.monotonic()
+            mover.hold(target, opts.dwell_s)
+            mean, std = readings.mean(axis=0), readings.std(axis=0)
+            rows.append({"pose": i, "repeat": rep, "approach": side,
+                         **{f"target_m{j + 1}": f"{target[j]:.9g}" for j in range(3)},
+                         **{f"m{j + 1}": f"{mean[j]:.9g}" for j in range(3)},
+                         **{f"m{j + 1}_std": f"{std[j]:.3g}" for j in range(3)},
+                         "t_start": f"{t_start:.6f}", "t_end": f"{t_end:.6f}",
+                         "t_leave": f"{mover.t:.6f}", "host_start": f"{host0:.6f}",
+                         "host_end": f"{host1:.6f}"})
+            _write_log(path, rows)
+            if progress and (k % 10 == 0 or k == len(visits)):
+                progress(f"  {k}/{len(visits)} poses recorded")
+    except BaseException:
+        finger.stop()
+        raise
+    return rows
+
+
+def command_trigger(command: str) -> Callable[[int, int, int], None]:
+    """A trigger that runs ``command`` (with ``{pose}``, ``{repeat}``, ``{approach}``
+    filled in) and fails the run when it exits non-zero."""
+    def run(pose: int, repeat: int, approach: int) -> None:
+        argv = [a.format(pose=pose, repeat=repeat, approach=approach)
+                for a in shlex.split(command)]
+        proc = subprocess.run(argv, capture_output=True, text=True)
+        if proc.returncode != 0:
+            tail = (proc.stderr or proc.stdout).strip().splitlines()[-1:] or [""]
+            raise CollectError(f"trigger {argv[0]!r} failed at pose {pose} (exit "
+                               f"{proc.returncode}: {tail[0]}): motors stopped")
+    return run
+
+
+def prompt_trigger(ask: Callable[[str], str] = input) -> Callable[[int, int, int], None]:
+    """A trigger that waits for Enter (a measurement taken by hand)."""
+    def run(pose: int, repeat: int, approach: int) -> None:
+        ask(f"pose {pose} (repeat {repeat}, approach {approach:+d}) is at rest: measure, "
+            "then press Enter ")
+    return run
+
+
+def trigger_from(spec: str | None) -> Callable[[int, int, int], None] | None:
+    """``none`` (or None), ``prompt`` or ``command:CMD`` → a trigger."""
+    if spec in (None, "none"):
+        return None
+    if spec == "prompt":
+        return prompt_trigger()
+    if spec.startswith("command:") and spec[8:].strip():
+        return command_trigger(spec[8:])
+    raise InputError("a trigger is none, prompt or command:CMD", column="--trigger",
+                     value=spec)

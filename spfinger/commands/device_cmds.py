@@ -1,0 +1,180 @@
+"""``spfinger collect`` and ``spfinger import``: from the finger and a measuring device to a
+calibration dataset."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Any
+
+from spfinger.commands._args import (
+    add_can_options,
+    add_params_option,
+    backend_from,
+    in_path,
+    int_at_least,
+    number_in,
+    out_path,
+    positive_float,
+)
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser(
+        "collect", help="drive the finger through poses and log its rest windows",
+        description="Visit every pose of --poses (m1,m2,m3: the output of design-poses, or "
+                    "any list), approached from the stated side; hold each until the "
+                    "readings are still, then for a recording window and a short dwell. "
+                    "The log (one row per pose: mean readings, the window on the control "
+                    "loop's clock, the host's monotonic clock) is what 'spfinger import' "
+                    "pairs a device recording with. The log is rewritten after every pose; "
+                    "--resume carries on after an interruption. Any failure stops the "
+                    "motors. On the simulated finger, --sim-device also writes what a "
+                    "tracker filming the run would have recorded.")
+    p.add_argument("--poses", type=in_path, required=True, metavar="POSES.csv",
+                   help="motor targets, columns m1,m2,m3")
+    add_params_option(p, "parameter file whose limits bound the poses (default: the "
+                         "shipped nominal)")
+    p.add_argument("--approach", choices=("direct", "below", "above", "both"),
+                   default="below", help="side every axis arrives from (default below; "
+                                         "both: each pose from both sides)")
+    p.add_argument("--repeats", type=int_at_least(1, 100), default=1,
+                   help="visits of each pose, 1-100 (default 1)")
+    p.add_argument("--window", type=positive_float("s", 10.0), default=0.5,
+                   help="recording window at each pose, s (default 0.5)")
+    p.add_argument("--dwell", type=number_in(0.0, 10.0, "--dwell", "s"), default=0.3,
+                   help="held on after the window before moving, s (default 0.3)")
+    p.add_argument("--trigger", default="none",
+                   help="none (a device that records all the time; default), prompt "
+                        "(wait for Enter at each pose), or command:CMD (run CMD at each "
+                        "pose; {pose}, {repeat}, {approach} are filled in)")
+    p.add_argument("--resume", action="store_true",
+                   help="keep the poses already in --out and visit the rest")
+    add_can_options(p)
+    p.add_argument("--sim-device", metavar="FORMAT:PATH",
+                   help="simulated finger only: also write a tracker's recording of the "
+                        "run, FORMAT generic, motive or c3d")
+    p.add_argument("--sim-device-offset", type=number_in(-1e4, 1e4, "--sim-device-offset",
+                                                         "s"), default=0.0,
+                   help="the simulated tracker's clock offset, s (default 0)")
+    p.add_argument("--sim-device-drift-ppm", type=number_in(-1e4, 1e4,
+                                                            "--sim-device-drift-ppm", "ppm"),
+                   default=0.0, help="the simulated tracker's clock drift, ppm (default 0)")
+    p.add_argument("--out", type=out_path, required=True, metavar="LOG.csv",
+                   help="the motor log")
+    p.set_defaults(func=run_collect)
+
+    p = sub.add_parser(
+        "import", help="pair a device recording with a collect log into a dataset",
+        description="Read a measuring device's recording (generic t,x,y,z CSV; OptiTrack "
+                    "Motive CSV export; C3D), find its clock against the collect log's by "
+                    "the rests at every pose (offset and drift, with their uncertainty), "
+                    "and write a 3-D calibration dataset: per pose the log's readings and "
+                    "the device's mean point over the window, σ from the point's spread "
+                    "there. Poses where the point moved or was not seen are left out and "
+                    "named. A recording with a pose column is paired by pose id instead.")
+    p.add_argument("recording", type=in_path, help="the device's file")
+    p.add_argument("--from", dest="fmt", choices=("generic", "motive", "c3d"),
+                   required=True, help="the recording's format")
+    p.add_argument("--motor-log", type=in_path, required=True, metavar="LOG.csv",
+                   help="the log of 'spfinger collect'")
+    p.add_argument("--marker", help="marker / rigid body / point label, when the file has "
+                                    "several")
+    p.add_argument("--length-unit", choices=("mm", "cm", "m", "in"), default="mm",
+                   help="unit of a generic CSV's x,y,z (default mm; Motive and C3D state "
+                        "theirs)")
+    p.add_argument("--out", type=out_path, required=True, metavar="DATASET.csv",
+                   help="the calibration dataset (3-D)")
+    p.set_defaults(func=run_import)
+
+
+def run_collect(args: argparse.Namespace) -> int:
+    from spfinger.collect import CollectOptions, collect, read_poses, trigger_from
+    from spfinger.kinematics import InputError
+    from spfinger.sim.truth import resolve_truth
+
+    params = _params(args.params)
+    poses = read_poses(args.poses, params.limits)
+    trigger = trigger_from(args.trigger)
+    device = None
+    if args.sim_device:
+        fmt, sep, path = args.sim_device.partition(":")
+        if not sep or fmt not in ("generic", "motive", "c3d") or not path:
+            raise InputError("--sim-device is FORMAT:PATH, FORMAT generic, motive or c3d",
+                             column="--sim-device", value=args.sim_device)
+        device = (fmt, out_path(path))
+    options = CollectOptions(approach=args.approach, repeats=args.repeats,
+                             window_s=args.window, dwell_s=args.dwell)
+    truth = resolve_truth(args.truth)[0]
+    backend = backend_from(args)
+    with backend.open(truth, params) as (finger, sim_finger):
+        if device is not None and sim_finger is None:
+            raise InputError("--sim-device needs a simulated finger (this backend drives "
+                             "real drives)", column="--sim-device")
+        print(f"collecting {len(poses)} poses on the {backend.describe()} backend",
+              file=sys.stderr)
+        rows = collect(finger, poses, args.out, options=options, limits=params.limits,
+                       trigger=trigger, resume=args.resume,
+                       progress=lambda s: print(s, file=sys.stderr, flush=True))
+        if device is not None:
+            _write_sim_device(sim_finger, device, args)
+    print(f"wrote {args.out} ({len(rows)} poses)")
+    return 0
+
+
+def _write_sim_device(sim_finger: Any, device: tuple[str, str], args: argparse.Namespace
+                      ) -> None:
+    from spfinger.sim.mocap import record_mocap, write_c3d, write_generic_csv, write_motive_csv
+
+    rec = record_mocap(sim_finger, offset_s=args.sim_device_offset,
+                       drift_ppm=args.sim_device_drift_ppm)
+    fmt, path = device
+    {"generic": write_generic_csv, "motive": write_motive_csv, "c3d": write_c3d}[fmt](
+        path, rec)
+    print(f"wrote {path} (simulated {fmt} recording, {len(rec.t)} frames at "
+          f"{rec.rate:g} Hz)", file=sys.stderr)
+
+
+def run_import(args: argparse.Namespace) -> int:
+    from spfinger.calib.datasets import write_dataset
+    from spfinger.calib.recordings import pair, read_motor_log, read_recording
+
+    rec = read_recording(args.recording, args.fmt, marker=args.marker,
+                         length_unit=args.length_unit)
+    log = read_motor_log(args.motor_log)
+    paired = pair(rec, log)
+    a = paired.alignment
+    if a is not None:
+        print(f"clock: device = {a.offset:+.4f} s + (1 {a.drift_ppm:+.1f} ppm) × log "
+              f"(offset ± {1e3 * a.offset_sigma:.1f} ms at the run's middle; rest edges "
+              f"scatter {1e3 * a.residual_s:.1f} ms over {a.poses} poses)", file=sys.stderr)
+    else:
+        print("paired by pose id", file=sys.stderr)
+    for line in paired.rejected:
+        print(f"left out: {line}", file=sys.stderr)
+    meta: dict[str, Any] = {
+        "made_by": "spfinger import", "units": {"m1": "rad", "m2": "mm", "m3": "mm"},
+        "frame": "measurement (3-D device)", "points_unit": "mm",
+        "recording": str(args.recording), "format": args.fmt,
+        "motor_log": str(args.motor_log),
+        "sigma_from": "the point's spread over each window / sqrt(samples)"}
+    if a is not None:
+        meta["clock"] = {"offset_s": a.offset, "drift_ppm": a.drift_ppm,
+                         "offset_sigma_s": a.offset_sigma, "edge_scatter_s": a.residual_s,
+                         "poses": a.poses}
+    from spfinger.calib.datasets import sidecar_path
+    from spfinger.kinematics.fileio import staged_outputs
+
+    with staged_outputs() as out:
+        write_dataset(out.file(args.out), "3d", points=paired.points, motors=paired.motors,
+                      sigma=paired.sigma, meta=meta,
+                      extra={"pose": paired.pose, "approach": paired.approach},
+                      sidecar=out.file(sidecar_path(args.out)))
+    print(f"wrote {args.out} ({len(paired.points)} poses, {len(paired.rejected)} left out)")
+    return 0
+
+
+def _params(path: str | None) -> Any:
+    from spfinger.kinematics import load_params, nominal_params
+
+    return load_params(path) if path else nominal_params()

@@ -1,0 +1,74 @@
+"""`spfinger collect` and `spfinger import`: collect on simulated CAN, import the simulated
+tracker's Motive export, calibrate, and compare with the direct `simulate --kind 3d` route
+on the same poses."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from spfinger.calib.datasets import load_dataset
+from spfinger.calib.pipeline import CalibrationOptions, calibrate
+from spfinger.cli import main
+from spfinger.kinematics import nominal_params
+from spfinger.sim.truth import default_truth
+from tests.calib.helpers import heldout_rms
+
+
+@pytest.fixture(scope="module")
+def collected(tmp_path_factory):
+    d = tmp_path_factory.mktemp("collect")
+    rng = np.random.default_rng(11)
+    lim = nominal_params().limits
+    span = lim[:, 1] - lim[:, 0]
+    poses = lim[:, 0] + 0.05 * span + rng.random((40, 3)) * 0.9 * span
+    lines = ["m1,m2,m3"] + [",".join(f"{v:.6f}" for v in p) for p in poses]
+    (d / "poses.csv").write_text("\n".join(lines) + "\n")
+    assert main(["collect", "--poses", str(d / "poses.csv"), "--backend", "can",
+                 "--sim-device", f"motive:{d / 'take.csv'}", "--sim-device-offset", "1.7",
+                 "--sim-device-drift-ppm", "100", "--out", str(d / "log.csv")]) == 0
+    assert main(["import", str(d / "take.csv"), "--from", "motive", "--motor-log",
+                 str(d / "log.csv"), "--out", str(d / "data.csv")]) == 0
+    return d
+
+
+def test_collect_then_import_write_a_dataset_with_its_clock(collected, capsys):
+    data = load_dataset(collected / "data.csv")
+    assert len(data) == 40 and data.sigma is not None
+    meta = json.loads((collected / "data.json").read_text())
+    # Motive's time counts from its first exported frame: the device started 1.7 s into
+    # the finger's clock, so against the log the offset is that frame's time (≈ 0)
+    assert abs(meta["clock"]["offset_s"]) < 0.05
+    assert meta["format"] == "motive"
+
+
+def test_the_imported_route_calibrates_as_the_direct_one(collected, tmp_path):
+    # the direct route: the same poses, one reading and one point per pose, the point's
+    # noise set to what the import's averaging over a window leaves (its σ column)
+    imported = load_dataset(collected / "data.csv")
+    sigma = float(np.median(imported.sigma))
+    assert main(["simulate", "--kind", "3d", "--pose-list", str(collected / "poses.csv"),
+                 "--approach", "below", "--noise-mm", f"{sigma:.6f}", "--seed", "3",
+                 "--out", str(tmp_path / "direct.csv")]) == 0
+    direct = load_dataset(tmp_path / "direct.csv")
+    np.testing.assert_allclose(direct.motors, imported.motors, atol=5e-3)   # same poses
+    truth = default_truth()
+    opts = CalibrationOptions(folds=0)
+    h_imported = heldout_rms(calibrate([imported], nominal_params(), opts), truth)
+    h_direct = heldout_rms(calibrate([direct], nominal_params(), opts), truth)
+    assert h_imported <= 1.05 * h_direct, (h_imported, h_direct)
+
+
+def test_a_malformed_recording_is_refused_with_one_line_and_nothing_written(collected,
+                                                                           tmp_path, capsys):
+    bad = tmp_path / "take.csv"
+    bad.write_text((collected / "take.csv").read_text().replace("Length Units,Millimeters",
+                                                                "Length Units,Furlongs"))
+    out = tmp_path / "data.csv"
+    assert main(["import", str(bad), "--from", "motive", "--motor-log",
+                 str(collected / "log.csv"), "--out", str(out)]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "Length Units" in err[0] and "furlongs" in err[0]
+    assert not out.exists()
