@@ -28,7 +28,7 @@ import csv
 import math
 import os
 import struct
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -291,7 +291,8 @@ class Alignment:
     ----------
     offset : s. scale : 1 + drift. offset_sigma : s (standard error at the log's mid-run).
     drift_ppm : (scale − 1)·1e6. residual_s : RMS of the per-pose edge times about the
-    line. poses : how many rest edges the line went through.
+    line. poses : how many rest edges the line went through. t_mid : s, the log time at
+    the middle of those edges, where ``offset_sigma`` applies.
     """
 
     offset: float
@@ -300,7 +301,6 @@ class Alignment:
     residual_s: float
     poses: int
     t_mid: float = 0.0
-    notes: list[str] = field(default_factory=list)
 
     @property
     def drift_ppm(self) -> float:
