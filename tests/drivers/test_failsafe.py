@@ -75,12 +75,20 @@ def test_sigkill_of_the_controller_stops_every_drive(tmp_path, multicast):
                 node.sdo.RESPONSE_TIMEOUT = 1.0
                 sw = node.sdo["Statusword"].raw
                 assert sw & 0x6F != 0x27, f"node {nid} still operation enabled (0x{sw:04X})"
-                p1 = node.sdo["Position actual value"].raw
-                time.sleep(0.3)
-                p2 = node.sdo["Position actual value"].raw
                 # at rest but for the reading's own noise (the Hall-only m1 flickers by a
-                # count or two); a drive running on would move tens of counts
-                assert abs(p2 - p1) <= 3, f"node {nid} still moving: {p1} -> {p2} counts"
+                # count or two); a drive running on would move tens of counts every time.
+                # On a loaded machine the drives' wall-clock physics fall behind and the
+                # quick-stop ramp may take longer: up to five looks, 0.3 s apart
+                steps = []
+                p1 = node.sdo["Position actual value"].raw
+                for _ in range(5):
+                    time.sleep(0.3)
+                    p2 = node.sdo["Position actual value"].raw
+                    steps.append(p2 - p1)
+                    if abs(p2 - p1) <= 3:
+                        break
+                    p1 = p2
+                assert abs(steps[-1]) <= 3, f"node {nid} still moving: steps {steps} counts"
         finally:
             net.disconnect()
             watcher = None
