@@ -87,6 +87,41 @@ def register(sub: Any) -> None:
                    help="the calibration dataset (3-D)")
     p.set_defaults(func=run_import)
 
+    p = sub.add_parser(
+        "track", help="track the fingertip prism through a video into a trajectory dataset",
+        description="The paper's measurement on a video file: the dark prism found on the "
+                    "light background (from --seed-px on the first frame, else the darkest "
+                    "blob), then frame to frame; the fingertip is its sub-pixel centroid "
+                    "(abduction) or the middle of its left edge (flexion); the pixel/mm "
+                    "ratio from the prism's side measured on every frame, with its σ; a "
+                    "localisation σ per frame; frames where the prism is lost are marked "
+                    "(and filled in between for the metrics). Writes a trajectory dataset "
+                    "that 'spfinger score' takes.")
+    p.add_argument("video", type=in_path, help="the video (any container OpenCV reads)")
+    p.add_argument("--plane", choices=("flexion", "abduction"), required=True,
+                   help="the view (sets the tracked point and the path's plane)")
+    p.add_argument("--path", choices=("square", "circle", "step"), required=True,
+                   help="the paper's path the finger ran (for scoring)")
+    p.add_argument("--speed", type=positive_float("mm/s"), default=None,
+                   help="its speed, mm/s (default: the paper's)")
+    p.add_argument("--point", choices=("centroid", "left_edge"), default=None,
+                   help="tracked point (default: left_edge in the flexion view, centroid "
+                        "in the abduction view, as the paper)")
+    p.add_argument("--seed-px", default=None, metavar="X,Y",
+                   help="the prism's pixel on the first frame (default: found)")
+    p.add_argument("--prism-mm", type=positive_float("mm", 100.0), default=3.0,
+                   help="the prism's side, mm (default 3)")
+    p.add_argument("--rest-frames", default=None, metavar="R0,R1",
+                   help="frames at rest before and after the motion (default: found from "
+                        "the track)")
+    p.add_argument("--moving-frames", type=int_at_least(2), default=None,
+                   help="frames from the start of the motion until the path was complete "
+                        "(default: the path's length over its speed at the video's rate, "
+                        "which a planner that slows down exceeds: take it from the run)")
+    p.add_argument("--out", type=out_path, required=True, metavar="TRACK.csv",
+                   help="the trajectory dataset (sidecar TRACK.json beside it)")
+    p.set_defaults(func=run_track)
+
 
 def run_collect(args: argparse.Namespace) -> int:
     from spfinger.collect import CollectOptions, collect, read_poses, trigger_from
@@ -171,6 +206,62 @@ def run_import(args: argparse.Namespace) -> int:
                       extra={"pose": paired.pose, "approach": paired.approach},
                       sidecar=out.file(sidecar_path(args.out)))
     print(f"wrote {args.out} ({len(paired.points)} poses, {len(paired.rejected)} left out)")
+    return 0
+
+
+def _pair(text: str | None, column: str, kind: type) -> tuple[Any, Any] | None:
+    from spfinger.kinematics import InputError
+
+    if text is None:
+        return None
+    parts = text.split(",")
+    try:
+        a, b = (kind(p) for p in parts)
+    except ValueError:
+        raise InputError(f"{column} takes two numbers A,B", column=column,
+                         value=text) from None
+    return a, b
+
+
+def run_track(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from spfinger.calib.datasets import sidecar_path, write_dataset
+    from spfinger.calib.tracking import rest_frames, track_video
+    from spfinger.kinematics.fileio import staged_outputs
+    from spfinger.planners.paths import paper_path, paper_speed
+
+    point = args.point or ("left_edge" if args.plane == "flexion" else "centroid")
+    seed = _pair(args.seed_px, "--seed-px", float)
+    tr = track_video(args.video, point=point, seed_px=seed,
+                     progress=lambda s: print(s, file=sys.stderr, flush=True))
+    k, sk = tr.px_per_mm(args.prism_mm)
+    ok = ~tr.lost
+    u = np.interp(tr.frame, tr.frame[ok], tr.u[ok])
+    v = np.interp(tr.frame, tr.frame[ok], tr.v[ok])
+    rest = _pair(args.rest_frames, "--rest-frames", int) or rest_frames(tr)
+    path = paper_path(args.path, args.plane)
+    speed = args.speed or paper_speed(args.plane, args.path)
+    meta: dict[str, Any] = {
+        "made_by": "spfinger track", "video": str(args.video), "plane": args.plane,
+        "px_per_mm": k, "px_per_mm_sigma": sk,
+        "pixel_sigma": float(np.median(tr.sigma_px[ok])), "fps": tr.fps,
+        "prism_mm": args.prism_mm, "point": point,
+        "projection": "orthographic; u grows along the plane's first axis, v against its "
+                      "second (image rows grow downwards)",
+        "path": {"name": args.path, "plane": args.plane,
+                 "waypoints": path.waypoints.tolist(), "speed_mm_s": speed},
+        "rest_frames": [int(r) for r in rest],
+        "moving_frames": args.moving_frames or int(round(path.length / speed * tr.fps)) + 1,
+        "lost_frames": [int(f) for f in tr.frame[tr.lost]]}
+    with staged_outputs() as out:
+        write_dataset(out.file(args.out), "trajectory", points=np.column_stack([u, v]),
+                      meta=meta, extra={"frame": tr.frame, "t": tr.frame / tr.fps,
+                                        "lost": tr.lost.astype(int)},
+                      sidecar=out.file(sidecar_path(args.out)))
+    print(f"wrote {args.out} ({len(tr.frame)} frames, {int(tr.lost.sum())} lost; "
+          f"{k:.3f} ± {sk:.3f} px/mm from the prism; localisation σ median "
+          f"{meta['pixel_sigma']:.3f} px; rest frames {rest[0]}, {rest[1]})")
     return 0
 
 

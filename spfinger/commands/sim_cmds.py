@@ -86,18 +86,27 @@ def register(sub: Any) -> None:
     t.add_argument("--dwell", type=dwell_seconds, default=0.5, metavar="S",
                    help="rest S seconds at the start and the end, filmed (default 0.5; the "
                         "sidecar's rest_frames says how many frames)")
+    t.add_argument("--video", type=out_path, metavar="VIDEO.avi",
+                   help="also render the filmed run as a video of the fingertip prism "
+                        "(lossless FFV1 AVI; the prism's centroid, or in the flexion view "
+                        "the middle of its left edge, on the camera's noise-free pixel), "
+                        "for 'spfinger track'")
     p.add_argument("--out", type=out_path, required=True, metavar="OUT.csv",
                    help="output dataset CSV (its sidecar OUT.json beside it)")
     p.set_defaults(func=run)
 
 
-def _write(args: argparse.Namespace, kind: str, truth: Any, **data: Any) -> None:
-    """The dataset, its sidecar and (asked for) the truth, published together."""
+def _write(args: argparse.Namespace, kind: str, truth: Any,
+           also: Any = None, **data: Any) -> None:
+    """The dataset, its sidecar, (asked for) the truth and whatever ``also(out)`` stages,
+    published together."""
     from spfinger.calib.datasets import sidecar_path, write_dataset
     from spfinger.kinematics import save_params
     from spfinger.kinematics.fileio import staged_outputs
 
     with staged_outputs() as out:
+        if also is not None:
+            also(out)
         write_dataset(out.file(args.out), kind, sidecar=out.file(sidecar_path(args.out)),
                       **data)
         if args.truth_out:
@@ -212,7 +221,37 @@ def _run_trajectory(args: argparse.Namespace) -> int:
         {"made_by": "spfinger simulate --kind trajectory", "planner": args.planner,
          "trial": args.trial, "controller_params": args.params or "nominal",
          "seed": args.seed})
-    _write(args, "trajectory", truth, points=points, motors=motors, meta=meta, extra=extra)
+    also = None
+    if args.video:
+        also = _video_writer(args, truth, cam, trial, meta)
+    _write(args, "trajectory", truth, also=also, points=points, motors=motors, meta=meta,
+           extra=extra)
+    if args.video:
+        print(f"wrote {args.video} ({len(points)} frames, prism side "
+              f"{meta['video']['side_px']:.2f} px)")
     print(f"wrote {len(points)} frames of the {args.plane} {args.path} ({args.planner} "
           f"planner, {speed:g} mm/s) to {args.out} (truth: {truth_desc})")
     return 0
+
+
+def _video_writer(args: argparse.Namespace, truth: Any, cam: Any, trial: Any,
+                  meta: dict[str, Any]) -> Any:
+    """A stager that renders the trial's video, and notes in ``meta`` what it rendered
+    (the crop origin in the camera's pixels, the prism's side, the tracked point)."""
+    from spfinger.kinematics import FingerModel
+    from spfinger.sim.video import render_prism_video
+
+    pixels = cam.project(trial.true_tips)
+    q = FingerModel(truth).joints_from_tip(trial.true_tips)
+    # the prism turns with the distal phalanx: in the flexion view by q2 + q3 + q4, in
+    # the abduction view by q1
+    angles = q[:, 1] + q[:, 2] + q[:, 3] if args.plane == "flexion" else q[:, 0]
+    point = "left_edge" if args.plane == "flexion" else "centroid"
+    side = cam.px_per_mm * cam.prism_mm
+
+    def stage(out: Any) -> None:
+        r = render_prism_video(out.file(args.video), pixels, angles, side_px=side,
+                               point=point, fps=cam.fps, seed=args.seed)
+        meta["video"] = {"file": str(args.video), "origin_px": r.origin_px.tolist(),
+                         "side_px": r.side_px, "point": point}
+    return stage

@@ -1,0 +1,90 @@
+"""The video tracker on rendered videos of the prism (the rendered truth never reaches the
+tracker), and `simulate --video` → `track` → `score` against the simulator's own track."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from spfinger.calib.tracking import track_video
+from spfinger.cli import main
+from spfinger.kinematics import InputError
+from spfinger.sim.measure import Camera
+from spfinger.sim.truth import default_truth
+from spfinger.sim.video import render_prism_video
+
+pytest.importorskip("cv2")
+
+
+@pytest.fixture(scope="module")
+def rendered(tmp_path_factory):
+    """A prism wandering and turning, with three frames hidden, in both tracked points."""
+    d = tmp_path_factory.mktemp("video")
+    t = np.arange(120) / 30.0
+    px = np.stack([300 + 90 * np.cos(0.9 * t), 240 + 70 * np.sin(1.7 * t)], axis=1)
+    angles = 0.5 * np.sin(0.8 * t)
+    lost = np.zeros(len(t), dtype=bool)
+    lost[[30, 31, 77]] = True
+    out = {}
+    for point in ("centroid", "left_edge"):
+        r = render_prism_video(d / f"{point}.avi", px, angles, side_px=30.73, point=point,
+                               lost=lost, blur_px=2.5, noise=3.0, seed=4)
+        out[point] = (d / f"{point}.avi", r)
+    return out
+
+
+@pytest.mark.parametrize("point", ["centroid", "left_edge"])
+def test_the_tracked_point_is_sub_pixel(rendered, point):
+    path, r = rendered[point]
+    tr = track_video(path, point=point)
+    np.testing.assert_array_equal(tr.lost, r.lost)          # the hidden frames, exactly
+    ok = ~tr.lost
+    err = np.hypot(tr.u[ok] - r.truth_px[ok, 0], tr.v[ok] - r.truth_px[ok, 1])
+    assert np.sqrt(np.mean(err**2)) <= 0.3
+    k, sk = tr.px_per_mm(3.0)
+    assert abs(k * 3.0 / r.side_px - 1) <= 0.005             # the ratio within 0.5 %
+    assert 0 < sk < 0.01 * k
+
+
+def test_a_seed_off_the_prism_and_a_file_that_is_no_video_fail_with_one_line(rendered,
+                                                                           tmp_path):
+    path, _ = rendered["centroid"]
+    with pytest.raises(InputError, match="lost on") as exc:
+        track_video(path, seed_px=(5.0, 5.0), window_px=40)
+    assert "\n" not in str(exc.value)
+    (tmp_path / "x.avi").write_bytes(b"not a video" * 100)
+    with pytest.raises(InputError, match="not a video OpenCV can read|no frames"):
+        track_video(tmp_path / "x.avi")
+
+
+@pytest.mark.parametrize("plane,path", [("flexion", "step"), ("abduction", "square")])
+def test_scores_of_a_tracked_video_match_the_simulators_own_track(tmp_path, plane, path):
+    sim = tmp_path / "sim.csv"
+    assert main(["simulate", "--kind", "trajectory", "--path", path, "--plane", plane,
+                 "--noise-px", "0.01", "--video", str(tmp_path / "v.avi"),
+                 "--out", str(sim)]) == 0
+    meta = json.loads(sim.with_suffix(".json").read_text())
+    # the simulator's own track scored with the camera's true ratio (its sidecar's ratio
+    # is the simulated manual measurement, a few % off), the tracked one with the ratio
+    # the tracker measured on the prism
+    meta["px_per_mm"] = Camera.of(default_truth(), plane).px_per_mm
+    meta["px_per_mm_sigma"] = 1e-3
+    sim.with_suffix(".json").write_text(json.dumps(meta))
+    # the rest and the moving frames as the run's log tells them (on a real run: from
+    # run-path's logs); the tracker's own guesses are for when nothing else is known
+    rest = ",".join(str(r) for r in meta["rest_frames"])
+    assert main(["track", str(tmp_path / "v.avi"), "--plane", plane, "--path", path,
+                 "--rest-frames", rest, "--moving-frames", str(meta["moving_frames"]),
+                 "--out", str(tmp_path / "trk.csv")]) == 0
+    scores = {}
+    for name in ("sim", "trk"):
+        assert main(["score", str(tmp_path / f"{name}.csv"), "--out",
+                     str(tmp_path / f"{name}_m.json")]) == 0
+        scores[name] = json.loads((tmp_path / f"{name}_m.json").read_text())
+    for key in ("traj_max_mm", "path_max_mm", "start_end_mm"):
+        a, b = scores["sim"][key], scores["trk"][key]
+        assert (a is None) == (b is None)
+        if a is not None:
+            assert abs(a - b) <= 0.02, (key, a, b)
