@@ -80,7 +80,7 @@ def _measure(img: np.ndarray, x0: int, y0: int, point: str
     if bg0 - fg0 < 20:
         return None
     dark = (img < 0.5 * (bg0 + fg0)).astype(np.uint8)
-    n, labels, stats, cents = cv2.connectedComponentsWithStats(dark, connectivity=8)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(dark, connectivity=8)
     if n < 2:
         return None
     k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))

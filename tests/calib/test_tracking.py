@@ -55,7 +55,7 @@ def test_a_seed_off_the_prism_and_a_file_that_is_no_video_fail_with_one_line(ren
         track_video(path, seed_px=(5.0, 5.0), window_px=40)
     assert "\n" not in str(exc.value)
     (tmp_path / "x.avi").write_bytes(b"not a video" * 100)
-    with pytest.raises(InputError, match="not a video OpenCV can read|no frames"):
+    with pytest.raises(InputError, match=r"not a video OpenCV can read|no frames"):
         track_video(tmp_path / "x.avi")
 
 
