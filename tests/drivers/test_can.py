@@ -41,7 +41,10 @@ def rig(request, interface):
     sim_bus, drv_bus = open_bus(interface, ch), open_bus(interface, ch)
     finger = SimulatedFinger(TRUTH, effects=DriveEffects.ideal())
     sim = SimulatedBusDrives(sim_bus, finger, faults=faults)
-    cf = CANFinger(drv_bus, TRUTH.limits, TRUTH.speed_limits)
+    # in-process drives step only on SYNC (a dead host cannot leave them moving): a
+    # second's heartbeat patience, as the in-process workflows use, so that a loaded
+    # machine stalling the heartbeat thread for 100 ms does not fail a test on limits
+    cf = CANFinger(drv_bus, TRUTH.limits, TRUTH.speed_limits, heartbeat_timeout_s=1.0)
     cf.start()
     yield cf, sim, finger
     cf.close()
