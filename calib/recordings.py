@@ -14,12 +14,18 @@ Formats (:func:`read_recording`):
 The device's own frame and axis convention (Motive's Y up) need no handling: the
 calibration fits the device's registration. Lengths are converted to mm.
 
-Time alignment (:func:`align`): the finger rests at every pose and the log says when (its
-settle windows, on the control loop's clock); the device sees the rests too. A coarse clock
-offset comes from cross-correlating the device's motion with the log's; then, pose by pose,
-the moment the tip leaves its rest (the log's window end: the next move starts there) is
-found in the device's track, and a line through those moments gives the offset and the
-drift of the device's clock, with the scatter as their uncertainty.
+Time alignment, two ways:
+
+- :func:`align_by_motion`, when the log's motor trace (every cycle's readings) is there:
+  the tip's speed predicted from the trace (the model's FK) cross-correlated with the
+  device's, segment by segment, a line through the segments' lags: sub-frame (on the
+  simulated finger, offsets within 1 ms and drift within 6 ppm at 120 Hz);
+- :func:`align`, from the rests alone: the finger rests at every pose and the log says when
+  (on the control loop's clock); a coarse offset from cross-correlating the device's motion
+  with the log's moves, then, pose by pose, the moment the tip leaves its rest (fitted as a
+  quadratic hinge at the departure) and a line through those moments (on the simulated
+  finger: 1 ms on the bare simulator, ~10 ms over CAN, where the drives' first-order lags
+  bend the departures).
 """
 
 from __future__ import annotations
@@ -35,8 +41,8 @@ import numpy as np
 from spfinger.kinematics.errors import InputError
 from spfinger.kinematics.fileio import read_table, read_text
 
-__all__ = ["FORMATS", "Alignment", "Recording", "align", "pair", "read_motor_log",
-           "read_recording"]
+__all__ = ["FORMATS", "Alignment", "MotorTrace", "Recording", "align", "align_by_motion",
+           "pair", "read_motor_log", "read_motor_trace", "read_recording"]
 
 FORMATS = ("generic", "motive", "c3d")
 _LENGTH = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "in": 25.4}
@@ -427,6 +433,95 @@ def align(rec: Recording, log: MotorLog) -> Alignment:
     # standard error of the line at the mean time (offset there, drift taken out)
     sigma = resid / math.sqrt(n)
     return Alignment(float(offset), float(scale), sigma, resid, int(n), t_mid)
+
+
+@dataclass(frozen=True)
+class MotorTrace:
+    """Every control cycle's readings of a collect run: t (n,) s, loop clock; motors (n, 3)."""
+
+    t: np.ndarray
+    motors: np.ndarray
+    source: str
+
+
+def read_motor_trace(path: str | os.PathLike[str]) -> MotorTrace:
+    """Read ``LOG.trace.csv`` (``t,m1,m2,m3``), written by ``spfinger collect``."""
+    cols = read_table(path, ("t", "m1", "m2", "m3"))
+    return MotorTrace(cols["t"], np.column_stack([cols["m1"], cols["m2"], cols["m3"]]),
+                      os.fspath(path))
+
+
+def _speed(t: np.ndarray, p: np.ndarray, window_s: float) -> np.ndarray:
+    """|dp/dt| (n,) of a track after a moving average over ``window_s``."""
+    dt = float(np.median(np.diff(t)))
+    w = max(int(round(window_s / dt)), 1) | 1   # odd: an even window shifts half a sample
+    kernel = np.ones(w) / w
+    smooth = np.stack([np.convolve(p[:, k], kernel, mode="same") for k in range(p.shape[1])],
+                      axis=1)
+    v = np.gradient(smooth, t, axis=0)
+    s = np.linalg.norm(v, axis=1)
+    s[: w] = s[-w:] = 0.0           # the moving average's ends are not the track's
+    return s
+
+
+def align_by_motion(rec: Recording, trace: MotorTrace, log: MotorLog, tips: np.ndarray,
+                    segments: int = 4, search_s: float = 0.15) -> Alignment:
+    """The device clock from the shape of the motion: the tip's speed the motor trace
+    predicts (``tips`` (n, 3) mm: the model's FK of the trace; speed does not depend on the
+    device's frame) cross-correlated with the device's, segment by segment of the run,
+    around the offset the rests give; a line through the segments' offsets gives offset
+    and drift. Sub-frame: the correlation peak is refined by a parabola.
+
+    Raises
+    ------
+    InputError
+        When the trace's clock is not increasing (a resumed run) or the motion is too
+        little to correlate.
+    """
+    if np.any(np.diff(trace.t) <= 0):
+        raise InputError("the motor trace's clock is not increasing (a resumed run?)",
+                         source=trace.source)
+    coarse = align(rec, log)
+    filled = _filled(rec)
+    s_dev = _speed(rec.t, filled, 0.05)
+    s_log = _speed(trace.t, tips, 0.05)
+    edges = np.linspace(trace.t[0], trace.t[-1], segments + 1)
+    mids, lags = [], []
+    step = 0.001
+    cand = np.arange(-search_s, search_s + step / 2, step)
+    for a, b in zip(edges[:-1], edges[1:], strict=True):
+        grid = np.arange(a + search_s, b - search_s, 1.0 / 200)
+        if grid.size < 50:
+            continue
+        ref = np.interp(grid, trace.t, s_log)
+        if ref.std() < 1e-6:
+            continue
+        ref = (ref - ref.mean()) / ref.std()
+        score = np.empty(cand.size)
+        for k, d in enumerate(cand):
+            dev = np.interp(coarse.to_device(grid) + d, rec.t, s_dev)
+            sd = dev.std()
+            score[k] = -np.inf if sd == 0 else float(np.mean(ref * (dev - dev.mean())) / sd)
+        j = int(np.argmax(score))
+        if 0 < j < cand.size - 1:
+            y0, y1, y2 = score[j - 1], score[j], score[j + 1]
+            den = y0 - 2 * y1 + y2
+            shift = 0.5 * (y0 - y2) / den if den < 0 else 0.0
+        else:
+            continue                    # at the edge of the search: no clear peak
+        mids.append(0.5 * (a + b))
+        lags.append(cand[j] + shift * step)
+    if len(mids) < 2:
+        raise InputError("too little motion in the recording to correlate with the motor "
+                         "trace", source=rec.source)
+    tm = np.array(mids)
+    td = coarse.to_device(tm) + np.array(lags)
+    A = np.column_stack([np.ones_like(tm), tm])
+    (offset, scale), *_ = np.linalg.lstsq(A, td, rcond=None)
+    res = td - (offset + scale * tm)
+    resid = float(np.sqrt(np.sum(res**2) / max(len(tm) - 2, 1))) if len(tm) > 2 else 0.0
+    return Alignment(float(offset), float(scale), resid / math.sqrt(len(tm)), resid,
+                     len(tm), float(tm.mean()))
 
 
 @dataclass(frozen=True)

@@ -13,8 +13,10 @@ pose it finished and ``resume`` carries on from there) has one row per recorded 
 ``pose, repeat, approach, target_m1..3, m1..m3`` (mean readings over the window),
 ``m1_std..m3_std``, ``t_start, t_end`` (the window) and ``t_leave`` (the move on was
 commanded), loop clock, s; ``host_start, host_end``: the host's monotonic clock, s.
-CAN hardware timestamps of the adapter are not recorded (not available through the
-finger interface).
+Beside it, ``LOG.trace.csv`` holds every control cycle's readings (``t,m1,m2,m3``),
+written when the run ends or stops: ``import`` cross-correlates the device's motion with
+it to find the device's clock. CAN hardware timestamps of the adapter are not recorded
+(not available through the finger interface).
 """
 
 from __future__ import annotations
@@ -36,7 +38,7 @@ from spfinger.kinematics.errors import InputError, SpfingerError
 from spfinger.kinematics.fileio import atomic_write_text, read_table
 
 __all__ = ["CollectError", "CollectOptions", "collect", "command_trigger", "prompt_trigger",
-           "read_poses", "trigger_from"]
+           "read_poses", "trace_path", "trigger_from"]
 
 LOG_HEADER = ("pose", "repeat", "approach", "target_m1", "target_m2", "target_m3",
               "m1", "m2", "m3", "m1_std", "m2_std", "m3_std", "t_start", "t_end", "t_leave",
@@ -125,11 +127,14 @@ class _Mover:
         self.finger, self.opts = finger, opts
         self.tol, self.still = np.asarray(opts.tol), np.asarray(opts.still)
         self.t = 0.0
+        self.trace: list[tuple[float, float, float, float]] = []
 
     def cycle(self, target: np.ndarray) -> np.ndarray:
         self.finger.command_positions(target)
         self.t = float(self.finger.sync())
-        return np.asarray(self.finger.read_encoders(), dtype=float)
+        m = np.asarray(self.finger.read_encoders(), dtype=float)
+        self.trace.append((self.t, float(m[0]), float(m[1]), float(m[2])))
+        return m
 
     def settle(self, target: np.ndarray) -> None:
         need = max(int(round(self.opts.settle_s / self.finger.period)), 2)
@@ -214,7 +219,29 @@ def collect(finger: Any, poses: np.ndarray, log_path: str | os.PathLike[str], *,
     except BaseException:
         finger.stop()
         raise
+    finally:
+        if mover.trace:
+            _write_trace(trace_path(path), mover.trace, append=resume)
     return rows
+
+
+def trace_path(log_path: str | os.PathLike[str]) -> str:
+    """Where the motor trace of a log goes: ``LOG.trace.csv`` beside ``LOG.csv``."""
+    root, _ = os.path.splitext(os.fspath(log_path))
+    return root + ".trace.csv"
+
+
+def _write_trace(path: str, trace: list[tuple[float, float, float, float]],
+                 append: bool = False) -> None:
+    """Every control cycle's readings (t on the loop's clock, m1..m3): what a device's
+    clock is cross-correlated with (``spfinger import``). A resumed run appends its own
+    (its clock starts again: the importer then falls back to the rests)."""
+    lines = [f"{t:.6f},{a:.9g},{b:.9g},{c:.9g}" for t, a, b, c in trace]
+    head = ["t,m1,m2,m3"]
+    if append and os.path.exists(path):
+        with open(path, encoding="utf-8") as fh:
+            head = fh.read().splitlines()
+    atomic_write_text(path, "\n".join(head + lines) + "\n")
 
 
 def command_trigger(command: str) -> Callable[[int, int, int], None]:

@@ -67,8 +67,10 @@ def register(sub: Any) -> None:
     p = sub.add_parser(
         "import", help="pair a device recording with a collect log into a dataset",
         description="Read a measuring device's recording (generic t,x,y,z CSV; OptiTrack "
-                    "Motive CSV export; C3D), find its clock against the collect log's by "
-                    "the rests at every pose (offset and drift, with their uncertainty), "
+                    "Motive CSV export; C3D), find its clock against the collect log's "
+                    "(offset and drift, with their uncertainty: by cross-correlating the "
+                    "tip's motion with the log's motor trace LOG.trace.csv, else by the "
+                    "rests at every pose), "
                     "and write a 3-D calibration dataset: per pose the log's readings and "
                     "the device's mean point over the window, σ from the point's spread "
                     "there. Poses where the point moved or was not seen are left out and "
@@ -83,6 +85,9 @@ def register(sub: Any) -> None:
     p.add_argument("--length-unit", choices=("mm", "cm", "m", "in"), default="mm",
                    help="unit of a generic CSV's x,y,z (default mm; Motive and C3D state "
                         "theirs)")
+    add_params_option(p, "the finger whose FK turns the log's motor trace into the tip's "
+                         "speed for the clock (default: the shipped nominal; any close "
+                         "geometry does)")
     p.add_argument("--out", type=out_path, required=True, metavar="DATASET.csv",
                    help="the calibration dataset (3-D)")
     p.set_defaults(func=run_import)
@@ -177,12 +182,14 @@ def run_import(args: argparse.Namespace) -> int:
     rec = read_recording(args.recording, args.fmt, marker=args.marker,
                          length_unit=args.length_unit)
     log = read_motor_log(args.motor_log)
-    paired = pair(rec, log)
+    alignment, how = _clock(rec, log, args)
+    paired = pair(rec, log, alignment)
     a = paired.alignment
     if a is not None:
-        print(f"clock: device = {a.offset:+.4f} s + (1 {a.drift_ppm:+.1f} ppm) × log "
-              f"(offset ± {1e3 * a.offset_sigma:.1f} ms at the run's middle; rest edges "
-              f"scatter {1e3 * a.residual_s:.1f} ms over {a.poses} poses)", file=sys.stderr)
+        print(f"clock ({how}): device = {a.offset:+.4f} s + (1 {a.drift_ppm:+.1f} ppm) × log "
+              f"(offset ± {1e3 * a.offset_sigma:.2f} ms at the run's middle; scatter "
+              f"{1e3 * a.residual_s:.2f} ms over {a.poses} "
+              f"{'segments' if how == 'motion' else 'poses'})", file=sys.stderr)
     else:
         print("paired by pose id", file=sys.stderr)
     for line in paired.rejected:
@@ -194,9 +201,9 @@ def run_import(args: argparse.Namespace) -> int:
         "motor_log": str(args.motor_log),
         "sigma_from": "the point's spread over each window / sqrt(samples)"}
     if a is not None:
-        meta["clock"] = {"offset_s": a.offset, "drift_ppm": a.drift_ppm,
-                         "offset_sigma_s": a.offset_sigma, "edge_scatter_s": a.residual_s,
-                         "poses": a.poses}
+        meta["clock"] = {"method": how, "offset_s": a.offset, "drift_ppm": a.drift_ppm,
+                         "offset_sigma_s": a.offset_sigma, "scatter_s": a.residual_s,
+                         "points": a.poses}
     from spfinger.calib.datasets import sidecar_path
     from spfinger.kinematics.fileio import staged_outputs
 
@@ -207,6 +214,28 @@ def run_import(args: argparse.Namespace) -> int:
                       sidecar=out.file(sidecar_path(args.out)))
     print(f"wrote {args.out} ({len(paired.points)} poses, {len(paired.rejected)} left out)")
     return 0
+
+
+def _clock(rec: Any, log: Any, args: argparse.Namespace) -> tuple[Any, str]:
+    """The device clock: from the motion against the log's motor trace when there is
+    one (sub-frame), else from the rests; None when the recording has pose ids."""
+    import os
+
+    from spfinger.calib.recordings import align, align_by_motion, read_motor_trace
+    from spfinger.collect import trace_path
+    from spfinger.kinematics import FingerModel, InputError
+
+    if rec.pose is not None:
+        return None, "pose ids"
+    trace = trace_path(args.motor_log)
+    if os.path.exists(trace):
+        try:
+            tr = read_motor_trace(trace)
+            tips = FingerModel(_params(args.params)).tip_from_motors(tr.motors)
+            return align_by_motion(rec, tr, log, tips), "motion"
+        except InputError as exc:
+            print(f"note: {exc}; the clock from the rests instead", file=sys.stderr)
+    return align(rec, log), "rests"
 
 
 def _pair(text: str | None, column: str, kind: type) -> tuple[Any, Any] | None:

@@ -14,8 +14,10 @@ from spfinger.calib.pipeline import CalibrationOptions, calibrate
 from spfinger.calib.recordings import (
     Recording,
     align,
+    align_by_motion,
     pair,
     read_motor_log,
+    read_motor_trace,
     read_recording,
 )
 from spfinger.collect import CollectOptions, collect
@@ -126,6 +128,21 @@ def test_the_clock_is_found_from_the_rests(run):
     assert abs(a.offset - OFFSET) < 2 * frame
     assert abs(a.drift_ppm - DRIFT_PPM) < 60           # a clock assumed not to drift fails
     assert a.poses >= 35
+
+
+def test_the_clock_from_the_motion_is_sub_frame(run):
+    d, rec, _, log = run
+    from spfinger.collect import trace_path
+    from spfinger.kinematics import FingerModel
+
+    trace = read_motor_trace(trace_path(d / "log.csv"))
+    # the controller's model, not the truth: speed shapes differ by the geometry errors
+    tips = FingerModel(nominal_params()).tip_from_motors(trace.motors)
+    a = align_by_motion(rec, trace, log, tips)
+    true = OFFSET + (1 + DRIFT_PPM * 1e-6) * a.t_mid
+    assert abs(a.to_device(a.t_mid) - true) < 0.25 / RATE      # a quarter of a frame
+    assert abs(a.offset - OFFSET) < 0.5 / RATE
+    assert abs(a.drift_ppm - DRIFT_PPM) < 20
 
 
 def _calibrated_heldout(ds: Dataset) -> float:

@@ -38,9 +38,13 @@ def test_collect_then_import_write_a_dataset_with_its_clock(collected, capsys):
     data = load_dataset(collected / "data.csv")
     assert len(data) == 40 and data.sigma is not None
     meta = json.loads((collected / "data.json").read_text())
-    # Motive's time counts from its first exported frame: the device started 1.7 s into
-    # the finger's clock, so against the log the offset is that frame's time (≈ 0)
-    assert abs(meta["clock"]["offset_s"]) < 0.05
+    # Motive's time counts from its first exported frame, the first frame at or after the
+    # device clock's 1.7 s into the finger's: against the log the offset is that frame's
+    # distance from 1.7 s, under a frame (1/120 s); found from the motor trace's motion
+    clock = meta["clock"]
+    assert clock["method"] == "motion"
+    assert -1 / 120 - 1e-3 < clock["offset_s"] < 1e-3
+    assert abs(clock["drift_ppm"] - 100) < 20
     assert meta["format"] == "motive"
 
 
