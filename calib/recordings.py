@@ -31,6 +31,7 @@ Time alignment, two ways:
 from __future__ import annotations
 
 import csv
+import itertools
 import math
 import os
 import struct
@@ -489,7 +490,7 @@ def align_by_motion(rec: Recording, trace: MotorTrace, log: MotorLog, tips: np.n
     mids, lags = [], []
     step = 0.001
     cand = np.arange(-search_s, search_s + step / 2, step)
-    for a, b in zip(edges[:-1], edges[1:], strict=True):
+    for a, b in itertools.pairwise(edges):
         grid = np.arange(a + search_s, b - search_s, 1.0 / 200)
         if grid.size < 50:
             continue
