@@ -9,7 +9,10 @@ Formats (:func:`read_recording`):
   Type/Name/ID and Position rows, ``Frame,Time (Seconds),X,Y,Z``; blank cells where the
   marker was occluded), one marker or rigid body chosen by name;
 - ``c3d``: a C3D file (read with the ``c3d`` library): one point label, its rate and first
-  frame, residual < 0 = missing.
+  frame, residual < 0 = missing;
+- ``dlc``: a DeepLabCut CSV (header rows scorer, [individuals,] bodyparts, coords x, y,
+  likelihood; one row per video frame): a camera's track in pixels, samples below a
+  likelihood missing; the video's frame rate given. It pairs into a planar dataset.
 
 The device's own frame and axis convention (Motive's Y up) need no handling: the
 calibration fits the device's registration. Lengths are converted to mm.
@@ -45,7 +48,7 @@ from spfinger.kinematics.fileio import read_table, read_text
 __all__ = ["FORMATS", "Alignment", "MotorTrace", "Recording", "align", "align_by_motion",
            "pair", "read_motor_log", "read_motor_trace", "read_recording"]
 
-FORMATS = ("generic", "motive", "c3d")
+FORMATS = ("generic", "motive", "c3d", "dlc")
 _LENGTH = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "in": 25.4}
 _MOTIVE_UNITS = {"millimeters": 1.0, "centimeters": 10.0, "meters": 1000.0}
 LOG_COLUMNS = ("pose", "approach", "m1", "m2", "m3", "t_start", "t_end", "t_leave")
@@ -57,7 +60,8 @@ class Recording:
 
     Attributes
     ----------
-    t : (n,) s on the device's clock. points : (n, 3) mm in the device's frame, NaN rows
+    t : (n,) s on the device's clock. points : (n, 3) mm in the device's frame (or (n, 2)
+    px for a camera's track: DeepLabCut), NaN rows
     where the point was not seen. source : the file. rate : Hz if the file states it.
     pose : (n,) pose ids when the device recorded them (pairing by pose id), else None.
     """
@@ -218,8 +222,46 @@ def _read_c3d(path: str, marker: str | None) -> Recording:
     return Recording(t, np.array(pts, dtype=float) * _LENGTH[unit], path, rate)
 
 
+def _read_dlc(path: str, marker: str | None, fps: float | None,
+              min_likelihood: float) -> Recording:
+    """A DeepLabCut CSV: header rows ``scorer``, (``individuals``), ``bodyparts``,
+    ``coords`` (x, y, likelihood per body part), then one row per frame (its index first).
+    Samples below ``min_likelihood`` count as missing."""
+    rows = _rows(path)
+    labels = {r[0].strip(): i for i, r in enumerate(rows[:6]) if r}
+    if "scorer" not in labels or "bodyparts" not in labels or "coords" not in labels:
+        raise InputError("not a DeepLabCut CSV (its header rows are scorer, bodyparts, "
+                         "coords)", source=path, line=1)
+    if fps is None:
+        raise InputError("a DeepLabCut track has no clock: give the video's --fps",
+                         column="--fps")
+    parts, coords = rows[labels["bodyparts"]], rows[labels["coords"]]
+    found = sorted({p.strip() for p in parts[1:]})
+    if marker is None and len(found) > 1:
+        raise InputError(f"several body parts ({', '.join(found)}): name one with --marker",
+                         source=path, line=labels["bodyparts"] + 1)
+    name = marker or found[0]
+    cols = {coords[j].strip(): j for j in range(1, len(parts)) if parts[j].strip() == name}
+    if name not in found or not {"x", "y", "likelihood"} <= cols.keys():
+        raise InputError(f"no body part {name!r} with x, y and likelihood (there are "
+                         f"{', '.join(found)})", source=path, column="--marker")
+    start = labels["coords"] + 1
+    frames, pts = [], []
+    for k, row in enumerate(rows[start:], start=start + 1):
+        if not any(c.strip() for c in row):
+            continue
+        frames.append(_float_cell(row[0], path, k, "frame"))
+        x, y, p = (_float_cell(row[cols[c]], path, k, f"{name} {c}")
+                   for c in ("x", "y", "likelihood"))
+        pts.append([x, y] if p >= min_likelihood else [math.nan, math.nan])
+    if not frames:
+        raise InputError("the track has no frames", source=path)
+    return Recording(np.array(frames) / fps, np.array(pts), path, fps)
+
+
 def read_recording(path: str | os.PathLike[str], fmt: str, *, marker: str | None = None,
-                   length_unit: str = "mm") -> Recording:
+                   length_unit: str = "mm", fps: float | None = None,
+                   min_likelihood: float = 0.9) -> Recording:
     """Read a device recording (see the module docstring for the formats).
 
     Parameters
@@ -227,6 +269,8 @@ def read_recording(path: str | os.PathLike[str], fmt: str, *, marker: str | None
     fmt : one of :data:`FORMATS`.
     marker : the marker / rigid body / point label (Motive, C3D) when there are several.
     length_unit : the generic CSV's unit (mm, cm, m, in); Motive and C3D state theirs.
+    fps : a DeepLabCut track's frame rate (it stores frame numbers only).
+    min_likelihood : DeepLabCut samples below it are missing.
 
     Raises
     ------
@@ -246,6 +290,8 @@ def read_recording(path: str | os.PathLike[str], fmt: str, *, marker: str | None
         rec = _read_generic(src, length_unit)
     elif fmt == "motive":
         rec = _read_motive(src, marker)
+    elif fmt == "dlc":
+        rec = _read_dlc(src, marker, fps, min_likelihood)
     else:
         rec = _read_c3d(src, marker)
     if np.any(np.diff(rec.t) <= 0):
@@ -335,7 +381,7 @@ def _coarse_offset(rec: Recording, log: MotorLog, step: float = 0.01) -> float:
     between rest windows), by cross-correlation on a common grid of ``step`` s."""
     p = _filled(rec)
     grid_d = np.arange(rec.t[0], rec.t[-1], step)
-    pd = np.stack([np.interp(grid_d, rec.t, p[:, k]) for k in range(3)], axis=1)
+    pd = np.stack([np.interp(grid_d, rec.t, p[:, k]) for k in range(p.shape[1])], axis=1)
     w = max(int(round(0.05 / step)), 1)
     speed = np.linalg.norm(pd[2 * w:] - pd[:-2 * w], axis=1)
     dev = np.zeros(len(grid_d))
@@ -547,9 +593,9 @@ def pair(rec: Recording, log: MotorLog, alignment: Alignment | None = None, *,
 
     Without a pose column in the recording the windows are placed by ``alignment``
     (default: :func:`align`). A window is left out (and named in ``rejected``) when fewer
-    than ``min_samples`` samples see the point, or when the point moved during it: the
-    means of its first and last thirds differ by more than five of their standard errors
-    (and 0.01 mm).
+    than ``min_samples`` samples see the point, or when the point moved during it: a line
+    fitted through its samples changes by more than five of its standard errors over the
+    window (and 0.01 mm or px).
     """
     if rec.pose is None and alignment is None:
         alignment = align(rec, log)
@@ -567,13 +613,18 @@ def pair(rec: Recording, log: MotorLog, alignment: Alignment | None = None, *,
         if len(pts) < min_samples:
             rejected.append(f"{where}: {len(pts)} samples see the point")
             continue
-        third = max(len(pts) // 3, 1)
-        first, last = pts[:third], pts[-third:]
-        se = np.sqrt(first.var(axis=0) / len(first) + last.var(axis=0) / len(last))
-        step = np.abs(first.mean(axis=0) - last.mean(axis=0))
+        # moved: a straight line through the window's samples (per axis) changes by more
+        # than five of its standard errors, the noise taken from the line's residuals
+        k = np.arange(len(pts)) - (len(pts) - 1) / 2
+        kk = float(k @ k)
+        slope = (k @ (pts - pts.mean(axis=0))) / kk
+        resid = pts - pts.mean(axis=0) - np.outer(k, slope)
+        noise = np.sqrt((resid**2).sum(axis=0) / max(len(pts) - 2, 1))
+        step = np.abs(slope) * (len(pts) - 1)
+        se = noise * (len(pts) - 1) / math.sqrt(kk)
         if np.any(step > np.maximum(5 * se, 0.01)):
-            rejected.append(f"{where}: the point moved {float(np.linalg.norm(step)):.3f} mm "
-                            "during the window")
+            rejected.append(f"{where}: the point moved {float(np.linalg.norm(step)):.3f} "
+                            f"{'px' if pts.shape[1] == 2 else 'mm'} during the window")
             continue
         spread = float(np.sqrt(np.mean(pts.var(axis=0))))
         rows.append((log.motors[i], pts.mean(axis=0), spread / math.sqrt(len(pts)),

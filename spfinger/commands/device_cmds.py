@@ -76,8 +76,9 @@ def register(sub: Any) -> None:
                     "there. Poses where the point moved or was not seen are left out and "
                     "named. A recording with a pose column is paired by pose id instead.")
     p.add_argument("recording", type=in_path, help="the device's file")
-    p.add_argument("--from", dest="fmt", choices=("generic", "motive", "c3d"),
-                   required=True, help="the recording's format")
+    p.add_argument("--from", dest="fmt", choices=("generic", "motive", "c3d", "dlc"),
+                   required=True, help="the recording's format (dlc: a DeepLabCut CSV of a "
+                                       "camera's video; it makes a planar dataset)")
     p.add_argument("--motor-log", type=in_path, required=True, metavar="LOG.csv",
                    help="the log of 'spfinger collect'")
     p.add_argument("--marker", help="marker / rigid body / point label, when the file has "
@@ -85,6 +86,18 @@ def register(sub: Any) -> None:
     p.add_argument("--length-unit", choices=("mm", "cm", "m", "in"), default="mm",
                    help="unit of a generic CSV's x,y,z (default mm; Motive and C3D state "
                         "theirs)")
+    cam = p.add_argument_group("camera tracks (--from dlc)")
+    cam.add_argument("--fps", type=positive_float("Hz", 10000.0), default=None,
+                     help="the video's frame rate (a DeepLabCut CSV has frame numbers only)")
+    cam.add_argument("--min-likelihood", type=number_in(0.0, 1.0, "--min-likelihood", ""),
+                     default=0.9, help="DeepLabCut samples below it are missing (default "
+                                       "0.9)")
+    cam.add_argument("--plane", choices=("flexion", "abduction"), default=None,
+                     help="the camera's plane")
+    cam.add_argument("--px-per-mm", type=positive_float("px/mm", 1e5), default=None,
+                     help="the camera's ratio (from the prism, e.g. 'spfinger track')")
+    cam.add_argument("--px-per-mm-sigma", type=positive_float("px/mm", 1e5), default=None,
+                     help="its σ")
     add_params_option(p, "the finger whose FK turns the log's motor trace into the tip's "
                          "speed for the clock (default: the shipped nominal; any close "
                          "geometry does)")
@@ -179,8 +192,18 @@ def run_import(args: argparse.Namespace) -> int:
     from spfinger.calib.datasets import write_dataset
     from spfinger.calib.recordings import pair, read_motor_log, read_recording
 
+    from spfinger.kinematics import InputError
+
+    planar = args.fmt == "dlc"
+    if planar:
+        for opt in ("plane", "px_per_mm", "px_per_mm_sigma", "fps"):
+            if getattr(args, opt) is None:
+                raise InputError("a camera track makes a planar dataset: give --plane, "
+                                 "--px-per-mm, --px-per-mm-sigma and --fps",
+                                 column="--" + opt.replace("_", "-"))
     rec = read_recording(args.recording, args.fmt, marker=args.marker,
-                         length_unit=args.length_unit)
+                         length_unit=args.length_unit, fps=args.fps,
+                         min_likelihood=args.min_likelihood)
     log = read_motor_log(args.motor_log)
     alignment, how = _clock(rec, log, args)
     paired = pair(rec, log, alignment)
@@ -196,10 +219,17 @@ def run_import(args: argparse.Namespace) -> int:
         print(f"left out: {line}", file=sys.stderr)
     meta: dict[str, Any] = {
         "made_by": "spfinger import", "units": {"m1": "rad", "m2": "mm", "m3": "mm"},
-        "frame": "measurement (3-D device)", "points_unit": "mm",
         "recording": str(args.recording), "format": args.fmt,
         "motor_log": str(args.motor_log),
         "sigma_from": "the point's spread over each window / sqrt(samples)"}
+    if planar:
+        import numpy as np
+
+        meta.update(plane=args.plane, px_per_mm=args.px_per_mm,
+                    px_per_mm_sigma=args.px_per_mm_sigma, fps=args.fps,
+                    pixel_sigma=float(np.median(paired.sigma)))
+    else:
+        meta.update(frame="measurement (3-D device)", points_unit="mm")
     if a is not None:
         meta["clock"] = {"method": how, "offset_s": a.offset, "drift_ppm": a.drift_ppm,
                          "offset_sigma_s": a.offset_sigma, "scatter_s": a.residual_s,
@@ -208,8 +238,9 @@ def run_import(args: argparse.Namespace) -> int:
     from spfinger.kinematics.fileio import staged_outputs
 
     with staged_outputs() as out:
-        write_dataset(out.file(args.out), "3d", points=paired.points, motors=paired.motors,
-                      sigma=paired.sigma, meta=meta,
+        write_dataset(out.file(args.out), "planar" if planar else "3d",
+                      points=paired.points, motors=paired.motors,
+                      sigma=None if planar else paired.sigma, meta=meta,
                       extra={"pose": paired.pose, "approach": paired.approach},
                       sidecar=out.file(sidecar_path(args.out)))
     print(f"wrote {args.out} ({len(paired.points)} poses, {len(paired.rejected)} left out)")

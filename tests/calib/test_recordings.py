@@ -172,7 +172,7 @@ def test_a_point_that_moves_during_its_window_is_left_out(run):
     t0, t1 = a.to_device(log.t_start[7]), a.to_device(log.t_end[7])
     pts = rec.points.copy()
     inside = (rec.t >= t0) & (rec.t <= t1)
-    pts[inside] += np.linspace(0, 1.0, inside.sum())[:, None] * np.array([1.0, 0, 0])
+    pts[inside] += np.linspace(0, 0.5, inside.sum())[:, None] * np.array([1.0, 0, 0])
     moved = pair(dataclasses.replace(rec, points=pts), log, a)
     assert len(moved.points) == len(pair(rec, log, a).points) - 1
     assert any("pose 7" in r and "moved" in r for r in moved.rejected)
@@ -219,3 +219,57 @@ def test_a_recording_of_another_run_is_refused(run):
     _, rec, _, log = run
     with pytest.raises(InputError, match="rests of the 40 in the log found"):
         align(dataclasses.replace(rec, points=np.ones_like(rec.points)), log)
+
+
+def _write_dlc(path, frames, px, likelihood, part="fingertip"):
+    """A DeepLabCut CSV as DeepLabCut writes one (single animal): scorer, bodyparts and
+    coords header rows, then the frame index and x, y, likelihood per body part."""
+    scorer = "DLC_resnet50_fingerDec15shuffle1_100000"
+    lines = [",".join(["scorer"] + [scorer] * 3), ",".join(["bodyparts"] + [part] * 3),
+             ",".join(["coords", "x", "y", "likelihood"])]
+    lines += [f"{f},{u:.3f},{v:.3f},{p:.4f}" for f, (u, v), p in
+              zip(frames, px, likelihood, strict=True)]
+    path.write_text("\n".join(lines) + "\n")
+
+
+def test_a_deeplabcut_track_pairs_into_a_planar_dataset(tmp_path):
+    from spfinger.calib.datasets import load_dataset
+    from spfinger.cli import main
+    from spfinger.collect import trace_path
+    from spfinger.sim.collect import plane_poses
+    from spfinger.sim.measure import Camera
+
+    rng = np.random.default_rng(21)
+    finger = SimulatedFinger(TRUTH, seed=9)
+    poses = plane_poses(TRUTH.limits, 25, "flexion", rng)
+    collect(finger, poses, tmp_path / "log.csv", limits=TRUTH.limits)
+    cam = Camera.of(TRUTH, "flexion", pixel_sigma=2.0)
+    start = 0.37                               # the video started a little after the run
+    frames = np.arange(int((finger.t - start) * 30))
+    px = cam.measure(finger.tips_at(start + frames / 30), rng)
+    like = np.where(rng.random(len(frames)) < 0.05, 0.3, 0.99)   # 5 % unsure frames
+    _write_dlc(tmp_path / "dlc.csv", frames, px, like)
+    rec = read_recording(tmp_path / "dlc.csv", "dlc", fps=30.0)
+    assert np.isnan(rec.points[like < 0.9]).all()
+    log = read_motor_log(tmp_path / "log.csv")
+    from spfinger.kinematics import FingerModel
+
+    trace = read_motor_trace(trace_path(tmp_path / "log.csv"))
+    a = align_by_motion(rec, trace, log, FingerModel(nominal_params()).tip_from_motors(
+        trace.motors))
+    assert abs(a.offset + start) < 0.5 / 30             # the video's start, to half a frame
+    p = pair(rec, log, a)
+    assert len(p.points) == 25, p.rejected
+    # against the camera's true pixels of the poses (the mean over each window)
+    true = np.array([cam.project(finger.tips_at(np.linspace(s, e, 20))).mean(axis=0)
+                     for s, e in zip(log.t_start, log.t_end, strict=True)])
+    assert np.sqrt(np.mean(np.sum((p.points - true) ** 2, axis=1))) < 1.0
+    out = tmp_path / "planar.csv"
+    assert main(["import", str(tmp_path / "dlc.csv"), "--from", "dlc", "--fps", "30",
+                 "--plane", "flexion", "--px-per-mm", f"{cam.px_per_mm:.4f}",
+                 "--px-per-mm-sigma", "0.05", "--motor-log", str(tmp_path / "log.csv"),
+                 "--out", str(out)]) == 0
+    ds = load_dataset(out)
+    assert ds.kind == "planar" and len(ds) == 25 and ds.meta["plane"] == "flexion"
+    assert main(["import", str(tmp_path / "dlc.csv"), "--from", "dlc", "--motor-log",
+                 str(tmp_path / "log.csv"), "--out", str(tmp_path / "x.csv")]) == 1
