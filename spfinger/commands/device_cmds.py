@@ -191,7 +191,6 @@ def _write_sim_device(sim_finger: Any, device: tuple[str, str], args: argparse.N
 def run_import(args: argparse.Namespace) -> int:
     from spfinger.calib.datasets import write_dataset
     from spfinger.calib.recordings import pair, read_motor_log, read_recording
-
     from spfinger.kinematics import InputError
 
     planar = args.fmt == "dlc"
