@@ -40,6 +40,7 @@ __all__ = [
     "repeatability_study",
     "repeatability_tables",
     "run_path_study",
+    "track_tables",
     "write_path_study",
 ]
 
@@ -432,10 +433,15 @@ def repeatability_tables(rows: Sequence[dict[str, Any]], planners: Sequence[str]
                 line = f"  {plane + ' ' + name:20s} " + (f"{pv[0]:5.2f} ± {pv[1]:4.2f}"
                                                          if pv else f"{'-':>13}")
                 for p, pl in cols:
-                    r = next(r for r in rows if (r["path"], r["plane"], r["params"],
-                                                 r["planner"]) == (name, plane, p, pl))
+                    r = next((r for r in rows if (r["path"], r["plane"], r["params"],
+                                                  r["planner"]) == (name, plane, p, pl)),
+                             None)
+                    if r is None:           # real tracks: not every path was filmed
+                        line += f" | {'-':>30}"
+                        continue
                     x, s = r[f"{key}_mm"], r[f"{key}_sigma_mm"]
-                    t, ta = r["true"][f"{key}_mm"], r["true_absolute"][f"{key}_mm"]
+                    t = r.get("true", {}).get(f"{key}_mm")
+                    ta = r.get("true_absolute", {}).get(f"{key}_mm")
                     # start-end norms are hundredths of a mm: one more digit
                     d = 3 if key == "start_end" else 2
                     if x is None:
@@ -447,6 +453,50 @@ def repeatability_tables(rows: Sequence[dict[str, Any]], planners: Sequence[str]
                 out.append(line)
         out.append("")
     return "\n".join(out)
+
+
+def track_tables(paths: Sequence[str], rotation_from: str | None = None
+                 ) -> list[dict[str, Any]]:
+    """Tables I–III rows from measured tracks (trajectory datasets, e.g. of ``spfinger
+    track``): each scored as ``spfinger score`` scores it, then grouped by (path, plane,
+    params, planner) from their sidecars (``params``: the label of the controller's
+    parameter file, ``planner``) and combined as the simulator's repeatability combines
+    its trials. Any number of trials per group.
+
+    Raises
+    ------
+    InputError
+        A track that is not a trajectory dataset, or whose path is not one of the paper's.
+    """
+    from spfinger.calib.datasets import load_dataset
+    from spfinger.planners.paths import Polyline
+    from spfinger.workflows import camera_rotation, combine_trials, score_camera_track
+
+    groups: dict[tuple[str, str, str, str], list[dict[str, Any]]] = {}
+    for src in paths:
+        ds = load_dataset(src, kind="trajectory")
+        meta = ds.meta
+        name = str(meta["path"].get("name", ""))
+        if name not in PATH_NAMES or meta["plane"] not in PLANE_NAMES:
+            raise InputError(f"not one of the paper's paths ({name!r} in {meta['plane']!r})",
+                             source=src, column="path")
+        path = Polyline(meta["path"]["waypoints"], name, meta["plane"])
+        rotation = camera_rotation(rotation_from, meta["plane"]) if rotation_from else None
+        m, _ = score_camera_track(ds.points, path, meta["plane"],
+                                  float(meta["path"]["speed_mm_s"]), meta,
+                                  tuple(meta.get("rest_frames", (0, 0))),
+                                  meta.get("moving_frames"), rotation)
+        key = (name, meta["plane"], str(meta.get("params", "calibrated")),
+               str(meta.get("planner", "follow")))
+        groups.setdefault(key, []).append({"measured": m.to_dict()})
+    rows = []
+    for (name, plane, label, planner), scores in sorted(groups.items()):
+        row = {"path": name, "plane": plane, "params": label, "planner": planner,
+               **combine_trials(scores)}
+        if name == "step":
+            row["start_end_mm"] = row["start_end_sigma_mm"] = None
+        rows.append(row)
+    return rows
 
 
 def paper_task_paths(params: Any, planes: list[str], points: int = 40) -> list[Any]:

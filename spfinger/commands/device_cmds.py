@@ -132,6 +132,11 @@ def register(sub: Any) -> None:
     p.add_argument("--rest-frames", default=None, metavar="R0,R1",
                    help="frames at rest before and after the motion (default: found from "
                         "the track)")
+    p.add_argument("--params-label", default="calibrated",
+                   help="which parameter file the controller used, as 'spfinger tables' "
+                        "groups the tracks (default calibrated; e.g. nominal)")
+    p.add_argument("--planner", choices=("paper", "follow"), default="follow",
+                   help="the planner of the run, for 'spfinger tables' (default follow)")
     p.add_argument("--moving-frames", type=int_at_least(2), default=None,
                    help="frames from the start of the motion until the path was complete "
                         "(default: the path's length over its speed at the video's rate, "
@@ -312,7 +317,8 @@ def run_track(args: argparse.Namespace) -> int:
                  "waypoints": path.waypoints.tolist(), "speed_mm_s": speed},
         "rest_frames": [int(r) for r in rest],
         "moving_frames": args.moving_frames or int(round(path.length / speed * tr.fps)) + 1,
-        "lost_frames": [int(f) for f in tr.frame[tr.lost]]}
+        "lost_frames": [int(f) for f in tr.frame[tr.lost]],
+        "params": args.params_label, "planner": args.planner}
     with staged_outputs() as out:
         write_dataset(out.file(args.out), "trajectory", points=np.column_stack([u, v]),
                       meta=meta, extra={"frame": tr.frame, "t": tr.frame / tr.fps,

@@ -110,6 +110,24 @@ def register(sub: Any) -> None:
                    help="output directory")
     q.set_defaults(func=repeatability_cmd)
 
+    t = sub.add_parser(
+        "tables", help="Tables I-III from measured tracks (any number of trials per path)",
+        description="Score every track (trajectory datasets, e.g. from 'spfinger track') as "
+                    "'spfinger score' does, group them by path, plane, parameter file and "
+                    "planner (their sidecars' path, plane, 'params' and 'planner'; 'spfinger "
+                    "track --params-label --planner' records the last two), combine the "
+                    "trials of each group as the simulator's repeatability does, and print "
+                    "Tables I-III beside the paper's numbers. Writes DIR/summary.json and "
+                    "DIR/tables.txt.")
+    t.add_argument("--tracks", nargs="+", required=True, metavar="GLOB",
+                   help="track files or quoted globs ('runs/*/trial*.csv')")
+    t.add_argument("--camera-calibration", type=in_path, metavar="CAM.json",
+                   help="a camera calibration whose image-plane rotation straightens the "
+                        "tracks")
+    t.add_argument("--out", type=out_path, required=True, metavar="DIR",
+                   help="output directory")
+    t.set_defaults(func=tables_cmd)
+
 
 def _stderr(line: str) -> None:
     print(line, file=sys.stderr, flush=True)
@@ -186,4 +204,30 @@ def repeatability_cmd(args: argparse.Namespace) -> int:
         atomic_write_text(d / "tables.txt", text + "\n")
     print(text)
     print(f"wrote {Path(args.out) / 'summary.json'} and {Path(args.out) / 'tables.txt'}")
+    return 0
+
+
+def tables_cmd(args: argparse.Namespace) -> int:
+    import glob
+
+    from spfinger.kinematics import InputError
+    from spfinger.kinematics.fileio import atomic_write_text, staged_outputs
+    from spfinger.studies import repeatability_tables, track_tables
+
+    files: list[str] = []
+    for pattern in args.tracks:
+        found = sorted(glob.glob(pattern)) if glob.has_magic(pattern) else [pattern]
+        if not found:
+            raise InputError("no track matches", column="--tracks", value=pattern)
+        files += [f for f in found if not f.endswith(".json")]
+    rows = track_tables(files, args.camera_calibration)
+    planners = sorted({r["planner"] for r in rows})
+    text = repeatability_tables(rows, planners)
+    with staged_outputs() as out:
+        d = out.dir(args.out)
+        atomic_write_text(d / "summary.json", json.dumps(rows, indent=2) + "\n")
+        atomic_write_text(d / "tables.txt", text + "\n")
+    print(text)
+    print(f"{len(files)} tracks in {len(rows)} groups; wrote {Path(args.out) / 'summary.json'}"
+          f" and {Path(args.out) / 'tables.txt'}")
     return 0

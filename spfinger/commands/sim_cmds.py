@@ -220,6 +220,8 @@ def _run_trajectory(args: argparse.Namespace) -> int:
         trial, path, args.plane, speed,
         {"made_by": "spfinger simulate --kind trajectory", "planner": args.planner,
          "trial": args.trial, "controller_params": args.params or "nominal",
+         # the label 'spfinger tables' groups by, as the repeatability study labels them
+         "params": "calibrated" if "calibration" in params.extra else "nominal",
          "seed": args.seed})
     also = None
     if args.video:

@@ -5,6 +5,9 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
+import pytest
+
 from spfinger.cli import main
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -70,3 +73,34 @@ def test_run_path_on_drives_in_another_process_without_camera(tmp_path, capsys, 
     finally:
         proc.terminate()
         proc.wait(10)
+
+
+def test_tables_from_tracks_group_and_combine_trials(tmp_path, capsys):
+    from spfinger.planners.metrics import combine
+
+    for trial, seed in ((1, 1), (2, 2)):
+        assert main(["simulate", "--kind", "trajectory", "--path", "step", "--plane",
+                     "flexion", "--trial", str(trial), "--seed", str(seed), "--out",
+                     str(tmp_path / f"step{trial}.csv")]) == 0
+    assert main(["simulate", "--kind", "trajectory", "--path", "square", "--plane",
+                 "abduction", "--planner", "follow", "--out", str(tmp_path / "sq.csv")]) == 0
+    singles = []
+    for trial in (1, 2):
+        assert main(["score", str(tmp_path / f"step{trial}.csv"), "--out",
+                     str(tmp_path / f"m{trial}.json")]) == 0
+        singles.append(json.loads((tmp_path / f"m{trial}.json").read_text()))
+    capsys.readouterr()
+    assert main(["tables", "--tracks", str(tmp_path / "*.csv"), "--out",
+                 str(tmp_path / "tables")]) == 0
+    text = capsys.readouterr().out
+    rows = json.loads((tmp_path / "tables" / "summary.json").read_text())
+    by = {(r["path"], r["plane"], r["params"], r["planner"]): r for r in rows}
+    assert set(by) == {("step", "flexion", "nominal", "paper"),
+                       ("square", "abduction", "nominal", "follow")}
+    step = by[("step", "flexion", "nominal", "paper")]
+    assert step["trials"] == 2 and step["start_end_mm"] is None
+    x, s = combine(np.array([m["traj_max_mm"] for m in singles]),
+                   np.array([m["traj_max_sigma_mm"] for m in singles]))
+    assert step["traj_max_mm"] == pytest.approx(x) and step["traj_max_sigma_mm"] == \
+        pytest.approx(s)
+    assert "Table I" in text and "flexion step" in text and "nom/paper" in text
