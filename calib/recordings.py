@@ -12,7 +12,10 @@ Formats (:func:`read_recording`):
   frame, residual < 0 = missing;
 - ``dlc``: a DeepLabCut CSV (header rows scorer, [individuals,] bodyparts, coords x, y,
   likelihood; one row per video frame): a camera's track in pixels, samples below a
-  likelihood missing; the video's frame rate given. It pairs into a planar dataset.
+  likelihood missing; the video's frame rate given. It pairs into a planar dataset;
+- ``track``: a camera track of ``spfinger track`` run without a path (``frame,t,u,v``,
+  empty where the prism was lost; the camera as measured in its sidecar): a planar
+  dataset too.
 
 The device's own frame and axis convention (Motive's Y up) need no handling: the
 calibration fits the device's registration. Lengths are converted to mm.
@@ -48,7 +51,7 @@ from spfinger.kinematics.fileio import read_table, read_text
 __all__ = ["FORMATS", "Alignment", "MotorTrace", "Recording", "align", "align_by_motion",
            "pair", "read_motor_log", "read_motor_trace", "read_recording"]
 
-FORMATS = ("generic", "motive", "c3d", "dlc")
+FORMATS = ("generic", "motive", "c3d", "dlc", "track")
 _LENGTH = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "in": 25.4}
 _MOTIVE_UNITS = {"millimeters": 1.0, "centimeters": 10.0, "meters": 1000.0}
 LOG_COLUMNS = ("pose", "approach", "m1", "m2", "m3", "t_start", "t_end", "t_leave")
@@ -222,6 +225,25 @@ def _read_c3d(path: str, marker: str | None) -> Recording:
     return Recording(t, np.array(pts, dtype=float) * _LENGTH[unit], path, rate)
 
 
+def _read_camera_track(path: str) -> Recording:
+    """A camera track of ``spfinger track`` (no path): ``frame,t,u,v``, empty = lost."""
+    rows = _rows(path)
+    if not rows or [c.strip() for c in rows[0][:4]] != ["frame", "t", "u", "v"]:
+        raise InputError("not a camera track of 'spfinger track' (its header is "
+                         "frame,t,u,v)", source=path, line=1)
+    t, pts = [], []
+    for k, row in enumerate(rows[1:], start=2):
+        if not any(c.strip() for c in row):
+            continue
+        if len(row) < 4:
+            raise InputError(f"row has {len(row)} values, the header 4", source=path, line=k)
+        t.append(_float_cell(row[1], path, k, "t"))
+        pts.append([_float_cell(row[2], path, k, "u"), _float_cell(row[3], path, k, "v")])
+    if not t:
+        raise InputError("the track has no frames", source=path)
+    return Recording(np.array(t), np.array(pts), path)
+
+
 def _read_dlc(path: str, marker: str | None, fps: float | None,
               min_likelihood: float) -> Recording:
     """A DeepLabCut CSV: header rows ``scorer``, (``individuals``), ``bodyparts``,
@@ -292,6 +314,8 @@ def read_recording(path: str | os.PathLike[str], fmt: str, *, marker: str | None
         rec = _read_motive(src, marker)
     elif fmt == "dlc":
         rec = _read_dlc(src, marker, fps, min_likelihood)
+    elif fmt == "track":
+        rec = _read_camera_track(src)
     else:
         rec = _read_c3d(src, marker)
     if np.any(np.diff(rec.t) <= 0):

@@ -16,8 +16,8 @@ frame (OpenCV reads the container):
 - the localisation σ of that frame follows from the image noise (the background's MAD)
   propagated through the weighted mean;
 - a frame where the blob's area departs by more than 30 % from the track's median, or its
-  contrast collapses, is marked lost (the prism hidden) and the window moves on by the
-  last velocity.
+  contrast collapses, in the window around the prediction (the last position moved on by
+  the last velocity) and in two wider ones, is marked lost (the prism hidden).
 
 The pixel/mm ratio is the median side over the prism's size, its σ from the sides'
 scatter and the caliper's.
@@ -122,6 +122,17 @@ def _measure(img: np.ndarray, x0: int, y0: int, point: str
     return u + x0, v + y0, side, sig, c
 
 
+def _first_window(img: np.ndarray, pos: np.ndarray) -> int:
+    """The search window's side: three prism sides, the prism measured in windows of
+    growing size around the seed (a whole frame's grey levels hide a small prism)."""
+    for size in (40, 80, 160, 320, 640):
+        x0, y0 = int(max(pos[0] - size / 2, 0)), int(max(pos[1] - size / 2, 0))
+        m = _measure(img[y0:y0 + size, x0:x0 + size], x0, y0, "centroid")
+        if m is not None:
+            return max(int(3 * m[2]), 40)
+    return 200
+
+
 def _seed(img: np.ndarray) -> tuple[float, float]:
     """The darkest compact blob of the first frame (no click given)."""
     import cv2
@@ -143,7 +154,7 @@ def track_video(path: str | os.PathLike[str], *, point: str = "centroid",
     ----------
     point : ``centroid`` (the abduction view) or ``left_edge`` (the flexion view).
     seed_px : (u, v) of the prism on the first frame (default: found).
-    window_px : side of the search window (default: 3× the prism's side, at least 60).
+    window_px : side of the search window (default: 3× the prism's side, at least 40).
 
     Raises
     ------
@@ -179,20 +190,27 @@ def track_video(path: str | os.PathLike[str], *, point: str = "centroid",
                 pos = np.array(seed_px if seed_px is not None else _seed(img), dtype=float)
                 vel = np.zeros(2)
                 if win is None:
-                    m = _measure(img, 0, 0, "centroid")
-                    win = max(int(3 * m[2]), 60) if m is not None else 200
+                    win = _first_window(img, pos)
             guess = pos + vel
-            half = win // 2
-            x0 = int(min(max(guess[0] - half, 0), max(img.shape[1] - win, 0)))
-            y0 = int(min(max(guess[1] - half, 0), max(img.shape[0] - win, 0)))
-            m = _measure(img[y0:y0 + win, x0:x0 + win], x0, y0, point)
+            m = None
+            # the window around the prediction; where the prism is not in it (a fast move,
+            # a hidden frame) wider ones around it, up to the whole frame
+            for size in (win, 2 * win, 4 * win):
+                size = min(size, max(img.shape))
+                half = size // 2
+                x0 = int(min(max(guess[0] - half, 0), max(img.shape[1] - size, 0)))
+                y0 = int(min(max(guess[1] - half, 0), max(img.shape[0] - size, 0)))
+                m = _measure(img[y0:y0 + size, x0:x0 + size], x0, y0, point)
+                if m is not None and len(sides) > 5:
+                    med = float(np.median(sides[-50:]))
+                    if abs(m[2] - med) > 0.3 * med:
+                        m = None
+                if m is not None:
+                    break
             lost = m is None
-            if m is not None and len(sides) > 5:
-                med = float(np.median(sides[-50:]))
-                lost = abs(m[2] - med) > 0.3 * med
             if lost:
                 rows.append((math.nan, math.nan, math.nan, math.nan, True))
-                pos = guess
+                pos, vel = guess, np.zeros(2)
             else:
                 u, v, side, sig, _ = m  # type: ignore[misc]
                 new = np.array([u, v])

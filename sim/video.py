@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["RenderedVideo", "prism_reference", "render_prism_video"]
+__all__ = ["RenderedVideo", "film_tips", "prism_reference", "render_prism_video"]
 
 
 @dataclass(frozen=True)
@@ -131,3 +131,21 @@ def render_prism_video(path: str | os.PathLike[str], pixels: np.ndarray,
             os.unlink(tmp)
     os.replace(tmp, path)
     return RenderedVideo(truth, float(side_px), lo, lost, fps)
+
+
+def film_tips(path: str | os.PathLike[str], truth: object, camera: object, tips: np.ndarray,
+              *, seed: int = 0, **kwargs: object) -> RenderedVideo:
+    """Render the prism at true tips (F, 3) mm, one per frame, as ``camera`` films its
+    plane: the tracked point as the paper took it (flexion: the middle of the left edge;
+    abduction: the centroid), the prism turned with the distal phalanx (q2 + q3 + q4 in
+    the flexion view, q1 in the abduction view), its side the camera's ratio × 3 mm."""
+    from spfinger.kinematics import FingerModel
+
+    plane = camera.plane  # type: ignore[attr-defined]
+    q = FingerModel(truth).joints_from_tip(tips)  # type: ignore[arg-type]
+    angles = q[:, 1] + q[:, 2] + q[:, 3] if plane == "flexion" else q[:, 0]
+    return render_prism_video(
+        path, camera.project(tips), angles,  # type: ignore[attr-defined]
+        side_px=camera.px_per_mm * camera.prism_mm,  # type: ignore[attr-defined]
+        point="left_edge" if plane == "flexion" else "centroid",
+        fps=camera.fps, seed=seed, **kwargs)  # type: ignore[attr-defined,arg-type]

@@ -76,9 +76,11 @@ def register(sub: Any) -> None:
                     "there. Poses where the point moved or was not seen are left out and "
                     "named. A recording with a pose column is paired by pose id instead.")
     p.add_argument("recording", type=in_path, help="the device's file")
-    p.add_argument("--from", dest="fmt", choices=("generic", "motive", "c3d", "dlc"),
-                   required=True, help="the recording's format (dlc: a DeepLabCut CSV of a "
-                                       "camera's video; it makes a planar dataset)")
+    p.add_argument("--from", dest="fmt",
+                   choices=("generic", "motive", "c3d", "dlc", "track"), required=True,
+                   help="the recording's format (dlc: a DeepLabCut CSV of a camera's video; "
+                        "track: 'spfinger track' of a video without --path; both make a "
+                        "planar dataset)")
     p.add_argument("--motor-log", type=in_path, required=True, metavar="LOG.csv",
                    help="the log of 'spfinger collect'")
     p.add_argument("--marker", help="marker / rigid body / point label, when the file has "
@@ -118,8 +120,10 @@ def register(sub: Any) -> None:
     p.add_argument("video", type=in_path, help="the video (any container OpenCV reads)")
     p.add_argument("--plane", choices=("flexion", "abduction"), required=True,
                    help="the view (sets the tracked point and the path's plane)")
-    p.add_argument("--path", choices=("square", "circle", "step"), required=True,
-                   help="the paper's path the finger ran (for scoring)")
+    p.add_argument("--path", choices=("square", "circle", "step"), default=None,
+                   help="the paper's path the finger ran: writes a trajectory dataset for "
+                        "'score' and 'tables' (without it: a camera track of a collect "
+                        "run's video, t,u,v, for 'import --from track')")
     p.add_argument("--speed", type=positive_float("mm/s"), default=None,
                    help="its speed, mm/s (default: the paper's)")
     p.add_argument("--point", choices=("centroid", "left_edge"), default=None,
@@ -198,15 +202,25 @@ def run_import(args: argparse.Namespace) -> int:
     from spfinger.calib.recordings import pair, read_motor_log, read_recording
     from spfinger.kinematics import InputError
 
-    planar = args.fmt == "dlc"
+    planar = args.fmt in ("dlc", "track")
+    camera: dict[str, Any] = {}
+    if args.fmt == "track":
+        from spfinger.calib.datasets import sidecar_path
+        from spfinger.kinematics.fileio import read_json
+
+        camera = {k: v for k, v in read_json(sidecar_path(args.recording)).items()
+                  if k in ("plane", "px_per_mm", "px_per_mm_sigma", "fps")}
+    for opt in ("plane", "px_per_mm", "px_per_mm_sigma", "fps"):
+        if getattr(args, opt) is not None:
+            camera[opt] = getattr(args, opt)
     if planar:
         for opt in ("plane", "px_per_mm", "px_per_mm_sigma", "fps"):
-            if getattr(args, opt) is None:
+            if camera.get(opt) is None:
                 raise InputError("a camera track makes a planar dataset: give --plane, "
                                  "--px-per-mm, --px-per-mm-sigma and --fps",
                                  column="--" + opt.replace("_", "-"))
     rec = read_recording(args.recording, args.fmt, marker=args.marker,
-                         length_unit=args.length_unit, fps=args.fps,
+                         length_unit=args.length_unit, fps=camera.get("fps"),
                          min_likelihood=args.min_likelihood)
     log = read_motor_log(args.motor_log)
     alignment, how = _clock(rec, log, args)
@@ -229,9 +243,7 @@ def run_import(args: argparse.Namespace) -> int:
     if planar:
         import numpy as np
 
-        meta.update(plane=args.plane, px_per_mm=args.px_per_mm,
-                    px_per_mm_sigma=args.px_per_mm_sigma, fps=args.fps,
-                    pixel_sigma=float(np.median(paired.sigma)))
+        meta.update(camera, pixel_sigma=float(np.median(paired.sigma)))
     else:
         meta.update(frame="measurement (3-D device)", points_unit="mm")
     if a is not None:
@@ -303,6 +315,8 @@ def run_track(args: argparse.Namespace) -> int:
     ok = ~tr.lost
     u = np.interp(tr.frame, tr.frame[ok], tr.u[ok])
     v = np.interp(tr.frame, tr.frame[ok], tr.v[ok])
+    if args.path is None:
+        return _write_camera_track(args, tr, point, k, sk)
     rest = _pair(args.rest_frames, "--rest-frames", int) or rest_frames(tr)
     path = paper_path(args.path, args.plane)
     speed = args.speed or paper_speed(args.plane, args.path)
@@ -327,6 +341,34 @@ def run_track(args: argparse.Namespace) -> int:
     print(f"wrote {args.out} ({len(tr.frame)} frames, {int(tr.lost.sum())} lost; "
           f"{k:.3f} ± {sk:.3f} px/mm from the prism; localisation σ median "
           f"{meta['pixel_sigma']:.3f} px; rest frames {rest[0]}, {rest[1]})")
+    return 0
+
+
+def _write_camera_track(args: argparse.Namespace, tr: Any, point: str, k: float,
+                        sk: float) -> int:
+    """A video of a collect run tracked: ``t,u,v`` per frame (empty where the prism was
+    lost) and a sidecar with the camera as measured, for ``import --from track``."""
+    import json
+
+    import numpy as np
+
+    from spfinger.calib.datasets import sidecar_path
+    from spfinger.kinematics.fileio import atomic_write_text, staged_outputs
+
+    ok = ~tr.lost
+    meta = {"made_by": "spfinger track", "video": str(args.video), "plane": args.plane,
+            "px_per_mm": k, "px_per_mm_sigma": sk,
+            "pixel_sigma": float(np.median(tr.sigma_px[ok])), "fps": tr.fps,
+            "prism_mm": args.prism_mm, "point": point,
+            "lost_frames": [int(f) for f in tr.frame[tr.lost]]}
+    lines = ["frame,t,u,v"] + [
+        f"{f},{f / tr.fps:.6f}," + ("," if lost else f"{u:.4f},{v:.4f}")
+        for f, u, v, lost in zip(tr.frame, tr.u, tr.v, tr.lost, strict=True)]
+    with staged_outputs() as out:
+        atomic_write_text(out.file(args.out), "\n".join(lines) + "\n")
+        atomic_write_text(out.file(sidecar_path(args.out)), json.dumps(meta, indent=2) + "\n")
+    print(f"wrote {args.out} (a camera track: {len(tr.frame)} frames, {int(tr.lost.sum())} "
+          f"lost; {k:.3f} ± {sk:.3f} px/mm from the prism)")
     return 0
 
 

@@ -240,20 +240,11 @@ def _video_writer(args: argparse.Namespace, truth: Any, cam: Any, trial: Any,
                   meta: dict[str, Any]) -> Any:
     """A stager that renders the trial's video, and notes in ``meta`` what it rendered
     (the crop origin in the camera's pixels, the prism's side, the tracked point)."""
-    from spfinger.kinematics import FingerModel
-    from spfinger.sim.video import render_prism_video
-
-    pixels = cam.project(trial.true_tips)
-    q = FingerModel(truth).joints_from_tip(trial.true_tips)
-    # the prism turns with the distal phalanx: in the flexion view by q2 + q3 + q4, in
-    # the abduction view by q1
-    angles = q[:, 1] + q[:, 2] + q[:, 3] if args.plane == "flexion" else q[:, 0]
-    point = "left_edge" if args.plane == "flexion" else "centroid"
-    side = cam.px_per_mm * cam.prism_mm
+    from spfinger.sim.video import film_tips
 
     def stage(out: Any) -> None:
-        r = render_prism_video(out.file(args.video), pixels, angles, side_px=side,
-                               point=point, fps=cam.fps, seed=args.seed)
+        r = film_tips(out.file(args.video), truth, cam, trial.true_tips, seed=args.seed)
         meta["video"] = {"file": str(args.video), "origin_px": r.origin_px.tolist(),
-                         "side_px": r.side_px, "point": point}
+                         "side_px": r.side_px,
+                         "point": "left_edge" if args.plane == "flexion" else "centroid"}
     return stage

@@ -88,3 +88,36 @@ def test_scores_of_a_tracked_video_match_the_simulators_own_track(tmp_path, plan
         assert (a is None) == (b is None)
         if a is not None:
             assert abs(a - b) <= 0.02, (key, a, b)
+
+
+def test_a_video_of_a_collect_run_becomes_a_planar_dataset(tmp_path):
+    """collect (the simulated finger) → its video → track (no path) → import → a planar
+    calibration set whose pixels are the camera's true pixels of the poses."""
+    from spfinger.calib.datasets import load_dataset
+    from spfinger.calib.recordings import read_motor_log
+    from spfinger.collect import CollectOptions, collect
+    from spfinger.sim.collect import plane_poses
+    from spfinger.sim.finger import SimulatedFinger
+    from spfinger.sim.video import film_tips
+
+    truth = default_truth()
+    finger = SimulatedFinger(truth, seed=4)
+    poses = plane_poses(truth.limits, 6, "flexion", np.random.default_rng(5))
+    collect(finger, poses, tmp_path / "log.csv", limits=truth.limits,
+            options=CollectOptions(window_s=0.4, dwell_s=0.3))
+    cam = Camera.of(truth, "flexion")
+    cam.px_per_mm = 4.0                       # a wide view keeps the test's video small
+    start = 0.2                               # the camera started after the finger
+    ts = start + np.arange(int((finger.t - start) * cam.fps)) / cam.fps
+    r = film_tips(tmp_path / "run.avi", truth, cam, finger.tips_at(ts), seed=1)
+    assert main(["track", str(tmp_path / "run.avi"), "--plane", "flexion", "--out",
+                 str(tmp_path / "run.csv")]) == 0
+    assert main(["import", str(tmp_path / "run.csv"), "--from", "track", "--motor-log",
+                 str(tmp_path / "log.csv"), "--out", str(tmp_path / "static.csv")]) == 0
+    ds = load_dataset(tmp_path / "static.csv")
+    assert ds.kind == "planar" and len(ds) == 6
+    assert abs(ds.meta["px_per_mm"] / 4.0 - 1) < 0.01
+    log = read_motor_log(tmp_path / "log.csv")
+    true = np.array([cam.project(finger.tips_at(np.linspace(a, b, 12))).mean(axis=0)
+                     for a, b in zip(log.t_start, log.t_end, strict=True)]) - r.origin_px
+    assert np.max(np.hypot(*(ds.points - true).T)) < 0.3
