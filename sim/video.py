@@ -20,7 +20,46 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["RenderedVideo", "film_tips", "prism_reference", "render_prism_video"]
+__all__ = ["LensDistortion", "RenderedVideo", "film_tips", "prism_reference",
+           "render_checkerboard_video", "render_prism_video"]
+
+
+@dataclass(frozen=True)
+class LensDistortion:
+    """A lens that bends the ideal image: OpenCV's model, camera matrix K (3, 3) px in the
+    video's frame and coefficients (k1, k2, p1, p2, k3)."""
+
+    K: np.ndarray
+    dist: np.ndarray
+
+    @staticmethod
+    def radial(size: tuple[int, int], k1: float, k2: float = 0.0) -> LensDistortion:
+        """A radial lens for a frame of ``size`` (w, h): the principal point at its middle,
+        the focal length its larger side (a moderate field of view)."""
+        w, h = size
+        f = float(max(w, h))
+        return LensDistortion(np.array([[f, 0, w / 2], [0, f, h / 2], [0, 0, 1.0]]),
+                              np.array([k1, k2, 0.0, 0.0, 0.0]))
+
+    def maps(self, size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+        """For every pixel of the distorted frame, where it comes from in the ideal one."""
+        import cv2
+
+        w, h = size
+        ys, xs = np.mgrid[0:h, 0:w].astype(np.float64)
+        pts = np.stack([xs.ravel(), ys.ravel()], axis=1)[:, None, :]
+        und = cv2.undistortPoints(pts, self.K, self.dist, P=self.K).reshape(h, w, 2)
+        return und[..., 0].astype(np.float32), und[..., 1].astype(np.float32)
+
+    def distort_px(self, points: np.ndarray) -> np.ndarray:
+        """Ideal pixels (n, 2) → where this lens shows them (n, 2)."""
+        import cv2
+
+        K, f = self.K, np.array([self.K[0, 0], self.K[1, 1]])
+        c = np.array([K[0, 2], K[1, 2]])
+        norm = np.column_stack([(np.asarray(points) - c) / f, np.ones(len(points))])
+        out, _ = cv2.projectPoints(norm, np.zeros(3), np.zeros(3), K, self.dist)
+        return out[:, 0, :]
 
 
 @dataclass(frozen=True)
@@ -31,7 +70,8 @@ class RenderedVideo:
     ----------
     truth_px : (F, 2) the reference point (centroid or left-edge midpoint) in video pixels.
     side_px : the prism's side, px. origin_px : (2,) camera pixel of the video's (0, 0).
-    lost : (F,) bool, frames where the prism is hidden. fps : Hz.
+    lost : (F,) bool, frames where the prism is hidden. fps : Hz. lens : the distortion
+    the frames went through (None: an ideal lens). size : (width, height) px.
     """
 
     truth_px: np.ndarray
@@ -39,6 +79,8 @@ class RenderedVideo:
     origin_px: np.ndarray
     lost: np.ndarray
     fps: float
+    lens: LensDistortion | None = None
+    size: tuple[int, int] = (0, 0)
 
 
 def prism_reference(center: np.ndarray, angle: float, side: float, point: str) -> np.ndarray:
@@ -70,7 +112,7 @@ def render_prism_video(path: str | os.PathLike[str], pixels: np.ndarray,
                        fps: float = 30.0, blur_px: float = 1.5, noise: float = 2.0,
                        background: float = 200.0, prism: float = 30.0,
                        lost: np.ndarray | None = None, margin_px: int | None = None,
-                       seed: int = 0) -> RenderedVideo:
+                       lens_k1: float = 0.0, seed: int = 0) -> RenderedVideo:
     """Render the prism at the camera pixels of the tip (F, 2) into a video.
 
     Parameters
@@ -82,6 +124,8 @@ def render_prism_video(path: str | os.PathLike[str], pixels: np.ndarray,
     blur_px : σ of the grey edge (the paper saw 2–5 px of grey).
     noise : σ of the sensor noise, grey levels. background, prism : grey levels.
     lost : (F,) bool, frames where a grey blob hides the prism.
+    lens_k1 : radial distortion of the lens (:meth:`LensDistortion.radial` for this frame):
+        every frame is bent by it; ``truth_px`` stays the ideal pixels, ``lens`` says which.
     """
     import cv2
 
@@ -102,6 +146,8 @@ def render_prism_video(path: str | os.PathLike[str], pixels: np.ndarray,
     umask = os.umask(0)
     os.umask(umask)
     os.chmod(tmp, 0o666 & ~umask)          # as a plain open() would have made it
+    lens = LensDistortion.radial((w, h), lens_k1) if lens_k1 else None
+    maps = lens.maps((w, h)) if lens is not None else None
     writer = cv2.VideoWriter(tmp, cv2.VideoWriter_fourcc(*"FFV1"), fps, (w, h), False)
     if not writer.isOpened():
         os.unlink(tmp)
@@ -122,6 +168,9 @@ def render_prism_video(path: str | os.PathLike[str], pixels: np.ndarray,
             if lost[f]:
                 cv2.circle(frame, (int(centre[0]), int(centre[1])), int(side_px),
                            background * 0.9, -1)
+            if maps is not None:
+                frame = cv2.remap(frame, maps[0], maps[1], cv2.INTER_LINEAR,
+                                  borderValue=background)
             frame += rng.normal(0.0, noise, frame.shape)
             writer.write(np.clip(np.rint(frame), 0, 255).astype(np.uint8))
         done = True
@@ -130,7 +179,7 @@ def render_prism_video(path: str | os.PathLike[str], pixels: np.ndarray,
         if not done:
             os.unlink(tmp)
     os.replace(tmp, path)
-    return RenderedVideo(truth, float(side_px), lo, lost, fps)
+    return RenderedVideo(truth, float(side_px), lo, lost, fps, lens, (w, h))
 
 
 def film_tips(path: str | os.PathLike[str], truth: object, camera: object, tips: np.ndarray,
@@ -149,3 +198,57 @@ def film_tips(path: str | os.PathLike[str], truth: object, camera: object, tips:
         side_px=camera.px_per_mm * camera.prism_mm,  # type: ignore[attr-defined]
         point="left_edge" if plane == "flexion" else "centroid",
         fps=camera.fps, seed=seed, **kwargs)  # type: ignore[attr-defined,arg-type]
+
+
+def render_checkerboard_video(path: str | os.PathLike[str], lens: LensDistortion,
+                              size: tuple[int, int], *, pattern: tuple[int, int] = (8, 6),
+                              square_mm: float = 10.0, views: int = 30, fps: float = 30.0,
+                              noise: float = 2.0, seed: int = 0) -> None:
+    """A checkerboard (``pattern`` inner corners, ``square_mm`` squares) held at random
+    tilts (about 20°) and positions in front of the camera, through ``lens``: what one
+    films to calibrate the lens (``spfinger lens``). Perspective views: the board in mm
+    goes to pixels through K [R | t] at a distance where it fills about half the frame."""
+    import cv2
+
+    cols, rows = pattern
+    ppsq = 40                                   # board texture: px per square
+    board = np.zeros(((rows + 1) * ppsq, (cols + 1) * ppsq), np.uint8)
+    for r in range(rows + 1):
+        for c in range(cols + 1):
+            if (r + c) % 2 == 0:
+                board[r * ppsq:(r + 1) * ppsq, c * ppsq:(c + 1) * ppsq] = 230
+    board = cv2.copyMakeBorder(board, ppsq, ppsq, ppsq, ppsq, cv2.BORDER_CONSTANT,
+                               value=230)
+    w, h = size
+    f = lens.K[0, 0]
+    width_mm = (cols + 3) * square_mm
+    depth = f * width_mm / (0.5 * w)
+    # board texture px → board mm, with the first inner corner at the origin
+    S = np.array([[square_mm / ppsq, 0, -2 * square_mm], [0, square_mm / ppsq,
+                                                          -2 * square_mm], [0, 0, 1]])
+    maps = lens.maps(size)
+    rng = np.random.default_rng(seed)
+    path = os.fspath(path)
+    fd, tmp = tempfile.mkstemp(suffix=".avi", dir=os.path.dirname(os.path.abspath(path)))
+    os.close(fd)
+    writer = cv2.VideoWriter(tmp, cv2.VideoWriter_fourcc(*"FFV1"), fps, (w, h), False)
+    done = False
+    try:
+        for _ in range(views):
+            rvec = rng.normal(0.0, 0.35, 3)
+            R, _ = cv2.Rodrigues(rvec)
+            centre = np.array([(cols - 1) * square_mm / 2, (rows - 1) * square_mm / 2, 0.0])
+            shift = np.array([rng.uniform(-0.25, 0.25) * w, rng.uniform(-0.25, 0.25) * h])
+            t = np.array([*(shift * depth / f), depth]) - R @ centre
+            Hm = lens.K @ np.column_stack([R[:, 0], R[:, 1], t]) @ S
+            ideal = cv2.warpPerspective(board, Hm, (w, h), flags=cv2.INTER_AREA,
+                                        borderValue=120).astype(float)
+            img = cv2.remap(ideal, maps[0], maps[1], cv2.INTER_LINEAR, borderValue=120)
+            img += rng.normal(0.0, noise, img.shape)
+            writer.write(np.clip(np.rint(img), 0, 255).astype(np.uint8))
+        done = True
+    finally:
+        writer.release()
+        if not done:
+            os.unlink(tmp)
+    os.replace(tmp, path)

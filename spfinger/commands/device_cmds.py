@@ -133,6 +133,9 @@ def register(sub: Any) -> None:
                    help="the prism's pixel on the first frame (default: found)")
     p.add_argument("--prism-mm", type=positive_float("mm", 100.0), default=3.0,
                    help="the prism's side, mm (default 3)")
+    p.add_argument("--lens", type=in_path, metavar="LENS.json",
+                   help="a lens model ('spfinger lens'): the tracked pixels are undistorted "
+                        "with it")
     p.add_argument("--rest-frames", default=None, metavar="R0,R1",
                    help="frames at rest before and after the motion (default: found from "
                         "the track)")
@@ -148,6 +151,24 @@ def register(sub: Any) -> None:
     p.add_argument("--out", type=out_path, required=True, metavar="TRACK.csv",
                    help="the trajectory dataset (sidecar TRACK.json beside it)")
     p.set_defaults(func=run_track)
+
+    p = sub.add_parser(
+        "lens", help="fit the camera's lens model from a checkerboard video",
+        description="Film a printed checkerboard at varied tilts and positions with the "
+                    "camera as it films the finger (same zoom, same focus); the inner "
+                    "corners are found on every frame where the whole board shows, and "
+                    "OpenCV's camera calibration fits the intrinsics and the distortion. "
+                    "'spfinger track --lens' then undistorts the tracked pixels.")
+    p.add_argument("video", type=in_path, help="the checkerboard video")
+    p.add_argument("--pattern", required=True, metavar="COLSxROWS",
+                   help="inner corners of the board, e.g. 8x6")
+    p.add_argument("--square-mm", type=positive_float("mm", 1000.0), required=True,
+                   help="the side of one square, mm")
+    p.add_argument("--every", type=int_at_least(1, 1000), default=1,
+                   help="use every n-th frame (default 1)")
+    p.add_argument("--out", type=out_path, required=True, metavar="LENS.json",
+                   help="the lens model")
+    p.set_defaults(func=run_lens)
 
 
 def run_collect(args: argparse.Namespace) -> int:
@@ -311,6 +332,18 @@ def run_track(args: argparse.Namespace) -> int:
     seed = _pair(args.seed_px, "--seed-px", float)
     tr = track_video(args.video, point=point, seed_px=seed,
                      progress=lambda s: print(s, file=sys.stderr, flush=True))
+    if args.lens:
+        import dataclasses
+
+        from spfinger.calib.lens import load_lens
+
+        # the points and the prism's side as an ideal lens would show them (the side
+        # stretched by the undistortion's local scale where the prism is)
+        lens = load_lens(args.lens)
+        seen = np.column_stack([tr.u, tr.v])
+        und = lens.undistort_px(seen)
+        tr = dataclasses.replace(tr, u=und[:, 0], v=und[:, 1],
+                                 side_px=tr.side_px * lens.local_scale(seen))
     k, sk = tr.px_per_mm(args.prism_mm)
     ok = ~tr.lost
     u = np.interp(tr.frame, tr.frame[ok], tr.u[ok])
@@ -332,6 +365,7 @@ def run_track(args: argparse.Namespace) -> int:
         "rest_frames": [int(r) for r in rest],
         "moving_frames": args.moving_frames or int(round(path.length / speed * tr.fps)) + 1,
         "lost_frames": [int(f) for f in tr.frame[tr.lost]],
+        "lens": str(args.lens) if args.lens else None,
         "params": args.params_label, "planner": args.planner}
     with staged_outputs() as out:
         write_dataset(out.file(args.out), "trajectory", points=np.column_stack([u, v]),
@@ -341,6 +375,25 @@ def run_track(args: argparse.Namespace) -> int:
     print(f"wrote {args.out} ({len(tr.frame)} frames, {int(tr.lost.sum())} lost; "
           f"{k:.3f} ± {sk:.3f} px/mm from the prism; localisation σ median "
           f"{meta['pixel_sigma']:.3f} px; rest frames {rest[0]}, {rest[1]})")
+    return 0
+
+
+def run_lens(args: argparse.Namespace) -> int:
+    from spfinger.calib.lens import lens_from_checkerboard_video
+    from spfinger.kinematics import InputError
+
+    try:
+        cols, rows = (int(v) for v in args.pattern.lower().split("x"))
+    except ValueError:
+        raise InputError("--pattern is COLSxROWS, e.g. 8x6", column="--pattern",
+                         value=args.pattern) from None
+    lens = lens_from_checkerboard_video(args.video, (cols, rows), args.square_mm,
+                                        every=args.every,
+                                        progress=lambda s: print(s, file=sys.stderr))
+    lens.save(args.out)
+    print(f"wrote {args.out}: {lens.views} views, corner RMS {lens.rms_px:.3f} px; focal "
+          f"{lens.K[0, 0]:.1f} px, principal point ({lens.K[0, 2]:.1f}, {lens.K[1, 2]:.1f}), "
+          f"distortion {', '.join(f'{d:.4g}' for d in lens.dist)}")
     return 0
 
 

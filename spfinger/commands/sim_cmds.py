@@ -86,6 +86,12 @@ def register(sub: Any) -> None:
     t.add_argument("--dwell", type=dwell_seconds, default=0.5, metavar="S",
                    help="rest S seconds at the start and the end, filmed (default 0.5; the "
                         "sidecar's rest_frames says how many frames)")
+    t.add_argument("--video-k1", type=number_in(-1.0, 1.0, "--video-k1", ""), default=0.0,
+                   help="radial lens distortion of the rendered video (default 0: an ideal "
+                        "lens; e.g. -0.2 bends the frame's edges by several px)")
+    t.add_argument("--checkerboard-video", type=out_path, metavar="CB.avi",
+                   help="with --video: also a checkerboard video through the same lens "
+                        "(8x6 inner corners, 10 mm squares), for 'spfinger lens'")
     t.add_argument("--video", type=out_path, metavar="VIDEO.avi",
                    help="also render the filmed run as a video of the fingertip prism "
                         "(lossless FFV1 AVI; the prism's centroid, or in the flexion view "
@@ -243,8 +249,17 @@ def _video_writer(args: argparse.Namespace, truth: Any, cam: Any, trial: Any,
     from spfinger.sim.video import film_tips
 
     def stage(out: Any) -> None:
-        r = film_tips(out.file(args.video), truth, cam, trial.true_tips, seed=args.seed)
+        from spfinger.sim.video import render_checkerboard_video
+
+        r = film_tips(out.file(args.video), truth, cam, trial.true_tips, seed=args.seed,
+                      lens_k1=args.video_k1)
         meta["video"] = {"file": str(args.video), "origin_px": r.origin_px.tolist(),
-                         "side_px": r.side_px,
+                         "side_px": r.side_px, "lens_k1": args.video_k1,
                          "point": "left_edge" if args.plane == "flexion" else "centroid"}
+        if args.checkerboard_video:
+            from spfinger.sim.video import LensDistortion
+
+            lens = r.lens or LensDistortion.radial(r.size, 0.0)
+            render_checkerboard_video(out.file(args.checkerboard_video), lens, r.size,
+                                      seed=args.seed)
     return stage

@@ -121,3 +121,28 @@ def test_a_video_of_a_collect_run_becomes_a_planar_dataset(tmp_path):
     true = np.array([cam.project(finger.tips_at(np.linspace(a, b, 12))).mean(axis=0)
                      for a, b in zip(log.t_start, log.t_end, strict=True)]) - r.origin_px
     assert np.max(np.hypot(*(ds.points - true).T)) < 0.3
+
+
+def test_a_lens_model_from_a_checkerboard_video_undoes_the_distortion(tmp_path):
+    from spfinger.calib.lens import lens_from_checkerboard_video, load_lens
+    from spfinger.sim.video import render_checkerboard_video
+
+    t = np.arange(90) / 30.0
+    px = np.stack([300 + 200 * np.cos(0.9 * t), 240 + 150 * np.sin(1.7 * t)], axis=1)
+    r = render_prism_video(tmp_path / "p.avi", px, 0.4 * np.sin(t), side_px=30.7,
+                           lens_k1=-0.2, blur_px=2.0, seed=2)
+    render_checkerboard_video(tmp_path / "cb.avi", r.lens, r.size, views=25, seed=3)
+    assert main(["lens", str(tmp_path / "cb.avi"), "--pattern", "8x6", "--square-mm", "10",
+                 "--out", str(tmp_path / "lens.json")]) == 0
+    lens = load_lens(tmp_path / "lens.json")
+    assert lens.rms_px < 0.3 and lens.views >= 20
+    tr = track_video(tmp_path / "p.avi")
+    seen = np.column_stack([tr.u, tr.v])
+    raw = np.sqrt(np.mean(np.sum((seen - r.truth_px) ** 2, axis=1)))
+    fixed = np.sqrt(np.mean(np.sum((lens.undistort_px(seen) - r.truth_px) ** 2, axis=1)))
+    assert raw > 2.0                      # the lens bends the track by pixels
+    assert fixed <= 0.3                   # the model takes it back to sub-pixel
+    side = np.median(tr.side_px * lens.local_scale(seen))
+    assert abs(side / r.side_px - 1) < 0.005
+    with pytest.raises(InputError, match="board was found on 0 frames"):
+        lens_from_checkerboard_video(tmp_path / "p.avi", (8, 6), 10.0)
