@@ -56,6 +56,7 @@ class MC3001:
         self._cond = threading.Condition()
         self.statusword = None
         self.position_counts = None
+        self.position_timestamp = float("nan")
         self.tpdo_count = 0
         self.emcy: tuple[int, int] | None = None
         network.subscribe(TPDOS[2][0] + node_id, self._on_tpdo)
@@ -66,6 +67,7 @@ class MC3001:
         sw, pos = struct.unpack_from("<Hi", data, 0)
         with self._cond:
             self.statusword, self.position_counts = sw, pos
+            self.position_timestamp = timestamp      # the adapter's receive time, s
             self.tpdo_count += 1
             self._cond.notify_all()
 

@@ -94,6 +94,7 @@ class CANFinger:
         self._seen = [0, 0, 0]
         self._missed = [0, 0, 0]
         self._counts: list[int | None] = [None, None, None]   # the accepted positions
+        self._stamps = [float("nan")] * 3     # their frames' receive times (the adapter's)
         self.rejected_total = 0
         self.cycles = 0
         self.missed_total = 0
@@ -191,6 +192,12 @@ class CANFinger:
                 raise DriveError(f"node {d.node_id}: no position received yet (call start)")
             out[i] = d.units.from_counts(counts)
         return out
+
+    def read_timestamps(self) -> np.ndarray:
+        """The receive times (3,) s of the frames the current readings came in, on the
+        adapter's clock (python-can's message timestamps: hardware time where the
+        adapter stamps frames, else the host's at reception); NaN before the first."""
+        return np.array(self._stamps)
 
     def command_positions(self, motors: Sequence[float]) -> None:
         m = np.clip(np.asarray(motors, dtype=float), self.limits[:, 0], self.limits[:, 1])
@@ -312,13 +319,14 @@ class CANFinger:
                     d._cond.wait(left)
                 fresh = d.tpdo_count > self._seen[i]
                 self._seen[i] = d.tpdo_count
-                counts = d.position_counts
+                counts, stamp = d.position_counts, d.position_timestamp
             d.raise_if_emergency()
             if fresh and not self._plausible(i, counts):
                 fresh = False
                 self.rejected_total += 1
             if fresh:
                 self._counts[i] = counts
+                self._stamps[i] = stamp
                 self._missed[i] = 0
             else:
                 self._missed[i] += 1

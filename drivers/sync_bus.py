@@ -5,6 +5,7 @@ from __future__ import annotations
 import logging
 import queue
 import threading
+import time
 from typing import Any, ClassVar
 
 import can
@@ -57,6 +58,8 @@ class SynchronousBus(can.BusABC):
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         if not self._open:
             raise can.CanOperationError(f"{self.channel_info} is shut down")
+        if not msg.timestamp:
+            msg.timestamp = time.time()      # what an adapter stamps a received frame with
         for peer in self._channels.get(self._channel, ()):
             if peer is not self:
                 peer._deliver(msg)

@@ -12,11 +12,13 @@ The log (CSV, rewritten atomically after each pose, so an interrupted run keeps 
 pose it finished and ``resume`` carries on from there) has one row per recorded pose:
 ``pose, repeat, approach, target_m1..3, m1..m3`` (mean readings over the window),
 ``m1_std..m3_std``, ``t_start, t_end`` (the window) and ``t_leave`` (the move on was
-commanded), loop clock, s; ``host_start, host_end``: the host's monotonic clock, s.
+commanded), loop clock, s; ``host_start, host_end``: the host's monotonic clock, s;
+``can_start, can_end``: the CAN adapter's receive times of the readings at the window's
+ends (python-can's timestamps: the adapter's hardware clock where it stamps frames; empty
+on the simulator).
 Beside it, ``LOG.trace.csv`` holds every control cycle's readings (``t,m1,m2,m3``),
 written when the run ends or stops: ``import`` cross-correlates the device's motion with
-it to find the device's clock. CAN hardware timestamps of the adapter are not recorded
-(not available through the finger interface).
+it to find the device's clock.
 """
 
 from __future__ import annotations
@@ -42,7 +44,7 @@ __all__ = ["CollectError", "CollectOptions", "collect", "command_trigger", "prom
 
 LOG_HEADER = ("pose", "repeat", "approach", "target_m1", "target_m2", "target_m3",
               "m1", "m2", "m3", "m1_std", "m2_std", "m3_std", "t_start", "t_end", "t_leave",
-              "host_start", "host_end")
+              "host_start", "host_end", "can_start", "can_end")
 SIDES = {"direct": (0,), "below": (1,), "above": (-1,), "both": (1, -1)}
 
 
@@ -201,9 +203,9 @@ def collect(finger: Any, poses: np.ndarray, log_path: str | os.PathLike[str], *,
             mover.settle(target)
             if trigger is not None:
                 trigger(i, rep, side)
-            host0, t_start = time.monotonic(), mover.t
+            host0, t_start, can0 = time.monotonic(), mover.t, _can_time(finger)
             readings = mover.hold(target, opts.window_s)
-            t_end, host1 = mover.t, time.monotonic()
+            t_end, host1, can1 = mover.t, time.monotonic(), _can_time(finger)
             mover.hold(target, opts.dwell_s)
             mean, std = readings.mean(axis=0), readings.std(axis=0)
             rows.append({"pose": i, "repeat": rep, "approach": side,
@@ -212,7 +214,9 @@ def collect(finger: Any, poses: np.ndarray, log_path: str | os.PathLike[str], *,
                          **{f"m{j + 1}_std": f"{std[j]:.3g}" for j in range(3)},
                          "t_start": f"{t_start:.6f}", "t_end": f"{t_end:.6f}",
                          "t_leave": f"{mover.t:.6f}", "host_start": f"{host0:.6f}",
-                         "host_end": f"{host1:.6f}"})
+                         "host_end": f"{host1:.6f}",
+                         "can_start": "" if can0 != can0 else f"{can0:.6f}",
+                         "can_end": "" if can1 != can1 else f"{can1:.6f}"})
             _write_log(path, rows)
             if progress and (k % 10 == 0 or k == len(visits)):
                 progress(f"  {k}/{len(visits)} poses recorded")
@@ -223,6 +227,16 @@ def collect(finger: Any, poses: np.ndarray, log_path: str | os.PathLike[str], *,
         if mover.trace:
             _write_trace(trace_path(path), mover.trace, append=resume)
     return rows
+
+
+def _can_time(finger: Any) -> float:
+    """The CAN adapter's time of the latest readings (mean over the drives), NaN for a
+    finger that has none (the simulator)."""
+    stamps = getattr(finger, "read_timestamps", None)
+    if stamps is None:
+        return float("nan")
+    t = np.asarray(stamps(), dtype=float)
+    return float(t.mean()) if np.all(np.isfinite(t)) else float("nan")
 
 
 def trace_path(log_path: str | os.PathLike[str]) -> str:

@@ -76,3 +76,15 @@ def test_a_malformed_recording_is_refused_with_one_line_and_nothing_written(coll
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "Length Units" in err[0] and "furlongs" in err[0]
     assert not out.exists()
+
+
+def test_the_log_carries_the_can_adapters_times(collected):
+    import csv
+
+    with open(collected / "log.csv", encoding="utf-8") as fh:
+        rows = list(csv.DictReader(fh))
+    start = np.array([float(r["can_start"]) for r in rows])
+    end = np.array([float(r["can_end"]) for r in rows])
+    # python-can's receive times of the readings (the host's clock on this bus): each
+    # window after its start, the windows in order
+    assert np.all(end > start) and np.all(np.diff(start) > 0)
