@@ -13,10 +13,13 @@ Written losslessly (FFV1 in AVI) by OpenCV, so the tests measure the tracker, no
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import tempfile
+from collections.abc import Iterator
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -83,6 +86,32 @@ class RenderedVideo:
     size: tuple[int, int] = (0, 0)
 
 
+@contextlib.contextmanager
+def _ffv1(path: str | os.PathLike[str], fps: float, size: tuple[int, int]) -> Iterator[Any]:
+    """An OpenCV writer of grey FFV1 frames into a temporary file beside ``path``, renamed
+    over it only when the body succeeds (removed otherwise)."""
+    import cv2
+
+    path = os.fspath(path)
+    fd, tmp = tempfile.mkstemp(suffix=".avi", dir=os.path.dirname(os.path.abspath(path)))
+    os.close(fd)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)          # as a plain open() would have made it
+    writer = cv2.VideoWriter(tmp, cv2.VideoWriter_fourcc(*"FFV1"), fps, size, False)
+    done = False
+    try:
+        if not writer.isOpened():
+            raise RuntimeError("OpenCV cannot write FFV1 video here")
+        yield writer
+        done = True
+    finally:
+        writer.release()
+        if not done:
+            os.unlink(tmp)
+    os.replace(tmp, path)
+
+
 def prism_reference(center: np.ndarray, angle: float, side: float, point: str) -> np.ndarray:
     """The tracked point of a square face (centre (2,), turned by ``angle`` rad, side px):
     its centre, or (``left_edge``) the midpoint of the edge with the smallest u."""
@@ -140,20 +169,9 @@ def render_prism_video(path: str | os.PathLike[str], pixels: np.ndarray,
     rng = np.random.default_rng(seed)
     truth = pixels - lo
     half = int(math.ceil(side_px * 0.75 + 4 * blur_px + 2))
-    path = os.fspath(path)
-    fd, tmp = tempfile.mkstemp(suffix=".avi", dir=os.path.dirname(os.path.abspath(path)))
-    os.close(fd)
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)          # as a plain open() would have made it
     lens = LensDistortion.radial((w, h), lens_k1) if lens_k1 else None
     maps = lens.maps((w, h)) if lens is not None else None
-    writer = cv2.VideoWriter(tmp, cv2.VideoWriter_fourcc(*"FFV1"), fps, (w, h), False)
-    if not writer.isOpened():
-        os.unlink(tmp)
-        raise RuntimeError("OpenCV cannot write FFV1 video here")
-    done = False
-    try:
+    with _ffv1(path, fps, (w, h)) as writer:
         for f in range(n):
             frame = np.full((h, w), background)
             ref, ang = truth[f], float(angles[f])
@@ -173,12 +191,6 @@ def render_prism_video(path: str | os.PathLike[str], pixels: np.ndarray,
                                   borderValue=background)
             frame += rng.normal(0.0, noise, frame.shape)
             writer.write(np.clip(np.rint(frame), 0, 255).astype(np.uint8))
-        done = True
-    finally:
-        writer.release()
-        if not done:
-            os.unlink(tmp)
-    os.replace(tmp, path)
     return RenderedVideo(truth, float(side_px), lo, lost, fps, lens, (w, h))
 
 
@@ -228,12 +240,7 @@ def render_checkerboard_video(path: str | os.PathLike[str], lens: LensDistortion
                                                           -2 * square_mm], [0, 0, 1]])
     maps = lens.maps(size)
     rng = np.random.default_rng(seed)
-    path = os.fspath(path)
-    fd, tmp = tempfile.mkstemp(suffix=".avi", dir=os.path.dirname(os.path.abspath(path)))
-    os.close(fd)
-    writer = cv2.VideoWriter(tmp, cv2.VideoWriter_fourcc(*"FFV1"), fps, (w, h), False)
-    done = False
-    try:
+    with _ffv1(path, fps, (w, h)) as writer:
         for _ in range(views):
             rvec = rng.normal(0.0, 0.35, 3)
             R, _ = cv2.Rodrigues(rvec)
@@ -246,9 +253,3 @@ def render_checkerboard_video(path: str | os.PathLike[str], lens: LensDistortion
             img = cv2.remap(ideal, maps[0], maps[1], cv2.INTER_LINEAR, borderValue=120)
             img += rng.normal(0.0, noise, img.shape)
             writer.write(np.clip(np.rint(img), 0, 255).astype(np.uint8))
-        done = True
-    finally:
-        writer.release()
-        if not done:
-            os.unlink(tmp)
-    os.replace(tmp, path)

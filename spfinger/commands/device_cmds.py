@@ -219,16 +219,16 @@ def _write_sim_device(sim_finger: Any, device: tuple[str, str], args: argparse.N
 
 
 def run_import(args: argparse.Namespace) -> int:
-    from spfinger.calib.datasets import write_dataset
+    import numpy as np
+
+    from spfinger.calib.datasets import sidecar_path, write_dataset
     from spfinger.calib.recordings import pair, read_motor_log, read_recording
     from spfinger.kinematics import InputError
+    from spfinger.kinematics.fileio import read_json, staged_outputs
 
     planar = args.fmt in ("dlc", "track")
     camera: dict[str, Any] = {}
-    if args.fmt == "track":
-        from spfinger.calib.datasets import sidecar_path
-        from spfinger.kinematics.fileio import read_json
-
+    if args.fmt == "track":       # the camera as the tracker measured it
         camera = {k: v for k, v in read_json(sidecar_path(args.recording)).items()
                   if k in ("plane", "px_per_mm", "px_per_mm_sigma", "fps")}
     for opt in ("plane", "px_per_mm", "px_per_mm_sigma", "fps"):
@@ -262,8 +262,6 @@ def run_import(args: argparse.Namespace) -> int:
         "motor_log": str(args.motor_log),
         "sigma_from": "the point's spread over each window / sqrt(samples)"}
     if planar:
-        import numpy as np
-
         meta.update(camera, pixel_sigma=float(np.median(paired.sigma)))
     else:
         meta.update(frame="measurement (3-D device)", points_unit="mm")
@@ -271,9 +269,6 @@ def run_import(args: argparse.Namespace) -> int:
         meta["clock"] = {"method": how, "offset_s": a.offset, "drift_ppm": a.drift_ppm,
                          "offset_sigma_s": a.offset_sigma, "scatter_s": a.residual_s,
                          "points": a.poses}
-    from spfinger.calib.datasets import sidecar_path
-    from spfinger.kinematics.fileio import staged_outputs
-
     with staged_outputs() as out:
         write_dataset(out.file(args.out), "planar" if planar else "3d",
                       points=paired.points, motors=paired.motors,

@@ -186,7 +186,6 @@ def score_cmd(args: argparse.Namespace) -> int:
 
 def repeatability_cmd(args: argparse.Namespace) -> int:
     from spfinger.kinematics import load_params, nominal_params
-    from spfinger.kinematics.fileio import atomic_write_text, staged_outputs
     from spfinger.sim.truth import resolve_truth
     from spfinger.studies import repeatability_study, repeatability_tables
 
@@ -198,20 +197,26 @@ def repeatability_cmd(args: argparse.Namespace) -> int:
                                backend=backend_from(args), truth=truth, dwell_s=args.dwell,
                                camera_calibration=args.camera_calibration, progress=_stderr)
     text = repeatability_tables(rows, planners)
-    with staged_outputs() as out:
-        d = out.dir(args.out)
-        atomic_write_text(d / "summary.json", json.dumps(rows, indent=2) + "\n")
-        atomic_write_text(d / "tables.txt", text + "\n")
+    _write_tables(args.out, rows, text)
     print(text)
     print(f"wrote {Path(args.out) / 'summary.json'} and {Path(args.out) / 'tables.txt'}")
     return 0
+
+
+def _write_tables(directory: str, rows: list[dict[str, Any]], text: str) -> None:
+    """``summary.json`` and ``tables.txt`` into ``directory``, published together."""
+    from spfinger.kinematics.fileio import atomic_write_text, staged_outputs
+
+    with staged_outputs() as out:
+        d = out.dir(directory)
+        atomic_write_text(d / "summary.json", json.dumps(rows, indent=2) + "\n")
+        atomic_write_text(d / "tables.txt", text + "\n")
 
 
 def tables_cmd(args: argparse.Namespace) -> int:
     import glob
 
     from spfinger.kinematics import InputError
-    from spfinger.kinematics.fileio import atomic_write_text, staged_outputs
     from spfinger.studies import repeatability_tables, track_tables
 
     files: list[str] = []
@@ -223,10 +228,7 @@ def tables_cmd(args: argparse.Namespace) -> int:
     rows = track_tables(files, args.camera_calibration)
     planners = sorted({r["planner"] for r in rows})
     text = repeatability_tables(rows, planners)
-    with staged_outputs() as out:
-        d = out.dir(args.out)
-        atomic_write_text(d / "summary.json", json.dumps(rows, indent=2) + "\n")
-        atomic_write_text(d / "tables.txt", text + "\n")
+    _write_tables(args.out, rows, text)
     print(text)
     print(f"{len(files)} tracks in {len(rows)} groups; wrote {Path(args.out) / 'summary.json'}"
           f" and {Path(args.out) / 'tables.txt'}")
