@@ -99,7 +99,7 @@ def register(sub: Any) -> None:
     cam.add_argument("--px-per-mm", type=positive_float("px/mm", 1e5), default=None,
                      help="the camera's ratio (from the prism, e.g. 'spfinger track')")
     cam.add_argument("--px-per-mm-sigma", type=positive_float("px/mm", 1e5), default=None,
-                     help="its σ")
+                     help="the σ of that ratio, px/mm")
     add_params_option(p, "the finger whose FK turns the log's motor trace into the tip's "
                          "speed for the clock (default: the shipped nominal; any close "
                          "geometry does)")
