@@ -8,8 +8,9 @@ awaited.
 Safety, whatever the caller asks:
 - position commands are clamped into the motor limits and to at most ``v_max·period`` from
   the previous target, velocity commands to the speed limits, and a velocity that would
-  carry a motor past a limit within one period is cut so it stops at the limit; the drives'
-  own software limits (0x607D) are set too;
+  carry a motor past a limit is cut so it stops at the limit, the drive's coast (its speed
+  × its loop's lag, ``lag_s``) included — a position target's motion is cut the same way;
+  the drives' own software limits (0x607D) are set too;
 - watchdog: a drive that misses ``watchdog_cycles`` TPDOs in a row (8 by default: 80 ms at
   10 ms; with 10 % of TPDOs lost at random a false stop is a 1e-8 event per drive and
   cycle), an EMCY, or a drive leaving "operation enabled" quick-stops all three drives and
@@ -59,6 +60,9 @@ class CANFinger:
     host_id : the host's node id for its heartbeat (127, outside the drives' 1..3).
     heartbeat_s : period of the host heartbeat (None: no heartbeat, drives not armed).
     heartbeat_timeout_s : a drive that hears no host heartbeat this long quick-stops.
+    lag_s : (3,) s, how long each drive's velocity loop lags (its first-order time
+        constant; ``identify-drives`` measures it): the braking distance the limits keep.
+        The default is above what the simulated drives show (60 ms, 15 ms).
     """
 
     def __init__(self, bus: Any, limits: np.ndarray, speed_limits: np.ndarray, *,
@@ -67,7 +71,8 @@ class CANFinger:
                  bitrate: int = 250_000, realtime: bool = False, watchdog_cycles: int = 8,
                  response_timeout: float = 0.05, sdo_timeout: float = 0.5,
                  host_id: int = 0x7F, heartbeat_s: float | None = 0.02,
-                 heartbeat_timeout_s: float = 0.1) -> None:
+                 heartbeat_timeout_s: float = 0.1,
+                 lag_s: Sequence[float] = (0.08, 0.03, 0.03)) -> None:
         import canopen
 
         self.budget = BusBudget(bitrate)
@@ -78,6 +83,9 @@ class CANFinger:
         self.limits = np.asarray(limits, dtype=float)
         self.vmax = np.asarray(speed_limits, dtype=float)
         self._limit_pairs = [(float(lo), float(hi)) for lo, hi in self.limits]
+        self.lag_s = np.asarray(lag_s, dtype=float)
+        self._speed = np.zeros(3)        # each motor's speed from its last two readings
+        self._last_velocity = np.zeros(3)  # what was commanded (or a target's step / T)
         self._period = float(period)
         self.realtime = realtime
         self.watchdog_cycles = watchdog_cycles
@@ -208,19 +216,37 @@ class CANFinger:
         self._last_position = None
         self._pending = ("velocity", v)       # cut at the limits every cycle (_cycle)
 
-    def _within_limits(self, v: np.ndarray) -> np.ndarray:
-        """Never run past a limit within one period: stop at it instead. Checked on every
-        cycle against the latest readings, so a velocity held for many cycles stops at the
-        limit too. Before the first positions have arrived nothing moves."""
+    def _within_limits(self, v: np.ndarray, start: np.ndarray | None = None
+                       ) -> np.ndarray:
+        """Never run past a limit: a motor at ``m`` moving at ``w`` and commanded ``v`` for a
+        period ``T`` ends, even if stopped right after, at most at ``m + v T + w τ`` (a
+        drive whose velocity loop lags by τ coasts ``w τ``; the terms in between cancel for
+        a first-order loop), so ``v`` is cut to keep that inside the limits; ``w`` is the
+        larger of the readings' speed and the last command (the loop approaches the
+        latter). At worst the command stops the motor, never reverses it: the bound held
+        last cycle leaves room for the coast. Checked on every cycle, so a velocity held
+        for many cycles stops at the limit too (approaching it geometrically).
+
+        ``start``: where each motor is taken to be (default: the latest readings; position
+        mode passes the last target, which the drive's loop tracks). Before the first
+        positions have arrived nothing moves."""
         out = np.zeros(3)
         if any(c is None for c in self._counts):
             return out
         # per axis in floats: numpy on three numbers costs more than the arithmetic
+        T = self._period
         for i, (d, counts) in enumerate(zip(self.drives, self._counts, strict=True)):
-            m = d.units.from_counts(counts)  # type: ignore[arg-type]
+            m = (d.units.from_counts(counts) if start is None  # type: ignore[arg-type]
+                 else float(start[i]))
             lo, hi = self._limit_pairs[i]
-            room_hi, room_lo = (hi - m) / self._period, (lo - m) / self._period
-            out[i] = max(min(v[i], max(room_hi, 0.0)), min(room_lo, 0.0))
+            w, c, tau = float(self._speed[i]), float(self._last_velocity[i]), \
+                float(self.lag_s[i])
+            # and a margin for the counts: the reading's rounding, the speed's from it
+            margin = d.units.resolution * (1.0 + tau / T)
+            room_hi = max((hi - margin - m - max(w, c, 0.0) * tau) / T, 0.0)
+            room_lo = min((lo + margin - m - min(w, c, 0.0) * tau) / T, 0.0)
+            out[i] = max(min(v[i], room_hi), room_lo)
+        self._last_velocity = out
         return out
 
     def _plausible(self, i: int, counts: int | None) -> bool:
@@ -298,6 +324,10 @@ class CANFinger:
                        else self.read_encoders())
                 step = self.vmax * self._period
                 values = np.clip(values, ref - step, ref + step)
+                # the drive coasts its lag's worth past a target it runs at: the target's
+                # own motion is cut as a velocity would be, from where the target is
+                values = ref + self._period * self._within_limits(
+                    (values - ref) / self._period, start=ref)
                 self._last_position = values
             if kind == "velocity":
                 values = self._within_limits(values)
@@ -325,6 +355,9 @@ class CANFinger:
                 fresh = False
                 self.rejected_total += 1
             if fresh:
+                if self._counts[i] is not None:
+                    self._speed[i] = (d.units.from_counts(counts - self._counts[i])
+                                      / (self._period * (1 + self._missed[i])))
                 self._counts[i] = counts
                 self._stamps[i] = stamp
                 self._missed[i] = 0
