@@ -86,13 +86,14 @@ class Backend:
 
     def open(self, truth: FingerParams, params: FingerParams) -> Any:
         """:func:`spfinger.workflows.open_backend` on this backend, the driver enforcing
-        the limits of ``params`` (the controller's parameter file)."""
-        from spfinger.workflows import open_backend
+        the limits of ``params`` (the controller's parameter file) and keeping the braking
+        distance of its drive model's lags, when it has one."""
+        from spfinger.workflows import drive_lags, open_backend
 
         return open_backend(self.kind, truth, interface=self.interface,
                             channel=self.channel, bitrate=self.bitrate,
                             bus_kwargs=self.bus_kwargs, limits=params.limits,
-                            speed_limits=params.speed_limits)
+                            speed_limits=params.speed_limits, lag_s=drive_lags(params))
 
 
 @dataclass

@@ -173,7 +173,8 @@ def open_backend(backend: str, truth: FingerParams, *, interface: str = "synchro
                  channel: str | None = None, bitrate: int = 250_000, period: float = 0.01,
                  bus_kwargs: dict[str, Any] | None = None,
                  limits: np.ndarray | None = None, speed_limits: np.ndarray | None = None,
-                 realtime: bool | None = None) -> Iterator[tuple[Any, Any]]:
+                 realtime: bool | None = None, lag_s: Any = None
+                 ) -> Iterator[tuple[Any, Any]]:
     """The finger to drive, and the simulated finger behind it (None on hardware).
 
     ``sim``: the bare simulator. ``can``: the real CAN driver; on the in-process interfaces
@@ -184,10 +185,12 @@ def open_backend(backend: str, truth: FingerParams, *, interface: str = "synchro
     python-can's bus (``port`` for ``udp_multicast``).
 
     ``limits`` / ``speed_limits``: what the CAN driver enforces — the controller's parameter
-    file in use (default: the truth's, for a bare drive test). ``realtime``: pace the
-    control loop to wall-clock periods; default on for every interface but the in-process
-    ones, whose simulated drives run on simulated time (there a study runs faster than
-    real time, with the same frames).
+    file in use (default: the truth's, for a bare drive test). ``lag_s``: the drives' lags
+    the driver keeps the braking distance for (default the driver's own, above the
+    simulated ones; :func:`drive_lags` reads them from a parameter file's drive model).
+    ``realtime``: pace the control loop to wall-clock periods; default on for every
+    interface but the in-process ones, whose simulated drives run on simulated time (there
+    a study runs faster than real time, with the same frames).
     """
     from spfinger.sim.finger import SimulatedFinger
 
@@ -217,9 +220,10 @@ def open_backend(backend: str, truth: FingerParams, *, interface: str = "synchro
     # drives step only on SYNC (a dead host cannot leave them moving), so there the watch
     # is armed with a second's patience that a loaded machine never trips by accident,
     # and the heartbeat every 0.1 s (its thread takes the GIL from the study each time)
+    extra = {} if lag_s is None else {"lag_s": lag_s}
     cf = CANFinger(bus, truth.limits if limits is None else limits,
                    truth.speed_limits if speed_limits is None else speed_limits,
-                   period=period, bitrate=bitrate, realtime=paced,
+                   period=period, bitrate=bitrate, realtime=paced, **extra,
                    heartbeat_s=0.1 if in_process else 0.02,
                    heartbeat_timeout_s=1.0 if in_process else 0.1)
     try:
@@ -230,6 +234,19 @@ def open_backend(backend: str, truth: FingerParams, *, interface: str = "synchro
         if sim_drives is not None:
             sim_drives.close()
             sim_bus.shutdown()
+
+
+def drive_lags(params: FingerParams, period: float = 0.01) -> np.ndarray | None:
+    """The braking lag (3,) s of each drive from a parameter file's drive model
+    (``identify-drives``): its time constant plus its delay, with a quarter more for the
+    fit's uncertainty; None without a drive model."""
+    from spfinger.kinematics.sections import DriveModel, section_of
+
+    model = section_of(params, DriveModel)
+    if model is None:
+        return None
+    return 1.25 * (np.asarray(model.tau_s, dtype=float)
+                   + period * np.asarray(model.delay_periods, dtype=float))
 
 
 def score_camera_track(pixels: np.ndarray, path: Path, plane: str, speed: float,

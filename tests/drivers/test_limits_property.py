@@ -65,3 +65,14 @@ def test_no_motor_passes_its_limits_whatever_is_commanded(commands, seed):
         sim.close()
         a.shutdown()
         b.shutdown()
+
+
+def test_the_drive_model_of_a_parameter_file_sets_the_braking_lags():
+    from spfinger.calib.drives import identify_drives
+    from spfinger.workflows import drive_lags
+
+    assert drive_lags(TRUTH) is None          # no drive model: the driver's defaults
+    ident = identify_drives(SimulatedFinger(TRUTH), TRUTH.limits, TRUTH.speed_limits)
+    lags = drive_lags(ident.applied_to(TRUTH, "test"))
+    # the simulated loops: 60 ms (abduction), 15 ms (sliders), no delay; a quarter more
+    np.testing.assert_allclose(lags, 1.25 * np.array([0.060, 0.015, 0.015]), rtol=0.05)
