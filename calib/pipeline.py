@@ -420,7 +420,8 @@ def _external(problem: CalibrationProblem, variants: dict, validation: list[Data
     var_p = var_h = 0.0
     n = 0
     for i, ds in held:
-        fp, fh = crb_floor(problem, variants["calibrated"][1], problem.blocks[i], ds.motors)
+        fp, fh = crb_floor(problem, variants["calibrated"][1], problem.blocks[i], ds.motors,
+                           ds.extra.get("approach"))
         var_p += fp**2 * len(ds)
         var_h += fh**2 * len(ds)
         n += len(ds)

@@ -15,6 +15,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -74,29 +75,64 @@ def estimate_uncertainty(problem: CalibrationProblem, z: np.ndarray,
     return Uncertainty(names, cov, std, math.sqrt(s2), dof, pairs)
 
 
+def _held_out_jacobian(problem: CalibrationProblem, z: np.ndarray, block: Block,
+                       motors: np.ndarray, side: np.ndarray | None) -> np.ndarray:
+    """∂(the device's prediction)/∂z (n, dim, n_z) at held-out readings ``motors``,
+    through the joint side as the fit's own predictions go (the readings less the Hall
+    error and half the backlash on ``side``; default: the side the block's data were all
+    approached from, when they share one). With one approach side the offsets and the
+    backlash are each known only to their priors and their combination to the data: a
+    prediction that left the backlash out would count the prior's width as uncertainty."""
+    motors = np.asarray(motors, dtype=float)
+    if side is None:
+        own = block.dataset.extra.get("approach")
+        if own is not None and len(own) and np.all(own == own[0]) and own[0] != 0:
+            side = np.full(len(motors), float(own[0]))
+    dim = block.dataset.points.shape[1]
+    held = dataclasses.replace(block.dataset, motors=motors,
+                               points=np.zeros((len(motors), dim)), sigma=None,
+                               extra={} if side is None else {"approach": side},
+                               rows=np.arange(1, len(motors) + 1))
+    M, _ = problem.joint_side(z, held)
+    ev = problem.model_at(z).evaluate(M, motor_jacobian=True, param_jacobian=True)
+    x = z[block.cols]
+    dX, dx = block.model.jacobians(ev.tip, x)
+    Jh = np.zeros((len(motors), block.model.dim, problem.n_z))
+    q = problem.free_idx.size
+    Jh[:, :, :q] = np.einsum("nij,njk->nik", dX, ev.d_tip_d_params[:, :, problem.free_idx])
+    Jh[:, :, block.cols] = dx
+    dm = np.einsum("nij,njk->nik", dX, ev.d_tip_d_motors)      # device units per motor unit
+    if problem.backlash and side is not None:
+        # M_joint = M − side·b/2: ∂/∂b_j = −side/2 · ∂/∂m_j
+        Jh[:, :, problem.b_cols] = -0.5 * np.asarray(side, float)[:, None, None] * dm
+    if problem.hall:
+        # m1_joint = m1 − (a sin w + c cos w), w = 2π m1 / P
+        w = 2.0 * np.pi * motors[:, 0] / float(problem.hall_period)
+        basis = np.stack([np.sin(w), np.cos(w)], axis=1)
+        Jh[:, :, problem.h_cols] = -dm[:, :, 0:1] * basis[:, None, :]
+    return Jh
+
+
 def tip_sigma(problem: CalibrationProblem, z: np.ndarray, cov: np.ndarray, block: Block,
-              motors: np.ndarray) -> np.ndarray:
+              motors: np.ndarray, side: np.ndarray | None = None) -> np.ndarray:
     """σ (n,) mm of the fingertip predicted at ``motors`` as ``block``'s device sees it.
 
     In the device's frame, with the measurement model's covariance included: in the base
     frame alone the figure would be inflated by directions the registration absorbs (a
-    base rotation about y trades against o1), which no measurement can see.
+    base rotation about y trades against o1), which no measurement can see. ``side``: the
+    approach sides of those poses (see :func:`_held_out_jacobian`).
     """
-    model = problem.model_at(z)
-    x = z[block.cols]
-    ev = model.evaluate(motors, param_jacobian=True)
-    dX, dx = block.model.jacobians(ev.tip, x)
-    Jh = np.zeros((len(motors), block.model.dim, problem.n_z))
-    Jh[:, :, : problem.free_idx.size] = np.einsum(
-        "nij,njk->nik", dX, ev.d_tip_d_params[:, :, problem.free_idx])
-    Jh[:, :, block.cols] = dx
+    Jh = _held_out_jacobian(problem, z, block, motors, side)
     var = np.einsum("nij,jk,nik->n", Jh, cov, Jh)
-    return np.sqrt(np.clip(var, 0.0, None)) * block.model.mm_per_unit(x)
+    return np.sqrt(np.clip(var, 0.0, None)) * block.model.mm_per_unit(z[block.cols])
 
 
 def crb_floor(problem: CalibrationProblem, z: np.ndarray, block: Block,
-              motors: np.ndarray) -> tuple[float, float]:
+              motors: np.ndarray, side: np.ndarray | None = None) -> tuple[float, float]:
     """Cramér–Rao floor at held-out ``motors`` measured by ``block``'s device.
+
+    ``side``: the held-out poses' approach sides (+1 below, −1 above; see
+    :func:`_held_out_jacobian` for the default and why it matters).
 
     Returns
     -------
@@ -117,14 +153,9 @@ def crb_floor(problem: CalibrationProblem, z: np.ndarray, block: Block,
     info[:N_PARAMS, :N_PARAMS] += full.priors.information()
     cov = np.linalg.pinv(info, rcond=1e-14)
     # held-out Jacobian of the device's prediction w.r.t. all unknowns
-    model = full.model_at(zf)
     fb = full.blocks[next(i for i, b in enumerate(problem.blocks) if b is block)]
     x = zf[fb.cols]
-    ev = model.evaluate(motors, param_jacobian=True)
-    dX, dx = fb.model.jacobians(ev.tip, x)
-    Jh = np.zeros((len(motors), fb.model.dim, full.n_z))
-    Jh[:, :, :N_PARAMS] = np.einsum("nij,njk->nik", dX, ev.d_tip_d_params)
-    Jh[:, :, fb.cols] = dx
+    Jh = _held_out_jacobian(full, zf, fb, motors, side)
     var = np.einsum("nij,jk,nik->n", Jh, cov, Jh)
     mm = fb.model.mm_per_unit(x)
     pred = math.sqrt(float(np.mean(var))) * mm

@@ -132,7 +132,8 @@ def cross_validate(problem: CalibrationProblem, k: int = 5, seed: int = 0,
         for v, n in score(variants, held).norms.items():
             norms[v] += n
         for i, ds in held:
-            fp, fh = crb_floor(sub, variants["calibrated"][1], sub.blocks[i], ds.motors)
+            fp, fh = crb_floor(sub, variants["calibrated"][1], sub.blocks[i], ds.motors,
+                               ds.extra.get("approach"))
             var_pred += fp**2 * len(ds)
             var_held += fh**2 * len(ds)
             count += len(ds)

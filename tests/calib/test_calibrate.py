@@ -323,3 +323,23 @@ def test_slider_readings_in_another_unit_are_named(unit, factor):
     odd = Dataset("3d", M, ds.points, ds.sigma, ds.meta, "sliders.csv", ds.extra)
     with pytest.raises(InputError, match=rf"sliders\.csv.*m2, m3 look like {unit}"):
         calibrate([odd], NOM, CalibrationOptions(folds=0))
+
+
+def test_the_floor_of_a_one_sided_set_counts_the_backlash_with_the_offsets():
+    """Approached from one side only, the offsets and the backlash are each known only to
+    their priors but their combination to the data: the floor and the workspace σ must go
+    through the joint side as the predictions do (they were 15-20x too wide before)."""
+    from spfinger.calib.datasets import Dataset
+    from spfinger.sim.collect import simulate_3d
+    from spfinger.sim.truth import default_truth
+
+    truth = default_truth()
+    M, P, _ = simulate_3d(truth, 60, seed=17, sigma_mm=0.02)
+    ds = Dataset("3d", M, P, np.full(60, 0.02), {}, "one-sided", {
+        "pose": np.arange(60), "approach": np.ones(60)}, "")
+    res = calibrate([ds], nominal_params(), CalibrationOptions(folds=5))
+    s = res.summary
+    reached = s["crossval"]["heldout"]["calibrated"]["rms"]
+    floor = s["crossval"]["floor_heldout_rms"]
+    assert 0.6 < reached / floor < 1.6, (reached, floor)
+    assert s["workspace"]["tip_sigma_median_mm"] < 2 * reached
