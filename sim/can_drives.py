@@ -297,11 +297,14 @@ class SimulatedBusDrives:
     bus : a python-can bus (``open_bus("synchronous", ch)``, python-can's ``virtual``, ...).
     finger : the simulated finger whose axes the drives move (its period is the cycle).
     node_ids : drive node ids for m1, m2, m3.
+    sync_loss : probability that a SYNC is lost before it reaches the drives (they keep
+        their targets and do not answer that cycle; their motors run on).
     """
 
     def __init__(self, bus: Any, finger: SimulatedFinger,
                  node_ids: tuple[int, int, int] = (1, 2, 3),
-                 faults: dict[int, Faults] | None = None, clock: str = "sync") -> None:
+                 faults: dict[int, Faults] | None = None, clock: str = "sync",
+                 sync_loss: float = 0.0, seed: int = 0) -> None:
         import canopen
 
         if clock not in ("sync", "wall"):
@@ -318,6 +321,11 @@ class SimulatedBusDrives:
                                        (faults or {}).get(nid))
                        for i, nid in enumerate(node_ids)]
         self.syncs = 0
+        # a SYNC lost on the bus: the drives neither take up new targets nor answer that
+        # cycle, while their motors run on (with clock="sync" time still passes)
+        self.sync_loss = float(sync_loss)
+        self.syncs_lost = 0
+        self._sync_rng = random.Random(seed)
         self.network.subscribe(SYNC_ID, self._on_sync)
         self._threads = [threading.Thread(target=self._watch_loop, daemon=True,
                                           name="sim-drives-watch")]
@@ -334,6 +342,12 @@ class SimulatedBusDrives:
             self.finger.sync()
 
     def _on_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        if self.sync_loss and self._sync_rng.random() < self.sync_loss:
+            with self._physics:
+                self.syncs_lost += 1
+                if self.clock == "sync":
+                    self.finger.sync()
+            return
         with self._physics:
             if self.clock == "sync":
                 for d in self.drives:

@@ -273,7 +273,7 @@ def test_the_drive_enforces_its_software_limits(rig):
     assert m2 > hi - 0.5                       # it did drive out to the limit
 
 
-def _square_over_can(faults, seed=0):
+def _square_over_can(faults, seed=0, sync_loss=0.0):
     """The flexion square, path following, over CAN with ``faults`` on the drives: the max
     distance of the true tip from where it should be (mm), and the finger's loss counts."""
     from spfinger.kinematics import FingerModel
@@ -284,7 +284,7 @@ def _square_over_can(faults, seed=0):
     ch = f"loss-{next(_channels)}"
     a, b = open_bus("virtual", ch), open_bus("virtual", ch)
     finger = SimulatedFinger(TRUTH, seed=seed)
-    sim = SimulatedBusDrives(a, finger, faults=faults)
+    sim = SimulatedBusDrives(a, finger, faults=faults, sync_loss=sync_loss, seed=seed)
     cf = CANFinger(b, TRUTH.limits, TRUTH.speed_limits, response_timeout=0.01)
     path = paper_path("square", "flexion")
     try:
@@ -309,6 +309,14 @@ def test_ten_percent_tpdo_loss_completes_the_square_without_a_false_stop():
                                       for n in (1, 2, 3)})
     # frames were really lost (a loaded machine may add a few late ones to either run),
     # and the run finished: no false stop
+    assert missed > 100 and missed0 < 0.1 * missed, (missed0, missed)
+    assert lossy <= 1.1 * clean + 0.02, (lossy, clean)
+
+
+def test_ten_percent_sync_loss_completes_the_square_without_a_false_stop():
+    clean, missed0 = _square_over_can(None)
+    lossy, missed = _square_over_can(None, sync_loss=0.1)
+    # a lost SYNC is a cycle with no answer from any drive: three missed readings
     assert missed > 100 and missed0 < 0.1 * missed, (missed0, missed)
     assert lossy <= 1.1 * clean + 0.02, (lossy, clean)
 
