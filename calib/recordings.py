@@ -45,14 +45,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from spfinger.calib.datasets import LENGTH_UNITS
 from spfinger.kinematics.errors import InputError
-from spfinger.kinematics.fileio import read_table, read_text
+from spfinger.kinematics.fileio import number_from_cell, read_table, read_text
 
 __all__ = ["FORMATS", "Alignment", "MotorTrace", "Recording", "align", "align_by_motion",
            "pair", "read_motor_log", "read_motor_trace", "read_recording"]
 
 FORMATS = ("generic", "motive", "c3d", "dlc", "track")
-_LENGTH = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "in": 25.4}
 _MOTIVE_UNITS = {"millimeters": 1.0, "centimeters": 10.0, "meters": 1000.0}
 LOG_COLUMNS = ("pose", "approach", "m1", "m2", "m3", "t_start", "t_end", "t_leave")
 
@@ -77,17 +77,13 @@ class Recording:
 
 
 def _float_cell(cell: str, src: str, line: int, column: str) -> float:
-    text = cell.strip()
-    if not text:
+    """A cell as the project's CSV reader reads it, but an empty one is a missing sample."""
+    if not cell.strip():
         return math.nan
     try:
-        v = float(text)
-    except ValueError:
-        raise InputError("not a number", source=src, line=line, column=column,
-                         value=cell) from None
-    if not math.isfinite(v):
-        raise InputError("must be finite", source=src, line=line, column=column, value=cell)
-    return v
+        return number_from_cell(cell)
+    except ValueError as exc:
+        raise InputError(str(exc), source=src, line=line, column=column, value=cell) from None
 
 
 def _rows(path: str) -> list[list[str]]:
@@ -124,7 +120,7 @@ def _read_generic(path: str, length_unit: str) -> Recording:
             pose.append(_float_cell(row[pidx], path, k, "pose"))
     if not t:
         raise InputError("file has a header but no data rows", source=path)
-    return Recording(np.array(t), np.array(pts) * _LENGTH[length_unit], path,
+    return Recording(np.array(t), np.array(pts) * LENGTH_UNITS[length_unit], path,
                      pose=np.array(pose) if pidx is not None else None)
 
 
@@ -216,13 +212,13 @@ def _read_c3d(path: str, marker: str | None) -> Recording:
         raise
     except (OSError, ValueError, KeyError, IndexError, struct.error) as exc:
         raise InputError(f"not a readable C3D file ({exc})", source=path) from None
-    if unit not in _LENGTH:
+    if unit not in LENGTH_UNITS:
         raise InputError("unknown POINT:UNITS (mm, cm, m)", source=path, column="POINT:UNITS",
                          value=unit)
     if not frames:
         raise InputError("the C3D file has no frames", source=path)
     t = (np.array(frames, dtype=float) - first) / rate
-    return Recording(t, np.array(pts, dtype=float) * _LENGTH[unit], path, rate)
+    return Recording(t, np.array(pts, dtype=float) * LENGTH_UNITS[unit], path, rate)
 
 
 def _read_camera_track(path: str) -> Recording:
@@ -306,8 +302,8 @@ def read_recording(path: str | os.PathLike[str], fmt: str, *, marker: str | None
     if not os.path.isfile(src):
         raise InputError("no such file", source=src)
     if fmt == "generic":
-        if length_unit not in _LENGTH:
-            raise InputError(f"unknown length unit ({', '.join(_LENGTH)})",
+        if length_unit not in LENGTH_UNITS:
+            raise InputError(f"unknown length unit ({', '.join(LENGTH_UNITS)})",
                              column="--length-unit", value=length_unit)
         rec = _read_generic(src, length_unit)
     elif fmt == "motive":

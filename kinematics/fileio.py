@@ -23,6 +23,7 @@ __all__ = [
     "atomic_open",
     "atomic_write_bytes",
     "atomic_write_text",
+    "number_from_cell",
     "read_json",
     "read_table",
     "read_text",
@@ -372,7 +373,7 @@ def read_table(path: str | os.PathLike[str], required: tuple[str, ...],
         for k, row in enumerate(rows):
             cell = row[j]
             try:
-                values[k] = _number(cell, decimal_comma=delim != ",")
+                values[k] = number_from_cell(cell, decimal_comma=delim != ",")
             except ValueError as exc:
                 raise InputError(str(exc), source=src, line=int(line_no[k]), column=col,
                                  value=cell) from None
@@ -380,7 +381,7 @@ def read_table(path: str | os.PathLike[str], required: tuple[str, ...],
     return out
 
 
-def _number(cell: str, *, decimal_comma: bool) -> float:
+def number_from_cell(cell: str, *, decimal_comma: bool = False) -> float:
     """One cell as a finite float; ValueError naming what is wrong with it.
 
     Plain ``float`` with the spellings it accepts beyond a CSV number refused: digit
