@@ -27,6 +27,7 @@ __all__ = [
     "int_at_least",
     "number_in",
     "out_path",
+    "params_or_nominal",
     "positive_float",
 ]
 
@@ -192,3 +193,10 @@ def clashing_paths(args: argparse.Namespace) -> tuple[str, str] | None:
             if po in (pi, pi.with_suffix(".json")) or pi == po.with_suffix(".json"):
                 return o, i
     return None
+
+
+def params_or_nominal(path: str | None) -> Any:
+    """The parameter file at ``path``, or the shipped nominal finger when none is given."""
+    from spfinger.kinematics import load_params, nominal_params
+
+    return load_params(path) if path else nominal_params()

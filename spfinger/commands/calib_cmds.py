@@ -14,6 +14,7 @@ from spfinger.commands._args import (
     in_path,
     int_at_least,
     out_path,
+    params_or_nominal,
     positive_float,
 )
 
@@ -157,12 +158,6 @@ def _folds(text: str) -> int:
     return v
 
 
-def _nominal(path: str | None) -> Any:
-    from spfinger.kinematics import load_params, nominal_params
-
-    return load_params(path) if path else nominal_params()
-
-
 def run_calibrate(args: argparse.Namespace) -> int:
     from spfinger.calib.datasets import load_dataset
     from spfinger.calib.export import export_params
@@ -175,7 +170,7 @@ def run_calibrate(args: argparse.Namespace) -> int:
     if args.from_cal and args.params:
         raise InputError("--from is the parameter file to start from: give it or --params, "
                          "not both", column="--from")
-    nominal = _nominal(args.from_cal or args.params)
+    nominal = params_or_nominal(args.from_cal or args.params)
     units = {"length_unit": args.length_unit, "angle_unit": args.angle_unit,
              "slider_unit": args.slider_unit}
     data = [load_dataset(p, limits=nominal.limits, **units) for p in args.data]
@@ -246,7 +241,7 @@ def run_design(args: argparse.Namespace) -> int:
     if args.only and not args.from_cal:
         raise InputError("--only needs --from CAL.json (the calibration it refits)",
                          column="--only")
-    params = _nominal(args.from_cal or args.params)
+    params = params_or_nominal(args.from_cal or args.params)
     priors = None
     if args.from_cal:
         priors = Priors.from_calibration(

@@ -19,6 +19,7 @@ from spfinger.commands._args import (
     in_path,
     int_at_least,
     out_path,
+    params_or_nominal,
     positive_float,
 )
 
@@ -134,12 +135,11 @@ def _stderr(line: str) -> None:
 
 
 def run_path_cmd(args: argparse.Namespace) -> int:
-    from spfinger.kinematics import load_params, nominal_params
     from spfinger.kinematics.fileio import staged_outputs
     from spfinger.sim.truth import resolve_truth
     from spfinger.studies import format_combined, run_path_study, write_path_study
 
-    params = load_params(args.params) if args.params else nominal_params()
+    params = params_or_nominal(args.params)
     truth = resolve_truth(args.truth)[0]
     backend = backend_from(args)
     study = run_path_study(params, args.path, args.plane, trials=args.trials,
@@ -185,11 +185,11 @@ def score_cmd(args: argparse.Namespace) -> int:
 
 
 def repeatability_cmd(args: argparse.Namespace) -> int:
-    from spfinger.kinematics import load_params, nominal_params
+    from spfinger.kinematics import load_params
     from spfinger.sim.truth import resolve_truth
     from spfinger.studies import repeatability_study, repeatability_tables
 
-    nominal = load_params(args.nominal) if args.nominal else nominal_params()
+    nominal = params_or_nominal(args.nominal)
     calibrated = load_params(args.calibrated)
     truth = resolve_truth(args.truth)[0]
     planners = [p.strip() for p in args.planners.split(",") if p.strip()]

@@ -13,6 +13,7 @@ from spfinger.commands._args import (
     int_at_least,
     number_in,
     out_path,
+    params_or_nominal,
     positive_float,
 )
 
@@ -200,7 +201,7 @@ def run(args: argparse.Namespace) -> int:
 def _run_trajectory(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from spfinger.kinematics import FingerModel, load_params, nominal_params
+    from spfinger.kinematics import FingerModel
     from spfinger.planners.control import Kinematics
     from spfinger.planners.paths import paper_path, paper_speed
     from spfinger.sim.drive import DriveEffects
@@ -211,7 +212,7 @@ def _run_trajectory(args: argparse.Namespace) -> int:
     from spfinger.workflows import run_trial, trajectory_dataset
 
     truth, truth_desc = resolve_truth(args.truth, args.truth_seed)
-    params = load_params(args.params) if args.params else nominal_params()
+    params = params_or_nominal(args.params)
     path = paper_path(args.path, args.plane)
     speed = args.speed or paper_speed(args.plane, args.path)
     model = FingerModel(params)
