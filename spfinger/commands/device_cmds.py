@@ -15,6 +15,7 @@ from spfinger.commands._args import (
     int_at_least,
     number_in,
     out_path,
+    params_or_nominal,
     positive_float,
 )
 
@@ -176,7 +177,7 @@ def run_collect(args: argparse.Namespace) -> int:
     from spfinger.kinematics import InputError
     from spfinger.sim.truth import resolve_truth
 
-    params = _params(args.params)
+    params = params_or_nominal(args.params)
     poses = read_poses(args.poses, params.limits)
     trigger = trigger_from(args.trigger)
     device = None
@@ -294,7 +295,7 @@ def _clock(rec: Any, log: Any, args: argparse.Namespace) -> tuple[Any, str]:
     if os.path.exists(trace):
         try:
             tr = read_motor_trace(trace)
-            tips = FingerModel(_params(args.params)).tip_from_motors(tr.motors)
+            tips = FingerModel(params_or_nominal(args.params)).tip_from_motors(tr.motors)
             return align_by_motion(rec, tr, log, tips), "motion"
         except InputError as exc:
             print(f"note: {exc}; the clock from the rests instead", file=sys.stderr)
@@ -339,28 +340,24 @@ def run_track(args: argparse.Namespace) -> int:
         und = lens.undistort_px(seen)
         tr = dataclasses.replace(tr, u=und[:, 0], v=und[:, 1],
                                  side_px=tr.side_px * lens.local_scale(seen))
-    k, sk = tr.px_per_mm(args.prism_mm)
+    camera = _camera_meta(args, tr, point)
+    if args.path is None:
+        return _write_camera_track(args, tr, camera)
     ok = ~tr.lost
     u = np.interp(tr.frame, tr.frame[ok], tr.u[ok])
     v = np.interp(tr.frame, tr.frame[ok], tr.v[ok])
-    if args.path is None:
-        return _write_camera_track(args, tr, point, k, sk)
     rest = _pair(args.rest_frames, "--rest-frames", int) or rest_frames(tr)
     path = paper_path(args.path, args.plane)
     speed = args.speed or paper_speed(args.plane, args.path)
+    k, sk = camera["px_per_mm"], camera["px_per_mm_sigma"]
     meta: dict[str, Any] = {
-        "made_by": "spfinger track", "video": str(args.video), "plane": args.plane,
-        "px_per_mm": k, "px_per_mm_sigma": sk,
-        "pixel_sigma": float(np.median(tr.sigma_px[ok])), "fps": tr.fps,
-        "prism_mm": args.prism_mm, "point": point,
+        **camera,
         "projection": "orthographic; u grows along the plane's first axis, v against its "
                       "second (image rows grow downwards)",
         "path": {"name": args.path, "plane": args.plane,
                  "waypoints": path.waypoints.tolist(), "speed_mm_s": speed},
         "rest_frames": [int(r) for r in rest],
         "moving_frames": args.moving_frames or int(round(path.length / speed * tr.fps)) + 1,
-        "lost_frames": [int(f) for f in tr.frame[tr.lost]],
-        "lens": str(args.lens) if args.lens else None,
         "params": args.params_label, "planner": args.planner}
     with staged_outputs() as out:
         write_dataset(out.file(args.out), "trajectory", points=np.column_stack([u, v]),
@@ -392,23 +389,28 @@ def run_lens(args: argparse.Namespace) -> int:
     return 0
 
 
-def _write_camera_track(args: argparse.Namespace, tr: Any, point: str, k: float,
-                        sk: float) -> int:
+def _camera_meta(args: argparse.Namespace, tr: Any, point: str) -> dict[str, Any]:
+    """What a tracked video says about its camera, for either kind of output: the ratio
+    from the prism and its σ, the median localisation σ, the rate, the lost frames."""
+    import numpy as np
+
+    k, sk = tr.px_per_mm(args.prism_mm)
+    return {"made_by": "spfinger track", "video": str(args.video), "plane": args.plane,
+            "px_per_mm": k, "px_per_mm_sigma": sk,
+            "pixel_sigma": float(np.median(tr.sigma_px[~tr.lost])), "fps": tr.fps,
+            "prism_mm": args.prism_mm, "point": point,
+            "lost_frames": [int(f) for f in tr.frame[tr.lost]],
+            "lens": str(args.lens) if args.lens else None}
+
+
+def _write_camera_track(args: argparse.Namespace, tr: Any, meta: dict[str, Any]) -> int:
     """A video of a collect run tracked: ``t,u,v`` per frame (empty where the prism was
     lost) and a sidecar with the camera as measured, for ``import --from track``."""
     import json
 
-    import numpy as np
-
     from spfinger.calib.datasets import sidecar_path
     from spfinger.kinematics.fileio import atomic_write_text, staged_outputs
 
-    ok = ~tr.lost
-    meta = {"made_by": "spfinger track", "video": str(args.video), "plane": args.plane,
-            "px_per_mm": k, "px_per_mm_sigma": sk,
-            "pixel_sigma": float(np.median(tr.sigma_px[ok])), "fps": tr.fps,
-            "prism_mm": args.prism_mm, "point": point,
-            "lost_frames": [int(f) for f in tr.frame[tr.lost]]}
     lines = ["frame,t,u,v"] + [
         f"{f},{f / tr.fps:.6f}," + ("," if lost else f"{u:.4f},{v:.4f}")
         for f, u, v, lost in zip(tr.frame, tr.u, tr.v, tr.lost, strict=True)]
@@ -416,11 +418,6 @@ def _write_camera_track(args: argparse.Namespace, tr: Any, point: str, k: float,
         atomic_write_text(out.file(args.out), "\n".join(lines) + "\n")
         atomic_write_text(out.file(sidecar_path(args.out)), json.dumps(meta, indent=2) + "\n")
     print(f"wrote {args.out} (a camera track: {len(tr.frame)} frames, {int(tr.lost.sum())} "
-          f"lost; {k:.3f} ± {sk:.3f} px/mm from the prism)")
+          f"lost; {meta['px_per_mm']:.3f} ± {meta['px_per_mm_sigma']:.3f} px/mm from the "
+          "prism)")
     return 0
-
-
-def _params(path: str | None) -> Any:
-    from spfinger.kinematics import load_params, nominal_params
-
-    return load_params(path) if path else nominal_params()
