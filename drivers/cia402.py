@@ -20,7 +20,17 @@ import time
 from typing import Any
 
 from spfinger.drivers.errors import DriveTimeoutError, EmergencyError, SdoError
-from spfinger.drivers.od import CW, EMCY_BASE, MODES, OD, RPDOS, TPDOS, object_dictionary, state_of
+from spfinger.drivers.od import (
+    CW,
+    CYCLIC_TPDOS,
+    EMCY_BASE,
+    MODES,
+    OD,
+    RPDOS,
+    TPDOS,
+    object_dictionary,
+    state_of,
+)
 from spfinger.drivers.units import AxisUnits
 
 __all__ = ["MC3001"]
@@ -110,19 +120,41 @@ class MC3001:
 
     # -- configuration ---------------------------------------------------------------------
     def configure_pdos(self) -> None:
-        """Write the PDO layout of :mod:`spfinger.drivers.od` by SDO (each map disabled while it is
-        rewritten, then enabled)."""
+        """Write the PDO layout of :mod:`spfinger.drivers.od` by SDO (each map disabled while
+        it is rewritten, then enabled): RPDO1-3 event-driven, TPDO2 on every SYNC; TPDO1 and
+        TPDO3 (statusword, velocity) are switched off, so the bus carries only the frames
+        the cycle budgets for."""
         for comm, mapping, table, ttype in ((OD.RPDO_COMM, OD.RPDO_MAP, RPDOS, 255),
                                             (OD.TPDO_COMM, OD.TPDO_MAP, TPDOS, 1)):
             for n, (cob, entries) in table.items():
                 cid = cob + self.node_id
                 self.sdo_write(comm + n - 1, 1, cid | 0x80000000)   # invalid while mapping
+                if comm == OD.TPDO_COMM and n not in CYCLIC_TPDOS:
+                    continue                                       # and left off
                 self.sdo_write(mapping + n - 1, 0, 0)
                 for k, (idx, sub, bits) in enumerate(entries, start=1):
                     self.sdo_write(mapping + n - 1, k, (idx << 16) | (sub << 8) | bits)
                 self.sdo_write(mapping + n - 1, 0, len(entries))
                 self.sdo_write(comm + n - 1, 2, ttype)
                 self.sdo_write(comm + n - 1, 1, cid)
+
+    def set_factor_group(self) -> dict[int, tuple[int, int]]:
+        """Write the factor group (0x608F, 0x6091, 0x6092) that makes the drive's position
+        unit one increment of its encoder (:func:`spfinger.drivers.config.factor_group`),
+        so the counts this driver sends and reads mean what its units say whatever the
+        drive was set to before; returns what was written."""
+        from spfinger.drivers.config import factor_group
+
+        group = factor_group(self.units)
+        for index, (a, b) in group.items():
+            self.sdo_write(index, 1, a)
+            self.sdo_write(index, 2, b)
+        return group
+
+    def read_factor_group(self) -> dict[int, tuple[int, int]]:
+        """The factor group as the drive holds it."""
+        return {i: (self.sdo_read(i, 1), self.sdo_read(i, 2))
+                for i in (OD.ENCODER_RESOLUTION, OD.GEAR_RATIO, OD.FEED_CONSTANT)}
 
     def set_software_limits(self, lo: float, hi: float) -> None:
         """0x607D in counts, so the drive refuses targets past the limits on its own too."""

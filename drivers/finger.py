@@ -135,7 +135,12 @@ class CANFinger:
                             is_extended_id=False), self.heartbeat_s)
         for d, (lo, hi) in zip(self.drives, self.limits, strict=True):
             d.configure_pdos()
+            d.set_factor_group()
             d.set_software_limits(lo, hi)
+            if self.realtime:
+                # the communication cycle period (CiA 301): a drive that watches SYNC
+                # stops when the control loop hangs while the heartbeat thread lives on
+                d.sdo_write(OD.CYCLE_PERIOD, 0, int(round(self._period * 1e6)))
             if self.heartbeat_s is not None:
                 d.arm_connection_watch(self.host_id,
                                        int(round(1000 * self.heartbeat_timeout_s)))
@@ -163,15 +168,18 @@ class CANFinger:
                     except DriveError:
                         pass
         finally:
-            self.started = False
-            if self._heartbeat is not None:
-                # a deliberate close: disarm before going quiet, so the drives do not
-                # take the end of the heartbeat for a dead host
-                for d in self.drives:
-                    try:
+            was_started, self.started = self.started, False
+            # a deliberate close: disarm the watches before going quiet, so the drives do
+            # not take the end of the heartbeat (or of SYNC) for a dead host
+            for d in self.drives if (was_started or self._heartbeat is not None) else ():
+                try:
+                    if self._heartbeat is not None:
                         d.sdo_write(OD.CONSUMER_HEARTBEAT, 1, 0)
-                    except DriveError:
-                        pass
+                    if self.realtime:
+                        d.sdo_write(OD.CYCLE_PERIOD, 0, 0)
+                except DriveError:
+                    pass
+            if self._heartbeat is not None:
                 self._heartbeat.stop()
                 self._heartbeat = None
             if self.network.notifier is not None:

@@ -1,7 +1,8 @@
 """CiA 402 objects of the MC3001 the driver uses, its PDO layout, and the bus budget.
 
-One definition for the driver and for the simulated drives (``sim`` builds its
-``canopen.LocalNode`` object dictionary from :func:`object_dictionary`).
+The object dictionary is an EDS file shipped with the package (``drivers/data/mc3001.eds``),
+read with canopen's own EDS reader by the driver and by the simulated drives alike
+(:func:`object_dictionary`).
 
 Facts (docs/drivers.md, checked against CiA 402 where they matter here): 0x6040
 controlword, 0x6041 statusword, 0x6060/0x6061 modes of operation (1 PP, 3 PV, 6 homing,
@@ -22,9 +23,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
-__all__ = ["CW", "MODES", "OD", "BusBudget", "frame_bits", "object_dictionary",
-           "state_of"]
+__all__ = ["CW", "CYCLIC_TPDOS", "EDS_NAME", "MODES", "OD", "BusBudget", "eds_path", "frame_bits",
+           "object_dictionary", "state_of"]
 
 
 class OD:
@@ -44,6 +46,20 @@ class OD:
     QUICK_STOP_DECEL = 0x6085
     TARGET_VELOCITY = 0x60FF
     SUPPORTED_MODES = 0x6502
+    DEVICE_TYPE = 0x1000
+    ERROR_REGISTER = 0x1001
+    CYCLE_PERIOD = 0x1006             # communication cycle period, µs
+    GUARD_TIME = 0x100C
+    LIFE_TIME_FACTOR = 0x100D
+    IDENTITY = 0x1018                 # 1 vendor, 2 product, 3 revision, 4 serial
+    ERROR_CODE = 0x603F
+    QUICK_STOP_OPTION = 0x605A
+    HOME_OFFSET = 0x607C
+    ENCODER_RESOLUTION = 0x608F       # 1 increments, 2 motor revolutions
+    GEAR_RATIO = 0x6091               # 1 motor revolutions, 2 shaft revolutions
+    FEED_CONSTANT = 0x6092            # 1 feed, 2 shaft revolutions
+    HOMING_METHOD = 0x6098
+    HOMING_SPEEDS = 0x6099
     HEARTBEAT_TIME = 0x1017
     CONSUMER_HEARTBEAT = 0x1016       # sub 1: (node id << 16) | time in ms (CiA 301)
     ABORT_CONNECTION = 0x6007         # CiA 402: what a lost connection does (3 quick stop)
@@ -119,84 +135,33 @@ RPDOS = {1: (0x200, [(OD.CONTROLWORD, 0, 16)]),
 TPDOS = {1: (0x180, [(OD.STATUSWORD, 0, 16)]),
          2: (0x280, [(OD.STATUSWORD, 0, 16), (OD.POSITION_ACTUAL, 0, 32)]),
          3: (0x380, [(OD.STATUSWORD, 0, 16), (OD.VELOCITY_ACTUAL, 0, 32)])}
+#: the TPDOs the driver's cycle uses (the others are switched off at configuration)
+CYCLIC_TPDOS = (2,)
 SYNC_ID = 0x080
 EMCY_BASE = 0x080
 HEARTBEAT_BASE = 0x700
 
 
-def object_dictionary(node_id: int):  # -> canopen.ObjectDictionary
-    """The MC3001's objects this toolchain uses, built in code (no EDS file needed)."""
+#: the shipped EDS of the MC3001 (the objects and defaults this toolchain relies on)
+EDS_NAME = "mc3001.eds"
+
+
+def eds_path() -> Any:
+    """Where the shipped EDS file is (a ``pathlib``-like resource path)."""
+    from importlib.resources import files
+
+    return files("spfinger.drivers").joinpath("data", EDS_NAME)
+
+
+def object_dictionary(node_id: int, eds: str | None = None):  # -> canopen.ObjectDictionary
+    """The MC3001's object dictionary, read from an EDS file by canopen's own reader:
+    the shipped one, or ``eds`` (a drive's own, e.g. from the vendor's tool)."""
     import canopen
-    from canopen.objectdictionary import ODArray, ODRecord, ODVariable
 
-    od = canopen.ObjectDictionary()
-    od.node_id = node_id
-
-    def var(index: int, name: str, dtype: int, default: int = 0, sub: int = 0,
-            parent: object = None) -> ODVariable:
-        v = ODVariable(name, index, sub)
-        v.data_type = dtype
-        v.access_type = "rw"
-        v.default = default
-        if parent is None:
-            od.add_object(v)
-        else:
-            parent.add_member(v)  # type: ignore[attr-defined]
-        return v
-
-    from canopen.objectdictionary import (
-        INTEGER8,
-        INTEGER16,
-        INTEGER32,
-        UNSIGNED8,
-        UNSIGNED16,
-        UNSIGNED32,
-    )
-
-    var(OD.CONTROLWORD, "Controlword", UNSIGNED16)
-    var(OD.STATUSWORD, "Statusword", UNSIGNED16, 0x0040)
-    var(OD.MODES, "Modes of operation", INTEGER8)
-    var(OD.MODES_DISPLAY, "Modes of operation display", INTEGER8)
-    var(OD.POSITION_ACTUAL, "Position actual value", INTEGER32)
-    var(OD.VELOCITY_ACTUAL, "Velocity actual value", INTEGER32)
-    var(OD.TARGET_POSITION, "Target position", INTEGER32)
-    var(OD.TARGET_VELOCITY, "Target velocity", INTEGER32)
-    var(OD.PROFILE_VELOCITY, "Profile velocity", UNSIGNED32)
-    var(OD.PROFILE_ACCEL, "Profile acceleration", UNSIGNED32)
-    var(OD.PROFILE_DECEL, "Profile deceleration", UNSIGNED32)
-    var(OD.QUICK_STOP_DECEL, "Quick stop deceleration", UNSIGNED32)
-    var(OD.SUPPORTED_MODES, "Supported drive modes", UNSIGNED32,
-        sum(1 << (m - 1) for m in (1, 3, 6, 8, 9)))
-    var(OD.HEARTBEAT_TIME, "Producer heartbeat time", UNSIGNED16)
-    hb = ODArray("Consumer heartbeat time", OD.CONSUMER_HEARTBEAT)
-    od.add_object(hb)
-    var(OD.CONSUMER_HEARTBEAT, "Number of entries", UNSIGNED8, 1, 0, hb)
-    var(OD.CONSUMER_HEARTBEAT, "Consumer heartbeat time 1", UNSIGNED32, 0, 1, hb)
-    var(OD.ABORT_CONNECTION, "Abort connection option code", INTEGER16, 1)
-    var(OD.ERROR_WORD, "Faulhaber error word", UNSIGNED16)
-    lim = ODArray("Software position limit", OD.SOFTWARE_LIMITS)
-    od.add_object(lim)
-    var(OD.SOFTWARE_LIMITS, "Number of entries", UNSIGNED8, 2, 0, lim)
-    var(OD.SOFTWARE_LIMITS, "Min position limit", INTEGER32, -(2**31), 1, lim)
-    var(OD.SOFTWARE_LIMITS, "Max position limit", INTEGER32, 2**31 - 1, 2, lim)
-    for base_comm, base_map, pdos, cob in ((OD.RPDO_COMM, OD.RPDO_MAP, RPDOS, None),
-                                           (OD.TPDO_COMM, OD.TPDO_MAP, TPDOS, None)):
-        for n, (cob_base, entries) in pdos.items():
-            comm = ODRecord(f"PDO communication {n}", base_comm + n - 1)
-            od.add_object(comm)
-            var(base_comm + n - 1, "Highest sub-index", UNSIGNED8, 5, 0, comm)
-            var(base_comm + n - 1, "COB-ID", UNSIGNED32, cob_base + node_id, 1, comm)
-            var(base_comm + n - 1, "Transmission type", UNSIGNED8,
-                255 if base_comm == OD.RPDO_COMM else 1, 2, comm)
-            mp = ODRecord(f"PDO mapping {n}", base_map + n - 1)
-            od.add_object(mp)
-            var(base_map + n - 1, "Number of entries", UNSIGNED8, len(entries), 0, mp)
-            for k in range(1, 5):
-                e = entries[k - 1] if k <= len(entries) else (0, 0, 0)
-                var(base_map + n - 1, f"Entry {k}", UNSIGNED32,
-                    (e[0] << 16) | (e[1] << 8) | e[2], k, mp)
-        del cob
-    return od
+    if eds is not None:
+        return canopen.import_od(str(eds), node_id)
+    with eds_path().open("r", encoding="utf-8") as fh:
+        return canopen.import_od(fh, node_id)
 
 
 def frame_bits(data_bytes: int, worst_case_stuffing: bool = True) -> int:

@@ -73,6 +73,8 @@ class Backend:
     interface, channel, bitrate : python-can's bus settings (bitrate in bit/s).
     bus_kwargs : further python-can bus arguments (``{"port": 43250}`` for
         ``udp_multicast``).
+    drives : the drive configuration (node ids, units, control period, heartbeat;
+        :func:`spfinger.drivers.config.load_drive_config`); None: the defaults.
     """
 
     kind: str = "can"
@@ -80,6 +82,7 @@ class Backend:
     channel: str | None = None
     bitrate: int = 250_000
     bus_kwargs: dict[str, Any] = field(default_factory=dict)
+    drives: Any = None
 
     def describe(self) -> str:
         return self.kind if self.kind == "sim" else f"{self.kind} ({self.interface})"
@@ -93,7 +96,8 @@ class Backend:
         return open_backend(self.kind, truth, interface=self.interface,
                             channel=self.channel, bitrate=self.bitrate,
                             bus_kwargs=self.bus_kwargs, limits=params.limits,
-                            speed_limits=params.speed_limits, lag_s=drive_lags(params))
+                            speed_limits=params.speed_limits, lag_s=drive_lags(params),
+                            drives=self.drives)
 
 
 @dataclass

@@ -173,7 +173,7 @@ def open_backend(backend: str, truth: FingerParams, *, interface: str = "synchro
                  channel: str | None = None, bitrate: int = 250_000, period: float = 0.01,
                  bus_kwargs: dict[str, Any] | None = None,
                  limits: np.ndarray | None = None, speed_limits: np.ndarray | None = None,
-                 realtime: bool | None = None, lag_s: Any = None
+                 realtime: bool | None = None, lag_s: Any = None, drives: Any = None
                  ) -> Iterator[tuple[Any, Any]]:
     """The finger to drive, and the simulated finger behind it (None on hardware).
 
@@ -181,7 +181,7 @@ def open_backend(backend: str, truth: FingerParams, *, interface: str = "synchro
     (``synchronous``: each frame delivered on the sender's thread, the default; ``virtual``:
     python-can's, a thread hand-off per frame as with a real adapter) the simulated MC3001
     drives answer in this process, on any other interface real drives do (or simulated
-    ones started with ``python -m spfinger.sim.can_server``). ``bus_kwargs`` go to
+    ones started with ``spfinger sim-drives``). ``bus_kwargs`` go to
     python-can's bus (``port`` for ``udp_multicast``).
 
     ``limits`` / ``speed_limits``: what the CAN driver enforces — the controller's parameter
@@ -190,10 +190,15 @@ def open_backend(backend: str, truth: FingerParams, *, interface: str = "synchro
     simulated ones; :func:`drive_lags` reads them from a parameter file's drive model).
     ``realtime``: pace the control loop to wall-clock periods; default on for every
     interface but the in-process ones, whose simulated drives run on simulated time (there
-    a study runs faster than real time, with the same frames).
+    a study runs faster than real time, with the same frames). ``drives``: the drive
+    configuration (:class:`spfinger.drivers.config.DriveConfig`: node ids, units, host
+    heartbeat, and its control period, which then replaces ``period``); None: defaults.
     """
+    from spfinger.drivers.config import DriveConfig
     from spfinger.sim.finger import SimulatedFinger
 
+    drives = drives if drives is not None else DriveConfig(bitrate=bitrate, period_s=period)
+    period = drives.period_s
     if backend == "sim":
         f = SimulatedFinger(truth, period=period)
         yield f, f
@@ -213,8 +218,8 @@ def open_backend(backend: str, truth: FingerParams, *, interface: str = "synchro
         channel = channel or f"spfinger-{next(_channels)}"
         sim_bus = open_bus(interface, channel)
         sim_finger = SimulatedFinger(truth, period=period)
-        sim_drives = SimulatedBusDrives(sim_bus, sim_finger)
-    bus = open_bus(interface, channel, bitrate, **(bus_kwargs or {}))
+        sim_drives = SimulatedBusDrives(sim_bus, sim_finger, node_ids=drives.node_ids)
+    bus = open_bus(interface, channel, drives.bitrate, **(bus_kwargs or {}))
     paced = not in_process if realtime is None else realtime
     # the drives quick-stop 100 ms after the host's heartbeat stops; in-process simulated
     # drives step only on SYNC (a dead host cannot leave them moving), so there the watch
@@ -223,9 +228,10 @@ def open_backend(backend: str, truth: FingerParams, *, interface: str = "synchro
     extra = {} if lag_s is None else {"lag_s": lag_s}
     cf = CANFinger(bus, truth.limits if limits is None else limits,
                    truth.speed_limits if speed_limits is None else speed_limits,
-                   period=period, bitrate=bitrate, realtime=paced, **extra,
-                   heartbeat_s=0.1 if in_process else 0.02,
-                   heartbeat_timeout_s=1.0 if in_process else 0.1)
+                   node_ids=drives.node_ids, units=drives.units, period=period,
+                   bitrate=drives.bitrate, realtime=paced, **extra, host_id=drives.host_id,
+                   heartbeat_s=0.1 if in_process else drives.heartbeat_s,
+                   heartbeat_timeout_s=1.0 if in_process else drives.heartbeat_timeout_s)
     try:
         with cf:
             yield cf, sim_finger

@@ -51,7 +51,9 @@ ALLOWED = {
     "kinematics": {"kinematics"},
     "calib": {"kinematics", "calib"},
     "planners": {"kinematics", "planners"},
-    "drivers": {"drivers", "kinematics.errors"},
+    # the errors and the file reading (one-line messages for a bad drive configuration),
+    # nothing of the kinematics
+    "drivers": {"drivers", "kinematics.errors", "kinematics.fileio"},
     "sim": {"kinematics", "drivers", "sim"},
 }
 

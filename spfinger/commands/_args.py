@@ -137,7 +137,8 @@ def add_params_option(p: argparse.ArgumentParser, help_text: str, *,
 
 
 def add_can_options(p: argparse.ArgumentParser) -> None:
-    """--backend/--interface/--channel/--bitrate/--truth: which finger to drive."""
+    """--backend/--interface/--channel/--bitrate/--bus-kwargs/--drives/--truth: which
+    finger to drive, and how."""
     p.add_argument("--backend", choices=("sim", "can"), default="can",
                    help="can: the CAN driver (default; simulated drives on an in-process "
                         "bus); sim: the bare simulator")
@@ -148,8 +149,13 @@ def add_can_options(p: argparse.ArgumentParser) -> None:
                         "pcan, socketcan, ...")
     p.add_argument("--channel", default=None,
                    help="python-can channel (default: the interface's own default)")
-    p.add_argument("--bitrate", type=int_at_least(10_000, 1_000_000), default=250_000,
-                   help="CAN bit rate in bit/s (default 250000, the MC3001's)")
+    p.add_argument("--bitrate", type=int_at_least(10_000, 1_000_000), default=None,
+                   help="CAN bit rate in bit/s (default: the drive configuration's, "
+                        "250000 without one, the MC3001's)")
+    p.add_argument("--drives", type=in_path, metavar="DRIVES.yaml",
+                   help="drive configuration: bit rate, control period, node ids, units "
+                        "and factor group, homing (default: the shipped defaults; see "
+                        "docs/drivers.md)")
     p.add_argument("--bus-kwargs", nargs="*", default=[], metavar="KEY=VALUE",
                    help="more python-can bus arguments, e.g. port=43250 for udp_multicast "
                         "(default: none)")
@@ -160,11 +166,17 @@ def add_can_options(p: argparse.ArgumentParser) -> None:
 
 def backend_from(args: argparse.Namespace) -> Any:
     """The :class:`spfinger.studies.Backend` that :func:`add_can_options` describes."""
+    from dataclasses import replace
+
     from spfinger.drivers.bus import parse_bus_kwargs
+    from spfinger.drivers.config import load_drive_config
     from spfinger.studies import Backend
 
-    return Backend(args.backend, args.interface, args.channel, args.bitrate,
-                   parse_bus_kwargs(args.bus_kwargs))
+    drives = load_drive_config(args.drives)
+    if args.bitrate is not None:
+        drives = replace(drives, bitrate=args.bitrate)
+    return Backend(args.backend, args.interface, args.channel, drives.bitrate,
+                   parse_bus_kwargs(args.bus_kwargs), drives)
 
 
 def _paths(value: Any, kind: type) -> list[str]:

@@ -1,4 +1,6 @@
-"""``spfinger identify-drives``: the drives' velocity loops, into a parameter file."""
+"""The drives: ``identify-drives`` (their velocity loops, into a parameter file),
+``can-check`` (a bus brought up step by step) and ``sim-drives`` (simulated drives served
+for a driver or any CANopen tool in another process)."""
 
 from __future__ import annotations
 
@@ -10,6 +12,7 @@ from spfinger.commands._args import (
     add_can_options,
     add_params_option,
     backend_from,
+    in_path,
     out_path,
     positive_float,
 )
@@ -35,6 +38,108 @@ def register(sub: Any) -> None:
     p.add_argument("--out", type=out_path, required=True,
                    help="output parameter file (JSON)")
     p.set_defaults(func=run)
+
+    p = sub.add_parser(
+        "can-check", help="bring a CAN bus of drives up step by step, a PASS/FAIL line each",
+        description="Start the driver on the bus (NMT, PDO mapping, factor group, software "
+                    "limits, heartbeat watch, enable), then check each drive: identity "
+                    "(0x1018, against the configuration's expect), CiA 402 device type, the "
+                    "cyclic modes, the factor group and the software limits read back, the "
+                    "heartbeat watch armed; then a small jog of each motor (sign and scale "
+                    "of the encoder's motion against the command; a wrong gear ratio or "
+                    "pitch needs an external measure) and the paced control loop against "
+                    "the configured period. Exit 0 when every check passes, 1 otherwise. "
+                    "Without --interface: in-process simulated drives.")
+    add_params_option(p, "parameter file whose limits the drives get (default: the shipped "
+                         "nominal)")
+    p.add_argument("--jog", type=positive_float("", 0.5), default=0.1,
+                   help="jog speed as a fraction (0-0.5] of each speed limit (default 0.1)")
+    p.add_argument("--jog-s", type=positive_float("s", 2.0), default=0.3,
+                   help="seconds per jog direction, up to 2 (default 0.3)")
+    add_can_options(p)
+    p.set_defaults(func=run_check, backend="can")
+
+    p = sub.add_parser(
+        "sim-drives", help="serve the simulated finger's three drives until SIGINT/SIGTERM",
+        description="Serve the simulated finger's three MC3001 drives on a python-can bus "
+                    "(udp_multicast to reach a driver in another process) until SIGINT or "
+                    "SIGTERM: they boot like real drives (boot-up frames, pre-operational), "
+                    "answer every CANopen tool, and move their motors on their own real-time "
+                    "clock whether or not SYNC comes, so a dead master is a real event for "
+                    "them. Prints 'ready' on stdout once listening. Use a group and port of "
+                    "your own (--channel, --bus-kwargs port=...) and the same on the other side.")
+    p.add_argument("--interface", default="udp_multicast",
+                   help="python-can interface (default udp_multicast)")
+    p.add_argument("--channel", default=None,
+                   help="python-can channel (default: the interface's default; for "
+                        "udp_multicast a multicast group)")
+    p.add_argument("--bus-kwargs", nargs="*", default=[], metavar="KEY=VALUE",
+                   help="more python-can bus arguments, e.g. port=43250 (default: none)")
+    p.add_argument("--drives", type=in_path, metavar="DRIVES.yaml",
+                   help="drive configuration: the node ids and the period (default: the "
+                        "shipped defaults, nodes 1-3, 10 ms)")
+    p.add_argument("--truth", type=in_path,
+                   help="the simulated finger's true geometry (default: the default truth)")
+    p.add_argument("--ideal", action="store_true",
+                   help="ideal drives: no lag, backlash, noise or Hall error (default: the "
+                        "simulator's drive effects)")
+    p.add_argument("--clock", choices=("wall", "sync"), default="wall",
+                   help="wall (default): the motors move on wall-clock time, like real "
+                        "drives; sync: one physics step per SYNC")
+    p.add_argument("--seconds", type=positive_float("s", 86_400.0), default=3600.0,
+                   help="give up after this long (default 3600 s)")
+    p.set_defaults(func=run_sim)
+
+
+def run_check(args: argparse.Namespace) -> int:
+    from spfinger.bringup import check_drives
+    from spfinger.commands._args import params_or_nominal
+    from spfinger.drivers.errors import DriveError
+    from spfinger.kinematics import InputError
+    from spfinger.sim.truth import resolve_truth
+
+    if args.backend != "can":
+        raise InputError("checks CAN drives: --backend can only", column="--backend",
+                         value=args.backend)
+    params = params_or_nominal(args.params)
+    truth = resolve_truth(args.truth)[0]
+    backend = backend_from(args)
+    print(f"checking the drives on {backend.describe()} "
+          f"(configuration: {backend.drives.source})", file=sys.stderr)
+    checks = check_drives(backend, truth, params, jog_fraction=args.jog, jog_s=args.jog_s,
+                          progress=lambda c: print(c.line(), flush=True))
+    failed = [c for c in checks if not c.passed]
+    if failed:
+        raise DriveError(f"{len(failed)} of {len(checks)} checks failed (first: "
+                         f"{failed[0].axis} {failed[0].name})")
+    print(f"all {len(checks)} checks passed", file=sys.stderr)
+    return 0
+
+
+def run_sim(args: argparse.Namespace) -> int:
+    import signal
+    import threading
+
+    from spfinger.drivers.bus import open_bus, parse_bus_kwargs
+    from spfinger.drivers.config import load_drive_config
+    from spfinger.sim.can_server import serve
+    from spfinger.sim.truth import resolve_truth
+
+    cfg = load_drive_config(args.drives)
+    truth = resolve_truth(args.truth)[0]
+    bus = open_bus(args.interface, args.channel, cfg.bitrate,
+                   **parse_bus_kwargs(args.bus_kwargs))
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    try:
+        syncs = serve(bus, truth, node_ids=cfg.node_ids, period=cfg.period_s,
+                      ideal=args.ideal, clock=args.clock, stop=stop, seconds=args.seconds,
+                      on_ready=lambda: print("ready", flush=True))
+    finally:
+        bus.shutdown()
+    print(f"served {syncs} SYNC cycles", file=sys.stderr)
+    return 0
 
 
 def run(args: argparse.Namespace) -> int:

@@ -196,7 +196,7 @@ def test_planner_runs_unchanged_over_can(rig):
 def test_drives_in_a_separate_process(multicast):
     ch, port = multicast
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    proc = subprocess.Popen([sys.executable, "-m", "spfinger.sim.can_server", "--interface",
+    proc = subprocess.Popen([sys.executable, "-m", "spfinger.cli", "sim-drives", "--interface",
                              "udp_multicast", "--channel", ch, "--bus-kwargs", f"port={port}",
                              "--ideal", "--seconds", "60"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)

@@ -28,7 +28,7 @@ def test_sigkill_of_the_controller_stops_every_drive(tmp_path, multicast):
     group, port = multicast
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     server = subprocess.Popen(
-        [sys.executable, "-m", "spfinger.sim.can_server", "--interface", "udp_multicast",
+        [sys.executable, "-m", "spfinger.cli", "sim-drives", "--interface", "udp_multicast",
          "--channel", group, "--bus-kwargs", f"port={port}", "--seconds", "90"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     controller = None

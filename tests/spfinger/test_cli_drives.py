@@ -32,3 +32,50 @@ def test_identify_drives_bad_arguments(tmp_path, capsys):
               "--backend", "sim", "--out", str(out)])
     assert exc.value.code == 2
     assert "--fraction" in capsys.readouterr().err and not out.exists()
+
+
+def test_can_check_passes_on_the_simulated_drives(capsys):
+    assert main(["can-check"]) == 0
+    out = capsys.readouterr()
+    lines = out.out.strip().splitlines()
+    assert len(lines) == 22 and all(line.startswith("PASS") for line in lines)
+    names = {line[21:37].strip() for line in lines}
+    assert names == {"identity", "device type", "modes", "factor group", "software limits",
+                     "heartbeat watch", "jog", "control loop"}
+    assert "all 22 checks passed" in out.err
+
+
+def test_can_check_fails_on_an_unexpected_identity(tmp_path, capsys):
+    cfg = tmp_path / "drives.yaml"
+    cfg.write_text("expect: {vendor_id: 0x1234}\n")
+    assert main(["can-check", "--drives", str(cfg)]) == 1
+    out = capsys.readouterr()
+    fails = [line for line in out.out.splitlines() if line.startswith("FAIL")]
+    assert len(fails) == 3 and all("vendor_id 0x1234 expected" in f for f in fails)
+    err = out.err.strip().splitlines()
+    assert err[-1].endswith("3 of 22 checks failed (first: m1 (node 1) identity)")
+
+
+def test_can_check_over_udp_against_sim_drives_in_another_process(multicast):
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    group, port = multicast
+    bus = ["--interface", "udp_multicast", "--channel", group, "--bus-kwargs", f"port={port}"]
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    drives = subprocess.Popen([sys.executable, "-m", "spfinger.cli", "sim-drives", *bus,
+                               "--seconds", "60"], stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        assert drives.stdout.readline().strip() == "ready"
+        run = subprocess.run([sys.executable, "-m", "spfinger.cli", "can-check", *bus],
+                             capture_output=True, text=True, env=env, timeout=60)
+    finally:
+        drives.send_signal(signal.SIGINT)
+        _, err = drives.communicate(timeout=10)
+    assert run.returncode == 0, run.stdout + run.stderr
+    loop = next(line for line in run.stdout.splitlines() if "control loop" in line)
+    assert "for 100.00 Hz" in loop and "0 overruns" in loop
+    assert drives.returncode == 0 and "served" in err

@@ -52,7 +52,7 @@ def test_run_path_on_drives_in_another_process_without_camera(tmp_path, capsys, 
     import sys
 
     ch, port = multicast
-    proc = subprocess.Popen([sys.executable, "-m", "spfinger.sim.can_server", "--interface",
+    proc = subprocess.Popen([sys.executable, "-m", "spfinger.cli", "sim-drives", "--interface",
                              "udp_multicast", "--channel", ch, "--bus-kwargs", f"port={port}",
                              "--seconds", "60"],
                             stdout=subprocess.PIPE, text=True)

@@ -1,0 +1,194 @@
+"""The drive configuration: bus, node ids, per-axis units and factor group, homing.
+
+A YAML file (``spfinger can-check --config drives.yaml``; every CAN command takes
+``--drives drives.yaml``). Without one the shipped defaults apply (the paper's 250 kbit/s
+and 10 ms; node ids 1, 2, 3; the units of :data:`spfinger.drivers.units.FINGER_UNITS`,
+which are assumptions). Limits are not here: they come from the parameter file in use.
+
+Example (every key optional)::
+
+    bitrate: 250000          # bit/s
+    period_s: 0.01           # control (SYNC) period
+    host_id: 127             # the host's node id for its heartbeat
+    heartbeat_s: 0.02
+    heartbeat_timeout_s: 0.1 # a drive that hears no host heartbeat this long stops
+    eds: null                # a drive's own EDS file instead of the shipped one
+    expect: {vendor_id: 0x147, product_code: 0x3001}   # checked by can-check
+    axes:
+      m1: {node_id: 1, counts_per_motor_rev: 3000, gear_ratio: 16,
+           output_per_rev: 6.283185307179586, feedback: hall, homing_method: 37}
+      m2: {node_id: 2, counts_per_motor_rev: 4096, gear_ratio: 16, output_per_rev: 0.5}
+      m3: {node_id: 3, counts_per_motor_rev: 4096, gear_ratio: 16, output_per_rev: 0.5}
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from fractions import Fraction
+from typing import Any
+
+from spfinger.drivers.units import FINGER_UNITS, AxisUnits
+
+__all__ = ["AxisConfig", "DriveConfig", "factor_group", "load_drive_config"]
+
+_TOP = {"bitrate", "period_s", "host_id", "heartbeat_s", "heartbeat_timeout_s", "eds",
+        "expect", "axes"}
+_AXIS = {"node_id", "counts_per_motor_rev", "gear_ratio", "output_per_rev", "feedback",
+         "hall_cycles_per_motor_rev", "homing_method"}
+
+
+@dataclass(frozen=True)
+class AxisConfig:
+    """One drive: its node id, its units, its homing method (None: no homing)."""
+
+    node_id: int
+    units: AxisUnits
+    homing_method: int | None = None
+
+
+@dataclass(frozen=True)
+class DriveConfig:
+    """Everything the CAN side needs to know that is not in the parameter file."""
+
+    bitrate: int = 250_000
+    period_s: float = 0.01
+    host_id: int = 0x7F
+    heartbeat_s: float = 0.02
+    heartbeat_timeout_s: float = 0.1
+    eds: str | None = None
+    expect: dict[str, int] = field(default_factory=dict)
+    axes: tuple[AxisConfig, AxisConfig, AxisConfig] = tuple(  # type: ignore[assignment]
+        AxisConfig(i + 1, u) for i, u in enumerate(FINGER_UNITS))
+    source: str = "the shipped defaults"
+
+    @property
+    def node_ids(self) -> tuple[int, int, int]:
+        return tuple(a.node_id for a in self.axes)  # type: ignore[return-value]
+
+    @property
+    def units(self) -> tuple[AxisUnits, AxisUnits, AxisUnits]:
+        return tuple(a.units for a in self.axes)  # type: ignore[return-value]
+
+
+def factor_group(units: AxisUnits) -> dict[int, tuple[int, int]]:
+    """The CiA 402 factor group that makes the drive's position unit one increment of its
+    encoder: 0x608F encoder resolution (increments, motor revolutions), 0x6091 gear ratio
+    (motor, shaft revolutions), 0x6092 feed constant (feed, shaft revolutions); the
+    driver's counts are then the encoder's, whatever the drive was set to before."""
+    res = Fraction(units.counts_per_motor_rev).limit_denominator(1000)
+    gear = Fraction(units.gear_ratio).limit_denominator(1000)
+    feed = res * gear                    # increments per shaft revolution
+    return {0x608F: (res.numerator, res.denominator),
+            0x6091: (gear.numerator, gear.denominator),
+            0x6092: (feed.numerator, feed.denominator)}
+
+
+def _number(source: str, key: str, value: Any, lo: float, hi: float,
+            integer: bool = False) -> Any:
+    from spfinger.kinematics.errors import InputError
+
+    ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(
+        value) and lo <= value <= hi and (not integer or float(value).is_integer())
+    if not ok:
+        kind = "a whole number" if integer else "a number"
+        raise InputError(f"must be {kind} in {lo:g}..{hi:g}", source=source, column=key,
+                         value=value)
+    return int(value) if integer else float(value)
+
+
+def load_drive_config(path: str | None) -> DriveConfig:
+    """Read and check a drive configuration (None: the defaults).
+
+    Raises
+    ------
+    spfinger.kinematics.errors.InputError
+        Naming the file, the key and the value on anything unusable.
+    """
+    if path is None:
+        return DriveConfig()
+    import yaml
+
+    from spfinger.kinematics.errors import InputError
+    from spfinger.kinematics.fileio import read_text
+
+    try:
+        data = yaml.safe_load(read_text(path)) or {}
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        raise InputError(f"not valid YAML: {getattr(exc, 'problem', exc)}", source=path,
+                         line=None if mark is None else mark.line + 1) from None
+    if not isinstance(data, dict):
+        raise InputError("a drive configuration is a mapping of keys", source=path)
+    unknown = sorted(set(map(str, data)) - _TOP)
+    if unknown:
+        raise InputError(f"unknown key (known: {', '.join(sorted(_TOP))})", source=path,
+                         column=unknown[0])
+    cfg = DriveConfig(source=str(path))
+    top: dict[str, Any] = {}
+    if "bitrate" in data:
+        top["bitrate"] = _number(path, "bitrate", data["bitrate"], 10_000, 1_000_000, True)
+    if "period_s" in data:
+        top["period_s"] = _number(path, "period_s", data["period_s"], 1e-4, 1.0)
+    if "host_id" in data:
+        top["host_id"] = _number(path, "host_id", data["host_id"], 1, 127, True)
+    for key in ("heartbeat_s", "heartbeat_timeout_s"):
+        if key in data:
+            top[key] = _number(path, key, data[key], 1e-3, 65.0)
+    if data.get("eds") is not None:
+        if not isinstance(data["eds"], str):
+            raise InputError("must be a file name", source=path, column="eds",
+                             value=data["eds"])
+        top["eds"] = data["eds"]
+    if "expect" in data:
+        exp = data["expect"] or {}
+        if not isinstance(exp, dict) or set(exp) - {"vendor_id", "product_code"}:
+            raise InputError("takes vendor_id and product_code", source=path,
+                             column="expect", value=exp)
+        top["expect"] = {k: _number(path, f"expect.{k}", v, 0, 2**32 - 1, True)
+                         for k, v in exp.items()}
+    if "axes" in data:
+        top["axes"] = _axes(path, data["axes"], cfg.axes)
+    cfg = replace(cfg, **top)
+    if len(set(cfg.node_ids)) != 3 or cfg.host_id in cfg.node_ids:
+        raise InputError("node ids must differ from each other and from host_id",
+                         source=path, column="axes", value=list(cfg.node_ids))
+    if cfg.heartbeat_timeout_s < 2 * cfg.heartbeat_s:
+        raise InputError("must be at least two heartbeat periods", source=path,
+                         column="heartbeat_timeout_s", value=cfg.heartbeat_timeout_s)
+    return cfg
+
+
+def _axes(path: str, data: Any, default: tuple[AxisConfig, ...]) -> tuple[AxisConfig, ...]:
+    from spfinger.kinematics.errors import InputError
+
+    if not isinstance(data, dict) or set(map(str, data)) - {"m1", "m2", "m3"}:
+        raise InputError("takes m1, m2 and m3", source=path, column="axes",
+                         value=sorted(map(str, data)) if isinstance(data, dict) else data)
+    out = []
+    for ax in default:
+        entry = data.get(ax.units.name) or {}
+        name = f"axes.{ax.units.name}"
+        if not isinstance(entry, dict):
+            raise InputError("must be a mapping", source=path, column=name, value=entry)
+        unknown = sorted(set(map(str, entry)) - _AXIS)
+        if unknown:
+            raise InputError(f"unknown key (known: {', '.join(sorted(_AXIS))})",
+                             source=path, column=f"{name}.{unknown[0]}")
+        u: dict[str, Any] = {}
+        for key, lo, hi in (("counts_per_motor_rev", 1, 1e9), ("gear_ratio", 1e-3, 1e6),
+                            ("output_per_rev", 1e-6, 1e6),
+                            ("hall_cycles_per_motor_rev", 1, 1000)):
+            if key in entry:
+                u[key] = _number(path, f"{name}.{key}", entry[key], lo, hi)
+        if "feedback" in entry:
+            if entry["feedback"] not in ("encoder", "hall"):
+                raise InputError("is encoder or hall", source=path,
+                                 column=f"{name}.feedback", value=entry["feedback"])
+            u["feedback"] = entry["feedback"]
+        node_id = ax.node_id if "node_id" not in entry else _number(
+            path, f"{name}.node_id", entry["node_id"], 1, 127, True)
+        homing = ax.homing_method if "homing_method" not in entry else _number(
+            path, f"{name}.homing_method", entry["homing_method"], -128, 127, True)
+        out.append(AxisConfig(node_id, replace(ax.units, **u), homing))
+    return tuple(out)
