@@ -67,6 +67,7 @@ class MC3001:
         self.statusword = None
         self.position_counts = None
         self.position_timestamp = float("nan")
+        self.position_arrival = float("-inf")     # host perf_counter at the callback
         self.tpdo_count = 0
         self.emcy: tuple[int, int] | None = None
         network.subscribe(TPDOS[2][0] + node_id, self._on_tpdo)
@@ -78,6 +79,7 @@ class MC3001:
         with self._cond:
             self.statusword, self.position_counts = sw, pos
             self.position_timestamp = timestamp      # the adapter's receive time, s
+            self.position_arrival = time.perf_counter()
             self.tpdo_count += 1
             self._cond.notify_all()
 

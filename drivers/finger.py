@@ -14,8 +14,10 @@ Safety, whatever the caller asks:
 - watchdog: a drive that misses ``watchdog_cycles`` TPDOs in a row (8 by default: 80 ms at
   10 ms; with 10 % of TPDOs lost at random a false stop is a 1e-8 event per drive and
   cycle), an EMCY, or a drive leaving "operation enabled" quick-stops all three drives and
-  raises; a lost TPDO leaves the last reading in place for that cycle, and a reading that
-  jumps further than the drive could have moved is refused like a lost one;
+  raises; a lost TPDO leaves the last reading, carried forward at its measured speed, for
+  that cycle, a reading that arrived before the cycle's SYNC went out (a frame that missed
+  its own cycle) is refused as stale, and one that jumps further than the drive could
+  have moved is refused like a lost one;
 - ``with CANFinger(...)``: any exception or Ctrl-C inside the block stops the motors;
 - when the host dies (SIGKILL, a crash, a pulled cable) the drives stop on their own: the
   finger produces a heartbeat (node ``host_id``) every ``heartbeat_s`` and arms each drive
@@ -104,6 +106,7 @@ class CANFinger:
         self._counts: list[int | None] = [None, None, None]   # the accepted positions
         self._stamps = [float("nan")] * 3     # their frames' receive times (the adapter's)
         self.rejected_total = 0
+        self.stale_total = 0          # readings from an earlier cycle, refused
         self.cycles = 0
         self.missed_total = 0
         self._t0 = None
@@ -201,13 +204,22 @@ class CANFinger:
         return self._period
 
     def read_encoders(self) -> np.ndarray:
+        """The motor positions (3,): the latest accepted readings, carried forward at their
+        measured speed over the cycles whose reading was lost or refused."""
         out = np.empty(3)
         for i, d in enumerate(self.drives):
-            counts = self._counts[i]
-            if counts is None:
+            if self._counts[i] is None:
                 raise DriveError(f"node {d.node_id}: no position received yet (call start)")
-            out[i] = d.units.from_counts(counts)
+            out[i] = self._position(i)
         return out
+
+    def _position(self, i: int) -> float:
+        """Axis ``i``'s position: its last accepted reading, plus its measured speed times
+        the periods since (a lost TPDO or SYNC leaves the motor moving; a stale reading
+        would mislead the planner and the limit guard alike)."""
+        m = self.drives[i].units.from_counts(self._counts[i])  # type: ignore[arg-type]
+        missed = self._missed[i]
+        return m + float(self._speed[i]) * self._period * missed if missed else m
 
     def read_timestamps(self) -> np.ndarray:
         """The receive times (3,) s of the frames the current readings came in, on the
@@ -243,9 +255,8 @@ class CANFinger:
             return out
         # per axis in floats: numpy on three numbers costs more than the arithmetic
         T = self._period
-        for i, (d, counts) in enumerate(zip(self.drives, self._counts, strict=True)):
-            m = (d.units.from_counts(counts) if start is None  # type: ignore[arg-type]
-                 else float(start[i]))
+        for i, d in enumerate(self.drives):
+            m = self._position(i) if start is None else float(start[i])
             lo, hi = self._limit_pairs[i]
             w, c, tau = float(self._speed[i]), float(self._last_velocity[i]), \
                 float(self.lag_s[i])
@@ -344,18 +355,23 @@ class CANFinger:
                     d.send_position(d.units.to_counts(val))
                 else:
                     d.send_velocity(int(round(val * d.units.counts_per_unit)))
-        self.network.send_message(SYNC_ID, b"")
+        # a reading is this cycle's only if it arrived after this SYNC went out: a frame
+        # that missed its own cycle and straggles in before the next SYNC is stale
         t_sent = time.perf_counter()
+        self.network.send_message(SYNC_ID, b"")
         deadline = t_sent + self.response_timeout
         for i, d in enumerate(self.drives):
             with d._cond:
                 # (on an in-process synchronous bus the answer is there already)
-                while d.tpdo_count <= self._seen[i] and d.emcy is None:
+                while not (d.tpdo_count > self._seen[i] and d.position_arrival >= t_sent) \
+                        and d.emcy is None:
                     left = deadline - time.perf_counter()
                     if left <= 0:
                         break
                     d._cond.wait(left)
-                fresh = d.tpdo_count > self._seen[i]
+                fresh = d.tpdo_count > self._seen[i] and d.position_arrival >= t_sent
+                if d.tpdo_count > self._seen[i] and not fresh:
+                    self.stale_total += 1
                 self._seen[i] = d.tpdo_count
                 counts, stamp = d.position_counts, d.position_timestamp
             d.raise_if_emergency()

@@ -80,6 +80,9 @@ class Faults:
     delay_cycles: int = 0             # cyclic TPDOs sent this many SYNCs late
     silent: bool = False              # no frame, no SDO answer: a dead node
     corrupt_probability: float = 0.0  # a TPDO's bytes 2-5 (the position) with a high bit flipped
+    # a cyclic TPDO that misses its cycle: held back and sent when the host's next RPDO
+    # arrives (just before the next SYNC), the drive's next cyclic TPDO then lost
+    late_probability: float = 0.0
     seed: int = 0
     _rng: random.Random = field(default_factory=random.Random, repr=False)
 
@@ -146,6 +149,8 @@ class SimulatedMC3001:
         self._rpdos: dict[int, _Pdo] = {}
         self._tpdos: dict[int, _Pdo] = {}
         self._late: list[tuple[int, bytes]] = []
+        self._straggler: tuple[int, bytes] | None = None
+        self._drop_next = False
         self.frames_applied = 0
         self.syncs_seen = 0
         self._reset_application()
@@ -436,6 +441,9 @@ class SimulatedMC3001:
             if len(data) < pdo.fmt.size:
                 return                  # too short: a real drive sends EMCY 0x8210; ignored
             with self._lock:
+                if self._straggler is not None:       # a late TPDO, out at last
+                    self._send(*self._straggler)
+                    self._straggler = None
                 if pdo.ttype <= 240:
                     pdo.pending = bytes(data)          # taken up at the next SYNC
                 else:
@@ -507,9 +515,17 @@ class SimulatedMC3001:
 
     def _send_cyclic(self, cob: int, data: bytes) -> None:
         f = self.faults
-        if not (f.delay_cycles or f.drop_probability or f.corrupt_probability):
+        if not (f.delay_cycles or f.drop_probability or f.corrupt_probability
+                or f.late_probability):
             self._send(cob, data)
             return
+        if f.late_probability:
+            if self._drop_next:
+                self._drop_next = False
+                return
+            if f._rng.random() < f.late_probability:
+                self._straggler, self._drop_next = (cob, data), True
+                return
         if f.delay_cycles:
             self._late.append((cob, data))
             if len(self._late) <= f.delay_cycles:

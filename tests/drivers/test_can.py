@@ -310,7 +310,7 @@ def test_ten_percent_tpdo_loss_completes_the_square_without_a_false_stop():
     # frames were really lost (a loaded machine may add a few late ones to either run),
     # and the run finished: no false stop
     assert missed > 100 and missed0 < 0.1 * missed, (missed0, missed)
-    assert lossy <= 1.1 * clean + 0.02, (lossy, clean)
+    assert lossy <= 1.1 * clean, (lossy, clean)
 
 
 def test_ten_percent_sync_loss_completes_the_square_without_a_false_stop():
@@ -318,7 +318,37 @@ def test_ten_percent_sync_loss_completes_the_square_without_a_false_stop():
     lossy, missed = _square_over_can(None, sync_loss=0.1)
     # a lost SYNC is a cycle with no answer from any drive: three missed readings
     assert missed > 100 and missed0 < 0.1 * missed, (missed0, missed)
-    assert lossy <= 1.1 * clean + 0.02, (lossy, clean)
+    assert lossy <= 1.1 * clean, (lossy, clean)
+
+
+def test_a_stale_reading_is_refused_not_used():
+    """A TPDO that missed its cycle and arrives before the next SYNC goes out (the drive's
+    next one lost) is refused as stale: the finger's position never lags a cycle behind.
+    (On the synchronous bus the late frame lands exactly between the host's RPDOs and its
+    SYNC; a stale frame arriving after the SYNC cannot be told by time.)"""
+    ch = f"stale-{next(_channels)}"
+    a, b = open_bus("synchronous", ch), open_bus("synchronous", ch)
+    finger = SimulatedFinger(TRUTH, effects=DriveEffects.ideal())
+    sim = SimulatedBusDrives(a, finger, faults={2: Faults(late_probability=0.1, seed=3)})
+    cf = CANFinger(b, TRUTH.limits, TRUTH.speed_limits, heartbeat_timeout_s=1.0,
+                   response_timeout=0.01)
+    worst = 0.0
+    try:
+        cf.start()
+        cf.command_velocities(np.array([0.0, -1.0, 0.0]))
+        for _ in range(30):                       # up to speed (the first readings' speed)
+            cf.sync()
+        for _ in range(400):
+            cf.sync()
+            worst = max(worst, abs(cf.read_encoders()[1] - finger.axes[1].feedback()))
+    finally:
+        cf.close()
+        sim.close()
+        a.shutdown()
+        b.shutdown()
+    # a stale reading would be one period (0.01 mm at 1 mm/s) behind
+    assert worst < 0.002, worst
+    assert cf.stale_total > 20
 
 
 def test_an_implausible_reading_is_refused_not_used():
