@@ -4,7 +4,9 @@ The driver paces SYNC to wall-clock periods (``realtime=True``) on the in-proces
 bus, with the three simulated MC3001 drives answering each SYNC: at the paper's 100 Hz and
 at the fastest period the 70 % bus-load budget allows at 1 Mbit/s. Printed: achieved rate,
 period jitter (p50/p99 of |period − nominal|), missed TPDO cycles, and the bus load the
-budget computes for that period (worst-case bit stuffing). Medians of 3 runs of 5 s.
+budget computes for that period (worst-case bit stuffing); "late" intervals are over 1.5
+periods, "overruns" cycles that started a whole period late (the driver then restarts
+its schedule instead of bursting). Medians of 3 runs of 5 s.
 
 Then an in-process study (one trial of each paper path, path following, the calibrated
 controller = the truth) on the bare simulator, on the CAN driver over the synchronous bus
@@ -44,6 +46,7 @@ def run(period: float, bitrate: int, seconds: float = 5.0) -> dict[str, float]:
         cf.start()
         n = int(seconds / period)
         cf.cycle_times.clear()
+        cf.overruns.clear()
         missed0 = cf.missed_total
         for k in range(n):
             cf.command_velocities([0.02 * np.sin(k * period), 0.5, -0.5])
@@ -54,7 +57,7 @@ def run(period: float, bitrate: int, seconds: float = 5.0) -> dict[str, float]:
         return {"rate": (len(t) - 1) / (t[-1] - t[0]),
                 "p50": float(np.percentile(jit, 50)), "p99": float(np.percentile(jit, 99)),
                 "missed": cf.missed_total - missed0, "cycles": n,
-                "late": int(np.sum(d > 1.5 * period)),
+                "late": int(np.sum(d > 1.5 * period)), "overruns": len(cf.overruns),
                 "load": BusBudget(bitrate).load(period)}
     finally:
         cf.close()
@@ -69,13 +72,13 @@ def main() -> None:
              ("100 Hz at 1 Mbit/s", 0.01, 1_000_000),
              (f"fastest budget period {fastest * 1e3:.2f} ms at 1 Mbit/s", fastest, 1_000_000)]
     print(f"{'case':44s} {'rate Hz':>9} {'jitter p50':>11} {'p99':>8} {'missed':>7} "
-          f"{'late':>5} {'bus load':>9}")
+          f"{'late':>5} {'overruns':>9} {'bus load':>9}")
     for name, period, br in cases:
         runs = [run(period, br) for _ in range(3)]
         med = {k: statistics.median(r[k] for r in runs) for k in runs[0]}
         print(f"{name:44s} {med['rate']:9.1f} {med['p50'] * 1e6:9.0f}µs "
               f"{med['p99'] * 1e6:6.0f}µs {med['missed']:7.0f} {med['late']:5.0f} "
-              f"{100 * med['load']:8.1f}%")
+              f"{med['overruns']:9.0f} {100 * med['load']:8.1f}%")
 
 
 def studies() -> None:

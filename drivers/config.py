@@ -10,8 +10,8 @@ Example (every key optional)::
     bitrate: 250000          # bit/s
     period_s: 0.01           # control (SYNC) period
     host_id: 127             # the host's node id for its heartbeat
-    heartbeat_s: 0.02
-    heartbeat_timeout_s: 0.1 # a drive that hears no host heartbeat this long stops
+    heartbeat_s: 0.01
+    heartbeat_timeout_s: 0.06  # a drive that hears no host heartbeat this long stops
     eds: null                # a drive's own EDS file instead of the shipped one
     expect: {vendor_id: 0x147, product_code: 0x3001}   # checked by can-check
     axes:
@@ -54,8 +54,10 @@ class DriveConfig:
     bitrate: int = 250_000
     period_s: float = 0.01
     host_id: int = 0x7F
-    heartbeat_s: float = 0.02
-    heartbeat_timeout_s: float = 0.1
+    # a dead host: the drives quick-stop 60 ms after its last heartbeat, at rest about
+    # 80 ms after it died; six heartbeats of patience for a busy host
+    heartbeat_s: float = 0.01
+    heartbeat_timeout_s: float = 0.06
     eds: str | None = None
     expect: dict[str, int] = field(default_factory=dict)
     axes: tuple[AxisConfig, AxisConfig, AxisConfig] = tuple(  # type: ignore[assignment]

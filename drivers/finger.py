@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from spfinger.drivers.cia402 import MC3001
-from spfinger.drivers.errors import DriveError, DriveSilentError
+from spfinger.drivers.errors import DriveError, DriveSilentError, DriveTimeoutError
 from spfinger.drivers.od import OD, SYNC_ID, BusBudget
 from spfinger.drivers.units import FINGER_UNITS, AxisUnits
 
@@ -59,6 +59,9 @@ class CANFinger:
     realtime : pace ``sync()`` to wall-clock periods (off: as fast as the drives answer,
         which simulated drives allow).
     watchdog_cycles : missed TPDO cycles before the finger stops and raises.
+    overrun_budget : (overruns, cycles): a paced loop that starts more than ``overruns``
+        of the last ``cycles`` cycles a whole period late stops the motors and raises
+        (default 10 of 100: the planners' 10 ms assumption no longer holds).
     host_id : the host's node id for its heartbeat (127, outside the drives' 1..3).
     heartbeat_s : period of the host heartbeat (None: no heartbeat, drives not armed).
     heartbeat_timeout_s : a drive that hears no host heartbeat this long quick-stops.
@@ -72,9 +75,10 @@ class CANFinger:
                  units: Sequence[AxisUnits] = FINGER_UNITS, period: float = 0.01,
                  bitrate: int = 250_000, realtime: bool = False, watchdog_cycles: int = 8,
                  response_timeout: float = 0.05, sdo_timeout: float = 0.5,
-                 host_id: int = 0x7F, heartbeat_s: float | None = 0.02,
-                 heartbeat_timeout_s: float = 0.1,
-                 lag_s: Sequence[float] = (0.08, 0.03, 0.03)) -> None:
+                 host_id: int = 0x7F, heartbeat_s: float | None = 0.01,
+                 heartbeat_timeout_s: float = 0.06,
+                 lag_s: Sequence[float] = (0.08, 0.03, 0.03),
+                 overrun_budget: tuple[int, int] = (10, 100)) -> None:
         import canopen
 
         self.budget = BusBudget(bitrate)
@@ -113,6 +117,7 @@ class CANFinger:
         self._next = None
         self.cycle_times: list[float] = []
         self.overruns: list[int] = []      # the cycle indices that started a period late
+        self.overrun_budget = overrun_budget
         self.host_id = host_id
         self.heartbeat_s = heartbeat_s
         self.heartbeat_timeout_s = heartbeat_timeout_s
@@ -331,6 +336,14 @@ class CANFinger:
                 # rather than bursting cycles to catch up with a schedule already lost
                 self.overruns.append(len(self.cycle_times))
                 self._next = now
+                allowed, window = self.overrun_budget
+                recent = [i for i in self.overruns[-(allowed + 1):]
+                          if i > len(self.cycle_times) - window]
+                if len(recent) > allowed:
+                    raise DriveTimeoutError(
+                        f"the control loop started {len(recent)} of the last {window} cycles "
+                        f"a whole period ({1e3 * self._period:g} ms) late: motors stopped "
+                        "(a loaded host? a longer period in the drive configuration?)")
             self._next += self._period
         if self._pending is not None:
             kind, values = self._pending

@@ -11,7 +11,7 @@ SDO is here:
   reset communication (0x1000-0x1FFF) each end in a new boot-up; heartbeat producer
   (0x1017, canopen's ``NmtSlave``) and consumer (0x1016), node guarding (0x100C/0x100D,
   RTR answered with the toggle bit), and a SYNC watch (0x1006: no SYNC for
-  :data:`SYNC_WATCH_PERIODS` communication cycle periods).
+  :data:`SYNC_WATCH_PERIODS` communication cycle periods, and at least 0.1 s).
 - PDOs from 0x1400-0x1A02: COB-IDs, transmission types and mappings honoured; invalid
   changes refused with the CiA 301 abort codes (COB-ID change while valid, mapping while
   valid or sub-index 0 not zero, object not mappable, more than 64 bits, reserved
@@ -54,8 +54,10 @@ _PRE, _OPERATIONAL, _STOPPED = 127, 5, 4
 _SUPPORTED_MODES = {1, 3, 6, 8, 9}
 _HOMING_METHODS = {35, 37, -1, -2}
 _QUICK_STOP_OPTIONS = {2, 6}
-#: a SYNC missing for this many communication cycle periods (0x1006) is a lost connection
+#: a SYNC missing for this many communication cycle periods (0x1006), and at least
+#: SYNC_WATCH_MIN_S, is a lost connection
 SYNC_WATCH_PERIODS = 20
+SYNC_WATCH_MIN_S = 0.1
 _TARGET_WINDOW = 2          # counts: "target reached" in profile position
 _STALL_STEPS = 5            # physics steps without motion that make a mechanical stop
 
@@ -725,7 +727,7 @@ class SimulatedMC3001:
             self._connection_lost(0x8130)
         period = self.value(0x1006) * 1e-6
         if period > 0 and self._last_sync is not None \
-                and now - self._last_sync > SYNC_WATCH_PERIODS * period:
+                and now - self._last_sync > max(SYNC_WATCH_PERIODS * period, SYNC_WATCH_MIN_S):
             self._last_sync = None
             self._connection_lost(0x8100)       # communication: SYNC lost
         with self._lock:
@@ -736,7 +738,8 @@ class SimulatedMC3001:
         times = [self.watch_timeout] if self.watch_host is not None else []
         life = self.value(0x100C) * self.value(0x100D) * 1e-3
         period = self.value(0x1006) * 1e-6
-        times += [t for t in (life, SYNC_WATCH_PERIODS * period) if t > 0]
+        sync = max(SYNC_WATCH_PERIODS * period, SYNC_WATCH_MIN_S) if period > 0 else 0.0
+        times += [t for t in (life, sync) if t > 0]
         times += [p.event_s for p in self._tpdos.values() if p.valid and p.event_s > 0]
         return min(times) if times else None
 

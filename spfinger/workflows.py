@@ -221,7 +221,7 @@ def open_backend(backend: str, truth: FingerParams, *, interface: str = "synchro
         sim_drives = SimulatedBusDrives(sim_bus, sim_finger, node_ids=drives.node_ids)
     bus = open_bus(interface, channel, drives.bitrate, **(bus_kwargs or {}))
     paced = not in_process if realtime is None else realtime
-    # the drives quick-stop 100 ms after the host's heartbeat stops; in-process simulated
+    # the drives quick-stop 60 ms after the host's heartbeat stops; in-process simulated
     # drives step only on SYNC (a dead host cannot leave them moving), so there the watch
     # is armed with a second's patience that a loaded machine never trips by accident,
     # and the heartbeat every 0.1 s (its thread takes the GIL from the study each time)

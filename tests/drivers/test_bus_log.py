@@ -66,7 +66,7 @@ def test_captured_bus_log_shows_the_configured_period_and_the_budgeted_load(tmp_
     bits = sum(frame_bits(len(m.data)) for m in inside)
     load = bits / ((sync[-1] - sync[0]) * 250_000)
     budget = BusBudget(250_000).load(0.01)          # 29.8 %: SYNC + 3 RPDO + 3 TPDO
-    # the budget plus the host's 20 ms heartbeat (and a few SDO/mode switches)
+    # the budget plus the host's 10 ms heartbeat (and a few SDO/mode switches)
     assert budget - 0.01 < load < budget + 0.03, (load, budget)
     ids = {m.arbitration_id for m in inside}
     assert {0x181, 0x182, 0x183, 0x381, 0x382, 0x383}.isdisjoint(ids)   # TPDO1/3 off

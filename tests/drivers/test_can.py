@@ -375,3 +375,36 @@ def test_an_implausible_reading_is_refused_not_used():
     steps = np.abs(np.diff(readings))
     assert steps.max() < 2 * 5.0 * cf.period * 3, steps.max()   # mm; a flip is ≥ 8 mm
     assert readings[-1] == pytest.approx(finger.axes[1].read(), abs=1e-3)
+
+
+def test_a_loop_over_its_overrun_budget_stops_the_motors():
+    from spfinger.drivers.errors import DriveTimeoutError
+
+    ch = f"overrun-{next(_channels)}"
+    a, b = open_bus("virtual", ch), open_bus("virtual", ch)
+    finger = SimulatedFinger(TRUTH, effects=DriveEffects.ideal(), period=0.005)
+    sim = SimulatedBusDrives(a, finger)
+    cf = CANFinger(b, TRUTH.limits, TRUTH.speed_limits, period=0.005, realtime=True,
+                   overrun_budget=(3, 50), heartbeat_timeout_s=1.0)
+    try:
+        cf.start()
+        cf.command_velocities(np.array([0.0, -0.5, 0.0]))
+        for _ in range(20):
+            cf.sync()
+        for _ in range(3):                     # within the budget: counted, no stop
+            time.sleep(0.012)
+            cf.sync()
+        assert len(cf.overruns) == 3
+        time.sleep(0.012)
+        with pytest.raises(DriveTimeoutError, match="4 of the last 50 cycles"):
+            cf.sync()
+        deadline = time.monotonic() + 2.0          # the quick stop crosses the threaded bus
+        while any(d.state == "operation enabled" for d in sim.drives):
+            assert time.monotonic() < deadline, [d.state for d in sim.drives]
+            time.sleep(0.005)
+        assert {d.state for d in sim.drives} <= {"quick stop active", "switch on disabled"}
+    finally:
+        cf.close()
+        sim.close()
+        a.shutdown()
+        b.shutdown()

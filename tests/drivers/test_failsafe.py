@@ -62,7 +62,7 @@ def test_sigkill_of_the_controller_stops_every_drive(tmp_path, multicast):
                     struct.unpack_from("<H", msg.data, 0)[0] == 0x8130:
                 lost.setdefault(msg.arbitration_id - 0x80, time.monotonic() - t_kill)
         assert sorted(lost) == [1, 2, 3], lost
-        # every drive reacted within its 100 ms watch (plus slack for a loaded machine)
+        # every drive reacted within its 60 ms watch (plus slack for a loaded machine)
         assert max(lost.values()) < 0.6, lost
         time.sleep(0.4)                               # the quick-stop ramp ends
         net = canopen.Network(watcher)
@@ -75,20 +75,18 @@ def test_sigkill_of_the_controller_stops_every_drive(tmp_path, multicast):
                 node.sdo.RESPONSE_TIMEOUT = 1.0
                 sw = node.sdo["Statusword"].raw
                 assert sw & 0x6F != 0x27, f"node {nid} still operation enabled (0x{sw:04X})"
-                # at rest but for the reading's own noise (the Hall-only m1 flickers by a
-                # count or two); a drive running on would move tens of counts every time.
-                # On a loaded machine the drives' wall-clock physics fall behind and the
-                # quick-stop ramp may take longer: up to five looks, 0.3 s apart
-                steps = []
-                p1 = node.sdo["Position actual value"].raw
-                for _ in range(5):
+                # at standstill: the drive's velocity actual (0x606C) is zero. On a loaded
+                # machine the drives' wall-clock physics fall behind and the quick-stop
+                # ramp may take longer: up to five looks, 0.3 s apart
+                speeds = [node.sdo[0x606C].raw]
+                while speeds[-1] != 0 and len(speeds) < 5:
                     time.sleep(0.3)
-                    p2 = node.sdo["Position actual value"].raw
-                    steps.append(p2 - p1)
-                    if abs(p2 - p1) <= 3:
-                        break
-                    p1 = p2
-                assert abs(steps[-1]) <= 3, f"node {nid} still moving: steps {steps} counts"
+                    speeds.append(node.sdo[0x606C].raw)
+                assert speeds[-1] == 0, f"node {nid} still moving: {speeds} counts/s"
+                # and nowhere past its limits (0x607D, set from the parameter file)
+                pos = node.sdo[0x6064].raw
+                lo, hi = node.sdo[0x607D][1].raw, node.sdo[0x607D][2].raw
+                assert lo <= pos <= hi, (nid, lo, pos, hi)
         finally:
             net.disconnect()
             watcher = None
@@ -101,3 +99,41 @@ def test_sigkill_of_the_controller_stops_every_drive(tmp_path, multicast):
         server.wait(10)
         if watcher is not None:
             watcher.shutdown()
+
+
+def test_a_hung_control_loop_stops_the_drives_while_the_heartbeat_lives():
+    """The host's process is alive (its heartbeat thread goes on) but the control loop
+    hangs: the drives watch SYNC (0x1006, written by the paced driver) and stop."""
+    import numpy as np
+
+    from spfinger.drivers.bus import open_bus
+    from spfinger.drivers.errors import DriveError
+    from spfinger.drivers.finger import CANFinger
+    from spfinger.sim.can_drives import SimulatedBusDrives
+    from spfinger.sim.drive import DriveEffects
+    from spfinger.sim.finger import SimulatedFinger
+    from spfinger.sim.truth import default_truth
+
+    truth = default_truth()
+    ch = f"hang-{os.getpid()}"
+    a, b = open_bus("virtual", ch), open_bus("virtual", ch)
+    finger = SimulatedFinger(truth, effects=DriveEffects.ideal())
+    sim = SimulatedBusDrives(a, finger, clock="wall")
+    cf = CANFinger(b, truth.limits, truth.speed_limits, realtime=True)
+    try:
+        cf.start()
+        cf.command_velocities(np.array([0.0, -0.5, 0.5]))
+        for _ in range(30):
+            cf.sync()
+        assert [d.state for d in sim.drives] == ["operation enabled"] * 3
+        time.sleep(0.5)                                   # the loop hangs; heartbeat on
+        assert [d.state for d in sim.drives] == ["switch on disabled"] * 3
+        assert all(abs(ax.v) < 1e-9 for ax in finger.axes)
+        assert all(d.error_code == 0x8100 for d in sim.drives)     # SYNC lost
+        with pytest.raises(DriveError, match="EMCY 0x8100"):      # and the host hears it
+            cf.sync()
+    finally:
+        cf.close()
+        sim.close()
+        a.shutdown()
+        b.shutdown()
