@@ -50,16 +50,17 @@ class MC3001:
     node_id : 1..127.
     units : counts ↔ rad/mm for this axis.
     sdo_timeout : s per SDO transfer.
+    eds : the drive's own EDS file (default: the shipped one).
     """
 
     def __init__(self, network: Any, node_id: int, units: AxisUnits,
-                 sdo_timeout: float = 0.5) -> None:
+                 sdo_timeout: float = 0.5, eds: str | None = None) -> None:
         import canopen
 
         self.node_id = node_id
         self.units = units
         self.network = network
-        self.node = canopen.RemoteNode(node_id, object_dictionary(node_id))
+        self.node = canopen.RemoteNode(node_id, object_dictionary(node_id, eds))
         network.add_node(self.node)
         self.node.sdo.RESPONSE_TIMEOUT = sdo_timeout
         self._sdo_lock = threading.Lock()

@@ -141,7 +141,13 @@ def load_drive_config(path: str | None) -> DriveConfig:
         if not isinstance(data["eds"], str):
             raise InputError("must be a file name", source=path, column="eds",
                              value=data["eds"])
-        top["eds"] = data["eds"]
+        from pathlib import Path
+
+        eds = Path(path).parent / data["eds"]        # relative to the configuration
+        if not eds.is_file():
+            raise InputError("no such EDS file", source=path, column="eds",
+                             value=data["eds"])
+        top["eds"] = str(eds)
     if "expect" in data:
         exp = data["expect"] or {}
         if not isinstance(exp, dict) or set(exp) - {"vendor_id", "product_code"}:

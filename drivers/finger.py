@@ -62,6 +62,7 @@ class CANFinger:
     overrun_budget : (overruns, cycles): a paced loop that starts more than ``overruns``
         of the last ``cycles`` cycles a whole period late stops the motors and raises
         (default 10 of 100: the planners' 10 ms assumption no longer holds).
+    eds : the drives' own EDS file (default: the shipped one).
     host_id : the host's node id for its heartbeat (127, outside the drives' 1..3).
     heartbeat_s : period of the host heartbeat (None: no heartbeat, drives not armed).
     heartbeat_timeout_s : a drive that hears no host heartbeat this long quick-stops.
@@ -78,7 +79,7 @@ class CANFinger:
                  host_id: int = 0x7F, heartbeat_s: float | None = 0.01,
                  heartbeat_timeout_s: float = 0.06,
                  lag_s: Sequence[float] = (0.08, 0.03, 0.03),
-                 overrun_budget: tuple[int, int] = (10, 100)) -> None:
+                 overrun_budget: tuple[int, int] = (10, 100), eds: str | None = None) -> None:
         import canopen
 
         self.budget = BusBudget(bitrate)
@@ -100,7 +101,7 @@ class CANFinger:
         # the notifier's receive timeout is how long stopping it can take (default 1 s)
         self.network.NOTIFIER_CYCLE = 0.05
         self.network.connect()
-        self.drives = [MC3001(self.network, n, u, sdo_timeout)
+        self.drives = [MC3001(self.network, n, u, sdo_timeout, eds)
                        for n, u in zip(node_ids, units, strict=True)]
         self._mode: str | None = None
         self._pending: tuple[str, np.ndarray] | None = None

@@ -21,6 +21,7 @@ package does not send the controlword), transmit PDOs synchronous (type 1: one p
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -153,13 +154,25 @@ def eds_path() -> Any:
     return files("spfinger.drivers").joinpath("data", EDS_NAME)
 
 
+@functools.lru_cache(maxsize=64)
 def object_dictionary(node_id: int, eds: str | None = None):  # -> canopen.ObjectDictionary
     """The MC3001's object dictionary, read from an EDS file by canopen's own reader:
-    the shipped one, or ``eds`` (a drive's own, e.g. from the vendor's tool)."""
+    the shipped one, or ``eds`` (a drive's own, e.g. from the vendor's tool).
+
+    Read once per node id and file (6 ms a parse; a study opens the bus many times) and
+    shared: canopen's nodes only read their dictionary, so callers must not change it."""
     import canopen
 
     if eds is not None:
-        return canopen.import_od(str(eds), node_id)
+        import configparser
+
+        from spfinger.kinematics.errors import InputError
+
+        try:
+            return canopen.import_od(str(eds), node_id)
+        except (OSError, ValueError, KeyError, configparser.Error) as exc:
+            raise InputError(f"not a readable EDS file: {exc}".splitlines()[0],
+                             source=str(eds)) from None
     with eds_path().open("r", encoding="utf-8") as fh:
         return canopen.import_od(fh, node_id)
 

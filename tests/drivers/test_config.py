@@ -82,3 +82,21 @@ def test_the_driver_and_the_in_process_drives_follow_the_configuration():
             finger.sync()
         # 1 s of simulated time (2 mm had the drives kept 10 ms): the lag and gain cost 3 %
         assert finger.read_encoders()[1] - m0[1] == pytest.approx(-1.0, abs=0.05)
+
+
+def test_a_drives_own_eds_is_read_and_a_bad_one_named(tmp_path):
+    from spfinger.drivers.od import eds_path, object_dictionary
+
+    (tmp_path / "mine.eds").write_text(eds_path().read_text(encoding="utf-8"))
+    f = tmp_path / "drives.yaml"
+    f.write_text("eds: mine.eds\n")
+    cfg = load_drive_config(str(f))
+    assert cfg.eds == str(tmp_path / "mine.eds")
+    assert object_dictionary(2, cfg.eds)[0x1800][1].default == 0x182
+    f.write_text("eds: missing.eds\n")
+    with pytest.raises(InputError, match="no such EDS file"):
+        load_drive_config(str(f))
+    (tmp_path / "bad.eds").write_text("[1000\nnot an eds\n")
+    with pytest.raises(InputError, match="not a readable EDS file") as err:
+        object_dictionary(2, str(tmp_path / "bad.eds"))
+    assert "bad.eds" in str(err.value) and "\n" not in str(err.value)
