@@ -62,3 +62,14 @@ def multicast() -> tuple[str, int]:
     rnd = np.random.default_rng([os.getpid(), port])
     group = "239." + ".".join(str(int(v)) for v in rnd.integers(1, 255, 3))
     return group, port
+
+
+@pytest.fixture
+def patient_drives(tmp_path) -> str:
+    """A drive configuration whose heartbeat watch waits 0.3 s instead of 60 ms: for tests
+    about something else that run the controller on a loaded machine (a stalled heartbeat
+    thread would stop the drives, safely, and fail the test). The fail-safe test itself
+    keeps the defaults."""
+    path = tmp_path / "patient_drives.yaml"
+    path.write_text("heartbeat_timeout_s: 0.3\n")
+    return str(path)

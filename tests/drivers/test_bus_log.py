@@ -22,8 +22,8 @@ from spfinger.drivers.od import BusBudget, frame_bits
 
 
 @pytest.mark.skipif(sys.platform != "linux", reason="udp_multicast and signals as on Linux")
-def test_captured_bus_log_shows_the_configured_period_and_the_budgeted_load(tmp_path,
-                                                                            multicast):
+def test_captured_bus_log_shows_the_configured_period_and_the_budgeted_load(
+        tmp_path, multicast, patient_drives):
     import can
 
     group, port = multicast
@@ -44,7 +44,8 @@ def test_captured_bus_log_shows_the_configured_period_and_the_budgeted_load(tmp_
         time.sleep(1.0)                      # the logger's socket is bound
         run = subprocess.run([sys.executable, "-m", "spfinger.cli", "run-path", "--path",
                               "square", "--trials", "1", "--backend", "can", *bus_args,
-                              "--out", str(tmp_path / "run"), "--no-plots"],
+                              "--drives", patient_drives, "--out", str(tmp_path / "run"),
+                              "--no-plots"],
                              capture_output=True, text=True, env=env, timeout=120)
         assert run.returncode == 0, run.stderr
         time.sleep(0.3)

@@ -205,7 +205,7 @@ def test_drives_in_a_separate_process(multicast):
         bus = open_bus("udp_multicast", ch, port=port)
         # drives in another process move on wall-clock time: the loop is paced as on hardware
         cf = CANFinger(bus, TRUTH.limits, TRUTH.speed_limits, response_timeout=0.2,
-                       realtime=True)
+                       realtime=True, heartbeat_timeout_s=0.3)
         try:
             cf.start()
             m0 = cf.read_encoders()
@@ -285,7 +285,8 @@ def _square_over_can(faults, seed=0, sync_loss=0.0):
     a, b = open_bus("virtual", ch), open_bus("virtual", ch)
     finger = SimulatedFinger(TRUTH, seed=seed)
     sim = SimulatedBusDrives(a, finger, faults=faults, sync_loss=sync_loss, seed=seed)
-    cf = CANFinger(b, TRUTH.limits, TRUTH.speed_limits, response_timeout=0.01)
+    cf = CANFinger(b, TRUTH.limits, TRUTH.speed_limits, response_timeout=0.01,
+                   heartbeat_timeout_s=1.0)
     path = paper_path("square", "flexion")
     try:
         cf.start()

@@ -56,7 +56,7 @@ def test_can_check_fails_on_an_unexpected_identity(tmp_path, capsys):
     assert err[-1].endswith("3 of 22 checks failed (first: m1 (node 1) identity)")
 
 
-def test_can_check_over_udp_against_sim_drives_in_another_process(multicast):
+def test_can_check_over_udp_against_sim_drives_in_another_process(multicast, patient_drives):
     import os
     import signal
     import subprocess
@@ -70,7 +70,8 @@ def test_can_check_over_udp_against_sim_drives_in_another_process(multicast):
                               stderr=subprocess.PIPE, text=True, env=env)
     try:
         assert drives.stdout.readline().strip() == "ready"
-        run = subprocess.run([sys.executable, "-m", "spfinger.cli", "can-check", *bus],
+        run = subprocess.run([sys.executable, "-m", "spfinger.cli", "can-check", *bus,
+                              "--drives", patient_drives],
                              capture_output=True, text=True, env=env, timeout=60)
     finally:
         drives.send_signal(signal.SIGINT)

@@ -45,7 +45,8 @@ def test_repeatability_contract(tmp_path, capsys):
             by[("square", plane, "nominal")]["true"]["traj_max_mm"]
 
 
-def test_run_path_on_drives_in_another_process_without_camera(tmp_path, capsys, multicast):
+def test_run_path_on_drives_in_another_process_without_camera(tmp_path, capsys, multicast,
+                                                              patient_drives):
     """Hardware-like: the CAN backend on udp_multicast, nothing to film: the logs are
     written and the user is told how to score tracks later."""
     import subprocess
@@ -61,7 +62,7 @@ def test_run_path_on_drives_in_another_process_without_camera(tmp_path, capsys, 
         out = tmp_path / "run"
         assert main(["run-path", "--path", "step", "--trials", "1", "--backend", "can",
                      "--interface", "udp_multicast", "--channel", ch, "--bus-kwargs",
-                     f"port={port}", "--out", str(out)]) == 0
+                     f"port={port}", "--drives", patient_drives, "--out", str(out)]) == 0
         m = json.loads((out / "metrics.json").read_text())
         assert m["combined"]["trials"] == 0 and m["combined"]["traj_max_mm"] is None
         # drives in another process run on wall-clock time: the loop is paced to 10 ms
