@@ -103,9 +103,18 @@ def _sdo_checks(drive: Any, axis: str, cfg: Any, limits: tuple[float, float],
         return back == want, (f"0x1016:01 = 0x{back[0]:08X} (host {back[0] >> 16}, "
                               f"{back[0] & 0xFFFF} ms), 0x6007 = {back[1]}")
 
-    for name, fn in (("device type", device_type), ("modes", modes),
-                     ("factor group", factors), ("software limits", software_limits),
-                     ("heartbeat watch", watch)):
+    def homing() -> tuple[bool, str]:
+        # written for whatever tool homes the drive (the driver itself never does)
+        drive.sdo_write(OD.HOMING_METHOD, 0, method)
+        back = drive.sdo_read(OD.HOMING_METHOD)
+        return back == method, f"0x6098 = {back}"
+
+    checks = [("device type", device_type), ("modes", modes), ("factor group", factors),
+              ("software limits", software_limits), ("heartbeat watch", watch)]
+    method = next((a.homing_method for a in cfg.axes if a.node_id == drive.node_id), None)
+    if method is not None:
+        checks.append(("homing method", homing))
+    for name, fn in checks:
         check(name, fn)
     return out
 

@@ -80,3 +80,13 @@ def test_can_check_over_udp_against_sim_drives_in_another_process(multicast, pat
     loop = next(line for line in run.stdout.splitlines() if "control loop" in line)
     assert "for 100.00 Hz" in loop and "0 overruns" in loop
     assert drives.returncode == 0 and "served" in err
+
+
+def test_can_check_writes_and_reads_back_a_configured_homing_method(tmp_path, capsys):
+    cfg = tmp_path / "drives.yaml"
+    cfg.write_text("axes:\n  m2: {homing_method: -1}\n  m3: {homing_method: 99}\n")
+    assert main(["can-check", "--drives", str(cfg)]) == 1       # 99 is no MC3001 method
+    lines = [x for x in capsys.readouterr().out.splitlines() if "homing method" in x]
+    assert len(lines) == 2
+    assert lines[0].startswith("PASS") and "0x6098 = -1" in lines[0]
+    assert lines[1].startswith("FAIL") and "0x06090030" in lines[1]
