@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import itertools
 import os
@@ -23,6 +24,23 @@ from spfinger.sim.truth import default_truth
 
 TRUTH = default_truth()
 _channels = itertools.count()
+
+
+@contextlib.contextmanager
+def over_can(interface, finger, *, faults=None, sync_loss=0.0, seed=0, **finger_kwargs):
+    """The simulated drives of ``finger`` and a CANFinger (``finger_kwargs``) on a fresh
+    in-process channel, closed and shut down afterwards; the caller starts the finger."""
+    ch = f"{interface}-{next(_channels)}"
+    a, b = open_bus(interface, ch), open_bus(interface, ch)
+    sim = SimulatedBusDrives(a, finger, faults=faults, sync_loss=sync_loss, seed=seed)
+    cf = CANFinger(b, TRUTH.limits, TRUTH.speed_limits, **finger_kwargs)
+    try:
+        yield cf, sim
+    finally:
+        cf.close()
+        sim.close()
+        a.shutdown()
+        b.shutdown()
 
 
 @pytest.fixture(params=["virtual", "synchronous"])
@@ -142,22 +160,13 @@ def test_emcy_stops_everything(rig):
 
 
 def test_dropped_frames_are_tolerated_up_to_the_watchdog():
-    ch = f"drop-{next(_channels)}"
-    a, b = open_bus("virtual", ch), open_bus("virtual", ch)
     finger = SimulatedFinger(TRUTH, effects=DriveEffects.ideal())
-    sim = SimulatedBusDrives(a, finger, faults={1: Faults(drop_probability=0.3, seed=1)})
-    cf = CANFinger(b, TRUTH.limits, TRUTH.speed_limits, watchdog_cycles=10,
-                   response_timeout=0.01)
-    try:
+    with over_can("virtual", finger, faults={1: Faults(drop_probability=0.3, seed=1)},
+                  watchdog_cycles=10, response_timeout=0.01) as (cf, _):
         cf.start()
         for _ in range(100):
             cf.sync()
         assert 0 < cf.missed_total < 60
-    finally:
-        cf.close()
-        sim.close()
-        a.shutdown()
-        b.shutdown()
 
 
 def test_sdo_abort_is_a_clear_error(rig):
@@ -281,22 +290,13 @@ def _square_over_can(faults, seed=0, sync_loss=0.0):
     from spfinger.planners.paths import paper_path
     from spfinger.planners.task import run_path
 
-    ch = f"loss-{next(_channels)}"
-    a, b = open_bus("virtual", ch), open_bus("virtual", ch)
     finger = SimulatedFinger(TRUTH, seed=seed)
-    sim = SimulatedBusDrives(a, finger, faults=faults, sync_loss=sync_loss, seed=seed)
-    cf = CANFinger(b, TRUTH.limits, TRUTH.speed_limits, response_timeout=0.01,
-                   heartbeat_timeout_s=1.0)
     path = paper_path("square", "flexion")
-    try:
+    with over_can("virtual", finger, faults=faults, sync_loss=sync_loss, seed=seed,
+                  response_timeout=0.01, heartbeat_timeout_s=1.0) as (cf, _):
         cf.start()
         log = run_path(cf, Kinematics(FingerModel(TRUTH)), path, 10.0, mode="follow",
                        dwell_s=0.0)
-    finally:
-        cf.close()
-        sim.close()
-        a.shutdown()
-        b.shutdown()
     # the finger's clock and the simulator's run together: one SYNC, one physics step
     t0 = finger.t - (log.t[-1] - log.task_start) - cf.period
     ts = np.arange(0.0, log.path_done - log.task_start, 1 / 30)
@@ -327,14 +327,10 @@ def test_a_stale_reading_is_refused_not_used():
     next one lost) is refused as stale: the finger's position never lags a cycle behind.
     (On the synchronous bus the late frame lands exactly between the host's RPDOs and its
     SYNC; a stale frame arriving after the SYNC cannot be told by time.)"""
-    ch = f"stale-{next(_channels)}"
-    a, b = open_bus("synchronous", ch), open_bus("synchronous", ch)
     finger = SimulatedFinger(TRUTH, effects=DriveEffects.ideal())
-    sim = SimulatedBusDrives(a, finger, faults={2: Faults(late_probability=0.1, seed=3)})
-    cf = CANFinger(b, TRUTH.limits, TRUTH.speed_limits, heartbeat_timeout_s=1.0,
-                   response_timeout=0.01)
     worst = 0.0
-    try:
+    with over_can("synchronous", finger, faults={2: Faults(late_probability=0.1, seed=3)},
+                  heartbeat_timeout_s=1.0, response_timeout=0.01) as (cf, _):
         cf.start()
         cf.command_velocities(np.array([0.0, -1.0, 0.0]))
         for _ in range(30):                       # up to speed (the first readings' speed)
@@ -342,11 +338,6 @@ def test_a_stale_reading_is_refused_not_used():
         for _ in range(400):
             cf.sync()
             worst = max(worst, abs(cf.read_encoders()[1] - finger.axes[1].feedback()))
-    finally:
-        cf.close()
-        sim.close()
-        a.shutdown()
-        b.shutdown()
     # a stale reading would be one period (0.01 mm at 1 mm/s) behind
     assert worst < 0.002, worst
     assert cf.stale_total > 20
@@ -355,23 +346,15 @@ def test_a_stale_reading_is_refused_not_used():
 def test_an_implausible_reading_is_refused_not_used():
     """Corrupted TPDOs (a high bit of the position flipped) are refused like lost ones: the
     run completes and no reading the finger accepted jumps further than the motor can go."""
-    ch = f"corrupt-{next(_channels)}"
-    a, b = open_bus("virtual", ch), open_bus("virtual", ch)
     finger = SimulatedFinger(TRUTH, effects=DriveEffects.ideal())
-    sim = SimulatedBusDrives(a, finger, faults={2: Faults(corrupt_probability=0.05, seed=4)})
-    cf = CANFinger(b, TRUTH.limits, TRUTH.speed_limits, response_timeout=0.01)
     readings = []
-    try:
+    with over_can("virtual", finger, faults={2: Faults(corrupt_probability=0.05, seed=4)},
+                  response_timeout=0.01) as (cf, _):
         cf.start()
         cf.command_velocities([0.0, -5.0, 0.0])
         for _ in range(300):
             cf.sync()
             readings.append(cf.read_encoders()[1])
-    finally:
-        cf.close()
-        sim.close()
-        a.shutdown()
-        b.shutdown()
     assert cf.rejected_total > 5
     steps = np.abs(np.diff(readings))
     assert steps.max() < 2 * 5.0 * cf.period * 3, steps.max()   # mm; a flip is ≥ 8 mm
@@ -381,13 +364,9 @@ def test_an_implausible_reading_is_refused_not_used():
 def test_a_loop_over_its_overrun_budget_stops_the_motors():
     from spfinger.drivers.errors import DriveTimeoutError
 
-    ch = f"overrun-{next(_channels)}"
-    a, b = open_bus("virtual", ch), open_bus("virtual", ch)
     finger = SimulatedFinger(TRUTH, effects=DriveEffects.ideal(), period=0.005)
-    sim = SimulatedBusDrives(a, finger)
-    cf = CANFinger(b, TRUTH.limits, TRUTH.speed_limits, period=0.005, realtime=True,
-                   overrun_budget=(3, 50), heartbeat_timeout_s=1.0)
-    try:
+    with over_can("virtual", finger, period=0.005, realtime=True, overrun_budget=(3, 50),
+                  heartbeat_timeout_s=1.0) as (cf, sim):
         cf.start()
         cf.command_velocities(np.array([0.0, -0.5, 0.0]))
         for _ in range(20):
@@ -404,8 +383,3 @@ def test_a_loop_over_its_overrun_budget_stops_the_motors():
             assert time.monotonic() < deadline, [d.state for d in sim.drives]
             time.sleep(0.005)
         assert {d.state for d in sim.drives} <= {"quick stop active", "switch on disabled"}
-    finally:
-        cf.close()
-        sim.close()
-        a.shutdown()
-        b.shutdown()

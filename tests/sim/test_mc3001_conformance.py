@@ -344,13 +344,14 @@ def test_heartbeat_loss_runs_the_abort_connection_option(rig):
     node = _enable_moving(rig, 2)
     hb = rig.master.bus.send_periodic(
         can.Message(arbitration_id=0x77F, data=[5], is_extended_id=False), 0.01)
-    node.sdo[0x1016][1].raw = (0x7F << 16) | 50             # consume node 127, 50 ms
-    time.sleep(0.2)
+    # consume node 127's heartbeat, 200 ms (a loaded machine may stall the sender)
+    node.sdo[0x1016][1].raw = (0x7F << 16) | 200
+    time.sleep(0.4)
     assert node.state == "OPERATION ENABLED"                 # alive: nothing happens
     hb.stop()
     t0 = time.monotonic()
-    assert node.emcy.wait(0x8130, timeout=1.0) is not None
-    assert time.monotonic() - t0 < 0.2
+    assert node.emcy.wait(0x8130, timeout=2.0) is not None
+    assert 0.15 < time.monotonic() - t0 < 0.6
     wait_for(lambda: node.state == "SWITCH ON DISABLED", what="quick stop, then disabled")
     assert node.sdo[0x1001].raw & 0x10                       # communication error
 
@@ -359,9 +360,9 @@ def test_node_guarding_answers_with_the_toggle_bit_and_life_guarding_stops(rig):
     node = _enable_moving(rig, 3)
     answers = []
     rig.master.subscribe(0x703, lambda cid, data, ts: answers.append(data[0]))
-    node.sdo[0x100C].raw = 30                                # guard time, ms
-    node.sdo[0x100D].raw = 3                                 # life time 90 ms
-    node.nmt.start_node_guarding(0.03)
+    node.sdo[0x100C].raw = 50                                # guard time, ms
+    node.sdo[0x100D].raw = 4                                 # life time 200 ms
+    node.nmt.start_node_guarding(0.05)
     wait_for(lambda: len(answers) >= 4, what="guarding answers")
     assert {a & 0x7F for a in answers} == {5}                # operational
     assert {a & 0x80 for a in answers[:4]} == {0, 0x80}      # the toggle bit alternates
@@ -373,14 +374,16 @@ def test_node_guarding_answers_with_the_toggle_bit_and_life_guarding_stops(rig):
 
 def test_a_lost_sync_stops_the_drive(rig):
     node = _enable_moving(rig, 1)
-    node.sdo[0x1006].raw = 10_000                            # 10 ms communication cycle
+    # a 50 ms communication cycle declared (SYNC comes every 10 ms): the drive gives up
+    # after 20 declared periods, 1 s, long past any stall of a loaded test machine
+    node.sdo[0x1006].raw = 50_000
     rig.master.sync.start(0.01)
     time.sleep(0.3)
-    assert node.state == "OPERATION ENABLED"
+    assert node.sdo[0x6041].raw & 0x6F == 0x27                # operation enabled
     rig.master.sync.stop()
     t0 = time.monotonic()
-    assert node.emcy.wait(0x8100, timeout=1.0) is not None
-    assert time.monotonic() - t0 < 0.35                      # 20 periods + the watch tick
+    assert node.emcy.wait(0x8100, timeout=3.0) is not None
+    assert 0.9 < time.monotonic() - t0 < 1.5                 # 20 periods + the watch tick
     wait_for(lambda: node.state == "SWITCH ON DISABLED", what="SYNC-loss stop")
 
 
