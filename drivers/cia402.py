@@ -21,6 +21,7 @@ from typing import Any
 
 from spfinger.drivers.errors import DriveTimeoutError, EmergencyError, SdoError
 from spfinger.drivers.od import (
+    ABORT_TEXT,
     CW,
     CYCLIC_TPDOS,
     EMCY_BASE,
@@ -34,11 +35,6 @@ from spfinger.drivers.od import (
 from spfinger.drivers.units import AxisUnits
 
 __all__ = ["MC3001"]
-
-_ABORTS = {0x06090030: "value range of parameter exceeded",
-           0x06020000: "object does not exist", 0x06010002: "attempt to write a read-only "
-           "object", 0x06070010: "data type length mismatch",
-           0x08000022: "not allowed in the present device state"}
 
 
 class MC3001:
@@ -108,7 +104,7 @@ class MC3001:
                 return transfer()
         except canopen.SdoAbortedError as exc:
             raise SdoError(f"{where} aborted: 0x{exc.code:08X} "
-                           f"{_ABORTS.get(exc.code, 'see CiA 301')}") from None
+                           f"{ABORT_TEXT.get(exc.code, 'see CiA 301')}") from None
         except canopen.SdoCommunicationError as exc:
             raise SdoError(f"{where} failed: {exc}") from None
 

@@ -26,8 +26,8 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-__all__ = ["CW", "CYCLIC_TPDOS", "EDS_NAME", "MODES", "OD", "BusBudget", "eds_path", "frame_bits",
-           "object_dictionary", "state_of"]
+__all__ = ["ABORT", "ABORT_TEXT", "CW", "CYCLIC_TPDOS", "EDS_NAME", "MODES", "OD", "BusBudget",
+           "eds_path", "frame_bits", "object_dictionary", "state_of"]
 
 
 class OD:
@@ -70,6 +70,39 @@ class OD:
     TPDO_COMM = 0x1800
     TPDO_MAP = 0x1A00
 
+
+class ABORT:
+    """CiA 301 SDO abort codes (those this toolchain's drives and driver meet)."""
+
+    UNSUPPORTED_ACCESS = 0x06010000
+    WRITE_ONLY = 0x06010001
+    READ_ONLY = 0x06010002
+    NO_OBJECT = 0x06020000
+    NOT_MAPPABLE = 0x06040041
+    PDO_LENGTH = 0x06040042
+    TYPE_LENGTH = 0x06070010
+    NO_SUBINDEX = 0x06090011
+    VALUE_RANGE = 0x06090030
+    VALUE_HIGH = 0x06090031
+    VALUE_LOW = 0x06090032
+    DEVICE_STATE = 0x08000022
+
+
+#: what each abort code means, for error messages
+ABORT_TEXT = {
+    ABORT.UNSUPPORTED_ACCESS: "unsupported access to an object",
+    ABORT.WRITE_ONLY: "attempt to read a write-only object",
+    ABORT.READ_ONLY: "attempt to write a read-only object",
+    ABORT.NO_OBJECT: "object does not exist",
+    ABORT.NOT_MAPPABLE: "object cannot be mapped to the PDO",
+    ABORT.PDO_LENGTH: "the mapped objects exceed the PDO length",
+    ABORT.TYPE_LENGTH: "data type length mismatch",
+    ABORT.NO_SUBINDEX: "sub-index does not exist",
+    ABORT.VALUE_RANGE: "value range of parameter exceeded",
+    ABORT.VALUE_HIGH: "value of parameter written too high",
+    ABORT.VALUE_LOW: "value of parameter written too low",
+    ABORT.DEVICE_STATE: "not allowed in the present device state",
+}
 
 MODES = {"profile_position": 1, "profile_velocity": 3, "homing": 6,
          "cyclic_position": 8, "cyclic_velocity": 9, "cyclic_torque": 10}

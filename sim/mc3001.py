@@ -44,7 +44,7 @@ from dataclasses import dataclass, field
 from fractions import Fraction
 from typing import Any, ClassVar
 
-from spfinger.drivers.od import CW, OD, STATUS, command_of, object_dictionary
+from spfinger.drivers.od import ABORT, CW, OD, STATUS, command_of, object_dictionary
 from spfinger.drivers.units import AxisUnits
 from spfinger.sim.drive import AxisDrive
 
@@ -60,16 +60,6 @@ SYNC_WATCH_PERIODS = 20
 SYNC_WATCH_MIN_S = 0.1
 _TARGET_WINDOW = 2          # counts: "target reached" in profile position
 _STALL_STEPS = 5            # physics steps without motion that make a mechanical stop
-
-# CiA 301 SDO abort codes used here
-ABORT_UNSUPPORTED_ACCESS = 0x06010000
-ABORT_NOT_MAPPABLE = 0x06040041
-ABORT_PDO_LENGTH = 0x06040042
-ABORT_NO_SUBINDEX = 0x06090011
-ABORT_VALUE_RANGE = 0x06090030
-ABORT_VALUE_HIGH = 0x06090031
-ABORT_VALUE_LOW = 0x06090032
-ABORT_DEVICE_STATE = 0x08000022
 
 _FORMATS = {0x1: "B", 0x2: "b", 0x3: "h", 0x4: "i", 0x5: "B", 0x6: "H", 0x7: "I"}
 
@@ -297,7 +287,7 @@ class SimulatedMC3001:
         obj = self.od.get(index)
         # canopen makes up any sub-index of an array from its first; a device has only its own
         if isinstance(obj, ODArray) and subindex not in obj.subindices:
-            raise SdoAbortedError(ABORT_NO_SUBINDEX)
+            raise SdoAbortedError(ABORT.NO_SUBINDEX)
 
     # -- SDO writes ------------------------------------------------------------------------
     def _on_write(self, index: int, subindex: int, od: Any, data: bytes) -> None:
@@ -307,26 +297,26 @@ class SimulatedMC3001:
         self._check_subindex(index, subindex)
         value = od.decode_raw(data)
         if od.max is not None and value > od.max:
-            raise SdoAbortedError(ABORT_VALUE_HIGH)
+            raise SdoAbortedError(ABORT.VALUE_HIGH)
         if od.min is not None and value < od.min:
-            raise SdoAbortedError(ABORT_VALUE_LOW)
+            raise SdoAbortedError(ABORT.VALUE_LOW)
         with self._lock:
             if 0x1400 <= index <= 0x1BFF:
                 self._check_pdo_write(index, subindex, value)
             elif index == 0x1003:
                 if value != 0:
-                    raise SdoAbortedError(ABORT_VALUE_RANGE)
+                    raise SdoAbortedError(ABORT.VALUE_RANGE)
                 self._history.clear()
             elif index == 0x1005 and value & 0x7FFFFFFF != 0x80:
-                raise SdoAbortedError(ABORT_VALUE_RANGE)      # SYNC consumer on 0x80 only
+                raise SdoAbortedError(ABORT.VALUE_RANGE)      # SYNC consumer on 0x80 only
             elif index in (0x608F, 0x6091, 0x6092) and value == 0:
-                raise SdoAbortedError(ABORT_VALUE_RANGE)
+                raise SdoAbortedError(ABORT.VALUE_RANGE)
             elif index == OD.MODES and value not in _SUPPORTED_MODES:
-                raise SdoAbortedError(ABORT_VALUE_RANGE)
+                raise SdoAbortedError(ABORT.VALUE_RANGE)
             elif index == 0x6098 and value not in _HOMING_METHODS:
-                raise SdoAbortedError(ABORT_VALUE_RANGE)
+                raise SdoAbortedError(ABORT.VALUE_RANGE)
             elif index == 0x605A and value not in _QUICK_STOP_OPTIONS:
-                raise SdoAbortedError(ABORT_VALUE_RANGE)
+                raise SdoAbortedError(ABORT.VALUE_RANGE)
             elif index == OD.CONSUMER_HEARTBEAT and subindex == 1:
                 self._watch(value >> 16 & 0x7F, (value & 0xFFFF) / 1000.0)
             elif self._write_process_value(index, value):
@@ -371,26 +361,26 @@ class SimulatedMC3001:
         if comm:
             if subindex == 1:
                 if value & 0x20000000:
-                    raise SdoAbortedError(ABORT_VALUE_RANGE)      # 29-bit ids: not here
+                    raise SdoAbortedError(ABORT.VALUE_RANGE)      # 29-bit ids: not here
                 if valid_now and not value & 0x80000000 and \
                         (value & 0x7FF) != (cob_now & 0x7FF):
-                    raise SdoAbortedError(ABORT_VALUE_RANGE)      # change only while invalid
+                    raise SdoAbortedError(ABORT.VALUE_RANGE)      # change only while invalid
             elif subindex == 2:
                 if 240 < value < 254:          # reserved, or RTR-only (not supported)
-                    raise SdoAbortedError(ABORT_VALUE_RANGE)
+                    raise SdoAbortedError(ABORT.VALUE_RANGE)
             return
         map_index = (0x1600 if rx else 0x1A00) + base
         if valid_now:
-            raise SdoAbortedError(ABORT_UNSUPPORTED_ACCESS)       # the PDO is in use
+            raise SdoAbortedError(ABORT.UNSUPPORTED_ACCESS)       # the PDO is in use
         if subindex == 0:
             if value > 4:
-                raise SdoAbortedError(ABORT_PDO_LENGTH)
+                raise SdoAbortedError(ABORT.PDO_LENGTH)
             bits = sum(self.value(map_index, k) & 0xFF for k in range(1, value + 1))
             if bits > 64:
-                raise SdoAbortedError(ABORT_PDO_LENGTH)
+                raise SdoAbortedError(ABORT.PDO_LENGTH)
             return
         if self.value(map_index, 0) != 0:
-            raise SdoAbortedError(ABORT_UNSUPPORTED_ACCESS)       # set sub-index 0 to 0 first
+            raise SdoAbortedError(ABORT.UNSUPPORTED_ACCESS)       # set sub-index 0 to 0 first
         if value == 0:
             return
         obj_index, obj_sub, bits = value >> 16, value >> 8 & 0xFF, value & 0xFF
@@ -401,10 +391,10 @@ class SimulatedMC3001:
                     raise KeyError(obj_sub)
                 obj = obj[obj_sub]
         except KeyError:
-            raise SdoAbortedError(ABORT_NOT_MAPPABLE) from None
+            raise SdoAbortedError(ABORT.NOT_MAPPABLE) from None
         usable = obj.writable if rx else obj.readable
         if not (obj.pdo_mappable and usable and len(obj) == bits):
-            raise SdoAbortedError(ABORT_NOT_MAPPABLE)
+            raise SdoAbortedError(ABORT.NOT_MAPPABLE)
 
     def _rebuild_pdos(self) -> None:
         for pdo in self._rpdos.values():
