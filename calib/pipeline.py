@@ -37,7 +37,12 @@ from spfinger.calib.solve import (
     StagedFit,
     identify_staged,
 )
-from spfinger.calib.uncertainty import Uncertainty, crb_floor, estimate_uncertainty, tip_sigma
+from spfinger.calib.uncertainty import (
+    Uncertainty,
+    crb_floor,
+    estimate_uncertainty,
+    workspace_maps,
+)
 from spfinger.calib.validate import cross_validate, fit_variants, score
 from spfinger.kinematics import FingerModel, FingerParams, Registration
 from spfinger.kinematics.errors import InputError
@@ -222,8 +227,8 @@ def calibrate(datasets: list[Dataset], nominal: FingerParams,
     if n_open:
         _say(opts, f"      {n_open} of {closes.size} workspace samples do not close with the "
                    "calibrated geometry: left out of the map (see fit warnings)")
-    sig_w = tip_sigma(problem, fit.z, unc.cov, problem.blocks[0], Mw)
-    floors_w = [crb_floor(problem, fit.z, b, Mw)[0] for b in problem.blocks]
+    sig_w, floors = workspace_maps(problem, fit.z, unc.cov, Mw)
+    floors_w = [f[0] for f in floors]
     coverage = _coverage(problem, Mw, sig_w, ident)
     if coverage["warning"]:
         notes.append(coverage["warning"])

@@ -24,7 +24,7 @@ import numpy as np
 from spfinger.calib.problem import Block, CalibrationProblem
 from spfinger.kinematics.params import N_PARAMS
 
-__all__ = ["Uncertainty", "crb_floor", "estimate_uncertainty", "tip_sigma"]
+__all__ = ["Uncertainty", "crb_floor", "estimate_uncertainty", "tip_sigma", "workspace_maps"]
 
 
 @dataclass(frozen=True)
@@ -123,8 +123,59 @@ def tip_sigma(problem: CalibrationProblem, z: np.ndarray, cov: np.ndarray, block
     approach sides of those poses (see :func:`_held_out_jacobian`).
     """
     Jh = _held_out_jacobian(problem, z, block, motors, side)
+    return _sigma_from(Jh, cov, block, z)
+
+
+def _sigma_from(Jh: np.ndarray, cov: np.ndarray, block: Block, z: np.ndarray) -> np.ndarray:
     var = np.einsum("nij,jk,nik->n", Jh, cov, Jh)
     return np.sqrt(np.clip(var, 0.0, None)) * block.model.mm_per_unit(z[block.cols])
+
+
+def _full_covariance(problem: CalibrationProblem, z: np.ndarray
+                     ) -> tuple[CalibrationProblem, np.ndarray, np.ndarray]:
+    """The problem with every parameter free, ``z`` in its layout, and the covariance an
+    efficient estimator would reach there (the Cramér–Rao bound, priors included)."""
+    full = problem.with_free(np.ones(N_PARAMS, bool))
+    zf = np.zeros(full.n_z)
+    zf[:N_PARAMS] = problem.params_at(z).to_vector() - problem.p0
+    zf[N_PARAMS:] = z[problem.free_idx.size:]
+    _, J = full.evaluate(zf, jacobian=True, all_params=True)
+    assert J is not None
+    info = J.T @ J
+    info[:N_PARAMS, :N_PARAMS] += full.priors.information()
+    return full, zf, np.linalg.pinv(info, rcond=1e-14)
+
+
+def _floor_from(Jh: np.ndarray, cov: np.ndarray, fb: Block, block: Block,
+                zf: np.ndarray) -> tuple[float, float]:
+    var = np.einsum("nij,jk,nik->n", Jh, cov, Jh)
+    mm = fb.model.mm_per_unit(zf[fb.cols])
+    pred = math.sqrt(float(np.mean(var))) * mm
+    noise2 = float(np.sum(np.median(block.sigma, axis=0) ** 2)) * mm**2  # over the axes
+    return pred, math.sqrt(pred**2 + noise2)
+
+
+def workspace_maps(problem: CalibrationProblem, z: np.ndarray, cov: np.ndarray,
+                   motors: np.ndarray) -> tuple[np.ndarray, list[tuple[float, float]]]:
+    """:func:`tip_sigma` of the first block's device and :func:`crb_floor` of every block
+    at the same ``motors``, from one held-out Jacobian per block (the fitted finger's
+    Jacobian is the columns of the all-free one: the same model, the same values).
+
+    Returns
+    -------
+    sigma : (n,) mm. floors : per block (prediction_rms, heldout_rms) mm.
+    """
+    full, zf, cov_f = _full_covariance(problem, z)
+    q = problem.free_idx.size
+    cols = np.concatenate([problem.free_idx, N_PARAMS + np.arange(problem.n_z - q)])
+    sigma = np.zeros(len(motors))
+    floors = []
+    for i, (block, fb) in enumerate(zip(problem.blocks, full.blocks, strict=True)):
+        Jh = _held_out_jacobian(full, zf, fb, motors, None)
+        floors.append(_floor_from(Jh, cov_f, fb, block, zf))
+        if i == 0:
+            sigma = _sigma_from(Jh[:, :, cols], cov, block, z)
+    return sigma, floors
 
 
 def crb_floor(problem: CalibrationProblem, z: np.ndarray, block: Block,
@@ -141,23 +192,8 @@ def crb_floor(problem: CalibrationProblem, z: np.ndarray, block: Block,
     heldout_rms : mm, the same plus the device noise: what a held-out residual RMS (norm)
         would be for such an estimator.
     """
-    full = problem.with_free(np.ones(N_PARAMS, bool))
-    zf = np.zeros(full.n_z)
-    zf[: N_PARAMS] = 0.0
-    p_est = problem.params_at(z).to_vector() - problem.p0
-    zf[:N_PARAMS] = p_est
-    zf[N_PARAMS:] = z[problem.free_idx.size:]
-    _, J = full.evaluate(zf, jacobian=True, all_params=True)
-    assert J is not None
-    info = J.T @ J
-    info[:N_PARAMS, :N_PARAMS] += full.priors.information()
-    cov = np.linalg.pinv(info, rcond=1e-14)
+    full, zf, cov = _full_covariance(problem, z)
     # held-out Jacobian of the device's prediction w.r.t. all unknowns
     fb = full.blocks[next(i for i, b in enumerate(problem.blocks) if b is block)]
-    x = zf[fb.cols]
     Jh = _held_out_jacobian(full, zf, fb, motors, side)
-    var = np.einsum("nij,jk,nik->n", Jh, cov, Jh)
-    mm = fb.model.mm_per_unit(x)
-    pred = math.sqrt(float(np.mean(var))) * mm
-    noise2 = float(np.sum(np.median(block.sigma, axis=0) ** 2)) * mm**2  # over the axes
-    return pred, math.sqrt(pred**2 + noise2)
+    return _floor_from(Jh, cov, fb, block, zf)

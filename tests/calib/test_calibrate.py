@@ -343,3 +343,19 @@ def test_the_floor_of_a_one_sided_set_counts_the_backlash_with_the_offsets():
     floor = s["crossval"]["floor_heldout_rms"]
     assert 0.6 < reached / floor < 1.6, (reached, floor)
     assert s["workspace"]["tip_sigma_median_mm"] < 2 * reached
+
+
+def test_workspace_maps_are_tip_sigma_and_the_floor_from_one_jacobian(result_3d):
+    """The workspace map shares one held-out Jacobian between the fingertip σ (the fitted
+    free set's columns) and the Cramér–Rao floor (all parameters free): the same figures
+    as the two computed apart."""
+    from spfinger.calib.uncertainty import tip_sigma, workspace_maps
+
+    pb, z, cov = result_3d.problem, result_3d.fit.z, result_3d.uncertainty.cov
+    lim = NOM.limits
+    M = lim[:, 0] + np.random.default_rng(3).random((200, 3)) * (lim[:, 1] - lim[:, 0])
+    M = M[pb.model_at(z).evaluate(M, on_fail="mask").failed_loop == 0]
+    sigma, floors = workspace_maps(pb, z, cov, M)
+    np.testing.assert_allclose(sigma, tip_sigma(pb, z, cov, pb.blocks[0], M), rtol=1e-10)
+    assert floors[0] == pytest.approx(crb_floor(pb, z, pb.blocks[0], M), rel=1e-10)
+    assert pb.free_idx.size < 41           # the column map is exercised, not the identity
