@@ -100,12 +100,12 @@ def paper_rows() -> None:
 
 # -- the cases real data bring ----------------------------------------------------------
 
-def _heldout(res, truth, seed=2):
+def _heldout(res, truth, seed=2, tilts=None):
     """RMS (mm) of held-out predictions against the true points, device frame; held-out
     poses the calibrated finger cannot close are left out (and counted)."""
     from spfinger.sim.collect import ideal_3d
 
-    Mv, _, Tv = ideal_3d(truth, 300, seed, 0.0)
+    Mv, _, Tv = ideal_3d(truth, 300, seed, 0.0, tilts=tilts)
     pb, z = res.problem, res.fit.z
     b = pb.blocks[0]
     ev = pb.model_at(z).evaluate(Mv, on_fail="mask")
@@ -114,10 +114,10 @@ def _heldout(res, truth, seed=2):
     return float(np.sqrt(np.mean(np.sum((pred - Tv[ok]) ** 2, 1))))
 
 
-def _set(truth, n, seed, sigma=0.1, given=None):
+def _set(truth, n, seed, sigma=0.1, given=None, tilts=None):
     from spfinger.sim.collect import ideal_3d
 
-    M, P, _ = ideal_3d(truth, n, seed, sigma)
+    M, P, _ = ideal_3d(truth, n, seed, sigma, tilts=tilts)
     return Dataset("3d", M, P, None if given is None else np.full(n, given), {}, f"s{seed}",
                    {}, "")
 
@@ -236,10 +236,38 @@ def scale_rows(sizes: list[int]) -> None:
               f"(limits 30 s, 1024 MB at 10 000)", flush=True)
 
 
+def tilt_rows(seeds: int) -> None:
+    """Hidden truths whose four flexion axes are tilted (random directions, the
+    simulator's own FK, sim/axes.py); the calibration models nominal axes only, so these
+    rows are the price of a tilt it cannot yet identify."""
+    import math
+
+    from spfinger.sim.axes import AxisTilts
+
+    truths = [draw_truth(seed=100 + i) for i in range(seeds)]
+    print(f"\njoint-axis tilts: {seeds} hidden truths (seeds 100–{99 + seeds}), 60 poses, "
+          "σ 0.1 mm given, ideal drives; held-out RMS against the true points (300 poses)")
+    rows: dict[float, list[tuple[float, float]]] = {0.0: [], 0.3: [], 1.0: []}
+    t0 = time.perf_counter()
+    for i, t in enumerate(truths):
+        for deg in rows:
+            tilts = AxisTilts.draw(math.radians(deg), np.random.default_rng(1000 + i))
+            res = _fit(_set(t, 60, 1, given=0.1, tilts=tilts))
+            rows[deg].append((_heldout(res, t, tilts=tilts), res.fit.data_rms_sigma))
+    for deg, vals in rows.items():
+        held = [v[0] for v in vals]
+        ratio = [v[0] / b[0] for v, b in zip(vals, rows[0.0], strict=True)]
+        print(f"  tilt {deg:3.1f}° on q2, β, q3, q4: held-out median {statistics.median(held):.3f} "
+              f"mm, worst {max(held):.3f}; vs untilted median {statistics.median(ratio):.2f}×, "
+              f"worst {max(ratio):.2f}×; data RMS median "
+              f"{statistics.median(v[1] for v in vals):.2f} σ", flush=True)
+    print(f"  ({time.perf_counter() - t0:.0f} s)")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--cases", default="paper,real,scale",
-                    help="comma-separated: paper, real, scale (default all)")
+    ap.add_argument("--cases", default="paper,real,scale,tilt",
+                    help="comma-separated: paper, real, scale, tilt (default all)")
     ap.add_argument("--seeds", type=int, default=30, help="hidden truths of --cases real")
     args = ap.parse_args()
     cases = args.cases.split(",")
@@ -249,6 +277,8 @@ def main() -> None:
         real_rows(args.seeds)
     if "scale" in cases:
         scale_rows([1000, 10_000])
+    if "tilt" in cases:
+        tilt_rows(args.seeds)
 
 
 if __name__ == "__main__":

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from spfinger.kinematics import FingerParams
+from spfinger.sim.axes import AxisTilts, TiltedFinger
 from spfinger.sim.drive import DriveEffects
 from spfinger.sim.finger import SimulatedFinger
 from spfinger.sim.measure import Camera, PointDevice
@@ -118,8 +119,10 @@ def collect_static(finger: SimulatedFinger, targets: np.ndarray, *, repeats: int
 
 
 def simulate_3d(truth: FingerParams, n: int, seed: int, effects: DriveEffects | None = None,
-                sigma_mm: float = 0.1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """A static 3-D set in one call: random poses approached from below.
+                sigma_mm: float = 0.1, tilts: AxisTilts | None = None
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A static 3-D set in one call: random poses approached from below (``tilts``: the
+    truth's joint axes, :class:`spfinger.sim.axes.AxisTilts`; default as drawn).
 
     Returns
     -------
@@ -127,19 +130,20 @@ def simulate_3d(truth: FingerParams, n: int, seed: int, effects: DriveEffects | 
     (n, 3) of the same poses in that frame (for scoring; a real rig has no such thing).
     """
     rng = np.random.default_rng(seed)
-    f = SimulatedFinger(truth, effects=effects or DriveEffects.ideal(), seed=seed)
+    f = SimulatedFinger(truth, effects=effects or DriveEffects.ideal(), seed=seed, tilts=tilts)
     s = collect_static(f, random_poses(truth.limits, n, rng), approach="below")
     dev = PointDevice.of(truth, sigma_mm)
     return s.readings, dev.measure(s.tips, rng), s.tips @ dev.R.T + dev.t
 
 
 def ideal_3d(truth: FingerParams, n: int, seed: int, sigma_mm: float | np.ndarray = 0.1,
-             limits: np.ndarray | None = None
+             limits: np.ndarray | None = None, tilts: AxisTilts | None = None
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A static 3-D set straight from the true FK: ideal drives, no settling simulated —
     for sweeps over many truths, where :func:`simulate_3d`'s drive simulation costs
     seconds a set. Poses uniform in ``limits`` (default the truth's); ``sigma_mm`` a
-    number or one per axis of the device frame.
+    number or one per axis of the device frame; ``tilts`` the truth's joint axes
+    (:class:`spfinger.sim.axes.AxisTilts`; default as drawn).
 
     Returns
     -------
@@ -150,7 +154,11 @@ def ideal_3d(truth: FingerParams, n: int, seed: int, sigma_mm: float | np.ndarra
     rng = np.random.default_rng(seed)
     M = random_poses(truth.limits if limits is None else limits, n, rng)
     dev = PointDevice.of(truth, 0.0)
-    true = FingerModel(truth).tip_from_motors(M) @ dev.R.T + dev.t
+    if tilts is None:
+        tips = FingerModel(truth).tip_from_motors(M)
+    else:
+        tips = TiltedFinger(truth, tilts).tip_from_motors(M)
+    true = tips @ dev.R.T + dev.t
     return M, true + rng.normal(size=true.shape) * np.asarray(sigma_mm, float), true
 
 

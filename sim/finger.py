@@ -16,6 +16,7 @@ import numpy as np
 
 from spfinger.drivers.units import FINGER_UNITS, AxisUnits
 from spfinger.kinematics import FingerModel, FingerParams
+from spfinger.sim.axes import AxisTilts, TiltedFinger
 from spfinger.sim.drive import AxisDrive, AxisDynamics, DriveEffects, default_dynamics
 from spfinger.sim.truth import default_truth
 
@@ -42,15 +43,21 @@ class SimulatedFinger:
     start : array_like (3,), optional
         Initial motor readings (default: the truth's offsets, the straight finger).
     dynamics, units : per-axis overrides.
+    tilts : :class:`spfinger.sim.axes.AxisTilts`, optional
+        Joint axes tilted away from the drawing (default: as drawn); the fingertip then
+        comes from the simulator's own :class:`spfinger.sim.axes.TiltedFinger`.
     """
 
     def __init__(self, truth: FingerParams | None = None, *,
                  effects: DriveEffects | None = None, period: float = 0.01,
                  substep: float = 0.001, seed: int = 0, start: Sequence[float] | None = None,
                  dynamics: Sequence[AxisDynamics] | None = None,
-                 units: Sequence[AxisUnits] = FINGER_UNITS) -> None:
+                 units: Sequence[AxisUnits] = FINGER_UNITS,
+                 tilts: AxisTilts | None = None) -> None:
         self.truth = truth if truth is not None else default_truth()
         self.model = FingerModel(self.truth)
+        self.tips_model: FingerModel | TiltedFinger = (
+            self.model if tilts is None else TiltedFinger(self.truth, tilts))
         self.effects = effects if effects is not None else DriveEffects()
         self._period = float(period)
         self._n_sub = max(1, int(round(period / substep)))
@@ -108,7 +115,7 @@ class SimulatedFinger:
 
     def tip(self) -> np.ndarray:
         """True fingertip now, base frame, mm."""
-        return self.model.tip_from_motors(self.joint_side_motors())
+        return self.tips_model.tip_from_motors(self.joint_side_motors())
 
     def history(self) -> tuple[np.ndarray, np.ndarray]:
         """Times (k,) s and joint-side motor positions (k, 3) of every control step."""
@@ -119,7 +126,7 @@ class SimulatedFinger:
         interpolation of the joint-side motors between control steps)."""
         t, y = self.history()
         Y = np.stack([np.interp(times, t, y[:, k]) for k in range(3)], axis=1)
-        return self.model.tip_from_motors(Y)
+        return self.tips_model.tip_from_motors(Y)
 
     def clear_history(self) -> None:
         self._times = [self.t]
