@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+import math
 from typing import Any
 
 from spfinger.commands._args import (
@@ -69,6 +70,11 @@ def register(sub: Any) -> None:
                         "then reproduces the truth's FK exactly)")
     p.add_argument("--without", default="", metavar="EFFECT[,EFFECT]",
                    help=f"switch off some drive effects: {effects} (default: none)")
+    p.add_argument("--axis-tilt-deg", type=number_in(0.0, 10.0, "--axis-tilt-deg", "deg"),
+                   default=0.0, metavar="DEG",
+                   help="static sets: tilt the true finger's four flexion axes (q2, β, q3, "
+                        "q4) by DEG each in random directions (seeded by --seed; the "
+                        "directions are truth and are not written; default 0: as drawn)")
     t = p.add_argument_group("trajectory sets")
     t.add_argument("--path", choices=("square", "circle", "step"), default="square",
                    help="which of the paper's paths (default square)")
@@ -132,6 +138,9 @@ def run(args: argparse.Namespace) -> int:
     from spfinger.sim.measure import Camera, PointDevice
     from spfinger.sim.truth import resolve_truth
     if args.kind == "trajectory":
+        if args.axis_tilt_deg:
+            raise InputError("tilted axes are simulated for static sets only",
+                             column="--axis-tilt-deg", value=args.axis_tilt_deg)
         return _run_trajectory(args)
     if args.poses < 1 or args.repeats < 1:
         raise InputError("--poses and --repeats must be at least 1")
@@ -159,7 +168,14 @@ def run(args: argparse.Namespace) -> int:
                    else random_poses(lim, args.poses, rng))
     else:
         targets = plane_poses(lim, args.poses, args.kind, rng)
-    finger = SimulatedFinger(truth, effects=effects, seed=args.seed)
+    tilts = None
+    if args.axis_tilt_deg:
+        from spfinger.sim.axes import AxisTilts
+
+        # a stream of its own: the poses and the noise stay those of the untilted set
+        tilts = AxisTilts.draw(math.radians(args.axis_tilt_deg),
+                               np.random.default_rng([args.seed, 16]))
+    finger = SimulatedFinger(truth, effects=effects, seed=args.seed, tilts=tilts)
     samples = collect_static(finger, targets, repeats=args.repeats, approach=args.approach)
     extra = {"pose": samples.pose}
     if args.approach != "direct":
@@ -172,6 +188,8 @@ def run(args: argparse.Namespace) -> int:
         "seed": args.seed, "drive_effects": {k: bool(v) for k, v in vars(effects).items()},
         "truth_sha256": truth_hash,
     }
+    if tilts is not None:
+        meta["axis_tilt_deg"] = args.axis_tilt_deg
     if args.kind == "3d":
         sigma = 0.1 if args.noise_mm is None else args.noise_mm
         device = PointDevice.of(truth, sigma)

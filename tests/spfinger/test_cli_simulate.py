@@ -43,3 +43,23 @@ def test_bad_options_one_line(tmp_path, capsys):
     assert main(["simulate", "--pose-list", str(pl), "--out", str(out)]) == 1
     err = capsys.readouterr().err
     assert "line 3" in err and "m2" in err and not out.exists()
+
+
+def test_simulate_with_tilted_axes(tmp_path, capsys):
+    import json
+
+    from spfinger.kinematics.fileio import read_table
+
+    a, b = tmp_path / "a.csv", tmp_path / "b.csv"
+    base = ["simulate", "--kind", "3d", "--poses", "20", "--ideal", "--noise-mm", "0",
+            "--seed", "4"]
+    assert main([*base, "--out", str(a)]) == 0
+    assert main([*base, "--axis-tilt-deg", "1", "--out", str(b)]) == 0
+    ta, tb = read_table(str(a), ("m1", "x")), read_table(str(b), ("m1", "x"))
+    np.testing.assert_array_equal(ta["m1"], tb["m1"])          # the same poses
+    assert 0.01 < np.max(np.abs(ta["x"] - tb["x"])) < 5.0       # another finger's tips
+    assert json.loads((tmp_path / "b.json").read_text())["axis_tilt_deg"] == 1.0
+    capsys.readouterr()
+    assert main(["simulate", "--kind", "trajectory", "--axis-tilt-deg", "1", "--out",
+                 str(tmp_path / "t.csv")]) == 1
+    assert "static sets only" in capsys.readouterr().err
