@@ -219,7 +219,7 @@ def run(args: argparse.Namespace) -> int:
 def _run_trajectory(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from spfinger.kinematics import FingerModel
+    from spfinger.kinematics import FingerModel, InputError
     from spfinger.planners.control import Kinematics
     from spfinger.planners.paths import paper_path, paper_speed
     from spfinger.sim.drive import DriveEffects
@@ -229,6 +229,11 @@ def _run_trajectory(args: argparse.Namespace) -> int:
     from spfinger.studies import check_speed
     from spfinger.workflows import run_trial, trajectory_dataset
 
+    for flag, value in (("--checkerboard-video", args.checkerboard_video),
+                        ("--video-k1", args.video_k1)):
+        if value and not args.video:
+            raise InputError("goes with --video (the lens of the filmed trajectory)",
+                             column=flag, value=value)
     truth, truth_desc = resolve_truth(args.truth, args.truth_seed)
     params = params_or_nominal(args.params)
     path = paper_path(args.path, args.plane)

@@ -63,3 +63,11 @@ def test_simulate_with_tilted_axes(tmp_path, capsys):
     assert main(["simulate", "--kind", "trajectory", "--axis-tilt-deg", "1", "--out",
                  str(tmp_path / "t.csv")]) == 1
     assert "static sets only" in capsys.readouterr().err
+
+
+def test_video_options_without_a_video_are_refused(tmp_path, capsys):
+    for extra in (["--checkerboard-video", str(tmp_path / "cb.avi")], ["--video-k1", "0.1"]):
+        assert main(["simulate", "--kind", "trajectory", *extra, "--out",
+                     str(tmp_path / "t.csv")]) == 1
+        assert "goes with --video" in capsys.readouterr().err
+        assert not any(tmp_path.iterdir())
