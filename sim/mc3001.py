@@ -36,6 +36,7 @@ bus-level glue (who calls :meth:`SimulatedMC3001.on_sync` and when) is
 
 from __future__ import annotations
 
+import functools
 import random
 import struct
 import threading
@@ -92,6 +93,7 @@ class _Pdo:
     ttype: int
     fmt: struct.Struct
     entries: list[tuple[int, int]]
+    getters: list[Any]                # each mapped object's current value, in order
     inhibit_s: float = 0.0
     event_s: float = 0.0
     last: bytes | None = None
@@ -140,6 +142,9 @@ class SimulatedMC3001:
         network.subscribe(0, self._on_nmt)
         self._rpdos: dict[int, _Pdo] = {}
         self._tpdos: dict[int, _Pdo] = {}
+        self._synced: list[_Pdo] = []
+        self._events: list[_Pdo] = []
+        self._sync_rpdos: list[_Pdo] = []
         self._late: list[tuple[int, bytes]] = []
         self._straggler: tuple[int, bytes] | None = None
         self._drop_next = False
@@ -406,11 +411,19 @@ class SimulatedMC3001:
             if pdo.valid:
                 pdo.handler = self._rpdo_handler(pdo)
                 self.network.subscribe(pdo.cob, pdo.handler)
+        # what each SYNC and each received frame must look at, sorted out once: the cycle
+        # of an in-process study runs through here three times per drive
+        valid = [p for p in self._tpdos.values() if p.valid]
+        self._synced = [p for p in valid if p.ttype <= 240]
+        self._events = [p for p in valid if p.ttype >= 254]
+        self._sync_rpdos = [p for p in self._rpdos.values() if p.valid and p.ttype <= 240]
 
     def _pdo(self, comm_base: int, n: int) -> _Pdo:
         comm, mapping = comm_base + n - 1, comm_base + 0x200 + n - 1
         cob = self.value(comm, 1)
-        entries, fmt = [], "<"
+        entries: list[tuple[int, int]] = []
+        getters: list[Any] = []
+        fmt = "<"
         for k in range(1, self.value(mapping, 0) + 1):
             e = self.value(mapping, k)
             index, sub = e >> 16, e >> 8 & 0xFF
@@ -418,8 +431,11 @@ class SimulatedMC3001:
             obj = obj[sub] if hasattr(obj, "subindices") else obj
             entries.append((index, sub))
             fmt += _FORMATS[obj.data_type]
+            reader = self._READERS.get(index)
+            getters.append(functools.partial(reader, self) if reader is not None
+                           else functools.partial(self.value, index, sub))
         pdo = _Pdo(n, cob & 0x7FF, not cob & 0x80000000, self.value(comm, 2),
-                   struct.Struct(fmt), entries)
+                   struct.Struct(fmt), entries, getters)
         if comm_base == 0x1800:
             pdo.inhibit_s = self.value(comm, 3) * 1e-4          # 100 µs units
             pdo.event_s = self.value(comm, 5) * 1e-3
@@ -450,14 +466,11 @@ class SimulatedMC3001:
                 obj = obj[sub] if hasattr(obj, "subindices") else obj
                 self.node.data_store.setdefault(index, {})[sub] = obj.encode_raw(value)
         self.frames_applied += 1
-        self._send_events(time.monotonic())
+        if self._events:
+            self._send_events(time.monotonic())
 
     def _tpdo_data(self, pdo: _Pdo) -> bytes:
-        values = []
-        for index, sub in pdo.entries:
-            reader = self._READERS.get(index)
-            values.append(reader(self) if reader is not None else self.value(index, sub))
-        return pdo.fmt.pack(*values)
+        return pdo.fmt.pack(*[get() for get in pdo.getters])
 
     def _send(self, cob: int, data: bytes) -> None:
         self.network.send_message(cob, data)
@@ -465,11 +478,9 @@ class SimulatedMC3001:
     def _send_events(self, now: float) -> None:
         """Event-driven TPDOs (254/255): on a change (after the inhibit time) or when
         their event timer runs out."""
-        if self.faults.silent or self.nmt_state != _OPERATIONAL:
+        if not self._events or self.faults.silent or self.nmt_state != _OPERATIONAL:
             return
-        for pdo in self._tpdos.values():
-            if not pdo.valid or pdo.ttype < 254:
-                continue
+        for pdo in self._events:
             data = self._tpdo_data(pdo)
             due = pdo.event_s > 0 and now - pdo.sent_at >= pdo.event_s
             if (data != pdo.last and now - pdo.sent_at >= pdo.inhibit_s) or due:
@@ -481,7 +492,7 @@ class SimulatedMC3001:
         with self._lock:
             self._last_sync = time.monotonic()
             self.syncs_seen += 1
-            for pdo in self._rpdos.values():
+            for pdo in self._sync_rpdos:
                 if pdo.pending is not None:
                     data, pdo.pending = pdo.pending, None
                     self._apply_rpdo(pdo, data)
@@ -492,18 +503,17 @@ class SimulatedMC3001:
             return
         with self._lock:
             self._sync_count += 1
-            for pdo in self._tpdos.values():
-                if not pdo.valid:
-                    continue
-                if 1 <= pdo.ttype <= 240:
+            for pdo in self._synced:
+                if pdo.ttype >= 1:
                     if self._sync_count % pdo.ttype == 0:
                         self._send_cyclic(pdo.cob, self._tpdo_data(pdo))
-                elif pdo.ttype == 0:
+                else:                                          # 0: acyclic, on change
                     data = self._tpdo_data(pdo)
                     if data != pdo.last:
                         pdo.last = data
                         self._send_cyclic(pdo.cob, data)
-            self._send_events(time.monotonic())
+            if self._events:
+                self._send_events(time.monotonic())
 
     def _send_cyclic(self, cob: int, data: bytes) -> None:
         f = self.faults
