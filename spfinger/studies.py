@@ -18,7 +18,7 @@ import json
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -26,6 +26,9 @@ from spfinger.kinematics import FingerModel, FingerParams
 from spfinger.kinematics.errors import InputError
 from spfinger.kinematics.fileio import atomic_open, atomic_write_text
 from spfinger.kinematics.frames import PLANE_NAMES as _PLANES
+
+if TYPE_CHECKING:
+    from spfinger.drivers.config import DriveConfig
 
 __all__ = [
     "PAPER_TABLES",
@@ -82,7 +85,7 @@ class Backend:
     channel: str | None = None
     bitrate: int = 250_000
     bus_kwargs: dict[str, Any] = field(default_factory=dict)
-    drives: Any = None
+    drives: DriveConfig | None = None
 
     def describe(self) -> str:
         return self.kind if self.kind == "sim" else f"{self.kind} ({self.interface})"

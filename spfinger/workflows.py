@@ -14,7 +14,7 @@ import contextlib
 import itertools
 from collections.abc import Iterator
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -22,6 +22,9 @@ from spfinger.kinematics import FingerModel, FingerParams
 from spfinger.planners.control import Kinematics
 from spfinger.planners.paths import PLANES, Path
 from spfinger.planners.task import TrialLog, run_path
+
+if TYPE_CHECKING:
+    from spfinger.drivers.config import DriveConfig
 
 __all__ = ["Trial", "camera_rotation", "combine_trials", "film", "open_backend", "run_trial",
            "score_camera_track", "score_trial", "track_in_path_frame", "trajectory_dataset"]
@@ -173,7 +176,8 @@ def open_backend(backend: str, truth: FingerParams, *, interface: str = "synchro
                  channel: str | None = None, bitrate: int = 250_000, period: float = 0.01,
                  bus_kwargs: dict[str, Any] | None = None,
                  limits: np.ndarray | None = None, speed_limits: np.ndarray | None = None,
-                 realtime: bool | None = None, lag_s: Any = None, drives: Any = None
+                 realtime: bool | None = None, lag_s: Any = None,
+                 drives: DriveConfig | None = None
                  ) -> Iterator[tuple[Any, Any]]:
     """The finger to drive, and the simulated finger behind it (None on hardware).
 
