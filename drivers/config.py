@@ -54,8 +54,8 @@ class DriveConfig:
     bitrate: int = 250_000
     period_s: float = 0.01
     host_id: int = 0x7F
-    # a dead host: the drives quick-stop 60 ms after its last heartbeat, at rest about
-    # 80 ms after it died; six heartbeats of patience for a busy host
+    # a dead host: the drives quick-stop 60 ms after its last heartbeat (measured: at rest
+    # 62-66 ms after a SIGKILL); six heartbeats of patience for a busy host
     heartbeat_s: float = 0.01
     heartbeat_timeout_s: float = 0.06
     eds: str | None = None

@@ -159,6 +159,10 @@ class FingerModel:
     """
 
     def __init__(self, params: FingerParams) -> None:
+        if "axes" in params.extra and params.axes_tilted:
+            raise ParameterError(
+                "the axes section tilts joint axes off the drawing; this kinematic model "
+                "assumes the drawn axes (remove or zero the section)", column="axes")
         self.params = params
         self.p = params.to_vector()
         self._unpack(self.p)

@@ -29,6 +29,7 @@ __all__ = [
     "N_PARAMS",
     "PARAM_NAMES",
     "SCHEMA",
+    "SCHEMA_TILTED",
     "VECTOR_NAMES",
     "FingerParams",
     "Registration",
@@ -41,6 +42,9 @@ __all__ = [
 ]
 
 SCHEMA = "spfinger.params/1"
+#: the schema of a file whose ``axes`` section tilts a joint axis: a reader that does not
+#: know the section must refuse such a file rather than drop the tilts
+SCHEMA_TILTED = "spfinger.params/2"
 
 #: Geometry vectors, in the order they appear in the parameter vector.
 VECTOR_NAMES: tuple[str, ...] = ("P2", "P3", "OA", "AB", "AC", "OD", "DF", "DG", "DE", "GH", "GI")
@@ -158,6 +162,15 @@ class FingerParams:
             abduction_ratio=float(p[k + 3]),
         )
 
+    @property
+    def axes_tilted(self) -> bool:
+        """Whether the file's ``axes`` section turns any joint axis off the drawing."""
+        if "axes" not in self.extra:
+            return False
+        from spfinger.kinematics.sections import Axes, parse_section
+
+        return parse_section(Axes, self.extra["axes"]).tilted
+
     def replace(self, **changes: Any) -> FingerParams:
         """A copy with the given fields changed (``dataclasses.replace``)."""
         return replace(self, **changes)
@@ -165,7 +178,7 @@ class FingerParams:
     # -- the file ------------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
         """The parameter-file form (JSON-ready)."""
-        out: dict[str, Any] = {"schema": SCHEMA}
+        out: dict[str, Any] = {"schema": SCHEMA_TILTED if self.axes_tilted else SCHEMA}
         geometry: dict[str, Any] = {v: [float(x) for x in self.vectors[v]] for v in VECTOR_NAMES}
         geometry.update({n: float(self.lengths[n]) for n in LENGTH_NAMES})
         out["geometry"] = geometry
@@ -230,8 +243,9 @@ def params_from_dict(d: Mapping[str, Any], source: str | None = None) -> FingerP
     if not isinstance(d, Mapping):
         raise ParameterError("parameter file must hold a JSON object", source=source)
     schema = d.get("schema")
-    if schema != SCHEMA:
-        raise ParameterError(f"unsupported schema, expected {SCHEMA!r}", source=source,
+    if schema not in (SCHEMA, SCHEMA_TILTED):
+        raise ParameterError(f"unsupported schema, expected {SCHEMA!r} (or "
+                             f"{SCHEMA_TILTED!r} with tilted joint axes)", source=source,
                              column="schema", value=schema)
     geo = _section(d, "geometry", source)
     vectors = {}

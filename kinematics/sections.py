@@ -24,8 +24,8 @@ import numpy as np
 from spfinger.kinematics.errors import ParameterError
 from spfinger.kinematics.params import is_real_number
 
-__all__ = ["SECTIONS", "Backlash", "CameraModel", "Cameras", "DriveModel", "HallError",
-           "Section", "parse_section", "section_of"]
+__all__ = ["AXIS_JOINTS", "SECTIONS", "Axes", "Backlash", "CameraModel", "Cameras",
+           "DriveModel", "HallError", "Section", "parse_section", "section_of"]
 
 
 def _triple(entry: Mapping[str, Any], key: str, where: str, *, lo: float | None = None,
@@ -270,6 +270,61 @@ class Cameras(Section):
         return self.by_plane[plane].R
 
 
+#: the revolute joints an ``axes`` section may tilt, in its order
+AXIS_JOINTS: tuple[str, ...] = ("q1", "q2", "beta", "q3", "q4")
+_MAX_TILT = 0.2     # rad (11°): beyond that it is not a tolerance but another finger
+
+
+@dataclass(frozen=True)
+class Axes(Section):
+    """Joint axes away from the drawing: per revolute joint (q1 about base y; q2, β, q3,
+    q4 about x) two small angles ``(a, b)`` rad that turn the drawn axis ``e`` by
+    ``t = |(a, b)|`` towards ``a·u + b·z`` (``u`` = y for the flexion joints, x for the
+    abduction): ``n = cos t·e + sin t·(a u + b z)/t``. Joints left out are as drawn.
+
+    The kinematic model of this version assumes the drawn axes: a file whose section tilts
+    any axis is refused by :class:`~spfinger.kinematics.FingerModel` (and written with
+    schema ``spfinger.params/2``, so older readers refuse it too); the simulator's truth
+    carries tilts this way (:mod:`spfinger.sim.axes`)."""
+
+    key: ClassVar[str] = "axes"
+    angles: np.ndarray                    # (5, 2) rad, AXIS_JOINTS order
+    info: dict[str, Any] = field(default_factory=dict)
+
+    @classmethod
+    def from_dict(cls, entry: Any) -> Axes:
+        e = _mapping(entry, cls.key)
+        units = e.get("units", "rad")
+        if units != "rad":
+            raise ParameterError("axis angles are in rad", column="axes.units", value=units)
+        angles = np.zeros((len(AXIS_JOINTS), 2))
+        for k, joint in enumerate(AXIS_JOINTS):
+            if joint not in e:
+                continue
+            v = e[joint]
+            if not (isinstance(v, list | tuple) and len(v) == 2
+                    and all(is_real_number(x) and abs(x) <= _MAX_TILT for x in v)):
+                raise ParameterError(f"must be two angles in rad, each within ±{_MAX_TILT}",
+                                     column=f"axes.{joint}", value=v)
+            angles[k] = v
+        return cls(angles, _info(e, {*AXIS_JOINTS, "units"}))
+
+    @property
+    def tilted(self) -> bool:
+        """Whether any axis is off the drawing."""
+        return bool(np.any(self.angles != 0.0))
+
+    def tilt_of(self, joint: str) -> float:
+        """How far (rad) ``joint``'s axis is turned from the drawing."""
+        return float(np.hypot(*self.angles[AXIS_JOINTS.index(joint)]))
+
+    def to_dict(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"units": "rad"}
+        out.update({j: [float(a), float(b)] for j, (a, b) in zip(AXIS_JOINTS, self.angles,
+                                                                   strict=True)})
+        return {**out, **_drop(self.info, {*AXIS_JOINTS, "units"})}
+
+
 def _as_list(v: Any) -> Any:
     return v.tolist() if isinstance(v, np.ndarray) else v
 
@@ -280,7 +335,7 @@ def _drop(d: Mapping[str, Any], keys: set[str]) -> dict[str, Any]:
 
 #: The sections a parameter file may carry, by key.
 SECTIONS: dict[str, type[Section]] = {c.key: c for c in (Backlash, HallError, DriveModel,
-                                                         Cameras)}
+                                                         Cameras, Axes)}
 
 
 S = TypeVar("S", bound=Section)

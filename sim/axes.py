@@ -22,11 +22,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from spfinger.kinematics import FingerModel, FingerParams, LoopClosureError
+from spfinger.kinematics.sections import AXIS_JOINTS, Axes, section_of
 
-__all__ = ["JOINTS", "AxisTilts", "TiltedFinger"]
+__all__ = ["JOINTS", "AxisTilts", "TiltedFinger", "split_axes"]
 
-#: the revolute joints, in the order of :attr:`AxisTilts.angles`
-JOINTS = ("q1", "q2", "beta", "q3", "q4")
+#: the revolute joints, in the order of :attr:`AxisTilts.angles` (the parameter file's
+#: ``axes`` section, :class:`spfinger.kinematics.sections.Axes`, uses the same)
+JOINTS = AXIS_JOINTS
 _X, _Y, _Z = np.eye(3)
 
 
@@ -40,7 +42,8 @@ class AxisTilts:
         (x for the flexion joints, y for the abduction) turned by ``|(a, b)|`` towards
         ``a·u + b·z`` (``u`` = y for the flexion joints, x for the abduction), i.e.
         ``cos t·e + sin t·(a u + b z)/t`` with ``t = |(a, b)|``: to first order ``a`` and
-        ``b`` are the axis' small components along ``u`` and z.
+        ``b`` are the axis' small components along ``u`` and z. The convention of the
+        parameter file's ``axes`` section.
     """
 
     angles: np.ndarray
@@ -48,6 +51,16 @@ class AxisTilts:
     @staticmethod
     def none() -> AxisTilts:
         return AxisTilts(np.zeros((5, 2)))
+
+    @staticmethod
+    def of(params: FingerParams) -> AxisTilts | None:
+        """The tilts a parameter file's ``axes`` section states (None: drawn axes)."""
+        axes = section_of(params, Axes)
+        return None if axes is None or not axes.tilted else AxisTilts(axes.angles.copy())
+
+    def on(self, params: FingerParams) -> FingerParams:
+        """``params`` carrying these tilts in its ``axes`` section (for a truth file)."""
+        return params.replace(extra={**params.extra, "axes": Axes(self.angles).to_dict()})
 
     @staticmethod
     def draw(tilt_rad: float, rng: np.random.Generator,
@@ -105,6 +118,15 @@ def _loop(U: np.ndarray, V: np.ndarray, n: np.ndarray, length: float,
     return near + diff[np.arange(len(k)), k]
 
 
+def split_axes(truth: FingerParams) -> tuple[FingerParams, AxisTilts | None]:
+    """A truth without its ``axes`` section (what the kinematic model can take), and the
+    tilts the section stated (None when it tilts nothing)."""
+    tilts = AxisTilts.of(truth)
+    if "axes" not in truth.extra:
+        return truth, tilts
+    return truth.replace(extra={k: v for k, v in truth.extra.items() if k != "axes"}), tilts
+
+
 class TiltedFinger:
     """The finger's forward kinematics with tilted joint axes (batched numpy).
 
@@ -115,6 +137,7 @@ class TiltedFinger:
     """
 
     def __init__(self, params: FingerParams, tilts: AxisTilts) -> None:
+        params = split_axes(params)[0]
         self.params = params
         self.tilts = tilts
         self._untilted = FingerModel(params)

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from spfinger.kinematics import FingerParams
-from spfinger.sim.axes import AxisTilts, TiltedFinger
+from spfinger.sim.axes import AxisTilts, TiltedFinger, split_axes
 from spfinger.sim.drive import DriveEffects
 from spfinger.sim.finger import SimulatedFinger
 from spfinger.sim.measure import Camera, PointDevice
@@ -154,8 +154,10 @@ def ideal_3d(truth: FingerParams, n: int, seed: int, sigma_mm: float | np.ndarra
     rng = np.random.default_rng(seed)
     M = random_poses(truth.limits if limits is None else limits, n, rng)
     dev = PointDevice.of(truth, 0.0)
+    drawn, stated = split_axes(truth)
+    tilts = tilts if tilts is not None else stated
     if tilts is None:
-        tips = FingerModel(truth).tip_from_motors(M)
+        tips = FingerModel(drawn).tip_from_motors(M)
     else:
         tips = TiltedFinger(truth, tilts).tip_from_motors(M)
     true = tips @ dev.R.T + dev.t

@@ -16,7 +16,7 @@ import numpy as np
 
 from spfinger.drivers.units import FINGER_UNITS, AxisUnits
 from spfinger.kinematics import FingerModel, FingerParams
-from spfinger.sim.axes import AxisTilts, TiltedFinger
+from spfinger.sim.axes import AxisTilts, TiltedFinger, split_axes
 from spfinger.sim.drive import AxisDrive, AxisDynamics, DriveEffects, default_dynamics
 from spfinger.sim.truth import default_truth
 
@@ -55,7 +55,11 @@ class SimulatedFinger:
                  units: Sequence[AxisUnits] = FINGER_UNITS,
                  tilts: AxisTilts | None = None) -> None:
         self.truth = truth if truth is not None else default_truth()
-        self.model = FingerModel(self.truth)
+        # a truth file may tilt its joint axes (its axes section): the kinematic model
+        # takes the drawn geometry, the simulator's own FK the tilts
+        drawn, stated = split_axes(self.truth)
+        tilts = tilts if tilts is not None else stated
+        self.model = FingerModel(drawn)
         self.tips_model: FingerModel | TiltedFinger = (
             self.model if tilts is None else TiltedFinger(self.truth, tilts))
         self.effects = effects if effects is not None else DriveEffects()

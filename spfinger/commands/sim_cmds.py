@@ -172,10 +172,14 @@ def run(args: argparse.Namespace) -> int:
     if args.axis_tilt_deg:
         from spfinger.sim.axes import AxisTilts
 
+        if truth.axes_tilted:
+            raise InputError("the truth file tilts its joint axes already (its axes "
+                             "section)", column="--axis-tilt-deg", value=args.axis_tilt_deg)
         # a stream of its own: the poses and the noise stay those of the untilted set
         tilts = AxisTilts.draw(math.radians(args.axis_tilt_deg),
                                np.random.default_rng([args.seed, 16]))
-    finger = SimulatedFinger(truth, effects=effects, seed=args.seed, tilts=tilts)
+        truth = tilts.on(truth)           # --truth-out then keeps them (schema /2)
+    finger = SimulatedFinger(truth, effects=effects, seed=args.seed)
     samples = collect_static(finger, targets, repeats=args.repeats, approach=args.approach)
     extra = {"pose": samples.pose}
     if args.approach != "direct":
@@ -188,8 +192,8 @@ def run(args: argparse.Namespace) -> int:
         "seed": args.seed, "drive_effects": {k: bool(v) for k, v in vars(effects).items()},
         "truth_sha256": truth_hash,
     }
-    if tilts is not None:
-        meta["axis_tilt_deg"] = args.axis_tilt_deg
+    if truth.axes_tilted:
+        meta["axis_tilt_deg"] = args.axis_tilt_deg or "from the truth file"
     if args.kind == "3d":
         sigma = 0.1 if args.noise_mm is None else args.noise_mm
         device = PointDevice.of(truth, sigma)
@@ -235,6 +239,9 @@ def _run_trajectory(args: argparse.Namespace) -> int:
             raise InputError("goes with --video (the lens of the filmed trajectory)",
                              column=flag, value=value)
     truth, truth_desc = resolve_truth(args.truth, args.truth_seed)
+    if truth.axes_tilted:
+        raise InputError("tilted axes are simulated for static sets only",
+                         source=args.truth, column="axes")
     params = params_or_nominal(args.params)
     path = paper_path(args.path, args.plane)
     speed = args.speed or paper_speed(args.plane, args.path)

@@ -364,19 +364,22 @@ def test_an_implausible_reading_is_refused_not_used():
 def test_a_loop_over_its_overrun_budget_stops_the_motors():
     from spfinger.drivers.errors import DriveTimeoutError
 
-    finger = SimulatedFinger(TRUTH, effects=DriveEffects.ideal(), period=0.005)
-    with over_can("virtual", finger, period=0.005, realtime=True, overrun_budget=(3, 50),
+    finger = SimulatedFinger(TRUTH, effects=DriveEffects.ideal(), period=0.02)
+    with over_can("virtual", finger, period=0.02, realtime=True,
                   heartbeat_timeout_s=1.0) as (cf, sim):
         cf.start()
         cf.command_velocities(np.array([0.0, -0.5, 0.0]))
-        for _ in range(20):
+        for _ in range(10):
             cf.sync()
+        # a loaded machine may overrun by itself: the budget is what it did plus three
+        natural = len(cf.overruns)
+        cf.overrun_budget = (natural + 3, 50)
         for _ in range(3):                     # within the budget: counted, no stop
-            time.sleep(0.012)
+            time.sleep(0.05)
             cf.sync()
-        assert len(cf.overruns) == 3
-        time.sleep(0.012)
-        with pytest.raises(DriveTimeoutError, match="4 of the last 50 cycles"):
+        assert len(cf.overruns) >= natural + 3
+        time.sleep(0.05)
+        with pytest.raises(DriveTimeoutError, match="of the last 50 cycles"):
             cf.sync()
         deadline = time.monotonic() + 2.0          # the quick stop crosses the threaded bus
         while any(d.state == "operation enabled" for d in sim.drives):

@@ -89,3 +89,45 @@ def test_a_calibrated_file_is_read_back_by_every_owner(tmp_path):
     assert isinstance(section_of(back, HallError), HallError)
     cams = section_of(back, Cameras)
     assert isinstance(cams, Cameras) and cams.rotation("flexion").shape == (3, 3)
+
+
+def test_axes_section_round_trip_schema_and_the_model_refusing_tilts(tmp_path):
+    from spfinger.kinematics import FingerModel
+    from spfinger.kinematics.params import SCHEMA, SCHEMA_TILTED
+    from spfinger.kinematics.sections import Axes, section_of
+
+    p = nominal_params()
+    # a file without the section means what it always meant
+    save_params(p, tmp_path / "plain.json")
+    assert json.loads((tmp_path / "plain.json").read_text())["schema"] == SCHEMA
+    zero = p.replace(extra={**p.extra, "axes": {"q3": [0.0, 0.0]}})
+    FingerModel(zero)                                   # all drawn: accepted, schema /1
+    assert zero.to_dict()["schema"] == SCHEMA
+    tilted = p.replace(extra={**p.extra, "axes": {"units": "rad", "q2": [0.01, -0.005],
+                                                  "beta": [0.0, 0.02]}})
+    save_params(tilted, tmp_path / "t.json")
+    d = json.loads((tmp_path / "t.json").read_text())
+    assert d["schema"] == SCHEMA_TILTED             # older readers refuse, not drop, it
+    back = section_of(load_params(tmp_path / "t.json"), Axes)
+    assert back is not None and back.tilted
+    np.testing.assert_array_equal(back.angles[1], [0.01, -0.005])
+    np.testing.assert_array_equal(back.angles[0], [0.0, 0.0])          # q1 left out
+    assert back.tilt_of("beta") == pytest.approx(0.02)
+    with pytest.raises(ParameterError, match="assumes the drawn axes"):
+        FingerModel(load_params(tmp_path / "t.json"))
+
+
+@pytest.mark.parametrize("entry, needle", [
+    ({"q2": [0.5, 0.0]}, "axes.q2"),
+    ({"q2": [0.01]}, "axes.q2"),
+    ({"q2": ["a", 0.0]}, "axes.q2"),
+    ({"units": "deg", "q2": [1.0, 0.0]}, "axes.units"),
+])
+def test_a_bad_axes_section_is_refused_on_load(tmp_path, entry, needle):
+    p = nominal_params()
+    d = p.to_dict()
+    d["axes"] = entry
+    f = tmp_path / "p.json"
+    f.write_text(json.dumps(d))
+    with pytest.raises(ParameterError, match=needle.replace(".", r"\.")):
+        load_params(f)

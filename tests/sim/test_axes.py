@@ -73,3 +73,24 @@ def test_datasets_and_the_simulated_finger_carry_the_tilts():
     dev_true = TiltedFinger(TRUTH, tilts)
     assert trues.shape == (5, 3) and Ms.shape == (5, 3)
     assert dev_true.tip_from_motors(Ms[0]).shape == (3,)
+
+
+def test_a_truth_file_carries_its_tilts_to_the_simulator(tmp_path, capsys):
+    from spfinger.cli import main
+    from spfinger.kinematics import load_params
+    from spfinger.kinematics.fileio import read_table
+
+    truth, a, b = tmp_path / "t.json", tmp_path / "a.csv", tmp_path / "b.csv"
+    base = ["simulate", "--kind", "3d", "--poses", "15", "--ideal", "--seed", "2"]
+    assert main([*base, "--axis-tilt-deg", "1", "--truth-out", str(truth), "--out",
+                 str(a)]) == 0
+    saved = load_params(truth)
+    assert saved.axes_tilted and AxisTilts.of(saved) is not None
+    # the saved truth, given back, makes the same measurements
+    assert main([*base, "--truth", str(truth), "--out", str(b)]) == 0
+    np.testing.assert_allclose(read_table(str(a), ("x", "y", "z"))["x"],
+                               read_table(str(b), ("x", "y", "z"))["x"], atol=1e-12)
+    capsys.readouterr()
+    assert main([*base, "--truth", str(truth), "--axis-tilt-deg", "1", "--out",
+                 str(tmp_path / "c.csv")]) == 1
+    assert "tilts its joint axes already" in capsys.readouterr().err
