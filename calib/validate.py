@@ -63,8 +63,10 @@ def fit_variants(problem: CalibrationProblem, z_cal: np.ndarray | None = None,
     (a z of ``problem``) is given."""
     none_free = problem.with_free(np.zeros_like(problem.free))
     z_nom = none_free.initial()
+    # a baseline: a nominal far from the finger may not close every measured pose, which
+    # the scores count apart (``unclosable``) instead of failing the calibration
     z_reg = identify(none_free, z_nom, max_rms_sigma=None, box_warning=False,
-                     tol=FOLD_TOL).z
+                     tol=FOLD_TOL, partial=True).z
     if z_cal is None:
         z_cal = identify(problem, **fit_options).z  # type: ignore[arg-type]
     return {"nominal": (none_free, z_nom), "registration_only": (none_free, z_reg),

@@ -29,3 +29,21 @@ def test_far_nominal_converges_near_the_close_one(truth):
     # a nominal that matches its tolerances keeps them
     assert close.summary["fit"]["prior_scale"] == 1
     assert not any("widened" in w for w in close.summary["fit"]["warnings"])
+
+
+def test_a_nominal_that_cannot_close_a_measured_pose_still_calibrates():
+    """The registration-only baseline lives at the nominal: a far nominal whose loop 2
+    cannot close an extreme measured pose used to fail the whole calibration there; the
+    baseline now counts that pose apart and the calibration goes on."""
+    from spfinger.kinematics import FingerModel
+
+    truth = draw_truth(seed=101)
+    ds, _ = quick_3d(truth, 60, 1, sigma=0.1)
+    nominal = far_nominal(1)
+    ev = FingerModel(nominal).evaluate(ds.motors, on_fail="mask")
+    assert (ev.failed_loop > 0).any()                  # the case: a pose the nominal locks
+    res = calibrate([ds], nominal, CalibrationOptions(folds=0))
+    close = calibrate([ds], NOM, CalibrationOptions(folds=0))
+    assert heldout_rms(res, truth) <= 1.2 * heldout_rms(close, truth)
+    base = res.summary["train"]["registration_only"]
+    assert base.get("unclosable", 0) >= 1
