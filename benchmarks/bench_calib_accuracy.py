@@ -136,7 +136,12 @@ def _stats(label, ratios, failures, limit):
 def real_rows(seeds: int) -> None:
     from spfinger.calib.design import design_poses
     from spfinger.calib.errors import CalibrationError
-    from spfinger.calib.priors import PARAMETER_GROUPS, Priors, refit_free
+    from spfinger.calib.priors import (
+        PARAMETER_GROUPS,
+        Priors,
+        refit_free,
+        with_calibration_sigma,
+    )
     from spfinger.kinematics import FingerModel
     from spfinger.kinematics.params import PARAM_NAMES
     from spfinger.sim.measure import PointDevice
@@ -201,7 +206,8 @@ def real_rows(seeds: int) -> None:
         dev = PointDevice.of(moved, 0.0)
         P = FingerModel(moved).tip_from_motors(M) @ dev.R.T + dev.t + \
             np.random.default_rng(5).normal(size=(10, 3)) * 0.1
-        ten = Dataset("3d", M, P, None, {}, "ten", {}, "")
+        # as `calibrate NEW.csv --from CAL.json` does: no σ column, the calibration's σ
+        ten = with_calibration_sigma(cal, Dataset("3d", M, P, None, {}, "ten", {}, ""))
         free = refit_free(cal, only)
         refit = calibrate([ten], cal, CalibrationOptions(folds=0, priors=priors, free=free))
         rz.append(_heldout(refit, moved) / _heldout(_fit(_set(moved, 60, 3)), moved))

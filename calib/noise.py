@@ -288,7 +288,7 @@ def estimate_noise(datasets: list[Dataset], fit: FitFunction, *,
                 f"by the residuals (s/σ = {ratio[k]:.2f} over {redundancy[k]:.0f} degrees of "
                 f"freedom); the estimate {_sigma_text(sig[k], per_axis[k])} was used")
         else:
-            source = "stated" if stated[k] else "estimated"
+            source = d.meta.get("sigma_from", "stated") if stated[k] else "estimated"
         report.append({
             "source": d.source, "sigma": [float(v) for v in (sk if per_axis[k] else sk[:1])],
             "per_axis": per_axis[k], "from": source,

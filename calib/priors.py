@@ -24,7 +24,7 @@ from spfinger.kinematics.fileio import read_json
 from spfinger.kinematics.params import LENGTH_NAMES, PARAM_NAMES, VECTOR_NAMES, is_real_number
 
 __all__ = ["PARAMETER_GROUPS", "Priors", "calibration_covariance", "parameter_names",
-           "refit_free"]
+           "refit_free", "with_calibration_sigma"]
 
 #: names ``--only`` takes for groups of parameters
 PARAMETER_GROUPS = {
@@ -191,3 +191,28 @@ def refit_free(params: object, only: list[str]) -> list[str]:
     found = calibration_covariance(params)
     calibrated = found[0] if found else []
     return [n for n in PARAM_NAMES if n in calibrated or n in only]
+
+
+def with_calibration_sigma(params: object, dataset: object) -> object:
+    """A 3-D dataset that states no σ, given the σ the calibration in ``params`` used for
+    its one 3-D device (a refit after a re-zero measures with the same device: its noise
+    is known far better from the calibration's hundreds of residuals than from a few
+    poses). Unchanged when the dataset has a σ, is a camera set, or the calibration had
+    more than one device (which one is this?). The noise stage still checks the σ against
+    the residuals and says where it came from."""
+    import dataclasses
+
+    if getattr(dataset, "sigma", None) is not None or getattr(dataset, "kind", "") != "3d":
+        return dataset
+    noise = (getattr(params, "extra", {}).get("calibration") or {}).get("noise") or []
+    if len(noise) != 1 or not isinstance(noise[0], dict):
+        return dataset
+    sigma = noise[0].get("sigma")
+    if not (isinstance(sigma, list) and len(sigma) in (1, 3)
+            and all(is_real_number(v) and v > 0 for v in sigma)):
+        return dataset
+    n = len(dataset.points)  # type: ignore[attr-defined]
+    s = np.tile(np.asarray(sigma, float), (n, 3 // len(sigma)))
+    meta = {**dataset.meta, "sigma_from": "the calibration refitted"}  # type: ignore[attr-defined]
+    return dataclasses.replace(dataset, sigma=s if len(sigma) == 3 else s[:, 0],  # type: ignore[type-var]
+                               meta=meta)

@@ -162,7 +162,12 @@ def run_calibrate(args: argparse.Namespace) -> int:
     from spfinger.calib.datasets import load_dataset
     from spfinger.calib.export import export_params
     from spfinger.calib.pipeline import CalibrationOptions, calibrate
-    from spfinger.calib.priors import Priors, parameter_names, refit_free
+    from spfinger.calib.priors import (
+        Priors,
+        parameter_names,
+        refit_free,
+        with_calibration_sigma,
+    )
     from spfinger.calib.report import summary_table, write_report
     from spfinger.kinematics.errors import InputError
     from spfinger.kinematics.fileio import staged_outputs
@@ -181,6 +186,7 @@ def run_calibrate(args: argparse.Namespace) -> int:
     if args.from_cal:
         priors = Priors.from_calibration(nominal, only or [], priors)
         free = refit_free(nominal, only or [])
+        data = [with_calibration_sigma(nominal, d) for d in data]
     opts = CalibrationOptions(
         loss=args.loss, f_scale=args.f_scale, use_prior=not args.no_prior, priors=priors,
         min_information=args.min_information, folds=args.folds, validation=val,

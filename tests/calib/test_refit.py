@@ -126,3 +126,27 @@ def test_a_correlated_prior_whitens_its_rows(calibrated):
     order = np.argsort(idx)          # z follows PARAM_NAMES order
     np.testing.assert_allclose(prior @ prior, z[:3] @ np.linalg.inv(
         pri.cov[np.ix_(idx[order], idx[order])]) @ z[:3], rtol=1e-8)
+
+
+def test_a_refit_without_a_sigma_takes_the_calibrations(calibrated):
+    """Ten poses cannot estimate the device's σ well (about 13 degrees of freedom: 20 %
+    off as a rule); the calibration refitted knows it from its hundreds of residuals."""
+    from spfinger.calib.priors import with_calibration_sigma
+
+    truth, cal = calibrated
+    cal_sigma = cal.extra["calibration"]["noise"][0]["sigma"]
+    ten = dataclasses.replace(quick_3d(truth, 10, 2)[0], sigma=None)
+    given = with_calibration_sigma(cal, ten)
+    assert given.sigma is not None and np.allclose(given.sigma, cal_sigma[0])
+    assert given.meta["sigma_from"] == "the calibration refitted"
+    # a stated σ, a camera set, a calibration of two devices: left alone
+    stated = dataclasses.replace(ten, sigma=np.full(10, 0.2))
+    assert with_calibration_sigma(cal, stated) is stated
+    assert with_calibration_sigma(cal, dataclasses.replace(ten, kind="planar")).sigma is None
+    two = cal.replace(extra={**cal.extra, "calibration": {
+        **cal.extra["calibration"], "noise": [*cal.extra["calibration"]["noise"]] * 2}})
+    assert with_calibration_sigma(two, ten).sigma is None
+    only = list(PARAMETER_GROUPS["offsets"])
+    refit = calibrate([given], cal, CalibrationOptions(
+        folds=0, priors=Priors.from_calibration(cal, only), free=refit_free(cal, only)))
+    assert refit.summary["noise"]["datasets"][0]["from"] == "the calibration refitted"
