@@ -13,15 +13,21 @@ on the weakly observable directions and makes the printed Cramér–Rao floor co
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from spfinger.kinematics.errors import InputError
 from spfinger.kinematics.fileio import read_json
 from spfinger.kinematics.params import LENGTH_NAMES, PARAM_NAMES, VECTOR_NAMES, is_real_number
+
+if TYPE_CHECKING:
+    from spfinger.calib.datasets import Dataset
+    from spfinger.kinematics import FingerParams
 
 __all__ = ["PARAMETER_GROUPS", "Priors", "calibration_covariance", "parameter_names",
            "refit_free", "with_calibration_sigma"]
@@ -193,26 +199,22 @@ def refit_free(params: object, only: list[str]) -> list[str]:
     return [n for n in PARAM_NAMES if n in calibrated or n in only]
 
 
-def with_calibration_sigma(params: object, dataset: object) -> object:
+def with_calibration_sigma(params: FingerParams, dataset: Dataset) -> Dataset:
     """A 3-D dataset that states no σ, given the σ the calibration in ``params`` used for
     its one 3-D device (a refit after a re-zero measures with the same device: its noise
     is known far better from the calibration's hundreds of residuals than from a few
     poses). Unchanged when the dataset has a σ, is a camera set, or the calibration had
     more than one device (which one is this?). The noise stage still checks the σ against
     the residuals and says where it came from."""
-    import dataclasses
-
-    if getattr(dataset, "sigma", None) is not None or getattr(dataset, "kind", "") != "3d":
+    if dataset.sigma is not None or dataset.kind != "3d":
         return dataset
-    noise = (getattr(params, "extra", {}).get("calibration") or {}).get("noise") or []
+    noise = (params.extra.get("calibration") or {}).get("noise") or []
     if len(noise) != 1 or not isinstance(noise[0], dict):
         return dataset
     sigma = noise[0].get("sigma")
     if not (isinstance(sigma, list) and len(sigma) in (1, 3)
             and all(is_real_number(v) and v > 0 for v in sigma)):
         return dataset
-    n = len(dataset.points)  # type: ignore[attr-defined]
-    s = np.tile(np.asarray(sigma, float), (n, 3 // len(sigma)))
-    meta = {**dataset.meta, "sigma_from": "the calibration refitted"}  # type: ignore[attr-defined]
-    return dataclasses.replace(dataset, sigma=s if len(sigma) == 3 else s[:, 0],  # type: ignore[type-var]
-                               meta=meta)
+    s = np.tile(np.asarray(sigma, float), (len(dataset), 3 // len(sigma)))
+    meta = {**dataset.meta, "sigma_from": "the calibration refitted"}
+    return dataclasses.replace(dataset, sigma=s if len(sigma) == 3 else s[:, 0], meta=meta)
