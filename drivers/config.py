@@ -23,7 +23,6 @@ Example (every key optional)::
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field, replace
 from fractions import Fraction
 from typing import Any
@@ -89,9 +88,10 @@ def factor_group(units: AxisUnits) -> dict[int, tuple[int, int]]:
 def _number(source: str, key: str, value: Any, lo: float, hi: float,
             integer: bool = False) -> Any:
     from spfinger.kinematics.errors import InputError
+    from spfinger.kinematics.fileio import is_real_number
 
-    ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(
-        value) and lo <= value <= hi and (not integer or float(value).is_integer())
+    ok = is_real_number(value) and lo <= value <= hi and (
+        not integer or float(value).is_integer())
     if not ok:
         kind = "a whole number" if integer else "a number"
         raise InputError(f"must be {kind} in {lo:g}..{hi:g}", source=source, column=key,

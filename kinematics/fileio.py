@@ -23,6 +23,7 @@ __all__ = [
     "atomic_open",
     "atomic_write_bytes",
     "atomic_write_text",
+    "is_real_number",
     "number_from_cell",
     "read_json",
     "read_table",
@@ -379,6 +380,13 @@ def read_table(path: str | os.PathLike[str], required: tuple[str, ...],
                                  value=cell) from None
         out[col] = values
     return out
+
+
+def is_real_number(value: Any) -> bool:
+    """Whether a parsed JSON/YAML value is a finite number (an int or float, not a bool,
+    not a string): the test every numeric entry of spfinger's files passes."""
+    return isinstance(value, int | float) and not isinstance(value, bool) \
+        and math.isfinite(value)
 
 
 def number_from_cell(cell: str, *, decimal_comma: bool = False) -> float:

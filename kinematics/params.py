@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from spfinger.kinematics.errors import InputError, ParameterError
-from spfinger.kinematics.fileio import atomic_write_text
+from spfinger.kinematics.fileio import atomic_write_text, is_real_number
 
 __all__ = [
     "LENGTH_NAMES",
@@ -197,13 +197,6 @@ class FingerParams:
             if key not in out:
                 out[key] = value
         return out
-
-
-def is_real_number(value: Any) -> bool:
-    """Whether a parsed JSON/YAML value is a finite number (an int or float, not a bool,
-    not a string): the test every numeric entry of spfinger's files passes."""
-    return isinstance(value, int | float) and not isinstance(value, bool) \
-        and math.isfinite(value)
 
 
 def _finite_array(value: Any, shape: tuple[int, ...], key: str, source: str | None) -> np.ndarray:
