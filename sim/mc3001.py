@@ -214,7 +214,16 @@ class SimulatedMC3001:
         self._guard_toggle = 0
         self._last_sync: float | None = None
         self._sync_count = 0
+        self._refresh_watches()
         self._rebuild_pdos()
+
+    def _refresh_watches(self) -> None:
+        """The guarding life time and the SYNC watch, s (0: not armed), from 0x100C,
+        0x100D and 0x1006: read when written, not on every tick of the watch thread."""
+        self._life_s = self.value(0x100C) * self.value(0x100D) * 1e-3
+        period = self.value(0x1006) * 1e-6
+        self._sync_watch_s = (max(SYNC_WATCH_PERIODS * period, SYNC_WATCH_MIN_S)
+                              if period > 0 else 0.0)
 
     # -- object values ---------------------------------------------------------------------
     def value(self, index: int, subindex: int = 0) -> int:
@@ -349,8 +358,10 @@ class SimulatedMC3001:
             self._rebuild_pdos()
         elif index in (OD.SOFTWARE_LIMITS, 0x608F, 0x6091, 0x6092, OD.ABORT_CONNECTION):
             self._refresh_application()
-        elif index == 0x100C or index == 0x100D:
-            self._guard_seen = None
+        elif index in (0x100C, 0x100D, 0x1006):
+            if index != 0x1006:
+                self._guard_seen = None
+            self._refresh_watches()
 
     # -- PDO configuration -----------------------------------------------------------------
     def _check_pdo_write(self, index: int, subindex: int, value: int) -> None:
@@ -721,13 +732,12 @@ class SimulatedMC3001:
                 and now - self.last_heartbeat > self.watch_timeout:
             self.last_heartbeat = None          # one event per loss; a new heartbeat re-arms
             self._connection_lost(0x8130)       # heartbeat (life guard) error
-        life = self.value(0x100C) * self.value(0x100D) * 1e-3
+        life = self._life_s
         if life > 0 and self._guard_seen is not None and now - self._guard_seen > life:
             self._guard_seen = None
             self._connection_lost(0x8130)
-        period = self.value(0x1006) * 1e-6
-        if period > 0 and self._last_sync is not None \
-                and now - self._last_sync > max(SYNC_WATCH_PERIODS * period, SYNC_WATCH_MIN_S):
+        if self._sync_watch_s > 0 and self._last_sync is not None \
+                and now - self._last_sync > self._sync_watch_s:
             self._last_sync = None
             self._connection_lost(0x8100)       # communication: SYNC lost
         with self._lock:
@@ -736,11 +746,8 @@ class SimulatedMC3001:
     def shortest_watch(self) -> float | None:
         """The shortest armed watch time, s (None: nothing armed)."""
         times = [self.watch_timeout] if self.watch_host is not None else []
-        life = self.value(0x100C) * self.value(0x100D) * 1e-3
-        period = self.value(0x1006) * 1e-6
-        sync = max(SYNC_WATCH_PERIODS * period, SYNC_WATCH_MIN_S) if period > 0 else 0.0
-        times += [t for t in (life, sync) if t > 0]
-        times += [p.event_s for p in self._tpdos.values() if p.valid and p.event_s > 0]
+        times += [t for t in (self._life_s, self._sync_watch_s) if t > 0]
+        times += [p.event_s for p in self._events if p.event_s > 0]
         return min(times) if times else None
 
     def close(self) -> None:
