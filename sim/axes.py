@@ -152,16 +152,21 @@ class TiltedFinger:
         self.o = np.asarray(params.offsets, float)
         self.r = float(params.abduction_ratio)
 
+    def _slider_ends(self, M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The two rods' slider ends (n, 3) in the base frame: P2, P3 moved along z."""
+        S2 = np.repeat(self.P2[None, :], len(M), 0)
+        S2[:, 2] += M[:, 1] - self.o[1]
+        S3 = np.repeat(self.P3[None, :], len(M), 0)
+        S3[:, 2] += M[:, 2] - self.o[2]
+        return S2, S3
+
     def joints_from_motors(self, motors: np.ndarray) -> np.ndarray:
         """Joints (n, 5) ``q1, q2, q3, q4, β`` rad from motors (n, 3)."""
         M = np.atleast_2d(np.asarray(motors, float))
         near = self._untilted.joints_from_motors(M).reshape(-1, 5)
         n = self.n
         q1 = self.r * (M[:, 0] - self.o[0])
-        S2 = np.repeat(self.P2[None, :], len(M), 0)
-        S2[:, 2] += M[:, 1] - self.o[1]
-        S3 = np.repeat(self.P3[None, :], len(M), 0)
-        S3[:, 2] += M[:, 2] - self.o[2]
+        S2, S3 = self._slider_ends(M)
         # loop 1, in the frame that abducts with q1: the slider end to A on the proximal
         U1 = _turn(n["q1"], -q1, S2)
         q2 = _loop(U1, self.OA, n["q2"], self.l2, near[:, 1], 1)
@@ -193,10 +198,7 @@ class TiltedFinger:
         Q = self.joints_from_motors(M)
         q1, q2, q3, q4, beta = Q.T
         n = self.n
-        S2 = np.repeat(self.P2[None, :], len(M), 0)
-        S2[:, 2] += M[:, 1] - self.o[1]
-        S3 = np.repeat(self.P3[None, :], len(M), 0)
-        S3[:, 2] += M[:, 2] - self.o[2]
+        S2, S3 = self._slider_ends(M)
         # every point in the base frame, built up the chain
         def base(v_prox: np.ndarray) -> np.ndarray:
             return _turn(n["q1"], q1, _turn(n["q2"], q2, v_prox))
