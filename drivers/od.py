@@ -49,9 +49,12 @@ class OD:
     SUPPORTED_MODES = 0x6502
     DEVICE_TYPE = 0x1000
     ERROR_REGISTER = 0x1001
+    ERROR_HISTORY = 0x1003            # sub 0: number of errors (write 0 to clear)
+    SYNC_COB_ID = 0x1005
     CYCLE_PERIOD = 0x1006             # communication cycle period, µs
     GUARD_TIME = 0x100C
     LIFE_TIME_FACTOR = 0x100D
+    EMCY_COB_ID = 0x1014
     IDENTITY = 0x1018                 # 1 vendor, 2 product, 3 revision, 4 serial
     ERROR_CODE = 0x603F
     QUICK_STOP_OPTION = 0x605A

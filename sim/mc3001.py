@@ -53,6 +53,7 @@ __all__ = ["SYNC_WATCH_PERIODS", "Faults", "SimulatedMC3001"]
 
 _PRE, _OPERATIONAL, _STOPPED = 127, 5, 4
 _SUPPORTED_MODES = {1, 3, 6, 8, 9}
+_FACTOR_GROUP = (OD.ENCODER_RESOLUTION, OD.GEAR_RATIO, OD.FEED_CONSTANT)
 _HOMING_METHODS = {35, 37, -1, -2}
 _QUICK_STOP_OPTIONS = {2, 6}
 #: a SYNC missing for this many communication cycle periods (0x1006), and at least
@@ -220,8 +221,8 @@ class SimulatedMC3001:
     def _refresh_watches(self) -> None:
         """The guarding life time and the SYNC watch, s (0: not armed), from 0x100C,
         0x100D and 0x1006: read when written, not on every tick of the watch thread."""
-        self._life_s = self.value(0x100C) * self.value(0x100D) * 1e-3
-        period = self.value(0x1006) * 1e-6
+        self._life_s = self.value(OD.GUARD_TIME) * self.value(OD.LIFE_TIME_FACTOR) * 1e-3
+        period = self.value(OD.CYCLE_PERIOD) * 1e-6
         self._sync_watch_s = (max(SYNC_WATCH_PERIODS * period, SYNC_WATCH_MIN_S)
                               if period > 0 else 0.0)
 
@@ -239,9 +240,9 @@ class SimulatedMC3001:
         self.position_limits = (lo, hi)
         # increments per user unit (CiA 402 factor group): encoder increments per motor
         # revolution x motor revolutions per shaft revolution / feed per shaft revolution
-        res = Fraction(self.value(0x608F, 1), self.value(0x608F, 2))
-        gear = Fraction(self.value(0x6091, 1), self.value(0x6091, 2))
-        feed = Fraction(self.value(0x6092, 1), self.value(0x6092, 2))
+        res = Fraction(self.value(OD.ENCODER_RESOLUTION, 1), self.value(OD.ENCODER_RESOLUTION, 2))
+        gear = Fraction(self.value(OD.GEAR_RATIO, 1), self.value(OD.GEAR_RATIO, 2))
+        feed = Fraction(self.value(OD.FEED_CONSTANT, 1), self.value(OD.FEED_CONSTANT, 2))
         self.factor = float(res * gear / feed)
         self.abort_option = self.value(OD.ABORT_CONNECTION)
 
@@ -285,11 +286,11 @@ class SimulatedMC3001:
             return self.mode
         if index == OD.VELOCITY_ACTUAL:
             return int(round(self.axis.v * self.units.counts_per_unit / self.factor))
-        if index == 0x1001:
+        if index == OD.ERROR_REGISTER:
             return self.error_register
-        if index == 0x603F:
+        if index == OD.ERROR_CODE:
             return self.error_code
-        if index == 0x1003:
+        if index == OD.ERROR_HISTORY:
             return len(self._history) if subindex == 0 else (
                 self._history[subindex - 1] if subindex <= len(self._history) else 0)
         return None
@@ -317,19 +318,19 @@ class SimulatedMC3001:
         with self._lock:
             if 0x1400 <= index <= 0x1BFF:
                 self._check_pdo_write(index, subindex, value)
-            elif index == 0x1003:
+            elif index == OD.ERROR_HISTORY:
                 if value != 0:
                     raise SdoAbortedError(ABORT.VALUE_RANGE)
                 self._history.clear()
-            elif index == 0x1005 and value & 0x7FFFFFFF != 0x80:
+            elif index == OD.SYNC_COB_ID and value & 0x7FFFFFFF != 0x80:
                 raise SdoAbortedError(ABORT.VALUE_RANGE)      # SYNC consumer on 0x80 only
-            elif index in (0x608F, 0x6091, 0x6092) and value == 0:
+            elif index in _FACTOR_GROUP and value == 0:
                 raise SdoAbortedError(ABORT.VALUE_RANGE)
             elif index == OD.MODES and value not in _SUPPORTED_MODES:
                 raise SdoAbortedError(ABORT.VALUE_RANGE)
-            elif index == 0x6098 and value not in _HOMING_METHODS:
+            elif index == OD.HOMING_METHOD and value not in _HOMING_METHODS:
                 raise SdoAbortedError(ABORT.VALUE_RANGE)
-            elif index == 0x605A and value not in _QUICK_STOP_OPTIONS:
+            elif index == OD.QUICK_STOP_OPTION and value not in _QUICK_STOP_OPTIONS:
                 raise SdoAbortedError(ABORT.VALUE_RANGE)
             elif index == OD.CONSUMER_HEARTBEAT and subindex == 1:
                 self._watch(value >> 16 & 0x7F, (value & 0xFFFF) / 1000.0)
@@ -356,10 +357,10 @@ class SimulatedMC3001:
         """After canopen stored a write: rebuild what depends on it."""
         if 0x1400 <= index <= 0x1BFF:
             self._rebuild_pdos()
-        elif index in (OD.SOFTWARE_LIMITS, 0x608F, 0x6091, 0x6092, OD.ABORT_CONNECTION):
+        elif index in (OD.SOFTWARE_LIMITS, *_FACTOR_GROUP, OD.ABORT_CONNECTION):
             self._refresh_application()
-        elif index in (0x100C, 0x100D, 0x1006):
-            if index != 0x1006:
+        elif index in (OD.GUARD_TIME, OD.LIFE_TIME_FACTOR, OD.CYCLE_PERIOD):
+            if index != OD.CYCLE_PERIOD:
                 self._guard_seen = None
             self._refresh_watches()
 
@@ -603,7 +604,7 @@ class SimulatedMC3001:
         """Before a physics step: hand the command to the motor."""
         with self._lock:
             if self.state == "quick stop active" and abs(self.axis.v) < 1e-12 \
-                    and self.value(0x605A) == 2:
+                    and self.value(OD.QUICK_STOP_OPTION) == 2:
                 self.state = "switch on disabled"      # option 2: stopped, then disabled
             if self.state == "fault reaction active" and abs(self.axis.v) < 1e-12:
                 self.state = "fault"                                   # 14
@@ -639,12 +640,12 @@ class SimulatedMC3001:
         if self._homing != "running":
             self.axis.command_velocity(0.0)
             return
-        method = self.value(0x6098)
+        method = self.value(OD.HOMING_METHOD)
         here = self.units.to_counts(self.axis.feedback())
         if method in (35, 37):
             self._home_at(here)
             return
-        speed = self.value(0x6099, 1) * self.factor / self.units.counts_per_unit
+        speed = self.value(OD.HOMING_SPEEDS, 1) * self.factor / self.units.counts_per_unit
         if abs(self.axis.v) < 0.05 * speed:
             self._stall += 1
         else:
@@ -656,13 +657,13 @@ class SimulatedMC3001:
 
     def _home_at(self, increments: int) -> None:
         """The current position becomes the home offset (0x607C)."""
-        self._zero = increments - self.value(0x607C) * self.factor
+        self._zero = increments - self.value(OD.HOME_OFFSET) * self.factor
         self.axis.command_velocity(0.0)
         self._homing = "attained"
 
     # -- faults and the connection watch ---------------------------------------------------
     def _emcy(self, code: int, register: int) -> None:
-        cob = self.value(0x1014)
+        cob = self.value(OD.EMCY_COB_ID)
         if not cob & 0x80000000 and not self.faults.silent and self.nmt_state != _STOPPED:
             self._send(cob & 0x7FF, struct.pack("<HB5s", code, register, b"\0" * 5))
 
