@@ -148,8 +148,11 @@ def analyse(problem: CalibrationProblem, z: np.ndarray | None = None,
     _, s, Vt = np.linalg.svd(Js, full_matrices=Js.shape[0] < N_PARAMS)
     s_full = np.concatenate([s, np.zeros(N_PARAMS - s.size)])
     nulls = []
+    outside = ~problem.candidates
     for j in range(N_PARAMS):
         if s_full[j] <= tol_rank:
+            if np.sum(Vt[j, outside] ** 2) > 1.0 - 1e-9:
+                continue        # a parameter the model holds fixed, not a null direction
             v = Vt[j] * problem.priors.sigma       # back to physical units
             nulls.append({"sigma": float(s_full[j]), "combination": _name_direction(v)})
     sel = Js[:, free]
@@ -209,7 +212,7 @@ def reference_count(problem: CalibrationProblem, n_poses: int, seed: int = 0,
         fake.append(Dataset(ds.kind, M, pts, np.full(len(M), float(np.median(b.sigma))),
                             ds.meta, "reference", {}, ""))
     ref = CalibrationProblem(problem.nominal, fake, None, problem.priors, problem.use_prior,
-                             backlash=False)
+                             backlash=False, candidates=problem.candidates)
     return analyse(ref, min_information=min_information).count
 
 

@@ -23,7 +23,13 @@ import numpy as np
 
 from spfinger.kinematics.errors import InputError
 from spfinger.kinematics.fileio import read_json
-from spfinger.kinematics.params import LENGTH_NAMES, PARAM_NAMES, VECTOR_NAMES, is_real_number
+from spfinger.kinematics.params import (
+    AXIS_PARAM_NAMES,
+    LENGTH_NAMES,
+    PARAM_NAMES,
+    VECTOR_NAMES,
+    is_real_number,
+)
 
 if TYPE_CHECKING:
     from spfinger.calib.datasets import Dataset
@@ -39,7 +45,12 @@ PARAMETER_GROUPS = {
     "palm": tuple(v + c for v in ("P2", "P3") for c in "xyz"),
     "joints": tuple(v + c for v in VECTOR_NAMES if v not in ("P2", "P3") for c in "xyz"),
     "ratio": ("abduction_ratio",),
+    "axes": AXIS_PARAM_NAMES,
 }
+
+#: the stated tolerance of a pin hole's direction, per tilt angle (1 σ, rad): FDM-printed
+#: holes reamed for a press-fit pin, whose axis lands within a degree or so of the drawing
+AXIS_TOLERANCE_RAD = math.radians(1.0)
 
 
 def parameter_names(text: str) -> list[str]:
@@ -74,8 +85,8 @@ class Priors:
 
     Attributes
     ----------
-    sigma : (41,) in the parameter's unit (mm, rad, 1), in PARAM_NAMES order.
-    cov : (41, 41) or None: a full prior covariance (a previous calibration's, for a
+    sigma : (51,) in the parameter's unit (mm, rad, 1), in PARAM_NAMES order.
+    cov : (51, 51) or None: a full prior covariance (a previous calibration's, for a
         refit), whose diagonal is ``sigma²``; None: independent tolerances.
     """
 
@@ -107,7 +118,7 @@ class Priors:
         return np.linalg.inv(L)
 
     def information(self) -> np.ndarray:
-        """(41, 41) prior information of every parameter."""
+        """(51, 51) prior information of every parameter."""
         if self.cov is None:
             return np.diag(1.0 / self.sigma**2)
         return np.linalg.inv(self.cov)
@@ -157,7 +168,13 @@ class Priors:
         s["o1"] = math.radians(0.5)               # jig, abduction
         s["o2"] = s["o3"] = 0.25                  # jig + the palm-side z errors it absorbs
         s["abduction_ratio"] = 0.002              # 1:1 miter gears: near exact
+        s.update(dict.fromkeys(AXIS_PARAM_NAMES, AXIS_TOLERANCE_RAD))   # pin holes
         return Priors(np.array([s[n] for n in PARAM_NAMES]))
+
+    def with_axis_tolerance(self, sigma_rad: float) -> Priors:
+        """These priors with every axis tilt's tolerance set to ``sigma_rad`` (the stated
+        hole tolerance)."""
+        return self.with_sigma({PARAM_NAMES.index(n): sigma_rad for n in AXIS_PARAM_NAMES})
 
     @staticmethod
     def load(path: str | os.PathLike[str]) -> Priors:

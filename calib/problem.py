@@ -19,10 +19,10 @@ from spfinger.calib.errors import CalibrationError
 from spfinger.calib.measurement import Camera, MeasurementModel, Rigid
 from spfinger.calib.priors import Priors
 from spfinger.kinematics import FingerModel, FingerParams, ParameterError
-from spfinger.kinematics.params import N_PARAMS, PARAM_NAMES
+from spfinger.kinematics.params import N_PARAMS, PARAM_NAMES, TILT_INDEX
 from spfinger.kinematics.readings import hall_error
 
-__all__ = ["BACKLASH_NAMES", "HALL_NAMES", "Block", "CalibrationProblem",
+__all__ = ["BACKLASH_NAMES", "HALL_NAMES", "Block", "CalibrationProblem", "default_candidates",
            "measurement_model_for"]
 
 #: Backlash unknowns and their prior: printed 1:1 miter gears about half a degree, lead
@@ -71,8 +71,8 @@ class CalibrationProblem:
     nominal : FingerParams
         Start and prior mean; its assembly mode is kept throughout.
     datasets : list of Dataset
-    free : (41,) bool, optional
-        Which parameters are estimated (default: all).
+    free : (51,) bool, optional
+        Which parameters are estimated (default: the candidates).
     priors : Priors, optional
         Tolerances (default :meth:`Priors.default`).
     use_prior : bool
@@ -88,19 +88,29 @@ class CalibrationProblem:
         Estimate the abduction motor's Hall interpolation error, one harmonic of this period
         (rad at the output; see :func:`spfinger.kinematics.readings.hall_error`). None: not
         modelled.
+    candidates : (51,) bool, optional
+        The parameters of the model this problem fits; the rest are held at the nominal's
+        values: their Jacobian columns are zero even where they are free (the
+        identifiability analysis then never frees them, and they have no share in a
+        covariance). Default (:func:`default_candidates`): every parameter but the axis
+        tilts, unless the nominal already tilts an axis.
     """
 
     def __init__(self, nominal: FingerParams, datasets: list[Dataset],
                  free: np.ndarray | None = None, priors: Priors | None = None,
                  use_prior: bool = True, default_sigma: float = 1.0,
-                 backlash: bool | None = None, hall_period: float | None = None) -> None:
+                 backlash: bool | None = None, hall_period: float | None = None,
+                 candidates: np.ndarray | None = None) -> None:
         if not datasets:
             raise CalibrationError("no dataset to calibrate from")
         self.nominal = nominal
         self.nominal_model = FingerModel(nominal)
         self.branches = self.nominal_model.branches
         self.p0 = nominal.to_vector()
-        self.free = np.ones(N_PARAMS, bool) if free is None else np.asarray(free, bool)
+        self.candidates = (default_candidates(nominal) if candidates is None
+                           else np.asarray(candidates, bool).copy())
+        self.candidate_idx = np.flatnonzero(self.candidates)
+        self.free = self.candidates.copy() if free is None else np.asarray(free, bool)
         self.free_idx = np.flatnonzero(self.free)
         self.priors = priors or Priors.default()
         self._prior_w = self.priors.sqrt_information(self.free_idx)
@@ -150,7 +160,8 @@ class CalibrationProblem:
         return self.with_datasets([b.dataset for b in self.blocks], free=free)
 
     def with_datasets(self, datasets: list[Dataset], *, free: np.ndarray | None = None,
-                      priors: Priors | None = None) -> CalibrationProblem:
+                      priors: Priors | None = None, candidates: np.ndarray | None = None
+                      ) -> CalibrationProblem:
         """The same problem (nominal, priors, options) on other datasets measured by the
         same devices — a subset of the rows, or the rows with another σ. The measurement
         models are copies of this problem's, references included, so a z of this problem
@@ -158,11 +169,21 @@ class CalibrationProblem:
         out = CalibrationProblem(self.nominal, datasets, self.free if free is None else free,
                                  priors or self.priors, self.use_prior,
                                  default_sigma=self.default_sigma, backlash=self.backlash,
-                                 hall_period=self.hall_period)
+                                 hall_period=self.hall_period,
+                                 candidates=self.candidates if candidates is None
+                                 else candidates)
         if len(datasets) == len(self.blocks):
             for new, old in zip(out.blocks, self.blocks, strict=True):
                 new.model = copy.deepcopy(old.model)
         return out
+
+    def with_candidates(self, candidates: np.ndarray, free: np.ndarray | None = None
+                        ) -> CalibrationProblem:
+        """The same problem fitting another model (another candidate set), its free set
+        ``free`` (default: the candidates)."""
+        return self.with_datasets([b.dataset for b in self.blocks],
+                                  free=candidates if free is None else free,
+                                  candidates=candidates)
 
     def corrections(self, z: np.ndarray) -> np.ndarray:
         """The (41,) parameter corrections of z (zero where not free)."""
@@ -222,12 +243,16 @@ class CalibrationProblem:
                  ) -> tuple[np.ndarray, np.ndarray | None]:
         """Whitened residual vector and (optionally) its Jacobian at z.
 
-        With ``all_params`` the Jacobian has a column for each of the 41 parameters (not
-        only the free ones) followed by the measurement-model columns, and no prior rows
-        for them: what the identifiability analysis and the Cramér–Rao floor need.
+        With ``all_params`` the Jacobian has a column for each of the 51 parameters (not
+        only the free ones; zero for those outside the candidates) followed by the
+        measurement-model columns, and no prior rows for them: what the identifiability
+        analysis and the Cramér–Rao floor need.
         """
         q = N_PARAMS if all_params else self.free_idx.size
         pcols = np.arange(N_PARAMS) if all_params else self.free_idx
+        # only the candidates' tangents are seeded; the others' columns stay zero
+        seeded = self.candidates[pcols]
+        pcols, jcols = pcols[seeded], np.flatnonzero(seeded)
         n_cols = q + (self.n_z - self.free_idx.size)
         try:
             model: FingerModel | None = FingerModel(self.params_at(z))
@@ -264,7 +289,7 @@ class CalibrationProblem:
                 Jp = (np.zeros((len(ds), mm.dim, 0)) if ev.d_tip_d_params is None
                       else np.einsum("nij,njk->nik", dX, ev.d_tip_d_params))
                 Jb = np.zeros((len(ds), mm.dim, n_cols))
-                Jb[:, :, :q] = Jp * w[:, :, None]
+                Jb[:, :, jcols] = Jp * w[:, :, None]
                 if side is not None or self.hall:
                     Jm = np.einsum("nij,njk->nik", dX, ev.d_tip_d_motors)
                 if side is not None:
@@ -351,3 +376,13 @@ class CalibrationProblem:
         pred = block.model.predict(np.where(bad[:, None], 0.0, ev.tip), x)
         pred[bad] = np.nan
         return (pred - P) * block.model.mm_per_unit(x)
+
+
+def default_candidates(nominal: FingerParams) -> np.ndarray:
+    """The parameters a calibration fits by default (51,) bool: all but the axis tilts,
+    which a finger as drawn does not need; all of them when the nominal already tilts an
+    axis (a refit of a calibration that found tilts)."""
+    out = np.ones(N_PARAMS, bool)
+    if not nominal.axes_tilted:
+        out[TILT_INDEX:] = False
+    return out

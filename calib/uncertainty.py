@@ -99,7 +99,9 @@ def _held_out_jacobian(problem: CalibrationProblem, z: np.ndarray, block: Block,
     dX, dx = block.model.jacobians(ev.tip, x)
     Jh = np.zeros((len(motors), block.model.dim, problem.n_z))
     q = problem.free_idx.size
-    Jh[:, :, :q] = np.einsum("nij,njk->nik", dX, ev.d_tip_d_params[:, :, problem.free_idx])
+    # parameters outside the model's candidates are held fixed: no share in the variance
+    dP = ev.d_tip_d_params[:, :, problem.free_idx] * problem.candidates[problem.free_idx]
+    Jh[:, :, :q] = np.einsum("nij,njk->nik", dX, dP)
     Jh[:, :, block.cols] = dx
     dm = np.einsum("nij,njk->nik", dX, ev.d_tip_d_motors)      # device units per motor unit
     if problem.backlash and side is not None:

@@ -7,14 +7,17 @@ shape (1, 3, k) that broadcast over the batch.
 
 Every loop is written as ``|U - Rx(θ) V| = l`` in a frame where the unknown rotation is
 about x. Its solution and its derivative (implicit function theorem) are in
-:func:`solve_loop`; the derivation is in ``docs/kinematics.md``.
+:func:`solve_loop`; the derivation is in ``docs/kinematics.md``. A joint whose axis is
+tilted off the drawing turns by ``R(n, θ) = Q Rx(θ) Qᵀ`` (:class:`AxisFrame`, ``Q x = n``):
+its loop is the same loop with U and V expressed in the axis' frame, so it stays in
+closed form.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["add", "kx", "ky", "rot_x", "rot_y", "solve_loop"]
+__all__ = ["AxisFrame", "add", "cross", "kx", "ky", "rot_x", "rot_y", "rotate_about", "solve_loop"]
 
 Tangent = np.ndarray | None
 
@@ -234,3 +237,106 @@ def solve_loop(U: np.ndarray, dU: Tangent, V: np.ndarray, dV: Tangent,
             dc = (B[:, None] * dA - A[:, None] * dB) / (R * R)[:, None]
             dtheta = np.where(bad[:, None], dc, dtheta)
     return LoopSolution(theta, dtheta, ratio, gap)
+
+
+def cross(g: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``g × v`` for a constant g (3,) and v (n, 3)."""
+    out = np.empty(v.shape)
+    out[:, 0] = g[1] * v[:, 2] - g[2] * v[:, 1]
+    out[:, 1] = g[2] * v[:, 0] - g[0] * v[:, 2]
+    out[:, 2] = g[0] * v[:, 1] - g[1] * v[:, 0]
+    return out
+
+
+def _skew(w: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+
+
+def _series(t2: float) -> tuple[float, float, float, float]:
+    """``sin t/t, (1−cos t)/t², (t−sin t)/t³`` and cos t from t² (exact at t = 0)."""
+    if t2 < 1e-8:
+        return (1.0 - t2 / 6.0, 0.5 - t2 / 24.0, 1.0 / 6.0 - t2 / 120.0, 1.0 - t2 / 2.0)
+    t = np.sqrt(t2)
+    s, c = np.sin(t), np.cos(t)
+    return s / t, (1.0 - c) / t2, (t - s) / (t2 * t), c
+
+
+class AxisFrame:
+    """The frame of a joint axis tilted off the drawing, with its tangents.
+
+    The axis' tilt ``(a, b)`` (the parameter file's ``axes`` convention) is the rotation
+    vector ω of ``Q = exp([ω]×)`` that takes the drawn axis to the tilted one: for a
+    flexion joint (drawn axis x) ``ω = (0, −b, a)``, so ``Q x = cos t·x + sin t·(a y + b z)/t``;
+    for the abduction (drawn axis y) ``ω = (b, 0, −a)``, ``Q y = cos t·y + sin t·(a x + b z)/t``.
+    A turn about the tilted axis is ``Q R(θ) Qᵀ`` with R the drawn-axis rotation.
+    Derivatives: ``dQ = [J_l(ω) dω]× Q`` with J_l the left Jacobian of SO(3).
+
+    Parameters
+    ----------
+    angles : (2,) rad, ``(a, b)``.
+    abduction : the abduction joint (drawn axis y) rather than a flexion joint (x).
+    seeds : the tangents (k,) of a and b (None: not seeded).
+    """
+
+    __slots__ = ("Q", "g", "seeds")
+
+    def __init__(self, angles: np.ndarray, abduction: bool = False,
+                 seeds: tuple[np.ndarray | None, np.ndarray | None] = (None, None)) -> None:
+        a, b = float(angles[0]), float(angles[1])
+        if abduction:
+            w, dwa, dwb = np.array([b, 0.0, -a]), np.array([0.0, 0.0, -1.0]), _EX
+        else:
+            w, dwa, dwb = np.array([0.0, -b, a]), _EZ, np.array([0.0, -1.0, 0.0])
+        sinc, cosc, sinc3, _ = _series(a * a + b * b)
+        W = _skew(w)
+        W2 = W @ W
+        self.Q = np.eye(3) + sinc * W + cosc * W2
+        Jl = np.eye(3) + cosc * W + sinc3 * W2
+        #: the axis' moves per unit of a and b: ``dQ = [g]× Q`` along each
+        self.g = (Jl @ dwa, Jl @ dwb)
+        self.seeds = seeds
+
+    def axis(self, abduction: bool = False) -> np.ndarray:
+        """The tilted axis (3,)."""
+        return self.Q[:, 1 if abduction else 0].copy()
+
+    def into(self, v: np.ndarray, dv: Tangent) -> tuple[np.ndarray, Tangent]:
+        """``Qᵀ v`` (the vector in the axis' frame) and its tangent."""
+        out = v @ self.Q
+        d = None if dv is None else np.einsum("ji,njk->nik", self.Q, dv)
+        for g, seed in zip(self.g, self.seeds, strict=True):
+            if seed is not None:
+                # d(Qᵀ) v = −Qᵀ (g × v)
+                d = add(d, -(cross(g, v) @ self.Q)[:, :, None] * seed[None, None, :])
+        return out, d
+
+    def out(self, w: np.ndarray, dw: Tangent) -> tuple[np.ndarray, Tangent]:
+        """``Q w`` (back in the parent's frame) and its tangent."""
+        v = w @ self.Q.T
+        d = None if dw is None else np.einsum("ij,njk->nik", self.Q, dw)
+        for g, seed in zip(self.g, self.seeds, strict=True):
+            if seed is not None:
+                d = add(d, cross(g, v)[:, :, None] * seed[None, None, :])
+        return v, d
+
+
+_EX, _EZ = np.array([1.0, 0.0, 0.0]), np.array([0.0, 0.0, 1.0])
+
+
+def rotate_about(frame: AxisFrame | None, c: np.ndarray, s: np.ndarray, v: np.ndarray,
+                 dv: Tangent, dtheta: Tangent, sign: float = 1.0, about_y: bool = False
+                 ) -> tuple[np.ndarray, Tangent]:
+    """A turn by ``sign·θ`` about a joint's axis (x, or y with ``about_y``), tilted by
+    ``frame`` (None: as drawn), and its tangent."""
+    turn = rotate_y if about_y else rotate_x
+    if frame is None:
+        return turn(c, s, v, dv, dtheta, sign)
+    w, dw = frame.into(v, dv)
+    w, dw = turn(c, s, w, dw, dtheta, sign)
+    return frame.out(w, dw)
+
+
+def in_frame(frame: AxisFrame | None, v: np.ndarray, dv: Tangent
+             ) -> tuple[np.ndarray, Tangent]:
+    """``v`` in a joint axis' frame (itself for a drawn axis)."""
+    return (v, dv) if frame is None else frame.into(v, dv)

@@ -24,7 +24,14 @@ from spfinger.kinematics.errors import (
     ParameterError,
     UnreachableError,
 )
-from spfinger.kinematics.params import N_PARAMS, PARAM_NAMES, VECTOR_NAMES, FingerParams
+from spfinger.kinematics.params import (
+    AXIS_JOINTS,
+    N_PARAMS,
+    PARAM_NAMES,
+    TILT_INDEX,
+    VECTOR_NAMES,
+    FingerParams,
+)
 
 if TYPE_CHECKING:
     from spfinger.kinematics.single import SinglePose
@@ -79,7 +86,7 @@ class Evaluation:
     gap : (n,) mm, how far the failing loop is from closing (0 where it closed).
     d_joints_d_motors : (n, 5, 3) or None.
     d_tip_d_motors : (n, 3, 3) or None, the motion Jacobian ``J = ∂X/∂M``.
-    d_tip_d_params : (n, 3, 41) or None, the identification Jacobian ``∂X/∂p``.
+    d_tip_d_params : (n, 3, 51) or None, the identification Jacobian ``∂X/∂p``.
     """
 
     motors: np.ndarray
@@ -96,7 +103,7 @@ class Evaluation:
 
 class _Seeds:
     """Tangent seeds of a forward pass: 3 motor columns, then one column per parameter
-    seeded (all 41, or a chosen few: a fit of a few parameters pays for those alone)."""
+    seeded (all 51, or a chosen few: a fit of a few parameters pays for those alone)."""
 
     NONE: _Seeds
 
@@ -109,7 +116,7 @@ class _Seeds:
         else:
             idx = np.asarray(params, dtype=int).ravel()
         self.params = idx.size > 0
-        #: column of each of the 41 parameters among the seeds, -1 where not seeded
+        #: column of each of the 51 parameters among the seeds, -1 where not seeded
         self.col = np.full(N_PARAMS, -1)
         self.col[idx] = np.arange(idx.size)
         self.k = self.k_m + idx.size
@@ -159,10 +166,6 @@ class FingerModel:
     """
 
     def __init__(self, params: FingerParams) -> None:
-        if "axes" in params.extra and params.axes_tilted:
-            raise ParameterError(
-                "the axes section tilts joint axes off the drawing; this kinematic model "
-                "assumes the drawn axes (remove or zero the section)", column="axes")
         self.params = params
         self.p = params.to_vector()
         self._unpack(self.p)
@@ -224,6 +227,23 @@ class FingerModel:
                                               for n in ("l2", "l3", "l4", "l5"))
         self.o = p[_O_INDEX : _O_INDEX + 3]
         self.r = float(p[_R_INDEX])
+        #: the joint axes' tilts (5, 2) rad, AXIS_JOINTS order
+        self.tilts = p[TILT_INDEX:].reshape(len(AXIS_JOINTS), 2)
+        self.tilted = bool(np.any(self.tilts != 0.0))
+        #: each joint's axis frame (None where the axis is as drawn), without tangents
+        self._frames0 = tuple(L.AxisFrame(t, j == 0) if np.any(t != 0.0) else None
+                              for j, t in enumerate(self.tilts))
+
+    def _frames(self, seeds: _Seeds) -> tuple[L.AxisFrame | None, ...]:
+        """The axis frames of q1, q2, β, q3, q4 with the tilts' tangents where seeded."""
+        if not seeds.params:
+            return self._frames0
+        out = []
+        for j, t in enumerate(self.tilts):
+            sa, sb = seeds.scalar(TILT_INDEX + 2 * j), seeds.scalar(TILT_INDEX + 2 * j + 1)
+            out.append(self._frames0[j] if sa is None and sb is None
+                       else L.AxisFrame(t, j == 0, (sa, sb)))
+        return tuple(out)
 
     def _derive_branches(self, home: np.ndarray) -> tuple[int, int, int, int]:
         chosen: list[int] = []
@@ -263,10 +283,10 @@ class FingerModel:
         motor_jacobian : bool
             Also compute ``∂Q/∂M`` (n, 5, 3) and ``J = ∂X/∂M`` (n, 3, 3).
         param_jacobian : bool or array of int
-            Also compute ``∂Q/∂p`` (n, 5, 41) and ``∂X/∂p`` (n, 3, 41), every parameter of
-            :data:`~spfinger.kinematics.params.PARAM_NAMES` (offsets and abduction ratio
-            included); an index array computes the columns of those parameters alone, in
-            its order (n, ·, len(index)).
+            Also compute ``∂Q/∂p`` (n, 5, 51) and ``∂X/∂p`` (n, 3, 51), every parameter of
+            :data:`~spfinger.kinematics.params.PARAM_NAMES` (offsets, abduction ratio and
+            axis tilts included); an index array computes the columns of those parameters
+            alone, in its order (n, ·, len(index)).
         on_fail : {"raise", "mask", "clamp"}
             ``"raise"``: a loop that cannot close raises LoopClosureError naming the loop,
             the first failing pose and the gap. ``"mask"``: failing rows are NaN and
@@ -291,6 +311,7 @@ class FingerModel:
         margin = np.zeros((n, 4))
 
         clamp = on_fail == "clamp"
+        F1, F2, Fb, F3, _ = frames = self._frames(seeds)
 
         def check(loop: int, sol: L.LoopSolution) -> None:
             margin[:, loop - 1] = np.abs(sol.ratio)
@@ -324,10 +345,13 @@ class FingerModel:
             dS = L.add(pvec(name), dzv)
             return S, dS
 
-        # loop 1: |Ry(-q1) S2 - Rx(q2) OA| = l2, in the J1 frame
+        # loop 1: |Ry(-q1) S2 - Rx(q2) OA| = l2, in the J1 frame (rotations about tilted
+        # axes: every loop is solved in its joint axis' frame)
         S2, dS2 = slider(self.P2, 1, "P2")
-        U1, dU1 = L.rotate_y(c1, s1, S2, dS2, dq1, sign=-1.0)
-        sol = L.solve_loop(U1, dU1, self.OA[None, :], pvec("OA"), self.l2,
+        U1, dU1 = L.rotate_about(F1, c1, s1, S2, dS2, dq1, sign=-1.0, about_y=True)
+        U1, dU1 = L.in_frame(F2, U1, dU1)
+        V1, dV1 = L.in_frame(F2, self.OA[None, :], pvec("OA"))
+        sol = L.solve_loop(U1, dU1, V1, dV1, self.l2,
                            pscalar(_LEN_INDEX["l2"]), self.branches[0], clamp)
         check(1, sol)
         q2, dq2 = sol.theta, sol.dtheta
@@ -335,11 +359,12 @@ class FingerModel:
 
         # loop 2: |Rx(-q2) Ry(-q1) S3 - OA - Rx(β) AB| = l3, in the proximal frame
         S3, dS3 = slider(self.P3, 2, "P3")
-        T, dT = L.rotate_y(c1, s1, S3, dS3, dq1, sign=-1.0)
-        T, dT = L.rotate_x(c2, s2, T, dT, dq2, sign=-1.0)
-        U2 = T - self.OA
-        dU2 = L.add(dT, None if pvec("OA") is None else -pvec("OA"))
-        sol = L.solve_loop(U2, dU2, self.AB[None, :], pvec("AB"), self.l3,
+        T, dT = L.rotate_about(F1, c1, s1, S3, dS3, dq1, sign=-1.0, about_y=True)
+        T, dT = L.rotate_about(F2, c2, s2, T, dT, dq2, sign=-1.0)
+        U2, dU2 = L.in_frame(Fb, T - self.OA,
+                             L.add(dT, None if pvec("OA") is None else -pvec("OA")))
+        V2, dV2 = L.in_frame(Fb, self.AB[None, :], pvec("AB"))
+        sol = L.solve_loop(U2, dU2, V2, dV2, self.l3,
                            pscalar(_LEN_INDEX["l3"]), self.branches[1], clamp)
         check(2, sol)
         beta, dbeta = sol.theta, sol.dtheta
@@ -347,23 +372,24 @@ class FingerModel:
 
         # loop 3: |OA + Rx(β) AC - OD - Rx(q3) DF| = l4 (depends on β only)
         AC = self.AC[None, :]       # a constant row broadcasts over the batch
-        RAC, dRAC = L.rotate_x(cb, sb, AC, pvec("AC"), dbeta)
-        U3 = RAC + (self.OA - self.OD)
-        dU3 = L.add(dRAC, pvec("OA"), None if pvec("OD") is None else -pvec("OD"))
-        sol = L.solve_loop(U3, dU3, self.DF[None, :], pvec("DF"), self.l4,
+        RAC, dRAC = L.rotate_about(Fb, cb, sb, AC, pvec("AC"), dbeta)
+        U3, dU3 = L.in_frame(F3, RAC + (self.OA - self.OD), L.add(
+            dRAC, pvec("OA"), None if pvec("OD") is None else -pvec("OD")))
+        V3, dV3 = L.in_frame(F3, self.DF[None, :], pvec("DF"))
+        sol = L.solve_loop(U3, dU3, V3, dV3, self.l4,
                            pscalar(_LEN_INDEX["l4"]), self.branches[2], clamp)
         check(3, sol)
         q3, dq3 = sol.theta, sol.dtheta
         c3, s3 = np.cos(q3), np.sin(q3)
 
         # loop 4 and the distal chain (depends on q3 only)
-        sol4, tipm, dtipm = self._distal(c3, s3, dq3, seeds, clamp)
+        sol4, tipm, dtipm = self._distal(c3, s3, dq3, seeds, clamp, frames)
         check(4, sol4)
         q4, dq4 = sol4.theta, sol4.dtheta
 
         # X = Ry(q1) Rx(q2) p(q3)
-        w, dw = L.rotate_x(c2, s2, tipm, dtipm, dq2)
-        X, dX = L.rotate_y(c1, s1, w, dw, dq1)
+        w, dw = L.rotate_about(F2, c2, s2, tipm, dtipm, dq2)
+        X, dX = L.rotate_about(F1, c1, s1, w, dw, dq1, about_y=True)
 
         joints = np.stack([q1, q2, q3, q4, beta], axis=1)
         dQ = None
@@ -383,24 +409,27 @@ class FingerModel:
         )
 
     def _distal(self, c3: np.ndarray, s3: np.ndarray, dq3: np.ndarray | None,
-                seeds: _Seeds, clamp: bool = False
+                seeds: _Seeds, clamp: bool = False,
+                frames: tuple[L.AxisFrame | None, ...] | None = None
                 ) -> tuple[L.LoopSolution, np.ndarray, np.ndarray | None]:
         """Loop 4 and the fingertip in the proximal frame (both depend on q3 only).
 
         Loop 4 in the middle frame: ``|Rx(-q3) DE - DG - Rx(q4) GH| = l5``; then
-        ``p = OD + Rx(q3)(DG + Rx(q4) GI)``.
+        ``p = OD + Rx(q3)(DG + Rx(q4) GI)`` (Rx about each joint's axis as tilted).
         """
+        F3, F4 = (frames or self._frames(seeds))[3:]
         DE = self.DE[None, :]
-        RDE, dRDE = L.rotate_x(c3, s3, DE, seeds.vec("DE"), dq3, sign=-1.0)
+        RDE, dRDE = L.rotate_about(F3, c3, s3, DE, seeds.vec("DE"), dq3, sign=-1.0)
         dDG = seeds.vec("DG")
-        sol = L.solve_loop(RDE - self.DG, L.add(dRDE, None if dDG is None else -dDG),
-                           self.GH[None, :], seeds.vec("GH"), self.l5,
+        U4, dU4 = L.in_frame(F4, RDE - self.DG, L.add(dRDE, None if dDG is None else -dDG))
+        V4, dV4 = L.in_frame(F4, self.GH[None, :], seeds.vec("GH"))
+        sol = L.solve_loop(U4, dU4, V4, dV4, self.l5,
                            seeds.scalar(_LEN_INDEX["l5"]), self.branches[3], clamp)
         q4, dq4 = sol.theta, sol.dtheta
         c4, s4 = np.cos(q4), np.sin(q4)
         GI = self.GI[None, :]
-        w2, dw2 = L.rotate_x(c4, s4, GI, seeds.vec("GI"), dq4)
-        w3, dw3 = L.rotate_x(c3, s3, w2 + self.DG, L.add(dw2, dDG), dq3)
+        w2, dw2 = L.rotate_about(F4, c4, s4, GI, seeds.vec("GI"), dq4)
+        w3, dw3 = L.rotate_about(F3, c3, s3, w2 + self.DG, L.add(dw2, dDG), dq3)
         return sol, w3 + self.OD, L.add(dw3, seeds.vec("OD"))
 
     def distal_from_q3(self, q3: object) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -460,21 +489,29 @@ class FingerModel:
         return smin, cond
 
     # -- inverse: joints → motors (closed form) --------------------------------------------
+    def _turn(self, joint: int, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """``v`` (n, 3) turned by q (n,) about joint ``joint``'s axis (AXIS_JOINTS index)."""
+        v = np.broadcast_to(v, (q.shape[0], 3))
+        return L.rotate_about(self._frames0[joint], np.cos(q), np.sin(q), v, None, None,
+                              about_y=joint == 0)[0]
+
+    def _to_base(self, q1: np.ndarray, q2: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """A vector of the proximal frame in the base frame: ``Ry(q1) Rx(q2) v``."""
+        return self._turn(0, q1, self._turn(1, q2, v))
+
     def _point_A(self, q1: np.ndarray, q2: np.ndarray) -> np.ndarray:
-        OA = np.broadcast_to(self.OA, (q1.shape[0], 3))
-        return L.rot_y(np.cos(q1), np.sin(q1), L.rot_x(np.cos(q2), np.sin(q2), OA))
+        return self._to_base(q1, q2, self.OA)
 
     def _point_B(self, A: np.ndarray, q1: np.ndarray, q2: np.ndarray, beta: np.ndarray
                  ) -> np.ndarray:
-        AB = np.broadcast_to(self.AB, (q1.shape[0], 3))
-        v = L.rot_x(np.cos(beta), np.sin(beta), AB)
-        return A + L.rot_y(np.cos(q1), np.sin(q1), L.rot_x(np.cos(q2), np.sin(q2), v))
+        return A + self._to_base(q1, q2, self._turn(2, beta, self.AB))
 
     def _beta_from_q3(self, q3: np.ndarray, sign: int) -> L.LoopSolution:
-        n = q3.shape[0]
-        DF = np.broadcast_to(self.DF, (n, 3))
-        F = L.rot_x(np.cos(q3), np.sin(q3), DF) + self.OD
-        return L.solve_loop(F - self.OA, None, self.AC[None, :], None, self.l4, None, sign)
+        F = self._turn(3, q3, self.DF) + self.OD
+        Fb = self._frames0[2]
+        U = L.in_frame(Fb, F - self.OA, None)[0]
+        V = L.in_frame(Fb, self.AC[None, :], None)[0]
+        return L.solve_loop(U, None, V, None, self.l4, None, sign)
 
     def motors_from_joints(self, joints: object, *, on_fail: OnFail = "raise"
                            ) -> np.ndarray:
@@ -600,7 +637,6 @@ class FingerModel:
             cannot be reached (naming the first failing point).
         """
         X, single = as_triples(tip, "tip")
-        n = X.shape[0]
         grid, radius = self._distal_scan()
         dist = np.linalg.norm(X, axis=1)
         bad = (dist > radius[0] + 1e-9) | (dist < radius[-1] - 1e-9)
@@ -631,28 +667,9 @@ class FingerModel:
             # on |f| would stop early near the straight finger, where f is flat in q3)
             done = (np.abs(new - qa) <= 1e-14) | (hi_a - lo_a <= 1e-14)
             active = active[~done]
-        c3, s3 = np.cos(q3), np.sin(q3)
-        sol, p, _ = self._distal(c3, s3, None, _Seeds.NONE)
-        q4 = sol.theta
-        # X_y = p_y cos q2 - p_z sin q2  →  A sin + B cos + C = 0 with A=-pz, B=py, C=-X_y
-        rho = np.hypot(p[:, 1], p[:, 2])
-        with np.errstate(invalid="ignore", divide="ignore"):
-            ratio = X[:, 1] / rho
-        bad |= ~(np.abs(ratio) <= 1.0)
-        phi = np.arctan2(-p[:, 2], p[:, 1])
-        acos = np.arccos(np.clip(ratio, -1.0, 1.0))
-        best_q1 = np.full(n, np.inf)
-        q1 = np.zeros(n)
-        q2 = np.zeros(n)
-        for sgn in (1.0, -1.0):
-            cand = np.mod(phi + sgn * acos + np.pi, 2 * np.pi) - np.pi
-            wz = np.sin(cand) * p[:, 1] + np.cos(cand) * p[:, 2]
-            c1 = np.arctan2(X[:, 0], X[:, 2]) - np.arctan2(p[:, 0], wz)
-            c1 = np.mod(c1 + np.pi, 2 * np.pi) - np.pi
-            take = np.abs(c1) < best_q1
-            best_q1 = np.where(take, np.abs(c1), best_q1)
-            q1 = np.where(take, c1, q1)
-            q2 = np.where(take, cand, q2)
+        sol, p, _ = self._distal(np.cos(q3), np.sin(q3), None, _Seeds.NONE)
+        q1, q2, high = self._q1_q2(X, p)
+        bad |= high
         q1, q2, q3 = self._polish_ik(X, q1, q2, q3, bad)
         sol, _, _ = self._distal(np.cos(q3), np.sin(q3), None, _Seeds.NONE)
         q4 = sol.theta
@@ -670,6 +687,44 @@ class FingerModel:
             joints[bad] = np.nan
         return joints[0] if single else joints
 
+    def _axes(self) -> tuple[np.ndarray, np.ndarray]:
+        """The abduction and MCP flexion axes (3,) each (y and x as drawn)."""
+        F1, F2 = self._frames0[:2]
+        return (np.array([0.0, 1.0, 0.0]) if F1 is None else F1.axis(abduction=True),
+                np.array([1.0, 0.0, 0.0]) if F2 is None else F2.axis())
+
+    def _q1_q2(self, X: np.ndarray, p: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """q1, q2 (n,) with ``X = R(n1, q1) R(n2, q2) p`` (|X| = |p|), and where no such
+        turn exists (n,) bool: two turns about intersecting axes in closed form.
+
+        The middle point ``c = R(n2, q2) p = R(n1, −q1) X`` keeps its components along
+        both axes, so ``c = α n1 + β n2 ± γ n1×n2``; of the two solutions the one with the
+        smaller |q1| is kept (the other is the finger turned through 180° about y).
+        """
+        n1, n2 = self._axes()
+        d = float(n1 @ n2)
+        det = 1.0 - d * d
+        a1, a2 = X @ n1, p @ n2
+        alpha, beta = (a1 - d * a2) / det, (a2 - d * a1) / det
+        pp = np.einsum("ij,ij->i", p, p)
+        g2 = (pp - alpha**2 - beta**2 - 2.0 * d * alpha * beta) / det
+        high = ~(g2 >= -1e-12 * pp)       # the height along the abduction axis is out of reach
+        g = np.sqrt(np.maximum(g2, 0.0))
+        cross = np.cross(n1, n2)
+        best = np.full(X.shape[0], np.inf)
+        q1 = np.zeros(X.shape[0])
+        q2 = np.zeros(X.shape[0])
+        for sgn in (1.0, -1.0):
+            c = alpha[:, None] * n1 + beta[:, None] * n2 + (sgn * g)[:, None] * cross
+            c2 = np.arctan2(np.cross(p, c) @ n2, np.einsum("ij,ij->i", p, c) - a2 * (c @ n2))
+            c1 = np.arctan2(np.cross(c, X) @ n1, np.einsum("ij,ij->i", c, X) - (c @ n1) * a1)
+            take = np.abs(c1) < best
+            best = np.where(take, np.abs(c1), best)
+            q1 = np.where(take, c1, q1)
+            q2 = np.where(take, c2, q2)
+        return q1, q2, high
+
     def _polish_ik(self, X: np.ndarray, q1: np.ndarray, q2: np.ndarray, q3: np.ndarray,
                    skip: np.ndarray, steps: int = 2
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -684,14 +739,15 @@ class FingerModel:
             return q1, q2, q3
         q1, q2, q3 = q1.copy(), q2.copy(), q3.copy()
         Xo = X[ok]
+        n1, n2 = self._axes()
         for _ in range(steps):
             a, b, c = q1[ok], q2[ok], q3[ok]
             _, p, dp = self._distal(np.cos(c), np.sin(c), np.ones((c.size, 1)), _Seeds.NONE)
-            c1, s1, c2, s2 = np.cos(a), np.sin(a), np.cos(b), np.sin(b)
-            w = L.rot_x(c2, s2, p)
-            Xq = L.rot_y(c1, s1, w)
-            Jq = np.stack([L.ky(Xq), L.rot_y(c1, s1, L.kx(w)),
-                           L.rot_y(c1, s1, L.rot_x(c2, s2, dp[:, :, 0]))], axis=2)
+            w = self._turn(1, b, p)
+            Xq = self._turn(0, a, w)
+            # columns: d/dq1 = n1 × X, d/dq2 = R1 (n2 × R2 p), d/dq3 = R1 R2 dp/dq3
+            Jq = np.stack([L.cross(n1, Xq), self._turn(0, a, L.cross(n2, w)),
+                           self._to_base(a, b, dp[:, :, 0])], axis=2)
             sv = np.linalg.svd(Jq, compute_uv=False)
             good = sv[:, -1] > 1e-8 * sv[:, 0]
             step = np.zeros((a.size, 3))

@@ -24,12 +24,15 @@ from spfinger.kinematics.errors import InputError, ParameterError
 from spfinger.kinematics.fileio import atomic_write_text, is_real_number
 
 __all__ = [
+    "AXIS_JOINTS",
+    "AXIS_PARAM_NAMES",
     "LENGTH_NAMES",
     "MOTOR_PARAM_NAMES",
     "N_PARAMS",
     "PARAM_NAMES",
     "SCHEMA",
     "SCHEMA_TILTED",
+    "TILT_INDEX",
     "VECTOR_NAMES",
     "FingerParams",
     "Registration",
@@ -53,13 +56,24 @@ LENGTH_NAMES: tuple[str, ...] = ("l2", "l3", "l4", "l5")
 #: Motor calibration entries of the parameter vector.
 MOTOR_PARAM_NAMES: tuple[str, ...] = ("o1", "o2", "o3", "abduction_ratio")
 
-#: Names of the entries of the flat parameter vector ``p`` (41 entries).
+#: The revolute joints whose axes may be tilted off the drawing (the parameter file's
+#: ``axes`` section, :class:`~spfinger.kinematics.sections.Axes`), in its order.
+AXIS_JOINTS: tuple[str, ...] = ("q1", "q2", "beta", "q3", "q4")
+#: The axis tilts of the parameter vector: two small angles per joint (rad), zero for a
+#: finger as drawn.
+AXIS_PARAM_NAMES: tuple[str, ...] = tuple(f"tilt_{j}_{c}" for j in AXIS_JOINTS for c in "ab")
+
+#: Names of the entries of the flat parameter vector ``p`` (51 entries): 33 vector
+#: components, 4 rods, 3 zeros, the abduction ratio, 10 axis tilts.
 PARAM_NAMES: tuple[str, ...] = (
     tuple(f"{v}{c}" for v in VECTOR_NAMES for c in "xyz") + LENGTH_NAMES + MOTOR_PARAM_NAMES
+    + AXIS_PARAM_NAMES
 )
 N_PARAMS = len(PARAM_NAMES)
+#: index of the first axis tilt in the parameter vector
+TILT_INDEX = PARAM_NAMES.index(AXIS_PARAM_NAMES[0])
 
-_UNITS = {"o1": "rad", "abduction_ratio": "1"}
+_UNITS = {"o1": "rad", "abduction_ratio": "1", **dict.fromkeys(AXIS_PARAM_NAMES, "rad")}
 
 
 def param_unit(name: str) -> str:
@@ -138,15 +152,18 @@ class FingerParams:
 
     # -- the flat parameter vector -------------------------------------------------------
     def to_vector(self) -> np.ndarray:
-        """The 41-entry parameter vector in :data:`PARAM_NAMES` order."""
+        """The 51-entry parameter vector in :data:`PARAM_NAMES` order."""
         parts = [np.asarray(self.vectors[v], dtype=float) for v in VECTOR_NAMES]
         parts.append(np.array([self.lengths[n] for n in LENGTH_NAMES], dtype=float))
         parts.append(np.asarray(self.offsets, dtype=float))
         parts.append(np.array([self.abduction_ratio], dtype=float))
+        parts.append(self.axis_angles.ravel())
         return np.concatenate(parts)
 
     def with_vector(self, p: np.ndarray) -> FingerParams:
-        """A copy with geometry and motor calibration taken from vector ``p`` (41,)."""
+        """A copy with geometry, motor calibration and axis tilts taken from vector ``p``
+        (51,). The tilts go to the ``axes`` section; a file without one gets none while
+        the tilts stay zero, so an untilted finger's file keeps its schema."""
         p = np.asarray(p, dtype=float)
         if p.shape != (N_PARAMS,):
             raise ParameterError(f"parameter vector must have shape ({N_PARAMS},), got {p.shape}")
@@ -154,22 +171,36 @@ class FingerParams:
         k = 3 * len(VECTOR_NAMES)
         lengths = {n: float(p[k + i]) for i, n in enumerate(LENGTH_NAMES)}
         k += len(LENGTH_NAMES)
+        extra = self.extra
+        tilts = p[TILT_INDEX:].reshape(len(AXIS_JOINTS), 2)
+        if "axes" in extra or np.any(tilts != 0.0):
+            from spfinger.kinematics.sections import Axes, parse_section
+
+            info = parse_section(Axes, extra["axes"]).info if "axes" in extra else {}
+            extra = {**extra, "axes": Axes(tilts.copy(), info).to_dict()}
         return replace(
             self,
             vectors=vectors,
             lengths=lengths,
             offsets=p[k : k + 3].copy(),
             abduction_ratio=float(p[k + 3]),
+            extra=extra,
         )
+
+    @property
+    def axis_angles(self) -> np.ndarray:
+        """The joint-axis tilts (5, 2) rad of the ``axes`` section, :data:`AXIS_JOINTS`
+        order (zeros without one)."""
+        if "axes" not in self.extra:
+            return np.zeros((len(AXIS_JOINTS), 2))
+        from spfinger.kinematics.sections import Axes, parse_section
+
+        return parse_section(Axes, self.extra["axes"]).angles.copy()
 
     @property
     def axes_tilted(self) -> bool:
         """Whether the file's ``axes`` section turns any joint axis off the drawing."""
-        if "axes" not in self.extra:
-            return False
-        from spfinger.kinematics.sections import Axes, parse_section
-
-        return parse_section(Axes, self.extra["axes"]).tilted
+        return "axes" in self.extra and bool(np.any(self.axis_angles != 0.0))
 
     def replace(self, **changes: Any) -> FingerParams:
         """A copy with the given fields changed (``dataclasses.replace``)."""

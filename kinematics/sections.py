@@ -22,7 +22,7 @@ from typing import Any, ClassVar, TypeVar
 import numpy as np
 
 from spfinger.kinematics.errors import ParameterError
-from spfinger.kinematics.params import is_real_number
+from spfinger.kinematics.params import AXIS_JOINTS, is_real_number
 
 __all__ = ["AXIS_JOINTS", "SECTIONS", "Axes", "Backlash", "CameraModel", "Cameras",
            "DriveModel", "HallError", "Section", "parse_section", "section_of"]
@@ -270,8 +270,6 @@ class Cameras(Section):
         return self.by_plane[plane].R
 
 
-#: the revolute joints an ``axes`` section may tilt, in its order
-AXIS_JOINTS: tuple[str, ...] = ("q1", "q2", "beta", "q3", "q4")
 _MAX_TILT = 0.2     # rad (11°): beyond that it is not a tolerance but another finger
 
 
@@ -282,10 +280,10 @@ class Axes(Section):
     ``t = |(a, b)|`` towards ``a·u + b·z`` (``u`` = y for the flexion joints, x for the
     abduction): ``n = cos t·e + sin t·(a u + b z)/t``. Joints left out are as drawn.
 
-    The kinematic model of this version assumes the drawn axes: a file whose section tilts
-    any axis is refused by :class:`~spfinger.kinematics.FingerModel` (and written with
-    schema ``spfinger.params/2``, so older readers refuse it too); the simulator's truth
-    carries tilts this way (:mod:`spfinger.sim.axes`)."""
+    The angles are the parameter vector's ``tilt_<joint>_a``/``_b`` entries, which the
+    kinematic model honours; a file whose section tilts any axis is written with schema
+    ``spfinger.params/2``, so readers that predate the section refuse it rather than drop
+    the tilts."""
 
     key: ClassVar[str] = "axes"
     angles: np.ndarray                    # (5, 2) rad, AXIS_JOINTS order

@@ -8,7 +8,9 @@ conventions, taken from a FingerModel so both always describe one finger.
 
 Vectors are tuples ``(x, y, z)`` inside; the public maps take and return numpy arrays of
 shape (3,) or (5,) like the batched model. No tangents with respect to the parameters (a
-fit needs batches; use the batched model there).
+fit needs batches; use the batched model there). A joint axis tilted off the drawing turns
+by ``Q Rx(θ) Qᵀ`` with the batched model's axis frame ``Q``; each loop is solved in its
+axis' frame, as there.
 """
 
 from __future__ import annotations
@@ -38,6 +40,29 @@ def _ry(c: float, s: float, v: Vec) -> Vec:
 
 def _kx(v: Vec) -> Vec:
     return (0.0, -v[2], v[1])
+
+
+def _cross(a: Vec, b: Vec) -> Vec:
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+def _scale(k: float, v: Vec) -> Vec:
+    return (k * v[0], k * v[1], k * v[2])
+
+
+Mat = tuple[Vec, Vec, Vec]
+
+
+def _mul(Q: Mat, v: Vec) -> Vec:
+    """``Q v`` for Q given by its rows."""
+    return (_dot(Q[0], v), _dot(Q[1], v), _dot(Q[2], v))
+
+
+def _tmul(Q: Mat, v: Vec) -> Vec:
+    """``Qᵀ v``."""
+    return (Q[0][0] * v[0] + Q[1][0] * v[1] + Q[2][0] * v[2],
+            Q[0][1] * v[0] + Q[1][1] * v[1] + Q[2][1] * v[2],
+            Q[0][2] * v[0] + Q[1][2] * v[1] + Q[2][2] * v[2])
 
 
 def _sub(a: Vec, b: Vec) -> Vec:
@@ -124,6 +149,28 @@ class SinglePose:
         lim = model.params.limits
         self._lim = [(float(a) - 1e-9, float(b) + 1e-9) for a, b in lim]
         self._ik_table: tuple[list[float], list[float], float, float] | None = None
+        #: each joint's axis frame Q (rows), None where the axis is as drawn
+        self._Q: list[Mat | None] = [
+            None if f is None else tuple(tuple(float(x) for x in row) for row in f.Q)
+            for f in model._frames0]  # type: ignore[misc]
+        n1, n2 = model._axes()
+        self._n = [tuple(float(x) for x in v) for v in
+                   (n1, n2, *(f.axis() if f is not None else np.array([1.0, 0.0, 0.0])
+                              for f in model._frames0[2:]))]
+        self.tilted = model.tilted
+
+    def _turn(self, j: int, c: float, s: float, v: Vec) -> Vec:
+        """``v`` turned (cos c, sin s) about joint j's axis (AXIS_JOINTS index)."""
+        rot = _ry if j == 0 else _rx
+        Q = self._Q[j]
+        if Q is None:
+            return rot(c, s, v)
+        return _mul(Q, rot(c, s, _tmul(Q, v)))
+
+    def _in(self, j: int, v: Vec) -> Vec:
+        """``v`` in joint j's axis frame."""
+        Q = self._Q[j]
+        return v if Q is None else _tmul(Q, v)
 
     def _table(self) -> tuple[list[float], list[float], float, float]:
         """The batched model's |p(q3)| table as lists (grid, −radius increasing, r min,
@@ -146,21 +193,22 @@ class SinglePose:
     def _distal(self, q3: float) -> tuple[float, Vec, Vec]:
         """q4, the tip p in the proximal frame and dp/dq3 (through q4), from q3."""
         c3, s3 = math.cos(q3), math.sin(q3)
-        RDE = _rx(c3, -s3, self._DE)
-        U = _sub(RDE, self._DG)
-        q4, _ = _loop(U, self._GH, self._l5, self._b[3])
+        RDE = self._turn(3, c3, -s3, self._DE)
+        U, GH = self._in(4, _sub(RDE, self._DG)), self._in(4, self._GH)
+        q4, _ = _loop(U, GH, self._l5, self._b[3])
         if q4 != q4:
-            raise LoopClosureError(4, None, np.array([q3]), self._gap(U, self._GH, self._l5),
+            raise LoopClosureError(4, None, np.array([q3]), self._gap(U, GH, self._l5),
                                    what="q3")
         c4, s4 = math.cos(q4), math.sin(q4)
-        k = _kx(RDE)    # d/dq3 Rx(-q3) DE = -kx(Rx(-q3) DE)
-        dq4 = _loop_rate(U, (-k[0], -k[1], -k[2]), self._GH, q4)
-        w2 = _rx(c4, s4, self._GI)
+        n3, n4 = self._n[3], self._n[4]
+        k = _cross(n3, RDE)    # d/dq3 R(n3, -q3) DE = -n3 × R(n3, -q3) DE
+        dq4 = _loop_rate(U, self._in(4, _scale(-1.0, k)), GH, q4)
+        w2 = self._turn(4, c4, s4, self._GI)
         w = _add(w2, self._DG)
-        p = _add(_rx(c3, s3, w), self._OD)
-        dw = _rx(c4, s4, _kx(self._GI))
-        kw = _kx(w)
-        dp = _rx(c3, s3, (kw[0] + dq4 * dw[0], kw[1] + dq4 * dw[1], kw[2] + dq4 * dw[2]))
+        Rw = self._turn(3, c3, s3, w)
+        p = _add(Rw, self._OD)
+        # dp/dq3 = n3 × R3 w + R3 (n4 × w2) dq4
+        dp = _add(_cross(n3, Rw), _scale(dq4, self._turn(3, c3, s3, _cross(n4, w2))))
         return q4, p, dp
 
     def joints_from_motors(self, motors: object) -> np.ndarray:
@@ -175,23 +223,27 @@ class SinglePose:
         q1 = self._r * (m1 - self._o[0])
         c1, s1 = math.cos(q1), math.sin(q1)
         P2, P3 = self._P2, self._P3
-        U1 = _ry(c1, -s1, (P2[0], P2[1], P2[2] + m2 - self._o[1]))
-        q2, _ = _loop(U1, self._OA, self._l2, self._b[0])
+        U1 = self._in(1, self._turn(0, c1, -s1, (P2[0], P2[1], P2[2] + m2 - self._o[1])))
+        OA = self._in(1, self._OA)
+        q2, _ = _loop(U1, OA, self._l2, self._b[0])
         if q2 != q2:
             raise LoopClosureError(1, None, np.array([m1, m2, m3]),
-                                   self._gap(U1, self._OA, self._l2))
+                                   self._gap(U1, OA, self._l2))
         c2, s2 = math.cos(q2), math.sin(q2)
-        T = _rx(c2, -s2, _ry(c1, -s1, (P3[0], P3[1], P3[2] + m3 - self._o[2])))
-        U2 = _sub(T, self._OA)
-        beta, _ = _loop(U2, self._AB, self._l3, self._b[1])
+        T = self._turn(1, c2, -s2, self._turn(0, c1, -s1,
+                                              (P3[0], P3[1], P3[2] + m3 - self._o[2])))
+        U2, AB = self._in(2, _sub(T, self._OA)), self._in(2, self._AB)
+        beta, _ = _loop(U2, AB, self._l3, self._b[1])
         if beta != beta:
             raise LoopClosureError(2, None, np.array([m1, m2, m3]),
-                                   self._gap(U2, self._AB, self._l3))
-        U3 = _add(_rx(math.cos(beta), math.sin(beta), self._AC), self._OA_OD)
-        q3, _ = _loop(U3, self._DF, self._l4, self._b[2])
+                                   self._gap(U2, AB, self._l3))
+        U3 = self._in(3, _add(self._turn(2, math.cos(beta), math.sin(beta), self._AC),
+                              self._OA_OD))
+        DF = self._in(3, self._DF)
+        q3, _ = _loop(U3, DF, self._l4, self._b[2])
         if q3 != q3:
             raise LoopClosureError(3, None, np.array([m1, m2, m3]),
-                                   self._gap(U3, self._DF, self._l4))
+                                   self._gap(U3, DF, self._l4))
         q4, _, _ = self._distal(q3)
         return np.array([q1, q2, q3, q4, beta])
 
@@ -201,9 +253,10 @@ class SinglePose:
         _, p, _ = self._distal(q3)
         return np.array(self._tip(q1, q2, p))
 
-    @staticmethod
-    def _tip(q1: float, q2: float, p: Vec) -> Vec:
-        return _ry(math.cos(q1), math.sin(q1), _rx(math.cos(q2), math.sin(q2), p))
+    def _tip(self, q1: float, q2: float, p: Vec) -> Vec:
+        """A proximal-frame vector in the base frame: ``Ry(q1) Rx(q2) p``."""
+        return self._turn(0, math.cos(q1), math.sin(q1),
+                          self._turn(1, math.cos(q2), math.sin(q2), p))
 
     # -- inverse ---------------------------------------------------------------------------
     def motors_from_joints(self, joints: object) -> np.ndarray:
@@ -220,9 +273,8 @@ class SinglePose:
     def motors_from_joint_angles(self, q1: float, q2: float, beta: float) -> Vec:
         """Q2M on plain floats: ``(q1, q2, β)`` rad → ``(m1, m2, m3)`` as a tuple (the
         cheapest call, for loops that do their own arithmetic)."""
-        c1, s1, c2, s2 = math.cos(q1), math.sin(q1), math.cos(q2), math.sin(q2)
-        A = _ry(c1, s1, _rx(c2, s2, self._OA))
-        B = _add(A, _ry(c1, s1, _rx(c2, s2, _rx(math.cos(beta), math.sin(beta), self._AB))))
+        A = self._tip(q1, q2, self._OA)
+        B = _add(A, self._tip(q1, q2, self._turn(2, math.cos(beta), math.sin(beta), self._AB)))
         out = [self._o[0] + q1 / self._r]
         side2, side3, _ = self.model._inverse()
         for P, pt, length, side, col, loop in ((self._P2, A, self._l2, side2, 1, 1),
@@ -271,37 +323,49 @@ class SinglePose:
             if done:
                 break
         _, p, _ = self._distal(q3)
-        rho = math.hypot(p[1], p[2])
-        ratio = X[1] / rho if rho > 0.0 else math.inf
-        if not abs(ratio) <= 1.0:
-            self.model.joints_from_tip(np.array(X))  # raises with the batched wording
-        phi = math.atan2(-p[2], p[1])
-        acos = math.acos(ratio)
-        best = (math.inf, 0.0, 0.0)
-        for sgn in (1.0, -1.0):
-            cand = math.remainder(phi + sgn * acos, _TWO_PI)
-            wz = math.sin(cand) * p[1] + math.cos(cand) * p[2]
-            c1 = math.remainder(math.atan2(X[0], X[2]) - math.atan2(p[0], wz), _TWO_PI)
-            if abs(c1) < best[0]:
-                best = (abs(c1), c1, cand)
-        q1, q2 = best[1], best[2]
+        q1, q2 = self._q1_q2(X, p)  # type: ignore[arg-type]
+        n1, n2 = self._n[0], self._n[1]
         for _ in range(2):   # the closed form loses digits where an acos nears ±1
             _, p, dp = self._distal(q3)
             c1, s1, c2, s2 = math.cos(q1), math.sin(q1), math.cos(q2), math.sin(q2)
-            w = _rx(c2, s2, p)
-            Xq = _ry(c1, s1, w)
-            cols = [(Xq[2], 0.0, -Xq[0]), _ry(c1, s1, _kx(w)), _ry(c1, s1, _rx(c2, s2, dp))]
+            w = self._turn(1, c2, s2, p)
+            Xq = self._turn(0, c1, s1, w)
+            cols = [_cross(n1, Xq), self._turn(0, c1, s1, _cross(n2, w)), self._tip(q1, q2, dp)]
             step3 = _solve3(cols, _sub(X, Xq))  # type: ignore[arg-type]
             if step3 is None:    # straight finger / tip on the abduction axis
                 break
             q1, q2, q3 = q1 + step3[0], q2 + step3[1], q3 + step3[2]
         q4, _, _ = self._distal(q3)
-        F = _add(_rx(math.cos(q3), math.sin(q3), self._DF), self._OD)
-        beta, _ = _loop(_sub(F, self._OA), self._AC, self._l4, self.model._beta_branch)
+        F = _add(self._turn(3, math.cos(q3), math.sin(q3), self._DF), self._OD)
+        beta, _ = _loop(self._in(2, _sub(F, self._OA)), self._in(2, self._AC), self._l4,
+                        self.model._beta_branch)
         if beta != beta:
             raise UnreachableError(f"fingertip point {list(X)} mm: loop 3 cannot be run "
                                    "backwards there")
         return np.array([q1, q2, q3, q4, beta])
+
+    def _q1_q2(self, X: Vec, p: Vec) -> tuple[float, float]:
+        """q1, q2 with ``X = R(n1, q1) R(n2, q2) p``: the batched model's closed form
+        (:meth:`FingerModel._q1_q2`) for one point."""
+        n1, n2 = self._n[0], self._n[1]
+        d = _dot(n1, n2)
+        det = 1.0 - d * d
+        a1, a2 = _dot(X, n1), _dot(p, n2)
+        alpha, beta = (a1 - d * a2) / det, (a2 - d * a1) / det
+        pp = _dot(p, p)
+        g2 = (pp - alpha * alpha - beta * beta - 2.0 * d * alpha * beta) / det
+        if not g2 >= -1e-12 * pp:
+            self.model.joints_from_tip(np.array(X))  # raises with the batched wording
+        g = math.sqrt(max(g2, 0.0))
+        cr = _cross(n1, n2)
+        best = (math.inf, 0.0, 0.0)
+        for sgn in (1.0, -1.0):
+            c = _add(_add(_scale(alpha, n1), _scale(beta, n2)), _scale(sgn * g, cr))
+            c2 = math.atan2(_dot(_cross(p, c), n2), _dot(p, c) - a2 * _dot(c, n2))
+            c1 = math.atan2(_dot(_cross(c, X), n1), _dot(c, X) - _dot(c, n1) * a1)
+            if abs(c1) < best[0]:
+                best = (abs(c1), c1, c2)
+        return best[1], best[2]
 
     def motors_from_tip(self, tip: object, *, check_limits: bool = True) -> np.ndarray:
         """IK: fingertip (3,) mm → motors (3,), via X2Q and Q2M.
@@ -359,6 +423,31 @@ class SinglePose:
         side2, side3, _ = self.model._inverse()
         return dx, dy, np.array([[side2], [side3]]) * np.sqrt(disc)
 
+    def _tilted_line(self, q_cur: object, q_goal: object, s: np.ndarray, rates: bool
+                     ) -> tuple[np.ndarray, tuple[np.ndarray, ...], tuple[np.ndarray, ...]]:
+        """q1 (N,), the rod ends (x, y, z rows of (2, N): A, B) along the joint line and,
+        with ``rates``, their derivatives along s: the general form for tilted axes, where
+        the turns of q2 and β no longer add up (they are about different axes)."""
+        a, b = np.asarray(q_cur, dtype=float), np.asarray(q_goal, dtype=float)
+        d = b - a
+        q1, q2, beta = a[0] + s * d[0], a[1] + s * d[1], a[4] + s * d[4]
+        m = self.model
+        w = m._turn(1, q2, m.OA)                                 # OA in the J1 frame
+        v = m._turn(1, q2, m._turn(2, beta, m.AB))               # AB in the J1 frame
+        A, AB = m._turn(0, q1, w), m._turn(0, q1, v)
+        ends = tuple(np.stack([A[:, i], A[:, i] + AB[:, i]]) for i in range(3))
+        if not rates:
+            return q1, ends, ()
+        from spfinger.kinematics import _loops as L
+
+        n1, n2 = m._axes()
+        F = m._frames0[2]
+        nb = np.array([1.0, 0.0, 0.0]) if F is None else F.axis()
+        dA = d[0] * L.cross(n1, A) + d[1] * m._turn(0, q1, L.cross(n2, w))
+        dAB = (d[0] * L.cross(n1, AB) + d[1] * m._turn(0, q1, L.cross(n2, v))
+               + d[4] * m._to_base(q1, q2, L.cross(nb, m._turn(2, beta, m.AB))))
+        return q1, ends, tuple(np.stack([dA[:, i], dA[:, i] + dAB[:, i]]) for i in range(3))
+
     def motors_on_joint_line(self, q_cur: object, q_goal: object, n: int) -> np.ndarray:
         """Q2M at ``Q_cur + (k/n)(Q_goal − Q_cur)``, k = 0..n: the joint planner's path.
 
@@ -378,9 +467,12 @@ class SinglePose:
             Where a slider rod cannot reach along the line.
         """
         s = np.arange(n + 1) / n
-        _, q1, _, _, ey, _, ex, ez = self._line(q_cur, q_goal, s)
-        for v in (ex, ey, ez):      # rod ends: A = w₀, B = w₀ + w₁ (in place)
-            v[1] += v[0]
+        if self.tilted:
+            q1, (ex, ey, ez), _ = self._tilted_line(q_cur, q_goal, s, rates=False)
+        else:
+            _, q1, _, _, ey, _, ex, ez = self._line(q_cur, q_goal, s)
+            for v in (ex, ey, ez):      # rod ends: A = w₀, B = w₀ + w₁ (in place)
+                v[1] += v[0]
         _, _, root = self._roots(ex, ey)
         out = np.empty((n + 1, 3))
         out[:, 0] = self._o[0] + q1 / self._r
@@ -398,6 +490,14 @@ class SinglePose:
             Motor units per unit of s.
         """
         s = np.arange(samples + 1) / samples
+        if self.tilted:
+            _, (ex, ey, ez), (dex, dey, dez) = self._tilted_line(q_cur, q_goal, s, rates=True)
+            dx, dy, root = self._roots(ex, ey)
+            out = np.empty((samples + 1, 3))
+            out[:, 0] = (np.asarray(q_goal, float)[0] - np.asarray(q_cur, float)[0]) / self._r
+            with np.errstate(divide="ignore"):   # a rod at full stretch: infinite rate
+                out[:, 1:] = (dez + (dx * dex + dy * dey) / root).T
+            return out
         d, _, c1, s1, uy, uz, ex, ez = self._line(q_cur, q_goal, s)
         # d/ds of w = Ry(q1) Rx(angle) V: q1' ŷ×w + angle' Ry(q1)(x̂×u), with
         # ŷ×w = (w_z, 0, −w_x) and x̂×u = (0, −u_z, u_y); summed over the rods for B

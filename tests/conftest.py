@@ -6,18 +6,20 @@ import numpy as np
 import pytest
 
 from spfinger.kinematics import FingerModel, nominal_params
-from spfinger.kinematics.params import N_PARAMS
+from spfinger.kinematics.params import N_PARAMS, PARAM_NAMES, TILT_INDEX
 
 
-def perturbed_params(seed: int = 7, scale_mm: float = 0.3):
+def perturbed_params(seed: int = 7, scale_mm: float = 0.3, tilt_rad: float = 0.01):
     """The nominal finger with every geometry entry (x components too) moved by up to
-    ``scale_mm``, offsets shifted and the abduction ratio changed: no planar symmetry left."""
+    ``scale_mm``, offsets shifted, the abduction ratio changed and every joint axis tilted
+    by up to ``tilt_rad`` per angle: no planar symmetry left."""
     p0 = nominal_params()
     rng = np.random.default_rng(seed)
     v = p0.to_vector().copy()
     dv = rng.uniform(-scale_mm, scale_mm, N_PARAMS)
-    dv[-4] = rng.uniform(-0.02, 0.02)      # o1, rad
-    dv[-1] = rng.uniform(-0.02, 0.02)      # abduction ratio
+    dv[PARAM_NAMES.index("o1")] = rng.uniform(-0.02, 0.02)      # rad
+    dv[PARAM_NAMES.index("abduction_ratio")] = rng.uniform(-0.02, 0.02)
+    dv[TILT_INDEX:] = rng.uniform(-tilt_rad, tilt_rad, N_PARAMS - TILT_INDEX)
     return p0.with_vector(v + dv).replace(branches=None)
 
 

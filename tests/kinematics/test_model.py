@@ -12,39 +12,56 @@ from spfinger.kinematics.params import N_PARAMS, PARAM_NAMES
 from tests.conftest import box_samples
 
 
-def rx(a):
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+def axis(model: FingerModel, joint: str) -> np.ndarray:
+    """The joint's unit axis from the parameter file's tilts, written out here: the drawn
+    axis e turned by t = |(a, b)| towards a·u + b·z (u = y for flexion, x for abduction)."""
+    a, b = model.params.axis_angles[("q1", "q2", "beta", "q3", "q4").index(joint)]
+    e, u = (np.array([0.0, 1, 0]), np.array([1.0, 0, 0])) if joint == "q1" else \
+        (np.array([1.0, 0, 0]), np.array([0.0, 1, 0]))
+    t = np.hypot(a, b)
+    if t == 0:
+        return e
+    return np.cos(t) * e + np.sin(t) * (a * u + b * np.array([0.0, 0, 1])) / t
 
 
-def ry(a):
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+def turn(n: np.ndarray, angle: float) -> np.ndarray:
+    """Rodrigues: the rotation matrix by ``angle`` about the unit axis n."""
+    K = np.array([[0, -n[2], n[1]], [n[2], 0, -n[0]], [-n[1], n[0], 0]])
+    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
 
 
 def loop_residuals(model: FingerModel, m, q) -> np.ndarray:
     """The four loop equations of docs/kinematics.md written out directly (independent of the
-    solver's reduced forms): rod length minus the distance between its ends, mm."""
+    solver's reduced forms), about each joint's axis as tilted: rod length minus the
+    distance between its ends, mm."""
     g = model.params.vectors
     L = model.params.lengths
     o = model.params.offsets
     q1, q2, q3, q4, b = q
-    Rp = ry(q1) @ rx(q2)
+    n1, n2, nb, n3, n4 = (axis(model, j) for j in ("q1", "q2", "beta", "q3", "q4"))
+    Rp = turn(n1, q1) @ turn(n2, q2)
     A = Rp @ g["OA"]
-    B = A + Rp @ rx(b) @ g["AB"]
+    B = A + Rp @ turn(nb, b) @ g["AB"]
     S2 = g["P2"] + (m[1] - o[1]) * np.array([0, 0, 1])
     S3 = g["P3"] + (m[2] - o[2]) * np.array([0, 0, 1])
-    C = g["OA"] + rx(b) @ g["AC"]
-    F = g["OD"] + rx(q3) @ g["DF"]
+    C = g["OA"] + turn(nb, b) @ g["AC"]
+    F = g["OD"] + turn(n3, q3) @ g["DF"]
     E = g["OD"] + g["DE"]
-    H = g["OD"] + rx(q3) @ (g["DG"] + rx(q4) @ g["GH"])
+    H = g["OD"] + turn(n3, q3) @ (g["DG"] + turn(n4, q4) @ g["GH"])
     return np.array([np.linalg.norm(S2 - A) - L["l2"], np.linalg.norm(S3 - B) - L["l3"],
                      np.linalg.norm(F - C) - L["l4"], np.linalg.norm(H - E) - L["l5"]])
 
 
+def proximal(model: FingerModel, q1: float, q2: float) -> np.ndarray:
+    """The proximal frame's rotation in the base frame."""
+    return turn(axis(model, "q1"), q1) @ turn(axis(model, "q2"), q2)
+
+
 def tip_direct(model: FingerModel, q) -> np.ndarray:
     g = model.params.vectors
-    return ry(q[0]) @ rx(q[1]) @ (g["OD"] + rx(q[2]) @ (g["DG"] + rx(q[3]) @ g["GI"]))
+    n3, n4 = axis(model, "q3"), axis(model, "q4")
+    return proximal(model, q[0], q[1]) @ (
+        g["OD"] + turn(n3, q[2]) @ (g["DG"] + turn(n4, q[3]) @ g["GI"]))
 
 
 def test_home_is_straight_finger(nominal_model):
@@ -83,8 +100,12 @@ def _beta_turning_point(model):
     from spfinger.kinematics import _loops as L
 
     AC = np.broadcast_to(model.AC, (n, 3))
-    U3 = L.rot_x(np.cos(betas), np.sin(betas), AC) + model.OA - model.OD
-    sol = L.solve_loop(U3, None, model.DF[None, :], None, model.l4, None, model.branches[2])
+    Fb, F3 = model._frames0[2], model._frames0[3]
+    U3 = L.rotate_about(Fb, np.cos(betas), np.sin(betas), AC, None, None)[0] + model.OA \
+        - model.OD
+    sol = L.solve_loop(L.in_frame(F3, U3, None)[0], None,
+                       L.in_frame(F3, model.DF[None, :], None)[0], None, model.l4, None,
+                       model.branches[2])
     d = np.diff(sol.theta)
     i = np.argmax(d > 0) if d[0] < 0 else np.argmax(d < 0)
     return betas[i]
@@ -132,7 +153,7 @@ def test_distal_chain_from_q3(model):
     Q = model.joints_from_motors(M)
     q4, p, dp = model.distal_from_q3(Q[:, 2])
     np.testing.assert_allclose(q4, Q[:, 3], atol=1e-12)
-    X = np.einsum("nij,nj->ni", np.stack([ry(a) @ rx(b) for a, b in Q[:, :2]]), p)
+    X = np.einsum("nij,nj->ni", np.stack([proximal(model, a, b) for a, b in Q[:, :2]]), p)
     np.testing.assert_allclose(X, model.tip_from_motors(M), atol=1e-10)
     h = 1e-6
     fd = (model.distal_from_q3(Q[:, 2] + h)[1] - model.distal_from_q3(Q[:, 2] - h)[1]) / (2 * h)
@@ -204,7 +225,8 @@ def test_single_and_batch_agree(model):
     Xb = model.tip_from_motors(M)
     for m, x in zip(M, Xb, strict=True):
         assert model.tip_from_motors(m).shape == (3,)
-        np.testing.assert_array_equal(model.tip_from_motors(m), x)
+        # a matrix product of one row may round differently from one of five
+        np.testing.assert_allclose(model.tip_from_motors(m), x, rtol=0, atol=1e-12)
     assert model.jacobian_tip_motors(M[0]).shape == (3, 3)
     assert model.jacobian_tip_params(M[0]).shape == (3, N_PARAMS)
 

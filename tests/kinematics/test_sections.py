@@ -91,7 +91,7 @@ def test_a_calibrated_file_is_read_back_by_every_owner(tmp_path):
     assert isinstance(cams, Cameras) and cams.rotation("flexion").shape == (3, 3)
 
 
-def test_axes_section_round_trip_schema_and_the_model_refusing_tilts(tmp_path):
+def test_axes_section_round_trip_schema_and_the_parameter_vector(tmp_path):
     from spfinger.kinematics import FingerModel
     from spfinger.kinematics.params import SCHEMA, SCHEMA_TILTED
     from spfinger.kinematics.sections import Axes, section_of
@@ -113,8 +113,19 @@ def test_axes_section_round_trip_schema_and_the_model_refusing_tilts(tmp_path):
     np.testing.assert_array_equal(back.angles[1], [0.01, -0.005])
     np.testing.assert_array_equal(back.angles[0], [0.0, 0.0])          # q1 left out
     assert back.tilt_of("beta") == pytest.approx(0.02)
-    with pytest.raises(ParameterError, match="assumes the drawn axes"):
-        FingerModel(load_params(tmp_path / "t.json"))
+    # the tilts are the parameter vector's last ten entries, and come back from it
+    from spfinger.kinematics.params import PARAM_NAMES, TILT_INDEX
+
+    v = load_params(tmp_path / "t.json").to_vector()
+    assert v[PARAM_NAMES.index("tilt_q2_a")] == 0.01
+    assert v[PARAM_NAMES.index("tilt_beta_b")] == 0.02
+    assert np.count_nonzero(v[TILT_INDEX:]) == 3
+    v[PARAM_NAMES.index("tilt_q4_b")] = -0.003
+    moved = tilted.with_vector(v)
+    assert section_of(moved, Axes).angles[4, 1] == -0.003
+    assert FingerModel(moved).tilted
+    # an untilted vector on a file without the section adds none (schema /1 stays)
+    assert "axes" not in p.with_vector(p.to_vector()).extra
 
 
 @pytest.mark.parametrize("entry, needle", [

@@ -31,6 +31,28 @@ def test_untilted_it_is_the_kinematic_model(poses):
 
 
 @pytest.mark.parametrize("deg", [0.3, 1.0, 3.0])
+def test_the_kinematic_model_with_axes_is_this_finger(poses, deg):
+    """Two implementations of the tilted finger (this module's and spfinger.kinematics',
+    which solves each loop in its axis' frame) give one finger: joints, tip, and the
+    inverse maps of the kinematic model land back on the simulator's poses."""
+    tilts = AxisTilts.draw(math.radians(deg), np.random.default_rng(5), joints=JOINTS)
+    f = TiltedFinger(TRUTH, tilts)
+    m = FingerModel(tilts.on(TRUTH))
+    assert m.tilted
+    np.testing.assert_allclose(m.tip_from_motors(poses), f.tip_from_motors(poses), atol=1e-9)
+    np.testing.assert_allclose(m.joints_from_motors(poses), f.joints_from_motors(poses),
+                               atol=1e-11)
+    X = f.tip_from_motors(poses)
+    back = m.motors_from_tip(X, check_limits=False)
+    np.testing.assert_allclose(f.tip_from_motors(back), X, atol=1e-8)
+    one = m.one_pose
+    for k in range(0, len(poses), 25):
+        np.testing.assert_allclose(one.tip_from_motors(poses[k]), X[k], atol=1e-9)
+        np.testing.assert_allclose(f.tip_from_motors(one.motors_from_tip(X[k], check_limits=False)),
+                                   X[k], atol=1e-8)
+
+
+@pytest.mark.parametrize("deg", [0.3, 1.0, 3.0])
 def test_tilted_loops_close_exactly_and_the_tilts_are_what_was_drawn(poses, deg):
     tilts = AxisTilts.draw(math.radians(deg), np.random.default_rng(4))
     f = TiltedFinger(TRUTH, tilts)
