@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from spfinger.calib.axes import AXIS_MODES, AxisDecision, select_axes, tilt_change, tilt_table
 from spfinger.calib.datasets import (
     LENGTH_UNIT_WORDS,
     LENGTH_UNITS,
@@ -29,7 +30,7 @@ from spfinger.calib.identifiability import Identifiability, analyse, choose
 from spfinger.calib.measurement import Rigid
 from spfinger.calib.noise import NoiseModel, estimate_noise, outlier_text
 from spfinger.calib.priors import Priors
-from spfinger.calib.problem import CalibrationProblem
+from spfinger.calib.problem import CalibrationProblem, default_candidates
 from spfinger.calib.solve import (
     BOUND_SIGMAS,
     PRIOR_CONTRADICTED,
@@ -77,6 +78,11 @@ class CalibrationOptions:
     #: estimate the abduction motor's Hall interpolation error with this period (rad at
     #: the output; the drive units know it, ``spfinger.drivers.units.AxisUnits.hall_period``)
     hall_period: float | None = None
+    #: the joint axes: "auto" (tilted only when the evidence favours it), "drawn", "fit"
+    axes: str = "auto"
+    #: the pin holes' stated direction tolerance, 1 σ per tilt angle (rad; None: the
+    #: priors' own, :data:`spfinger.calib.priors.AXIS_TOLERANCE_RAD` by default)
+    axis_tolerance: float | None = None
 
 
 @dataclass
@@ -157,9 +163,18 @@ def calibrate(datasets: list[Dataset], nominal: FingerParams,
     measured by the same devices as the datasets at the same index of their kind.
     """
     opts = options or CalibrationOptions()
+    if opts.axes not in AXIS_MODES:
+        raise InputError(f"axes must be one of {', '.join(AXIS_MODES)}", column="--axes",
+                         value=opts.axes)
     priors = opts.priors or Priors.default()
+    if opts.axis_tolerance is not None:
+        priors = priors.with_axis_tolerance(opts.axis_tolerance)
+    candidates = default_candidates(nominal)
+    if opts.free is not None:
+        # a refit that names tilts fits them (--only axes)
+        candidates |= np.isin(np.array(PARAM_NAMES), opts.free)
     problem = CalibrationProblem(nominal, datasets, None, priors, opts.use_prior,
-                                 hall_period=opts.hall_period)
+                                 hall_period=opts.hall_period, candidates=candidates)
     for d in [*datasets, *opts.validation]:
         if d.kind == "3d":
             _check_units(d, problem.nominal_model)
@@ -205,6 +220,17 @@ def calibrate(datasets: list[Dataset], nominal: FingerParams,
     notes = [_widened_text(contradicted, prior_scale)] if contradicted else []
     _say(opts, f"      converged in {fit.nfev} evaluations, {fit.seconds:.2f} s; data RMS "
                f"{fit.data_rms_sigma:.3f} σ")
+    drawn = (problem, fit)
+    axes = (select_axes(problem, fit, mode=opts.axes, use_prior=opts.use_prior,
+                        min_information=opts.min_information, loss=opts.loss,
+                        f_scale=opts.f_scale, progress=opts.progress)
+            if opts.free is None else AxisDecision(opts.axes, bool(candidates[-1]),
+                                                   note="--only: the parameters named"))
+    if axes.staged is not None:
+        problem, fit = axes.staged.problem, axes.staged.fit
+        prior_scale *= axes.staged.prior_scale
+        contradicted = contradicted or axes.staged.contradicted
+    _say(opts, "      axes: " + _axes_text(axes))
     for w in (*noise.warnings, *notes, *fit.warnings):
         _say(opts, f"      warning: {w}")
     unc = estimate_uncertainty(problem, fit.z, use_given_sigma=opts.use_given_sigma)
@@ -228,6 +254,11 @@ def calibrate(datasets: list[Dataset], nominal: FingerParams,
         _say(opts, f"      {n_open} of {closes.size} workspace samples do not close with the "
                    "calibrated geometry: left out of the map (see fit warnings)")
     sig_w, floors = workspace_maps(problem, fit.z, unc.cov, Mw)
+    axes_summary = axes.to_dict()
+    if axes.staged is not None:
+        axes_summary["tilts"] = tilt_table(problem, fit.z, unc.std)
+        axes_summary["tip_change_mm"] = tilt_change(drawn[0], drawn[1].z, problem, fit.z,
+                                                    Mw)
     floors_w = [f[0] for f in floors]
     coverage = _coverage(problem, Mw, sig_w, ident)
     if coverage["warning"]:
@@ -239,6 +270,7 @@ def calibrate(datasets: list[Dataset], nominal: FingerParams,
         "identifiability": ident.to_dict(),
         "noise": noise.to_dict(),
         "free": [PARAM_NAMES[i] for i in problem.free_idx],
+        "axes": axes_summary,
         "fit": {"evaluations": fit.nfev, "seconds": fit.seconds, "status": fit.message,
                 "data_rms_sigma": fit.data_rms_sigma, "loss": opts.loss,
                 "prior": opts.use_prior, "outliers": fit.outliers,
@@ -393,6 +425,14 @@ class _RowFitter:
                 self.scale *= staged.prior_scale
                 self.contradicted = self.contradicted or staged.contradicted
         return staged.problem, staged.fit.z
+
+
+def _axes_text(axes: AxisDecision) -> str:
+    """The axes stage's decision, one line."""
+    bf = "" if axes.log_bayes is None else (
+        f" (ln Bayes factor {axes.log_bayes:+.1f}{', predicted' if axes.predicted else ''}"
+        f" for {len(axes.identifiable)} tilt angles)")
+    return ("tilted" if axes.tilted else "as drawn") + f": {axes.note}{bf}"
 
 
 def _widened_text(names: tuple[str, ...], scale: float) -> str:

@@ -1,0 +1,194 @@
+"""Stage "axes": are the joint axes as drawn, or do the data ask for tilted ones?
+
+The ten axis tilts (:data:`~spfinger.kinematics.params.AXIS_PARAM_NAMES`) are candidates
+a finger as drawn does not need: fitted on such a finger they only cost accuracy (a few
+per cent of held-out error). So the calibration first fits the drawn axes, then asks the
+data whether the tilted model is the better explanation, by the Laplace evidence of each
+model under its priors (:func:`~spfinger.calib.solve.log_evidence`; the tilts' prior is
+the stated hole tolerance): the Bayes factor weighs the better fit against the prior
+volume the extra parameters spend, so a finger without misalignment keeps its drawn axes.
+
+Cheap first: a Gauss–Newton step of the tilted model from the drawn-axes fit predicts its
+evidence; only when that prediction is not clearly worse is the tilted model fitted and
+its evidence taken at its own optimum.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from spfinger.calib.identifiability import analyse
+from spfinger.calib.problem import CalibrationProblem
+from spfinger.calib.solve import Fit, StagedFit, identify_staged, log_evidence
+from spfinger.kinematics.params import (
+    AXIS_JOINTS,
+    AXIS_PARAM_NAMES,
+    N_PARAMS,
+    PARAM_NAMES,
+    TILT_INDEX,
+)
+
+__all__ = ["AXIS_MODES", "MIN_LOG_BAYES", "AxisDecision", "select_axes", "tilt_change", "tilt_mask",
+           "tilt_table"]
+
+#: ``--axes``: decide from the data, keep the drawing, or always fit the tilts
+AXIS_MODES = ("auto", "drawn", "fit")
+#: the log Bayes factor the tilted model must reach to be kept: "positive" evidence on
+#: Kass & Raftery's scale (2 ln K > 2), so a coin-flip between the models keeps the drawing
+MIN_LOG_BAYES = 1.0
+#: the step's prediction may undershoot the fitted optimum (the model is nonlinear in the
+#: tilts): fit whenever it is within this much of the drawn-axes evidence
+_SCREEN_MARGIN = 3.0
+
+
+def tilt_mask() -> np.ndarray:
+    """(51,) bool: the axis tilts of the parameter vector."""
+    out = np.zeros(N_PARAMS, bool)
+    out[TILT_INDEX:] = True
+    return out
+
+
+@dataclass
+class AxisDecision:
+    """What the axes stage decided and why."""
+
+    mode: str
+    tilted: bool
+    #: ln of the Bayes factor tilted : drawn (None when not compared)
+    log_bayes: float | None = None
+    #: whether ``log_bayes`` is the Gauss–Newton prediction (the tilted model not fitted)
+    predicted: bool = False
+    #: the tilts the data determine (names), in the tilted model's free set
+    identifiable: list[str] = field(default_factory=list)
+    note: str = ""
+    #: the tilted model's problem and staged fit, when it was fitted
+    staged: StagedFit | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"mode": self.mode, "tilted": self.tilted, "log_bayes_factor": self.log_bayes,
+                "predicted": self.predicted, "identifiable": list(self.identifiable),
+                "note": self.note}
+
+
+def _tilted_problem(problem: CalibrationProblem, z: np.ndarray, use_prior: bool,
+                    min_information: float) -> CalibrationProblem | None:
+    """The problem with the tilts as candidates and the ones the data see freed (None
+    when the data see none)."""
+    cands = problem.candidates | tilt_mask()
+    wide = problem.with_candidates(cands, free=np.ones(N_PARAMS, bool))
+    zw = problem.z_in(wide, z)
+    ident = analyse(wide, zw, min_information=min_information)
+    seen = ident.order[: ident.rank if use_prior else ident.count]
+    tilts = np.zeros(N_PARAMS, bool)
+    tilts[seen] = True
+    tilts &= tilt_mask()
+    if not tilts.any():
+        return None
+    return problem.with_candidates(cands, free=problem.free | tilts)
+
+
+def _predicted_evidence(problem: CalibrationProblem, z: np.ndarray) -> float:
+    """The Laplace evidence one Gauss–Newton step from z would reach."""
+    r, J = problem.evaluate(z, jacobian=True)
+    assert J is not None
+    H = J.T @ J
+    g = J.T @ r
+    gain = float(g @ np.linalg.lstsq(H, g, rcond=None)[0])
+    _, logdet = np.linalg.slogdet(H)
+    _, logw = np.linalg.slogdet(problem.priors.sqrt_information(problem.free_idx))
+    return -0.5 * (float(r @ r) - gain) - 0.5 * logdet + logw
+
+
+def select_axes(problem: CalibrationProblem, fit: Fit, *, mode: str = "auto",
+                use_prior: bool = True, min_information: float = 1.0,
+                loss: str = "linear", f_scale: float = 3.0,
+                progress: Callable[[str], None] | None = None) -> AxisDecision:
+    """Decide between the drawn axes (``problem``, fitted as ``fit``) and tilted ones.
+
+    Parameters
+    ----------
+    mode : "auto" (the evidence decides), "drawn" (keep them), "fit" (fit the tilts the
+        data determine, whatever the evidence says).
+
+    Returns
+    -------
+    AxisDecision
+        With ``staged`` the tilted model's fit when the decision is "tilted".
+    """
+    if mode not in AXIS_MODES:
+        raise ValueError(f"axes mode must be one of {AXIS_MODES}, got {mode!r}")
+    if mode == "drawn" or problem.candidates[TILT_INDEX:].all():
+        why = ("--axes drawn" if mode == "drawn"
+               else "the nominal's axes are tilted already: the tilts are fitted with the rest")
+        return AxisDecision(mode, bool(problem.candidates[TILT_INDEX:].all()), note=why)
+    if mode == "auto" and not use_prior:
+        return AxisDecision(mode, False, note="without priors there is no evidence to weigh "
+                            "the tilts by: the axes are held as drawn (--axes fit fits them)")
+    tilted = _tilted_problem(problem, fit.z, use_prior, min_information)
+    if tilted is None:
+        return AxisDecision(mode, False, note="the poses determine no axis tilt")
+    names = [PARAM_NAMES[i] for i in tilted.free_idx if i >= TILT_INDEX]
+    z0 = problem.z_in(tilted, fit.z)
+    e_drawn = log_evidence(problem, fit.z)
+    if mode == "auto":
+        predicted = _predicted_evidence(tilted, z0) - e_drawn
+        if predicted < -_SCREEN_MARGIN:
+            return AxisDecision(mode, False, predicted, True, names,
+                                "the tilts would not pay for themselves")
+    if progress:
+        progress(f"      axes: fitting {len(names)} tilt angles")
+    staged = identify_staged(tilted, z0, loss=loss, f_scale=f_scale, progress=progress)
+    log_bayes = log_evidence(staged.problem, staged.fit.z) - e_drawn
+    keep = mode == "fit" or log_bayes >= MIN_LOG_BAYES
+    note = ("--axes fit" if mode == "fit" else
+            "the data favour tilted axes" if keep else "the tilts do not pay for themselves")
+    return AxisDecision(mode, keep, log_bayes, False, names, note,
+                        staged if keep else None)
+
+
+def tilt_table(problem: CalibrationProblem, z: np.ndarray, std: np.ndarray
+               ) -> list[dict[str, Any]]:
+    """Per joint whose axis the fit tilted: the two angles and the tilt (rad, deg) ± σ.
+
+    ``std``: the 1-σ of z (the uncertainty stage's)."""
+    out = []
+    dp = problem.corrections(z)
+    p = problem.p0 + dp
+    sd = np.zeros(N_PARAMS)
+    sd[problem.free_idx] = std[: problem.free_idx.size]
+    for j, joint in enumerate(AXIS_JOINTS):
+        i = TILT_INDEX + 2 * j
+        if not (problem.free[i] or problem.free[i + 1]):
+            continue
+        a, b = float(p[i]), float(p[i + 1])
+        t = math.hypot(a, b)
+        # σ of |(a, b)| by first order (the larger σ where t is within noise of zero)
+        st = (math.hypot(a * sd[i], b * sd[i + 1]) / t if t > 0
+              else float(max(sd[i], sd[i + 1])))
+        out.append({"joint": joint, "names": list(AXIS_PARAM_NAMES[2 * j: 2 * j + 2]),
+                    "a": a, "b": b, "sigma_a": float(sd[i]), "sigma_b": float(sd[i + 1]),
+                    "tilt_deg": math.degrees(t), "sigma_deg": math.degrees(st)})
+    return out
+
+
+def tilt_change(drawn: CalibrationProblem, z_drawn: np.ndarray, tilted: CalibrationProblem,
+                z_tilted: np.ndarray, motors: np.ndarray) -> dict[str, float]:
+    """How far (mm) the tilted fit's fingertip, as the first device sees it, lies from the
+    drawn-axes fit's over ``motors``: the error the tilts explain (RMS, max)."""
+    pts = []
+    for pb, z in ((drawn, z_drawn), (tilted, z_tilted)):
+        b = pb.blocks[0]
+        ev = pb.model_at(z).evaluate(motors, on_fail="mask")
+        ok = ev.failed_loop == 0
+        pred = np.full((len(motors), b.model.dim), np.nan)
+        pred[ok] = b.model.predict(ev.tip[ok], z[b.cols])
+        pts.append(pred * b.model.mm_per_unit(z[b.cols]))
+    d = np.linalg.norm(pts[1] - pts[0], axis=1)
+    d = d[np.isfinite(d)]
+    return {"rms": float(np.sqrt(np.mean(d**2))) if d.size else 0.0,
+            "max": float(d.max()) if d.size else 0.0}
