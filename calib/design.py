@@ -28,6 +28,7 @@ import numpy as np
 import scipy.linalg
 
 from spfinger.calib.priors import Priors
+from spfinger.calib.problem import default_candidates
 from spfinger.kinematics import FingerModel, FingerParams
 from spfinger.kinematics.params import N_PARAMS
 from spfinger.kinematics.threads import single_threaded_blas
@@ -56,12 +57,14 @@ class TaskPath:
 
 
 def _pose_jacobians(model: FingerModel, motors: np.ndarray, sigma_mm: float) -> np.ndarray:
-    """Whitened Jacobians (n, 3, 41 + 6) of a 3-D device at identity registration."""
+    """Whitened Jacobians (n, 3, 51 + 6) of a 3-D device at identity registration; zero
+    columns for the parameters a calibration of this finger would not fit (the axis
+    tilts of a finger as drawn: a design must not spend poses on them)."""
     ev = model.evaluate(motors, param_jacobian=True)
     X = ev.tip
     n = len(motors)
     J = np.zeros((n, 3, N_PARAMS + N_REG))
-    J[:, :, :N_PARAMS] = ev.d_tip_d_params
+    J[:, :, :N_PARAMS] = ev.d_tip_d_params * default_candidates(model.params)
     # d(R X + t)/dω at R = I is -[X]×, d/dt = I
     J[:, 0, N_PARAMS + 1], J[:, 0, N_PARAMS + 2] = X[:, 2], -X[:, 1]
     J[:, 1, N_PARAMS + 0], J[:, 1, N_PARAMS + 2] = -X[:, 2], X[:, 0]
@@ -83,7 +86,7 @@ def _information(prior: np.ndarray, J: np.ndarray) -> np.ndarray:
 
 
 def information_logdet(J: np.ndarray, priors: Priors) -> float:
-    """The D-criterion of a pose set given its whitened Jacobians (n, 3, 47)."""
+    """The D-criterion of a pose set given its whitened Jacobians (n, 3, 57)."""
     return DOptimal().value(_information(_prior_info(priors), J))
 
 
@@ -132,7 +135,8 @@ class PathVariance(Criterion):
         self.points = 0
         for p in paths:
             G = model.evaluate(np.asarray(p.motors, dtype=float),
-                               param_jacobian=True).d_tip_d_params          # (m, 3, 41)
+                               param_jacobian=True).d_tip_d_params          # (m, 3, 51)
+            G = G * default_candidates(model.params)
             D = np.einsum("ai,mip->map", np.asarray(p.axes, dtype=float), G - G[:1])
             Dk = np.zeros((D.shape[0], D.shape[1], k))
             Dk[:, :, :N_PARAMS] = D

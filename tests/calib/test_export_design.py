@@ -12,6 +12,7 @@ from spfinger.calib.design import DOptimal, PathVariance, TaskPath, design_poses
 from spfinger.calib.export import c_header, export_params
 from spfinger.kinematics import FingerModel, load_params
 from spfinger.sim.truth import draw_truth
+from spfinger.kinematics.params import N_PARAMS
 from tests.conftest import box_samples
 
 PARAMS = draw_truth(seed=33).replace(registration=None)   # a non-planar finger
@@ -93,7 +94,7 @@ def test_pose_design_beats_random_and_stays_inside():
     assert d.value > d.value_random + 5.0 and d.criterion == "D-optimal"
     again = design_poses(PARAMS, 25, candidates=1500, seed=1)
     np.testing.assert_array_equal(d.motors, again.motors)
-    assert np.isfinite(information_logdet(np.zeros((1, 3, 47)), __import__(
+    assert np.isfinite(information_logdet(np.zeros((1, 3, N_PARAMS + 6)), __import__(
         "spfinger.calib.priors", fromlist=["Priors"]).Priors.default()))
 
 
@@ -116,7 +117,9 @@ def test_path_variance_gain_is_the_exact_drop_and_the_design_targets_the_path():
     g = crit.gains(info, Jc)
     for i in range(5):
         exact = crit.value(info + Jc[i].T @ Jc[i]) - crit.value(info)
-        assert g[i] == pytest.approx(exact, rel=1e-6, abs=1e-12)
+        # (a candidate that adds next to nothing: its exact drop is a difference of two
+        # values at rounding level, ~1e-11 of them)
+        assert g[i] == pytest.approx(exact, rel=1e-6, abs=1e-11)
     # D-optimal gains are exact too (log det of the updated information)
     gd = DOptimal().gains(info, Jc)
     ld = np.linalg.slogdet(info)[1]
