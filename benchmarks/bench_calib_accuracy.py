@@ -244,8 +244,9 @@ def scale_rows(sizes: list[int]) -> None:
 
 def tilt_rows(seeds: int) -> None:
     """Hidden truths whose four flexion axes are tilted (random directions, the
-    simulator's own FK, sim/axes.py); the calibration models nominal axes only, so these
-    rows are the price of a tilt it cannot yet identify."""
+    simulator's own FK, sim/axes.py), calibrated by the default command (the axes stage
+    decides whether to fit tilts) and with the axes held as drawn; the untilted truths
+    show what the extra candidates cost a finger without misalignment."""
     import math
 
     from spfinger.sim.axes import AxisTilts
@@ -253,20 +254,30 @@ def tilt_rows(seeds: int) -> None:
     truths = [draw_truth(seed=100 + i) for i in range(seeds)]
     print(f"\njoint-axis tilts: {seeds} hidden truths (seeds 100–{99 + seeds}), 60 poses, "
           "σ 0.1 mm given, ideal drives; held-out RMS against the true points (300 poses)")
-    rows: dict[float, list[tuple[float, float]]] = {0.0: [], 0.3: [], 1.0: []}
+    modes = ("auto", "drawn")
+    rows: dict[float, dict[str, list[tuple[float, bool]]]] = {
+        d: {m: [] for m in modes} for d in (0.0, 0.3, 1.0)}
     t0 = time.perf_counter()
     for i, t in enumerate(truths):
-        for deg in rows:
+        for deg, by_mode in rows.items():
             tilts = AxisTilts.draw(math.radians(deg), np.random.default_rng(1000 + i))
-            res = _fit(_set(t, 60, 1, given=0.1, tilts=tilts))
-            rows[deg].append((_heldout(res, t, tilts=tilts), res.fit.data_rms_sigma))
-    for deg, vals in rows.items():
-        held = [v[0] for v in vals]
-        ratio = [v[0] / b[0] for v, b in zip(vals, rows[0.0], strict=True)]
-        print(f"  tilt {deg:3.1f}° on q2, β, q3, q4: held-out median {statistics.median(held):.3f} "
-              f"mm, worst {max(held):.3f}; vs untilted median {statistics.median(ratio):.2f}×, "
-              f"worst {max(ratio):.2f}×; data RMS median "
-              f"{statistics.median(v[1] for v in vals):.2f} σ", flush=True)
+            ds = _set(t, 60, 1, given=0.1, tilts=tilts)
+            for mode in modes:
+                res = _fit(ds, axes=mode)
+                by_mode[mode].append((_heldout(res, t, tilts=tilts),
+                                      bool(res.summary["axes"]["tilted"])))
+    base = [v[0] for v in rows[0.0]["drawn"]]       # the same fit on the untilted truth
+    for deg, by_mode in rows.items():
+        for mode in modes:
+            held = [v[0] for v in by_mode[mode]]
+            ratio = [h / b for h, b in zip(held, base, strict=True)]
+            limit = 1.05 if deg == 0.0 else 1.15
+            print(f"  tilt {deg:3.1f}° on q2, β, q3, q4, axes {mode:5s}: held-out median "
+                  f"{statistics.median(held):.3f} mm, worst {max(held):.3f}; vs the untilted "
+                  f"truth's drawn-axes fit median {statistics.median(ratio):.2f}×, worst "
+                  f"{max(ratio):.2f}×, {sum(r <= limit for r in ratio)}/{len(ratio)} within "
+                  f"{limit:.2f}×; tilts kept {sum(v[1] for v in by_mode[mode])}/{len(held)}",
+                  flush=True)
     print(f"  ({time.perf_counter() - t0:.0f} s)")
 
 

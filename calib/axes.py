@@ -5,8 +5,11 @@ a finger as drawn does not need: fitted on such a finger they only cost accuracy
 per cent of held-out error). So the calibration first fits the drawn axes, then asks the
 data whether the tilted model is the better explanation, by the Laplace evidence of each
 model under its priors (:func:`~spfinger.calib.solve.log_evidence`; the tilts' prior is
-the stated hole tolerance): the Bayes factor weighs the better fit against the prior
-volume the extra parameters spend, so a finger without misalignment keeps its drawn axes.
+the stated hole tolerance), each with the noise scale its own residuals give (a σ
+estimated with the drawn axes' misfit would otherwise hide what the tilts explain): the
+Bayes factor weighs the better fit against the prior volume the extra parameters spend,
+so a finger without misalignment keeps its drawn axes. When the tilts win, the noise
+stage runs again with them, so σ and the outliers belong to the model kept.
 
 Cheap first: a Gauss–Newton step of the tilted model from the drawn-axes fit predicts its
 evidence; only when that prediction is not clearly worse is the tilted model fitted and
@@ -92,18 +95,6 @@ def _tilted_problem(problem: CalibrationProblem, z: np.ndarray, use_prior: bool,
     return problem.with_candidates(cands, free=problem.free | tilts)
 
 
-def _predicted_evidence(problem: CalibrationProblem, z: np.ndarray) -> float:
-    """The Laplace evidence one Gauss–Newton step from z would reach."""
-    r, J = problem.evaluate(z, jacobian=True)
-    assert J is not None
-    H = J.T @ J
-    g = J.T @ r
-    gain = float(g @ np.linalg.lstsq(H, g, rcond=None)[0])
-    _, logdet = np.linalg.slogdet(H)
-    _, logw = np.linalg.slogdet(problem.priors.sqrt_information(problem.free_idx))
-    return -0.5 * (float(r @ r) - gain) - 0.5 * logdet + logw
-
-
 def select_axes(problem: CalibrationProblem, fit: Fit, *, mode: str = "auto",
                 use_prior: bool = True, min_information: float = 1.0,
                 loss: str = "linear", f_scale: float = 3.0,
@@ -134,16 +125,16 @@ def select_axes(problem: CalibrationProblem, fit: Fit, *, mode: str = "auto",
         return AxisDecision(mode, False, note="the poses determine no axis tilt")
     names = [PARAM_NAMES[i] for i in tilted.free_idx if i >= TILT_INDEX]
     z0 = problem.z_in(tilted, fit.z)
-    e_drawn = log_evidence(problem, fit.z)
+    e_drawn = log_evidence(problem, fit.z, profile_noise=True)
     if mode == "auto":
-        predicted = _predicted_evidence(tilted, z0) - e_drawn
+        predicted = log_evidence(tilted, z0, profile_noise=True, step=True) - e_drawn
         if predicted < -_SCREEN_MARGIN:
             return AxisDecision(mode, False, predicted, True, names,
                                 "the tilts would not pay for themselves")
     if progress:
         progress(f"      axes: fitting {len(names)} tilt angles")
     staged = identify_staged(tilted, z0, loss=loss, f_scale=f_scale, progress=progress)
-    log_bayes = log_evidence(staged.problem, staged.fit.z) - e_drawn
+    log_bayes = log_evidence(staged.problem, staged.fit.z, profile_noise=True) - e_drawn
     keep = mode == "fit" or log_bayes >= MIN_LOG_BAYES
     note = ("--axes fit" if mode == "fit" else
             "the data favour tilted axes" if keep else "the tilts do not pay for themselves")

@@ -186,51 +186,24 @@ def calibrate(datasets: list[Dataset], nominal: FingerParams,
         choose(problem, min_information=opts.min_information,   # the pose-set checks, early
                allow_partial=opts.allow_partial)
 
-    rows = _RowFitter(problem, opts, forced)
     _say(opts, "[2/6] noise: σ per dataset and outliers, with the fit")
-    noise = estimate_noise(datasets, rows.fit, reject_outliers=opts.reject_outliers,
-                           progress=opts.progress)
-    for s in noise.sigma:
-        _say(opts, f"      {s['source']}: σ {', '.join(f'{v:.4g}' for v in s['sigma'])} "
-                   f"({s['from']})")
-    if noise.outliers:
-        _say(opts, f"      {len(noise.outliers)} outlier(s) left out: " + ", ".join(
-            outlier_text(o) for o in noise.outliers[:10])
-            + (" …" if len(noise.outliers) > 10 else ""))
-    _check_explained(noise)
-    # the last round's problem: its priors as widened, its device frames for a warm start
-    last, z_last = noise.fit
-    # the pose-set checks on the rows kept; the free set is the last round's (chosen at
-    # nominal, widened at the fitted finger)
-    every = last.with_datasets(noise.datasets, free=np.ones_like(last.free))
-    ident = (analyse(every, min_information=opts.min_information) if forced is not None
-             else choose(every, min_information=opts.min_information,
-                         allow_partial=opts.allow_partial))
-    problem = last.with_datasets(noise.datasets)
-    k = len(problem.free_idx)
-    _say(opts, f"      {k} parameters free ({ident.count} well determined, rank "
-               f"{ident.rank}); {len(ident.null_directions)} null directions stay nominal")
-    _say(opts, "[3/6] identify")
-    staged = identify_staged(problem, z_last, loss=opts.loss, f_scale=opts.f_scale,
-                             progress=opts.progress)
-    problem, fit = staged.problem, staged.fit
-    # the rounds' priors were widened from the given ones; this fit started from those
-    prior_scale = rows.scale * staged.prior_scale
-    contradicted = rows.contradicted or staged.contradicted
-    notes = [_widened_text(contradicted, prior_scale)] if contradicted else []
-    _say(opts, f"      converged in {fit.nfev} evaluations, {fit.seconds:.2f} s; data RMS "
-               f"{fit.data_rms_sigma:.3f} σ")
-    drawn = (problem, fit)
-    axes = (select_axes(problem, fit, mode=opts.axes, use_prior=opts.use_prior,
+    st = _noise_and_identify(problem, datasets, opts, forced)
+    drawn = (st.problem, st.fit)
+    axes = (select_axes(st.problem, st.fit, mode=opts.axes, use_prior=opts.use_prior,
                         min_information=opts.min_information, loss=opts.loss,
                         f_scale=opts.f_scale, progress=opts.progress)
             if opts.free is None else AxisDecision(opts.axes, bool(candidates[-1]),
                                                    note="--only: the parameters named"))
-    if axes.staged is not None:
-        problem, fit = axes.staged.problem, axes.staged.fit
-        prior_scale *= axes.staged.prior_scale
-        contradicted = contradicted or axes.staged.contradicted
     _say(opts, "      axes: " + _axes_text(axes))
+    if axes.staged is not None:
+        # σ and the outliers were judged with the drawn axes' misfit: judge them again
+        # with the tilts free (the tilted model's free set), and fit from there
+        _say(opts, "[2/6] noise again, with the tilted axes")
+        tilted = problem.with_candidates(axes.staged.problem.candidates)
+        st = _noise_and_identify(tilted, datasets, opts, axes.staged.problem.free)
+    noise, ident, problem, fit = st.noise, st.ident, st.problem, st.fit
+    prior_scale, contradicted = st.prior_scale, st.contradicted
+    notes = [_widened_text(contradicted, prior_scale)] if contradicted else []
     for w in (*noise.warnings, *notes, *fit.warnings):
         _say(opts, f"      warning: {w}")
     unc = estimate_uncertainty(problem, fit.z, use_given_sigma=opts.use_given_sigma)
@@ -294,6 +267,57 @@ def calibrate(datasets: list[Dataset], nominal: FingerParams,
     _say(opts, "[6/6] write")
     params = _calibrated_params(problem, fit.z, unc, summary)
     return CalibrationResult(params, problem, ident, fit, unc, summary, list(datasets))
+
+
+@dataclass
+class _Fitted:
+    """The noise stage and the fit on its inliers."""
+
+    noise: NoiseModel
+    ident: Identifiability
+    problem: CalibrationProblem
+    fit: Fit
+    prior_scale: float
+    contradicted: tuple[str, ...]
+
+
+def _noise_and_identify(problem: CalibrationProblem, datasets: list[Dataset],
+                        opts: CalibrationOptions, forced: np.ndarray | None) -> _Fitted:
+    """Stages "noise" and "identify": σ and outliers with the fit, the pose-set checks on
+    the rows kept, and the fit on them (``forced``: a free set given, else the
+    identifiable one)."""
+    rows = _RowFitter(problem, opts, forced)
+    noise = estimate_noise(datasets, rows.fit, reject_outliers=opts.reject_outliers,
+                           progress=opts.progress)
+    for s in noise.sigma:
+        _say(opts, f"      {s['source']}: σ {', '.join(f'{v:.4g}' for v in s['sigma'])} "
+                   f"({s['from']})")
+    if noise.outliers:
+        _say(opts, f"      {len(noise.outliers)} outlier(s) left out: " + ", ".join(
+            outlier_text(o) for o in noise.outliers[:10])
+            + (" …" if len(noise.outliers) > 10 else ""))
+    _check_explained(noise)
+    # the last round's problem: its priors as widened, its device frames for a warm start
+    last, z_last = noise.fit
+    # the pose-set checks on the rows kept; the free set is the last round's (chosen at
+    # nominal, widened at the fitted finger)
+    every = last.with_datasets(noise.datasets, free=np.ones_like(last.free))
+    ident = (analyse(every, min_information=opts.min_information) if forced is not None
+             else choose(every, min_information=opts.min_information,
+                         allow_partial=opts.allow_partial))
+    problem = last.with_datasets(noise.datasets)
+    k = len(problem.free_idx)
+    _say(opts, f"      {k} parameters free ({ident.count} well determined, rank "
+               f"{ident.rank}); {len(ident.null_directions)} null directions stay nominal")
+    _say(opts, "[3/6] identify")
+    staged = identify_staged(problem, z_last, loss=opts.loss, f_scale=opts.f_scale,
+                             progress=opts.progress)
+    fit = staged.fit
+    _say(opts, f"      converged in {fit.nfev} evaluations, {fit.seconds:.2f} s; data RMS "
+               f"{fit.data_rms_sigma:.3f} σ")
+    # the rounds' priors were widened from the given ones; this fit started from those
+    return _Fitted(noise, ident, staged.problem, fit, rows.scale * staged.prior_scale,
+                   rows.contradicted or staged.contradicted)
 
 
 #: a fit whose noise is this large against the spread of the points explains nothing
@@ -537,6 +561,8 @@ def _calibrated_params(problem: CalibrationProblem, z: np.ndarray, unc: Uncertai
              if k not in ("covariance", "calibration", "provenance", "cameras", "backlash",
                           "hall")}
     extra["name"] = "calibrated finger"
+    if "axes" in base.extra:       # the fitted tilts (params_at wrote them)
+        extra["axes"] = base.extra["axes"]
     extra["covariance"] = {"names": [PARAM_NAMES[i] for i in problem.free_idx],
                            "units": [param_unit(PARAM_NAMES[i]) for i in problem.free_idx],
                            "matrix": unc.cov[:q, :q].tolist()}

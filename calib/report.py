@@ -50,7 +50,7 @@ def summary_table(summary: dict[str, Any]) -> str:
                      f"(prediction alone {s['floor_prediction_rms']:.3f} mm); reached "
                      f"{reached:.3f} mm = {reached / s['floor_heldout_rms']:.2f}× the floor")
     fit = summary["fit"]
-    lines.append(f"  identifiable: {len(summary['free'])} free of 41 ({ident['count']} well "
+    lines.append(f"  identifiable: {len(summary['free'])} free ({ident['count']} well "
                  f"determined, rank {ident['rank']}); {len(ident['null_directions'])} null "
                  f"directions at nominal; condition number {ident['condition_number']:.1f}")
     noise = summary.get("noise") or {"datasets": [], "outliers": []}
@@ -70,6 +70,7 @@ def summary_table(summary: dict[str, Any]) -> str:
                      + (f" and {more} more" if more > 0 else ""))
     lines.append(f"  noise check s/σ = {fit['noise_ratio']:.2f} (1 = σ and the model explain "
                  f"the residuals); fitted points beyond 3σ: {len(fit['outliers'])}")
+    lines += _axes_lines(summary.get("axes"))
     bl = summary.get("backlash")
     if bl:
         v, e = bl["values"], bl["std"]
@@ -95,6 +96,26 @@ def summary_table(summary: dict[str, Any]) -> str:
             + (f" (+{len(summary['correlations']) - 3} more)"
                if len(summary["correlations"]) > 3 else ""))
     return "\n".join(lines)
+
+
+def _axes_lines(axes: dict[str, Any] | None) -> list[str]:
+    """The axes stage: the decision, its Bayes factor, and each tilted axis ± σ."""
+    if not axes:
+        return []
+    bf = axes.get("log_bayes_factor")
+    why = axes.get("note", "")
+    if bf is not None:
+        why += (f"; ln Bayes factor tilted:drawn {bf:+.1f}"
+                f"{' (predicted, not fitted)' if axes.get('predicted') else ''}")
+    out = [f"  joint axes: {'TILTED' if axes['tilted'] else 'as drawn'} ({why})"]
+    if axes.get("tilts"):
+        out.append("    " + ", ".join(f"{t['joint']} {t['tilt_deg']:.2f}° ± {t['sigma_deg']:.2f}°"
+                                      for t in axes["tilts"]))
+    ch = axes.get("tip_change_mm")
+    if ch:
+        out.append(f"    the tilts move the predicted fingertip by {ch['rms']:.3f} mm RMS "
+                   f"(max {ch['max']:.3f} mm) over the workspace against the drawn axes' fit")
+    return out
 
 
 def write_report(result: Any, directory: str | Path, *, plots: bool = True) -> list[Path]:

@@ -311,16 +311,39 @@ def _near_lock(problem: CalibrationProblem, z: np.ndarray) -> list[np.ndarray]:
     return out
 
 
-def log_evidence(problem: CalibrationProblem, z: np.ndarray) -> float:
+def log_evidence(problem: CalibrationProblem, z: np.ndarray, *, profile_noise: bool = False,
+                 step: bool = False) -> float:
     """Laplace approximation of the log marginal likelihood of the data under the
     problem's priors, at its MAP estimate z (constants dropped): what decides between two
-    prior widths, the fit against the prior's own cost."""
+    prior widths, the fit against the prior's own cost.
+
+    ``profile_noise``: each dataset's σ (per axis) scaled by the factor its residuals give
+    (its maximum-likelihood value) and that scale's normalisation counted: what compares two
+    *models* fairly, since a σ estimated with one model's misfit would hide what the other
+    explains. ``step``: the evidence one Gauss–Newton step from z would reach (the
+    residual linearised there), for a model not fitted yet.
+    """
     r, J = problem.evaluate(z, jacobian=True)
     assert J is not None
+    if step:
+        r = r + J @ np.linalg.lstsq(J, -r, rcond=None)[0]
+    penalty = 0.0
+    if profile_noise:
+        r, J = r.copy(), J.copy()
+        for b in problem.blocks:
+            # per axis, as the noise stage estimates σ (a misfit out of the flexion plane
+            # lands in σ_x alone)
+            for axis in range(b.model.dim):
+                rows = slice(b.rows.start + axis, b.rows.stop, b.model.dim)
+                n = len(range(b.rows.start + axis, b.rows.stop, b.model.dim))
+                scale = math.sqrt(max(float(r[rows] @ r[rows]) / n, 1e-24))
+                r[rows] /= scale
+                J[rows] /= scale
+                penalty += n * math.log(scale)
     _, logdet = np.linalg.slogdet(J.T @ J)
     # the prior's normalisation: log det of its square-root information
     _, logw = np.linalg.slogdet(problem.priors.sqrt_information(problem.free_idx))
-    return float(-0.5 * (r @ r) - 0.5 * logdet + logw)
+    return float(-0.5 * (r @ r) - 0.5 * logdet + logw - penalty)
 
 
 def robust_cost(r: np.ndarray, loss: str = "linear", f_scale: float = 1.0) -> float:

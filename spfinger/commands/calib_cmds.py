@@ -71,9 +71,17 @@ def register(sub: Any) -> None:
                         "--only: those get ten times their default tolerance instead)")
     p.add_argument("--only", metavar="NAMES",
                    help="refit only these parameters, comma-separated names or groups "
-                        "(offsets, rods, palm, joints, ratio), e.g. after re-zeroing the "
+                        "(offsets, rods, palm, joints, ratio, axes), e.g. after re-zeroing the "
                         "motors: --from CAL.json --only offsets (default: the identifiable "
                         "set)")
+    p.add_argument("--axes", choices=("auto", "drawn", "fit"), default="auto",
+                   help="the joint axes: auto (default) fits tilted axes and keeps them only "
+                        "when the evidence favours them over the drawing; drawn: as drawn; "
+                        "fit: the tilts the data determine, always")
+    p.add_argument("--axis-tolerance-deg", type=positive_float("°"), default=None,
+                   metavar="DEG",
+                   help="stated tolerance of the pin holes' direction, 1 σ per tilt angle "
+                        "(default 1°; a --priors file may set each tilt_* itself)")
     p.add_argument("--length-unit", choices=("mm", "cm", "m", "in"), default="mm",
                    help="unit of the datasets' x, y, z and sigma (default mm)")
     p.add_argument("--angle-unit", choices=("rad", "deg"), default="rad",
@@ -191,7 +199,9 @@ def run_calibrate(args: argparse.Namespace) -> int:
         loss=args.loss, f_scale=args.f_scale, use_prior=not args.no_prior, priors=priors,
         min_information=args.min_information, folds=args.folds, validation=val,
         hall_period=args.hall_period, reject_outliers=not args.keep_outliers,
-        allow_partial=args.allow_partial, free=free,
+        allow_partial=args.allow_partial, free=free, axes=args.axes,
+        axis_tolerance=None if args.axis_tolerance_deg is None
+        else math.radians(args.axis_tolerance_deg),
         progress=None if args.quiet else (lambda s: print(s, file=sys.stderr, flush=True)))
     result = calibrate(data, nominal, opts)
     with staged_outputs() as out:

@@ -22,20 +22,21 @@ def make_planar(truth, plane, n, seed, effects=None, pixel_sigma=2.0):
                    {"pose": np.arange(n)}, ""), true_px, k
 
 
-def quick_3d(truth, n, seed, sigma=0.1):
+def quick_3d(truth, n, seed, sigma=0.1, tilts=None):
     """A 3-D set straight from the true FK (ideal drives, no settling simulated): for tests
-    that need many sets fast. σ may be a number or one per axis. Returns the dataset
-    without σ (as a plain tracker CSV gives it) and the true points."""
+    that need many sets fast. σ may be a number or one per axis; ``tilts``: the truth's
+    joint axes (the simulator's own tilted FK). Returns the dataset without σ (as a plain
+    tracker CSV gives it) and the true points."""
     from spfinger.sim.collect import ideal_3d
 
-    M, P, true = ideal_3d(truth, n, seed, sigma)
+    M, P, true = ideal_3d(truth, n, seed, sigma, tilts=tilts)
     return Dataset("3d", M, P, None, {}, f"quick3d-{seed}", {}, ""), true
 
 
-def heldout_rms(res, truth, n=300, seed=99):
+def heldout_rms(res, truth, n=300, seed=99, tilts=None):
     """RMS (mm) of a calibration's predictions at n held-out poses against the true points
     (device frame); nearly every held-out pose must close in the calibrated finger."""
-    held, true = quick_3d(truth, n, seed, sigma=0.0)
+    held, true = quick_3d(truth, n, seed, sigma=0.0, tilts=tilts)
     pb, z = res.problem, res.fit.z
     b = pb.blocks[0]
     ev = pb.model_at(z).evaluate(held.motors, on_fail="mask")

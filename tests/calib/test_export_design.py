@@ -12,26 +12,43 @@ from spfinger.calib.design import DOptimal, PathVariance, TaskPath, design_poses
 from spfinger.calib.export import c_header, export_params
 from spfinger.kinematics import FingerModel, load_params
 from spfinger.sim.truth import draw_truth
-from spfinger.kinematics.params import N_PARAMS
+from spfinger.kinematics.params import N_PARAMS, SCHEMA_TILTED, TILT_INDEX
 from tests.conftest import box_samples
 
 PARAMS = draw_truth(seed=33).replace(registration=None)   # a non-planar finger
 
 
+def _tilted(params, deg=1.0, seed=3):
+    """``params`` with every joint axis tilted by ``deg`` in a random direction."""
+    v = params.to_vector()
+    phi = np.random.default_rng(seed).uniform(0, 2 * np.pi, 5)
+    v[TILT_INDEX:] = np.radians(deg) * np.column_stack([np.cos(phi), np.sin(phi)]).ravel()
+    return params.with_vector(v)
+
+
+TILTED = _tilted(PARAMS)
+
+
 @pytest.mark.parametrize("fmt,suffix", [("json", ".json"), ("yaml", ".yaml")])
-def test_export_load_identical_fk(tmp_path, fmt, suffix):
+@pytest.mark.parametrize("tilted", [False, True])
+def test_export_load_identical_fk(tmp_path, fmt, suffix, tilted):
     f = tmp_path / f"p{suffix}"
-    export_params(PARAMS, fmt, f)
-    a, b = FingerModel(PARAMS), FingerModel(load_params(f))
+    params = TILTED if tilted else PARAMS
+    export_params(params, fmt, f)
+    if tilted:
+        assert load_params(f).to_dict()["schema"] == SCHEMA_TILTED
+    a, b = FingerModel(params), FingerModel(load_params(f))
     M = box_samples(a, 100)
     np.testing.assert_array_equal(a.tip_from_motors(M), b.tip_from_motors(M))
 
 
 @pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
-def test_c_header_against_python(tmp_path):
+@pytest.mark.parametrize("tilted", [False, True])
+def test_c_header_against_python(tmp_path, tilted):
+    params = TILTED if tilted else PARAMS
     h = tmp_path / "spfinger_params.h"
-    export_params(PARAMS, "c", h)
-    model = FingerModel(PARAMS)
+    export_params(params, "c", h)
+    model = FingerModel(params)
     M = box_samples(model, 60, seed=4)
     main = tmp_path / "main.c"
     main.write_text(
@@ -56,7 +73,13 @@ def test_c_header_against_python(tmp_path):
     # the inputs themselves are rounded to float on the way in: compare at those inputs
     Mf = M.astype(np.float32).astype(float)
     ev = model.evaluate(Mf, motor_jacobian=True)
-    assert np.max(np.abs(vals[:, 1:4] - ev.tip)) <= 1e-4
+    # float rounding: ~0.2e-4 mm drawn, ~2e-4 mm tilted (each turn about a tilted axis is
+    # three matrix products more); the target for the controller is 1e-3 mm
+    assert np.max(np.abs(vals[:, 1:4] - ev.tip)) <= (1e-3 if tilted else 1e-4)
+    if tilted:   # and the tilts matter here: the drawn axes' FK is millimetres away
+        drawn = FingerModel(params.with_vector(np.r_[params.to_vector()[:TILT_INDEX],
+                                                     np.zeros(N_PARAMS - TILT_INDEX)]))
+        assert np.max(np.abs(vals[:, 1:4] - drawn.tip_from_motors(Mf))) > 0.3
     np.testing.assert_allclose(vals[:, 4], ev.d_tip_d_motors[:, 0, 0], atol=1e-3)
     # a triple that cannot close reports it
     bad = subprocess.run([str(exe)], input="0 60 0", capture_output=True, text=True).stdout
