@@ -11,8 +11,8 @@ import pytest
 from spfinger.calib.design import DOptimal, PathVariance, TaskPath, design_poses, information_logdet
 from spfinger.calib.export import c_header, export_params
 from spfinger.kinematics import FingerModel, load_params
-from spfinger.sim.truth import draw_truth
 from spfinger.kinematics.params import N_PARAMS, SCHEMA_TILTED, TILT_INDEX
+from spfinger.sim.truth import draw_truth
 from tests.conftest import box_samples
 
 PARAMS = draw_truth(seed=33).replace(registration=None)   # a non-planar finger
