@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -20,7 +20,7 @@ import numpy as np
 from spfinger.calib.priors import calibration_covariance
 from spfinger.kinematics import FingerModel, FingerParams
 from spfinger.kinematics.fileio import atomic_open
-from spfinger.kinematics.params import PARAM_NAMES, param_unit
+from spfinger.kinematics.params import AXIS_JOINTS, PARAM_NAMES, param_unit
 
 __all__ = ["Comparison", "compare_params", "compare_table", "plot_difference"]
 
@@ -34,10 +34,13 @@ class Comparison:
     params : per parameter ``{"name", "unit", "a", "b", "change", "sigma" (combined, or
         None where neither file has a covariance for it), "z" (change / sigma, or None)}``.
     tip : ``{"rms_mm", "max_mm", "p95_mm", "worst_motors", "samples", "unclosable"}``.
+    axes : per joint whose axis A or B tilts ``{"joint", "a_deg", "b_deg" (each one's tilt
+        from the drawing), "between_deg" (the angle between the two axes)}``.
     """
 
     params: list[dict[str, Any]]
     tip: dict[str, Any]
+    axes: list[dict[str, Any]] = field(default_factory=list)
 
 
 def _std(params: FingerParams) -> dict[str, float]:
@@ -46,6 +49,20 @@ def _std(params: FingerParams) -> dict[str, float]:
         return {}
     names, C = found
     return {n: math.sqrt(max(float(C[i, i]), 0.0)) for i, n in enumerate(names)}
+
+
+def _axis_rows(a: FingerModel, b: FingerModel) -> list[dict[str, Any]]:
+    """Per joint whose axis A or B tilts: each one's tilt from the drawing and the angle
+    between the two axes (deg)."""
+    out = []
+    for j in AXIS_JOINTS:
+        na, nb = a.joint_axis(j), b.joint_axis(j)
+        drawn = np.array([0.0, 1.0, 0.0]) if j == "q1" else np.array([1.0, 0.0, 0.0])
+        ta, tb = (math.degrees(math.acos(min(1.0, float(n @ drawn)))) for n in (na, nb))
+        if ta or tb:
+            out.append({"joint": j, "a_deg": ta, "b_deg": tb,
+                        "between_deg": math.degrees(math.acos(min(1.0, float(na @ nb))))})
+    return out
 
 
 def compare_params(a: FingerParams, b: FingerParams, *, samples: int = 5000,
@@ -74,7 +91,7 @@ def compare_params(a: FingerParams, b: FingerParams, *, samples: int = 5000,
         tip.update(rms_mm=float(np.sqrt(np.mean(d**2))), max_mm=float(d.max()),
                    p95_mm=float(np.percentile(d, 95)),
                    worst_motors=M[ok][worst].tolist())
-    return Comparison(rows, tip)
+    return Comparison(rows, tip, _axis_rows(FingerModel(a), FingerModel(b)))
 
 
 def compare_table(cmp: Comparison, name_a: str = "A", name_b: str = "B",
@@ -99,6 +116,10 @@ def compare_table(cmp: Comparison, name_a: str = "A", name_b: str = "B",
     if big:
         lines.append(f"changed beyond 3σ: {', '.join(r['name'] for r in big)}")
     t = cmp.tip
+    if cmp.axes:
+        lines.append("joint axes (tilt from the drawing A → B, and between them): " + ", ".join(
+            f"{r['joint']} {r['a_deg']:.2f}° → {r['b_deg']:.2f}° ({r['between_deg']:.2f}°)"
+            for r in cmp.axes))
     if "rms_mm" in t:
         lines.append(f"fingertip difference over {t['samples']} motor triples: RMS "
                      f"{t['rms_mm']:.4f} mm, 95 % {t['p95_mm']:.4f} mm, max {t['max_mm']:.4f} "

@@ -687,11 +687,17 @@ class FingerModel:
             joints[bad] = np.nan
         return joints[0] if single else joints
 
+    def joint_axis(self, joint: str) -> np.ndarray:
+        """The unit axis (3,) of ``joint`` (one of AXIS_JOINTS) in its parent's frame: the
+        drawn x (y for the abduction q1) turned by the ``axes`` section's tilt."""
+        j = AXIS_JOINTS.index(joint)
+        F = self._frames0[j]
+        drawn = np.array([0.0, 1.0, 0.0]) if j == 0 else np.array([1.0, 0.0, 0.0])
+        return drawn if F is None else F.axis(abduction=j == 0)
+
     def _axes(self) -> tuple[np.ndarray, np.ndarray]:
         """The abduction and MCP flexion axes (3,) each (y and x as drawn)."""
-        F1, F2 = self._frames0[:2]
-        return (np.array([0.0, 1.0, 0.0]) if F1 is None else F1.axis(abduction=True),
-                np.array([1.0, 0.0, 0.0]) if F2 is None else F2.axis())
+        return self.joint_axis("q1"), self.joint_axis("q2")
 
     def _q1_q2(self, X: np.ndarray, p: np.ndarray
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -80,6 +80,15 @@ def test_the_calibrated_file_carries_the_tilts(tilted_fits, tmp_path):
                                res.problem.model_at(res.fit.z).tip_from_motors(M), atol=1e-9)
     names = back.extra["covariance"]["names"]
     assert "tilt_q2_a" in names and "tilt_q2_b" in names
+    # compare shows the axes moving, in degrees, beside the tilt parameters in σ units
+    from spfinger.calib.compare import compare_params, compare_table
+
+    cmp = compare_params(tilted_fits["drawn"].params, back, samples=500)
+    q2 = next(r for r in cmp.axes if r["joint"] == "q2")
+    assert q2["a_deg"] == 0.0 and 0.5 < q2["b_deg"] < 1.5
+    assert q2["between_deg"] == pytest.approx(q2["b_deg"], abs=1e-9)
+    assert "joint axes (tilt from the drawing" in compare_table(cmp)
+    assert any(r["name"] == "tilt_q2_a" and r["z"] is not None for r in cmp.params)
 
 
 def test_the_screen_predicts_the_fitted_evidence(tilted_fits):
