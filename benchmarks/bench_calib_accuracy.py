@@ -123,7 +123,8 @@ def _set(truth, n, seed, sigma=0.1, given=None, tilts=None):
 
 
 def _fit(ds, nominal=None, **kw):
-    return calibrate([ds], nominal or nominal_params(), CalibrationOptions(folds=0, **kw))
+    kw.setdefault("folds", 0)       # no cross-validation figures needed here
+    return calibrate([ds], nominal or nominal_params(), CalibrationOptions(**kw))
 
 
 def _stats(label, ratios, failures, limit):

@@ -28,6 +28,7 @@ import numpy as np
 from spfinger.calib.identifiability import analyse
 from spfinger.calib.problem import CalibrationProblem
 from spfinger.calib.solve import Fit, StagedFit, identify_staged, log_evidence
+from spfinger.calib.validate import cross_validate
 from spfinger.kinematics.params import (
     AXIS_JOINTS,
     AXIS_PARAM_NAMES,
@@ -44,6 +45,9 @@ AXIS_MODES = ("auto", "drawn", "fit")
 #: the log Bayes factor the tilted model must reach to be kept: "positive" evidence on
 #: Kass & Raftery's scale (2 ln K > 2), so a coin-flip between the models keeps the drawing
 MIN_LOG_BAYES = 1.0
+#: a log Bayes factor within this much below zero is inconclusive: cross-validation of
+#: both models decides
+CV_BAND = 12.0
 #: the step's prediction may undershoot the fitted optimum (the model is nonlinear in the
 #: tilts): fit whenever it is within this much of the drawn-axes evidence
 _SCREEN_MARGIN = 3.0
@@ -71,6 +75,8 @@ class AxisDecision:
     note: str = ""
     #: the tilted model's problem and staged fit, when it was fitted
     staged: StagedFit | None = None
+    #: the drawn-axes fit's cross-validation, when this stage ran it (and kept the drawing)
+    crossval: dict[str, Any] | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return {"mode": self.mode, "tilted": self.tilted, "log_bayes_factor": self.log_bayes,
@@ -78,15 +84,17 @@ class AxisDecision:
                 "note": self.note}
 
 
-def _tilted_problem(problem: CalibrationProblem, z: np.ndarray, use_prior: bool,
+def _tilted_problem(problem: CalibrationProblem, z: np.ndarray,
                     min_information: float) -> CalibrationProblem | None:
-    """The problem with the tilts as candidates and the ones the data see freed (None
-    when the data see none)."""
+    """The problem with the tilts as candidates and the well-determined ones freed (None
+    when the data determine none). Unlike the geometry's weak directions, which the prior
+    holds while they are free, a tilt the data barely see would only add variance: the
+    candidates enter when they reach ``min_information``."""
     cands = problem.candidates | tilt_mask()
     wide = problem.with_candidates(cands, free=np.ones(N_PARAMS, bool))
     zw = problem.z_in(wide, z)
     ident = analyse(wide, zw, min_information=min_information)
-    seen = ident.order[: ident.rank if use_prior else ident.count]
+    seen = ident.order[: ident.count]
     tilts = np.zeros(N_PARAMS, bool)
     tilts[seen] = True
     tilts &= tilt_mask()
@@ -97,7 +105,7 @@ def _tilted_problem(problem: CalibrationProblem, z: np.ndarray, use_prior: bool,
 
 def select_axes(problem: CalibrationProblem, fit: Fit, *, mode: str = "auto",
                 use_prior: bool = True, min_information: float = 1.0,
-                loss: str = "linear", f_scale: float = 3.0,
+                loss: str = "linear", f_scale: float = 3.0, folds: int = 5,
                 progress: Callable[[str], None] | None = None) -> AxisDecision:
     """Decide between the drawn axes (``problem``, fitted as ``fit``) and tilted ones.
 
@@ -120,15 +128,15 @@ def select_axes(problem: CalibrationProblem, fit: Fit, *, mode: str = "auto",
     if mode == "auto" and not use_prior:
         return AxisDecision(mode, False, note="without priors there is no evidence to weigh "
                             "the tilts by: the axes are held as drawn (--axes fit fits them)")
-    tilted = _tilted_problem(problem, fit.z, use_prior, min_information)
+    tilted = _tilted_problem(problem, fit.z, min_information)
     if tilted is None:
-        return AxisDecision(mode, False, note="the poses determine no axis tilt")
+        return AxisDecision(mode, False, note="the poses determine no axis tilt well")
     names = [PARAM_NAMES[i] for i in tilted.free_idx if i >= TILT_INDEX]
     z0 = problem.z_in(tilted, fit.z)
     e_drawn = log_evidence(problem, fit.z, profile_noise=True)
     if mode == "auto":
         predicted = log_evidence(tilted, z0, profile_noise=True, step=True) - e_drawn
-        if predicted < -_SCREEN_MARGIN:
+        if predicted < -(CV_BAND + _SCREEN_MARGIN):
             return AxisDecision(mode, False, predicted, True, names,
                                 "the tilts would not pay for themselves")
     if progress:
@@ -138,6 +146,23 @@ def select_axes(problem: CalibrationProblem, fit: Fit, *, mode: str = "auto",
     keep = mode == "fit" or log_bayes >= MIN_LOG_BAYES
     note = ("--axes fit" if mode == "fit" else
             "the data favour tilted axes" if keep else "the tilts do not pay for themselves")
+    cv = None
+    if mode == "auto" and not keep and log_bayes > -CV_BAND and folds >= 2:
+        # inconclusive: the drawn fit can absorb a tilt on the training poses (its data
+        # RMS then looks fine) and still predict the others worse; held-out data decide
+        if progress:
+            progress("      axes: the evidence is inconclusive, cross-validating both")
+        opts = {"loss": loss, "f_scale": f_scale}
+        held_t = cross_validate(staged.problem, k=folds, start=staged.fit.z, **opts)
+        held_d = cross_validate(problem, k=folds, start=fit.z, **opts)
+        cv = (held_d["heldout"]["calibrated"]["rms"], held_t["heldout"]["calibrated"]["rms"])
+        keep = cv[1] < cv[0]
+        note = (f"the evidence is inconclusive; cross-validated held-out RMS {cv[1]:.4g} "
+                f"with the tilts against {cv[0]:.4g} without")
+        if not keep:
+            # the validation stage would run this very cross-validation again
+            return AxisDecision(mode, False, log_bayes, False, names, note,
+                                crossval=held_d)
     return AxisDecision(mode, keep, log_bayes, False, names, note,
                         staged if keep else None)
 

@@ -191,7 +191,7 @@ def calibrate(datasets: list[Dataset], nominal: FingerParams,
     drawn = (st.problem, st.fit)
     axes = (select_axes(st.problem, st.fit, mode=opts.axes, use_prior=opts.use_prior,
                         min_information=opts.min_information, loss=opts.loss,
-                        f_scale=opts.f_scale, progress=opts.progress)
+                        f_scale=opts.f_scale, folds=opts.folds, progress=opts.progress)
             if opts.free is None else AxisDecision(opts.axes, bool(candidates[-1]),
                                                    note="--only: the parameters named"))
     _say(opts, "      axes: " + _axes_text(axes))
@@ -211,8 +211,9 @@ def calibrate(datasets: list[Dataset], nominal: FingerParams,
     fit_opts = {"loss": opts.loss, "f_scale": opts.f_scale}
     variants = fit_variants(problem, fit.z)
     train = score(variants).stats()
-    cv = cross_validate(problem, k=opts.folds, progress=opts.progress, start=fit.z,
-                        **fit_opts) if opts.folds >= 2 else None
+    cv = axes.crossval or (cross_validate(problem, k=opts.folds, progress=opts.progress,
+                                          start=fit.z, **fit_opts)
+                           if opts.folds >= 2 else None)
     external = _external(problem, variants, opts.validation)
     _say(opts, "[5/6] uncertainty over the workspace")
     lim = nominal.limits
