@@ -264,7 +264,9 @@ def tilt_rows(seeds: int) -> None:
             tilts = AxisTilts.draw(math.radians(deg), np.random.default_rng(1000 + i))
             ds = _set(t, 60, 1, given=0.1, tilts=tilts)
             for mode in modes:
-                res = _fit(ds, axes=mode)
+                # the default command: 5-fold cross-validation (it settles inconclusive
+                # evidence)
+                res = _fit(ds, axes=mode, folds=5)
                 by_mode[mode].append((_heldout(res, t, tilts=tilts),
                                       bool(res.summary["axes"]["tilted"])))
     base = [v[0] for v in rows[0.0]["drawn"]]       # the same fit on the untilted truth

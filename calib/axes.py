@@ -48,6 +48,10 @@ MIN_LOG_BAYES = 1.0
 #: a log Bayes factor within this much below zero is inconclusive: cross-validation of
 #: both models decides
 CV_BAND = 12.0
+#: standard errors by which the held-out squared residuals must drop, and the share of the
+#: held-out RMS the tilts must take off (see :func:`_paired_better`)
+SIGNIFICANCE = 1.0
+MIN_HELDOUT_GAIN = 0.03
 #: the step's prediction may undershoot the fitted optimum (the model is nonlinear in the
 #: tilts): fit whenever it is within this much of the drawn-axes evidence
 _SCREEN_MARGIN = 3.0
@@ -103,6 +107,21 @@ def _tilted_problem(problem: CalibrationProblem, z: np.ndarray,
     return problem.with_candidates(cands, free=problem.free | tilts)
 
 
+def _paired_better(tilted: np.ndarray, drawn: np.ndarray) -> tuple[bool, str]:
+    """Whether the tilted model predicts the held-out points better than the drawn one:
+    its held-out RMS lower by ``MIN_HELDOUT_GAIN`` and the drop of the squared residuals,
+    point by point, beyond ``SIGNIFICANCE`` standard errors. (Tilts can absorb a little of
+    the drives' unmodelled play and Hall error: on such data without any tilt they edged
+    ahead by 1.6 % at 1.8 standard errors, yet predicted the true points 13 % worse.)"""
+    d = tilted**2 - drawn**2
+    mean, se = float(np.mean(d)), float(np.std(d, ddof=1) / math.sqrt(d.size))
+    rms_t, rms_d = (float(np.sqrt(np.mean(v**2))) for v in (tilted, drawn))
+    keep = mean + SIGNIFICANCE * se < 0.0 and rms_t < (1.0 - MIN_HELDOUT_GAIN) * rms_d
+    return keep, (f"RMS {rms_t:.4g} mm with the tilts against {rms_d:.4g} without, "
+                  f"{100 * (1 - rms_t / rms_d):+.1f} % (squared residual {mean:+.3g} ± "
+                  f"{se:.2g} mm² a point): {'kept' if keep else 'not enough'}")
+
+
 def select_axes(problem: CalibrationProblem, fit: Fit, *, mode: str = "auto",
                 use_prior: bool = True, min_information: float = 1.0,
                 loss: str = "linear", f_scale: float = 3.0, folds: int = 5,
@@ -152,13 +171,11 @@ def select_axes(problem: CalibrationProblem, fit: Fit, *, mode: str = "auto",
         # RMS then looks fine) and still predict the others worse; held-out data decide
         if progress:
             progress("      axes: the evidence is inconclusive, cross-validating both")
-        opts = {"loss": loss, "f_scale": f_scale}
+        opts = {"loss": loss, "f_scale": f_scale, "norms_of": "calibrated"}
         held_t = cross_validate(staged.problem, k=folds, start=staged.fit.z, **opts)
         held_d = cross_validate(problem, k=folds, start=fit.z, **opts)
-        cv = (held_d["heldout"]["calibrated"]["rms"], held_t["heldout"]["calibrated"]["rms"])
-        keep = cv[1] < cv[0]
-        note = (f"the evidence is inconclusive; cross-validated held-out RMS {cv[1]:.4g} "
-                f"with the tilts against {cv[0]:.4g} without")
+        keep, text = _paired_better(held_t.pop("norms"), held_d.pop("norms"))
+        note = f"the evidence is inconclusive; held out, {text}"
         if not keep:
             # the validation stage would run this very cross-validation again
             return AxisDecision(mode, False, log_bayes, False, names, note,

@@ -100,13 +100,17 @@ def _folds(ds: Dataset, k: int, rng: np.random.Generator) -> np.ndarray:
 
 def cross_validate(problem: CalibrationProblem, k: int = 5, seed: int = 0,
                    progress: Callable[[str], None] | None = None,
-                   start: np.ndarray | None = None,
+                   start: np.ndarray | None = None, norms_of: str | None = None,
                    **fit_options: object) -> dict[str, object]:
     """k-fold cross-validation of all three variants, with the Cramér–Rao floor of the
     held-out predictions fold by fold.
 
     ``start``: a z of ``problem`` (the fit on all the data) each fold's fit starts from,
     instead of the nominal: the same optimum, a fraction of the evaluations.
+
+    ``norms_of``: also return that variant's held-out residual norms (mm), one per point in
+    a fixed order (the folds depend on ``seed`` and the datasets alone), under ``norms``:
+    two models cross-validated on the same data can then be compared point by point.
 
     Returns
     -------
@@ -139,7 +143,10 @@ def cross_validate(problem: CalibrationProblem, k: int = 5, seed: int = 0,
             var_pred += fp**2 * len(ds)
             var_held += fh**2 * len(ds)
             count += len(ds)
-    return {"k": k,
-            "heldout": {v: summarise(np.concatenate(n)) for v, n in norms.items()},
-            "floor_prediction_rms": math.sqrt(var_pred / max(count, 1)),
-            "floor_heldout_rms": math.sqrt(var_held / max(count, 1))}
+    out: dict[str, object] = {
+        "k": k, "heldout": {v: summarise(np.concatenate(n)) for v, n in norms.items()},
+        "floor_prediction_rms": math.sqrt(var_pred / max(count, 1)),
+        "floor_heldout_rms": math.sqrt(var_held / max(count, 1))}
+    if norms_of is not None:
+        out["norms"] = np.concatenate(norms[norms_of])
+    return out

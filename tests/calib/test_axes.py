@@ -91,6 +91,35 @@ def test_the_calibrated_file_carries_the_tilts(tilted_fits, tmp_path):
     assert any(r["name"] == "tilt_q2_a" and r["z"] is not None for r in cmp.params)
 
 
+def test_inconclusive_evidence_is_settled_on_held_out_data():
+    """A truth whose tilts the drawn fit absorbs on its training poses (data RMS 0.92 σ)
+    but predicts the rest 1.4× worse: the Bayes factor says no (−5), the cross-validation
+    of both models says yes, and the tilts bring the error back."""
+    truth = draw_truth(seed=108)
+    tilts = AxisTilts.draw(math.radians(1.0), np.random.default_rng(1008))
+    ds = _given(quick_3d(truth, 60, 1, tilts=tilts)[0])
+    res = calibrate([ds], NOM, CalibrationOptions(folds=5))
+    axes = res.summary["axes"]
+    assert -12 < axes["log_bayes_factor"] < 1 and axes["tilted"], axes
+    assert "held out" in axes["note"] and "kept" in axes["note"]
+    drawn = calibrate([ds], NOM, CalibrationOptions(folds=0, axes="drawn"))
+    assert heldout_rms(res, truth, tilts=tilts) < 0.85 * heldout_rms(drawn, truth, tilts=tilts)
+
+
+def test_tilts_that_only_absorb_drive_effects_are_not_kept():
+    """The shipped data (an untilted truth, every drive effect on): fitted tilts edge
+    ahead in cross-validation by under 2 %, by absorbing unmodelled play, yet predict the
+    true finger worse; the stage keeps the drawn axes."""
+    from spfinger.calib.datasets import load_dataset
+    from spfinger.datasets import shipped_dataset
+
+    ds = load_dataset(shipped_dataset("static_3d.csv"), limits=NOM.limits)
+    res = calibrate([ds], NOM, CalibrationOptions(folds=5))
+    axes = res.summary["axes"]
+    assert not axes["tilted"] and "not enough" in axes["note"], axes
+    assert "axes" not in res.params.extra
+
+
 def test_the_screen_predicts_the_fitted_evidence(tilted_fits):
     """The Gauss–Newton prediction the stage screens with lands near the evidence at the
     tilted model's optimum (the tilts enter nearly linearly at a degree)."""
