@@ -28,7 +28,7 @@ import numpy as np
 from spfinger.calib.identifiability import analyse
 from spfinger.calib.problem import CalibrationProblem
 from spfinger.calib.solve import Fit, StagedFit, identify_staged, log_evidence
-from spfinger.calib.validate import cross_validate
+from spfinger.calib.validate import cross_validate, heldout_norms
 from spfinger.kinematics.params import (
     AXIS_JOINTS,
     AXIS_PARAM_NAMES,
@@ -79,7 +79,8 @@ class AxisDecision:
     note: str = ""
     #: the tilted model's problem and staged fit, when it was fitted
     staged: StagedFit | None = None
-    #: the drawn-axes fit's cross-validation, when this stage ran it (and kept the drawing)
+    #: the drawn-axes fit's cross-validation (``cross_validate``), when this stage ran it
+    #: and kept the drawing: the validation stage's own, computed once
     crossval: dict[str, Any] | None = None
 
     def to_dict(self) -> dict[str, Any]:
@@ -165,21 +166,21 @@ def select_axes(problem: CalibrationProblem, fit: Fit, *, mode: str = "auto",
     keep = mode == "fit" or log_bayes >= MIN_LOG_BAYES
     note = ("--axes fit" if mode == "fit" else
             "the data favour tilted axes" if keep else "the tilts do not pay for themselves")
-    cv = None
     if mode == "auto" and not keep and log_bayes > -CV_BAND and folds >= 2:
         # inconclusive: the drawn fit can absorb a tilt on the training poses (its data
         # RMS then looks fine) and still predict the others worse; held-out data decide
         if progress:
             progress("      axes: the evidence is inconclusive, cross-validating both")
-        opts = {"loss": loss, "f_scale": f_scale, "norms_of": "calibrated"}
-        held_t = cross_validate(staged.problem, k=folds, start=staged.fit.z, **opts)
-        held_d = cross_validate(problem, k=folds, start=fit.z, **opts)
-        keep, text = _paired_better(held_t.pop("norms"), held_d.pop("norms"))
+        opts = {"loss": loss, "f_scale": f_scale}
+        # the drawn model's in full: the validation stage reuses it if the drawing stays
+        crossval = cross_validate(problem, k=folds, start=fit.z, with_norms=True, **opts)
+        keep, text = _paired_better(
+            heldout_norms(staged.problem, k=folds, start=staged.fit.z, **opts),
+            crossval.pop("norms"))  # type: ignore[arg-type]
         note = f"the evidence is inconclusive; held out, {text}"
         if not keep:
-            # the validation stage would run this very cross-validation again
             return AxisDecision(mode, False, log_bayes, False, names, note,
-                                crossval=held_d)
+                                crossval=crossval)
     return AxisDecision(mode, keep, log_bayes, False, names, note,
                         staged if keep else None)
 

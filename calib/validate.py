@@ -13,7 +13,7 @@ All errors are in mm: the norm of the residual (3-D, or in the camera plane).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,7 +23,7 @@ from spfinger.calib.problem import CalibrationProblem
 from spfinger.calib.solve import identify
 from spfinger.calib.uncertainty import crb_floor
 
-__all__ = ["Scores", "cross_validate", "fit_variants", "score", "summarise"]
+__all__ = ["Scores", "cross_validate", "fit_variants", "heldout_norms", "score", "summarise"]
 
 VARIANTS = ("nominal", "registration_only", "calibrated")
 #: solver tolerance of the fold fits (see :func:`spfinger.calib.solve.identify`)
@@ -98,29 +98,15 @@ def _folds(ds: Dataset, k: int, rng: np.random.Generator) -> np.ndarray:
     return np.array([fold_of[g] for g in groups.tolist()])
 
 
-def cross_validate(problem: CalibrationProblem, k: int = 5, seed: int = 0,
-                   progress: Callable[[str], None] | None = None,
-                   start: np.ndarray | None = None, norms_of: str | None = None,
-                   **fit_options: object) -> dict[str, object]:
-    """k-fold cross-validation of all three variants, with the Cramér–Rao floor of the
-    held-out predictions fold by fold.
-
-    ``start``: a z of ``problem`` (the fit on all the data) each fold's fit starts from,
-    instead of the nominal: the same optimum, a fraction of the evaluations.
-
-    ``norms_of``: also return that variant's held-out residual norms (mm), one per point in
-    a fixed order (the folds depend on ``seed`` and the datasets alone), under ``norms``:
-    two models cross-validated on the same data can then be compared point by point.
-
-    Returns
-    -------
-    dict with ``heldout`` (variant → rms/max/n, mm), ``floor_prediction_rms`` and
-    ``floor_heldout_rms`` (mm), ``k``.
-    """
+def _folds_of(problem: CalibrationProblem, k: int, seed: int,
+              start: np.ndarray | None, progress: Callable[[str], None] | None
+              ) -> Iterator[tuple[CalibrationProblem, np.ndarray | None,
+                                  list[tuple[int, Dataset]]]]:
+    """Per fold: the training problem, the start of its fit (None: from nominal) and the
+    held-out sets ``[(block index, dataset)]``. The folds depend on ``seed`` and the
+    datasets alone, so two models of the same data are held out on the same points."""
     rng = np.random.default_rng(seed)
     folds = [_folds(b.dataset, k, rng) for b in problem.blocks]
-    norms: dict[str, list[np.ndarray]] = {v: [] for v in VARIANTS}
-    var_pred, var_held, count = 0.0, 0.0, 0
     for f in range(k):
         if progress:
             progress(f"  cross-validation fold {f + 1}/{k}")
@@ -130,11 +116,33 @@ def cross_validate(problem: CalibrationProblem, k: int = 5, seed: int = 0,
                                                            strict=True)]
         sub = problem.with_datasets(train)
         z0 = None if start is None else sub.initial(problem.corrections(start))
+        yield sub, z0, [(i, ds) for i, ds in enumerate(test) if len(ds)]
+
+
+def cross_validate(problem: CalibrationProblem, k: int = 5, seed: int = 0,
+                   progress: Callable[[str], None] | None = None,
+                   start: np.ndarray | None = None, with_norms: bool = False,
+                   **fit_options: object) -> dict[str, object]:
+    """k-fold cross-validation of all three variants, with the Cramér–Rao floor of the
+    held-out predictions fold by fold.
+
+    ``start``: a z of ``problem`` (the fit on all the data) each fold's fit starts from,
+    instead of the nominal: the same optimum, a fraction of the evaluations.
+    ``with_norms``: also the calibrated fit's held-out norms point by point (``norms``,
+    as :func:`heldout_norms` gives them).
+
+    Returns
+    -------
+    dict with ``heldout`` (variant → rms/max/n, mm), ``floor_prediction_rms`` and
+    ``floor_heldout_rms`` (mm), ``k``.
+    """
+    norms: dict[str, list[np.ndarray]] = {v: [] for v in VARIANTS}
+    var_pred, var_held, count = 0.0, 0.0, 0
+    for sub, z0, held in _folds_of(problem, k, seed, start, progress):
         variants = fit_variants(sub, None if z0 is None else
                                 identify(sub, z0, box_warning=False,  # type: ignore[arg-type]
                                          tol=FOLD_TOL, **fit_options).z,
                                 **fit_options)
-        held = [(i, ds) for i, ds in enumerate(test) if len(ds)]
         for v, n in score(variants, held).norms.items():
             norms[v] += n
         for i, ds in held:
@@ -147,6 +155,20 @@ def cross_validate(problem: CalibrationProblem, k: int = 5, seed: int = 0,
         "k": k, "heldout": {v: summarise(np.concatenate(n)) for v, n in norms.items()},
         "floor_prediction_rms": math.sqrt(var_pred / max(count, 1)),
         "floor_heldout_rms": math.sqrt(var_held / max(count, 1))}
-    if norms_of is not None:
-        out["norms"] = np.concatenate(norms[norms_of])
+    if with_norms:
+        out["norms"] = np.concatenate(norms["calibrated"])
     return out
+
+
+def heldout_norms(problem: CalibrationProblem, k: int = 5, seed: int = 0,
+                  start: np.ndarray | None = None, **fit_options: object) -> np.ndarray:
+    """The calibrated fit's held-out residual norms (mm), one per point, from the same
+    folds :func:`cross_validate` uses (no baselines, no floors): what comparing two models
+    of the same data point by point needs."""
+    out: list[np.ndarray] = []
+    for sub, z0, held in _folds_of(problem, k, seed, start, None):
+        z = (identify(sub, z0, box_warning=False, tol=FOLD_TOL,  # type: ignore[arg-type]
+                      **fit_options).z if z0 is not None
+             else identify(sub, **fit_options).z)  # type: ignore[arg-type]
+        out += score({"calibrated": (sub, z)}, held).norms["calibrated"]
+    return np.concatenate(out)
