@@ -4,16 +4,20 @@ Each figure is printed beside the baseline it beats, measured in the same proces
 - one-pose FK+J: compiled CasADi C (ctypes) vs the batched numpy model on one pose, and vs
   numpy FK + central-difference J (7 FK calls);
 - batch FK: numpy model, poses/s;
-- batch FK + J + ∂X/∂p (forward-mode tangents) vs central differences over the 41
-  parameters and 3 motors (88 extra batch FK passes);
+- batch FK + J + ∂X/∂p (forward-mode tangents) vs central differences over the 51
+  parameters and 3 motors (108 extra batch FK passes);
 - one-pose IK: plain floats vs the batched model on one point vs scipy's fsolve on the
   same loops.
 Medians of repeated runs are quoted (these machines are noisy).
-Run: ``python benchmarks/bench_kinematics.py``.
+``--tilt-deg DEG`` runs the same figures again on the nominal finger with every joint axis
+tilted by DEG (a random direction each): what honouring the axes costs.
+Run: ``python benchmarks/bench_kinematics.py [--tilt-deg 1]``.
 """
 
 from __future__ import annotations
 
+import argparse
+import math
 import statistics
 import time
 import warnings
@@ -23,6 +27,7 @@ from _machine import describe
 
 from spfinger.kinematics import FingerModel, nominal_params
 from spfinger.kinematics.compiled import CompiledFK, CompilerUnavailable
+from spfinger.kinematics.params import TILT_INDEX
 
 
 def median_time(fn, repeat: int = 7, number: int = 1) -> float:
@@ -36,7 +41,26 @@ def median_time(fn, repeat: int = 7, number: int = 1) -> float:
 
 
 def main() -> None:
-    model = FingerModel(nominal_params())
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--tilt-deg", type=float, default=None,
+                    help="also run on a finger with every axis tilted by this much (default: "
+                         "the drawn finger only)")
+    args = ap.parse_args()
+    print(describe("start"), flush=True)
+    print("== the finger as drawn ==")
+    run(FingerModel(nominal_params()))
+    if args.tilt_deg:
+        p = nominal_params()
+        v = p.to_vector()
+        phi = np.random.default_rng(1).uniform(0, 2 * math.pi, 5)
+        v[TILT_INDEX:] = math.radians(args.tilt_deg) * np.column_stack(
+            [np.cos(phi), np.sin(phi)]).ravel()
+        print(f"\n== every joint axis tilted by {args.tilt_deg:g}° ==")
+        run(FingerModel(p.with_vector(v)))
+    print(describe("end"))
+
+
+def run(model: FingerModel) -> None:
     lim = model.params.limits
     rng = np.random.default_rng(0)
     m = np.array([0.1, -9.0, -6.0])
@@ -87,7 +111,7 @@ def main() -> None:
             model.tip_from_motors(M2 - h * e)
 
     t_fdf = median_time(fd_full, repeat=3)
-    print(f"batch FK + J + dX/dp (44 tangents), n = {n2}")
+    print(f"batch FK + J + dX/dp ({3 + p0.size} tangents), n = {n2}")
     print(f"  forward-mode tangents           {n2 / t_full / 1e3:8.1f} k poses/s")
     print(f"  central differences             {n2 / t_fdf / 1e3:8.1f} k poses/s   "
           f"ratio {t_fdf / t_full:6.1f}x")
@@ -146,6 +170,4 @@ def one_pose_ik(model: FingerModel, M: np.ndarray) -> None:
 
 
 if __name__ == "__main__":
-    print(describe("start"), flush=True)
     main()
-    print(describe("end"))

@@ -60,11 +60,12 @@ def _pose_jacobians(model: FingerModel, motors: np.ndarray, sigma_mm: float) -> 
     """Whitened Jacobians (n, 3, 51 + 6) of a 3-D device at identity registration; zero
     columns for the parameters a calibration of this finger would not fit (the axis
     tilts of a finger as drawn: a design must not spend poses on them)."""
-    ev = model.evaluate(motors, param_jacobian=True)
+    cols = np.flatnonzero(default_candidates(model.params))
+    ev = model.evaluate(motors, param_jacobian=cols)
     X = ev.tip
     n = len(motors)
     J = np.zeros((n, 3, N_PARAMS + N_REG))
-    J[:, :, :N_PARAMS] = ev.d_tip_d_params * default_candidates(model.params)
+    J[:, :, cols] = ev.d_tip_d_params
     # d(R X + t)/dω at R = I is -[X]×, d/dt = I
     J[:, 0, N_PARAMS + 1], J[:, 0, N_PARAMS + 2] = X[:, 2], -X[:, 1]
     J[:, 1, N_PARAMS + 0], J[:, 1, N_PARAMS + 2] = -X[:, 2], X[:, 0]
@@ -134,9 +135,10 @@ class PathVariance(Criterion):
         self.M = np.zeros((k, k))
         self.points = 0
         for p in paths:
-            G = model.evaluate(np.asarray(p.motors, dtype=float),
-                               param_jacobian=True).d_tip_d_params          # (m, 3, 51)
-            G = G * default_candidates(model.params)
+            cols = np.flatnonzero(default_candidates(model.params))
+            G = np.zeros((len(p.motors), 3, N_PARAMS))                     # (m, 3, 51)
+            G[:, :, cols] = model.evaluate(np.asarray(p.motors, dtype=float),
+                                           param_jacobian=cols).d_tip_d_params
             D = np.einsum("ai,mip->map", np.asarray(p.axes, dtype=float), G - G[:1])
             Dk = np.zeros((D.shape[0], D.shape[1], k))
             Dk[:, :, :N_PARAMS] = D

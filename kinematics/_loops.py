@@ -278,7 +278,7 @@ class AxisFrame:
     seeds : the tangents (k,) of a and b (None: not seeded).
     """
 
-    __slots__ = ("Q", "g", "seeds")
+    __slots__ = ("Q", "g", "identity", "seeds")
 
     def __init__(self, angles: np.ndarray, abduction: bool = False,
                  seeds: tuple[np.ndarray | None, np.ndarray | None] = (None, None)) -> None:
@@ -295,6 +295,9 @@ class AxisFrame:
         #: the axis' moves per unit of a and b: ``dQ = [g]× Q`` along each
         self.g = (Jl @ dwa, Jl @ dwb)
         self.seeds = seeds
+        #: an axis as drawn whose tilts are seeded (a Jacobian at the drawing): only the
+        #: tangents' seed terms, no products with Q = I
+        self.identity = a == 0.0 and b == 0.0
 
     def axis(self, abduction: bool = False) -> np.ndarray:
         """The tilted axis (3,)."""
@@ -302,18 +305,25 @@ class AxisFrame:
 
     def into(self, v: np.ndarray, dv: Tangent) -> tuple[np.ndarray, Tangent]:
         """``Qᵀ v`` (the vector in the axis' frame) and its tangent."""
-        out = v @ self.Q
-        d = None if dv is None else np.einsum("ji,njk->nik", self.Q, dv)
+        if self.identity:
+            out, d = v, dv
+        else:
+            out = v @ self.Q
+            d = None if dv is None else np.matmul(self.Q.T, dv)
         for g, seed in zip(self.g, self.seeds, strict=True):
             if seed is not None:
                 # d(Qᵀ) v = −Qᵀ (g × v)
-                d = add(d, -(cross(g, v) @ self.Q)[:, :, None] * seed[None, None, :])
+                gv = cross(g, v) if self.identity else cross(g, v) @ self.Q
+                d = add(d, -gv[:, :, None] * seed[None, None, :])
         return out, d
 
     def out(self, w: np.ndarray, dw: Tangent) -> tuple[np.ndarray, Tangent]:
         """``Q w`` (back in the parent's frame) and its tangent."""
-        v = w @ self.Q.T
-        d = None if dw is None else np.einsum("ij,njk->nik", self.Q, dw)
+        if self.identity:
+            v, d = w, dw
+        else:
+            v = w @ self.Q.T
+            d = None if dw is None else np.matmul(self.Q, dw)
         for g, seed in zip(self.g, self.seeds, strict=True):
             if seed is not None:
                 d = add(d, cross(g, v)[:, :, None] * seed[None, None, :])

@@ -669,10 +669,15 @@ class FingerModel:
             active = active[~done]
         sol, p, _ = self._distal(np.cos(q3), np.sin(q3), None, _Seeds.NONE)
         q1, q2, high = self._q1_q2(X, p)
+        far = bad.copy()
         bad |= high
         q1, q2, q3 = self._polish_ik(X, q1, q2, q3, bad)
-        sol, _, _ = self._distal(np.cos(q3), np.sin(q3), None, _Seeds.NONE)
+        sol, p, _ = self._distal(np.cos(q3), np.sin(q3), None, _Seeds.NONE)
         q4 = sol.theta
+        if self.tilted:
+            q1, q2, q3, p, bad = self._other_side(X, q1, q2, q3, p, bad, far, grid[0])
+            sol, p, _ = self._distal(np.cos(q3), np.sin(q3), None, _Seeds.NONE)
+            q4 = sol.theta
         beta = self._beta_from_q3(q3, self._beta_branch).theta
         joints = np.stack([q1, q2, q3, q4, beta], axis=1)
         bad |= ~np.all(np.isfinite(joints), axis=1)
@@ -715,7 +720,10 @@ class FingerModel:
         alpha, beta = (a1 - d * a2) / det, (a2 - d * a1) / det
         pp = np.einsum("ij,ij->i", p, p)
         g2 = (pp - alpha**2 - beta**2 - 2.0 * d * alpha * beta) / det
-        high = ~(g2 >= -1e-12 * pp)       # the height along the abduction axis is out of reach
+        # the height along the abduction axis out of reach; with tilted distal axes p's
+        # component along n2 moves with q3, which |X| = |p(q3)| pins down poorly near the
+        # straight finger (|p| is flat there): a slightly short γ is left to the polish
+        high = ~(g2 >= -(1e-6 if self.tilted else 1e-12) * pp)
         g = np.sqrt(np.maximum(g2, 0.0))
         cross = np.cross(n1, n2)
         best = np.full(X.shape[0], np.inf)
@@ -730,6 +738,49 @@ class FingerModel:
             q1 = np.where(take, c1, q1)
             q2 = np.where(take, c2, q2)
         return q1, q2, high
+
+    def _other_side(self, X: np.ndarray, q1: np.ndarray, q2: np.ndarray, q3: np.ndarray,
+                    p: np.ndarray, bad: np.ndarray, far: np.ndarray, peak: float
+                    ) -> tuple[np.ndarray, ...]:
+        """Rows the flexed solution misses, solved on the hyperextended side.
+
+        A point near full reach is at the same distance from O slightly hyperextended
+        (q3 below the straight finger, ``peak``) and flexed; as drawn both reach it exactly
+        (the flexion plane's mirror), so the flexed one is returned. With tilted distal
+        axes only one of them may: where the flexed one misses, ``|p(q3)| = |X|`` is solved
+        by bisection on the hyperextended side (|p| rises towards the peak there; the IK
+        table holds the other side only) and q1, q2 follow in closed form. Rows neither
+        side reaches are out of the workspace (``far``: already known to be, by their
+        distance from O)."""
+        def misses(a, b, c, pp):
+            with np.errstate(invalid="ignore"):
+                return ~(np.linalg.norm(self._to_base(a, b, pp) - Xm, axis=1) <= 1e-7)
+
+        rows = np.flatnonzero(~far)
+        Xm = X[rows]
+        miss = bad[rows] | misses(q1[rows], q2[rows], q3[rows], p[rows])
+        if not miss.any():
+            return q1, q2, q3, p, bad
+        rows, Xm = rows[miss], Xm[miss]
+        target = np.linalg.norm(Xm, axis=1)
+        lo, hi = np.full(rows.size, peak - 0.2), np.full(rows.size, peak)
+        for _ in range(55):          # 0.2 rad / 2⁵⁵: below rounding
+            mid = 0.5 * (lo + hi)
+            _, pm, _ = self._distal(np.cos(mid), np.sin(mid), None, _Seeds.NONE)
+            short = ~(np.linalg.norm(pm, axis=1) >= target)   # NaN: loop 4 open, too far
+            lo, hi = np.where(short, mid, lo), np.where(short, hi, mid)
+        c = 0.5 * (lo + hi)
+        _, pm, _ = self._distal(np.cos(c), np.sin(c), None, _Seeds.NONE)
+        a, b, high = self._q1_q2(Xm, pm)
+        a, b, c = self._polish_ik(Xm, a, b, c, high)
+        _, pm, _ = self._distal(np.cos(c), np.sin(c), None, _Seeds.NONE)
+        still = high | misses(a, b, c, pm)
+        q1, q2, q3, p, bad = q1.copy(), q2.copy(), q3.copy(), p.copy(), bad.copy()
+        good = rows[~still]
+        q1[good], q2[good], q3[good], p[good] = a[~still], b[~still], c[~still], pm[~still]
+        bad[good] = False
+        bad[rows[still]] = True
+        return q1, q2, q3, p, bad
 
     def _polish_ik(self, X: np.ndarray, q1: np.ndarray, q2: np.ndarray, q3: np.ndarray,
                    skip: np.ndarray, steps: int = 2

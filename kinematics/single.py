@@ -335,7 +335,13 @@ class SinglePose:
             if step3 is None:    # straight finger / tip on the abduction axis
                 break
             q1, q2, q3 = q1 + step3[0], q2 + step3[1], q3 + step3[2]
-        q4, _, _ = self._distal(q3)
+        q4, p, _ = self._distal(q3)
+        if self.tilted:
+            miss = _sub(self._tip(q1, q2, p), X)  # type: ignore[arg-type]
+            if not math.sqrt(_dot(miss, miss)) <= 1e-7:
+                # the flexed side misses: the batched model tries the hyperextended one
+                # (and raises where neither reaches)
+                return self.model.joints_from_tip(np.array(X))
         F = _add(self._turn(3, math.cos(q3), math.sin(q3), self._DF), self._OD)
         beta, _ = _loop(self._in(2, _sub(F, self._OA)), self._in(2, self._AC), self._l4,
                         self.model._beta_branch)
@@ -354,7 +360,7 @@ class SinglePose:
         alpha, beta = (a1 - d * a2) / det, (a2 - d * a1) / det
         pp = _dot(p, p)
         g2 = (pp - alpha * alpha - beta * beta - 2.0 * d * alpha * beta) / det
-        if not g2 >= -1e-12 * pp:
+        if not g2 >= -(1e-6 if self.tilted else 1e-12) * pp:   # as the batched model
             self.model.joints_from_tip(np.array(X))  # raises with the batched wording
         g = math.sqrt(max(g2, 0.0))
         cr = _cross(n1, n2)

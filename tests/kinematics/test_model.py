@@ -321,3 +321,29 @@ def test_property_inside_limits(u):
     X2 = model.tip_from_motors(model.motors_from_joints(model.joints_from_tip(X)))
     assert np.linalg.norm(X2 - X) < 1e-9
     np.testing.assert_allclose(model.motors_from_joints(q), m, atol=1e-9)
+
+
+@pytest.mark.parametrize("deg", [1.0, 3.0])
+def test_ik_reaches_every_pose_of_a_tilted_finger(nominal_model, deg):
+    """Near full reach a point is at the same distance slightly hyperextended and flexed;
+    as drawn both sides reach it, tilted only one may (the flexed side missed 73 of 200 000
+    random poses at 1° before the IK tried the other one). Every pose comes back, both
+    batched and one at a time."""
+    from spfinger.kinematics.params import TILT_INDEX
+
+    p = nominal_model.params
+    v = p.to_vector()
+    phi = np.random.default_rng(1).uniform(0, 2 * np.pi, 5)
+    v[TILT_INDEX:] = np.radians(deg) * np.column_stack([np.cos(phi), np.sin(phi)]).ravel()
+    model = FingerModel(p.with_vector(v))
+    M = box_samples(model, 40000, seed=0)
+    X = model.tip_from_motors(M)
+    Q = model.joints_from_tip(X)                      # raises if any point is refused
+    assert np.max(np.linalg.norm(model.tip_from_motors(model.motors_from_joints(Q)) - X,
+                                 axis=1)) < 1e-9
+    other = np.flatnonzero(np.abs(Q[:, 2] - model.joints_from_motors(M)[:, 2]) > 1e-6)
+    assert other.size > 0                             # the case this test is about occurs
+    one = model.one_pose
+    for i in other[:10]:
+        m_one = one.motors_from_tip(X[i], check_limits=False)
+        np.testing.assert_allclose(model.tip_from_motors(m_one), X[i], atol=1e-9)
