@@ -12,8 +12,11 @@ so a finger without misalignment keeps its drawn axes. When the tilts win, the n
 stage runs again with them, so σ and the outliers belong to the model kept.
 
 Cheap first: a Gauss–Newton step of the tilted model from the drawn-axes fit predicts its
-evidence; only when that prediction is not clearly worse is the tilted model fitted and
-its evidence taken at its own optimum.
+evidence; only when that prediction is not hopeless is the tilted model fitted and its
+evidence taken at its own optimum. A Bayes factor that is inconclusive (the drawn fit can
+absorb a tilt on its training poses and still predict the others worse) is settled by
+cross-validating both models on the same folds. docs/calibration.md, "Joint axes", has
+the rules and what they were measured on.
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ from spfinger.calib.identifiability import analyse
 from spfinger.calib.problem import CalibrationProblem
 from spfinger.calib.solve import Fit, StagedFit, identify_staged, log_evidence
 from spfinger.calib.validate import cross_validate, heldout_norms
+from spfinger.kinematics.errors import InputError
 from spfinger.kinematics.params import (
     AXIS_JOINTS,
     AXIS_PARAM_NAMES,
@@ -140,7 +144,8 @@ def select_axes(problem: CalibrationProblem, fit: Fit, *, mode: str = "auto",
         With ``staged`` the tilted model's fit when the decision is "tilted".
     """
     if mode not in AXIS_MODES:
-        raise ValueError(f"axes mode must be one of {AXIS_MODES}, got {mode!r}")
+        raise InputError(f"must be one of {', '.join(AXIS_MODES)}", column="--axes",
+                         value=mode)
     if mode == "drawn" or problem.candidates[TILT_INDEX:].all():
         why = ("--axes drawn" if mode == "drawn"
                else "the nominal's axes are tilted already: the tilts are fitted with the rest")

@@ -47,7 +47,7 @@ from spfinger.calib.uncertainty import (
 from spfinger.calib.validate import cross_validate, fit_variants, score
 from spfinger.kinematics import FingerModel, FingerParams, Registration
 from spfinger.kinematics.errors import InputError
-from spfinger.kinematics.params import PARAM_NAMES, dumps_params, param_unit
+from spfinger.kinematics.params import PARAM_NAMES, TILT_INDEX, dumps_params, param_unit
 from spfinger.kinematics.sections import Backlash, Cameras, HallError
 from spfinger.kinematics.threads import single_threaded_blas
 
@@ -164,7 +164,7 @@ def calibrate(datasets: list[Dataset], nominal: FingerParams,
     """
     opts = options or CalibrationOptions()
     if opts.axes not in AXIS_MODES:
-        raise InputError(f"axes must be one of {', '.join(AXIS_MODES)}", column="--axes",
+        raise InputError(f"must be one of {', '.join(AXIS_MODES)}", column="--axes",
                          value=opts.axes)
     priors = opts.priors or Priors.default()
     if opts.axis_tolerance is not None:
@@ -192,8 +192,9 @@ def calibrate(datasets: list[Dataset], nominal: FingerParams,
     axes = (select_axes(st.problem, st.fit, mode=opts.axes, use_prior=opts.use_prior,
                         min_information=opts.min_information, loss=opts.loss,
                         f_scale=opts.f_scale, folds=opts.folds, progress=opts.progress)
-            if opts.free is None else AxisDecision(opts.axes, bool(candidates[-1]),
-                                                   note="--only: the parameters named"))
+            if opts.free is None else AxisDecision(
+                opts.axes, bool(candidates[TILT_INDEX:].any()),
+                note="--only: the parameters named"))
     _say(opts, "      axes: " + _axes_text(axes))
     if axes.staged is not None:
         # σ and the outliers were judged with the drawn axes' misfit: judge them again
@@ -229,8 +230,9 @@ def calibrate(datasets: list[Dataset], nominal: FingerParams,
                    "calibrated geometry: left out of the map (see fit warnings)")
     sig_w, floors = workspace_maps(problem, fit.z, unc.cov, Mw)
     axes_summary = axes.to_dict()
-    if axes.staged is not None:
+    if problem.free[TILT_INDEX:].any():     # tilts fitted (this stage's, a refit's)
         axes_summary["tilts"] = tilt_table(problem, fit.z, unc.std)
+    if axes.staged is not None:
         axes_summary["tip_change_mm"] = tilt_change(drawn[0], drawn[1].z, problem, fit.z,
                                                     Mw)
     floors_w = [f[0] for f in floors]

@@ -135,3 +135,17 @@ def test_the_screen_predicts_the_fitted_evidence(tilted_fits):
     fitted = log_evidence(pb, res.fit.z, profile_noise=True)
     assert predicted == pytest.approx(fitted, abs=3.0)
     assert PARAM_NAMES.index("tilt_q2_a") in pb.free_idx
+
+
+def test_a_tilted_calibration_refits_with_its_tilts(tilted_fits):
+    """A nominal that tilts its axes already (refitting a calibration that found tilts):
+    the tilts are candidates from the start, fitted with the rest and reported."""
+    res = tilted_fits["auto"]
+    ds = res.problem.blocks[0].dataset
+    again = calibrate([ds], res.params, CalibrationOptions(folds=0))
+    axes = again.summary["axes"]
+    assert axes["tilted"] and "tilted already" in axes["note"]
+    assert {t["joint"] for t in axes["tilts"]} >= {"q2", "q3"}
+    assert again.params.axes_tilted
+    with pytest.raises(Exception, match="--axes"):
+        calibrate([ds], NOM, CalibrationOptions(folds=0, axes="tilted"))
