@@ -22,7 +22,7 @@ from spfinger.kinematics import (
     Registration,
     nominal_params,
 )
-from spfinger.kinematics.params import LENGTH_NAMES, VECTOR_NAMES
+from spfinger.kinematics.params import LENGTH_NAMES, N_PARAMS, TILT_INDEX, VECTOR_NAMES
 
 __all__ = ["DEFAULT_TRUTH_SEED", "Tolerances", "camera_truth", "default_truth", "draw_truth",
            "far_nominal", "resolve_truth"]
@@ -51,6 +51,10 @@ class Tolerances:
     abduction_ratio: float = 0.0         # 1:1 miter gears: the tooth ratio is exact
     registration_rot_deg: float = 25.0   # the 3-D device sees the finger from anywhere
     registration_offset_mm: float = 150.0
+    #: pin-hole direction, 1 σ per tilt angle of every joint axis (the calibration's
+    #: stated hole tolerance, ``spfinger.calib.priors.AXIS_TOLERANCE_RAD``, is 1°); 0: the
+    #: axes as drawn, the default, so that the truths drawn before tilts existed stay
+    axis_deg: float = 0.0
 
 
 def draw_truth(nominal: FingerParams | None = None, tolerances: Tolerances | None = None,
@@ -65,6 +69,8 @@ def draw_truth(nominal: FingerParams | None = None, tolerances: Tolerances | Non
     nom = nominal or nominal_params()
     tol = tolerances or Tolerances()
     rng = np.random.default_rng(seed)
+    # the axes from a stream of their own: the rest of a truth is the same with or without
+    axes_rng = np.random.default_rng([seed, 16])
     for _attempt in range(20):
         vectors = {}
         for name in VECTOR_NAMES:
@@ -86,22 +92,33 @@ def draw_truth(nominal: FingerParams | None = None, tolerances: Tolerances | Non
         R = np.eye(3) + math.sin(angle) * K + (1 - math.cos(angle)) * K @ K
         t = rng.uniform(-1.0, 1.0, 3) * tol.registration_offset_mm
         cams = {plane: camera_truth(plane, rng) for plane in ("flexion", "abduction")}
+        tilts = np.clip(axes_rng.normal(0.0, math.radians(tol.axis_deg),
+                                        N_PARAMS - TILT_INDEX), -0.2, 0.2)
+
+        def tilted(p: FingerParams) -> FingerParams:
+            if tol.axis_deg <= 0:
+                return p
+            v = p.to_vector()
+            v[TILT_INDEX:] = tilts
+            return p.with_vector(v)
+
         try:
             # the geometry with its rods measured from zero-offset readings, then the
-            # readings zeroed at the jig pose
-            raw = FingerModel(nom.replace(vectors=vectors, lengths=lengths,
-                                          offsets=np.zeros(3), abduction_ratio=ratio,
-                                          branches=None))
+            # readings zeroed at the jig pose (about the axes as they are)
+            raw = FingerModel(tilted(nom.replace(vectors=vectors, lengths=lengths,
+                                                 offsets=np.zeros(3), abduction_ratio=ratio,
+                                                 branches=None)))
             at_jig = raw.motors_from_joints(jig)
         except (ParameterError, ValueError):
             continue
         offsets = np.asarray(nom.offsets, dtype=float) - at_jig
-        truth = nom.replace(
+        truth = tilted(nom.replace(
             vectors=vectors, lengths=lengths, offsets=offsets, abduction_ratio=ratio,
             branches=None, registration=Registration(R, t),
             extra={"name": "simulated finger truth (hidden from calibration)",
                    "sim": {"seed": seed, "tolerances": asdict(tol),
-                           "jig_pose_rad": jig.tolist(), "camera": cams}})
+                           "jig_pose_rad": jig.tolist(), "camera": cams}}))
+
         try:
             model = FingerModel(truth)
         except ParameterError:

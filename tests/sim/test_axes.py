@@ -116,3 +116,25 @@ def test_a_truth_file_carries_its_tilts_to_the_simulator(tmp_path, capsys):
     assert main([*base, "--truth", str(truth), "--axis-tilt-deg", "1", "--out",
                  str(tmp_path / "c.csv")]) == 1
     assert "tilts its joint axes already" in capsys.readouterr().err
+
+
+def test_a_truth_drawn_with_an_axis_tolerance_carries_tilts_and_nothing_else_moves():
+    from spfinger.sim.truth import Tolerances
+
+    drawn = draw_truth(seed=7)
+    tilted = draw_truth(seed=7, tolerances=Tolerances(axis_deg=1.0))
+    v0, v1 = drawn.to_vector(), tilted.to_vector()
+    from spfinger.kinematics.params import PARAM_NAMES
+
+    zeros = [PARAM_NAMES.index(n) for n in ("o1", "o2", "o3")]
+    same = np.setdiff1d(np.arange(v0.size - 10), zeros)
+    np.testing.assert_array_equal(v0[same], v1[same])     # the tilts' own random stream
+    # the jig zeroes the readings about the axes as they are: the zeros move a little
+    assert 0 < np.max(np.abs(v1[zeros] - v0[zeros])) < 0.01
+    assert tilted.axes_tilted and not drawn.axes_tilted
+    assert 0.2 < np.degrees(np.std(v1[-10:])) < 3.0
+    # the simulator's data come from the tilts the truth states, through its own FK
+    M, _, true = ideal_3d(tilted, 30, 3, 0.0)
+    f = TiltedFinger(tilted, AxisTilts.of(tilted))
+    np.testing.assert_allclose(true, tilted.registration.apply(f.tip_from_motors(M)),
+                               atol=1e-9)
