@@ -92,32 +92,25 @@ def draw_truth(nominal: FingerParams | None = None, tolerances: Tolerances | Non
         R = np.eye(3) + math.sin(angle) * K + (1 - math.cos(angle)) * K @ K
         t = rng.uniform(-1.0, 1.0, 3) * tol.registration_offset_mm
         cams = {plane: camera_truth(plane, rng) for plane in ("flexion", "abduction")}
-        tilts = np.clip(axes_rng.normal(0.0, math.radians(tol.axis_deg),
-                                        N_PARAMS - TILT_INDEX), -0.2, 0.2)
-
-        def tilted(p: FingerParams) -> FingerParams:
-            if tol.axis_deg <= 0:
-                return p
-            v = p.to_vector()
-            v[TILT_INDEX:] = tilts
-            return p.with_vector(v)
-
+        tilts = (np.clip(axes_rng.normal(0.0, math.radians(tol.axis_deg),
+                                         N_PARAMS - TILT_INDEX), -0.2, 0.2)
+                 if tol.axis_deg > 0 else None)
         try:
             # the geometry with its rods measured from zero-offset readings, then the
             # readings zeroed at the jig pose (about the axes as they are)
-            raw = FingerModel(tilted(nom.replace(vectors=vectors, lengths=lengths,
-                                                 offsets=np.zeros(3), abduction_ratio=ratio,
-                                                 branches=None)))
+            raw = FingerModel(_with_tilts(nom.replace(
+                vectors=vectors, lengths=lengths, offsets=np.zeros(3), abduction_ratio=ratio,
+                branches=None), tilts))
             at_jig = raw.motors_from_joints(jig)
         except (ParameterError, ValueError):
             continue
         offsets = np.asarray(nom.offsets, dtype=float) - at_jig
-        truth = tilted(nom.replace(
+        truth = _with_tilts(nom.replace(
             vectors=vectors, lengths=lengths, offsets=offsets, abduction_ratio=ratio,
             branches=None, registration=Registration(R, t),
             extra={"name": "simulated finger truth (hidden from calibration)",
                    "sim": {"seed": seed, "tolerances": asdict(tol),
-                           "jig_pose_rad": jig.tolist(), "camera": cams}}))
+                           "jig_pose_rad": jig.tolist(), "camera": cams}}), tilts)
 
         try:
             model = FingerModel(truth)
@@ -133,6 +126,15 @@ def draw_truth(nominal: FingerParams | None = None, tolerances: Tolerances | Non
             continue
         return truth.replace(branches=model.branches)
     raise ParameterError(f"tolerances too large: no closing finger in 20 draws (seed {seed})")
+
+
+def _with_tilts(params: FingerParams, tilts: np.ndarray | None) -> FingerParams:
+    """``params`` with these ten axis tilts (rad; None: as they are)."""
+    if tilts is None:
+        return params
+    v = params.to_vector()
+    v[TILT_INDEX:] = tilts
+    return params.with_vector(v)
 
 
 def camera_truth(plane: str, rng: np.random.Generator) -> dict[str, Any]:
