@@ -190,8 +190,8 @@ def test_param_jacobian_against_central_differences(model):
 
     Dfd = _central(lambda p: tips(p).ravel(), p0, 1e-5).reshape(M.shape[0], 3, N_PARAMS)
     assert np.max(np.abs(D - Dfd)) <= 1e-7 * np.max(np.abs(D))
-    # the offsets and the ratio are in it and matter
-    for name in ("o1", "o2", "o3", "abduction_ratio"):
+    # the offsets, the ratio and the axis tilts are in it and matter
+    for name in ("o1", "o2", "o3", "abduction_ratio", "tilt_q1_a", "tilt_q2_b", "tilt_q4_a"):
         j = PARAM_NAMES.index(name)
         assert np.max(np.abs(D[:, :, j])) > 1e-3
 
