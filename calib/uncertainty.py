@@ -24,7 +24,8 @@ import numpy as np
 from spfinger.calib.problem import Block, CalibrationProblem
 from spfinger.kinematics.params import N_PARAMS
 
-__all__ = ["Uncertainty", "crb_floor", "estimate_uncertainty", "tip_sigma", "workspace_maps"]
+__all__ = ["Uncertainty", "crb_floor", "estimate_uncertainty", "fold_floors", "tip_sigma",
+           "workspace_maps"]
 
 
 @dataclass(frozen=True)
@@ -133,19 +134,60 @@ def _sigma_from(Jh: np.ndarray, cov: np.ndarray, block: Block, z: np.ndarray) ->
     return np.sqrt(np.clip(var, 0.0, None)) * block.model.mm_per_unit(z[block.cols])
 
 
-def _full_covariance(problem: CalibrationProblem, z: np.ndarray
-                     ) -> tuple[CalibrationProblem, np.ndarray, np.ndarray]:
-    """The problem with every parameter free, ``z`` in its layout, and the covariance an
-    efficient estimator would reach there (the Cramér–Rao bound, priors included)."""
+def _full_jacobian(problem: CalibrationProblem, z: np.ndarray
+                   ) -> tuple[CalibrationProblem, np.ndarray, np.ndarray]:
+    """The problem with every parameter free, ``z`` in its layout, and its whitened
+    Jacobian there (every parameter's column, no parameter prior rows)."""
     full = problem.with_free(np.ones(N_PARAMS, bool))
     zf = np.zeros(full.n_z)
     zf[:N_PARAMS] = problem.params_at(z).to_vector() - problem.p0
     zf[N_PARAMS:] = z[problem.free_idx.size:]
     _, J = full.evaluate(zf, jacobian=True, all_params=True)
     assert J is not None
+    return full, zf, J
+
+
+def _covariance_of(full: CalibrationProblem, J: np.ndarray) -> np.ndarray:
+    """The Cramér–Rao bound of the rows J (the tolerance prior added)."""
     info = J.T @ J
     info[:N_PARAMS, :N_PARAMS] += full.priors.information()
-    return full, zf, np.linalg.pinv(info, rcond=1e-14)
+    return np.linalg.pinv(info, rcond=1e-14)
+
+
+def _full_covariance(problem: CalibrationProblem, z: np.ndarray
+                     ) -> tuple[CalibrationProblem, np.ndarray, np.ndarray]:
+    """The problem with every parameter free, ``z`` in its layout, and the covariance an
+    efficient estimator would reach there (the Cramér–Rao bound, priors included)."""
+    full, zf, J = _full_jacobian(problem, z)
+    return full, zf, _covariance_of(full, J)
+
+
+def fold_floors(problem: CalibrationProblem, z: np.ndarray,
+                held_out: list[list[np.ndarray]]) -> list[list[tuple[int, float, float]]]:
+    """:func:`crb_floor` of cross-validation folds, from one Jacobian at z.
+
+    ``held_out``: per fold, per block, the mask (n,) of the points held out. Each fold's
+    floor is that of a fit on the other points: the information of their rows alone, at
+    the fit on all of them (a fold's fit lies a fraction of its σ away; the floors move by
+    less than their own rounding in the figures printed).
+
+    Returns
+    -------
+    Per fold, per block with held-out points: (block index, prediction_rms, heldout_rms) mm.
+    """
+    full, zf, J = _full_jacobian(problem, z)
+    Jh = [_held_out_jacobian(full, zf, fb, b.dataset.motors, b.dataset.extra.get("approach"))
+          for b, fb in zip(problem.blocks, full.blocks, strict=True)]
+    out = []
+    for masks in held_out:
+        keep = np.ones(J.shape[0], bool)
+        for b, m in zip(problem.blocks, masks, strict=True):
+            keep[b.rows] = ~np.repeat(m, b.model.dim)
+        cov = _covariance_of(full, J[keep])
+        out.append([(i, *_floor_from(Jh[i][m], cov, full.blocks[i], b, zf))
+                    for i, (b, m) in enumerate(zip(problem.blocks, masks, strict=True))
+                    if m.any()])
+    return out
 
 
 def _floor_from(Jh: np.ndarray, cov: np.ndarray, fb: Block, block: Block,

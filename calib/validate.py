@@ -21,7 +21,7 @@ import numpy as np
 from spfinger.calib.datasets import Dataset
 from spfinger.calib.problem import CalibrationProblem
 from spfinger.calib.solve import identify
-from spfinger.calib.uncertainty import crb_floor
+from spfinger.calib.uncertainty import crb_floor, fold_floors
 
 __all__ = ["Scores", "cross_validate", "fit_variants", "heldout_norms", "score", "summarise"]
 
@@ -98,59 +98,116 @@ def _folds(ds: Dataset, k: int, rng: np.random.Generator) -> np.ndarray:
     return np.array([fold_of[g] for g in groups.tolist()])
 
 
+@dataclass
+class _Fold:
+    """One fold: the training problem, the start of its fit (None: from nominal), the
+    held-out sets ``[(block index, dataset)]`` and, per block, the held-out mask."""
+
+    sub: CalibrationProblem
+    z0: np.ndarray | None
+    held: list[tuple[int, Dataset]]
+    masks: list[np.ndarray]
+
+
 def _folds_of(problem: CalibrationProblem, k: int, seed: int,
               start: np.ndarray | None, progress: Callable[[str], None] | None
-              ) -> Iterator[tuple[CalibrationProblem, np.ndarray | None,
-                                  list[tuple[int, Dataset]]]]:
-    """Per fold: the training problem, the start of its fit (None: from nominal) and the
-    held-out sets ``[(block index, dataset)]``. The folds depend on ``seed`` and the
-    datasets alone, so two models of the same data are held out on the same points."""
+              ) -> Iterator[_Fold]:
+    """The folds. They depend on ``seed`` and the datasets alone, so two models of the
+    same data are held out on the same points."""
     rng = np.random.default_rng(seed)
     folds = [_folds(b.dataset, k, rng) for b in problem.blocks]
     for f in range(k):
         if progress:
             progress(f"  cross-validation fold {f + 1}/{k}")
-        train = [b.dataset.subset(fo != f) for b, fo in zip(problem.blocks, folds,
-                                                            strict=True)]
-        test = [b.dataset.subset(fo == f) for b, fo in zip(problem.blocks, folds,
-                                                           strict=True)]
+        masks = [fo == f for fo in folds]
+        train = [b.dataset.subset(~m) for b, m in zip(problem.blocks, masks, strict=True)]
+        test = [b.dataset.subset(m) for b, m in zip(problem.blocks, masks, strict=True)]
         sub = problem.with_datasets(train)
         z0 = None if start is None else sub.initial(problem.corrections(start))
-        yield sub, z0, [(i, ds) for i, ds in enumerate(test) if len(ds)]
+        yield _Fold(sub, z0, [(i, ds) for i, ds in enumerate(test) if len(ds)], masks)
+
+
+class _OneStep:
+    """Fold fits as one Gauss–Newton step from the fit on all the data, on the rows the
+    fold keeps, from one Jacobian for every fold (approximate cross-validation): leaving
+    a fifth of the points out moves the optimum by a fraction of its σ, where the model is
+    linear to a few per cent of that; the held-out residuals are then evaluated exactly."""
+
+    def __init__(self, problem: CalibrationProblem, z: np.ndarray) -> None:
+        self.problem, self.z = problem, z
+        r, J = problem.evaluate(z, jacobian=True)
+        assert J is not None
+        self.r, self.J = r, J
+
+    def at(self, masks: list[np.ndarray]) -> np.ndarray:
+        """z of the fit without the points ``masks`` holds out."""
+        keep = np.ones(self.r.size, bool)
+        for b, m in zip(self.problem.blocks, masks, strict=True):
+            keep[b.rows] = ~np.repeat(m, b.model.dim)
+        step = np.linalg.lstsq(self.J[keep], -self.r[keep], rcond=None)[0]
+        return self.z + step
+
+
+def one_step_applies(start: np.ndarray | None, fit_options: dict[str, object]) -> bool:
+    """Whether the one-step fold fits stand for the fold fits: from a fit on all the data,
+    with plain least squares (a robust loss reweights rows, which one linear step misses)."""
+    return start is not None and fit_options.get("loss", "linear") == "linear"
 
 
 def cross_validate(problem: CalibrationProblem, k: int = 5, seed: int = 0,
                    progress: Callable[[str], None] | None = None,
                    start: np.ndarray | None = None, with_norms: bool = False,
+                   one_step: bool | None = None,
                    **fit_options: object) -> dict[str, object]:
     """k-fold cross-validation of all three variants, with the Cramér–Rao floor of the
     held-out predictions fold by fold.
 
     ``start``: a z of ``problem`` (the fit on all the data) each fold's fit starts from,
     instead of the nominal: the same optimum, a fraction of the evaluations.
-    ``with_norms``: also the calibrated fit's held-out norms point by point (``norms``,
-    as :func:`heldout_norms` gives them).
+    ``one_step``: fold fits (and floors) as one Gauss–Newton step from ``start`` with one
+    Jacobian for all folds (:class:`_OneStep`); default: where
+    :func:`one_step_applies`. ``with_norms``: also the calibrated fit's held-out norms
+    point by point (``norms``, as :func:`heldout_norms` gives them).
 
     Returns
     -------
     dict with ``heldout`` (variant → rms/max/n, mm), ``floor_prediction_rms`` and
     ``floor_heldout_rms`` (mm), ``k``.
     """
+    if one_step is None:
+        one_step = one_step_applies(start, fit_options)
     norms: dict[str, list[np.ndarray]] = {v: [] for v in VARIANTS}
     var_pred, var_held, count = 0.0, 0.0, 0
-    for sub, z0, held in _folds_of(problem, k, seed, start, progress):
-        variants = fit_variants(sub, None if z0 is None else
-                                identify(sub, z0, box_warning=False,  # type: ignore[arg-type]
-                                         tol=FOLD_TOL, **fit_options).z,
-                                **fit_options)
-        for v, n in score(variants, held).norms.items():
+    folds = list(_folds_of(problem, k, seed, start, progress))
+    if one_step:
+        assert start is not None
+        cal = _OneStep(problem, start)
+        none_free = problem.with_free(np.zeros_like(problem.free))
+        reg = _OneStep(none_free, identify(none_free, none_free.initial(),
+                                           max_rms_sigma=None, box_warning=False,
+                                           tol=FOLD_TOL, partial=True).z)
+        floors = fold_floors(problem, start, [fo.masks for fo in folds])
+    for f, fo in enumerate(folds):
+        if one_step:
+            nominal = fo.sub.with_free(np.zeros_like(fo.sub.free))
+            variants = {"nominal": (nominal, nominal.initial()),
+                        "registration_only": (none_free, reg.at(fo.masks)),
+                        "calibrated": (problem, cal.at(fo.masks))}
+            fold_floor = floors[f]
+        else:
+            variants = fit_variants(fo.sub, None if fo.z0 is None else identify(
+                fo.sub, fo.z0, box_warning=False, tol=FOLD_TOL,  # type: ignore[arg-type]
+                **fit_options).z, **fit_options)
+            fold_floor = [(i, *crb_floor(fo.sub, variants["calibrated"][1], fo.sub.blocks[i],
+                                         ds.motors, ds.extra.get("approach")))
+                          for i, ds in fo.held]
+        for v, n in score(variants, fo.held).norms.items():
             norms[v] += n
-        for i, ds in held:
-            fp, fh = crb_floor(sub, variants["calibrated"][1], sub.blocks[i], ds.motors,
-                               ds.extra.get("approach"))
-            var_pred += fp**2 * len(ds)
-            var_held += fh**2 * len(ds)
-            count += len(ds)
+        sizes = {i: len(ds) for i, ds in fo.held}
+        for i, fp, fh in fold_floor:
+            var_pred += fp**2 * sizes[i]
+            var_held += fh**2 * sizes[i]
+            count += sizes[i]
     out: dict[str, object] = {
         "k": k, "heldout": {v: summarise(np.concatenate(n)) for v, n in norms.items()},
         "floor_prediction_rms": math.sqrt(var_pred / max(count, 1)),
@@ -166,9 +223,14 @@ def heldout_norms(problem: CalibrationProblem, k: int = 5, seed: int = 0,
     folds :func:`cross_validate` uses (no baselines, no floors): what comparing two models
     of the same data point by point needs."""
     out: list[np.ndarray] = []
-    for sub, z0, held in _folds_of(problem, k, seed, start, None):
-        z = (identify(sub, z0, box_warning=False, tol=FOLD_TOL,  # type: ignore[arg-type]
-                      **fit_options).z if z0 is not None
-             else identify(sub, **fit_options).z)  # type: ignore[arg-type]
-        out += score({"calibrated": (sub, z)}, held).norms["calibrated"]
+    step = _OneStep(problem, start) if (start is not None and one_step_applies(
+        start, fit_options)) else None
+    for fo in _folds_of(problem, k, seed, start, None):
+        if step is not None:
+            variant = (problem, step.at(fo.masks))
+        else:
+            variant = (fo.sub, identify(fo.sub, fo.z0, box_warning=False,  # type: ignore[arg-type]
+                                        tol=FOLD_TOL, **fit_options).z if fo.z0 is not None
+                       else identify(fo.sub, **fit_options).z)  # type: ignore[arg-type]
+        out += score({"calibrated": variant}, fo.held).norms["calibrated"]
     return np.concatenate(out)

@@ -359,3 +359,25 @@ def test_workspace_maps_are_tip_sigma_and_the_floor_from_one_jacobian(result_3d)
     np.testing.assert_allclose(sigma, tip_sigma(pb, z, cov, pb.blocks[0], M), rtol=1e-10)
     assert floors[0] == pytest.approx(crb_floor(pb, z, pb.blocks[0], M), rel=1e-10)
     assert pb.free_idx.size < 41           # the column map is exercised, not the identity
+
+
+def test_one_step_cross_validation_is_the_fold_fits(truth):
+    """The fold fits as one Gauss–Newton step from the fit on all the data (one Jacobian
+    for every fold) give the held-out figures and floors of the fold fits themselves."""
+    from spfinger.calib.validate import cross_validate, heldout_norms
+
+    train, _ = make_3d(truth, 60, 11)
+    res = calibrate([train], NOM, CalibrationOptions(folds=0))
+    pb, z = res.problem, res.fit.z
+    exact = cross_validate(pb, k=5, start=z, one_step=False, with_norms=True)
+    fast = cross_validate(pb, k=5, start=z, with_norms=True)        # the default here
+    for v in ("registration_only", "calibrated"):
+        assert fast["heldout"][v]["rms"] == pytest.approx(exact["heldout"][v]["rms"],
+                                                          rel=2e-3)
+    assert fast["floor_heldout_rms"] == pytest.approx(exact["floor_heldout_rms"], rel=2e-3)
+    np.testing.assert_allclose(fast["norms"], exact["norms"], atol=2e-3)
+    np.testing.assert_allclose(heldout_norms(pb, k=5, start=z), fast["norms"], atol=1e-12)
+    # a robust loss reweights rows: the fold fits are then run in full
+    robust = cross_validate(pb, k=5, start=z, loss="soft_l1", f_scale=3.0)
+    assert robust["heldout"]["calibrated"]["rms"] == pytest.approx(
+        exact["heldout"]["calibrated"]["rms"], rel=0.05)
