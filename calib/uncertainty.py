@@ -95,14 +95,16 @@ def _held_out_jacobian(problem: CalibrationProblem, z: np.ndarray, block: Block,
                                extra={} if side is None else {"approach": side},
                                rows=np.arange(1, len(motors) + 1))
     M, _ = problem.joint_side(z, held)
-    ev = problem.model_at(z).evaluate(M, motor_jacobian=True, param_jacobian=True)
+    # parameters outside the model's candidates are held fixed: no share in the variance,
+    # and no tangents to pay for
+    seeded = np.flatnonzero(problem.candidates[problem.free_idx])
+    ev = problem.model_at(z).evaluate(M, motor_jacobian=True,
+                                      param_jacobian=problem.free_idx[seeded])
     x = z[block.cols]
     dX, dx = block.model.jacobians(ev.tip, x)
     Jh = np.zeros((len(motors), block.model.dim, problem.n_z))
-    q = problem.free_idx.size
-    # parameters outside the model's candidates are held fixed: no share in the variance
-    dP = ev.d_tip_d_params[:, :, problem.free_idx] * problem.candidates[problem.free_idx]
-    Jh[:, :, :q] = np.einsum("nij,njk->nik", dX, dP)
+    if seeded.size:
+        Jh[:, :, seeded] = np.einsum("nij,njk->nik", dX, ev.d_tip_d_params)
     Jh[:, :, block.cols] = dx
     dm = np.einsum("nij,njk->nik", dX, ev.d_tip_d_motors)      # device units per motor unit
     if problem.backlash and side is not None:
