@@ -287,11 +287,11 @@ class CalibrationProblem:
             if jacobian:
                 dX, dx = mm.jacobians(X, x)
                 Jp = (np.zeros((len(ds), mm.dim, 0)) if ev.d_tip_d_params is None
-                      else np.einsum("nij,njk->nik", dX, ev.d_tip_d_params))
+                      else np.matmul(dX, ev.d_tip_d_params))
                 Jb = np.zeros((len(ds), mm.dim, n_cols))
                 Jb[:, :, jcols] = Jp * w[:, :, None]
                 if side is not None or self.hall:
-                    Jm = np.einsum("nij,njk->nik", dX, ev.d_tip_d_motors)
+                    Jm = np.matmul(dX, ev.d_tip_d_motors)
                 if side is not None:
                     # joint = reading − side·b/2: ∂pred/∂b_k = ∂pred/∂X · J[:, k] · (−side/2)
                     Jb[:, :, q : q + 3] = Jm * (-0.5 * side)[:, None, None] * w[:, :, None]

@@ -104,9 +104,9 @@ def _held_out_jacobian(problem: CalibrationProblem, z: np.ndarray, block: Block,
     dX, dx = block.model.jacobians(ev.tip, x)
     Jh = np.zeros((len(motors), block.model.dim, problem.n_z))
     if seeded.size:
-        Jh[:, :, seeded] = np.einsum("nij,njk->nik", dX, ev.d_tip_d_params)
+        Jh[:, :, seeded] = np.matmul(dX, ev.d_tip_d_params)
     Jh[:, :, block.cols] = dx
-    dm = np.einsum("nij,njk->nik", dX, ev.d_tip_d_motors)      # device units per motor unit
+    dm = np.matmul(dX, ev.d_tip_d_motors)      # device units per motor unit
     if problem.backlash and side is not None:
         # M_joint = M − side·b/2: ∂/∂b_j = −side/2 · ∂/∂m_j
         Jh[:, :, problem.b_cols] = -0.5 * np.asarray(side, float)[:, None, None] * dm
@@ -131,8 +131,14 @@ def tip_sigma(problem: CalibrationProblem, z: np.ndarray, cov: np.ndarray, block
     return _sigma_from(Jh, cov, block, z)
 
 
+def _quadratic(Jh: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    """``Σ_ij Jh[n, a, i] cov[i, j] Jh[n, a, j]`` summed over the axes a, (n,): a matrix
+    product and a sum (einsum with three operands took 15× as long on the workspace map)."""
+    return np.sum((Jh @ cov) * Jh, axis=(1, 2))
+
+
 def _sigma_from(Jh: np.ndarray, cov: np.ndarray, block: Block, z: np.ndarray) -> np.ndarray:
-    var = np.einsum("nij,jk,nik->n", Jh, cov, Jh)
+    var = _quadratic(Jh, cov)
     return np.sqrt(np.clip(var, 0.0, None)) * block.model.mm_per_unit(z[block.cols])
 
 
@@ -194,7 +200,7 @@ def fold_floors(problem: CalibrationProblem, z: np.ndarray,
 
 def _floor_from(Jh: np.ndarray, cov: np.ndarray, fb: Block, block: Block,
                 zf: np.ndarray) -> tuple[float, float]:
-    var = np.einsum("nij,jk,nik->n", Jh, cov, Jh)
+    var = _quadratic(Jh, cov)
     mm = fb.model.mm_per_unit(zf[fb.cols])
     pred = math.sqrt(float(np.mean(var))) * mm
     noise2 = float(np.sum(np.median(block.sigma, axis=0) ** 2)) * mm**2  # over the axes
