@@ -8,6 +8,7 @@ Each stage is a function of its own module, callable and testable alone
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as _dt
 import hashlib
 import math
@@ -179,15 +180,15 @@ def calibrate(datasets: list[Dataset], nominal: FingerParams,
         if d.kind == "3d":
             _check_units(d, problem.nominal_model)
     _say(opts, f"[1/6] choose: identifiability at {sum(len(d) for d in datasets)} poses")
-    forced = None
+    forced = checked = None
     if opts.free is not None:
         forced = np.isin(np.array(PARAM_NAMES), opts.free)
     else:
-        choose(problem, min_information=opts.min_information,   # the pose-set checks, early
-               allow_partial=opts.allow_partial)
+        checked = choose(problem, min_information=opts.min_information,  # the pose-set
+                         allow_partial=opts.allow_partial)                # checks, early
 
     _say(opts, "[2/6] noise: σ per dataset and outliers, with the fit")
-    st = _noise_and_identify(problem, datasets, opts, forced)
+    st = _noise_and_identify(problem, datasets, opts, forced, checked)
     drawn = (st.problem, st.fit)
     axes = (select_axes(st.problem, st.fit, mode=opts.axes, use_prior=opts.use_prior,
                         min_information=opts.min_information, loss=opts.loss,
@@ -285,10 +286,12 @@ class _Fitted:
 
 
 def _noise_and_identify(problem: CalibrationProblem, datasets: list[Dataset],
-                        opts: CalibrationOptions, forced: np.ndarray | None) -> _Fitted:
+                        opts: CalibrationOptions, forced: np.ndarray | None,
+                        checked: Identifiability | None = None) -> _Fitted:
     """Stages "noise" and "identify": σ and outliers with the fit, the pose-set checks on
     the rows kept, and the fit on them (``forced``: a free set given, else the
-    identifiable one)."""
+    identifiable one; ``checked``: the checks' result on every row, which stands when
+    the noise stage kept them all at their stated σ)."""
     rows = _RowFitter(problem, opts, forced)
     noise = estimate_noise(datasets, rows.fit, reject_outliers=opts.reject_outliers,
                            progress=opts.progress)
@@ -305,9 +308,20 @@ def _noise_and_identify(problem: CalibrationProblem, datasets: list[Dataset],
     # the pose-set checks on the rows kept; the free set is the last round's (chosen at
     # nominal, widened at the fitted finger)
     every = last.with_datasets(noise.datasets, free=np.ones_like(last.free))
-    ident = (analyse(every, min_information=opts.min_information) if forced is not None
-             else choose(every, min_information=opts.min_information,
-                         allow_partial=opts.allow_partial))
+    # the same rows at the same σ (the checks weigh the poses by σ: at an estimated one
+    # a pose set can turn out degenerate that passed at the default)
+    kept_all = all(a.sigma is not None and b.sigma is not None and len(a) == len(b)
+                   and np.array_equal(a.sigma, b.sigma)
+                   for a, b in zip(noise.datasets, datasets, strict=True))
+    if forced is not None:
+        ident = analyse(every, min_information=opts.min_information)
+    elif checked is not None and kept_all:
+        # the same poses passed the checks already (their reference counts are the cost)
+        ident = dataclasses.replace(analyse(every, min_information=opts.min_information),
+                                    partial=checked.partial)
+    else:
+        ident = choose(every, min_information=opts.min_information,
+                       allow_partial=opts.allow_partial)
     problem = last.with_datasets(noise.datasets)
     k = len(problem.free_idx)
     _say(opts, f"      {k} parameters free ({ident.count} well determined, rank "
