@@ -286,12 +286,16 @@ class CalibrationProblem:
             r_parts.append(r.ravel())
             if jacobian:
                 dX, dx = mm.jacobians(X, x)
+                # einsum, not matmul: the same products summed in another order flip one
+                # far-nominal fit of the accuracy bench (seed 100) into another basin
+                # (0.98× → 37×); that fit sits on a knife edge, which docs/calibration.md
+                # records, and the sum order it was measured with stays until it is mended
                 Jp = (np.zeros((len(ds), mm.dim, 0)) if ev.d_tip_d_params is None
-                      else np.matmul(dX, ev.d_tip_d_params))
+                      else np.einsum("nij,njk->nik", dX, ev.d_tip_d_params))
                 Jb = np.zeros((len(ds), mm.dim, n_cols))
                 Jb[:, :, jcols] = Jp * w[:, :, None]
                 if side is not None or self.hall:
-                    Jm = np.matmul(dX, ev.d_tip_d_motors)
+                    Jm = np.einsum("nij,njk->nik", dX, ev.d_tip_d_motors)
                 if side is not None:
                     # joint = reading − side·b/2: ∂pred/∂b_k = ∂pred/∂X · J[:, k] · (−side/2)
                     Jb[:, :, q : q + 3] = Jm * (-0.5 * side)[:, None, None] * w[:, :, None]
