@@ -38,6 +38,7 @@ from spfinger.calib.solve import (
     Fit,
     StagedFit,
     identify_staged,
+    log_evidence,
 )
 from spfinger.calib.uncertainty import (
     Uncertainty,
@@ -436,9 +437,27 @@ class _RowFitter:
             given = self.problem.priors
             if np.all(np.abs(z_last[: last.free_idx.size])
                       < 0.99 * BOUND_SIGMAS * given.sigma[last.free_idx]):
+                far = self.scale > 1.0     # the last round found the nominal far off
                 staged = self._staged(last.with_datasets(active, priors=given), z_last)
                 self.scale, self.contradicted = staged.prior_scale, staged.contradicted
-                return staged.problem, staged.fit.z
+                if not far:
+                    return staged.problem, staged.fit.z
+                # from far away the warm start can hold a basin the first round's robust
+                # fit chose on a σ it did not know yet: a fresh start on these rows decides
+                warm = (staged.problem, staged.fit.z, self.scale, self.contradicted)
+                fresh = self._fresh(active, previous)
+                if (log_evidence(fresh[0], fresh[1], profile_noise=True)
+                        >= log_evidence(warm[0], warm[1], profile_noise=True)):
+                    return fresh
+                self.scale, self.contradicted = warm[2], warm[3]
+                return warm[0], warm[1]
+        return self._fresh(active, previous)
+
+    def _fresh(self, active: list[Dataset],
+               previous: tuple[CalibrationProblem, np.ndarray] | None
+               ) -> tuple[CalibrationProblem, np.ndarray]:
+        """The round's fit from the nominal: the free set chosen there, staged from it."""
+        opts = self.opts
         pb = self.problem.with_datasets(active)
         free = self.forced if self.forced is not None else _free_set(
             analyse(pb, min_information=opts.min_information), opts)

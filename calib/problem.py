@@ -286,10 +286,10 @@ class CalibrationProblem:
             r_parts.append(r.ravel())
             if jacobian:
                 dX, dx = mm.jacobians(X, x)
-                # einsum, not matmul: the same products summed in another order flip one
-                # far-nominal fit of the accuracy bench (seed 100) into another basin
-                # (0.98× → 37×); that fit sits on a knife edge, which docs/calibration.md
-                # records, and the sum order it was measured with stays until it is mended
+                # summed in matmul's order instead, one far-nominal fit of the accuracy
+                # bench (seed 100) fell into another basin (0.98× → 37×): the noise stage
+                # now refits such rounds afresh (a test runs that order); einsum's is the
+                # order every published figure was measured with
                 Jp = (np.zeros((len(ds), mm.dim, 0)) if ev.d_tip_d_params is None
                       else np.einsum("nij,njk->nik", dX, ev.d_tip_d_params))
                 Jb = np.zeros((len(ds), mm.dim, n_cols))

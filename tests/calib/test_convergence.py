@@ -47,3 +47,33 @@ def test_a_nominal_that_cannot_close_a_measured_pose_still_calibrates():
     assert heldout_rms(res, truth) <= 1.2 * heldout_rms(close, truth)
     base = res.summary["train"]["registration_only"]
     assert base.get("unclosable", 0) >= 1
+
+
+def test_a_far_nominal_fit_does_not_hang_on_summation_order(monkeypatch):
+    """Seed 100 of the accuracy bench's far-nominal case sat on a knife edge: the device's
+    chain rule summed in matmul's order instead of einsum's sent the noise stage's second
+    round into a basin at σ ≈ 1 mm (37× the close-nominal error, no warning). A round that
+    follows a widening of the priors now also fits afresh from the nominal and keeps the
+    better evidence."""
+    import numpy as np
+
+    import spfinger.calib.problem as problem_module
+
+    class MatmulOrder:
+        def __getattr__(self, name):
+            return getattr(np, name)
+
+        @staticmethod
+        def einsum(spec, *ops, **kw):
+            return np.matmul(*ops) if spec == "nij,njk->nik" else np.einsum(spec, *ops, **kw)
+
+    truth = draw_truth(seed=100)
+    ds = quick_3d(truth, 60, 1)[0]
+    close = heldout_rms(calibrate([ds], nominal_params(), CalibrationOptions(folds=0)), truth)
+    monkeypatch.setattr(problem_module, "np", MatmulOrder())
+    rounds = []
+    res = calibrate([ds], far_nominal(0), CalibrationOptions(
+        folds=0, progress=lambda s: rounds.append(s) if "noise round" in s else None))
+    if not any("(0.6951" in r for r in rounds):
+        pytest.skip("this platform's rounding does not reach the bad basin")
+    assert heldout_rms(res, truth) <= 1.2 * close
