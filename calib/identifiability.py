@@ -36,7 +36,7 @@ class Identifiability:
 
     Attributes
     ----------
-    free : (41,) bool, the identifiable set.
+    free : (51,) bool, the identifiable set.
     order : parameter indices in pivot order, with ``information`` (|R_ii|) alongside.
     rank : numerical rank of the scaled, projected Jacobian.
     null_directions : list of dicts ``{"sigma", "combination"}``: directions the data cannot

@@ -1,6 +1,6 @@
 """The least-squares problem: whitened residuals and their exact Jacobian.
 
-Unknowns ``z = [δp_free, x_1, …, x_D]``: corrections to the free entries of the 41-entry
+Unknowns ``z = [δp_free, x_1, …, x_D]``: corrections to the free entries of the 51-entry
 parameter vector (the identifiable set chosen by :mod:`spfinger.calib.identifiability`) and the
 parameters of each dataset's measurement model. Residuals: every measured coordinate,
 ``(predicted − measured)/σ``; then, with priors on, ``δp_free/σ_prior`` (MAP) and each
@@ -186,7 +186,7 @@ class CalibrationProblem:
                                   candidates=candidates)
 
     def corrections(self, z: np.ndarray) -> np.ndarray:
-        """The (41,) parameter corrections of z (zero where not free)."""
+        """The (51,) parameter corrections of z (zero where not free)."""
         dp = np.zeros(N_PARAMS)
         dp[self.free_idx] = z[: self.free_idx.size]
         return dp
@@ -212,7 +212,7 @@ class CalibrationProblem:
             raise CalibrationError(f"the fit left the loops unclosable: {exc}") from None
 
     def initial(self, corrections: np.ndarray | None = None) -> np.ndarray:
-        """z at the nominal finger (or at nominal + ``corrections``, a (41,) vector: a warm
+        """z at the nominal finger (or at nominal + ``corrections``, a (51,) vector: a warm
         start from another fit) with closed-form measurement-model starts from that
         finger's tips. Poses whose loops do not close there are left out of the closed
         form (a nominal far from the finger may not reach every measured pose)."""

@@ -6,7 +6,7 @@
   means σ and the model are right.
 - Fingertip uncertainty at any motor triple: ``σ_X = √tr(J Σ Jᵀ)`` as a device sees it.
 - The Cramér–Rao floor of held-out prediction: the posterior covariance of *every*
-  parameter (all 41 with their tolerance priors, and the measurement models) is the
+  parameter of the model (with their tolerance priors, and the measurement models) is the
   smallest covariance any estimator can reach with this data and that prior knowledge
   (Bayesian CRB); propagated to held-out poses it gives the RMS prediction error an
   efficient estimator would reach, and with the measurement noise added the held-out

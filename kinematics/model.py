@@ -468,7 +468,7 @@ class FingerModel:
         return J[0] if np.ndim(motors) == 1 else J
 
     def jacobian_tip_params(self, motors: object) -> np.ndarray:
-        """``∂X/∂p`` over :data:`~spfinger.kinematics.params.PARAM_NAMES`: (3, 41) or (n, 3, 41)."""
+        """``∂X/∂p`` over :data:`~spfinger.kinematics.params.PARAM_NAMES`: (3, 51) or (n, 3, 51)."""
         ev = self.evaluate(motors, param_jacobian=True)
         D = ev.d_tip_d_params
         return D[0] if np.ndim(motors) == 1 else D
