@@ -3,7 +3,8 @@
 The design maximises a :class:`Criterion` of the posterior information
 ``Σ Jᵢᵀ Jᵢ + P⁻¹`` of the chosen poses, where ``Jᵢ`` is the whitened identification Jacobian
 of pose i (every parameter the calibration fits: 41 as drawn, 51 with tilted axes; and the
-device's registration) at the nominal finger and ``P`` the tolerance prior (the registration gets a tiny ridge). Two criteria ship:
+device's registration) at the nominal finger and ``P`` the tolerance prior (the
+registration gets a tiny ridge). Two criteria ship:
 
 - :class:`DOptimal` (Bayesian D-optimality): ``log det`` of the information, the volume of
   the posterior's confidence ellipsoid — it shrinks every uncertain direction, weighted by
