@@ -411,7 +411,8 @@ def _coverage(problem: CalibrationProblem, Mw: np.ndarray, sig_w: np.ndarray,
 class _RowFitter:
     """The fit the noise stage repeats on the rows it keeps: the free set chosen (at nominal,
     then again at the fitted finger), :func:`identify_staged` from there; later rounds start
-    where the last one ended. Remembers how the last round set the priors' width."""
+    where the last one ended (and, after a round that found the nominal far off, also
+    afresh, the better evidence kept). Remembers how the last round set the priors' width."""
 
     def __init__(self, problem: CalibrationProblem, opts: CalibrationOptions,
                  forced: np.ndarray | None) -> None:
