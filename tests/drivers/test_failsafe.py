@@ -119,7 +119,11 @@ def test_a_hung_control_loop_stops_the_drives_while_the_heartbeat_lives():
     a, b = open_bus("virtual", ch), open_bus("virtual", ch)
     finger = SimulatedFinger(truth, effects=DriveEffects.ideal())
     sim = SimulatedBusDrives(a, finger, clock="wall")
-    cf = CANFinger(b, truth.limits, truth.speed_limits, realtime=True)
+    # the host heartbeat's watch at 1 s: within the 0.5 s hang only the SYNC watch may
+    # act (at the 60 ms default a machine stalled by other work once let the heartbeat
+    # watch fire first, 0x8130, which is a safe stop but not what this test is about)
+    cf = CANFinger(b, truth.limits, truth.speed_limits, realtime=True,
+                   heartbeat_timeout_s=1.0)
     try:
         cf.start()
         cf.command_velocities(np.array([0.0, -0.5, 0.5]))
@@ -129,7 +133,8 @@ def test_a_hung_control_loop_stops_the_drives_while_the_heartbeat_lives():
         time.sleep(0.5)                                   # the loop hangs; heartbeat on
         assert [d.state for d in sim.drives] == ["switch on disabled"] * 3
         assert all(abs(ax.v) < 1e-9 for ax in finger.axes)
-        assert all(d.error_code == 0x8100 for d in sim.drives)     # SYNC lost
+        codes = [hex(d.error_code) for d in sim.drives]
+        assert codes == ["0x8100"] * 3, codes                       # SYNC lost
         with pytest.raises(DriveError, match="EMCY 0x8100"):      # and the host hears it
             cf.sync()
     finally:
