@@ -323,7 +323,11 @@ class SinglePose:
             if done:
                 break
         _, p, _ = self._distal(q3)
-        q1, q2 = self._q1_q2(X, p)  # type: ignore[arg-type]
+        q1, q2, reached = self._q1_q2(X, p)  # type: ignore[arg-type]
+        if not reached:
+            # the height is out of reach on this side: the batched model raises with its
+            # wording, or (tilted) finds the point on the hyperextended side
+            return self.model.joints_from_tip(np.array(X))
         n1, n2 = self._n[0], self._n[1]
         for _ in range(2):   # the closed form loses digits where an acos nears ±1
             _, p, dp = self._distal(q3)
@@ -350,9 +354,9 @@ class SinglePose:
                                    "backwards there")
         return np.array([q1, q2, q3, q4, beta])
 
-    def _q1_q2(self, X: Vec, p: Vec) -> tuple[float, float]:
+    def _q1_q2(self, X: Vec, p: Vec) -> tuple[float, float, bool]:
         """q1, q2 with ``X = R(n1, q1) R(n2, q2) p``: the batched model's closed form
-        (:meth:`FingerModel._q1_q2`) for one point."""
+        (:meth:`FingerModel._q1_q2`) for one point, and whether such turns exist."""
         n1, n2 = self._n[0], self._n[1]
         d = _dot(n1, n2)
         det = 1.0 - d * d
@@ -361,7 +365,7 @@ class SinglePose:
         pp = _dot(p, p)
         g2 = (pp - alpha * alpha - beta * beta - 2.0 * d * alpha * beta) / det
         if not g2 >= -(1e-6 if self.tilted else 1e-12) * pp:   # as the batched model
-            self.model.joints_from_tip(np.array(X))  # raises with the batched wording
+            return 0.0, 0.0, False
         g = math.sqrt(max(g2, 0.0))
         cr = _cross(n1, n2)
         best = (math.inf, 0.0, 0.0)
@@ -371,7 +375,7 @@ class SinglePose:
             c1 = math.atan2(_dot(_cross(c, X), n1), _dot(c, X) - _dot(c, n1) * a1)
             if abs(c1) < best[0]:
                 best = (abs(c1), c1, c2)
-        return best[1], best[2]
+        return best[1], best[2], True
 
     def motors_from_tip(self, tip: object, *, check_limits: bool = True) -> np.ndarray:
         """IK: fingertip (3,) mm → motors (3,), via X2Q and Q2M.

@@ -344,6 +344,6 @@ def test_ik_reaches_every_pose_of_a_tilted_finger(nominal_model, deg):
     other = np.flatnonzero(np.abs(Q[:, 2] - model.joints_from_motors(M)[:, 2]) > 1e-6)
     assert other.size > 0                             # the case this test is about occurs
     one = model.one_pose
-    for i in other[:10]:
+    for i in other[:60]:
         m_one = one.motors_from_tip(X[i], check_limits=False)
         np.testing.assert_allclose(model.tip_from_motors(m_one), X[i], atol=1e-9)
