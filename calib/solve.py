@@ -21,6 +21,8 @@ from scipy.optimize import least_squares
 
 from spfinger.calib.errors import CalibrationError
 from spfinger.calib.problem import CalibrationProblem
+from spfinger.kinematics.params import TILT_INDEX
+from spfinger.kinematics.sections import MAX_TILT
 
 __all__ = ["Fit", "StagedFit", "check_closable", "identify", "identify_staged", "log_evidence"]
 
@@ -107,6 +109,12 @@ def identify(problem: CalibrationProblem, z0: np.ndarray | None = None, *,
     lo = np.full(problem.n_z, -np.inf)
     hi = np.full(problem.n_z, np.inf)
     lo[:q], hi[:q] = -BOUND_SIGMAS * s, BOUND_SIGMAS * s
+    # an axis tilt also stays where the parameter file can state it (±MAX_TILT)
+    tilts = np.flatnonzero(problem.free_idx >= TILT_INDEX)
+    if tilts.size:
+        p0 = problem.p0[problem.free_idx[tilts]]
+        lo[tilts] = np.maximum(lo[tilts], -MAX_TILT - p0)
+        hi[tilts] = np.minimum(hi[tilts], MAX_TILT - p0)
     z0 = z0.copy()
     z0[:q] = np.clip(z0[:q], 0.999 * lo[:q], 0.999 * hi[:q])
     cache: dict[str, object] = {}

@@ -24,7 +24,7 @@ import numpy as np
 from spfinger.kinematics.errors import ParameterError
 from spfinger.kinematics.params import AXIS_JOINTS, is_real_number
 
-__all__ = ["AXIS_JOINTS", "SECTIONS", "Axes", "Backlash", "CameraModel", "Cameras",
+__all__ = ["AXIS_JOINTS", "MAX_TILT", "SECTIONS", "Axes", "Backlash", "CameraModel", "Cameras",
            "DriveModel", "HallError", "Section", "parse_section", "section_of"]
 
 
@@ -270,7 +270,7 @@ class Cameras(Section):
         return self.by_plane[plane].R
 
 
-_MAX_TILT = 0.2     # rad (11°): beyond that it is not a tolerance but another finger
+MAX_TILT = 0.2      # rad (11°): beyond that it is not a tolerance but another finger
 
 
 @dataclass(frozen=True)
@@ -301,8 +301,8 @@ class Axes(Section):
                 continue
             v = e[joint]
             if not (isinstance(v, list | tuple) and len(v) == 2
-                    and all(is_real_number(x) and abs(x) <= _MAX_TILT for x in v)):
-                raise ParameterError(f"must be two angles in rad, each within ±{_MAX_TILT}",
+                    and all(is_real_number(x) and abs(x) <= MAX_TILT for x in v)):
+                raise ParameterError(f"must be two angles in rad, each within ±{MAX_TILT}",
                                      column=f"axes.{joint}", value=v)
             angles[k] = v
         return cls(angles, _info(e, {*AXIS_JOINTS, "units"}))

@@ -149,3 +149,29 @@ def test_a_tilted_calibration_refits_with_its_tilts(tilted_fits):
     assert again.params.axes_tilted
     with pytest.raises(Exception, match="--axes"):
         calibrate([ds], NOM, CalibrationOptions(folds=0, axes="tilted"))
+
+
+def test_a_fitted_tilt_stays_where_the_file_can_state_it(tmp_path):
+    """The parameter file states each tilt angle within ±0.2 rad: the fit's bounds on a
+    tilt are clipped there, so whatever it returns can be written and read back (a truth
+    tilted 0.25 rad, a prior wide enough to follow it)."""
+    from spfinger.calib.priors import Priors
+    from spfinger.calib.problem import CalibrationProblem
+    from spfinger.calib.solve import identify
+    from spfinger.kinematics.params import N_PARAMS, TILT_INDEX
+    from spfinger.kinematics.sections import MAX_TILT
+
+    angles = np.zeros((5, 2))
+    angles[1] = 0.25, 0.0                                  # q2, beyond what a file states
+    ds = _given(quick_3d(TRUTH, 60, 1, tilts=AxisTilts(angles))[0])
+    start = NOM.to_vector()
+    start[TILT_INDEX + 2] = 0.15
+    free = np.ones(N_PARAMS, bool)
+    pb = CalibrationProblem(NOM.with_vector(start), [ds], free,
+                            Priors.default().with_axis_tolerance(0.5),
+                            candidates=np.ones(N_PARAMS, bool))
+    fit = identify(pb, max_rms_sigma=None, partial=True)
+    p = pb.params_at(fit.z)
+    assert p.to_vector()[TILT_INDEX + 2] == pytest.approx(MAX_TILT, abs=1e-6)   # held there
+    save_params(p, tmp_path / "edge.json")
+    assert load_params(tmp_path / "edge.json").axis_angles[1, 0] == pytest.approx(MAX_TILT)
