@@ -351,6 +351,15 @@ class CalibrationProblem:
         """Estimated Hall error coefficients (a, c) rad (zeros when not estimated)."""
         return z[self.h_cols] if self.hall else np.zeros(2)
 
+    def rows_without(self, held_out: list[np.ndarray], n_rows: int) -> np.ndarray:
+        """Mask (n_rows,) of the rows of a residual vector or Jacobian of this problem
+        (its data rows first, then whatever prior rows it has) that remain when the points
+        ``held_out`` (per block, a mask (n,)) are left out."""
+        keep = np.ones(n_rows, bool)
+        for b, m in zip(self.blocks, held_out, strict=True):
+            keep[b.rows] = ~np.repeat(m, b.model.dim)
+        return keep
+
     def joint_side(self, z: np.ndarray, ds: Dataset) -> tuple[np.ndarray, np.ndarray | None]:
         """Joint-side motor positions of a dataset's poses (the readings less the Hall
         error, less half the backlash on the side approached from), and the sides."""

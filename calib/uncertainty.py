@@ -188,10 +188,7 @@ def fold_floors(problem: CalibrationProblem, z: np.ndarray,
           for b, fb in zip(problem.blocks, full.blocks, strict=True)]
     out = []
     for masks in held_out:
-        keep = np.ones(J.shape[0], bool)
-        for b, m in zip(problem.blocks, masks, strict=True):
-            keep[b.rows] = ~np.repeat(m, b.model.dim)
-        cov = _covariance_of(full, J[keep])
+        cov = _covariance_of(full, J[problem.rows_without(masks, J.shape[0])])
         out.append([(i, *_floor_from(Jh[i][m], cov, full.blocks[i], b, zf))
                     for i, (b, m) in enumerate(zip(problem.blocks, masks, strict=True))
                     if m.any()])

@@ -113,7 +113,8 @@ def _folds_of(problem: CalibrationProblem, k: int, seed: int,
               start: np.ndarray | None, progress: Callable[[str], None] | None
               ) -> Iterator[_Fold]:
     """The folds. They depend on ``seed`` and the datasets alone, so two models of the
-    same data are held out on the same points."""
+    same data are held out on the same points. ``start``: the z each fold's own fit
+    starts from (None: from nominal, and for one-step folds, which need none)."""
     rng = np.random.default_rng(seed)
     folds = [_folds(b.dataset, k, rng) for b in problem.blocks]
     for f in range(k):
@@ -141,11 +142,17 @@ class _OneStep:
 
     def at(self, masks: list[np.ndarray]) -> np.ndarray:
         """z of the fit without the points ``masks`` holds out."""
-        keep = np.ones(self.r.size, bool)
-        for b, m in zip(self.problem.blocks, masks, strict=True):
-            keep[b.rows] = ~np.repeat(m, b.model.dim)
+        keep = self.problem.rows_without(masks, self.r.size)
         step = np.linalg.lstsq(self.J[keep], -self.r[keep], rcond=None)[0]
         return self.z + step
+
+
+def _fold_fit(fold: _Fold, fit_options: dict[str, object]) -> np.ndarray:
+    """The calibrated fit of a fold's training rows, from its start (else from nominal)."""
+    if fold.z0 is None:
+        return identify(fold.sub, **fit_options).z  # type: ignore[arg-type]
+    return identify(fold.sub, fold.z0, box_warning=False, tol=FOLD_TOL,  # type: ignore[arg-type]
+                    **fit_options).z
 
 
 def one_step_applies(start: np.ndarray | None, fit_options: dict[str, object]) -> bool:
@@ -178,7 +185,7 @@ def cross_validate(problem: CalibrationProblem, k: int = 5, seed: int = 0,
         one_step = one_step_applies(start, fit_options)
     norms: dict[str, list[np.ndarray]] = {v: [] for v in VARIANTS}
     var_pred, var_held, count = 0.0, 0.0, 0
-    folds = list(_folds_of(problem, k, seed, start, progress))
+    folds = list(_folds_of(problem, k, seed, None if one_step else start, progress))
     if one_step:
         assert start is not None
         cal = _OneStep(problem, start)
@@ -195,9 +202,7 @@ def cross_validate(problem: CalibrationProblem, k: int = 5, seed: int = 0,
                         "calibrated": (problem, cal.at(fo.masks))}
             fold_floor = floors[f]
         else:
-            variants = fit_variants(fo.sub, None if fo.z0 is None else identify(
-                fo.sub, fo.z0, box_warning=False, tol=FOLD_TOL,  # type: ignore[arg-type]
-                **fit_options).z, **fit_options)
+            variants = fit_variants(fo.sub, _fold_fit(fo, fit_options), **fit_options)
             fold_floor = [(i, *crb_floor(fo.sub, variants["calibrated"][1], fo.sub.blocks[i],
                                          ds.motors, ds.extra.get("approach")))
                           for i, ds in fo.held]
@@ -223,14 +228,9 @@ def heldout_norms(problem: CalibrationProblem, k: int = 5, seed: int = 0,
     folds :func:`cross_validate` uses (no baselines, no floors): what comparing two models
     of the same data point by point needs."""
     out: list[np.ndarray] = []
-    step = _OneStep(problem, start) if (start is not None and one_step_applies(
-        start, fit_options)) else None
-    for fo in _folds_of(problem, k, seed, start, None):
-        if step is not None:
-            variant = (problem, step.at(fo.masks))
-        else:
-            variant = (fo.sub, identify(fo.sub, fo.z0, box_warning=False,  # type: ignore[arg-type]
-                                        tol=FOLD_TOL, **fit_options).z if fo.z0 is not None
-                       else identify(fo.sub, **fit_options).z)  # type: ignore[arg-type]
+    step = _OneStep(problem, start) if one_step_applies(start, fit_options) else None
+    for fo in _folds_of(problem, k, seed, None if step else start, None):
+        variant = ((problem, step.at(fo.masks)) if step is not None
+                   else (fo.sub, _fold_fit(fo, fit_options)))
         out += score({"calibrated": variant}, fo.held).norms["calibrated"]
     return np.concatenate(out)
