@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from spfinger.calib.identifiability import analyse
-from spfinger.calib.problem import CalibrationProblem
+from spfinger.calib.problem import CalibrationProblem, tilt_mask
 from spfinger.calib.solve import Fit, StagedFit, identify_staged, log_evidence
 from spfinger.calib.validate import cross_validate, heldout_norms
 from spfinger.kinematics.errors import InputError
@@ -59,13 +59,6 @@ MIN_HELDOUT_GAIN = 0.03
 #: the step's prediction may undershoot the fitted optimum (the model is nonlinear in the
 #: tilts): fit whenever it is within this much of the drawn-axes evidence
 _SCREEN_MARGIN = 3.0
-
-
-def tilt_mask() -> np.ndarray:
-    """(51,) bool: the axis tilts of the parameter vector."""
-    out = np.zeros(N_PARAMS, bool)
-    out[TILT_INDEX:] = True
-    return out
 
 
 @dataclass

@@ -23,7 +23,7 @@ from spfinger.kinematics.params import N_PARAMS, PARAM_NAMES, TILT_INDEX
 from spfinger.kinematics.readings import hall_error
 
 __all__ = ["BACKLASH_NAMES", "HALL_NAMES", "Block", "CalibrationProblem", "default_candidates",
-           "measurement_model_for"]
+           "measurement_model_for", "tilt_mask"]
 
 #: Backlash unknowns and their prior: printed 1:1 miter gears about half a degree, lead
 #: screws a few hundredths of a mm.
@@ -395,7 +395,11 @@ def default_candidates(nominal: FingerParams) -> np.ndarray:
     """The parameters a calibration fits by default (51,) bool: all but the axis tilts,
     which a finger as drawn does not need; all of them when the nominal already tilts an
     axis (a refit of a calibration that found tilts)."""
-    out = np.ones(N_PARAMS, bool)
-    if not nominal.axes_tilted:
-        out[TILT_INDEX:] = False
+    return np.ones(N_PARAMS, bool) if nominal.axes_tilted else ~tilt_mask()
+
+
+def tilt_mask() -> np.ndarray:
+    """(51,) bool: the axis tilts of the parameter vector."""
+    out = np.zeros(N_PARAMS, bool)
+    out[TILT_INDEX:] = True
     return out
