@@ -22,7 +22,9 @@ from spfinger.kinematics import (
     Registration,
     nominal_params,
 )
-from spfinger.kinematics.params import LENGTH_NAMES, N_PARAMS, TILT_INDEX, VECTOR_NAMES
+from spfinger.kinematics.params import AXIS_JOINTS, LENGTH_NAMES, VECTOR_NAMES
+from spfinger.kinematics.sections import MAX_TILT
+from spfinger.sim.axes import AxisTilts
 
 __all__ = ["DEFAULT_TRUTH_SEED", "Tolerances", "camera_truth", "default_truth", "draw_truth",
            "far_nominal", "resolve_truth"]
@@ -92,8 +94,8 @@ def draw_truth(nominal: FingerParams | None = None, tolerances: Tolerances | Non
         R = np.eye(3) + math.sin(angle) * K + (1 - math.cos(angle)) * K @ K
         t = rng.uniform(-1.0, 1.0, 3) * tol.registration_offset_mm
         cams = {plane: camera_truth(plane, rng) for plane in ("flexion", "abduction")}
-        tilts = (np.clip(axes_rng.normal(0.0, math.radians(tol.axis_deg),
-                                         N_PARAMS - TILT_INDEX), -0.2, 0.2)
+        tilts = (AxisTilts(np.clip(axes_rng.normal(0.0, math.radians(tol.axis_deg),
+                                                   (len(AXIS_JOINTS), 2)), -MAX_TILT, MAX_TILT))
                  if tol.axis_deg > 0 else None)
         try:
             # the geometry with its rods measured from zero-offset readings, then the
@@ -128,13 +130,9 @@ def draw_truth(nominal: FingerParams | None = None, tolerances: Tolerances | Non
     raise ParameterError(f"tolerances too large: no closing finger in 20 draws (seed {seed})")
 
 
-def _with_tilts(params: FingerParams, tilts: np.ndarray | None) -> FingerParams:
-    """``params`` with these ten axis tilts (rad; None: as they are)."""
-    if tilts is None:
-        return params
-    v = params.to_vector()
-    v[TILT_INDEX:] = tilts
-    return params.with_vector(v)
+def _with_tilts(params: FingerParams, tilts: AxisTilts | None) -> FingerParams:
+    """``params`` carrying these axis tilts (None: as they are)."""
+    return params if tilts is None else tilts.on(params)
 
 
 def camera_truth(plane: str, rng: np.random.Generator) -> dict[str, Any]:
