@@ -20,6 +20,7 @@ import numpy as np
 from spfinger.calib.priors import calibration_covariance
 from spfinger.kinematics import FingerModel, FingerParams
 from spfinger.kinematics.fileio import atomic_open
+from spfinger.kinematics.model import drawn_axis
 from spfinger.kinematics.params import AXIS_JOINTS, PARAM_NAMES, param_unit
 
 __all__ = ["Comparison", "compare_params", "compare_table", "plot_difference"]
@@ -57,7 +58,7 @@ def _axis_rows(a: FingerModel, b: FingerModel) -> list[dict[str, Any]]:
     out = []
     for j in AXIS_JOINTS:
         na, nb = a.joint_axis(j), b.joint_axis(j)
-        drawn = np.array([0.0, 1.0, 0.0]) if j == "q1" else np.array([1.0, 0.0, 0.0])
+        drawn = drawn_axis(j)
         ta, tb = (math.degrees(math.acos(min(1.0, float(n @ drawn)))) for n in (na, nb))
         if ta or tb:
             out.append({"joint": j, "a_deg": ta, "b_deg": tb,

@@ -36,7 +36,7 @@ from spfinger.kinematics.params import (
 if TYPE_CHECKING:
     from spfinger.kinematics.single import SinglePose
 
-__all__ = ["Evaluation", "FingerModel", "as_triples"]
+__all__ = ["Evaluation", "FingerModel", "as_triples", "drawn_axis"]
 
 OnFail = Literal["raise", "mask"]
 EvalOnFail = Literal["raise", "mask", "clamp"]
@@ -68,6 +68,12 @@ def as_triples(values: object, what: str = "motors") -> tuple[np.ndarray, bool]:
                          value=float(arr[i, j]))
     return arr, single
 
+
+
+def drawn_axis(joint: str) -> np.ndarray:
+    """The axis (3,) a joint of AXIS_JOINTS turns about as drawn: y for the abduction q1,
+    x for the flexion joints."""
+    return np.array([0.0, 1.0, 0.0]) if joint == "q1" else np.array([1.0, 0.0, 0.0])
 
 
 @dataclass(frozen=True)
@@ -697,8 +703,7 @@ class FingerModel:
         drawn x (y for the abduction q1) turned by the ``axes`` section's tilt."""
         j = AXIS_JOINTS.index(joint)
         F = self._frames0[j]
-        drawn = np.array([0.0, 1.0, 0.0]) if j == 0 else np.array([1.0, 0.0, 0.0])
-        return drawn if F is None else F.axis(abduction=j == 0)
+        return drawn_axis(joint) if F is None else F.axis(abduction=j == 0)
 
     def _axes(self) -> tuple[np.ndarray, np.ndarray]:
         """The abduction and MCP flexion axes (3,) each (y and x as drawn)."""

@@ -22,7 +22,7 @@ import numpy as np
 
 from spfinger.kinematics.errors import LoopClosureError, UnreachableError
 from spfinger.kinematics.model import FingerModel
-from spfinger.kinematics.params import VECTOR_NAMES
+from spfinger.kinematics.params import AXIS_JOINTS, VECTOR_NAMES
 
 __all__ = ["SinglePose"]
 
@@ -153,10 +153,8 @@ class SinglePose:
         self._Q: list[Mat | None] = [
             None if f is None else tuple(tuple(float(x) for x in row) for row in f.Q)
             for f in model._frames0]  # type: ignore[misc]
-        n1, n2 = model._axes()
-        self._n = [tuple(float(x) for x in v) for v in
-                   (n1, n2, *(f.axis() if f is not None else np.array([1.0, 0.0, 0.0])
-                              for f in model._frames0[2:]))]
+        #: each joint's axis (q1, q2, β, q3, q4)
+        self._n = [tuple(float(x) for x in model.joint_axis(j)) for j in AXIS_JOINTS]
         self.tilted = model.tilted
 
     def _turn(self, j: int, c: float, s: float, v: Vec) -> Vec:
@@ -450,9 +448,7 @@ class SinglePose:
             return q1, ends, ()
         from spfinger.kinematics import _loops as L
 
-        n1, n2 = m._axes()
-        F = m._frames0[2]
-        nb = np.array([1.0, 0.0, 0.0]) if F is None else F.axis()
+        n1, n2, nb = (m.joint_axis(j) for j in ("q1", "q2", "beta"))
         dA = d[0] * L.cross(n1, A) + d[1] * m._turn(0, q1, L.cross(n2, w))
         dAB = (d[0] * L.cross(n1, AB) + d[1] * m._turn(0, q1, L.cross(n2, v))
                + d[4] * m._to_base(q1, q2, L.cross(nb, m._turn(2, beta, m.AB))))
