@@ -15,7 +15,7 @@ import gc
 import logging
 from typing import Any
 
-__all__ = ["DEFAULT_CHANNELS", "IN_PROCESS", "open_bus", "parse_bus_kwargs"]
+__all__ = ["DEFAULT_CHANNELS", "IN_PROCESS", "open_bus", "parse_bus_kwargs", "stop_notifier"]
 
 DEFAULT_CHANNELS = {"synchronous": "spfinger", "virtual": "spfinger",
                     "udp_multicast": "239.74.163.2"}
@@ -52,6 +52,23 @@ def open_bus(interface: str = "synchronous", channel: str | None = None,
     finally:
         log.setLevel(level)
     raise DriveError(message)
+
+
+def stop_notifier(network: Any) -> None:
+    """Stop a connected ``canopen.Network``'s notifier (its listeners hear no more frames).
+
+    On a :class:`~spfinger.drivers.sync_bus.SynchronousBus` the reader thread is not waited
+    for: frames reach the listeners on the sender's thread, never on the reader's, which
+    only sleeps and ends at its next wake; joining it cost an in-process study up to a
+    reader slice per network closed. On any other bus the reader is joined (a frame it is
+    delivering is delivered before the listeners stop).
+    """
+    notifier = network.notifier
+    if notifier is None:
+        return
+    from spfinger.drivers.sync_bus import SynchronousBus
+
+    notifier.stop(timeout=0.0 if isinstance(network.bus, SynchronousBus) else 5.0)
 
 
 def parse_bus_kwargs(items: list[str] | None) -> dict[str, Any]:

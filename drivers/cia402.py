@@ -61,11 +61,16 @@ class MC3001:
         self.node.sdo.RESPONSE_TIMEOUT = sdo_timeout
         self._sdo_lock = threading.Lock()
         self._cond = threading.Condition()
+        self._waiting = 0              # threads in await_reading (the only ones notified)
         self.statusword = None
         self.position_counts = None
         self.position_timestamp = float("nan")
         self.position_arrival = float("-inf")     # host perf_counter at the callback
         self.tpdo_count = 0
+        #: (tpdo_count, position_arrival, position_counts, position_timestamp, statusword)
+        #: of the last TPDO, replaced whole: a consistent reading without taking the lock
+        self.last_tpdo: tuple[int, float, int | None, float, int | None] = (
+            0, float("-inf"), None, float("nan"), None)
         self.emcy: tuple[int, int] | None = None
         network.subscribe(TPDOS[2][0] + node_id, self._on_tpdo)
         network.subscribe(EMCY_BASE + node_id, self._on_emcy)
@@ -76,9 +81,11 @@ class MC3001:
         with self._cond:
             self.statusword, self.position_counts = sw, pos
             self.position_timestamp = timestamp      # the adapter's receive time, s
-            self.position_arrival = time.perf_counter()
-            self.tpdo_count += 1
-            self._cond.notify_all()
+            self.position_arrival = arrival = time.perf_counter()
+            self.tpdo_count = count = self.tpdo_count + 1
+            self.last_tpdo = (count, arrival, pos, timestamp, sw)
+            if self._waiting:
+                self._cond.notify_all()
 
     def _on_emcy(self, can_id: int, data: bytearray, timestamp: float) -> None:
         code, register = struct.unpack_from("<HB", data, 0)
@@ -86,7 +93,23 @@ class MC3001:
             return
         with self._cond:
             self.emcy = (code, register)
-            self._cond.notify_all()
+            if self._waiting:
+                self._cond.notify_all()
+
+    def await_reading(self, seen: int, since: float, deadline: float) -> None:
+        """Wait until a TPDO after the ``seen``-th has arrived no earlier than ``since``, an
+        EMCY has come, or ``deadline`` has passed (times on ``time.perf_counter``)."""
+        with self._cond:
+            self._waiting += 1
+            try:
+                while not (self.tpdo_count > seen and self.position_arrival >= since) \
+                        and self.emcy is None:
+                    left = deadline - time.perf_counter()
+                    if left <= 0:
+                        return
+                    self._cond.wait(left)
+            finally:
+                self._waiting -= 1
 
     # -- SDO -------------------------------------------------------------------------------
     def _variable(self, index: int, subindex: int) -> Any:

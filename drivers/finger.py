@@ -39,6 +39,7 @@ from typing import Any
 
 import numpy as np
 
+from spfinger.drivers.bus import stop_notifier
 from spfinger.drivers.cia402 import MC3001
 from spfinger.drivers.errors import DriveError, DriveSilentError, DriveTimeoutError
 from spfinger.drivers.od import OD, SYNC_ID, BusBudget
@@ -89,11 +90,13 @@ class CANFinger:
             raise DriveError(str(exc)) from None
         self.limits = np.asarray(limits, dtype=float)
         self.vmax = np.asarray(speed_limits, dtype=float)
-        self._limit_pairs = [(float(lo), float(hi)) for lo, hi in self.limits]
         self.lag_s = np.asarray(lag_s, dtype=float)
-        self._speed = np.zeros(3)        # each motor's speed from its last two readings
-        self._last_velocity = np.zeros(3)  # what was commanded (or a target's step / T)
         self._period = float(period)
+        # the cycle works per axis in floats: numpy on three numbers costs more than the
+        # arithmetic, and the cycle is what an in-process study spends its time in
+        self._vmax = [float(v) for v in self.vmax]
+        self._speed = [0.0, 0.0, 0.0]        # each motor's speed from its last two readings
+        self._last_velocity = [0.0, 0.0, 0.0]  # what was commanded (or a target's step / T)
         self.realtime = realtime
         self.watchdog_cycles = watchdog_cycles
         self.response_timeout = response_timeout
@@ -103,9 +106,16 @@ class CANFinger:
         self.network.connect()
         self.drives = [MC3001(self.network, n, u, sdo_timeout, eds)
                        for n, u in zip(node_ids, units, strict=True)]
+        self._cpu = [d.units.counts_per_unit for d in self.drives]
+        # per axis: the limits, the lag, and the margin for the counts (the reading's
+        # rounding, and the speed's from it) that _within_limits keeps
+        self._guard = [(float(lo), float(hi), float(tau),
+                        d.units.resolution * (1.0 + float(tau) / self._period))
+                       for (lo, hi), tau, d in zip(self.limits, self.lag_s, self.drives,
+                                                   strict=True)]
         self._mode: str | None = None
-        self._pending: tuple[str, np.ndarray] | None = None
-        self._last_position: np.ndarray | None = None
+        self._pending: tuple[str, list[float]] | None = None
+        self._last_position: list[float] | None = None
         self._seen = [0, 0, 0]
         self._missed = [0, 0, 0]
         self._counts: list[int | None] = [None, None, None]   # the accepted positions
@@ -159,7 +169,7 @@ class CANFinger:
         for d in self.drives:
             d.enable()
         self.started = True
-        self._pending = ("velocity", np.zeros(3))
+        self._pending = ("velocity", [0.0, 0.0, 0.0])
         # a TPDO lost in the first cycles is no reason to abort: cycle until every drive
         # has reported a position (the watchdog still stops a drive that never answers)
         self.sync()
@@ -191,8 +201,7 @@ class CANFinger:
             if self._heartbeat is not None:
                 self._heartbeat.stop()
                 self._heartbeat = None
-            if self.network.notifier is not None:
-                self.network.notifier.stop()
+            stop_notifier(self.network)
 
     def __enter__(self) -> CANFinger:
         if not self.started:
@@ -223,9 +232,9 @@ class CANFinger:
         """Axis ``i``'s position: its last accepted reading, plus its measured speed times
         the periods since (a lost TPDO or SYNC leaves the motor moving; a stale reading
         would mislead the planner and the limit guard alike)."""
-        m = self.drives[i].units.from_counts(self._counts[i])  # type: ignore[arg-type]
+        m = self._counts[i] / self._cpu[i]  # type: ignore[operator]
         missed = self._missed[i]
-        return m + float(self._speed[i]) * self._period * missed if missed else m
+        return m + self._speed[i] * self._period * missed if missed else m
 
     def read_timestamps(self) -> np.ndarray:
         """The receive times (3,) s of the frames the current readings came in, on the
@@ -234,16 +243,18 @@ class CANFinger:
         return np.array(self._stamps)
 
     def command_positions(self, motors: Sequence[float]) -> None:
-        m = np.clip(np.asarray(motors, dtype=float), self.limits[:, 0], self.limits[:, 1])
+        m = [min(max(float(x), g[0]), g[1])
+             for x, g in zip(motors, self._guard, strict=True)]
         self._pending = ("position", m)
 
     def command_velocities(self, velocities: Sequence[float]) -> None:
-        v = np.clip(np.asarray(velocities, dtype=float), -self.vmax, self.vmax)
+        v = [min(max(float(x), -vm), vm)
+             for x, vm in zip(velocities, self._vmax, strict=True)]
         self._last_position = None
         self._pending = ("velocity", v)       # cut at the limits every cycle (_cycle)
 
-    def _within_limits(self, v: np.ndarray, start: np.ndarray | None = None
-                       ) -> np.ndarray:
+    def _within_limits(self, v: Sequence[float], start: Sequence[float] | None = None
+                       ) -> list[float]:
         """Never run past a limit: a motor at ``m`` moving at ``w`` and commanded ``v`` for a
         period ``T`` ends, even if stopped right after, at most at ``m + v T + w τ`` (a
         drive whose velocity loop lags by τ coasts ``w τ``; the terms in between cancel for
@@ -256,18 +267,14 @@ class CANFinger:
         ``start``: where each motor is taken to be (default: the latest readings; position
         mode passes the last target, which the drive's loop tracks). Before the first
         positions have arrived nothing moves."""
-        out = np.zeros(3)
-        if any(c is None for c in self._counts):
+        out = [0.0, 0.0, 0.0]
+        if None in self._counts:
             return out
-        # per axis in floats: numpy on three numbers costs more than the arithmetic
         T = self._period
-        for i, d in enumerate(self.drives):
-            m = self._position(i) if start is None else float(start[i])
-            lo, hi = self._limit_pairs[i]
-            w, c, tau = float(self._speed[i]), float(self._last_velocity[i]), \
-                float(self.lag_s[i])
-            # and a margin for the counts: the reading's rounding, the speed's from it
-            margin = d.units.resolution * (1.0 + tau / T)
+        for i in range(3):
+            m = self._position(i) if start is None else start[i]
+            lo, hi, tau, margin = self._guard[i]
+            w, c = self._speed[i], self._last_velocity[i]
             room_hi = max((hi - margin - m - max(w, c, 0.0) * tau) / T, 0.0)
             room_lo = min((lo + margin - m - min(w, c, 0.0) * tau) / T, 0.0)
             out[i] = max(min(v[i], room_hi), room_lo)
@@ -280,9 +287,8 @@ class CANFinger:
         last = self._counts[i]
         if counts is None or last is None:
             return counts is not None
-        d = self.drives[i]
-        reach = 2.0 * self.vmax[i] * self._period * (1 + self._missed[i])
-        return abs(counts - last) <= reach * d.units.counts_per_unit + 16
+        reach = 2.0 * self._vmax[i] * self._period * (1 + self._missed[i])
+        return abs(counts - last) <= reach * self._cpu[i] + 16
 
     def stop(self) -> None:
         """Quick stop all three drives now (RPDO1, no SDO round trip)."""
@@ -350,51 +356,48 @@ class CANFinger:
             kind, values = self._pending
             if kind != self._mode:
                 self._switch_mode(kind)
+            T = self._period
             if kind == "position":
                 # a cyclic position target moves at most v_max·period from the last one
                 # sent (a drive executes a jump at its own top speed)
                 ref = (self._last_position if self._last_position is not None
-                       else self.read_encoders())
-                step = self.vmax * self._period
-                values = np.clip(values, ref - step, ref + step)
+                       else self.read_encoders().tolist())
+                rate = [(min(max(x, r - vm * T), r + vm * T) - r) / T
+                        for x, r, vm in zip(values, ref, self._vmax, strict=True)]
                 # the drive coasts its lag's worth past a target it runs at: the target's
                 # own motion is cut as a velocity would be, from where the target is
-                values = ref + self._period * self._within_limits(
-                    (values - ref) / self._period, start=ref)
+                cut = self._within_limits(rate, start=ref)
+                values = [r + T * u for r, u in zip(ref, cut, strict=True)]
                 self._last_position = values
-            if kind == "velocity":
-                values = self._within_limits(values)
-            for d, val in zip(self.drives, values, strict=True):
-                if kind == "position":
+                for d, val in zip(self.drives, values, strict=True):
                     d.send_position(d.units.to_counts(val))
-                else:
-                    d.send_velocity(int(round(val * d.units.counts_per_unit)))
+            else:
+                values = self._within_limits(values)
+                for d, cpu, val in zip(self.drives, self._cpu, values, strict=True):
+                    d.send_velocity(int(round(val * cpu)))
         # a reading is this cycle's only if it arrived after this SYNC went out: a frame
         # that missed its own cycle and straggles in before the next SYNC is stale
         t_sent = time.perf_counter()
         self.network.send_message(SYNC_ID, b"")
         deadline = t_sent + self.response_timeout
         for i, d in enumerate(self.drives):
-            with d._cond:
-                # (on an in-process synchronous bus the answer is there already)
-                while not (d.tpdo_count > self._seen[i] and d.position_arrival >= t_sent) \
-                        and d.emcy is None:
-                    left = deadline - time.perf_counter()
-                    if left <= 0:
-                        break
-                    d._cond.wait(left)
-                fresh = d.tpdo_count > self._seen[i] and d.position_arrival >= t_sent
-                if d.tpdo_count > self._seen[i] and not fresh:
-                    self.stale_total += 1
-                self._seen[i] = d.tpdo_count
-                counts, stamp = d.position_counts, d.position_timestamp
+            seen = self._seen[i]
+            count, arrival, counts, stamp, sw = d.last_tpdo
+            # (on an in-process synchronous bus the answer is there already)
+            if not (count > seen and arrival >= t_sent) and d.emcy is None:
+                d.await_reading(seen, t_sent, deadline)
+                count, arrival, counts, stamp, sw = d.last_tpdo
+            fresh = count > seen and arrival >= t_sent
+            if count > seen and not fresh:
+                self.stale_total += 1
+            self._seen[i] = count
             d.raise_if_emergency()
             if fresh and not self._plausible(i, counts):
                 fresh = False
                 self.rejected_total += 1
             if fresh:
                 if self._counts[i] is not None:
-                    self._speed[i] = (d.units.from_counts(counts - self._counts[i])
+                    self._speed[i] = ((counts - self._counts[i]) / self._cpu[i]
                                       / (self._period * (1 + self._missed[i])))
                 self._counts[i] = counts
                 self._stamps[i] = stamp
@@ -405,12 +408,11 @@ class CANFinger:
                 if self._missed[i] >= self.watchdog_cycles:
                     raise DriveSilentError(f"node {d.node_id}: no answer to SYNC for "
                                            f"{self._missed[i]} cycles: motors stopped")
-            if d.statusword is not None and self.started and \
-                    (d.statusword & 0x6F) != 0x27:
+            if sw is not None and self.started and (sw & 0x6F) != 0x27:
                 from spfinger.drivers.od import state_of
 
                 raise DriveError(f"node {d.node_id}: drive left 'operation enabled' "
-                                 f"({state_of(d.statusword)}): motors stopped")
+                                 f"({state_of(sw)}): motors stopped")
         self.cycle_times.append(t_sent)
         self.cycles += 1
         return self.cycles * self._period

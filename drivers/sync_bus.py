@@ -13,7 +13,7 @@ import can
 __all__ = ["SynchronousBus"]
 
 _log = logging.getLogger(__name__)
-_READER_SLICE = 0.02   # s
+_READER_SLICE = 0.25   # s
 
 
 class SynchronousBus(can.BusABC):
@@ -50,6 +50,7 @@ class SynchronousBus(can.BusABC):
         # one delivery at a time into this bus (the heartbeat thread sends too); reentrant
         # because a delivery can make this bus's own node answer, which delivers back
         self._delivering = threading.RLock()
+        self._notifier: can.Notifier | None = None     # the running one reading this bus
         self._open = True
         self._closed = threading.Event()
         with self._registry_lock:
@@ -68,23 +69,29 @@ class SynchronousBus(can.BusABC):
         with self._delivering:
             if not self._open:
                 return
-            notifiers = can.Notifier.find_instances(self)
-            if not notifiers:
-                self._queue.put(msg)
-                return
-            for notifier in notifiers:
-                for listener in tuple(notifier.listeners):
-                    try:
-                        listener(msg)
-                    except Exception as exc:       # as a notifier thread would: log it
-                        _log.error("listener %r failed on %s: %s", listener, msg, exc)
+            notifier = self._notifier
+            if notifier is None or notifier.stopped:
+                # python-can lets one running notifier read a bus; looked up again only
+                # when it stops (the registry's lookup, a lock and a scan, on every frame
+                # was a tenth of a frame's cost)
+                notifier = self._notifier = next(
+                    (n for n in can.Notifier.find_instances(self) if not n.stopped), None)
+                if notifier is None:
+                    self._queue.put(msg)
+                    return
+            for listener in tuple(notifier.listeners):
+                try:
+                    listener(msg)
+                except Exception as exc:       # as a notifier thread would: log it
+                    _log.error("listener %r failed on %s: %s", listener, msg, exc)
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
         if can.Notifier.find_instances(self):
             # the notifier's reader thread: deliveries go straight to its listeners and
             # nothing ever queues here. It looks for its stop between calls, so the slice
-            # is what closing a network can take; each wake takes the GIL from the study
-            # (a wake every 5 ms made a study 10 % slower), hence 20 ms.
+            # is what a join of it can take (spfinger.drivers.bus.stop_notifier does not
+            # join it; canopen's Network.disconnect does); each wake takes the GIL from the
+            # study (a wake every 5 ms made a study 10 % slower), hence a quarter second.
             self._closed.wait(_READER_SLICE if timeout is None
                               else min(timeout, _READER_SLICE))
             return None

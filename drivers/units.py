@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from functools import cached_property
 
 __all__ = ["FINGER_UNITS", "AxisUnits", "finger_units"]
 
@@ -54,12 +55,14 @@ class AxisUnits:
             return None
         return self.output_per_rev / (self.gear_ratio * self.hall_cycles_per_motor_rev)
 
-    @property
+    # cached: the control cycle converts every reading and command through it (a frozen
+    # dataclass still takes a cached_property, which writes past __setattr__)
+    @cached_property
     def counts_per_unit(self) -> float:
         """Encoder counts per rad or per mm at the output."""
         return self.counts_per_motor_rev * self.gear_ratio / self.output_per_rev
 
-    @property
+    @cached_property
     def resolution(self) -> float:
         """One count in rad or mm."""
         return 1.0 / self.counts_per_unit

@@ -21,6 +21,7 @@ import threading
 import time
 from typing import Any
 
+from spfinger.drivers.bus import stop_notifier
 from spfinger.drivers.od import SYNC_ID
 from spfinger.sim.finger import SimulatedFinger
 from spfinger.sim.mc3001 import Faults, SimulatedMC3001
@@ -51,13 +52,14 @@ class SimulatedBusDrives:
         self.clock = clock
         self._physics = threading.Lock()
         self._stop = threading.Event()
+        self._rearmed = threading.Event()      # a drive armed a watch: look again now
         self.finger = finger
         self.network = canopen.Network(bus)
         # the notifier's receive timeout is how long stopping it can take (default 1 s)
         self.network.NOTIFIER_CYCLE = 0.05
         self.network.connect()  # the bus is open already: this starts the notifier
         self.drives = [SimulatedMC3001(self.network, nid, finger.axes[i], finger.axes[i].units,
-                                       (faults or {}).get(nid))
+                                       (faults or {}).get(nid), on_armed=self._rearmed.set)
                        for i, nid in enumerate(node_ids)]
         self.syncs = 0
         # a SYNC lost on the bus: the drives neither take up new targets nor answer that
@@ -113,28 +115,32 @@ class SimulatedBusDrives:
                 nxt = time.monotonic()          # fell behind: keep the period from here
 
     def _watch_loop(self) -> None:
-        # a tenth of the shortest armed timeout (2-50 ms): a loss is caught within 10 % of
-        # its timeout, and in-process studies (1 s timeouts) are not woken every 2 ms
-        while not self._stop.wait(self._watch_interval()):
+        # a tenth of the shortest armed timeout (2-100 ms): a loss is caught within 10 % of
+        # its timeout, and in-process studies (1 s timeouts) are not woken every 2 ms (each
+        # wake takes the GIL from the study); a drive arming a watch wakes the loop, so a
+        # short watch armed during a long wait is kept from its start
+        while not self._stop.is_set():
+            self._rearmed.wait(self._watch_interval())
+            self._rearmed.clear()
             now = time.monotonic()
             for d in self.drives:
                 d.watch(now)
 
     def _watch_interval(self) -> float:
         armed = [t for t in (d.shortest_watch() for d in self.drives) if t is not None]
-        return min(max(0.1 * min(armed), 0.002), 0.05) if armed else 0.05
+        return min(max(0.1 * min(armed), 0.002), 0.1) if armed else 0.1
 
     def drive(self, node_id: int) -> SimulatedMC3001:
         return next(d for d in self.drives if d.node_id == node_id)
 
     def close(self) -> None:
         self._stop.set()
+        self._rearmed.set()
         for t in self._threads:
             t.join(1.0)
         for d in self.drives:
             d.close()
-        if self.network.notifier is not None:
-            self.network.notifier.stop()
+        stop_notifier(self.network)
 
 
 class _RemoteFrames:

@@ -110,7 +110,8 @@ class AxisDrive:
     play), which is what moves the linkage.
     """
 
-    __slots__ = ("_rng", "dyn", "effects", "mode", "target", "units", "v", "x", "y", "yb")
+    __slots__ = ("_noise", "_rng", "dyn", "effects", "mode", "target", "units", "v", "x",
+                 "y", "yb")
 
     def __init__(self, dyn: AxisDynamics, units: AxisUnits, effects: DriveEffects,
                  start: float, rng: random.Random) -> None:
@@ -124,6 +125,7 @@ class AxisDrive:
         self.y = float(start)
         self.mode = "velocity"
         self.target = 0.0
+        self._noise = 0.0        # the reading's random part, counts (see step)
 
     # -- commands ----------------------------------------------------------------------
     def command_velocity(self, v: float) -> None:
@@ -176,6 +178,12 @@ class AxisDrive:
             self.yb = self.x
         self.y = self.yb + (self._rng.gauss(0.0, d.play_sigma) if eff.play and d.play_sigma
                             else 0.0)
+        # the reading's noise is drawn here, once per step, not per read: a reading samples
+        # the state of an instant however often it is asked, so the simulation does not
+        # depend on how often a controller (or a drive's TPDO) asks for it — the bare
+        # simulator and the simulated drives on CAN then draw the same numbers
+        if self.units.feedback == "hall" and eff.quantisation and d.hall_noise_counts:
+            self._noise = self._rng.gauss(0.0, d.hall_noise_counts)
 
     # -- feedback ----------------------------------------------------------------------
     def _feedback(self) -> float:
@@ -192,12 +200,12 @@ class AxisDrive:
         return self._feedback()
 
     def read(self) -> float:
-        """The encoder reading in the axis' unit (what the drive reports)."""
+        """The encoder reading in the axis' unit (what the drive reports); the same until
+        the next physics step."""
         d, eff = self.dyn, self.effects
         value = self._feedback()
-        if self.units.feedback == "hall":
-            if eff.quantisation and d.hall_noise_counts:
-                value += self._rng.gauss(0.0, d.hall_noise_counts) * self.units.resolution
+        if self.units.feedback == "hall" and eff.quantisation and d.hall_noise_counts:
+            value += self._noise * self.units.resolution
         if eff.quantisation:
             value = round(value * self.units.counts_per_unit) / self.units.counts_per_unit
         return value

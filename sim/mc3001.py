@@ -41,6 +41,7 @@ import random
 import struct
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from fractions import Fraction
 from typing import Any, ClassVar
@@ -118,11 +119,18 @@ def _drive_node(node_id: int, od: Any, drive: SimulatedMC3001) -> Any:
 
 
 class SimulatedMC3001:
-    """One simulated drive node on a connected ``canopen.Network``."""
+    """One simulated drive node on a connected ``canopen.Network``.
+
+    ``on_armed`` is called whenever a watch (heartbeat consumer, guarding, SYNC watch) or
+    an event timer is set up or changed, so that whoever calls :meth:`watch` can look at
+    the new times at once instead of at the end of its current wait.
+    """
 
     def __init__(self, network: Any, node_id: int, axis: AxisDrive, units: AxisUnits,
-                 faults: Faults | None = None) -> None:
+                 faults: Faults | None = None,
+                 on_armed: Callable[[], None] | None = None) -> None:
         self.node_id = node_id
+        self._on_armed = on_armed or (lambda: None)
         self.axis = axis
         self.units = units
         self.faults = faults or Faults()
@@ -143,6 +151,7 @@ class SimulatedMC3001:
         network.subscribe(0, self._on_nmt)
         self._rpdos: dict[int, _Pdo] = {}
         self._tpdos: dict[int, _Pdo] = {}
+        self._pdos_dirty = False          # PDO objects written since the tables were built
         self._synced: list[_Pdo] = []
         self._events: list[_Pdo] = []
         self._sync_rpdos: list[_Pdo] = []
@@ -188,6 +197,9 @@ class SimulatedMC3001:
             self._boot()
         elif cmd in (0x01, 0x02, 0x80):
             self.node.nmt.on_command(can_id, data, timestamp)
+            if self._pdos_dirty and self.nmt_state == _OPERATIONAL:
+                with self._lock:
+                    self._rebuild_pdos()
 
     def _reset_application(self) -> None:
         """Power-on values of everything (the data store is already cleared)."""
@@ -225,6 +237,7 @@ class SimulatedMC3001:
         period = self.value(OD.CYCLE_PERIOD) * 1e-6
         self._sync_watch_s = (max(SYNC_WATCH_PERIODS * period, SYNC_WATCH_MIN_S)
                               if period > 0 else 0.0)
+        self._on_armed()
 
     # -- object values ---------------------------------------------------------------------
     def value(self, index: int, subindex: int = 0) -> int:
@@ -253,8 +266,9 @@ class SimulatedMC3001:
         return user * self.factor + self._zero
 
     def position_actual(self) -> int:
-        """0x6064 in user units (draws the reading's noise, like a real encoder read)."""
-        return self._to_user(self.units.to_counts(self.axis.read()))
+        """0x6064 in user units."""
+        return int(round((round(self.axis.read() * self.units.counts_per_unit) - self._zero)
+                         / self.factor))
 
     def statusword(self) -> int:
         sw = STATUS.get(self.state, 0) | 0x0200                 # bit 9: remote
@@ -356,7 +370,12 @@ class SimulatedMC3001:
     def _stored(self, index: int, subindex: int) -> None:
         """After canopen stored a write: rebuild what depends on it."""
         if 0x1400 <= index <= 0x1BFF:
-            self._rebuild_pdos()
+            # PDOs run only in "operational": a master maps them in "pre-operational",
+            # dozens of writes, and the tables are rebuilt once, on the way to operational
+            if self.nmt_state == _OPERATIONAL:
+                self._rebuild_pdos()
+            else:
+                self._pdos_dirty = True
         elif index in (OD.SOFTWARE_LIMITS, *_FACTOR_GROUP, OD.ABORT_CONNECTION):
             self._refresh_application()
         elif index in (OD.GUARD_TIME, OD.LIFE_TIME_FACTOR, OD.CYCLE_PERIOD):
@@ -414,6 +433,7 @@ class SimulatedMC3001:
             raise SdoAbortedError(ABORT.NOT_MAPPABLE)
 
     def _rebuild_pdos(self) -> None:
+        self._pdos_dirty = False
         for pdo in self._rpdos.values():
             if pdo.handler is not None:
                 self.network.unsubscribe(pdo.cob, pdo.handler)
@@ -429,6 +449,7 @@ class SimulatedMC3001:
         self._synced = [p for p in valid if p.ttype <= 240]
         self._events = [p for p in valid if p.ttype >= 254]
         self._sync_rpdos = [p for p in self._rpdos.values() if p.valid and p.ttype <= 240]
+        self._on_armed()            # the event timers may have changed
 
     def _pdo(self, comm_base: int, n: int) -> _Pdo:
         comm, mapping = comm_base + n - 1, comm_base + 0x200 + n - 1
@@ -444,7 +465,7 @@ class SimulatedMC3001:
             entries.append((index, sub))
             fmt += _FORMATS[obj.data_type]
             reader = self._READERS.get(index)
-            getters.append(functools.partial(reader, self) if reader is not None
+            getters.append(reader.__get__(self) if reader is not None
                            else functools.partial(self.value, index, sub))
         pdo = _Pdo(n, cob & 0x7FF, not cob & 0x80000000, self.value(comm, 2),
                    struct.Struct(fmt), entries, getters)
@@ -558,6 +579,8 @@ class SimulatedMC3001:
         """The state table (transitions 2-16) by mask; fault reset on the rising edge of
         bit 7; bit 4 starts a profile set-point or homing on its rising edge."""
         s, previous = self.state, self.controlword
+        if cw == previous and s == "operation enabled" and cw & 0x008F == 0x000F:
+            return          # the cyclic frames' "enable operation" again: no edge, no change
         self.controlword = cw
         if s == "fault":
             if cw & CW.FAULT_RESET and not previous & CW.FAULT_RESET:
@@ -713,6 +736,7 @@ class SimulatedMC3001:
             return
         self.watch_host, self.watch_timeout = host, timeout_s
         self.network.subscribe(0x700 + host, self._on_heartbeat)
+        self._on_armed()
 
     def _on_heartbeat(self, can_id: int, data: bytearray, timestamp: float) -> None:
         self.last_heartbeat = time.monotonic()

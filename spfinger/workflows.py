@@ -205,6 +205,10 @@ def open_backend(backend: str, truth: FingerParams, *, interface: str = "synchro
     period = drives.period_s
     if backend == "sim":
         f = SimulatedFinger(truth, period=period)
+        # one cycle at rest first, as the CAN driver's start takes to learn the positions:
+        # the two backends then run the same physics from the same instant
+        f.command_velocities((0.0, 0.0, 0.0))
+        f.sync()
         yield f, f
         return
     if backend != "can":
@@ -228,14 +232,14 @@ def open_backend(backend: str, truth: FingerParams, *, interface: str = "synchro
     # the drives quick-stop 60 ms after the host's heartbeat stops; in-process simulated
     # drives step only on SYNC (a dead host cannot leave them moving), so there the watch
     # is armed with a second's patience that a loaded machine never trips by accident,
-    # and the heartbeat every 0.1 s (its thread takes the GIL from the study each time)
+    # and the heartbeat every 0.25 s (its thread takes the GIL from the study each time)
     extra = {} if lag_s is None else {"lag_s": lag_s}
     cf = CANFinger(bus, truth.limits if limits is None else limits,
                    truth.speed_limits if speed_limits is None else speed_limits,
                    node_ids=drives.node_ids, units=drives.units, period=period,
                    bitrate=drives.bitrate, realtime=paced, **extra, host_id=drives.host_id,
                    eds=drives.eds,
-                   heartbeat_s=0.1 if in_process else drives.heartbeat_s,
+                   heartbeat_s=0.25 if in_process else drives.heartbeat_s,
                    heartbeat_timeout_s=1.0 if in_process else drives.heartbeat_timeout_s)
     try:
         with cf:
