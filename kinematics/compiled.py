@@ -107,7 +107,9 @@ class CompiledFK:
                     raise CompilerUnavailable(
                         f"C compiler failed: {proc.stderr.strip().splitlines()[-1:]}")
                 os.replace(out, lib)  # atomic: concurrent builders never see half a file
-        self._dll = ctypes.CDLL(str(lib))
+        # PyDLL: the call keeps the GIL. It is a few microseconds of C; releasing and
+        # retaking the GIL around it (CDLL) doubled its cost inside an in-process CAN study
+        self._dll = ctypes.PyDLL(str(lib))
         fn = getattr(self._dll, name)
         real_p = ctypes.POINTER(ctypes.c_double)
         fn.argtypes = [ctypes.POINTER(real_p), ctypes.POINTER(real_p),
