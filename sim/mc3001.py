@@ -96,6 +96,7 @@ class _Pdo:
     fmt: struct.Struct
     entries: list[tuple[int, int]]
     getters: list[Any]                # each mapped object's current value, in order
+    setters: list[Any]                # (RPDO) what takes each mapped value, in order
     inhibit_s: float = 0.0
     event_s: float = 0.0
     last: bytes | None = None
@@ -353,19 +354,28 @@ class SimulatedMC3001:
 
     def _write_process_value(self, index: int, value: int) -> bool:
         """The objects the cyclic path acts on (from SDO or an RPDO); False for others."""
-        if index == OD.CONTROLWORD:
-            self._controlword(value)
-        elif index == OD.TARGET_POSITION:
-            self.target_position = value
-        elif index == OD.TARGET_VELOCITY:
-            self.target_velocity = value
-        elif index == OD.MODES:
-            if value in _SUPPORTED_MODES and value != self.mode:
-                self.mode = value
-                self._homing, self._setpoint = "", None
-        else:
+        setter = self._PROCESS_VALUES.get(index)
+        if setter is None:
             return False
+        setter(self, value)
         return True
+
+    def _set_target_position(self, value: int) -> None:
+        self.target_position = value
+
+    def _set_target_velocity(self, value: int) -> None:
+        self.target_velocity = value
+
+    def _set_mode(self, value: int) -> None:
+        if value in _SUPPORTED_MODES and value != self.mode:
+            self.mode = value
+            self._homing, self._setpoint = "", None
+
+    def _store_mapped(self, index: int, sub: int, value: int) -> None:
+        """A mapped object that is not a process value: stored as an SDO write would."""
+        obj = self.od[index]
+        obj = obj[sub] if hasattr(obj, "subindices") else obj
+        self.node.data_store.setdefault(index, {})[sub] = obj.encode_raw(value)
 
     def _stored(self, index: int, subindex: int) -> None:
         """After canopen stored a write: rebuild what depends on it."""
@@ -456,6 +466,7 @@ class SimulatedMC3001:
         cob = self.value(comm, 1)
         entries: list[tuple[int, int]] = []
         getters: list[Any] = []
+        setters: list[Any] = []
         fmt = "<"
         for k in range(1, self.value(mapping, 0) + 1):
             e = self.value(mapping, k)
@@ -467,8 +478,11 @@ class SimulatedMC3001:
             reader = self._READERS.get(index)
             getters.append(reader.__get__(self) if reader is not None
                            else functools.partial(self.value, index, sub))
+            setter = self._PROCESS_VALUES.get(index)
+            setters.append(setter.__get__(self) if setter is not None
+                           else functools.partial(self._store_mapped, index, sub))
         pdo = _Pdo(n, cob & 0x7FF, not cob & 0x80000000, self.value(comm, 2),
-                   struct.Struct(fmt), entries, getters)
+                   struct.Struct(fmt), entries, getters, setters)
         if comm_base == 0x1800:
             pdo.inhibit_s = self.value(comm, 3) * 1e-4          # 100 µs units
             pdo.event_s = self.value(comm, 5) * 1e-3
@@ -492,12 +506,8 @@ class SimulatedMC3001:
         return handler
 
     def _apply_rpdo(self, pdo: _Pdo, data: bytes) -> None:
-        values = pdo.fmt.unpack_from(data, 0)
-        for (index, sub), value in zip(pdo.entries, values, strict=True):
-            if not self._write_process_value(index, value):
-                obj = self.od[index]
-                obj = obj[sub] if hasattr(obj, "subindices") else obj
-                self.node.data_store.setdefault(index, {})[sub] = obj.encode_raw(value)
+        for setter, value in zip(pdo.setters, pdo.fmt.unpack_from(data, 0)):
+            setter(value)
         self.frames_applied += 1
         if self._events:
             self._send_events(time.monotonic())
@@ -622,6 +632,11 @@ class SimulatedMC3001:
             self._homing, self._stall = "running", 0
         elif self.mode == 6 and not cw & CW.NEW_SETPOINT and self._homing == "running":
             self._homing = ""                                          # interrupted
+
+    #: the objects the cyclic path acts on, and what takes a value written to each
+    _PROCESS_VALUES: ClassVar[dict[int, Any]] = {
+        OD.CONTROLWORD: _controlword, OD.TARGET_POSITION: _set_target_position,
+        OD.TARGET_VELOCITY: _set_target_velocity, OD.MODES: _set_mode}
 
     def apply(self) -> None:
         """Before a physics step: hand the command to the motor."""
