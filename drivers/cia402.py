@@ -36,6 +36,9 @@ from spfinger.drivers.units import AxisUnits
 
 __all__ = ["MC3001"]
 
+# RPDO2 and RPDO3: controlword + target position or target velocity
+_CW_AND_VALUE = struct.Struct("<Hi")
+
 
 class MC3001:
     """One drive.
@@ -60,7 +63,10 @@ class MC3001:
         network.add_node(self.node)
         self.node.sdo.RESPONSE_TIMEOUT = sdo_timeout
         self._sdo_lock = threading.Lock()
-        self._cond = threading.Condition()
+        # the callbacks take the lock itself (a C call; the Condition's own "with" is
+        # Python code, on every TPDO); waiting goes through the Condition on the same lock
+        self._state_lock = threading.RLock()
+        self._cond = threading.Condition(self._state_lock)
         self._waiting = 0              # threads in await_reading (the only ones notified)
         self.statusword = None
         self.position_counts = None
@@ -73,12 +79,14 @@ class MC3001:
             0, float("-inf"), None, float("nan"), None)
         self.emcy: tuple[int, int] | None = None
         network.subscribe(TPDOS[2][0] + node_id, self._on_tpdo)
+        self._position_cob = RPDOS[2][0] + node_id
+        self._velocity_cob = RPDOS[3][0] + node_id
         network.subscribe(EMCY_BASE + node_id, self._on_emcy)
 
     # -- callbacks (notifier thread) -------------------------------------------------------
     def _on_tpdo(self, can_id: int, data: bytearray, timestamp: float) -> None:
         sw, pos = struct.unpack_from("<Hi", data, 0)
-        with self._cond:
+        with self._state_lock:
             self.statusword, self.position_counts = sw, pos
             self.position_timestamp = timestamp      # the adapter's receive time, s
             self.position_arrival = arrival = time.perf_counter()
@@ -247,12 +255,12 @@ class MC3001:
 
     # -- cyclic ----------------------------------------------------------------------------
     def send_position(self, counts: int) -> None:
-        self.network.send_message(RPDOS[2][0] + self.node_id,
-                                  struct.pack("<Hi", CW.ENABLE_OPERATION, counts))
+        self.network.send_message(self._position_cob, _CW_AND_VALUE.pack(
+            CW.ENABLE_OPERATION, counts))
 
     def send_velocity(self, counts_per_s: int) -> None:
-        self.network.send_message(RPDOS[3][0] + self.node_id,
-                                  struct.pack("<Hi", CW.ENABLE_OPERATION, counts_per_s))
+        self.network.send_message(self._velocity_cob, _CW_AND_VALUE.pack(
+            CW.ENABLE_OPERATION, counts_per_s))
 
     def send_quick_stop(self) -> None:
         """Quick stop by RPDO1 (no SDO round trip: this is the emergency path)."""
