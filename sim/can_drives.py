@@ -91,11 +91,12 @@ class SimulatedBusDrives:
                     self.finger.sync()
             return
         with self._physics:
-            for d in self.drives:
+            on_sync_clock = self.clock == "sync"
+            for d in self.drives:          # (each drive's own: one pass does both)
                 d.take_sync_rpdos()
-            if self.clock == "sync":
-                for d in self.drives:
+                if on_sync_clock:
                     d.apply()
+            if on_sync_clock:
                 self.finger.sync()
             self.syncs += 1
             for d in self.drives:
@@ -151,13 +152,13 @@ class _RemoteFrames:
         self._by_cob = {0x700 + d.node_id: d for d in drives}
 
     def __call__(self, msg: Any) -> None:
-        self.on_message_received(msg)
-
-    def on_message_received(self, msg: Any) -> None:
+        # called for every frame on the bus: the check itself, not a call to it
         if msg.is_remote_frame:
             drive = self._by_cob.get(msg.arbitration_id)
             if drive is not None:
                 drive.on_guard_request()
+
+    on_message_received = __call__
 
     def on_error(self, exc: Exception) -> None:
         """python-can's listener interface; a bus error is the notifier's to report."""

@@ -125,7 +125,7 @@ class AxisDrive:
         self.y = float(start)
         self.mode = "velocity"
         self.target = 0.0
-        self._noise = 0.0        # the reading's random part, counts (see step)
+        self._noise = 0.0        # the reading's random part, counts (sample_reading)
 
     # -- commands ----------------------------------------------------------------------
     def command_velocity(self, v: float) -> None:
@@ -178,11 +178,15 @@ class AxisDrive:
             self.yb = self.x
         self.y = self.yb + (self._rng.gauss(0.0, d.play_sigma) if eff.play and d.play_sigma
                             else 0.0)
-        # the reading's noise is drawn here, once per step, not per read: a reading samples
-        # the state of an instant however often it is asked, so the simulation does not
-        # depend on how often a controller (or a drive's TPDO) asks for it — the bare
-        # simulator and the simulated drives on CAN then draw the same numbers
-        if self.units.feedback == "hall" and eff.quantisation and d.hall_noise_counts:
+
+    def sample_reading(self) -> None:
+        """Draw the reading's noise for the control period to come (the finger calls it
+        once per period). Drawn here and not on each read: the drive reports one reading a
+        period, and the simulation must not depend on how often a controller (or a
+        drive's TPDO) asks for it — the bare simulator and the simulated drives on CAN
+        then draw the same numbers."""
+        d = self.dyn
+        if self.units.feedback == "hall" and self.effects.quantisation and d.hall_noise_counts:
             self._noise = self._rng.gauss(0.0, d.hall_noise_counts)
 
     # -- feedback ----------------------------------------------------------------------
@@ -200,8 +204,8 @@ class AxisDrive:
         return self._feedback()
 
     def read(self) -> float:
-        """The encoder reading in the axis' unit (what the drive reports); the same until
-        the next physics step."""
+        """The encoder reading in the axis' unit (what the drive reports); its noise is the
+        same until :meth:`sample_reading` draws anew."""
         d, eff = self.dyn, self.effects
         value = self._feedback()
         if self.units.feedback == "hall" and eff.quantisation and d.hall_noise_counts:

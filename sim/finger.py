@@ -102,6 +102,9 @@ class SimulatedFinger:
             a0.step(h)
             a1.step(h)
             a2.step(h)
+        a0.sample_reading()
+        a1.sample_reading()
+        a2.sample_reading()
         self.t += self._period
         self._times.append(self.t)
         self._joint_side.append(self._y())

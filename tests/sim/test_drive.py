@@ -103,8 +103,9 @@ def test_quick_stop_decelerates_to_rest():
 
 def test_asking_for_the_feedback_does_not_change_the_simulation():
     """The simulated drive's own checks (software limits) use ``feedback()``, which draws
-    no random number: the readings a run produces are the same whether or not it is asked
-    (a reading in its place changed every simulated run)."""
+    no random number, and a reading's noise is drawn once a period, not per read: the
+    readings a run produces are the same whether or not, and how often, it is asked (a
+    reading in its place changed every simulated run)."""
     def readings(ask: bool) -> list[float]:
         dyn = AxisDynamics(tau_s=0.05, velocity_gain=0.9, position_gain=5.0,
                            speed_limit=1.0, quick_stop_decel=10.0, backlash=0.0,
@@ -114,12 +115,25 @@ def test_asking_for_the_feedback_does_not_change_the_simulation():
         out = []
         for _ in range(50):
             run(ax, 0.01)
+            ax.sample_reading()
             if ask:
                 ax.feedback()
+                ax.read()
             out.append(ax.read())
         return out
 
     assert readings(True) == readings(False)
+    # at rest: the same reading until a new period's noise is drawn, then another
+    dyn = AxisDynamics(tau_s=0.05, velocity_gain=1.0, position_gain=5.0, speed_limit=1.0,
+                       quick_stop_decel=10.0, backlash=0.0, play_sigma=0.0,
+                       hall_noise_counts=1.0)
+    ax = AxisDrive(dyn, FINGER_UNITS[0], DriveEffects(), 0.0, random.Random(5))
+    seen = set()
+    for _ in range(20):
+        ax.sample_reading()
+        assert ax.read() == ax.read()
+        seen.add(ax.read())
+    assert len(seen) >= 3
     ax = make()
     run(ax, 0.1)
     assert ax.feedback() == pytest.approx(ax.x)
