@@ -242,11 +242,28 @@ class SimulatedMC3001:
 
     # -- object values ---------------------------------------------------------------------
     def value(self, index: int, subindex: int = 0) -> int:
-        """The stored (or EDS default) value of an object, as the SDO server holds it."""
+        """An object's value as an SDO upload reads it: live for the process objects
+        (statusword, positions, ...), else as stored, else the EDS's.
+
+        The same order as canopen's ``LocalNode.get_data``, read here directly: the drive
+        reads its own settings hundreds of times while a master configures it, and the
+        server's path (object lookup, sub-index checks, encoding and decoding) was most of
+        what opening a simulated bus cost."""
+        live = self._live_value(index, subindex)
+        if live is not None:
+            return live
         obj = self.od[index]
         if subindex or hasattr(obj, "subindices"):
             obj = obj[subindex]
-        return obj.decode_raw(self.node.get_data(index, subindex))
+        raw = self.node.data_store.get(index, {}).get(subindex)
+        if raw is not None:
+            return obj.decode_raw(raw)
+        stated = obj.value if obj.value is not None else obj.default
+        if stated is None:
+            from canopen import SdoAbortedError
+
+            raise SdoAbortedError(0x060A0023)             # resource not available
+        return stated
 
     def _refresh_application(self) -> None:
         """Cache what the cyclic path reads: limits, factor, options."""
@@ -294,6 +311,10 @@ class SimulatedMC3001:
 
     def _on_read(self, index: int, subindex: int, od: Any) -> int | None:
         self._check_subindex(index, subindex)
+        return self._live_value(index, subindex)
+
+    def _live_value(self, index: int, subindex: int) -> int | None:
+        """The process objects' values, as the drive has them now (None for the rest)."""
         reader = self._READERS.get(index)
         if reader is not None:
             return reader(self)
