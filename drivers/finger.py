@@ -391,7 +391,8 @@ class CANFinger:
             if count > seen and not fresh:
                 self.stale_total += 1
             self._seen[i] = count
-            d.raise_if_emergency()
+            if d.emcy is not None:
+                d.raise_if_emergency()
             if fresh and not self._plausible(i, counts):
                 fresh = False
                 self.rejected_total += 1

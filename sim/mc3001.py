@@ -511,8 +511,10 @@ class SimulatedMC3001:
 
     # -- PDO exchange ----------------------------------------------------------------------
     def _rpdo_handler(self, pdo: _Pdo):
+        nmt = self.node.nmt
+
         def handler(can_id: int, data: bytearray, timestamp: float) -> None:
-            if self.faults.silent or self.nmt_state != _OPERATIONAL:
+            if self.faults.silent or nmt._state != _OPERATIONAL:
                 return
             if len(data) < pdo.fmt.size:
                 return                  # too short: a real drive sends EMCY 0x8210; ignored
@@ -563,14 +565,20 @@ class SimulatedMC3001:
 
     def on_sync(self) -> None:
         """After the physics step of a SYNC: the synchronous TPDOs due."""
-        if self.faults.silent or self.nmt_state != _OPERATIONAL:
+        f = self.faults
+        if f.silent or self.node.nmt._state != _OPERATIONAL:
             return
         with self._lock:
             self._sync_count += 1
             for pdo in self._synced:
                 if pdo.ttype >= 1:
                     if self._sync_count % pdo.ttype == 0:
-                        self._send_cyclic(pdo.cob, self._tpdo_data(pdo))
+                        data = pdo.fmt.pack(*[get() for get in pdo.getters])
+                        if f.delay_cycles or f.drop_probability or f.corrupt_probability \
+                                or f.late_probability:
+                            self._send_cyclic(pdo.cob, data)
+                        else:           # (the every-cycle case: straight onto the bus)
+                            self.network.send_message(pdo.cob, data)
                 else:                                          # 0: acyclic, on change
                     data = self._tpdo_data(pdo)
                     if data != pdo.last:
@@ -682,8 +690,9 @@ class SimulatedMC3001:
                     return
                 self.axis.command_position(self.units.from_counts(self._to_increments(target)))
             elif self.mode in (3, 9):
-                v = self.target_velocity * self.factor / self.units.counts_per_unit
-                pos = self._to_user(self.units.to_counts(self.axis.feedback()))
+                cpu = self.units.counts_per_unit
+                v = self.target_velocity * self.factor / cpu
+                pos = self._to_user(round(self.axis.feedback() * cpu))
                 if (pos >= hi and v > 0) or (pos <= lo and v < 0):
                     v = 0.0          # at a software limit: no further out
                 self.axis.command_velocity(v)
