@@ -245,11 +245,13 @@ class CANFinger:
     def command_positions(self, motors: Sequence[float]) -> None:
         m = [min(max(float(x), g[0]), g[1])
              for x, g in zip(motors, self._guard, strict=True)]
+        _refuse_nan("position", m)
         self._pending = ("position", m)
 
     def command_velocities(self, velocities: Sequence[float]) -> None:
         v = [min(max(float(x), -vm), vm)
              for x, vm in zip(velocities, self._vmax, strict=True)]
+        _refuse_nan("velocity", v)
         self._last_position = None
         self._pending = ("velocity", v)       # cut at the limits every cycle (_cycle)
 
@@ -417,3 +419,10 @@ class CANFinger:
         self.cycle_times.append(t_sent)
         self.cycles += 1
         return self.cycles * self._period
+
+
+def _refuse_nan(kind: str, values: list[float]) -> None:
+    """A NaN command (a planner's division by zero, say) would pass every clip: refused
+    before it reaches a drive (an infinite one is clipped like any other)."""
+    if values[0] != values[0] or values[1] != values[1] or values[2] != values[2]:
+        raise DriveError(f"{kind} command {values} is not a number: refused")

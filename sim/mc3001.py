@@ -529,7 +529,7 @@ class SimulatedMC3001:
         return handler
 
     def _apply_rpdo(self, pdo: _Pdo, data: bytes) -> None:
-        for setter, value in zip(pdo.setters, pdo.fmt.unpack_from(data, 0)):
+        for setter, value in zip(pdo.setters, pdo.fmt.unpack_from(data, 0), strict=True):
             setter(value)
         self.frames_applied += 1
         if self._events:

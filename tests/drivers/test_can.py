@@ -124,6 +124,24 @@ def test_limits_hold_whatever_the_caller_asks(rig):
     assert worst <= 1e-3      # at most a count or two of quantisation beyond a limit
 
 
+def test_a_nan_command_is_refused_and_infinite_ones_clipped(rig):
+    cf, _, finger = rig
+    cf.command_velocities([0.0, -0.5, 0.0])
+    cf.sync()
+    for bad in ([float("nan"), 0.0, 0.0], [0.0, 0.0, float("nan")]):
+        with pytest.raises(DriveError, match="not a number"):
+            cf.command_velocities(bad)
+        with pytest.raises(DriveError, match="not a number"):
+            cf.command_positions(bad)
+    # (both sliders away from their limits, which the start position is near)
+    cf.command_velocities([0.0, -float("inf"), -float("inf")])
+    for _ in range(3):
+        cf.sync()
+    speed = np.array([ax.v for ax in finger.axes])
+    assert np.all(np.abs(speed) <= TRUTH.speed_limits * (1 + 1e-9))
+    assert speed[1] < 0 and speed[2] < 0
+
+
 @pytest.mark.parametrize("rig", [{2: Faults(silent=False)}], indirect=True)
 def test_silent_drive_stops_everything(rig):
     cf, sim, finger = rig
