@@ -8,10 +8,12 @@ budget computes for that period (worst-case bit stuffing); "late" intervals are 
 periods, "overruns" cycles that started a whole period late (the driver then restarts
 its schedule instead of bursting). Medians of 3 runs of 5 s.
 
-Then an in-process study (one trial of each paper path, path following, the calibrated
-controller = the truth) on the bare simulator, on the CAN driver over the synchronous bus
-and over python-can's threaded virtual bus: wall time (median of 5 interleaved rounds) and
-the largest difference of the scored trajectory errors against the bare simulator.
+Then an in-process study (one trial of each paper path, the calibrated controller = the
+truth), for each planner the repeatability command runs (path following, the paper's), on
+the bare simulator, on the CAN driver over the synchronous bus and over python-can's
+threaded virtual bus: wall time (median of 5 interleaved rounds) and the largest
+difference of the paper's metrics of the true fingertip (trajectory, path, start-end)
+against the bare simulator.
 Run: ``python benchmarks/bench_can.py [--studies-only]``.
 """
 
@@ -88,27 +90,32 @@ def studies() -> None:
     backends = {"bare simulator": Backend("sim"),
                 "CAN, synchronous bus": Backend("can", interface="synchronous"),
                 "CAN, virtual bus": Backend("can", interface="virtual")}
-    times: dict[str, list[float]] = {k: [] for k in backends}
-    errors: dict[str, list[float]] = {k: [] for k in backends}
-    for rnd in range(5):
-        for name, backend in backends.items():
-            t = time.perf_counter()
-            errs = []
-            for plane in PLANE_NAMES:
-                for path in PATH_NAMES:
-                    st = run_path_study(truth, path, plane, trials=1, backend=backend,
-                                        truth=truth)
-                    errs.append(st.scores[0]["true"]["traj_max_mm"])
-            times[name].append(time.perf_counter() - t)
-            if rnd == 0:
-                errors[name] = errs
-    base = statistics.median(times["bare simulator"])
-    print("in-process study, six paper paths × 1 trial (median of 5 rounds)")
-    for name, ts in times.items():
-        diff = max(abs(a - b) for a, b in zip(errors[name], errors["bare simulator"],
-                                              strict=True))
-        print(f"  {name:24s} {statistics.median(ts):7.2f} s   {statistics.median(ts) / base:5.2f}x"
-              f"   max |Δ traj max| vs bare {diff:.4f} mm   (target ≤ 1.5x, ≤ 0.01 mm)")
+    # the repeatability command runs both planners; each is timed on its own
+    for planner in ("follow", "paper"):
+        times: dict[str, list[float]] = {k: [] for k in backends}
+        errors: dict[str, list[float]] = {k: [] for k in backends}
+        for rnd in range(5):
+            for name, backend in backends.items():
+                t = time.perf_counter()
+                errs = []
+                for plane in PLANE_NAMES:
+                    for path in PATH_NAMES:
+                        st = run_path_study(truth, path, plane, trials=1, backend=backend,
+                                            truth=truth, planner=planner)
+                        for key in ("traj_max_mm", "path_max_mm", "start_end_mm"):
+                            errs.append(st.scores[0]["true"][key] or 0.0)
+                times[name].append(time.perf_counter() - t)
+                if rnd == 0:
+                    errors[name] = errs
+        base = statistics.median(times["bare simulator"])
+        print(f"in-process study, {planner} planner, six paper paths × 1 trial (median of 5 "
+              "rounds)")
+        for name, ts in times.items():
+            diff = max(abs(a - b) for a, b in zip(errors[name], errors["bare simulator"],
+                                                  strict=True))
+            print(f"  {name:24s} {statistics.median(ts):7.2f} s   "
+                  f"{statistics.median(ts) / base:5.2f}x   max |Δ metric| vs bare {diff:.4f} mm"
+                  "   (target ≤ 1.5x, ≤ 0.01 mm)")
 
 
 if __name__ == "__main__":

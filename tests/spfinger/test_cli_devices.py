@@ -50,19 +50,24 @@ def test_collect_then_import_write_a_dataset_with_its_clock(collected, capsys):
 
 def test_the_imported_route_calibrates_as_the_direct_one(collected, tmp_path):
     # the direct route: the same poses, one reading and one point per pose, the point's
-    # noise set to what the import's averaging over a window leaves (its σ column)
+    # noise set to what the import's averaging over a window leaves (its σ column). One
+    # draw of either route's noise is one sample of its held-out error (0.17-0.23 mm over
+    # eight direct draws here): the imported route is held to the median of five
     imported = load_dataset(collected / "data.csv")
     sigma = float(np.median(imported.sigma))
-    assert main(["simulate", "--kind", "3d", "--pose-list", str(collected / "poses.csv"),
-                 "--approach", "below", "--noise-mm", f"{sigma:.6f}", "--seed", "3",
-                 "--out", str(tmp_path / "direct.csv")]) == 0
-    direct = load_dataset(tmp_path / "direct.csv")
-    np.testing.assert_allclose(direct.motors, imported.motors, atol=5e-3)   # same poses
     truth = default_truth()
     opts = CalibrationOptions(folds=0)
+    h_direct = []
+    for seed in range(3, 8):
+        out = tmp_path / f"direct{seed}.csv"
+        assert main(["simulate", "--kind", "3d", "--pose-list", str(collected / "poses.csv"),
+                     "--approach", "below", "--noise-mm", f"{sigma:.6f}", "--seed", str(seed),
+                     "--out", str(out)]) == 0
+        direct = load_dataset(out)
+        np.testing.assert_allclose(direct.motors, imported.motors, atol=5e-3)  # same poses
+        h_direct.append(heldout_rms(calibrate([direct], nominal_params(), opts), truth))
     h_imported = heldout_rms(calibrate([imported], nominal_params(), opts), truth)
-    h_direct = heldout_rms(calibrate([direct], nominal_params(), opts), truth)
-    assert h_imported <= 1.05 * h_direct, (h_imported, h_direct)
+    assert h_imported <= 1.1 * float(np.median(h_direct)), (h_imported, h_direct)
 
 
 def test_a_malformed_recording_is_refused_with_one_line_and_nothing_written(collected,
