@@ -83,13 +83,20 @@ class SimulatedFinger:
     def read_encoders(self) -> np.ndarray:
         return np.array([ax.read() for ax in self.axes])
 
+    # A drive takes its targets in whole counts (and counts/s): 0x607A and 0x60FF are
+    # integers. With quantisation on, the bare simulator rounds commands so too, and then
+    # runs the very numbers the CAN driver sends the simulated drives.
     def command_positions(self, motors: Sequence[float]) -> None:
+        q = self.effects.quantisation
         for ax, m in zip(self.axes, motors, strict=True):
-            ax.command_position(float(m))
+            cpu = ax.units.counts_per_unit
+            ax.command_position(round(float(m) * cpu) / cpu if q else float(m))
 
     def command_velocities(self, velocities: Sequence[float]) -> None:
+        q = self.effects.quantisation
         for ax, v in zip(self.axes, velocities, strict=True):
-            ax.command_velocity(float(v))
+            cpu = ax.units.counts_per_unit
+            ax.command_velocity(round(float(v) * cpu) / cpu if q else float(v))
 
     def stop(self) -> None:
         for ax in self.axes:
