@@ -263,7 +263,11 @@ def test_a_deeplabcut_track_pairs_into_a_planar_dataset(tmp_path):
     # against the camera's true pixels of the poses (the mean over each window)
     true = np.array([cam.project(finger.tips_at(np.linspace(s, e, 20))).mean(axis=0)
                      for s, e in zip(log.t_start, log.t_end, strict=True)])
-    assert np.sqrt(np.mean(np.sum((p.points - true) ** 2, axis=1))) < 1.0
+    # each row a mean of its window's samples: 2 px per axis per frame leaves 2σ²/n on
+    # the squared error of a row; this one draw (1.2× that here) is allowed 1.5×
+    rms = np.sqrt(np.mean(np.sum((p.points - true) ** 2, axis=1)))
+    expected = np.sqrt(np.mean(2 * 2.0**2 / p.samples))
+    assert rms < 1.5 * expected, (rms, expected)
     out = tmp_path / "planar.csv"
     assert main(["import", str(tmp_path / "dlc.csv"), "--from", "dlc", "--fps", "30",
                  "--plane", "flexion", "--px-per-mm", f"{cam.px_per_mm:.4f}",
