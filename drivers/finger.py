@@ -106,7 +106,6 @@ class CANFinger:
         self.network.connect()
         self.drives = [MC3001(self.network, n, u, sdo_timeout, eds)
                        for n, u in zip(node_ids, units, strict=True)]
-        self._cpu = [d.units.counts_per_unit for d in self.drives]
         # per axis: the limits, the lag, and the margin for the counts (the reading's
         # rounding, and the speed's from it) that _within_limits keeps
         self._guard = [(float(lo), float(hi), float(tau),
@@ -232,7 +231,7 @@ class CANFinger:
         """Axis ``i``'s position: its last accepted reading, plus its measured speed times
         the periods since (a lost TPDO or SYNC leaves the motor moving; a stale reading
         would mislead the planner and the limit guard alike)."""
-        m = self._counts[i] / self._cpu[i]  # type: ignore[operator]
+        m = self.drives[i].units.from_counts(self._counts[i])  # type: ignore[arg-type]
         missed = self._missed[i]
         return m + self._speed[i] * self._period * missed if missed else m
 
@@ -290,7 +289,7 @@ class CANFinger:
         if counts is None or last is None:
             return counts is not None
         reach = 2.0 * self._vmax[i] * self._period * (1 + self._missed[i])
-        return abs(counts - last) <= reach * self._cpu[i] + 16
+        return abs(counts - last) <= reach * self.drives[i].units.counts_per_unit + 16
 
     def stop(self) -> None:
         """Quick stop all three drives now (RPDO1, no SDO round trip)."""
@@ -375,8 +374,8 @@ class CANFinger:
                     d.send_position(d.units.to_counts(val))
             else:
                 values = self._within_limits(values)
-                for d, cpu, val in zip(self.drives, self._cpu, values, strict=True):
-                    d.send_velocity(int(round(val * cpu)))
+                for d, val in zip(self.drives, values, strict=True):
+                    d.send_velocity(d.units.to_counts(val))         # counts/s
         # a reading is this cycle's only if it arrived after this SYNC went out: a frame
         # that missed its own cycle and straggles in before the next SYNC is stale
         t_sent = time.perf_counter()
@@ -400,7 +399,7 @@ class CANFinger:
                 self.rejected_total += 1
             if fresh:
                 if self._counts[i] is not None:
-                    self._speed[i] = ((counts - self._counts[i]) / self._cpu[i]
+                    self._speed[i] = (d.units.from_counts(counts - self._counts[i])
                                       / (self._period * (1 + self._missed[i])))
                 self._counts[i] = counts
                 self._stamps[i] = stamp

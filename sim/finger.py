@@ -86,17 +86,17 @@ class SimulatedFinger:
     # A drive takes its targets in whole counts (and counts/s): 0x607A and 0x60FF are
     # integers. With quantisation on, the bare simulator rounds commands so too, and then
     # runs the very numbers the CAN driver sends the simulated drives.
+    def _in_counts(self, ax: AxisDrive, value: float) -> float:
+        u = ax.units
+        return u.from_counts(u.to_counts(value)) if self.effects.quantisation else value
+
     def command_positions(self, motors: Sequence[float]) -> None:
-        q = self.effects.quantisation
         for ax, m in zip(self.axes, motors, strict=True):
-            cpu = ax.units.counts_per_unit
-            ax.command_position(round(float(m) * cpu) / cpu if q else float(m))
+            ax.command_position(self._in_counts(ax, float(m)))
 
     def command_velocities(self, velocities: Sequence[float]) -> None:
-        q = self.effects.quantisation
         for ax, v in zip(self.axes, velocities, strict=True):
-            cpu = ax.units.counts_per_unit
-            ax.command_velocity(round(float(v) * cpu) / cpu if q else float(v))
+            ax.command_velocity(self._in_counts(ax, float(v)))
 
     def stop(self) -> None:
         for ax in self.axes:

@@ -285,8 +285,7 @@ class SimulatedMC3001:
 
     def position_actual(self) -> int:
         """0x6064 in user units."""
-        return int(round((round(self.axis.read() * self.units.counts_per_unit) - self._zero)
-                         / self.factor))
+        return self._to_user(self.units.to_counts(self.axis.read()))
 
     def statusword(self) -> int:
         sw = STATUS.get(self.state, 0) | 0x0200                 # bit 9: remote
@@ -511,10 +510,8 @@ class SimulatedMC3001:
 
     # -- PDO exchange ----------------------------------------------------------------------
     def _rpdo_handler(self, pdo: _Pdo):
-        nmt = self.node.nmt
-
         def handler(can_id: int, data: bytearray, timestamp: float) -> None:
-            if self.faults.silent or nmt._state != _OPERATIONAL:
+            if self.faults.silent or self.nmt_state != _OPERATIONAL:
                 return
             if len(data) < pdo.fmt.size:
                 return                  # too short: a real drive sends EMCY 0x8210; ignored
@@ -565,20 +562,14 @@ class SimulatedMC3001:
 
     def on_sync(self) -> None:
         """After the physics step of a SYNC: the synchronous TPDOs due."""
-        f = self.faults
-        if f.silent or self.node.nmt._state != _OPERATIONAL:
+        if self.faults.silent or self.nmt_state != _OPERATIONAL:
             return
         with self._lock:
             self._sync_count += 1
             for pdo in self._synced:
                 if pdo.ttype >= 1:
                     if self._sync_count % pdo.ttype == 0:
-                        data = pdo.fmt.pack(*[get() for get in pdo.getters])
-                        if f.delay_cycles or f.drop_probability or f.corrupt_probability \
-                                or f.late_probability:
-                            self._send_cyclic(pdo.cob, data)
-                        else:           # (the every-cycle case: straight onto the bus)
-                            self.network.send_message(pdo.cob, data)
+                        self._send_cyclic(pdo.cob, self._tpdo_data(pdo))
                 else:                                          # 0: acyclic, on change
                     data = self._tpdo_data(pdo)
                     if data != pdo.last:
@@ -618,8 +609,6 @@ class SimulatedMC3001:
         """The state table (transitions 2-16) by mask; fault reset on the rising edge of
         bit 7; bit 4 starts a profile set-point or homing on its rising edge."""
         s, previous = self.state, self.controlword
-        if cw == previous and s == "operation enabled" and cw & 0x008F == 0x000F:
-            return          # the cyclic frames' "enable operation" again: no edge, no change
         self.controlword = cw
         if s == "fault":
             if cw & CW.FAULT_RESET and not previous & CW.FAULT_RESET:
@@ -690,9 +679,8 @@ class SimulatedMC3001:
                     return
                 self.axis.command_position(self.units.from_counts(self._to_increments(target)))
             elif self.mode in (3, 9):
-                cpu = self.units.counts_per_unit
-                v = self.target_velocity * self.factor / cpu
-                pos = self._to_user(round(self.axis.feedback() * cpu))
+                v = self.target_velocity * self.factor / self.units.counts_per_unit
+                pos = self._to_user(self.units.to_counts(self.axis.feedback()))
                 if (pos >= hi and v > 0) or (pos <= lo and v < 0):
                     v = 0.0          # at a software limit: no further out
                 self.axis.command_velocity(v)
