@@ -68,13 +68,9 @@ class MC3001:
         self._state_lock = threading.RLock()
         self._cond = threading.Condition(self._state_lock)
         self._waiting = 0              # threads in await_reading (the only ones notified)
-        self.statusword = None
-        self.position_counts = None
-        self.position_timestamp = float("nan")
-        self.position_arrival = float("-inf")     # host perf_counter at the callback
-        self.tpdo_count = 0
-        #: (tpdo_count, position_arrival, position_counts, position_timestamp, statusword)
-        #: of the last TPDO, replaced whole: a consistent reading without taking the lock
+        #: the last TPDO as (count of TPDOs so far, host perf_counter at its callback,
+        #: position counts, the adapter's receive time s, statusword), replaced whole: a
+        #: consistent reading without taking the lock
         self.last_tpdo: tuple[int, float, int | None, float, int | None] = (
             0, float("-inf"), None, float("nan"), None)
         self.emcy: tuple[int, int] | None = None
@@ -87,11 +83,7 @@ class MC3001:
     def _on_tpdo(self, can_id: int, data: bytearray, timestamp: float) -> None:
         sw, pos = struct.unpack_from("<Hi", data, 0)
         with self._state_lock:
-            self.statusword, self.position_counts = sw, pos
-            self.position_timestamp = timestamp      # the adapter's receive time, s
-            self.position_arrival = arrival = time.perf_counter()
-            self.tpdo_count = count = self.tpdo_count + 1
-            self.last_tpdo = (count, arrival, pos, timestamp, sw)
+            self.last_tpdo = (self.last_tpdo[0] + 1, time.perf_counter(), pos, timestamp, sw)
             if self._waiting:
                 self._cond.notify_all()
 
@@ -110,7 +102,7 @@ class MC3001:
         with self._cond:
             self._waiting += 1
             try:
-                while not (self.tpdo_count > seen and self.position_arrival >= since) \
+                while not (self.last_tpdo[0] > seen and self.last_tpdo[1] >= since) \
                         and self.emcy is None:
                     left = deadline - time.perf_counter()
                     if left <= 0:
