@@ -41,8 +41,8 @@ from spfinger.kinematics.params import (
     TILT_INDEX,
 )
 
-__all__ = ["AXIS_MODES", "MIN_LOG_BAYES", "AxisDecision", "select_axes", "tilt_change", "tilt_mask",
-           "tilt_table"]
+__all__ = ["AXIS_MODES", "MIN_LOG_BAYES", "AxisDecision", "check_axis_mode", "select_axes",
+           "tilt_change", "tilt_mask", "tilt_table"]
 
 #: ``--axes``: decide from the data, keep the drawing, or always fit the tilts
 AXIS_MODES = ("auto", "drawn", "fit")
@@ -120,6 +120,13 @@ def _paired_better(tilted: np.ndarray, drawn: np.ndarray) -> tuple[bool, str]:
                   f"{se:.2g} mm² a point): {'kept' if keep else 'not enough'}")
 
 
+def check_axis_mode(mode: str) -> None:
+    """Refuse an ``--axes`` mode other than :data:`AXIS_MODES` (InputError)."""
+    if mode not in AXIS_MODES:
+        raise InputError(f"must be one of {', '.join(AXIS_MODES)}", column="--axes",
+                         value=mode)
+
+
 def select_axes(problem: CalibrationProblem, fit: Fit, *, mode: str = "auto",
                 use_prior: bool = True, min_information: float = 1.0,
                 loss: str = "linear", f_scale: float = 3.0, folds: int = 5,
@@ -136,9 +143,7 @@ def select_axes(problem: CalibrationProblem, fit: Fit, *, mode: str = "auto",
     AxisDecision
         With ``staged`` the tilted model's fit when the decision is "tilted".
     """
-    if mode not in AXIS_MODES:
-        raise InputError(f"must be one of {', '.join(AXIS_MODES)}", column="--axes",
-                         value=mode)
+    check_axis_mode(mode)
     if mode == "drawn" or problem.candidates[TILT_INDEX:].all():
         why = ("--axes drawn" if mode == "drawn"
                else "the nominal's axes are tilted already: the tilts are fitted with the rest")

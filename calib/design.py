@@ -57,16 +57,25 @@ class TaskPath:
     axes: np.ndarray
 
 
-def _pose_jacobians(model: FingerModel, motors: np.ndarray, sigma_mm: float) -> np.ndarray:
-    """Whitened Jacobians (n, 3, 51 + 6) of a 3-D device at identity registration; zero
-    columns for the parameters a calibration of this finger would not fit (the axis
-    tilts of a finger as drawn: a design must not spend poses on them)."""
+def _tip_and_param_jacobian(model: FingerModel, motors: np.ndarray
+                            ) -> tuple[np.ndarray, np.ndarray]:
+    """Fingertips (n, 3) and ∂X/∂p (n, 3, 51) with zero columns for the parameters a
+    calibration of this finger would not fit (the axis tilts of a finger as drawn: a
+    design must not spend poses on them)."""
     cols = np.flatnonzero(default_candidates(model.params))
-    ev = model.evaluate(motors, param_jacobian=cols)
-    X = ev.tip
+    ev = model.evaluate(np.asarray(motors, dtype=float), param_jacobian=cols)
+    G = np.zeros((len(ev.tip), 3, N_PARAMS))
+    G[:, :, cols] = ev.d_tip_d_params
+    return ev.tip, G
+
+
+def _pose_jacobians(model: FingerModel, motors: np.ndarray, sigma_mm: float) -> np.ndarray:
+    """Whitened Jacobians (n, 3, 51 + 6) of a 3-D device at identity registration (see
+    :func:`_tip_and_param_jacobian` for the parameters' columns)."""
+    X, G = _tip_and_param_jacobian(model, motors)
     n = len(motors)
     J = np.zeros((n, 3, N_PARAMS + N_REG))
-    J[:, :, cols] = ev.d_tip_d_params
+    J[:, :, :N_PARAMS] = G
     # d(R X + t)/dω at R = I is -[X]×, d/dt = I
     J[:, 0, N_PARAMS + 1], J[:, 0, N_PARAMS + 2] = X[:, 2], -X[:, 1]
     J[:, 1, N_PARAMS + 0], J[:, 1, N_PARAMS + 2] = -X[:, 2], X[:, 0]
@@ -136,10 +145,7 @@ class PathVariance(Criterion):
         self.M = np.zeros((k, k))
         self.points = 0
         for p in paths:
-            cols = np.flatnonzero(default_candidates(model.params))
-            G = np.zeros((len(p.motors), 3, N_PARAMS))                     # (m, 3, 51)
-            G[:, :, cols] = model.evaluate(np.asarray(p.motors, dtype=float),
-                                           param_jacobian=cols).d_tip_d_params
+            G = _tip_and_param_jacobian(model, p.motors)[1]               # (m, 3, 51)
             D = np.einsum("ai,mip->map", np.asarray(p.axes, dtype=float), G - G[:1])
             Dk = np.zeros((D.shape[0], D.shape[1], k))
             Dk[:, :, :N_PARAMS] = D

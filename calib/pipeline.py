@@ -18,7 +18,13 @@ from typing import Any
 
 import numpy as np
 
-from spfinger.calib.axes import AXIS_MODES, AxisDecision, select_axes, tilt_change, tilt_table
+from spfinger.calib.axes import (
+    AxisDecision,
+    check_axis_mode,
+    select_axes,
+    tilt_change,
+    tilt_table,
+)
 from spfinger.calib.datasets import (
     LENGTH_UNIT_WORDS,
     LENGTH_UNITS,
@@ -165,9 +171,7 @@ def calibrate(datasets: list[Dataset], nominal: FingerParams,
     measured by the same devices as the datasets at the same index of their kind.
     """
     opts = options or CalibrationOptions()
-    if opts.axes not in AXIS_MODES:
-        raise InputError(f"must be one of {', '.join(AXIS_MODES)}", column="--axes",
-                         value=opts.axes)
+    check_axis_mode(opts.axes)        # before any fitting (the axes stage checks again)
     priors = opts.priors or Priors.default()
     if opts.axis_tolerance is not None:
         priors = priors.with_axis_tolerance(opts.axis_tolerance)

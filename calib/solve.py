@@ -343,7 +343,7 @@ def log_evidence(problem: CalibrationProblem, z: np.ndarray, *, profile_noise: b
             # lands in σ_x alone)
             for axis in range(b.model.dim):
                 rows = slice(b.rows.start + axis, b.rows.stop, b.model.dim)
-                n = len(range(b.rows.start + axis, b.rows.stop, b.model.dim))
+                n = r[rows].size
                 scale = math.sqrt(max(float(r[rows] @ r[rows]) / n, 1e-24))
                 r[rows] /= scale
                 J[rows] /= scale
