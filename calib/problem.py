@@ -19,11 +19,13 @@ from spfinger.calib.errors import CalibrationError
 from spfinger.calib.measurement import Camera, MeasurementModel, Rigid
 from spfinger.calib.priors import Priors
 from spfinger.kinematics import FingerModel, FingerParams, ParameterError
+from spfinger.kinematics.compiled import BatchFK, CompilerUnavailable, batch_fk
+from spfinger.kinematics.model import EvalOnFail
 from spfinger.kinematics.params import N_PARAMS, PARAM_NAMES, TILT_INDEX
 from spfinger.kinematics.readings import hall_error
 
-__all__ = ["BACKLASH_NAMES", "HALL_NAMES", "Block", "CalibrationProblem", "default_candidates",
-           "measurement_model_for", "tilt_mask"]
+__all__ = ["BACKLASH_NAMES", "HALL_NAMES", "Block", "CalibrationProblem", "TrialFinger",
+           "default_candidates", "measurement_model_for", "tilt_mask"]
 
 #: Backlash unknowns and their prior: printed 1:1 miter gears about half a degree, lead
 #: screws a few hundredths of a mm.
@@ -36,6 +38,8 @@ BACKLASH_PRIOR_SIGMA = np.array([0.02, 0.05, 0.05])
 HALL_NAMES = ("hall_sin_m1", "hall_cos_m1")
 HALL_PRIOR_SIGMA = 0.003
 
+
+_O_INDEX = PARAM_NAMES.index("o1")
 
 #: Residual (in σ) given to a measurement whose loops cannot close at a trial step even at
 #: the dead centre (a degenerate geometry), so the solver rejects the step, not sees NaN.
@@ -106,6 +110,8 @@ class CalibrationProblem:
         self.nominal = nominal
         self.nominal_model = FingerModel(nominal)
         self.branches = self.nominal_model.branches
+        #: the compiled batch FK of this assembly mode, None without one, False: not tried
+        self._batch_fk: BatchFK | bool | None = False
         self.p0 = nominal.to_vector()
         self.candidates = (default_candidates(nominal) if candidates is None
                            else np.asarray(candidates, bool).copy())
@@ -211,6 +217,16 @@ class CalibrationProblem:
         except ParameterError as exc:
             raise CalibrationError(f"the fit left the loops unclosable: {exc}") from None
 
+    def finger_at(self, z: np.ndarray) -> TrialFinger:
+        """The finger at z for forward passes (see :class:`TrialFinger`).
+
+        Raises
+        ------
+        CalibrationError
+            If its loops cannot close at the motor offsets.
+        """
+        return TrialFinger(self, z)
+
     def initial(self, corrections: np.ndarray | None = None) -> np.ndarray:
         """z at the nominal finger (or at nominal + ``corrections``, a (51,) vector: a warm
         start from another fit) with closed-form measurement-model starts from that
@@ -255,16 +271,16 @@ class CalibrationProblem:
         pcols, jcols = pcols[seeded], np.flatnonzero(seeded)
         n_cols = q + (self.n_z - self.free_idx.size)
         try:
-            model: FingerModel | None = FingerModel(self.params_at(z))
-        except ParameterError:
+            finger: TrialFinger | None = self.finger_at(z)
+        except CalibrationError:
             # a trial step where a loop cannot close even at the offsets: every data row
             # gets the penalty, and the prior rows below are still there, so the residual
             # keeps its length whatever the step (a robust loss needs that)
-            model = None
+            finger = None
         r_parts, J_parts = [], []
         for b in self.blocks:
             ds, mm = b.dataset, b.model
-            if model is None:
+            if finger is None:
                 r_parts.append(np.full(len(ds) * mm.dim, _OPEN_LOOP_PENALTY))
                 if jacobian:
                     J_parts.append(np.zeros((len(ds) * mm.dim, n_cols)))
@@ -274,12 +290,11 @@ class CalibrationProblem:
             # a pose a trial geometry cannot close sits at its loop's dead centre: the
             # residual stays continuous, so the solver can step past the lock (the
             # result must close every pose: check_closable)
-            # seed the free parameters' tangents alone: a fit of a few pays for those
-            ev = model.evaluate(M, param_jacobian=pcols if jacobian else False,
-                                motor_jacobian=jacobian and (side is not None or self.hall),
-                                on_fail="clamp")
-            bad = ~np.all(np.isfinite(ev.tip), axis=1)   # degenerate: no dead centre
-            X = np.where(bad[:, None], 0.0, ev.tip)
+            tip, d_tip_d_params, d_tip_d_motors = finger.forward(
+                M, param_cols=pcols if jacobian else None,
+                motor_jacobian=jacobian and (side is not None or self.hall), on_fail="clamp")
+            bad = ~np.all(np.isfinite(tip), axis=1)   # degenerate: no dead centre
+            X = np.where(bad[:, None], 0.0, tip)
             w = 1.0 / b.sigma
             r = (mm.predict(X, x) - ds.points) * w
             r[bad] = _OPEN_LOOP_PENALTY
@@ -290,12 +305,12 @@ class CalibrationProblem:
                 # bench (seed 100) fell into another basin (0.98× → 37×): the noise stage
                 # now refits such rounds afresh (a test runs that order); einsum's is the
                 # order every published figure was measured with
-                Jp = (np.zeros((len(ds), mm.dim, 0)) if ev.d_tip_d_params is None
-                      else np.einsum("nij,njk->nik", dX, ev.d_tip_d_params))
+                Jp = (np.zeros((len(ds), mm.dim, 0)) if d_tip_d_params is None
+                      else np.einsum("nij,njk->nik", dX, d_tip_d_params))
                 Jb = np.zeros((len(ds), mm.dim, n_cols))
                 Jb[:, :, jcols] = Jp * w[:, :, None]
                 if side is not None or self.hall:
-                    Jm = np.einsum("nij,njk->nik", dX, ev.d_tip_d_motors)
+                    Jm = np.einsum("nij,njk->nik", dX, d_tip_d_motors)
                 if side is not None:
                     # joint = reading − side·b/2: ∂pred/∂b_k = ∂pred/∂X · J[:, k] · (−side/2)
                     Jb[:, :, q : q + 3] = Jm * (-0.5 * side)[:, None, None] * w[:, :, None]
@@ -343,6 +358,15 @@ class CalibrationProblem:
         r = np.concatenate(r_parts)
         return r, (np.vstack(J_parts) if jacobian else None)
 
+    def _batch(self) -> BatchFK | None:
+        # the compiled path is an accelerator: without a compiler the numpy model serves
+        if self._batch_fk is False:
+            try:
+                self._batch_fk = batch_fk(self.branches)
+            except CompilerUnavailable:
+                self._batch_fk = None
+        return self._batch_fk  # type: ignore[return-value]
+
     def backlash_at(self, z: np.ndarray) -> np.ndarray:
         """Estimated backlash (3,) rad, mm, mm (zeros when not estimated)."""
         return z[self.b_cols] if self.backlash else np.zeros(3)
@@ -377,18 +401,88 @@ class CalibrationProblem:
         """Unweighted residual vectors (n, dim) in mm of a block at z (or of other
         motors/points measured by the same device); NaN rows where the loops of the
         finger at z do not close."""
-        model = self.model_at(z)
+        finger = self.finger_at(z)
         if motors is None:
             M, _ = self.joint_side(z, block.dataset)
         else:
             M = motors
         P = block.dataset.points if points is None else points
         x = z[block.cols]
-        ev = model.evaluate(M, on_fail="mask")
-        bad = ev.failed_loop > 0
-        pred = block.model.predict(np.where(bad[:, None], 0.0, ev.tip), x)
+        tip = finger.forward(M, on_fail="mask")[0]
+        bad = ~np.all(np.isfinite(tip), axis=1)
+        pred = block.model.predict(np.where(bad[:, None], 0.0, tip), x)
         pred[bad] = np.nan
         return (pred - P) * block.model.mm_per_unit(x)
+
+
+class TrialFinger:
+    """The finger at one z of a problem, for its forward passes.
+
+    A fit evaluates hundreds of trial geometries: the compiled batch FK
+    (:func:`~spfinger.kinematics.compiled.batch_fk`) takes the parameter vector as it is,
+    so where there is one the numpy model is built only when a pass needs it (a pose a
+    loop cannot close: the model names the loop, or holds the pose at its dead centre).
+
+    Raises
+    ------
+    CalibrationError
+        If the loops cannot close at the motor offsets (the numpy model's message).
+    """
+
+    def __init__(self, problem: CalibrationProblem, z: np.ndarray) -> None:
+        self._problem, self._z = problem, z
+        #: the 51-entry parameter vector at z
+        self.p = problem.p0.copy()
+        self.p[problem.free_idx] += z[: problem.free_idx.size]
+        self._fast = problem._batch()
+        self._model: FingerModel | None = None
+        home = self.p[_O_INDEX : _O_INDEX + 3]
+        if self._fast is None or not np.all(np.isfinite(self._fast.tips(self.p, home))):
+            self._model = problem.model_at(z)
+
+    @property
+    def model(self) -> FingerModel:
+        """The numpy model of this finger (built on first use)."""
+        if self._model is None:
+            self._model = self._problem.model_at(self._z)
+        return self._model
+
+    def forward(self, motors: np.ndarray, *, param_cols: np.ndarray | None = None,
+                motor_jacobian: bool = False, on_fail: EvalOnFail = "raise"
+                ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+        """Fingertips and Jacobians at motor positions (n, 3).
+
+        Parameters
+        ----------
+        param_cols : int array, optional
+            The parameters (indices into the 51) whose ``∂X/∂p`` columns to return.
+        motor_jacobian : bool
+            Also return ``∂X/∂M``.
+        on_fail : {"raise", "mask", "clamp"}
+            As :meth:`FingerModel.evaluate`.
+
+        Returns
+        -------
+        tip : (n, 3) mm (NaN rows where ``"mask"`` left a pose out).
+        d_tip_d_params : (n, 3, len(param_cols)) or None.
+        d_tip_d_motors : (n, 3, 3) or None.
+        """
+        fast = self._fast
+        if fast is not None:
+            if param_cols is None and not motor_jacobian:
+                tip = fast.tips(self.p, motors)
+                if on_fail == "mask" or np.isfinite(tip).all():
+                    return tip, None, None
+            else:
+                tip, dm, dp = fast.tips_and_jacobians(self.p, motors)
+                if np.isfinite(tip).all():
+                    return (tip, None if param_cols is None else dp[:, :, param_cols],
+                            dm if motor_jacobian else None)
+        # seed the asked parameters' tangents alone: a fit of a few pays for those
+        ev = self.model.evaluate(motors, param_jacobian=False if param_cols is None
+                                 else param_cols, motor_jacobian=motor_jacobian,
+                                 on_fail=on_fail)
+        return ev.tip, ev.d_tip_d_params, ev.d_tip_d_motors
 
 
 def default_candidates(nominal: FingerParams) -> np.ndarray:

@@ -98,15 +98,15 @@ def _held_out_jacobian(problem: CalibrationProblem, z: np.ndarray, block: Block,
     # parameters outside the model's candidates are held fixed: no share in the variance,
     # and no tangents to pay for
     seeded = np.flatnonzero(problem.candidates[problem.free_idx])
-    ev = problem.model_at(z).evaluate(M, motor_jacobian=True,
-                                      param_jacobian=problem.free_idx[seeded])
+    tip, d_tip_d_params, d_tip_d_motors = problem.finger_at(z).forward(
+        M, param_cols=problem.free_idx[seeded], motor_jacobian=True)
     x = z[block.cols]
-    dX, dx = block.model.jacobians(ev.tip, x)
+    dX, dx = block.model.jacobians(tip, x)
     Jh = np.zeros((len(motors), block.model.dim, problem.n_z))
     if seeded.size:
-        Jh[:, :, seeded] = np.matmul(dX, ev.d_tip_d_params)
+        Jh[:, :, seeded] = np.matmul(dX, d_tip_d_params)
     Jh[:, :, block.cols] = dx
-    dm = np.matmul(dX, ev.d_tip_d_motors)      # device units per motor unit
+    dm = np.matmul(dX, d_tip_d_motors)      # device units per motor unit
     if problem.backlash and side is not None:
         # M_joint = M − side·b/2: ∂/∂b_j = −side/2 · ∂/∂m_j
         Jh[:, :, problem.b_cols] = -0.5 * np.asarray(side, float)[:, None, None] * dm

@@ -1,12 +1,18 @@
-"""One-pose FK + J compiled to native code: the controller's hot path.
+"""FK and its Jacobians compiled to native code: the controller's and the fit's hot paths.
 
-The numpy model is built for batches; for one pose its per-call overhead (hundreds of small
-array operations) dominates. Here the CasADi expression of FK and J, with the parameters
-folded in as constants, is generated as C, compiled once with the system C compiler into a
-cached shared library, and called through ctypes with preallocated buffers.
+The numpy model is built for batches of many poses and any subset of tangents; its cost is
+hundreds of small array operations a call. Two paths generate the CasADi expression of the
+loops as C, compile it once with the system C compiler into a cached shared library and
+call it through ctypes:
 
-Needs a C compiler (``cc``/``gcc``, or ``$CC``). Without one, :class:`CompiledFK` raises
-:class:`CompilerUnavailable` and callers fall back to
+- :class:`CompiledFK`, one pose, ``X, ∂X/∂M`` with the parameters folded in as constants:
+  the controller's per-cycle FK + J (a few µs);
+- :class:`BatchFK`, a batch of poses with the parameters as inputs, ``X, ∂X/∂M, ∂X/∂p``
+  (every one of the 51): a calibration's residuals and Jacobian at each trial geometry,
+  one library per assembly mode.
+
+Needs a C compiler (``cc``/``gcc``, or ``$CC``). Without one (or with ``SPFINGER_COMPILE=0``)
+both raise :class:`CompilerUnavailable` and callers fall back to
 :class:`~spfinger.kinematics.model.FingerModel`.
 """
 
@@ -18,14 +24,17 @@ import os
 import shutil
 import subprocess
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
 from spfinger.kinematics.errors import LoopClosureError, SpfingerError
 from spfinger.kinematics.model import FingerModel
+from spfinger.kinematics.params import N_PARAMS
 
-__all__ = ["CompiledFK", "CompilerUnavailable", "c_compiler", "generate_c"]
+__all__ = ["BatchFK", "CompiledFK", "CompilerUnavailable", "batch_fk", "c_compiler",
+           "generate_c"]
 
 
 class CompilerUnavailable(SpfingerError, RuntimeError):
@@ -73,6 +82,48 @@ def _cache_dir() -> Path:
     return path
 
 
+def _library(stem: str, source: Callable[[], str]) -> ctypes.PyDLL:
+    """The shared library ``stem`` from the cache, compiled from ``source()`` first if it
+    is not there (``source`` is called only then: generating C needs CasADi).
+
+    ``SPFINGER_COMPILE=0`` in the environment turns the compiled paths off (the numpy
+    model serves instead): a check of both paths, or a machine whose compiler misbehaves.
+    """
+    if os.environ.get("SPFINGER_COMPILE", "1").strip().lower() in ("0", "no", "off", "false"):
+        raise CompilerUnavailable("compiled paths turned off (SPFINGER_COMPILE=0)")
+    cache = _cache_dir()
+    lib = cache / f"{stem}.so"
+    if not lib.exists():
+        cc = c_compiler()
+        src = source()
+        with tempfile.TemporaryDirectory(dir=cache) as tmp:
+            c_file = Path(tmp) / "fk.c"
+            c_file.write_text(src)
+            out = Path(tmp) / "fk.so"
+            proc = subprocess.run([cc, "-O2", "-shared", "-fPIC", "-o", str(out),
+                                   str(c_file), "-lm"], capture_output=True, text=True)
+            if proc.returncode != 0:
+                raise CompilerUnavailable(
+                    f"C compiler failed: {proc.stderr.strip().splitlines()[-1:]}")
+            os.replace(out, lib)  # atomic: concurrent builders never see half a file
+    # PyDLL: the call keeps the GIL. It is a few microseconds of C; releasing and
+    # retaking the GIL around it (CDLL) doubled its cost inside an in-process CAN study
+    try:
+        return ctypes.PyDLL(str(lib))
+    except OSError as exc:  # a library another machine's compiler left in a shared cache
+        raise CompilerUnavailable(f"cannot load {lib}: {exc}") from None
+
+
+def _work_sizes(dll: ctypes.PyDLL, name: str) -> tuple[int, int, int, int]:
+    """CasADi's ``name_work``: sizes of the argument, result, integer and real work
+    arrays of the generated function ``name`` (at least 1 each)."""
+    work = getattr(dll, f"{name}_work")
+    sz = [ctypes.c_longlong() for _ in range(4)]
+    work.argtypes = [ctypes.POINTER(ctypes.c_longlong)] * 4
+    work(*[ctypes.byref(s) for s in sz])
+    return tuple(max(int(s.value), 1) for s in sz)  # type: ignore[return-value]
+
+
 class CompiledFK:
     """Compiled one-pose ``X, J = fk_jac(m)`` for a model.
 
@@ -93,33 +144,13 @@ class CompiledFK:
         name = "spfinger_fk_jac"
         src = generate_c(model, name)
         key = hashlib.sha256(src.encode()).hexdigest()[:16]
-        cache = _cache_dir()
-        lib = cache / f"fkjac_{key}.so"
-        if not lib.exists():
-            cc = c_compiler()
-            with tempfile.TemporaryDirectory(dir=cache) as tmp:
-                c_file = Path(tmp) / "fk.c"
-                c_file.write_text(src)
-                out = Path(tmp) / "fk.so"
-                proc = subprocess.run([cc, "-O2", "-shared", "-fPIC", "-o", str(out),
-                                       str(c_file), "-lm"], capture_output=True, text=True)
-                if proc.returncode != 0:
-                    raise CompilerUnavailable(
-                        f"C compiler failed: {proc.stderr.strip().splitlines()[-1:]}")
-                os.replace(out, lib)  # atomic: concurrent builders never see half a file
-        # PyDLL: the call keeps the GIL. It is a few microseconds of C; releasing and
-        # retaking the GIL around it (CDLL) doubled its cost inside an in-process CAN study
-        self._dll = ctypes.PyDLL(str(lib))
+        self._dll = _library(f"fkjac_{key}", lambda: src)
         fn = getattr(self._dll, name)
         real_p = ctypes.POINTER(ctypes.c_double)
         fn.argtypes = [ctypes.POINTER(real_p), ctypes.POINTER(real_p),
                        ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
         fn.restype = ctypes.c_int
-        work = getattr(self._dll, f"{name}_work")
-        sz = [ctypes.c_longlong() for _ in range(4)]
-        work.argtypes = [ctypes.POINTER(ctypes.c_longlong)] * 4
-        work(*[ctypes.byref(s) for s in sz])
-        n_arg, n_res, n_iw, n_w = (max(int(s.value), 1) for s in sz)
+        n_arg, n_res, n_iw, n_w = _work_sizes(self._dll, name)
         self._m = np.zeros(3)
         self._X = np.zeros(3)
         self._J = np.zeros((3, 3), order="F")  # CasADi stores matrices column-major
@@ -143,3 +174,147 @@ class CompiledFK:
             self.model.evaluate(self._m)  # raises LoopClosureError with the details
             raise LoopClosureError(0, None, self._m.copy(), float("nan"))
         return X, np.ascontiguousarray(self._J)
+
+
+# A loop over the poses of a batch around the generated one-pose functions: one ctypes
+# call a batch. CasADi writes matrices column-major, so pose i's ∂X/∂p (3×51) lands as the
+# (51, 3) block i of a C-ordered (n, 51, 3) array.
+_BATCH_C = """
+int spfinger_batch(int n, const casadi_real* M, const casadi_real* p, casadi_real* X,
+                   casadi_real* J, casadi_real* D, casadi_int* iw, casadi_real* w) {
+  const casadi_real* arg[2];
+  casadi_real* res[3];
+  int i;
+  arg[1] = p;
+  for (i = 0; i < n; ++i) {
+    arg[0] = M + 3 * i;
+    res[0] = X + 3 * i;
+    if (J) {
+      res[1] = J + 9 * i;
+      res[2] = D + 3 * NP * i;
+      if (spfinger_fk_all(arg, res, iw, w, 0)) return 1;
+    } else if (spfinger_fk_tip(arg, res, iw, w, 0)) {
+      return 1;
+    }
+  }
+  return 0;
+}
+"""
+
+
+def _batch_source(branches: tuple[int, int, int, int]) -> str:
+    import casadi as ca
+
+    from spfinger.kinematics.symbolic import fk_expressions
+
+    m = ca.SX.sym("m", 3)
+    p = ca.SX.sym("p", N_PARAMS)
+    X, _ = fk_expressions(m, p, branches)
+    opts = {"with_header": False, "casadi_real": "double", "verbose": False,
+            "with_mem": False, "main": False}
+    gen = ca.CodeGenerator("spfinger_batch.c", opts)
+    gen.add(ca.Function("spfinger_fk_tip", [m, p], [X]))
+    gen.add(ca.Function("spfinger_fk_all", [m, p],
+                        [X, ca.jacobian(X, m), ca.jacobian(X, p)]))
+    return gen.dump() + f"#define NP {N_PARAMS}\n" + _BATCH_C
+
+
+def _batch_key(branches: tuple[int, int, int, int]) -> str:
+    # what the generated code follows from, known without importing CasADi: the
+    # expressions, the parameter vector's order and the loop around them
+    h = hashlib.sha256(repr(tuple(branches)).encode() + _BATCH_C.encode())
+    here = Path(__file__).parent
+    for f in ("symbolic.py", "params.py", "compiled.py"):
+        h.update((here / f).read_bytes())
+    return h.hexdigest()[:16]
+
+
+class BatchFK:
+    """FK with ``∂X/∂M`` and ``∂X/∂p`` over a batch of poses, the parameters as inputs.
+
+    One library serves every geometry of an assembly mode, so a fit compiles nothing
+    while it steps: the first use on a machine compiles it (about 2 s), later ones load it
+    from the cache. Use :func:`batch_fk`, which keeps one instance per mode.
+
+    Parameters
+    ----------
+    branches : tuple of four ±1
+        The assembly mode (``FingerModel.branches``).
+
+    Notes
+    -----
+    Rows where a loop cannot close come back NaN (the loops' ``acos`` out of its domain);
+    the numpy model says which loop and by how much, and holds such poses at their dead
+    centre for a fit stepping through them.
+    """
+
+    def __init__(self, branches: tuple[int, int, int, int]) -> None:
+        self.branches = tuple(int(b) for b in branches)
+        self._dll = _library(f"fkbatch_{_batch_key(self.branches)}",
+                             lambda: _batch_source(self.branches))
+        n_iw = max(_work_sizes(self._dll, n)[2] for n in ("spfinger_fk_tip", "spfinger_fk_all"))
+        n_w = max(_work_sizes(self._dll, n)[3] for n in ("spfinger_fk_tip", "spfinger_fk_all"))
+        self._iw = (ctypes.c_longlong * n_iw)()
+        self._w = (ctypes.c_double * n_w)()
+        fn = self._dll.spfinger_batch
+        fn.argtypes = [ctypes.c_int] + [ctypes.c_void_p] * 7
+        fn.restype = ctypes.c_int
+        self._fn = fn
+
+    def _run(self, p: np.ndarray, motors: np.ndarray, jacobians: bool
+             ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+        M = np.ascontiguousarray(motors, dtype=float).reshape(-1, 3)
+        pv = np.ascontiguousarray(p, dtype=float)
+        if pv.shape != (N_PARAMS,):
+            raise ValueError(f"parameter vector of shape {pv.shape}, expected ({N_PARAMS},)")
+        n = M.shape[0]
+        X = np.empty((n, 3))
+        J = np.empty((n, 3, 3)) if jacobians else None
+        D = np.empty((n, N_PARAMS, 3)) if jacobians else None
+        status = self._fn(n, M.ctypes.data, pv.ctypes.data, X.ctypes.data,
+                          None if J is None else J.ctypes.data,
+                          None if D is None else D.ctypes.data,
+                          ctypes.addressof(self._iw), ctypes.addressof(self._w))
+        if status:  # pragma: no cover - generated SX code has no failing branch
+            raise RuntimeError("the compiled FK failed")
+        if J is None or D is None:
+            return X, None, None
+        return X, J.transpose(0, 2, 1), D.transpose(0, 2, 1)
+
+    def tips(self, p: np.ndarray, motors: np.ndarray) -> np.ndarray:
+        """Fingertips (n, 3) mm of motor triples (n, 3) for parameter vector p (51,);
+        NaN rows where a loop does not close."""
+        return self._run(p, motors, False)[0]
+
+    def tips_and_jacobians(self, p: np.ndarray, motors: np.ndarray
+                           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Fingertips (n, 3) mm, ``∂X/∂M`` (n, 3, 3) and ``∂X/∂p`` (n, 3, 51) (views on
+        column-major blocks); NaN rows where a loop does not close."""
+        X, J, D = self._run(p, motors, True)
+        assert J is not None and D is not None
+        return X, J, D
+
+
+_BATCH: dict[tuple[int, ...], BatchFK | CompilerUnavailable] = {}
+
+
+def batch_fk(branches: tuple[int, int, int, int]) -> BatchFK:
+    """The process's :class:`BatchFK` for an assembly mode (built on first use).
+
+    Raises
+    ------
+    CompilerUnavailable
+        No compiler, or the compiled paths turned off; remembered, so a process without a
+        compiler tries once.
+    """
+    key = tuple(int(b) for b in branches)
+    got = _BATCH.get(key)
+    if got is None:
+        try:
+            got = BatchFK(key)  # type: ignore[arg-type]
+        except CompilerUnavailable as exc:
+            got = exc
+        _BATCH[key] = got
+    if isinstance(got, CompilerUnavailable):
+        raise got
+    return got
