@@ -36,7 +36,7 @@ from spfinger.calib.errors import IdentifiabilityError
 from spfinger.calib.identifiability import Identifiability, analyse, choose
 from spfinger.calib.measurement import Rigid
 from spfinger.calib.noise import NoiseModel, estimate_noise, outlier_text
-from spfinger.calib.priors import Priors
+from spfinger.calib.priors import PARAMETER_GROUPS, Priors
 from spfinger.calib.problem import CalibrationProblem, default_candidates
 from spfinger.calib.solve import (
     BOUND_SIGMAS,
@@ -209,8 +209,11 @@ def calibrate(datasets: list[Dataset], nominal: FingerParams,
         tilted = problem.with_candidates(axes.staged.problem.candidates)
         st = _noise_and_identify(tilted, datasets, opts, axes.staged.problem.free)
     noise, ident, problem, fit = st.noise, st.ident, st.problem, st.fit
-    prior_scale, contradicted = st.prior_scale, st.contradicted
-    notes = [_widened_text(contradicted, prior_scale)] if contradicted else []
+    contradicted = st.contradicted
+    # what the stages widened, read off the priors the final fit used
+    widened = _widening(priors, problem.priors)
+    prior_scale = max(widened.values(), default=1.0)
+    notes = [_widened_text(contradicted, widened)] if contradicted else []
     for w in (*noise.warnings, *notes, *fit.warnings):
         _say(opts, f"      warning: {w}")
     unc = estimate_uncertainty(problem, fit.z, use_given_sigma=opts.use_given_sigma)
@@ -257,7 +260,8 @@ def calibrate(datasets: list[Dataset], nominal: FingerParams,
                 "data_rms_sigma": fit.data_rms_sigma, "loss": opts.loss,
                 "prior": opts.use_prior, "outliers": fit.outliers,
                 "warnings": [*noise.warnings, *notes, *fit.warnings],
-                "prior_scale": prior_scale, "prior_contradicted": list(contradicted),
+                "prior_scale": prior_scale, "prior_widened": widened,
+                "prior_contradicted": list(contradicted),
                 "noise_ratio": unc.noise_ratio, "dof": unc.dof},
         "train": train,
         "crossval": cv,
@@ -500,12 +504,25 @@ def _axes_text(axes: AxisDecision) -> str:
     return ("tilted" if axes.tilted else "as drawn") + f": {axes.note}{bf}"
 
 
-def _widened_text(names: tuple[str, ...], scale: float) -> str:
+def _widening(given: Priors, used: Priors) -> dict[str, float]:
+    """Per parameter group, how far the tolerances the fit used exceed the given ones
+    (the groups widened only)."""
+    f = used.sigma / given.sigma
+    out = {}
+    for group, members in PARAMETER_GROUPS.items():
+        k = max(float(f[PARAM_NAMES.index(n)]) for n in members)
+        if k > 1.0 + 1e-9:
+            out[group] = k
+    return out
+
+
+def _widened_text(names: tuple[str, ...], widened: dict[str, float]) -> str:
     head = (f"the estimate of {len(names)} parameter(s) lies more than "
             f"{PRIOR_CONTRADICTED:g} tolerances from nominal ({', '.join(names[:8])}"
             f"{' …' if len(names) > 8 else ''}): ")
-    if scale > 1:
-        return head + (f"the tolerances were widened ×{scale:g}, which the data "
+    if widened:
+        groups = ", ".join(f"{g} ×{k:g}" for g, k in widened.items())
+        return head + (f"the tolerances were widened ({groups}), which the data "
                        "support better; the nominal is far from this finger")
     return head + "wider tolerances fit no better, so they were kept"
 

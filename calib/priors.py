@@ -97,6 +97,13 @@ class Priors:
         """Every tolerance ×k (the covariance ×k²)."""
         return Priors(self.sigma * k, None if self.cov is None else self.cov * k * k)
 
+    def scaled_at(self, idx: np.ndarray, k: float) -> Priors:
+        """The tolerances of the parameters ``idx`` ×k, the rest as they are (a full
+        covariance's rows and columns of ``idx`` scaled alike: correlations kept)."""
+        f = np.ones_like(self.sigma)
+        f[np.asarray(idx, dtype=int)] = k
+        return Priors(self.sigma * f, None if self.cov is None else self.cov * np.outer(f, f))
+
     def with_sigma(self, sigma: dict[int, float]) -> Priors:
         """These parameters (index → σ) independent of the rest with the given σ."""
         s = self.sigma.copy()

@@ -195,6 +195,8 @@ class StagedFit:
     prior_scale: float = 1.0
     #: parameters whose estimate contradicted the given prior (> PRIOR_CONTRADICTED σ)
     contradicted: tuple[str, ...] = ()
+    #: the groups whose tolerances were widened and by what factor (prior_scale: the most)
+    widened: tuple[tuple[str, float], ...] = ()
 
 
 def identify_staged(problem: CalibrationProblem, z0: np.ndarray | None = None, *,
@@ -210,10 +212,14 @@ def identify_staged(problem: CalibrationProblem, z0: np.ndarray | None = None, *
     2. Every free parameter from there.
     3. When the result puts a parameter more than ``PRIOR_CONTRADICTED`` of its prior σ
        from nominal, the tolerances were the user's guess and the data say otherwise: the
-       priors are widened together ×``WIDEN_FACTOR`` (one scale for all, since the
-       parameters that compensate a far-off rod sit well inside their own tolerance) as
-       long as the Laplace evidence of the fit rises, at most ``MAX_WIDENINGS`` times.
-       A finger that matches its tolerances keeps them: the evidence falls.
+       tolerances of the groups (:data:`~spfinger.calib.priors.PARAMETER_GROUPS`: rods,
+       offsets, palm, joints, ...) holding such a parameter are widened ×``WIDEN_FACTOR``,
+       one group at a time, most contradicted first, each kept while the Laplace evidence
+       of the fit rises, at most ``MAX_WIDENINGS`` times a group. Per group, because a
+       drawing with every rod off must free the rods without loosening the palm and joint
+       coordinates that merely compensated them (widening all together stopped where
+       their Occam factor outweighed the rods', leaving the rods pulled towards the
+       drawing). A finger that matches its tolerances keeps them: the evidence falls.
 
     ``final=False`` makes the result an intermediate one (a round of the noise stage): a
     measured pose may be left unclosed, for the caller to judge.
@@ -236,26 +242,12 @@ def identify_staged(problem: CalibrationProblem, z0: np.ndarray | None = None, *
     fit = _fit_past_locks(problem, z0, loss=loss, f_scale=f_scale, progress=progress)
     q = problem.free_idx.size
     s = problem.priors.sigma[problem.free_idx]
-    far = np.flatnonzero(np.abs(fit.z[:q]) > PRIOR_CONTRADICTED * s)
+    excess = np.abs(fit.z[:q]) / s
+    far = np.flatnonzero(excess > PRIOR_CONTRADICTED)
     best = StagedFit(problem, fit, 1.0,
                      tuple(PARAM_NAMES[problem.free_idx[j]] for j in far))
     if far.size and problem.use_prior:
-        best_e = log_evidence(problem, fit.z)
-        for k in range(1, MAX_WIDENINGS + 1):
-            scale = WIDEN_FACTOR**k
-            wide = problem.with_datasets(
-                [b.dataset for b in problem.blocks],
-                priors=problem.priors.scaled(scale))
-            try:
-                fw = _fit_past_locks(wide, best.fit.z, loss=loss, f_scale=f_scale,
-                                     progress=progress)
-            except CalibrationError:
-                break
-            e = log_evidence(wide, fw.z)
-            if e <= best_e:
-                break
-            best, best_e = dataclasses.replace(best, problem=wide, fit=fw,
-                                               prior_scale=scale), e
+        best = _widen_by_group(best, excess, loss=loss, f_scale=f_scale, progress=progress)
     # the last word: every measured pose closes, the motor box is checked, bounds reported
     best = dataclasses.replace(best, fit=identify(best.problem, best.fit.z, loss=loss,
                                                   f_scale=f_scale, max_rms_sigma=None,
@@ -265,6 +257,49 @@ def identify_staged(problem: CalibrationProblem, z0: np.ndarray | None = None, *
         raise CalibrationError(f"the fit diverged: data residual RMS {rms:.1f} σ after "
                                f"{best.fit.nfev} evaluations (wrong units, wrong nominal, or "
                                "data from another finger?)")
+    return best
+
+
+def _widen_by_group(best: StagedFit, excess: np.ndarray, **options: Any) -> StagedFit:
+    """Step 3 of :func:`identify_staged`: the contradicted groups' tolerances widened one
+    group at a time while the evidence rises. ``excess``: each free parameter's distance
+    from nominal in its prior σ."""
+    from spfinger.calib.priors import PARAMETER_GROUPS
+    from spfinger.kinematics.params import PARAM_NAMES
+
+    problem = best.problem
+    names = [PARAM_NAMES[i] for i in problem.free_idx]
+    worst: dict[str, float] = {}
+    for name, x in zip(names, excess, strict=True):
+        group = next((g for g, members in PARAMETER_GROUPS.items() if name in members), name)
+        if x > PRIOR_CONTRADICTED:
+            worst[group] = max(worst.get(group, 0.0), float(x))
+    order = sorted(worst, key=lambda g: -worst[g])
+    factor = dict.fromkeys(order, 1.0)
+    best_e = log_evidence(problem, best.fit.z)
+    datasets = [b.dataset for b in problem.blocks]
+    changed = True
+    while changed:
+        changed = False
+        for group in order:
+            if factor[group] >= WIDEN_FACTOR**MAX_WIDENINGS:
+                continue
+            members = PARAMETER_GROUPS.get(group, (group,))
+            idx = [PARAM_NAMES.index(n) for n in members]
+            wide = problem.with_datasets(
+                datasets, priors=best.problem.priors.scaled_at(idx, WIDEN_FACTOR))
+            try:
+                fw = _fit_past_locks(wide, best.fit.z, **options)
+            except CalibrationError:
+                continue
+            e = log_evidence(wide, fw.z)
+            if e > best_e:
+                factor[group] *= WIDEN_FACTOR
+                widened = tuple((g, f) for g, f in factor.items() if f > 1.0)
+                best, best_e = dataclasses.replace(
+                    best, problem=wide, fit=fw, prior_scale=max(f for _, f in widened),
+                    widened=widened), e
+                changed = True
     return best
 
 
