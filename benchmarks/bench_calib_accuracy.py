@@ -153,6 +153,7 @@ def real_rows(seeds: int) -> None:
           "σ 0.1 mm, ideal drives; held-out RMS against the true points (300 poses)")
     no_sigma, floor, out5, out15, far, t0 = [], [], [], [], [], time.perf_counter()
     oracle: dict[float, list[float]] = {0.05: [], 0.15: []}
+    lost: dict[float, list[float]] = {0.05: [], 0.15: []}
     found: dict[float, int] = {0.05: 0, 0.15: 0}
     fails = {"far": 0}
     for t in truths:
@@ -161,7 +162,9 @@ def real_rows(seeds: int) -> None:
         no_sigma.append(_heldout(_fit(_set(t, 60, 1)), t) / ref)
         floor.append(ref / crb_floor(given.problem, given.fit.z, given.problem.blocks[0],
                                      _set(t, 300, 2).motors)[0])
-        plain = _heldout(_fit(_set(t, 60, 1)), t)
+        plain_fit = _fit(_set(t, 60, 1))
+        plain = _heldout(plain_fit, t)
+        held_motors = _set(t, 300, 2).motors
         for frac, bucket in ((0.05, out5), (0.15, out15)):
             ds = _set(t, 60, 1)
             rng = np.random.default_rng(int(frac * 100))
@@ -173,9 +176,14 @@ def real_rows(seeds: int) -> None:
             res = _fit(dataclasses.replace(ds, points=P))
             err = _heldout(res, t)
             bucket.append(err / plain)
-            # the best any estimator can do: the fit on the good points alone
-            oracle[frac].append(err / _heldout(_fit(ds.subset(
-                np.setdiff1d(np.arange(60), bad))), t))
+            # the best any estimator can do: the fit on the good points alone; and what
+            # the corrupted rows' information was worth, in Cramér–Rao floors
+            good = _fit(ds.subset(np.setdiff1d(np.arange(60), bad)))
+            oracle[frac].append(err / _heldout(good, t))
+            lost[frac].append(
+                crb_floor(good.problem, good.fit.z, good.problem.blocks[0], held_motors)[0]
+                / crb_floor(plain_fit.problem, plain_fit.fit.z, plain_fit.problem.blocks[0],
+                            held_motors)[0])
             found[frac] += sorted(o["row"] - 1 for o in res.summary["noise"]["outliers"]) \
                 == sorted(bad.tolist())
         try:
@@ -191,6 +199,8 @@ def real_rows(seeds: int) -> None:
         _stats(f"{frac:.0%} outliers vs the fit on the good points alone (1.05×)",
                oracle[frac], 0, 1.05)
         print(f"  {'':54s} outlier rows listed exactly: {found[frac]}/{len(truths)}")
+        _stats(f"{frac:.0%}: CR floor of the good points vs of all 60 (1.3×)", lost[frac], 0,
+               1.3)
     _stats("nominal rods ±2 mm, zeros ±5° vs close nominal (1.2×)", far, fails["far"], 1.2)
     # re-zero: a calibration, the zeros moved (o1 +2°, o2 +0.3 mm, o3 −0.4 mm), ten poses
     # designed for the refit, against a fresh 60-pose calibration of the moved finger

@@ -6,6 +6,9 @@ Each figure is printed beside the baseline it beats, measured in the same proces
 - batch FK: numpy model, poses/s;
 - batch FK + J + ∂X/∂p (forward-mode tangents) vs central differences over the 51
   parameters and 3 motors (108 extra batch FK passes);
+- a fit's batch (60 poses, FK + J + ∂X/∂p of all 51 parameters at a new geometry each
+  call): the compiled batch path (parameters as inputs) vs the numpy model with the 41
+  tangents a drawn finger's fit seeds;
 - one-pose IK: plain floats vs the batched model on one point vs scipy's fsolve on the
   same loops.
 Medians of repeated runs are quoted (these machines are noisy).
@@ -26,7 +29,7 @@ import numpy as np
 from _machine import describe
 
 from spfinger.kinematics import FingerModel, nominal_params
-from spfinger.kinematics.compiled import CompiledFK, CompilerUnavailable
+from spfinger.kinematics.compiled import CompiledFK, CompilerUnavailable, batch_fk
 from spfinger.kinematics.params import TILT_INDEX
 
 
@@ -115,11 +118,30 @@ def run(model: FingerModel) -> None:
     print(f"  forward-mode tangents           {n2 / t_full / 1e3:8.1f} k poses/s")
     print(f"  central differences             {n2 / t_fdf / 1e3:8.1f} k poses/s   "
           f"ratio {t_fdf / t_full:6.1f}x")
+    fit_batch(model, M[:60])
     t_ik = median_time(lambda: model.joints_from_tip(model.tip_from_motors(M[:50_000])),
                        repeat=3)
     print("batch IK (X2Q, incl. the FK making the points), n = 50000")
     print(f"  safeguarded Newton + polish     {50_000 / t_ik / 1e3:8.1f} k points/s")
     one_pose_ik(model, M[:200])
+
+
+def fit_batch(model: FingerModel, M: np.ndarray) -> None:
+    """What a calibration's residual Jacobian costs at each trial geometry."""
+    M = M[model.evaluate(M, on_fail="mask").failed_loop == 0]
+    seeded = np.arange(TILT_INDEX)         # a drawn finger's fit: no tilt tangents
+    t_np = median_time(lambda: model.evaluate(M, motor_jacobian=True, param_jacobian=seeded,
+                                              on_fail="clamp"), number=50)
+    print(f"a fit's batch: FK + J + dX/dp at {len(M)} poses")
+    try:
+        fast = batch_fk(model.branches)
+    except CompilerUnavailable as exc:
+        print(f"  compiled: unavailable ({exc})")
+        return
+    t_c = median_time(lambda: fast.tips_and_jacobians(model.p, M), number=200)
+    print(f"  compiled batch, all 51 columns  {t_c * 1e3:8.3f} ms")
+    print(f"  numpy model, {seeded.size} columns         {t_np * 1e3:8.3f} ms   "
+          f"ratio {t_np / t_c:6.1f}x")
 
 
 def one_pose_ik(model: FingerModel, M: np.ndarray) -> None:
