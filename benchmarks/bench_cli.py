@@ -4,6 +4,9 @@ Each command runs as a fresh process (what a user waits for), ``--repeats`` time
 (default 5), interleaved with its baseline so that both see the same load; the medians and
 their ratio are printed. Baselines: ``python -c "import numpy, scipy.optimize"`` (what any
 SciPy-based calibration pays before it starts) and ``python -c "pass"`` (the interpreter).
+spfinger's modules are compiled to bytecode first, as pip does when it installs a wheel
+(numpy's and scipy's are, by their install): a checkout run with ``PYTHONDONTWRITEBYTECODE``
+set would otherwise compile every spfinger module from source on every run.
 
     python benchmarks/bench_cli.py [--repeats 5]
 """
@@ -38,10 +41,21 @@ def _time(cmd: list[str], cwd: Path) -> float:
     return dt
 
 
+def _compile_bytecode() -> None:
+    import compileall
+    import importlib
+
+    for name in ("spfinger", "spfinger.commands", "spfinger.kinematics", "spfinger.calib",
+                 "spfinger.planners", "spfinger.drivers", "spfinger.sim"):
+        for folder in importlib.import_module(name).__path__:
+            compileall.compile_dir(folder, maxlevels=0, quiet=1)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=5, help="runs of each command (default 5)")
     args = ap.parse_args()
+    _compile_bytecode()
     work = Path(tempfile.mkdtemp(prefix="bench-cli-"))
     (work / "m.csv").write_text("m1,m2,m3\n0.1,-5,-3\n-0.2,-10,-6\n")
     subprocess.run(_spfinger("params", "nominal", "--out", "p.json"), cwd=work, check=True,
