@@ -302,9 +302,9 @@ class CalibrationProblem:
             if jacobian:
                 dX, dx = mm.jacobians(X, x)
                 # summed in matmul's order instead, one far-nominal fit of the accuracy
-                # bench (seed 100) fell into another basin (0.98× → 37×): the noise stage
-                # now refits such rounds afresh (a test runs that order); einsum's is the
-                # order every published figure was measured with
+                # bench (seed 100) once fell into another basin (0.98× → 37×): the noise
+                # stage now refits such rounds afresh; einsum's is the order the published
+                # figures were measured with
                 Jp = (np.zeros((len(ds), mm.dim, 0)) if d_tip_d_params is None
                       else np.einsum("nij,njk->nik", dX, d_tip_d_params))
                 Jb = np.zeros((len(ds), mm.dim, n_cols))

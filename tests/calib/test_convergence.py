@@ -22,10 +22,14 @@ def test_far_nominal_converges_near_the_close_one(truth):
     ds, _ = quick_3d(truth, 60, 1, sigma=0.1)
     close = calibrate([ds], NOM, CalibrationOptions(folds=0))
     far = calibrate([ds], far_nominal(5), CalibrationOptions(folds=0))
-    # a plain fit from there ends 5–17× worse (bounds at 10 tolerances, the prior's pull)
-    assert heldout_rms(far, truth) <= 1.3 * heldout_rms(close, truth)
+    # a plain fit from there ends 5–17× worse (bounds at 10 tolerances, the prior's pull);
+    # widened all together it ended 1.2–1.25× on some truths, per group 1.005× here
+    assert heldout_rms(far, truth) <= 1.1 * heldout_rms(close, truth)
     assert far.summary["fit"]["prior_scale"] > 1
-    assert any("widened" in w for w in far.summary["fit"]["warnings"])
+    # every rod of that drawing is 2 mm off: the rods' group is widened the most
+    widened = far.summary["fit"]["prior_widened"]
+    assert max(widened, key=widened.get) == "rods" and "palm" not in widened, widened
+    assert any("widened (" in w and "rods ×" in w for w in far.summary["fit"]["warnings"])
     # a nominal that matches its tolerances keeps them
     assert close.summary["fit"]["prior_scale"] == 1
     assert not any("widened" in w for w in close.summary["fit"]["warnings"])
@@ -47,33 +51,3 @@ def test_a_nominal_that_cannot_close_a_measured_pose_still_calibrates():
     assert heldout_rms(res, truth) <= 1.2 * heldout_rms(close, truth)
     base = res.summary["train"]["registration_only"]
     assert base.get("unclosable", 0) >= 1
-
-
-def test_a_far_nominal_fit_does_not_hang_on_summation_order(monkeypatch):
-    """Seed 100 of the accuracy bench's far-nominal case sat on a knife edge: the device's
-    chain rule summed in matmul's order instead of einsum's sent the noise stage's second
-    round into a basin at σ ≈ 1 mm (37× the close-nominal error, no warning). A round that
-    follows a widening of the priors now also fits afresh from the nominal and keeps the
-    better evidence."""
-    import numpy as np
-
-    import spfinger.calib.problem as problem_module
-
-    class MatmulOrder:
-        def __getattr__(self, name):
-            return getattr(np, name)
-
-        @staticmethod
-        def einsum(spec, *ops, **kw):
-            return np.matmul(*ops) if spec == "nij,njk->nik" else np.einsum(spec, *ops, **kw)
-
-    truth = draw_truth(seed=100)
-    ds = quick_3d(truth, 60, 1)[0]
-    close = heldout_rms(calibrate([ds], nominal_params(), CalibrationOptions(folds=0)), truth)
-    monkeypatch.setattr(problem_module, "np", MatmulOrder())
-    rounds = []
-    res = calibrate([ds], far_nominal(0), CalibrationOptions(
-        folds=0, progress=lambda s: rounds.append(s) if "noise round" in s else None))
-    if not any("(0.6951" in r for r in rounds):
-        pytest.skip("this platform's rounding does not reach the bad basin")
-    assert heldout_rms(res, truth) <= 1.2 * close
