@@ -507,7 +507,8 @@ def _axes_text(axes: AxisDecision) -> str:
 def _widening(given: Priors, used: Priors) -> dict[str, float]:
     """Per parameter group, how far the tolerances the fit used exceed the given ones
     (the groups widened only)."""
-    f = used.sigma / given.sigma
+    f = np.divide(used.sigma, given.sigma, out=np.ones_like(used.sigma),
+                  where=given.sigma > 0)
     out = {}
     for group, members in PARAMETER_GROUPS.items():
         k = max(float(f[PARAM_NAMES.index(n)]) for n in members)

@@ -93,10 +93,6 @@ class Priors:
     sigma: np.ndarray
     cov: np.ndarray | None = None
 
-    def scaled(self, k: float) -> Priors:
-        """Every tolerance ×k (the covariance ×k²)."""
-        return Priors(self.sigma * k, None if self.cov is None else self.cov * k * k)
-
     def scaled_at(self, idx: np.ndarray, k: float) -> Priors:
         """The tolerances of the parameters ``idx`` ×k, the rest as they are (a full
         covariance's rows and columns of ``idx`` scaled alike: correlations kept)."""

@@ -188,15 +188,14 @@ def identify(problem: CalibrationProblem, z0: np.ndarray | None = None, *,
 @dataclass(frozen=True)
 class StagedFit:
     """Result of :func:`identify_staged`: the fit, the problem it solved (its priors
-    widened when the data contradicted them) and the prior scale used (1: as given)."""
+    widened when the data contradicted them) and the largest factor a group's tolerances
+    were widened by (1: as given; the problem's priors say which groups)."""
 
     problem: CalibrationProblem
     fit: Fit
     prior_scale: float = 1.0
     #: parameters whose estimate contradicted the given prior (> PRIOR_CONTRADICTED σ)
     contradicted: tuple[str, ...] = ()
-    #: the groups whose tolerances were widened and by what factor (prior_scale: the most)
-    widened: tuple[tuple[str, float], ...] = ()
 
 
 def identify_staged(problem: CalibrationProblem, z0: np.ndarray | None = None, *,
@@ -295,10 +294,8 @@ def _widen_by_group(best: StagedFit, excess: np.ndarray, **options: Any) -> Stag
             e = log_evidence(wide, fw.z)
             if e > best_e:
                 factor[group] *= WIDEN_FACTOR
-                widened = tuple((g, f) for g, f in factor.items() if f > 1.0)
                 best, best_e = dataclasses.replace(
-                    best, problem=wide, fit=fw, prior_scale=max(f for _, f in widened),
-                    widened=widened), e
+                    best, problem=wide, fit=fw, prior_scale=max(factor.values())), e
                 changed = True
     return best
 
