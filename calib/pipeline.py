@@ -54,6 +54,7 @@ from spfinger.calib.uncertainty import (
 )
 from spfinger.calib.validate import cross_validate, fit_variants, score
 from spfinger.kinematics import FingerModel, FingerParams, Registration
+from spfinger.kinematics.compiled import batch_fk_compiles
 from spfinger.kinematics.errors import InputError
 from spfinger.kinematics.params import PARAM_NAMES, TILT_INDEX, dumps_params, param_unit
 from spfinger.kinematics.sections import Backlash, Cameras, HallError
@@ -185,6 +186,9 @@ def calibrate(datasets: list[Dataset], nominal: FingerParams,
         if d.kind == "3d":
             _check_units(d, problem.nominal_model)
     _say(opts, f"[1/6] choose: identifiability at {sum(len(d) for d in datasets)} poses")
+    if batch_fk_compiles(problem.branches):
+        _say(opts, "      compiling the fit's kinematics to C (once on this machine, a few "
+                   "seconds)")
     forced = checked = None
     if opts.free is not None:
         forced = np.isin(np.array(PARAM_NAMES), opts.free)

@@ -33,8 +33,8 @@ from spfinger.kinematics.errors import LoopClosureError, SpfingerError
 from spfinger.kinematics.model import FingerModel
 from spfinger.kinematics.params import N_PARAMS
 
-__all__ = ["BatchFK", "CompiledFK", "CompilerUnavailable", "batch_fk", "c_compiler",
-           "generate_c"]
+__all__ = ["BatchFK", "CompiledFK", "CompilerUnavailable", "batch_fk", "batch_fk_compiles",
+           "c_compiler", "generate_c"]
 
 
 class CompilerUnavailable(SpfingerError, RuntimeError):
@@ -82,6 +82,11 @@ def _cache_dir() -> Path:
     return path
 
 
+def _turned_off() -> bool:
+    return os.environ.get("SPFINGER_COMPILE", "1").strip().lower() in ("0", "no", "off",
+                                                                      "false")
+
+
 def _library(stem: str, source: Callable[[], str]) -> ctypes.PyDLL:
     """The shared library ``stem`` from the cache, compiled from ``source()`` first if it
     is not there (``source`` is called only then: generating C needs CasADi).
@@ -89,7 +94,7 @@ def _library(stem: str, source: Callable[[], str]) -> ctypes.PyDLL:
     ``SPFINGER_COMPILE=0`` in the environment turns the compiled paths off (the numpy
     model serves instead): a check of both paths, or a machine whose compiler misbehaves.
     """
-    if os.environ.get("SPFINGER_COMPILE", "1").strip().lower() in ("0", "no", "off", "false"):
+    if _turned_off():
         raise CompilerUnavailable("compiled paths turned off (SPFINGER_COMPILE=0)")
     cache = _cache_dir()
     lib = cache / f"{stem}.so"
@@ -296,6 +301,22 @@ class BatchFK:
 
 
 _BATCH: dict[tuple[int, ...], BatchFK | CompilerUnavailable] = {}
+
+
+def batch_fk_compiles(branches: tuple[int, int, int, int]) -> bool:
+    """Whether the first :func:`batch_fk` of this assembly mode will compile its library
+    (a few seconds): neither loaded in this process nor in the cache, the compiled paths
+    on and a compiler there. A caller can say so before the pause."""
+    key = tuple(int(b) for b in branches)
+    if _turned_off() or key in _BATCH:
+        return False
+    if (_cache_dir() / f"fkbatch_{_batch_key(key)}.so").exists():  # type: ignore[arg-type]
+        return False
+    try:
+        c_compiler()
+    except CompilerUnavailable:
+        return False
+    return True
 
 
 def batch_fk(branches: tuple[int, int, int, int]) -> BatchFK:

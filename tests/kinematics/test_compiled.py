@@ -87,3 +87,24 @@ def test_compiled_paths_can_be_turned_off(perturbed_model, monkeypatch):
         BatchFK(perturbed_model.branches)
     with pytest.raises(CompilerUnavailable, match="SPFINGER_COMPILE"):
         CompiledFK(perturbed_model)
+
+
+def test_a_first_use_that_will_compile_is_known_beforehand(perturbed_model, monkeypatch,
+                                                           tmp_path):
+    from spfinger.kinematics import compiled
+
+    monkeypatch.setenv("SPFINGER_CACHE", str(tmp_path))
+    monkeypatch.setattr(compiled, "_BATCH", {})
+    branches = perturbed_model.branches
+    try:
+        compiled.c_compiler()
+    except CompilerUnavailable as exc:  # pragma: no cover - machines without cc
+        pytest.skip(str(exc))
+    assert compiled.batch_fk_compiles(branches)          # an empty cache: it will
+    compiled.batch_fk(branches)
+    assert not compiled.batch_fk_compiles(branches)      # loaded in this process
+    monkeypatch.setattr(compiled, "_BATCH", {})
+    assert not compiled.batch_fk_compiles(branches)      # in the cache
+    monkeypatch.setenv("SPFINGER_CACHE", str(tmp_path / "other"))
+    monkeypatch.setenv("SPFINGER_COMPILE", "0")
+    assert not compiled.batch_fk_compiles(branches)      # turned off: nothing compiles
