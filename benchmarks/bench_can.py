@@ -11,9 +11,11 @@ its schedule instead of bursting). Medians of 3 runs of 5 s.
 Then an in-process study (one trial of each paper path, the calibrated controller = the
 truth), for each planner the repeatability command runs (path following, the paper's), on
 the bare simulator, on the CAN driver over the synchronous bus and over python-can's
-threaded virtual bus: wall time (median of 5 interleaved rounds) and the largest
-difference of the paper's metrics of the true fingertip (trajectory, path, start-end)
-against the bare simulator.
+threaded virtual bus: wall time (the bare simulator and the synchronous bus alternating
+study by study, median of 7 rounds, and the median and range of each round's ratio over
+the same studies; the virtual bus in 3 rounds of its own), and the largest difference of
+the paper's metrics of the true fingertip (trajectory, path, start-end) against the bare
+simulator.
 Run: ``python benchmarks/bench_can.py [--studies-only]``.
 """
 
@@ -83,39 +85,71 @@ def main() -> None:
               f"{med['overruns']:9.0f} {100 * med['load']:8.1f}%")
 
 
-def studies() -> None:
+def studies(rounds: int = 7) -> None:
     from spfinger.studies import PATH_NAMES, PLANE_NAMES, Backend, run_path_study
 
     truth = default_truth()
-    backends = {"bare simulator": Backend("sim"),
-                "CAN, synchronous bus": Backend("can", interface="synchronous"),
-                "CAN, virtual bus": Backend("can", interface="virtual")}
-    # the repeatability command runs both planners; each is timed on its own
+    bare, sync = Backend("sim"), Backend("can", interface="synchronous")
+
+    def one(backend: Backend, planner: str, plane: str, path: str) -> tuple[float, list]:
+        t = time.perf_counter()
+        st = run_path_study(truth, path, plane, trials=1, backend=backend, truth=truth,
+                            planner=planner)
+        return time.perf_counter() - t, [st.scores[0]["true"][key] or 0.0 for key in (
+            "traj_max_mm", "path_max_mm", "start_end_mm")]
+
+    # the repeatability command runs both planners; each is timed on its own. The bare
+    # simulator and the synchronous bus alternate study by study (each well under a
+    # second), in the order A B, then B A, so that the slow drifts of a shared machine
+    # fall on both alike; a round's ratio pairs their sums over the same six paths.
+    # python-can's virtual bus is timed in rounds of its own afterwards: its threads
+    # wind down after a study and slowed the next one (a bare study after it ran 1.4×)
+    summary = {}
     for planner in ("follow", "paper"):
-        times: dict[str, list[float]] = {k: [] for k in backends}
-        errors: dict[str, list[float]] = {k: [] for k in backends}
-        for rnd in range(5):
-            for name, backend in backends.items():
-                t = time.perf_counter()
-                errs = []
-                for plane in PLANE_NAMES:
-                    for path in PATH_NAMES:
-                        st = run_path_study(truth, path, plane, trials=1, backend=backend,
-                                            truth=truth, planner=planner)
-                        for key in ("traj_max_mm", "path_max_mm", "start_end_mm"):
-                            errs.append(st.scores[0]["true"][key] or 0.0)
-                times[name].append(time.perf_counter() - t)
-                if rnd == 0:
-                    errors[name] = errs
-        base = statistics.median(times["bare simulator"])
-        print(f"in-process study, {planner} planner, six paper paths × 1 trial (median of 5 "
-              "rounds)")
-        for name, ts in times.items():
-            diff = max(abs(a - b) for a, b in zip(errors[name], errors["bare simulator"],
-                                                  strict=True))
-            print(f"  {name:24s} {statistics.median(ts):7.2f} s   "
-                  f"{statistics.median(ts) / base:5.2f}x   max |Δ metric| vs bare {diff:.4f} mm"
-                  "   (target ≤ 1.5x, ≤ 0.01 mm)")
+        times: dict[str, list[float]] = {"bare": [], "sync": [], "virtual": []}
+        errors: dict[str, list[float]] = {"bare": [], "sync": [], "virtual": []}
+        for rnd in range(rounds):
+            total = {"bare": 0.0, "sync": 0.0}
+            order = [("bare", bare), ("sync", sync)][:: 1 if rnd % 2 == 0 else -1]
+            for plane in PLANE_NAMES:
+                for path in PATH_NAMES:
+                    for name, backend in order:
+                        dt, errs = one(backend, planner, plane, path)
+                        total[name] += dt
+                        if rnd == 0:
+                            errors[name] += errs
+            for name, dt in total.items():
+                times[name].append(dt)
+        for rnd in range(3):
+            total_v = 0.0
+            for plane in PLANE_NAMES:
+                for path in PATH_NAMES:
+                    dt, errs = one(Backend("can", interface="virtual"), planner, plane, path)
+                    total_v += dt
+                    if rnd == 0:
+                        errors["virtual"] += errs
+            times["virtual"].append(total_v)
+        base = statistics.median(times["bare"])
+        ratios = sorted(t / b for t, b in zip(times["sync"], times["bare"], strict=True))
+        summary[planner] = (base, statistics.median(times["sync"]))
+        print(f"in-process study, {planner} planner, six paper paths × 1 trial")
+        for name, label in (("bare", "bare simulator"), ("sync", "CAN, synchronous bus"),
+                            ("virtual", "CAN, virtual bus")):
+            diff = max(abs(a - b) for a, b in zip(errors[name], errors["bare"], strict=True))
+            med = statistics.median(times[name])
+            if name == "sync":
+                spread = (f"paired ratio median {statistics.median(ratios):.2f}x "
+                          f"(range {ratios[0]:.2f}–{ratios[-1]:.2f}, {rounds} rounds)")
+            elif name == "virtual":
+                spread = f"{med / base:.2f}x the bare median (3 rounds of its own)"
+            else:
+                spread = f"median of {rounds} rounds"
+            print(f"  {label:22s} {med:6.2f} s  {spread:52s} max |Δ metric| vs bare "
+                  f"{diff:.4f} mm")
+    both = [sum(v[i] for v in summary.values()) for i in (0, 1)]
+    print(f"both planners, as the repeatability command runs them: {both[0]:.2f} s bare, "
+          f"{both[1]:.2f} s on the synchronous bus: {both[1] / both[0]:.2f}x (target ≤ 1.5x; "
+          "metrics within 0.01 mm)")
 
 
 if __name__ == "__main__":
