@@ -8,8 +8,9 @@ budget computes for that period (worst-case bit stuffing); "late" intervals are 
 periods, "overruns" cycles that started a whole period late (the driver then restarts
 its schedule instead of bursting). Medians of 3 runs of 5 s.
 
-Then an in-process study (one trial of each paper path, the calibrated controller = the
-truth), for each planner the repeatability command runs (path following, the paper's), on
+Then an in-process study (one trial of each paper path, with the nominal parameters and
+with a perfect calibration, the truth itself, as the repeatability command has them), for
+each planner the repeatability command runs (path following, the paper's), on
 the bare simulator, on the CAN driver over the synchronous bus and over python-can's
 threaded virtual bus: wall time (the bare simulator and the synchronous bus alternating
 study by study, median of 7 rounds, and the median and range of each round's ratio over
@@ -86,17 +87,24 @@ def main() -> None:
 
 
 def studies(rounds: int = 7) -> None:
+    from spfinger.kinematics import nominal_params
     from spfinger.studies import PATH_NAMES, PLANE_NAMES, Backend, run_path_study
 
     truth = default_truth()
     bare, sync = Backend("sim"), Backend("can", interface="synchronous")
+    # the controller's parameters as the repeatability command has them: the nominal
+    # file (off the simulated finger) and a perfect calibration (the truth itself)
+    controllers = (nominal_params(), truth)
 
     def one(backend: Backend, planner: str, plane: str, path: str) -> tuple[float, list]:
         t = time.perf_counter()
-        st = run_path_study(truth, path, plane, trials=1, backend=backend, truth=truth,
-                            planner=planner)
-        return time.perf_counter() - t, [st.scores[0]["true"][key] or 0.0 for key in (
-            "traj_max_mm", "path_max_mm", "start_end_mm")]
+        errs = []
+        for params in controllers:
+            st = run_path_study(params, path, plane, trials=1, backend=backend, truth=truth,
+                                planner=planner)
+            errs += [st.scores[0]["true"][key] or 0.0 for key in (
+                "traj_max_mm", "path_max_mm", "start_end_mm")]
+        return time.perf_counter() - t, errs
 
     # the repeatability command runs both planners; each is timed on its own. The bare
     # simulator and the synchronous bus alternate study by study (each well under a
@@ -132,7 +140,8 @@ def studies(rounds: int = 7) -> None:
         base = statistics.median(times["bare"])
         ratios = sorted(t / b for t, b in zip(times["sync"], times["bare"], strict=True))
         summary[planner] = (base, statistics.median(times["sync"]))
-        print(f"in-process study, {planner} planner, six paper paths × 1 trial")
+        print(f"in-process study, {planner} planner, six paper paths × 1 trial, the nominal "
+              "and the true parameters")
         for name, label in (("bare", "bare simulator"), ("sync", "CAN, synchronous bus"),
                             ("virtual", "CAN, virtual bus")):
             diff = max(abs(a - b) for a, b in zip(errors[name], errors["bare"], strict=True))
