@@ -51,3 +51,33 @@ def test_a_nominal_that_cannot_close_a_measured_pose_still_calibrates():
     assert heldout_rms(res, truth) <= 1.2 * heldout_rms(close, truth)
     base = res.summary["train"]["registration_only"]
     assert base.get("unclosable", 0) >= 1
+
+
+@pytest.mark.parametrize("far", [True, False])
+def test_a_round_after_a_widening_also_fits_afresh_and_keeps_the_better(truth, far,
+                                                                         monkeypatch):
+    """The noise stage's later rounds start where the last one ended; after a round that
+    widened the priors (the nominal far off) such a warm start once held a basin the
+    first round had chosen on a σ it did not know yet (37× the close-nominal error): those
+    rounds also fit afresh from the nominal and keep the better evidence. A round after
+    one that kept the tolerances does not pay for that."""
+    from spfinger.calib.pipeline import _RowFitter
+    from spfinger.calib.problem import CalibrationProblem
+    from spfinger.calib.solve import log_evidence
+
+    ds, _ = quick_3d(truth, 60, 1, sigma=0.1)
+    nominal = far_nominal(5) if far else NOM
+    rows = _RowFitter(CalibrationProblem(nominal, [ds]), CalibrationOptions(folds=0), None)
+    first = rows.fit([ds], None)
+    assert (rows.scale > 1) == far
+    fresh_fits = []
+    fresh = rows._fresh
+    monkeypatch.setattr(rows, "_fresh", lambda *a: fresh_fits.append(fresh(*a)) or
+                        fresh_fits[-1])
+    kept = rows.fit([ds], first)
+    assert len(fresh_fits) == (1 if far else 0)
+    if far:
+        # the kept fit is the one with the better evidence of the two
+        warm_e = log_evidence(*kept, profile_noise=True)
+        fresh_e = log_evidence(*fresh_fits[0], profile_noise=True)
+        assert warm_e >= fresh_e or kept is fresh_fits[0]
