@@ -111,7 +111,8 @@ def studies(rounds: int = 7) -> None:
     # second), in the order A B, then B A, so that the slow drifts of a shared machine
     # fall on both alike; a round's ratio pairs their sums over the same six paths.
     # python-can's virtual bus is timed in rounds of its own afterwards: its threads
-    # wind down after a study and slowed the next one (a bare study after it ran 1.4×)
+    # wind down after a study (bare studies interleaved with it took 1.4× as long as without,
+    # in one comparison)
     summary = {}
     for planner in ("follow", "paper"):
         times: dict[str, list[float]] = {"bare": [], "sync": [], "virtual": []}
