@@ -294,7 +294,6 @@ class _Fitted:
     ident: Identifiability
     problem: CalibrationProblem
     fit: Fit
-    prior_scale: float
     contradicted: tuple[str, ...]
 
 
@@ -346,8 +345,8 @@ def _noise_and_identify(problem: CalibrationProblem, datasets: list[Dataset],
     _say(opts, f"      converged in {fit.nfev} evaluations, {fit.seconds:.2f} s; data RMS "
                f"{fit.data_rms_sigma:.3f} σ")
     # the rounds' priors were widened from the given ones; this fit started from those
-    return _Fitted(noise, ident, staged.problem, fit, rows.scale * staged.prior_scale,
-                   rows.contradicted or staged.contradicted)
+    # (how far, the caller reads off staged.problem's priors)
+    return _Fitted(noise, ident, staged.problem, fit, rows.contradicted or staged.contradicted)
 
 
 #: a fit whose noise is this large against the spread of the points explains nothing

@@ -257,8 +257,8 @@ class BatchFK:
         self.branches = tuple(int(b) for b in branches)
         self._dll = _library(f"fkbatch_{_batch_key(self.branches)}",
                              lambda: _batch_source(self.branches))
-        n_iw = max(_work_sizes(self._dll, n)[2] for n in ("spfinger_fk_tip", "spfinger_fk_all"))
-        n_w = max(_work_sizes(self._dll, n)[3] for n in ("spfinger_fk_tip", "spfinger_fk_all"))
+        sizes = [_work_sizes(self._dll, n) for n in ("spfinger_fk_tip", "spfinger_fk_all")]
+        n_iw, n_w = (max(sz[i] for sz in sizes) for i in (2, 3))
         self._iw = (ctypes.c_longlong * n_iw)()
         self._w = (ctypes.c_double * n_w)()
         fn = self._dll.spfinger_batch
