@@ -92,6 +92,7 @@ def studies(rounds: int = 7) -> None:
 
     truth = default_truth()
     bare, sync = Backend("sim"), Backend("can", interface="synchronous")
+    virtual = Backend("can", interface="virtual")
     # the controller's parameters as the repeatability command has them: the nominal
     # file (off the simulated finger) and a perfect calibration (the truth itself)
     controllers = (nominal_params(), truth)
@@ -106,6 +107,22 @@ def studies(rounds: int = 7) -> None:
                 "traj_max_mm", "path_max_mm", "start_end_mm")]
         return time.perf_counter() - t, errs
 
+    def timed_round(order: list[tuple[str, Backend]], planner: str,
+                    times: dict[str, list[float]], errors: dict[str, list[float]] | None
+                    ) -> None:
+        """One round of the six paths, the backends of ``order`` study by study: each
+        backend's sum to ``times``, its metrics to ``errors`` (when given)."""
+        total = dict.fromkeys((name for name, _ in order), 0.0)
+        for plane in PLANE_NAMES:
+            for path in PATH_NAMES:
+                for name, backend in order:
+                    dt, errs = one(backend, planner, plane, path)
+                    total[name] += dt
+                    if errors is not None:
+                        errors[name] += errs
+        for name, dt in total.items():
+            times[name].append(dt)
+
     # the repeatability command runs both planners; each is timed on its own. The bare
     # simulator and the synchronous bus alternate study by study (each well under a
     # second), in the order A B, then B A, so that the slow drifts of a shared machine
@@ -118,26 +135,10 @@ def studies(rounds: int = 7) -> None:
         times: dict[str, list[float]] = {"bare": [], "sync": [], "virtual": []}
         errors: dict[str, list[float]] = {"bare": [], "sync": [], "virtual": []}
         for rnd in range(rounds):
-            total = {"bare": 0.0, "sync": 0.0}
-            order = [("bare", bare), ("sync", sync)][:: 1 if rnd % 2 == 0 else -1]
-            for plane in PLANE_NAMES:
-                for path in PATH_NAMES:
-                    for name, backend in order:
-                        dt, errs = one(backend, planner, plane, path)
-                        total[name] += dt
-                        if rnd == 0:
-                            errors[name] += errs
-            for name, dt in total.items():
-                times[name].append(dt)
+            timed_round([("bare", bare), ("sync", sync)][:: 1 if rnd % 2 == 0 else -1],
+                        planner, times, errors if rnd == 0 else None)
         for rnd in range(3):
-            total_v = 0.0
-            for plane in PLANE_NAMES:
-                for path in PATH_NAMES:
-                    dt, errs = one(Backend("can", interface="virtual"), planner, plane, path)
-                    total_v += dt
-                    if rnd == 0:
-                        errors["virtual"] += errs
-            times["virtual"].append(total_v)
+            timed_round([("virtual", virtual)], planner, times, errors if rnd == 0 else None)
         base = statistics.median(times["bare"])
         ratios = sorted(t / b for t, b in zip(times["sync"], times["bare"], strict=True))
         summary[planner] = (base, statistics.median(times["sync"]))
