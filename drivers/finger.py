@@ -112,6 +112,7 @@ class CANFinger:
                         d.units.resolution * (1.0 + float(tau) / self._period))
                        for (lo, hi), tau, d in zip(self.limits, self.lag_s, self.drives,
                                                    strict=True)]
+        self._cpu = [float(d.units.counts_per_unit) for d in self.drives]
         self._mode: str | None = None
         self._pending: tuple[str, list[float]] | None = None
         self._last_position: list[float] | None = None
@@ -220,18 +221,17 @@ class CANFinger:
     def read_encoders(self) -> np.ndarray:
         """The motor positions (3,): the latest accepted readings, carried forward at their
         measured speed over the cycles whose reading was lost or refused."""
-        out = np.empty(3)
-        for i, d in enumerate(self.drives):
-            if self._counts[i] is None:
-                raise DriveError(f"node {d.node_id}: no position received yet (call start)")
-            out[i] = self._position(i)
-        return out
+        if None in self._counts:
+            i = self._counts.index(None)
+            raise DriveError(f"node {self.drives[i].node_id}: no position received yet "
+                             "(call start)")
+        return np.array([self._position(0), self._position(1), self._position(2)])
 
     def _position(self, i: int) -> float:
         """Axis ``i``'s position: its last accepted reading, plus its measured speed times
         the periods since (a lost TPDO or SYNC leaves the motor moving; a stale reading
         would mislead the planner and the limit guard alike)."""
-        m = self.drives[i].units.from_counts(self._counts[i])  # type: ignore[arg-type]
+        m = self._counts[i] / self._cpu[i]  # type: ignore[operator]
         missed = self._missed[i]
         return m + self._speed[i] * self._period * missed if missed else m
 
@@ -242,14 +242,16 @@ class CANFinger:
         return np.array(self._stamps)
 
     def command_positions(self, motors: Sequence[float]) -> None:
-        m = [min(max(float(x), g[0]), g[1])
-             for x, g in zip(motors, self._guard, strict=True)]
+        g0, g1, g2 = self._guard
+        m0, m1, m2 = _three(motors)
+        m = [_clip(m0, g0[0], g0[1]), _clip(m1, g1[0], g1[1]), _clip(m2, g2[0], g2[1])]
         _refuse_nan("position", m)
         self._pending = ("position", m)
 
     def command_velocities(self, velocities: Sequence[float]) -> None:
-        v = [min(max(float(x), -vm), vm)
-             for x, vm in zip(velocities, self._vmax, strict=True)]
+        v0, v1, v2 = _three(velocities)
+        s0, s1, s2 = self._vmax
+        v = [_clip(v0, -s0, s0), _clip(v1, -s1, s1), _clip(v2, -s2, s2)]
         _refuse_nan("velocity", v)
         self._last_position = None
         self._pending = ("velocity", v)       # cut at the limits every cycle (_cycle)
@@ -272,13 +274,29 @@ class CANFinger:
         if None in self._counts:
             return out
         T = self._period
+        speed, last, guard = self._speed, self._last_velocity, self._guard
+        # comparisons, not min()/max(): those builtins parse keyword arguments on every
+        # call, and this runs every cycle (each result is the one the builtins return)
         for i in range(3):
             m = self._position(i) if start is None else start[i]
-            lo, hi, tau, margin = self._guard[i]
-            w, c = self._speed[i], self._last_velocity[i]
-            room_hi = max((hi - margin - m - max(w, c, 0.0) * tau) / T, 0.0)
-            room_lo = min((lo + margin - m - min(w, c, 0.0) * tau) / T, 0.0)
-            out[i] = max(min(v[i], room_hi), room_lo)
+            lo, hi, tau, margin = guard[i]
+            w, c = speed[i], last[i]
+            up = c if c > w else w
+            if up < 0.0:
+                up = 0.0
+            down = c if c < w else w
+            if down > 0.0:
+                down = 0.0
+            room_hi = (hi - margin - m - up * tau) / T
+            room_lo = (lo + margin - m - down * tau) / T
+            x = v[i]
+            if room_hi < 0.0:
+                room_hi = 0.0
+            if room_lo > 0.0:
+                room_lo = 0.0
+            if room_hi < x:
+                x = room_hi
+            out[i] = room_lo if room_lo > x else x
         self._last_velocity = out
         return out
 
@@ -289,7 +307,7 @@ class CANFinger:
         if counts is None or last is None:
             return counts is not None
         reach = 2.0 * self._vmax[i] * self._period * (1 + self._missed[i])
-        return abs(counts - last) <= reach * self.drives[i].units.counts_per_unit + 16
+        return abs(counts - last) <= reach * self._cpu[i] + 16
 
     def stop(self) -> None:
         """Quick stop all three drives now (RPDO1, no SDO round trip)."""
@@ -363,53 +381,58 @@ class CANFinger:
                 # sent (a drive executes a jump at its own top speed)
                 ref = (self._last_position if self._last_position is not None
                        else self.read_encoders().tolist())
-                rate = [(min(max(x, r - vm * T), r + vm * T) - r) / T
+                rate = [(_clip(x, r - vm * T, r + vm * T) - r) / T
                         for x, r, vm in zip(values, ref, self._vmax, strict=True)]
                 # the drive coasts its lag's worth past a target it runs at: the target's
                 # own motion is cut as a velocity would be, from where the target is
                 cut = self._within_limits(rate, start=ref)
                 values = [r + T * u for r, u in zip(ref, cut, strict=True)]
                 self._last_position = values
-                for d, val in zip(self.drives, values, strict=True):
-                    d.send_position(d.units.to_counts(val))
+                # in counts as AxisUnits.to_counts has them (the same arithmetic)
+                for d, val, cpu in zip(self.drives, values, self._cpu, strict=True):
+                    d.send_position(int(round(val * cpu)))
             else:
                 values = self._within_limits(values)
-                for d, val in zip(self.drives, values, strict=True):
-                    d.send_velocity(d.units.to_counts(val))         # counts/s
+                for d, val, cpu in zip(self.drives, values, self._cpu, strict=True):
+                    d.send_velocity(int(round(val * cpu)))         # counts/s
         # a reading is this cycle's only if it arrived after this SYNC went out: a frame
         # that missed its own cycle and straggles in before the next SYNC is stale
         t_sent = time.perf_counter()
         self.network.send_message(SYNC_ID, b"")
         deadline = t_sent + self.response_timeout
+        seen_by, counts_by, missed_by = self._seen, self._counts, self._missed
         for i, d in enumerate(self.drives):
-            seen = self._seen[i]
+            seen = seen_by[i]
             count, arrival, counts, stamp, sw = d.last_tpdo
+            fresh = count > seen and arrival >= t_sent
             # (on an in-process synchronous bus the answer is there already)
-            if not (count > seen and arrival >= t_sent) and d.emcy is None:
+            if not fresh and d.emcy is None:
                 d.await_reading(seen, t_sent, deadline)
                 count, arrival, counts, stamp, sw = d.last_tpdo
-            fresh = count > seen and arrival >= t_sent
+                fresh = count > seen and arrival >= t_sent
             if count > seen and not fresh:
                 self.stale_total += 1
-            self._seen[i] = count
+            seen_by[i] = count
             if d.emcy is not None:
                 d.raise_if_emergency()
             if fresh and not self._plausible(i, counts):
                 fresh = False
                 self.rejected_total += 1
             if fresh:
-                if self._counts[i] is not None:
-                    self._speed[i] = (d.units.from_counts(counts - self._counts[i])
-                                      / (self._period * (1 + self._missed[i])))
-                self._counts[i] = counts
+                last = counts_by[i]
+                if last is not None:
+                    # AxisUnits.from_counts, the same arithmetic
+                    self._speed[i] = ((counts - last) / self._cpu[i]
+                                      / (self._period * (1 + missed_by[i])))
+                counts_by[i] = counts
                 self._stamps[i] = stamp
-                self._missed[i] = 0
+                missed_by[i] = 0
             else:
-                self._missed[i] += 1
+                missed_by[i] += 1
                 self.missed_total += 1
-                if self._missed[i] >= self.watchdog_cycles:
+                if missed_by[i] >= self.watchdog_cycles:
                     raise DriveSilentError(f"node {d.node_id}: no answer to SYNC for "
-                                           f"{self._missed[i]} cycles: motors stopped")
+                                           f"{missed_by[i]} cycles: motors stopped")
             if sw is not None and self.started and (sw & 0x6F) != 0x27:
                 from spfinger.drivers.od import state_of
 
@@ -418,6 +441,19 @@ class CANFinger:
         self.cycle_times.append(t_sent)
         self.cycles += 1
         return self.cycles * self._period
+
+
+def _three(values: Sequence[float]) -> tuple[float, float, float]:
+    a, b, c = values
+    return float(a), float(b), float(c)
+
+
+def _clip(x: float, lo: float, hi: float) -> float:
+    """``min(max(x, lo), hi)``, the very float those builtins return, without their
+    keyword parsing (the cycle clips six numbers a period)."""
+    if lo > x:
+        x = lo
+    return hi if hi < x else x
 
 
 def _refuse_nan(kind: str, values: list[float]) -> None:

@@ -51,19 +51,32 @@ class SynchronousBus(can.BusABC):
         # because a delivery can make this bus's own node answer, which delivers back
         self._delivering = threading.RLock()
         self._notifier: can.Notifier | None = None     # the running one reading this bus
+        # its listeners as last seen, and what to call for each (see _handlers)
+        self._listeners: list[Any] = []
+        self._calls: tuple[Any, ...] = ()
+        self._peers: tuple[SynchronousBus, ...] = ()   # the other buses on the channel
         self._open = True
         self._closed = threading.Event()
         with self._registry_lock:
-            self._channels[self._channel] = (*self._channels.get(self._channel, ()), self)
+            self._join(self._channel, (*self._channels.get(self._channel, ()), self))
+
+    @classmethod
+    def _join(cls, channel: str, buses: tuple[SynchronousBus, ...]) -> None:
+        """Set the channel's buses, and each one's peers (the registry lock held)."""
+        if buses:
+            cls._channels[channel] = buses
+        else:
+            cls._channels.pop(channel, None)
+        for bus in buses:
+            bus._peers = tuple(b for b in buses if b is not bus)
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         if not self._open:
             raise can.CanOperationError(f"{self.channel_info} is shut down")
         if not msg.timestamp:
             msg.timestamp = time.time()      # what an adapter stamps a received frame with
-        for peer in self._channels.get(self._channel, ()):
-            if peer is not self:
-                peer._deliver(msg)
+        for peer in self._peers:
+            peer._deliver(msg)
 
     def _deliver(self, msg: can.Message) -> None:
         with self._delivering:
@@ -79,11 +92,24 @@ class SynchronousBus(can.BusABC):
                 if notifier is None:
                     self._queue.put(msg)
                     return
-            for listener in tuple(notifier.listeners):
+            if notifier.listeners != self._listeners:
+                self._calls = self._handlers(notifier.listeners)
+            for call in self._calls:
                 try:
-                    listener(msg)
+                    call(msg)
                 except Exception as exc:       # as a notifier thread would: log it
-                    _log.error("listener %r failed on %s: %s", listener, msg, exc)
+                    _log.error("listener %r failed on %s: %s", call, msg, exc)
+
+    def _handlers(self, listeners: list[Any]) -> tuple[Any, ...]:
+        """What delivering a frame calls for each listener: as python-can's notifier
+        calls ``listener(msg)``, but a :class:`can.Listener` that keeps the base class's
+        ``__call__`` (which only calls ``on_message_received``) gets that method itself,
+        one Python frame less on every frame for every listener."""
+        self._listeners = list(listeners)
+        return tuple(
+            lst.on_message_received if isinstance(lst, can.Listener)
+            and type(lst).__call__ is can.Listener.__call__ else lst
+            for lst in listeners)
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
         if can.Notifier.find_instances(self):
@@ -107,9 +133,7 @@ class SynchronousBus(can.BusABC):
         self._open = False
         self._closed.set()
         with self._registry_lock:
-            rest = tuple(b for b in self._channels.get(self._channel, ()) if b is not self)
-            if rest:
-                self._channels[self._channel] = rest
-            else:
-                self._channels.pop(self._channel, None)
+            self._join(self._channel, tuple(
+                b for b in self._channels.get(self._channel, ()) if b is not self))
+        self._peers = ()
         super().shutdown()

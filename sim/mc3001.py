@@ -134,6 +134,7 @@ class SimulatedMC3001:
         self._on_armed = on_armed or (lambda: None)
         self.axis = axis
         self.units = units
+        self._cpu = float(units.counts_per_unit)   # read on every cyclic frame
         self.faults = faults or Faults()
         self.network = network
         self._lock = threading.RLock()
@@ -285,13 +286,19 @@ class SimulatedMC3001:
 
     def position_actual(self) -> int:
         """0x6064 in user units."""
-        return self._to_user(self.units.to_counts(self.axis.read()))
+        # _to_user(units.to_counts(...)) written out: every TPDO reads it
+        return int(round((int(round(self.axis.read() * self._cpu)) - self._zero)
+                         / self.factor))
 
     def statusword(self) -> int:
-        sw = STATUS.get(self.state, 0) | 0x0200                 # bit 9: remote
-        if self.state != "operation enabled":
+        state = self.state
+        sw = STATUS.get(state, 0) | 0x0200                      # bit 9: remote
+        if state != "operation enabled":
             return sw
-        if self.mode == 1:
+        mode = self.mode
+        if mode == 8 or mode == 9:
+            return sw | 0x1000                                  # following the command
+        if mode == 1:
             if self.controlword & CW.NEW_SETPOINT:
                 sw |= 0x1000                                    # set-point acknowledge
             target = self._limited(self._setpoint)
@@ -299,10 +306,8 @@ class SimulatedMC3001:
                     self._to_user(self.units.to_counts(self.axis.feedback()))
                     - target) <= _TARGET_WINDOW:
                 sw |= 0x0400                                    # target reached
-        elif self.mode == 6:
+        elif mode == 6:
             sw |= {"attained": 0x1400, "error": 0x2000}.get(self._homing, 0)
-        elif self.mode in (8, 9):
-            sw |= 0x1000                                        # following the command
         return sw
 
     _READERS: ClassVar[dict[int, Any]] = {OD.STATUSWORD: statusword,
@@ -510,16 +515,18 @@ class SimulatedMC3001:
 
     # -- PDO exchange ----------------------------------------------------------------------
     def _rpdo_handler(self, pdo: _Pdo):
+        # what every frame looks at, looked up once (the NMT slave lives as long as the node)
+        nmt, size, synchronous, lock = self.node.nmt, pdo.fmt.size, pdo.ttype <= 240, self._lock
+
         def handler(can_id: int, data: bytearray, timestamp: float) -> None:
-            if self.faults.silent or self.nmt_state != _OPERATIONAL:
+            # (too short: a real drive sends EMCY 0x8210; ignored)
+            if self.faults.silent or nmt._state != _OPERATIONAL or len(data) < size:
                 return
-            if len(data) < pdo.fmt.size:
-                return                  # too short: a real drive sends EMCY 0x8210; ignored
-            with self._lock:
+            with lock:
                 if self._straggler is not None:       # a late TPDO, out at last
                     self._send(*self._straggler)
                     self._straggler = None
-                if pdo.ttype <= 240:
+                if synchronous:
                     pdo.pending = bytes(data)          # taken up at the next SYNC
                 else:
                     self._apply_rpdo(pdo, data)
@@ -533,7 +540,10 @@ class SimulatedMC3001:
             self._send_events(time.monotonic())
 
     def _tpdo_data(self, pdo: _Pdo) -> bytes:
-        return pdo.fmt.pack(*[get() for get in pdo.getters])
+        getters = pdo.getters
+        if len(getters) == 2:                 # the cyclic TPDO (statusword, position)
+            return pdo.fmt.pack(getters[0](), getters[1]())
+        return pdo.fmt.pack(*[get() for get in getters])
 
     def _send(self, cob: int, data: bytes) -> None:
         self.network.send_message(cob, data)
@@ -562,7 +572,7 @@ class SimulatedMC3001:
 
     def on_sync(self) -> None:
         """After the physics step of a SYNC: the synchronous TPDOs due."""
-        if self.faults.silent or self.nmt_state != _OPERATIONAL:
+        if self.faults.silent or self.node.nmt._state != _OPERATIONAL:
             return
         with self._lock:
             self._sync_count += 1
@@ -582,7 +592,7 @@ class SimulatedMC3001:
         f = self.faults
         if not (f.delay_cycles or f.drop_probability or f.corrupt_probability
                 or f.late_probability):
-            self._send(cob, data)
+            self.network.send_message(cob, data)          # (_send, without its call)
             return
         if f.late_probability:
             if self._drop_next:
@@ -609,6 +619,8 @@ class SimulatedMC3001:
         """The state table (transitions 2-16) by mask; fault reset on the rising edge of
         bit 7; bit 4 starts a profile set-point or homing on its rising edge."""
         s, previous = self.state, self.controlword
+        if cw == previous and s == "operation enabled" and self.mode != 6:
+            return          # the same word again (every cyclic frame): no edge, no transition
         self.controlword = cw
         if s == "fault":
             if cw & CW.FAULT_RESET and not previous & CW.FAULT_RESET:
@@ -659,33 +671,41 @@ class SimulatedMC3001:
     def apply(self) -> None:
         """Before a physics step: hand the command to the motor."""
         with self._lock:
-            if self.state == "quick stop active" and abs(self.axis.v) < 1e-12 \
-                    and self.value(OD.QUICK_STOP_OPTION) == 2:
-                self.state = "switch on disabled"      # option 2: stopped, then disabled
-            if self.state == "fault reaction active" and abs(self.axis.v) < 1e-12:
-                self.state = "fault"                                   # 14
             if self.state != "operation enabled":
-                if self.state != "quick stop active":
-                    self.axis.command_velocity(0.0)
+                self._apply_stopped()
                 return
-            lo, hi = self.position_limits
-            if self.mode in (1, 8):
+            mode, axis = self.mode, self.axis
+            # (the unit conversions written out, as _to_user, _to_increments and
+            # AxisUnits have them: this runs for every drive every cycle)
+            if mode == 9 or mode == 3:
+                v = self.target_velocity * self.factor / self._cpu
+                if v:
+                    lo, hi = self.position_limits
+                    pos = int(round((int(round(axis.feedback() * self._cpu)) - self._zero)
+                                    / self.factor))
+                    if (pos >= hi and v > 0) or (pos <= lo and v < 0):
+                        v = 0.0          # at a software limit: no further out
+                axis.command_velocity(v)
+            elif mode == 8 or mode == 1:
                 # 0x607D, the drive's own last line of defence: a target past a software
                 # limit is held at the limit
-                target = self._limited(self.target_position if self.mode == 8
-                                       else self._setpoint)
+                target = self._limited(self.target_position if mode == 8 else self._setpoint)
                 if target is None:
-                    self.axis.command_velocity(0.0)
+                    axis.command_velocity(0.0)
                     return
-                self.axis.command_position(self.units.from_counts(self._to_increments(target)))
-            elif self.mode in (3, 9):
-                v = self.target_velocity * self.factor / self.units.counts_per_unit
-                pos = self._to_user(self.units.to_counts(self.axis.feedback()))
-                if (pos >= hi and v > 0) or (pos <= lo and v < 0):
-                    v = 0.0          # at a software limit: no further out
-                self.axis.command_velocity(v)
-            elif self.mode == 6:
+                axis.command_position((target * self.factor + self._zero) / self._cpu)
+            elif mode == 6:
                 self._home_step()
+
+    def _apply_stopped(self) -> None:
+        """:meth:`apply` outside "operation enabled": the ends of the stopping states."""
+        if self.state == "quick stop active" and abs(self.axis.v) < 1e-12 \
+                and self.value(OD.QUICK_STOP_OPTION) == 2:
+            self.state = "switch on disabled"      # option 2: stopped, then disabled
+        if self.state == "fault reaction active" and abs(self.axis.v) < 1e-12:
+            self.state = "fault"                                   # 14
+        if self.state != "operation enabled" and self.state != "quick stop active":
+            self.axis.command_velocity(0.0)
 
     def _limited(self, target: int | None) -> int | None:
         """A position target held inside the software limits (0x607D)."""
