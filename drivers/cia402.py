@@ -38,6 +38,8 @@ __all__ = ["MC3001"]
 
 # RPDO2 and RPDO3: controlword + target position or target velocity
 _CW_AND_VALUE = struct.Struct("<Hi")
+# TPDO3: statusword + position actual value
+_SW_AND_POSITION = struct.Struct("<Hi")
 
 
 class MC3001:
@@ -81,11 +83,14 @@ class MC3001:
 
     # -- callbacks (notifier thread) -------------------------------------------------------
     def _on_tpdo(self, can_id: int, data: bytearray, timestamp: float) -> None:
-        sw, pos = struct.unpack_from("<Hi", data, 0)
-        with self._state_lock:
+        sw, pos = _SW_AND_POSITION.unpack_from(data, 0)
+        self._state_lock.acquire()      # (not "with": twice the cost, three times a cycle)
+        try:
             self.last_tpdo = (self.last_tpdo[0] + 1, time.perf_counter(), pos, timestamp, sw)
             if self._waiting:
                 self._cond.notify_all()
+        finally:
+            self._state_lock.release()
 
     def _on_emcy(self, can_id: int, data: bytearray, timestamp: float) -> None:
         code, register = struct.unpack_from("<HB", data, 0)

@@ -388,13 +388,13 @@ class CANFinger:
                 cut = self._within_limits(rate, start=ref)
                 values = [r + T * u for r, u in zip(ref, cut, strict=True)]
                 self._last_position = values
-                # in counts as AxisUnits.to_counts has them (the same arithmetic)
+                # in counts as AxisUnits.to_counts has them (round() of a float is an int)
                 for d, val, cpu in zip(self.drives, values, self._cpu, strict=True):
-                    d.send_position(int(round(val * cpu)))
+                    d.send_position(round(val * cpu))
             else:
                 values = self._within_limits(values)
                 for d, val, cpu in zip(self.drives, values, self._cpu, strict=True):
-                    d.send_velocity(int(round(val * cpu)))         # counts/s
+                    d.send_velocity(round(val * cpu))         # counts/s
         # a reading is this cycle's only if it arrived after this SYNC went out: a frame
         # that missed its own cycle and straggles in before the next SYNC is stale
         t_sent = time.perf_counter()

@@ -79,7 +79,8 @@ class SynchronousBus(can.BusABC):
             peer._deliver(msg)
 
     def _deliver(self, msg: can.Message) -> None:
-        with self._delivering:
+        self._delivering.acquire()      # (not "with": twice the cost, on every frame)
+        try:
             if not self._open:
                 return
             notifier = self._notifier
@@ -99,6 +100,8 @@ class SynchronousBus(can.BusABC):
                     call(msg)
                 except Exception as exc:       # as a notifier thread would: log it
                     _log.error("listener %r failed on %s: %s", call, msg, exc)
+        finally:
+            self._delivering.release()
 
     def _handlers(self, listeners: list[Any]) -> tuple[Any, ...]:
         """What delivering a frame calls for each listener: as python-can's notifier

@@ -90,7 +90,8 @@ class SimulatedBusDrives:
                 if self.clock == "sync":
                     self.finger.sync()
             return
-        with self._physics:
+        self._physics.acquire()         # (not "with": twice the cost, every cycle)
+        try:
             on_sync_clock = self.clock == "sync"
             for d in self.drives:          # (each drive's own: one pass does both)
                 d.take_sync_rpdos()
@@ -101,6 +102,8 @@ class SimulatedBusDrives:
             self.syncs += 1
             for d in self.drives:
                 d.on_sync()
+        finally:
+            self._physics.release()
 
     def _physics_loop(self) -> None:
         """clock="wall": the motors move every period of wall-clock time, SYNC or not."""

@@ -287,8 +287,8 @@ class SimulatedMC3001:
     def position_actual(self) -> int:
         """0x6064 in user units."""
         # _to_user(units.to_counts(...)) written out: every TPDO reads it
-        return int(round((int(round(self.axis.read() * self._cpu)) - self._zero)
-                         / self.factor))
+        # (round() of a float is already an int)
+        return round((round(self.axis.read() * self._cpu) - self._zero) / self.factor)
 
     def statusword(self) -> int:
         state = self.state
@@ -516,13 +516,15 @@ class SimulatedMC3001:
     # -- PDO exchange ----------------------------------------------------------------------
     def _rpdo_handler(self, pdo: _Pdo):
         # what every frame looks at, looked up once (the NMT slave lives as long as the node)
-        nmt, size, synchronous, lock = self.node.nmt, pdo.fmt.size, pdo.ttype <= 240, self._lock
+        nmt, size, synchronous = self.node.nmt, pdo.fmt.size, pdo.ttype <= 240
+        acquire, release = self._lock.acquire, self._lock.release
 
         def handler(can_id: int, data: bytearray, timestamp: float) -> None:
             # (too short: a real drive sends EMCY 0x8210; ignored)
             if self.faults.silent or nmt._state != _OPERATIONAL or len(data) < size:
                 return
-            with lock:
+            acquire()          # (not "with": twice the cost, on every frame)
+            try:
                 if self._straggler is not None:       # a late TPDO, out at last
                     self._send(*self._straggler)
                     self._straggler = None
@@ -530,6 +532,8 @@ class SimulatedMC3001:
                     pdo.pending = bytes(data)          # taken up at the next SYNC
                 else:
                     self._apply_rpdo(pdo, data)
+            finally:
+                release()
         return handler
 
     def _apply_rpdo(self, pdo: _Pdo, data: bytes) -> None:
@@ -562,19 +566,22 @@ class SimulatedMC3001:
 
     def take_sync_rpdos(self) -> None:
         """At SYNC, before the physics: synchronous RPDOs received since the last one."""
-        with self._lock:
-            self._last_sync = time.monotonic()
-            self.syncs_seen += 1
-            for pdo in self._sync_rpdos:
-                if pdo.pending is not None:
-                    data, pdo.pending = pdo.pending, None
-                    self._apply_rpdo(pdo, data)
+        # (only the SYNC handler writes these two; the watch thread reads them)
+        self._last_sync = time.monotonic()
+        self.syncs_seen += 1
+        if self._sync_rpdos:
+            with self._lock:
+                for pdo in self._sync_rpdos:
+                    if pdo.pending is not None:
+                        data, pdo.pending = pdo.pending, None
+                        self._apply_rpdo(pdo, data)
 
     def on_sync(self) -> None:
         """After the physics step of a SYNC: the synchronous TPDOs due."""
         if self.faults.silent or self.node.nmt._state != _OPERATIONAL:
             return
-        with self._lock:
+        self._lock.acquire()            # (not "with": twice the cost, every cycle)
+        try:
             self._sync_count += 1
             for pdo in self._synced:
                 if pdo.ttype >= 1:
@@ -587,6 +594,8 @@ class SimulatedMC3001:
                         self._send_cyclic(pdo.cob, data)
             if self._events:
                 self._send_events(time.monotonic())
+        finally:
+            self._lock.release()
 
     def _send_cyclic(self, cob: int, data: bytes) -> None:
         f = self.faults
@@ -670,7 +679,8 @@ class SimulatedMC3001:
 
     def apply(self) -> None:
         """Before a physics step: hand the command to the motor."""
-        with self._lock:
+        self._lock.acquire()            # (not "with": twice the cost, every cycle)
+        try:
             if self.state != "operation enabled":
                 self._apply_stopped()
                 return
@@ -681,8 +691,8 @@ class SimulatedMC3001:
                 v = self.target_velocity * self.factor / self._cpu
                 if v:
                     lo, hi = self.position_limits
-                    pos = int(round((int(round(axis.feedback() * self._cpu)) - self._zero)
-                                    / self.factor))
+                    pos = round((round(axis.feedback() * self._cpu) - self._zero)
+                                / self.factor)
                     if (pos >= hi and v > 0) or (pos <= lo and v < 0):
                         v = 0.0          # at a software limit: no further out
                 axis.command_velocity(v)
@@ -696,6 +706,8 @@ class SimulatedMC3001:
                 axis.command_position((target * self.factor + self._zero) / self._cpu)
             elif mode == 6:
                 self._home_step()
+        finally:
+            self._lock.release()
 
     def _apply_stopped(self) -> None:
         """:meth:`apply` outside "operation enabled": the ends of the stopping states."""
