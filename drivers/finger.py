@@ -271,14 +271,21 @@ class CANFinger:
         mode passes the last target, which the drive's loop tracks). Before the first
         positions have arrived nothing moves."""
         out = [0.0, 0.0, 0.0]
-        if None in self._counts:
+        counts = self._counts
+        if None in counts:
             return out
         T = self._period
-        speed, last, guard = self._speed, self._last_velocity, self._guard
+        speed, last, guard, cpu, missed = (self._speed, self._last_velocity, self._guard,
+                                           self._cpu, self._missed)
         # comparisons, not min()/max(): those builtins parse keyword arguments on every
         # call, and this runs every cycle (each result is the one the builtins return)
         for i in range(3):
-            m = self._position(i) if start is None else start[i]
+            if start is None:               # _position(i), written out
+                m = counts[i] / cpu[i]
+                if missed[i]:
+                    m = m + speed[i] * T * missed[i]
+            else:
+                m = start[i]
             lo, hi, tau, margin = guard[i]
             w, c = speed[i], last[i]
             up = c if c > w else w
@@ -299,15 +306,6 @@ class CANFinger:
             out[i] = room_lo if room_lo > x else x
         self._last_velocity = out
         return out
-
-    def _plausible(self, i: int, counts: int | None) -> bool:
-        """Whether a reported position is one the drive could have reached: within twice
-        its top speed over the cycles since the last accepted reading, plus 16 counts."""
-        last = self._counts[i]
-        if counts is None or last is None:
-            return counts is not None
-        reach = 2.0 * self._vmax[i] * self._period * (1 + self._missed[i])
-        return abs(counts - last) <= reach * self._cpu[i] + 16
 
     def stop(self) -> None:
         """Quick stop all three drives now (RPDO1, no SDO round trip)."""
@@ -415,11 +413,16 @@ class CANFinger:
             seen_by[i] = count
             if d.emcy is not None:
                 d.raise_if_emergency()
-            if fresh and not self._plausible(i, counts):
+            last = counts_by[i]
+            # a position the drive could not have reached (further than twice its top
+            # speed over the cycles since the last accepted reading, plus 16 counts) is
+            # refused like a lost one
+            if fresh and (counts is None or (last is not None and abs(counts - last) > (
+                    2.0 * self._vmax[i] * self._period * (1 + missed_by[i]) * self._cpu[i]
+                    + 16))):
                 fresh = False
                 self.rejected_total += 1
             if fresh:
-                last = counts_by[i]
                 if last is not None:
                     # AxisUnits.from_counts, the same arithmetic
                     self._speed[i] = ((counts - last) / self._cpu[i]

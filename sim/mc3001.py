@@ -537,8 +537,11 @@ class SimulatedMC3001:
         return handler
 
     def _apply_rpdo(self, pdo: _Pdo, data: bytes) -> None:
-        for setter, value in zip(pdo.setters, pdo.fmt.unpack_from(data, 0), strict=True):
-            setter(value)
+        values, setters = pdo.fmt.unpack_from(data, 0), pdo.setters
+        # (by index, not zip: zip(strict=...) parses its keyword on every frame; the format
+        # and the setters come from the same mapping, one for one)
+        for k in range(len(setters)):
+            setters[k](values[k])
         self.frames_applied += 1
         if self._events:
             self._send_events(time.monotonic())
