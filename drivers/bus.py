@@ -15,7 +15,8 @@ import gc
 import logging
 from typing import Any
 
-__all__ = ["DEFAULT_CHANNELS", "IN_PROCESS", "open_bus", "parse_bus_kwargs", "stop_notifier"]
+__all__ = ["DEFAULT_CHANNELS", "IN_PROCESS", "network_on", "open_bus", "parse_bus_kwargs",
+           "stop_notifier"]
 
 DEFAULT_CHANNELS = {"synchronous": "spfinger", "virtual": "spfinger",
                     "udp_multicast": "239.74.163.2"}
@@ -52,6 +53,18 @@ def open_bus(interface: str = "synchronous", channel: str | None = None,
     finally:
         log.setLevel(level)
     raise DriveError(message)
+
+
+def network_on(bus: Any) -> Any:
+    """A ``canopen.Network`` on an open bus: on a
+    :class:`~spfinger.drivers.sync_bus.SynchronousBus`, a
+    :class:`~spfinger.drivers.sync_bus.SynchronousNetwork` (data frames between canopen
+    networks without python-can frame objects in between); on any other, canopen's own."""
+    import canopen
+
+    from spfinger.drivers.sync_bus import SynchronousBus, SynchronousNetwork
+
+    return SynchronousNetwork(bus) if isinstance(bus, SynchronousBus) else canopen.Network(bus)
 
 
 def stop_notifier(network: Any) -> None:

@@ -39,7 +39,7 @@ from typing import Any
 
 import numpy as np
 
-from spfinger.drivers.bus import stop_notifier
+from spfinger.drivers.bus import network_on, stop_notifier
 from spfinger.drivers.cia402 import MC3001
 from spfinger.drivers.errors import DriveError, DriveSilentError, DriveTimeoutError
 from spfinger.drivers.od import OD, SYNC_ID, BusBudget
@@ -81,8 +81,6 @@ class CANFinger:
                  heartbeat_timeout_s: float = 0.06,
                  lag_s: Sequence[float] = (0.08, 0.03, 0.03),
                  overrun_budget: tuple[int, int] = (10, 100), eds: str | None = None) -> None:
-        import canopen
-
         self.budget = BusBudget(bitrate)
         try:
             self.bus_load = self.budget.check(period)
@@ -100,7 +98,7 @@ class CANFinger:
         self.realtime = realtime
         self.watchdog_cycles = watchdog_cycles
         self.response_timeout = response_timeout
-        self.network = canopen.Network(bus)
+        self.network = network_on(bus)
         # the notifier's receive timeout is how long stopping it can take (default 1 s)
         self.network.NOTIFIER_CYCLE = 0.05
         self.network.connect()

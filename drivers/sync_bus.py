@@ -1,4 +1,6 @@
-"""An in-process CAN bus with synchronous delivery (the ``synchronous`` interface)."""
+"""An in-process CAN bus with synchronous delivery (the ``synchronous`` interface), and
+the canopen network that sends on it without building python-can frames where nothing
+but canopen listens."""
 
 from __future__ import annotations
 
@@ -9,8 +11,10 @@ import time
 from typing import Any, ClassVar
 
 import can
+import canopen
+from canopen.network import MessageListener
 
-__all__ = ["SynchronousBus"]
+__all__ = ["SynchronousBus", "SynchronousNetwork"]
 
 _log = logging.getLogger(__name__)
 _READER_SLICE = 0.25   # s
@@ -30,6 +34,9 @@ class SynchronousBus(can.BusABC):
 
     The frame object itself is delivered (no copy): listeners must not modify it, which
     canopen's do not.
+
+    :class:`SynchronousNetwork` (a canopen network on this bus) goes one step further for
+    data frames: see :meth:`send_data`.
 
     Parameters
     ----------
@@ -51,9 +58,11 @@ class SynchronousBus(can.BusABC):
         # because a delivery can make this bus's own node answer, which delivers back
         self._delivering = threading.RLock()
         self._notifier: can.Notifier | None = None     # the running one reading this bus
-        # its listeners as last seen, and what to call for each (see _handlers)
+        # its listeners as last seen, what to call for each (see _handlers), and the
+        # canopen network that is all a data frame reaches (see send_data)
         self._listeners: list[Any] = []
         self._calls: tuple[Any, ...] = ()
+        self._network: canopen.Network | None = None
         self._peers: tuple[SynchronousBus, ...] = ()   # the other buses on the channel
         self._open = True
         self._closed = threading.Event()
@@ -78,21 +87,68 @@ class SynchronousBus(can.BusABC):
         for peer in self._peers:
             peer._deliver(msg)
 
+    def send_data(self, can_id: int, data: bytes) -> bool:
+        """Deliver a data frame (11-bit id) as canopen's own listener would, straight to
+        ``Network.notify`` (canopen's hook for custom transports) of the networks on the
+        other buses of the channel, when on each of them a canopen network is all that
+        listens to data frames; no python-can frame is built. Returns False, having
+        delivered nothing, when any other bus has another listener (a logger, a test
+        recording frames), or none: the frame must then go by :meth:`send`.
+
+        A frame through here costs a third of one through ``send`` (the frame object, the
+        notifier's listener and canopen's send path are a study's largest single cost)."""
+        if not self._open:
+            raise can.CanOperationError(f"{self.channel_info} is shut down")
+        peers = self._peers
+        for peer in peers:
+            if peer._canopen_network() is None:
+                return False
+        stamp = time.time()              # what an adapter stamps a received frame with
+        for peer in peers:
+            peer._notify(can_id, data, stamp)
+        return True
+
+    def _canopen_network(self) -> canopen.Network | None:
+        """The canopen network that alone hears data frames on this bus, or None."""
+        notifier = self._current_notifier()
+        if notifier is None:
+            return None
+        if notifier.listeners != self._listeners:
+            self._calls = self._handlers(notifier.listeners)
+        return self._network
+
+    def _notify(self, can_id: int, data: bytes, stamp: float) -> None:
+        self._delivering.acquire()      # (not "with": twice the cost, on every frame)
+        try:
+            network = self._network
+            if self._open and network is not None:
+                try:
+                    # a bytearray, as python-can's frames carry their data
+                    network.notify(can_id, bytearray(data), stamp)
+                except Exception as exc:   # as canopen's listener does: log it
+                    _log.error("canopen network failed on frame 0x%03X: %s", can_id, exc)
+        finally:
+            self._delivering.release()
+
+    def _current_notifier(self) -> can.Notifier | None:
+        notifier = self._notifier
+        if notifier is None or notifier.stopped:
+            # python-can lets one running notifier read a bus; looked up again only
+            # when it stops (the registry's lookup, a lock and a scan, on every frame
+            # was a tenth of a frame's cost)
+            notifier = self._notifier = next(
+                (n for n in can.Notifier.find_instances(self) if not n.stopped), None)
+        return notifier
+
     def _deliver(self, msg: can.Message) -> None:
         self._delivering.acquire()      # (not "with": twice the cost, on every frame)
         try:
             if not self._open:
                 return
-            notifier = self._notifier
-            if notifier is None or notifier.stopped:
-                # python-can lets one running notifier read a bus; looked up again only
-                # when it stops (the registry's lookup, a lock and a scan, on every frame
-                # was a tenth of a frame's cost)
-                notifier = self._notifier = next(
-                    (n for n in can.Notifier.find_instances(self) if not n.stopped), None)
-                if notifier is None:
-                    self._queue.put(msg)
-                    return
+            notifier = self._current_notifier()
+            if notifier is None:
+                self._queue.put(msg)
+                return
             if notifier.listeners != self._listeners:
                 self._calls = self._handlers(notifier.listeners)
             for call in self._calls:
@@ -107,8 +163,17 @@ class SynchronousBus(can.BusABC):
         """What delivering a frame calls for each listener: as python-can's notifier
         calls ``listener(msg)``, but a :class:`can.Listener` that keeps the base class's
         ``__call__`` (which only calls ``on_message_received``) gets that method itself,
-        one Python frame less on every frame for every listener."""
+        one Python frame less on every frame for every listener.
+
+        Also sets the canopen network that alone hears data frames (for
+        :meth:`send_data`): one of canopen's own listeners, and besides it only listeners
+        that say they act on remote frames alone (a true ``remote_frames_only``)."""
         self._listeners = list(listeners)
+        data_listeners = [lst for lst in listeners
+                          if not getattr(lst, "remote_frames_only", False)]
+        only = data_listeners[0] if len(data_listeners) == 1 else None
+        self._network = (only.network if type(only) is MessageListener
+                         and isinstance(only.network, canopen.Network) else None)
         return tuple(
             lst.on_message_received if isinstance(lst, can.Listener)
             and type(lst).__call__ is can.Listener.__call__ else lst
@@ -140,3 +205,18 @@ class SynchronousBus(can.BusABC):
                 b for b in self._channels.get(self._channel, ()) if b is not self))
         self._peers = ()
         super().shutdown()
+
+
+class SynchronousNetwork(canopen.Network):
+    """A canopen network whose data frames on a :class:`SynchronousBus` go by
+    :meth:`SynchronousBus.send_data` (straight to the receiving networks' ``notify``,
+    canopen's documented way to feed it frames from a custom transport), and every other
+    frame, or any frame on another bus, the way ``canopen.Network`` sends it."""
+
+    def send_message(self, can_id: int, data: bytes, remote: bool = False) -> None:
+        bus = self.bus
+        if not remote and can_id <= 0x7FF and isinstance(bus, SynchronousBus) \
+                and bus.send_data(can_id, data):
+            self.check()          # as canopen's own: a failed notifier thread is reported
+            return
+        super().send_message(can_id, data, remote)

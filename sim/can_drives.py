@@ -21,7 +21,7 @@ import threading
 import time
 from typing import Any
 
-from spfinger.drivers.bus import stop_notifier
+from spfinger.drivers.bus import network_on, stop_notifier
 from spfinger.drivers.od import SYNC_ID
 from spfinger.sim.finger import SimulatedFinger
 from spfinger.sim.mc3001 import Faults, SimulatedMC3001
@@ -45,8 +45,6 @@ class SimulatedBusDrives:
                  node_ids: tuple[int, int, int] = (1, 2, 3),
                  faults: dict[int, Faults] | None = None, clock: str = "sync",
                  sync_loss: float = 0.0, seed: int = 0) -> None:
-        import canopen
-
         if clock not in ("sync", "wall"):
             raise ValueError(f"clock is 'sync' or 'wall' (got {clock!r})")
         self.clock = clock
@@ -54,7 +52,7 @@ class SimulatedBusDrives:
         self._stop = threading.Event()
         self._rearmed = threading.Event()      # a drive armed a watch: look again now
         self.finger = finger
-        self.network = canopen.Network(bus)
+        self.network = network_on(bus)
         # the notifier's receive timeout is how long stopping it can take (default 1 s)
         self.network.NOTIFIER_CYCLE = 0.05
         self.network.connect()  # the bus is open already: this starts the notifier
@@ -150,6 +148,10 @@ class SimulatedBusDrives:
 class _RemoteFrames:
     """A python-can listener for the RTR frames canopen's own listener drops: node
     guarding requests (0x700 + node id)."""
+
+    #: it acts on remote frames alone: a synchronous bus need not show it data frames
+    #: (:meth:`spfinger.drivers.sync_bus.SynchronousBus.send_data`)
+    remote_frames_only = True
 
     def __init__(self, drives: list[SimulatedMC3001]) -> None:
         self._by_cob = {0x700 + d.node_id: d for d in drives}
