@@ -100,6 +100,8 @@ class SynchronousBus(can.BusABC):
         if not self._open:
             raise can.CanOperationError(f"{self.channel_info} is shut down")
         peers = self._peers
+        if len(peers) == 1:            # (a study's channel: the host and the drives)
+            return peers[0]._notify(can_id, data, time.time())
         for peer in peers:
             if peer._canopen_network() is None:
                 return False
@@ -117,16 +119,21 @@ class SynchronousBus(can.BusABC):
             self._calls = self._handlers(notifier.listeners)
         return self._network
 
-    def _notify(self, can_id: int, data: bytes, stamp: float) -> None:
+    def _notify(self, can_id: int, data: bytes, stamp: float) -> bool:
+        """A data frame to this bus's canopen network (stamped ``stamp``, time.time());
+        False, delivering nothing, when something else listens here too (or nothing)."""
         self._delivering.acquire()      # (not "with": twice the cost, on every frame)
         try:
-            network = self._network
-            if self._open and network is not None:
+            network = self._canopen_network()
+            if network is None:
+                return False
+            if self._open:
                 try:
                     # a bytearray, as python-can's frames carry their data
                     network.notify(can_id, bytearray(data), stamp)
                 except Exception as exc:   # as canopen's listener does: log it
                     _log.error("canopen network failed on frame 0x%03X: %s", can_id, exc)
+            return True
         finally:
             self._delivering.release()
 
