@@ -4,6 +4,7 @@ the same study frames as python-can's threaded virtual bus."""
 from __future__ import annotations
 
 import itertools
+import time
 
 import can
 import numpy as np
@@ -102,3 +103,96 @@ def test_the_same_frames_as_the_threaded_virtual_bus():
     np.testing.assert_array_equal(sync, _encoder_log("synchronous"))    # reproducible
     np.testing.assert_array_equal(sync, _encoder_log("virtual"))
     assert np.ptp(sync, axis=0).min() > 0    # every motor moved
+
+
+def _networks(ch: str, n: int = 2) -> list:
+    from spfinger.drivers.bus import network_on
+
+    nets = [network_on(open_bus("synchronous", ch)) for _ in range(n)]
+    for net in nets:
+        net.connect()
+    return nets
+
+
+def _close(nets: list) -> None:
+    for net in nets:
+        bus = net.bus
+        net.disconnect()
+        bus.shutdown()
+
+
+def test_canopen_networks_exchange_data_frames_without_python_can_frames(monkeypatch):
+    from spfinger.drivers.sync_bus import SynchronousNetwork
+
+    a, b = _networks(_channel())
+    heard: list[tuple] = []
+    b.subscribe(0x181, lambda cid, data, stamp: heard.append((cid, data, stamp)))
+    built: list[int] = []
+    real = can.Message.__init__
+
+    def counting(self, *args, **kwargs):
+        built.append(kwargs.get("arbitration_id", -1))
+        real(self, *args, **kwargs)
+
+    monkeypatch.setattr(can.Message, "__init__", counting)
+    try:
+        assert isinstance(a, SynchronousNetwork)
+        a.send_message(0x181, b"\x27\x02\x10\x00\x00\x00")
+        assert heard and heard[0][:2] == (0x181, bytearray(b"\x27\x02\x10\x00\x00\x00"))
+        assert isinstance(heard[0][1], bytearray)        # as python-can frames carry it
+        assert abs(heard[0][2] - time.time()) < 5.0      # stamped like a received frame
+        assert built == []                               # no python-can frame on the way
+        a.send_message(0x701, b"", remote=True)          # remote frames: the usual way
+        assert built == [0x701]
+    finally:
+        _close([a, b])
+
+
+def test_a_bus_with_another_listener_gets_every_frame_the_python_can_way():
+    # a logger (or a test) listening on the receiving bus must hear the frames canopen
+    # does: then the fast path stands aside, for that bus and for every frame
+    a, b = _networks(_channel())
+    canopen_heard: list[int] = []
+    recorded: list[int] = []
+    b.subscribe(0x281, lambda cid, data, stamp: canopen_heard.append(cid))
+    try:
+        a.send_message(0x281, b"\x01")
+        b.notifier.add_listener(lambda msg: recorded.append(msg.arbitration_id))
+        a.send_message(0x281, b"\x02")
+        a.send_message(0x080, b"")
+        assert canopen_heard == [0x281, 0x281]
+        assert recorded == [0x281, 0x080]
+        b.notifier.listeners.pop()          # the recorder gone: the fast path again
+        a.send_message(0x281, b"\x03")
+        assert canopen_heard == [0x281, 0x281, 0x281] and recorded == [0x281, 0x080]
+    finally:
+        _close([a, b])
+
+
+def test_a_failing_canopen_callback_is_logged_not_raised_at_the_sender(caplog):
+    a, b = _networks(_channel())
+
+    def broken(cid, data, stamp):
+        raise RuntimeError("callback broke")
+
+    b.subscribe(0x181, broken)
+    try:
+        with caplog.at_level("ERROR"):
+            a.send_message(0x181, b"\x00")       # as canopen's own listener: logged
+        assert "callback broke" in caplog.text
+    finally:
+        _close([a, b])
+
+
+def test_networks_on_other_buses_are_canopens_own():
+    import canopen
+
+    from spfinger.drivers.bus import network_on
+    from spfinger.drivers.sync_bus import SynchronousNetwork
+
+    bus = open_bus("virtual", _channel())
+    try:
+        net = network_on(bus)
+        assert type(net) is canopen.Network and not isinstance(net, SynchronousNetwork)
+    finally:
+        bus.shutdown()
