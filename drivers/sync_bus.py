@@ -124,7 +124,12 @@ class SynchronousBus(can.BusABC):
         False, delivering nothing, when something else listens here too (or nothing)."""
         self._delivering.acquire()      # (not "with": twice the cost, on every frame)
         try:
-            network = self._canopen_network()
+            notifier = self._current_notifier()
+            if notifier is None:
+                return False
+            if notifier.listeners != self._listeners:
+                self._calls = self._handlers(notifier.listeners)
+            network = self._network
             if network is None:
                 return False
             if self._open:
@@ -222,8 +227,9 @@ class SynchronousNetwork(canopen.Network):
 
     def send_message(self, can_id: int, data: bytes, remote: bool = False) -> None:
         bus = self.bus
+        # (canopen's own send then checks for a failed notifier thread: on this bus that
+        # thread carries no frames, only sleeps, and has nothing to fail on)
         if not remote and can_id <= 0x7FF and isinstance(bus, SynchronousBus) \
                 and bus.send_data(can_id, data):
-            self.check()          # as canopen's own: a failed notifier thread is reported
             return
         super().send_message(can_id, data, remote)
