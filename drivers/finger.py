@@ -451,7 +451,7 @@ def _three(values: Sequence[float]) -> tuple[float, float, float]:
 
 def _clip(x: float, lo: float, hi: float) -> float:
     """``min(max(x, lo), hi)``, the very float those builtins return, without their
-    keyword parsing (the cycle clips six numbers a period)."""
+    keyword parsing (every command is clipped, every cycle)."""
     if lo > x:
         x = lo
     return hi if hi < x else x

@@ -124,12 +124,7 @@ class SynchronousBus(can.BusABC):
         False, delivering nothing, when something else listens here too (or nothing)."""
         self._delivering.acquire()      # (not "with": twice the cost, on every frame)
         try:
-            notifier = self._current_notifier()
-            if notifier is None:
-                return False
-            if notifier.listeners != self._listeners:
-                self._calls = self._handlers(notifier.listeners)
-            network = self._network
+            network = self._canopen_network()
             if network is None:
                 return False
             if self._open:

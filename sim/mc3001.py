@@ -569,7 +569,8 @@ class SimulatedMC3001:
 
     def take_sync_rpdos(self) -> None:
         """At SYNC, before the physics: synchronous RPDOs received since the last one."""
-        # (only the SYNC handler writes these two; the watch thread reads them)
+        # (the SYNC handler's own bookkeeping, without the lock: besides it only the watch
+        # thread touches _last_sync, clearing it after a loss)
         self._last_sync = time.monotonic()
         self.syncs_seen += 1
         if self._sync_rpdos:
@@ -719,7 +720,7 @@ class SimulatedMC3001:
             self.state = "switch on disabled"      # option 2: stopped, then disabled
         if self.state == "fault reaction active" and abs(self.axis.v) < 1e-12:
             self.state = "fault"                                   # 14
-        if self.state != "operation enabled" and self.state != "quick stop active":
+        if self.state != "quick stop active":
             self.axis.command_velocity(0.0)
 
     def _limited(self, target: int | None) -> int | None:
