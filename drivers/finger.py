@@ -110,7 +110,6 @@ class CANFinger:
                         d.units.resolution * (1.0 + float(tau) / self._period))
                        for (lo, hi), tau, d in zip(self.limits, self.lag_s, self.drives,
                                                    strict=True)]
-        self._cpu = [float(d.units.counts_per_unit) for d in self.drives]
         self._mode: str | None = None
         self._pending: tuple[str, list[float]] | None = None
         self._last_position: list[float] | None = None
@@ -229,7 +228,7 @@ class CANFinger:
         """Axis ``i``'s position: its last accepted reading, plus its measured speed times
         the periods since (a lost TPDO or SYNC leaves the motor moving; a stale reading
         would mislead the planner and the limit guard alike)."""
-        m = self._counts[i] / self._cpu[i]  # type: ignore[operator]
+        m = self.drives[i].units.from_counts(self._counts[i])  # type: ignore[arg-type]
         missed = self._missed[i]
         return m + self._speed[i] * self._period * missed if missed else m
 
@@ -269,21 +268,14 @@ class CANFinger:
         mode passes the last target, which the drive's loop tracks). Before the first
         positions have arrived nothing moves."""
         out = [0.0, 0.0, 0.0]
-        counts = self._counts
-        if None in counts:
+        if None in self._counts:
             return out
         T = self._period
-        speed, last, guard, cpu, missed = (self._speed, self._last_velocity, self._guard,
-                                           self._cpu, self._missed)
+        speed, last, guard = self._speed, self._last_velocity, self._guard
         # comparisons, not min()/max(): those builtins parse keyword arguments on every
         # call, and this runs every cycle (each result is the one the builtins return)
         for i in range(3):
-            if start is None:               # _position(i), written out
-                m = counts[i] / cpu[i]
-                if missed[i]:
-                    m = m + speed[i] * T * missed[i]
-            else:
-                m = start[i]
+            m = self._position(i) if start is None else start[i]
             lo, hi, tau, margin = guard[i]
             w, c = speed[i], last[i]
             up = c if c > w else w
@@ -384,13 +376,12 @@ class CANFinger:
                 cut = self._within_limits(rate, start=ref)
                 values = [r + T * u for r, u in zip(ref, cut, strict=True)]
                 self._last_position = values
-                # in counts as AxisUnits.to_counts has them (round() of a float is an int)
-                for d, val, cpu in zip(self.drives, values, self._cpu, strict=True):
-                    d.send_position(round(val * cpu))
+                for d, val in zip(self.drives, values, strict=True):
+                    d.send_position(d.units.to_counts(val))
             else:
                 values = self._within_limits(values)
-                for d, val, cpu in zip(self.drives, values, self._cpu, strict=True):
-                    d.send_velocity(round(val * cpu))         # counts/s
+                for d, val in zip(self.drives, values, strict=True):
+                    d.send_velocity(d.units.to_counts(val))         # counts/s
         # a reading is this cycle's only if it arrived after this SYNC went out: a frame
         # that missed its own cycle and straggles in before the next SYNC is stale
         t_sent = time.perf_counter()
@@ -416,14 +407,13 @@ class CANFinger:
             # speed over the cycles since the last accepted reading, plus 16 counts) is
             # refused like a lost one
             if fresh and (counts is None or (last is not None and abs(counts - last) > (
-                    2.0 * self._vmax[i] * self._period * (1 + missed_by[i]) * self._cpu[i]
-                    + 16))):
+                    2.0 * self._vmax[i] * self._period * (1 + missed_by[i])
+                    * d.units.counts_per_unit + 16))):
                 fresh = False
                 self.rejected_total += 1
             if fresh:
                 if last is not None:
-                    # AxisUnits.from_counts, the same arithmetic
-                    self._speed[i] = ((counts - last) / self._cpu[i]
+                    self._speed[i] = (d.units.from_counts(counts - last)
                                       / (self._period * (1 + missed_by[i])))
                 counts_by[i] = counts
                 self._stamps[i] = stamp

@@ -134,7 +134,6 @@ class SimulatedMC3001:
         self._on_armed = on_armed or (lambda: None)
         self.axis = axis
         self.units = units
-        self._cpu = float(units.counts_per_unit)   # read on every cyclic frame
         self.faults = faults or Faults()
         self.network = network
         self._lock = threading.RLock()
@@ -279,16 +278,14 @@ class SimulatedMC3001:
         self.abort_option = self.value(OD.ABORT_CONNECTION)
 
     def _to_user(self, increments: float) -> int:
-        return int(round((increments - self._zero) / self.factor))
+        return round((increments - self._zero) / self.factor)    # (round() gives an int)
 
     def _to_increments(self, user: float) -> float:
         return user * self.factor + self._zero
 
     def position_actual(self) -> int:
         """0x6064 in user units."""
-        # _to_user(units.to_counts(...)) written out: every TPDO reads it
-        # (round() of a float is already an int)
-        return round((round(self.axis.read() * self._cpu) - self._zero) / self.factor)
+        return self._to_user(self.units.to_counts(self.axis.read()))
 
     def statusword(self) -> int:
         state = self.state
@@ -689,14 +686,11 @@ class SimulatedMC3001:
                 self._apply_stopped()
                 return
             mode, axis = self.mode, self.axis
-            # (the unit conversions written out, as _to_user, _to_increments and
-            # AxisUnits have them: this runs for every drive every cycle)
             if mode == 9 or mode == 3:
-                v = self.target_velocity * self.factor / self._cpu
-                if v:
+                v = self.target_velocity * self.factor / self.units.counts_per_unit
+                if v:          # (standing still runs past no limit: no position needed)
                     lo, hi = self.position_limits
-                    pos = round((round(axis.feedback() * self._cpu) - self._zero)
-                                / self.factor)
+                    pos = self._to_user(self.units.to_counts(axis.feedback()))
                     if (pos >= hi and v > 0) or (pos <= lo and v < 0):
                         v = 0.0          # at a software limit: no further out
                 axis.command_velocity(v)
@@ -707,7 +701,7 @@ class SimulatedMC3001:
                 if target is None:
                     axis.command_velocity(0.0)
                     return
-                axis.command_position((target * self.factor + self._zero) / self._cpu)
+                axis.command_position(self.units.from_counts(self._to_increments(target)))
             elif mode == 6:
                 self._home_step()
         finally:
