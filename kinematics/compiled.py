@@ -87,6 +87,16 @@ def _turned_off() -> bool:
                                                                       "false")
 
 
+def _library_path(stem: str) -> Path:
+    """Where the cache keeps the shared library ``stem``."""
+    return _cache_dir() / f"{stem}.so"
+
+
+def _batch_stem(branches: tuple[int, ...]) -> str:
+    """The batch library's name for an assembly mode (see :func:`_batch_key`)."""
+    return f"fkbatch_{_batch_key(branches)}"  # type: ignore[arg-type]
+
+
 def _library(stem: str, source: Callable[[], str]) -> ctypes.PyDLL:
     """The shared library ``stem`` from the cache, compiled from ``source()`` first if it
     is not there (``source`` is called only then: generating C needs CasADi).
@@ -96,8 +106,8 @@ def _library(stem: str, source: Callable[[], str]) -> ctypes.PyDLL:
     """
     if _turned_off():
         raise CompilerUnavailable("compiled paths turned off (SPFINGER_COMPILE=0)")
-    cache = _cache_dir()
-    lib = cache / f"{stem}.so"
+    lib = _library_path(stem)
+    cache = lib.parent
     if not lib.exists():
         cc = c_compiler()
         src = source()
@@ -255,8 +265,7 @@ class BatchFK:
 
     def __init__(self, branches: tuple[int, int, int, int]) -> None:
         self.branches = tuple(int(b) for b in branches)
-        self._dll = _library(f"fkbatch_{_batch_key(self.branches)}",
-                             lambda: _batch_source(self.branches))
+        self._dll = _library(_batch_stem(self.branches), lambda: _batch_source(self.branches))
         sizes = [_work_sizes(self._dll, n) for n in ("spfinger_fk_tip", "spfinger_fk_all")]
         n_iw, n_w = (max(sz[i] for sz in sizes) for i in (2, 3))
         self._iw = (ctypes.c_longlong * n_iw)()
@@ -310,7 +319,7 @@ def batch_fk_compiles(branches: tuple[int, int, int, int]) -> bool:
     key = tuple(int(b) for b in branches)
     if _turned_off() or key in _BATCH:
         return False
-    if (_cache_dir() / f"fkbatch_{_batch_key(key)}.so").exists():  # type: ignore[arg-type]
+    if _library_path(_batch_stem(key)).exists():
         return False
     try:
         c_compiler()
