@@ -87,28 +87,24 @@ class SynchronousBus(can.BusABC):
         for peer in self._peers:
             peer._deliver(msg)
 
-    def send_data(self, can_id: int, data: bytes) -> bool:
-        """Deliver a data frame (11-bit id) as canopen's own listener would, straight to
-        ``Network.notify`` (canopen's hook for custom transports) of the networks on the
-        other buses of the channel, when on each of them a canopen network is all that
-        listens to data frames; no python-can frame is built. Returns False, having
-        delivered nothing, when any other bus has another listener (a logger, a test
-        recording frames), or none: the frame must then go by :meth:`send`.
+    def send_data(self, can_id: int, data: bytes) -> None:
+        """Send a data frame (11-bit id) to the other buses of the channel. Where a
+        canopen network is all that listens to data frames, it goes as canopen's own
+        listener would hand it on, straight to ``Network.notify`` (canopen's hook for
+        custom transports), and no python-can frame is built; a bus with another listener
+        (a logger, a test recording frames), or none, gets it as :meth:`send` delivers.
 
         A frame through here costs a third of one through ``send`` (the frame object, the
         notifier's listener and canopen's send path are a study's largest single cost)."""
         if not self._open:
             raise can.CanOperationError(f"{self.channel_info} is shut down")
-        peers = self._peers
-        if len(peers) == 1:            # (a study's channel: the host and the drives)
-            return peers[0]._notify(can_id, data, time.time())
-        for peer in peers:
-            if peer._canopen_network() is None:
-                return False
         stamp = time.time()              # what an adapter stamps a received frame with
-        for peer in peers:
-            peer._notify(can_id, data, stamp)
-        return True
+        for peer in self._peers:
+            # (each bus decides under its own lock: a listener added meanwhile still
+            # hears the frame)
+            if not peer._notify(can_id, data, stamp):
+                peer._deliver(can.Message(arbitration_id=can_id, data=data,
+                                          is_extended_id=False, timestamp=stamp))
 
     def _canopen_network(self) -> canopen.Network | None:
         """The canopen network that alone hears data frames on this bus, or None."""
@@ -217,14 +213,15 @@ class SynchronousBus(can.BusABC):
 class SynchronousNetwork(canopen.Network):
     """A canopen network whose data frames on a :class:`SynchronousBus` go by
     :meth:`SynchronousBus.send_data` (straight to the receiving networks' ``notify``,
-    canopen's documented way to feed it frames from a custom transport), and every other
-    frame, or any frame on another bus, the way ``canopen.Network`` sends it."""
+    canopen's documented way to feed it frames from a custom transport, wherever canopen
+    alone listens), and every other frame, or any frame on another bus, the way
+    ``canopen.Network`` sends it."""
 
     def send_message(self, can_id: int, data: bytes, remote: bool = False) -> None:
         bus = self.bus
         # (canopen's own send then checks for a failed notifier thread: on this bus that
         # thread carries no frames, only sleeps, and has nothing to fail on)
-        if not remote and can_id <= 0x7FF and isinstance(bus, SynchronousBus) \
-                and bus.send_data(can_id, data):
+        if not remote and can_id <= 0x7FF and isinstance(bus, SynchronousBus):
+            bus.send_data(can_id, data)
             return
         super().send_message(can_id, data, remote)

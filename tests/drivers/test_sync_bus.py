@@ -196,3 +196,17 @@ def test_networks_on_other_buses_are_canopens_own():
         assert type(net) is canopen.Network and not isinstance(net, SynchronousNetwork)
     finally:
         bus.shutdown()
+
+
+def test_on_a_channel_of_three_each_receiving_bus_gets_the_frame_its_own_way():
+    a, b, c = _networks(_channel(), 3)
+    heard: dict[str, list[int]] = {"b": [], "c": []}
+    recorded: list[int] = []
+    b.subscribe(0x181, lambda cid, data, stamp: heard["b"].append(cid))
+    c.subscribe(0x181, lambda cid, data, stamp: heard["c"].append(cid))
+    c.notifier.add_listener(lambda msg: recorded.append(msg.arbitration_id))
+    try:
+        a.send_message(0x181, b"\x01")
+        assert heard == {"b": [0x181], "c": [0x181]} and recorded == [0x181]
+    finally:
+        _close([a, b, c])
