@@ -215,6 +215,15 @@ class CANFinger:
     def period(self) -> float:
         return self._period
 
+    @property
+    def position_limits(self) -> np.ndarray:
+        """(3, 2) the box a position target settles in: the motor limits less twice the
+        guard's margin per side (the guard stops a motor ``margin`` inside a limit, and
+        approaches that point geometrically, so a target between it and the limit is never
+        reached). ``collect`` keeps its targets and pre-approach points in here."""
+        return np.array([(lo + 2.0 * margin, hi - 2.0 * margin)
+                         for lo, hi, _tau, margin in self._guard])
+
     def read_encoders(self) -> np.ndarray:
         """The motor positions (3,): the latest accepted readings, carried forward at their
         measured speed over the cycles whose reading was lost or refused."""

@@ -49,7 +49,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     Every failure the toolchain expects (a :class:`SpfingerError`, an operating-system
     error) becomes one line on stderr and exit code 1; usage errors are one line too and
     exit 2;
-    Ctrl-C exits 130. Commands stage their outputs, so none of these leaves a file behind.
+    Ctrl-C exits 130. Commands stage their outputs, so none of these leaves a file behind,
+except what a command keeps on purpose and names in that line (``collect``'s log of the
+poses recorded, for ``--resume``).
     """
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -65,15 +67,27 @@ def main(argv: Sequence[str] | None = None) -> int:
         with _quiet_numpy():
             return int(args.func(args) or EXIT_OK)
     except SpfingerError as exc:
-        print(f"spfinger {args.command}: error: {_one_line(exc)}", file=sys.stderr)
+        print(f"spfinger {args.command}: error: {_one_line(exc)}{_kept(args)}",
+              file=sys.stderr)
         return EXIT_ERROR
     except OSError as exc:
         where = f" {exc.filename}:" if getattr(exc, "filename", None) else ""
-        print(f"spfinger {args.command}: error:{where} {exc.strerror or exc}", file=sys.stderr)
+        print(f"spfinger {args.command}: error:{where} {exc.strerror or exc}{_kept(args)}",
+              file=sys.stderr)
         return EXIT_ERROR
     except KeyboardInterrupt:
-        print(f"spfinger {args.command}: interrupted; nothing was written", file=sys.stderr)
+        kept = _kept(args)
+        print(f"spfinger {args.command}: interrupted"
+              f"{kept if kept else '; nothing was written'}", file=sys.stderr)
         return 130
+
+
+def _kept(args: argparse.Namespace) -> str:
+    """What a failed command kept on purpose (``args.kept``: a command that writes as it
+    goes, such as ``collect``, lists what a resumed run carries on from), as the end of
+    its one line."""
+    kept = getattr(args, "kept", None)
+    return f"; kept {', '.join(kept)}" if kept else ""
 
 
 def _one_line(exc: BaseException) -> str:

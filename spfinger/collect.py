@@ -11,13 +11,14 @@ device is triggered at the start of each window instead (``trigger``).
 The log (CSV, rewritten atomically after each pose, so an interrupted run keeps every
 pose it finished and ``resume`` carries on from there) has one row per recorded pose:
 ``pose, repeat, approach, target_m1..3, m1..m3`` (mean readings over the window),
-``m1_std..m3_std``, ``t_start, t_end`` (the window) and ``t_leave`` (the move on was
+``m1_std..m3_std`` (the readings' standard deviation over the window, in their own
+units: rad, mm, mm), ``t_start, t_end`` (the window) and ``t_leave`` (the move on was
 commanded), loop clock, s; ``host_start, host_end``: the host's monotonic clock, s;
 ``can_start, can_end``: the CAN adapter's receive times of the readings at the window's
 ends (python-can's timestamps: the adapter's hardware clock where it stamps frames; empty
 on the simulator).
 Beside it, ``LOG.trace.csv`` holds every control cycle's readings (``t,m1,m2,m3``),
-written when the run ends or stops: ``import`` cross-correlates the device's motion with
+written when the run ends or stops (not when it recorded no pose): ``import`` cross-correlates the device's motion with
 it to find the device's clock.
 """
 
@@ -40,7 +41,7 @@ from spfinger.kinematics.errors import InputError, SpfingerError
 from spfinger.kinematics.fileio import atomic_write_text, read_table
 
 __all__ = ["CollectError", "CollectOptions", "collect", "command_trigger", "prompt_trigger",
-           "read_poses", "trace_path", "trigger_from"]
+           "reach_box", "read_poses", "trace_path", "trigger_from"]
 
 LOG_HEADER = ("pose", "repeat", "approach", "target_m1", "target_m2", "target_m3",
               "m1", "m2", "m3", "m1_std", "m2_std", "m3_std", "t_start", "t_end", "t_leave",
@@ -163,43 +164,93 @@ class _Mover:
         return np.array([self.cycle(target) for _ in range(n)])
 
 
+def reach_box(finger: Any, limits: np.ndarray | None, opts: CollectOptions) -> np.ndarray:
+    """(3, 2) the box collect keeps its targets in: the motor limits, within the box the
+    finger's limit guard lets a position settle in (its ``position_limits``, where it has
+    one: the CAN driver stops a motor a margin inside each limit), less the pre-approach
+    distance on each side for an approach from a side (so the pre-approach point, too, is
+    reachable, and every axis really arrives from that side).
+
+    Raises
+    ------
+    InputError
+        The pre-approach distance leaves no room between the limits.
+    """
+    box = np.array([[-np.inf, np.inf]] * 3) if limits is None else np.array(limits, float)
+    guard = getattr(finger, "position_limits", None)
+    if guard is not None:
+        g = np.asarray(guard, dtype=float)
+        box = np.column_stack([np.maximum(box[:, 0], g[:, 0]), np.minimum(box[:, 1], g[:, 1])])
+    d = np.asarray(opts.delta, dtype=float)
+    sides = SIDES[opts.approach]
+    if 1 in sides:                      # from below: the pre-approach point lies below
+        box[:, 0] += d
+    if -1 in sides:
+        box[:, 1] -= d
+    if np.any(box[:, 0] > box[:, 1]):
+        j = int(np.argmax(box[:, 0] > box[:, 1]))
+        raise InputError("the pre-approach distance leaves no room inside the motor limits",
+                         column=f"m{j + 1}", value=float(opts.delta[j]))
+    return box
+
+
 def collect(finger: Any, poses: np.ndarray, log_path: str | os.PathLike[str], *,
             options: CollectOptions | None = None, limits: np.ndarray | None = None,
             trigger: Callable[[int, int, int], None] | None = None, resume: bool = False,
             progress: Callable[[str], None] | None = None) -> list[dict[str, Any]]:
     """Visit every pose, write the motor log (see the module docstring); return its rows.
 
+    Each target is first moved into :func:`reach_box` (a designed pose on a motor limit
+    lies where the driver's guard never lets a motor settle, and an approach from below
+    needs room below it): the log's ``target_m*`` are the targets visited, and
+    ``progress`` says how many poses moved and by how much.
+
     Parameters
     ----------
     finger : the finger interface (simulated, or the CAN driver, started).
     poses : (n, 3) motor targets.
-    limits : (3, 2) the pre-approach never goes past them (default: no clipping).
+    limits : (3, 2) no target or pre-approach point goes past them (default: the finger's
+        own guard only).
     trigger : called as ``trigger(pose, repeat, approach)`` at the start of each window
         (a camera shot, a digitiser reading); its failure stops the run.
-    resume : keep the rows of an existing log and visit only the poses it lacks.
+    resume : keep the rows of an existing log and visit only the poses it lacks; the
+        log's targets must be these poses' (another poses file is refused).
 
     Raises
     ------
     CollectError
         A pose not reached in time; any failure stops the motors first.
+    InputError
+        ``resume`` with a log of other poses.
     """
     opts = options or CollectOptions()
     path = os.fspath(log_path)
+    box = reach_box(finger, limits, opts)
+    wanted = np.asarray(poses, dtype=float)
+    targets = np.clip(wanted, box[:, 0], box[:, 1])
     rows, done = _done(path) if resume else ([], set())
+    if rows:
+        _check_resumed(path, rows, targets)
+    shift = np.abs(targets - wanted)
+    moved = shift.max(axis=1) > 0
+    if progress and np.any(moved):
+        most = shift.max(axis=0)
+        progress(f"{int(np.count_nonzero(moved))} of {len(wanted)} poses moved inside the "
+                 "reachable box (the driver's limit guard, room for the pre-approach) by at "
+                 f"most {most[0]:.3g} rad, {most[1]:.3g} mm, {most[2]:.3g} mm (m1, m2, m3); "
+                 "the log holds the targets visited")
     mover = _Mover(finger, opts)
     delta = np.asarray(opts.delta, dtype=float)
     visits = [(i, r, side) for i in range(len(poses)) for r in range(opts.repeats)
               for side in SIDES[opts.approach] if (i, r, side) not in done]
     if progress and done:
         progress(f"resuming: {len(done)} poses in {path} already, {len(visits)} to go")
+    recorded = 0
     try:
         for k, (i, rep, side) in enumerate(visits, start=1):
-            target = np.asarray(poses[i], dtype=float)
+            target = targets[i]
             if side:
-                pre = target - side * delta
-                if limits is not None:
-                    pre = np.clip(pre, limits[:, 0], limits[:, 1])
-                mover.settle(pre)
+                mover.settle(target - side * delta)
             mover.settle(target)
             if trigger is not None:
                 trigger(i, rep, side)
@@ -218,15 +269,32 @@ def collect(finger: Any, poses: np.ndarray, log_path: str | os.PathLike[str], *,
                          "can_start": "" if can0 != can0 else f"{can0:.6f}",
                          "can_end": "" if can1 != can1 else f"{can1:.6f}"})
             _write_log(path, rows)
+            recorded += 1
             if progress and (k % 10 == 0 or k == len(visits)):
                 progress(f"  {k}/{len(visits)} poses recorded")
     except BaseException:
         finger.stop()
         raise
     finally:
-        if mover.trace:
+        # the trace belongs to the poses it recorded: a run that recorded none leaves none
+        if mover.trace and recorded:
             _write_trace(trace_path(path), mover.trace, append=resume)
     return rows
+
+
+def _check_resumed(path: str, rows: list[dict[str, str]], targets: np.ndarray) -> None:
+    """A resumed log must have been recorded with these poses: each row's target is its
+    pose's (else resuming would skip poses it never visited)."""
+    for line, r in enumerate(rows, start=2):
+        i = int(r["pose"])
+        logged = np.array([float(r[f"target_m{j + 1}"]) for j in range(3)])
+        if i >= len(targets) or not np.allclose(logged, targets[i], rtol=0, atol=1e-6):
+            want = "no such pose" if i >= len(targets) else \
+                f"this poses file has {np.round(targets[i], 5).tolist()}"
+            raise InputError(
+                f"was recorded with other poses (pose {i}: target "
+                f"{np.round(logged, 5).tolist()}, {want}); resume with the poses file it "
+                "was recorded with, or collect into another --out", source=path, line=line)
 
 
 def _can_time(finger: Any) -> float:

@@ -197,13 +197,47 @@ def run_collect(args: argparse.Namespace) -> int:
                              "real drives)", column="--sim-device")
         print(f"collecting {len(poses)} poses on the {backend.describe()} backend",
               file=sys.stderr)
-        rows = collect(finger, poses, args.out, options=options, limits=params.limits,
-                       trigger=trigger, resume=args.resume,
-                       progress=lambda s: print(s, file=sys.stderr, flush=True))
+        before = _stat(args.out)
+        try:
+            rows = collect(finger, poses, args.out, options=options, limits=params.limits,
+                           trigger=trigger, resume=args.resume,
+                           progress=lambda s: print(s, file=sys.stderr, flush=True))
+        except BaseException:
+            if _stat(args.out) != before:        # this run wrote to the log
+                args.kept = _kept_log(args.out)
+            raise
         if device is not None:
             _write_sim_device(sim_finger, device, args)
     print(f"wrote {args.out} ({len(rows)} poses)")
     return 0
+
+
+def _stat(path: str) -> tuple[int, int] | None:
+    import os
+
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        return None
+    return st.st_mtime_ns, st.st_size
+
+
+def _kept_log(path: str) -> list[str]:
+    """The log (and its trace) a stopped collect leaves, for the error line: the poses
+    it holds are what --resume carries on from."""
+    import csv
+    import os
+
+    from spfinger.collect import trace_path
+
+    if not os.path.exists(path):
+        return []
+    with open(path, encoding="utf-8", newline="") as fh:
+        n = sum(1 for _ in csv.DictReader(fh))
+    kept = [f"{path} ({n} poses recorded: --resume carries on)"]
+    if os.path.exists(trace_path(path)):
+        kept.append(trace_path(path))
+    return kept
 
 
 def _write_sim_device(sim_finger: Any, device: tuple[str, str], args: argparse.Namespace

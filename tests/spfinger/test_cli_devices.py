@@ -93,3 +93,66 @@ def test_the_log_carries_the_can_adapters_times(collected):
     # python-can's receive times of the readings (the host's clock on this bus): each
     # window after its start, the windows in order
     assert np.all(end > start) and np.all(np.diff(start) > 0)
+
+
+def _poses_file(path, poses):
+    path.write_text("m1,m2,m3\n" + "".join(",".join(f"{v:.9g}" for v in p) + "\n"
+                                           for p in poses))
+    return str(path)
+
+
+@pytest.mark.parametrize("approach", ["below", "above", "both", "direct"])
+def test_collect_over_can_reaches_designed_poses_on_the_limits(tmp_path, approach, capsys):
+    """Designed poses sit on the motor limits, where the driver's guard never lets a
+    motor settle (and an approach from below has no room): each is moved inside, by the
+    guard's margin and the pre-approach distance at most, and every pose is recorded."""
+    lim = nominal_params().limits
+    poses = np.array([[lim[0, 0], lim[1, 0], lim[2, 1]], [lim[0, 1], lim[1, 1], lim[2, 0]],
+                      [0.0, -9.0, -5.0]])
+    log = tmp_path / "log.csv"
+    assert main(["collect", "--poses", _poses_file(tmp_path / "p.csv", poses), "--backend",
+                 "can", "--approach", approach, "--out", str(log)]) == 0
+    rows = np.genfromtxt(log, delimiter=",", names=True)
+    assert len(rows) == (6 if approach == "both" else 3)
+    target = np.column_stack([rows[f"target_m{j}"] for j in (1, 2, 3)])
+    room = np.array([0.02, 0.5, 0.5]) * (approach != "direct") + np.array([4e-3, 0.01, 0.01])
+    assert np.all(np.abs(target - poses[rows["pose"].astype(int)]) <= room)
+    assert np.all((target >= lim[:, 0]) & (target <= lim[:, 1]))
+    np.testing.assert_array_equal(target[rows["pose"] == 2][0], [0.0, -9.0, -5.0])
+    err = capsys.readouterr().err
+    assert "2 of 3 poses moved inside the reachable box" in err
+
+
+def test_collect_resume_refuses_a_log_of_other_poses(tmp_path, capsys):
+    poses = np.array([[0.0, -9.0, -5.0], [0.1, -8.0, -4.0]])
+    log = tmp_path / "log.csv"
+    assert main(["collect", "--poses", _poses_file(tmp_path / "a.csv", poses),
+                 "--backend", "sim", "--out", str(log)]) == 0
+    before = log.read_text()
+    other = _poses_file(tmp_path / "b.csv", poses[::-1])
+    assert main(["collect", "--poses", other, "--backend", "sim", "--resume",
+                 "--out", str(log)]) == 1
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert f"{log}, line 2" in err and "recorded with other poses (pose 0" in err
+    assert log.read_text() == before and "kept" not in err
+
+
+def test_a_failed_collect_names_what_it_kept_and_leaves_no_trace_of_nothing(tmp_path,
+                                                                          capsys):
+    poses = np.array([[0.0, -9.0, -5.0], [0.1, -8.0, -4.0], [0.05, -7.0, -3.0]])
+    p = _poses_file(tmp_path / "p.csv", poses)
+    fail = tmp_path / "fail.sh"
+    fail.write_text("#!/bin/sh\n[ \"$1\" -lt \"$2\" ]\n")
+    fail.chmod(0o755)
+    log = tmp_path / "log.csv"
+    # the trigger fails at the first pose: nothing recorded, nothing written
+    assert main(["collect", "--poses", p, "--backend", "sim", "--trigger",
+                 f"command:{fail} {{pose}} 0", "--out", str(log)]) == 1
+    assert not log.exists() and not (tmp_path / "log.trace.csv").exists()
+    assert "kept" not in capsys.readouterr().err
+    # fails at pose 2: the log of poses 0, 1 and its trace kept, and the line says so
+    assert main(["collect", "--poses", p, "--backend", "sim", "--trigger",
+                 f"command:{fail} {{pose}} 2", "--out", str(log)]) == 1
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert "trigger" in err and f"kept {log} (2 poses recorded: --resume carries on)" in err
+    assert (tmp_path / "log.trace.csv").exists()
