@@ -3,8 +3,9 @@
 The drives (``spfinger sim-drives``), the controller (``spfinger run-path``) and the logger
 (``python -m can.logger``) are three processes on one udp_multicast group and port of this
 test's own; the log is read back with python-can's ``LogReader``. What is checked is what a
-bus analyser would show: the SYNC rate against the configured period, and the bus load at
-250 kbit/s against the budget.
+bus analyser would show, by frame order rather than by the (loaded) host's receive times:
+each cycle's frames and bits against the budget, the period the drives were configured
+with, the PDOs in use.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from spfinger.drivers.od import BusBudget, frame_bits
 
 
 @pytest.mark.skipif(sys.platform != "linux", reason="udp_multicast and signals as on Linux")
-def test_captured_bus_log_shows_the_configured_period_and_the_budgeted_load(
+def test_captured_bus_log_shows_the_budgeted_cycle_and_the_configured_period(
         tmp_path, multicast, patient_drives):
     import can
 
@@ -39,9 +40,10 @@ def test_captured_bus_log_shows_the_configured_period_and_the_budgeted_load(
         assert drives.stdout.readline().strip() == "ready"
         logger = subprocess.Popen([sys.executable, "-m", "can.logger", "-i", "udp_multicast",
                                    "-c", group, "--bus-kwargs", f"port={port}", "-f",
-                                   str(log)], stdout=subprocess.DEVNULL,
-                                  stderr=subprocess.PIPE, env=env)
-        time.sleep(1.0)                      # the logger's socket is bound
+                                   str(log)], stdout=subprocess.PIPE,
+                                  stderr=subprocess.PIPE, text=True, env=env)
+        # the logger's socket is bound once it says so (its first line)
+        assert logger.stdout.readline().startswith("Connected to")
         run = subprocess.run([sys.executable, "-m", "spfinger.cli", "run-path", "--path",
                               "square", "--trials", "1", "--backend", "can", *bus_args,
                               "--drives", patient_drives, "--out", str(tmp_path / "run"),
@@ -56,19 +58,28 @@ def test_captured_bus_log_shows_the_configured_period_and_the_budgeted_load(
         drives.send_signal(signal.SIGTERM)
         drives.wait(10)
     frames = [m for m in can.LogReader(str(log)) if not m.is_error_frame]
-    sync = np.array([m.timestamp for m in frames if m.arbitration_id == 0x080])
-    assert sync.size > 300
-    # the cyclic part of the run: from the first to the last SYNC
-    period = float(np.median(np.diff(sync)))
-    mean_period = (sync[-1] - sync[0]) / (sync.size - 1)
-    assert period == pytest.approx(0.01, rel=0.01)
-    assert mean_period == pytest.approx(0.01, rel=0.01)
-    inside = [m for m in frames if sync[0] <= m.timestamp <= sync[-1]]
-    bits = sum(frame_bits(len(m.data)) for m in inside)
-    load = bits / ((sync[-1] - sync[0]) * 250_000)
-    budget = BusBudget(250_000).load(0.01)          # 29.8 %: SYNC + 3 RPDO + 3 TPDO
-    # the budget plus the host's 10 ms heartbeat (and a few SDO/mode switches)
-    assert budget - 0.01 < load < budget + 0.03, (load, budget)
+    is_sync = np.array([m.arbitration_id == 0x080 for m in frames])
+    assert is_sync.sum() > 300
+    # what each cycle puts on the bus, by frame order, not by time (the timestamps are
+    # the logger's receive times, a loaded host's): between two SYNCs, the three drives'
+    # RPDO2 and TPDO2, and now and then the host's heartbeat
+    starts = np.flatnonzero(is_sync)
+    cycles = [frames[a + 1:b] for a, b in zip(starts[:-1], starts[1:], strict=True)]
+    budget = BusBudget(250_000)
+    bits = np.array([frame_bits(0) + sum(frame_bits(len(m.data)) for m in c
+                                         if m.arbitration_id != 0x77F) for c in cycles])
+    assert float(np.median(bits)) == budget.cycle_bits
+    full = [sorted(m.arbitration_id for m in c if m.arbitration_id != 0x77F) for c in cycles]
+    tpdo2 = [0x281, 0x282, 0x283]
+    share = np.mean([f in (tpdo2 + [0x301, 0x302, 0x303], tpdo2 + [0x401, 0x402, 0x403])
+                     for f in full])
+    assert share > 0.95, share
+    # the configured period, as the controller told the drives (0x1006, by SDO)
+    period_us = [int.from_bytes(m.data[4:8], "little") for m in frames
+                 if 0x601 <= m.arbitration_id <= 0x603 and m.data[0] == 0x23
+                 and m.data[1:4] == bytes([0x06, 0x10, 0x00])]
+    assert 10_000 in period_us, period_us
+    inside = frames[starts[0]:starts[-1] + 1]
     ids = {m.arbitration_id for m in inside}
     assert {0x181, 0x182, 0x183, 0x381, 0x382, 0x383}.isdisjoint(ids)   # TPDO1/3 off
     assert {0x281, 0x282, 0x283} <= ids

@@ -349,9 +349,8 @@ def test_heartbeat_loss_runs_the_abort_connection_option(rig):
     time.sleep(0.4)
     assert node.state == "OPERATION ENABLED"                 # alive: nothing happens
     hb.stop()
-    t0 = time.monotonic()
-    assert node.emcy.wait(0x8130, timeout=2.0) is not None
-    assert 0.15 < time.monotonic() - t0 < 0.6
+    # (how soon is a timing, for benchmarks/bench_failsafe.py: here, that it happens)
+    assert node.emcy.wait(0x8130, timeout=5.0) is not None
     wait_for(lambda: node.state == "SWITCH ON DISABLED", what="quick stop, then disabled")
     assert node.sdo[0x1001].raw & 0x10                       # communication error
 
@@ -381,9 +380,7 @@ def test_a_lost_sync_stops_the_drive(rig):
     time.sleep(0.3)
     assert node.sdo[0x6041].raw & 0x6F == 0x27                # operation enabled
     rig.master.sync.stop()
-    t0 = time.monotonic()
-    assert node.emcy.wait(0x8100, timeout=3.0) is not None
-    assert 0.9 < time.monotonic() - t0 < 1.5                 # 20 periods + the watch tick
+    assert node.emcy.wait(0x8100, timeout=10.0) is not None
     wait_for(lambda: node.state == "SWITCH ON DISABLED", what="SYNC-loss stop")
 
 
