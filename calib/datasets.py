@@ -141,6 +141,13 @@ def _read_sidecar(path: Path) -> dict[str, Any]:
     meta = read_json(side)
     if not isinstance(meta, dict):
         raise InputError("sidecar must hold a JSON object", source=str(side))
+    schema = meta.get("schema", DATASET_SCHEMA)
+    if schema != DATASET_SCHEMA:
+        newer = isinstance(schema, str) and schema.startswith("spfinger.dataset/")
+        raise InputError("written by a newer spfinger (this one reads "
+                         f"{DATASET_SCHEMA}): upgrade spfinger to read it" if newer else
+                         f"not a dataset sidecar (expected schema {DATASET_SCHEMA!r})",
+                         source=str(side), column="schema", value=schema)
     return meta
 
 

@@ -182,11 +182,37 @@ def _read_motive(path: str, marker: str | None) -> Recording:
     return Recording(np.array(t), np.array(pts) * _MOTIVE_UNITS[unit], path, rate)
 
 
+def _sniff_text(path: str) -> str | None:
+    """What a file that is not binary C3D looks like, for the error: ``motive`` (Motive's
+    CSV export starts ``Format Version``), ``csv`` (any other text), or None (binary: a
+    C3D header is not UTF-8)."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(512)
+    except OSError:
+        return None
+    if len(head) > 1 and head[1] == 0x50:       # a C3D header's key byte
+        return None
+    try:
+        text = head.decode("utf-8-sig")
+    except UnicodeDecodeError:
+        return None
+    if text.startswith("Format Version"):
+        return "motive"
+    return "csv" if "\n" in text and text.replace("\n", "").replace("\t", "").isprintable() \
+        else None
+
+
 def _read_c3d(path: str, marker: str | None) -> Recording:
     import warnings
 
     import c3d
 
+    looks = _sniff_text(path)
+    if looks is not None:
+        hint = "--from motive" if looks == "motive" else "--from generic or --from motive"
+        raise InputError(f"not a C3D file: it is text, a{' Motive' if looks == 'motive' else ''}"
+                         f" CSV export ({hint}?)", source=path, column="--from", value="c3d")
     try:
         with open(path, "rb") as fh, warnings.catch_warnings():
             warnings.simplefilter("ignore")          # "no analog data": not needed here
@@ -210,7 +236,8 @@ def _read_c3d(path: str, marker: str | None) -> Recording:
                 pts.append(p[:3] if p[3] >= 0 else [math.nan] * 3)
     except InputError:
         raise
-    except (OSError, ValueError, KeyError, IndexError, struct.error) as exc:
+    except (OSError, ValueError, KeyError, IndexError, struct.error, AssertionError) as exc:
+        # (the c3d library checks a file's magic number by assert)
         raise InputError(f"not a readable C3D file ({exc})", source=path) from None
     if unit not in LENGTH_UNITS:
         raise InputError("unknown POINT:UNITS (mm, cm, m)", source=path, column="POINT:UNITS",

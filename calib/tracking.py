@@ -187,6 +187,13 @@ def track_video(path: str | os.PathLike[str], *, point: str = "centroid",
             img = img.astype(float)
             size = (img.shape[1], img.shape[0])
             if pos is None:
+                if seed_px is not None and not (0 <= seed_px[0] < img.shape[1]
+                                                and 0 <= seed_px[1] < img.shape[0]):
+                    raise InputError(
+                        f"lies outside the {img.shape[1]}×{img.shape[0]} px frame (X from 0 "
+                        f"to {img.shape[1] - 1}, Y from 0 to {img.shape[0] - 1})",
+                        source=src, column="--seed-px",
+                        value=f"{seed_px[0]:g},{seed_px[1]:g}")
                 pos = np.array(seed_px if seed_px is not None else _seed(img), dtype=float)
                 vel = np.zeros(2)
                 if win is None:

@@ -76,6 +76,7 @@ class MC3001:
         self.last_tpdo: tuple[int, float, int | None, float, int | None] = (
             0, float("-inf"), None, float("nan"), None)
         self.emcy: tuple[int, int] | None = None
+        self.heartbeat_timeout_s: float | None = None     # the watch armed, for messages
         network.subscribe(TPDOS[2][0] + node_id, self._on_tpdo)
         self._position_cob = RPDOS[2][0] + node_id
         self._velocity_cob = RPDOS[3][0] + node_id
@@ -197,6 +198,7 @@ class MC3001:
                              f"action {action}")
         self.sdo_write(OD.ABORT_CONNECTION, 0, action)
         self.sdo_write(OD.CONSUMER_HEARTBEAT, 1, (host_id << 16) | timeout_ms)
+        self.heartbeat_timeout_s = timeout_ms / 1000.0
 
     def state(self) -> str:
         return state_of(self.sdo_read(OD.STATUSWORD))
@@ -265,6 +267,9 @@ class MC3001:
 
     def raise_if_emergency(self) -> None:
         if self.emcy is not None:
+            from spfinger.drivers.emcy import describe_emergency
+
             code, reg = self.emcy
-            raise EmergencyError(f"node {self.node_id}: EMCY 0x{code:04X} (error register "
-                                 f"0x{reg:02X})")
+            raise EmergencyError(f"node {self.node_id} ({self.units.name}): "
+                                 + describe_emergency(code, reg, heartbeat_timeout_s=(
+                                     self.heartbeat_timeout_s)))

@@ -109,17 +109,10 @@ def load_drive_config(path: str | None) -> DriveConfig:
     """
     if path is None:
         return DriveConfig()
-    import yaml
-
     from spfinger.kinematics.errors import InputError
-    from spfinger.kinematics.fileio import read_text
+    from spfinger.kinematics.fileio import read_yaml
 
-    try:
-        data = yaml.safe_load(read_text(path)) or {}
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        raise InputError(f"not valid YAML: {getattr(exc, 'problem', exc)}", source=path,
-                         line=None if mark is None else mark.line + 1) from None
+    data = read_yaml(path) or {}
     if not isinstance(data, dict):
         raise InputError("a drive configuration is a mapping of keys", source=path)
     unknown = sorted(set(map(str, data)) - _TOP)

@@ -28,7 +28,10 @@ __all__ = [
     "read_json",
     "read_table",
     "read_text",
+    "read_yaml",
     "staged_outputs",
+    "stream_target",
+    "writable_check",
 ]
 
 
@@ -46,11 +49,22 @@ def atomic_open(path: str | os.PathLike[str], mode: str = "w") -> Iterator[IO]:
     """
     target = Path(path)
     _refuse_directory(target)
+    stream = stream_target(target)
+    encoding = None if "b" in mode else "utf-8"
+    newline = None if "b" in mode else ""
+    if stream is not None:
+        # a FIFO, a terminal, /dev/stdout: written into, never replaced by a rename
+        try:
+            with open(stream, mode, encoding=encoding, newline=newline) as fh:
+                yield fh
+        except OSError as exc:
+            raise InputError(f"cannot write: {exc.strerror or exc}",
+                             source=str(stream)) from None
+        return
+    target = _resolved(target)
     with _parent_created(target):
         tmp = _temporary(target)
         try:
-            encoding = None if "b" in mode else "utf-8"
-            newline = None if "b" in mode else ""
             with open(tmp, mode, encoding=encoding, newline=newline) as fh:
                 yield fh
                 fh.flush()
@@ -60,6 +74,32 @@ def atomic_open(path: str | os.PathLike[str], mode: str = "w") -> Iterator[IO]:
             with contextlib.suppress(FileNotFoundError):
                 os.unlink(tmp)
             raise
+
+
+def stream_target(path: str | os.PathLike[str]) -> Path | None:
+    """``path`` itself when it is an existing special file (a FIFO, a character device such
+    as a terminal or ``/dev/null``, a socket), or a link into ``/proc`` (``/dev/stdout``
+    redirected to a file): an output is then written into it as a stream, never replaced
+    by a temporary file's rename (as root, that would replace ``/dev/full`` itself). None
+    for a plain file or a path that does not exist."""
+    target = Path(path)
+    try:
+        st = os.stat(target)
+    except OSError:
+        return None
+    import stat
+
+    if not stat.S_ISREG(st.st_mode):
+        return target
+    if target.is_symlink() and os.path.realpath(target).startswith("/proc/"):
+        return target
+    return None
+
+
+def _resolved(target: Path) -> Path:
+    """A symbolic link to a plain file is written through: the file it points at is
+    replaced, the link stays."""
+    return Path(os.path.realpath(target)) if target.is_symlink() else target
 
 
 def _refuse_directory(target: Path) -> None:
@@ -127,6 +167,10 @@ class StagedOutputs:
         """A temporary path to write the file ``path`` to."""
         target = Path(path)
         _refuse_directory(target)
+        stream = stream_target(target)
+        if stream is not None:      # written into at once (see stream_target)
+            return stream
+        target = _resolved(target)
         self._stack.enter_context(_parent_created(target))
         tmp = Path(_temporary(target))
         self._items.append((tmp, target))
@@ -186,6 +230,36 @@ def staged_outputs() -> Iterator[StagedOutputs]:
         except BaseException:
             staged._discard()
             raise
+
+
+def writable_check(path: str | os.PathLike[str]) -> None:
+    """Fail now, before any work, when the output ``path`` cannot be written: a file is
+    created and removed in the nearest folder that exists (a read-only mount, a folder
+    without write permission, a parent that is a file all show here).
+
+    Raises
+    ------
+    InputError
+        Naming the output and the reason.
+    """
+    target = Path(path)
+    if stream_target(target) is not None:
+        if not os.access(target, os.W_OK):
+            raise InputError("cannot write here: permission denied", source=str(target))
+        return
+    target = _resolved(target)
+    folder = target.parent
+    while not folder.exists():
+        folder = folder.parent
+    if not folder.is_dir():
+        raise InputError("is a file, so no output can go inside it", source=str(folder))
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".spfinger-probe.", dir=folder)
+    except OSError as exc:
+        raise InputError(f"cannot write here: {exc.strerror or exc}",
+                         source=str(target)) from None
+    os.close(fd)
+    os.unlink(probe)
 
 
 def _umask() -> int:
@@ -271,13 +345,69 @@ def read_json(path: str | os.PathLike[str]) -> Any:
     """
     import json
     text = read_text(path)
+
+    def no_duplicates(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for key, value in pairs:
+            if key in out:
+                raise InputError("duplicate key: each key once (which of the values was "
+                                 "meant?)", source=str(path),
+                                 line=_line_of_second(text, json.dumps(key)), column=key)
+            out[key] = value
+        return out
+
     try:
-        return json.loads(text)
+        return json.loads(text, object_pairs_hook=no_duplicates)
     except json.JSONDecodeError as exc:
         raise InputError(f"not valid JSON: {exc.msg} (column {exc.colno})", source=str(path),
                          line=exc.lineno) from None
     except RecursionError:
         raise InputError("not valid JSON: nested too deeply", source=str(path)) from None
+
+
+def _line_of_second(text: str, quoted: str) -> int | None:
+    """The line of the second occurrence of ``quoted`` followed by a colon (the duplicate
+    key), None if it cannot be told."""
+    import re
+
+    hits = [m.start() for m in re.finditer(re.escape(quoted) + r"\s*:", text)]
+    return text[: hits[1]].count("\n") + 1 if len(hits) > 1 else None
+
+
+def read_yaml(path: str | os.PathLike[str]) -> Any:
+    """The YAML document in ``path`` (safe loading), refusing a key given twice in one
+    mapping (PyYAML would keep the last silently).
+
+    Raises
+    ------
+    InputError
+        Unreadable, not YAML (naming the line), or a duplicate key (naming key and line).
+    """
+    import yaml
+
+    class _Strict(yaml.SafeLoader):
+        pass
+
+    def mapping(loader: Any, node: Any, deep: bool = False) -> dict[Any, Any]:
+        out: dict[Any, Any] = {}
+        for key_node, value_node in node.value:
+            key = loader.construct_object(key_node, deep=True)
+            if key in out:
+                raise InputError("duplicate key: each key once (which of the values was "
+                                 "meant?)", source=str(path),
+                                 line=key_node.start_mark.line + 1, column=str(key))
+            out[key] = loader.construct_object(value_node, deep=True)
+        return out
+
+    _Strict.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, mapping)
+    text = read_text(path)
+    try:
+        return yaml.load(text, Loader=_Strict)  # a SafeLoader subclass: safe
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        raise InputError(f"not valid YAML: {getattr(exc, 'problem', None) or exc}",
+                         source=str(path),
+                         line=None if mark is None else mark.line + 1) from None
 
 
 def _choose_delimiter(header: str, required: tuple[str, ...]) -> str:

@@ -267,11 +267,17 @@ def params_from_dict(d: Mapping[str, Any], source: str | None = None) -> FingerP
     if not isinstance(d, Mapping):
         raise ParameterError("parameter file must hold a JSON object", source=source)
     schema = d.get("schema")
+    version = _schema_version(schema, "spfinger.params/")
+    if version is not None and version > 2:
+        raise ParameterError("written by a newer spfinger (this one reads spfinger.params/1 "
+                             "and /2): upgrade spfinger to read it", source=source,
+                             column="schema", value=schema)
     if schema not in (SCHEMA, SCHEMA_TILTED):
         raise ParameterError(f"unsupported schema, expected {SCHEMA!r} (or "
                              f"{SCHEMA_TILTED!r} with tilted joint axes)", source=source,
                              column="schema", value=schema)
     geo = _section(d, "geometry", source)
+    _refuse_unknown(geo, (*VECTOR_NAMES, *LENGTH_NAMES), "geometry", source)
     vectors = {}
     for v in VECTOR_NAMES:
         if v not in geo:
@@ -287,6 +293,12 @@ def params_from_dict(d: Mapping[str, Any], source: str | None = None) -> FingerP
                                  column=f"geometry.{n}", value=geo[n])
         lengths[n] = val
     mot = _section(d, "motors", source)
+    _refuse_unknown(mot, ("offset", "abduction_ratio", "limits", "speed_limits", "units"),
+                    "motors", source)
+    if "units" in mot and mot["units"] != {"m1": "rad", "m2": "mm", "m3": "mm"}:
+        raise ParameterError("motor readings are m1 in rad, m2 and m3 in mm (convert the "
+                             "file's offsets and limits)", source=source,
+                             column="motors.units", value=mot["units"])
     if "offset" not in mot:
         raise ParameterError("missing key", source=source, column="motors.offset")
     offsets = _finite_array(mot["offset"], (3,), "motors.offset", source)
@@ -301,6 +313,7 @@ def params_from_dict(d: Mapping[str, Any], source: str | None = None) -> FingerP
         if np.any(limits[:, 0] >= limits[:, 1]):
             raise ParameterError("each limit needs lo < hi", source=source,
                                  column="motors.limits", value=mot["limits"])
+        _plausible_limits(limits, source)
     speed = np.full(3, np.inf)
     if "speed_limits" in mot:
         speed = _finite_array(mot["speed_limits"], (3,), "motors.speed_limits", source)
@@ -333,6 +346,55 @@ def params_from_dict(d: Mapping[str, Any], source: str | None = None) -> FingerP
                         branches=branches, registration=registration, extra=extra)
 
 
+def _schema_version(schema: Any, prefix: str) -> int | None:
+    """The number after ``prefix`` in a schema string (None when it has no such form)."""
+    if isinstance(schema, str) and schema.startswith(prefix) and \
+            schema[len(prefix):].isdigit():
+        return int(schema[len(prefix):])
+    return None
+
+
+def _refuse_unknown(section: Mapping[str, Any], known: tuple[str, ...], name: str,
+                    source: str | None) -> None:
+    """A key the reader does not know is most likely a typo, whose value would otherwise
+    be dropped silently (and the default used in its place)."""
+    unknown = [k for k in section if k not in known]
+    if unknown:
+        import difflib
+
+        # keys compared without case and with the look-alikes l/I/1 and O/0 folded
+        fold = str.maketrans("l1o", "ii0")
+
+        def norm(k: str) -> str:
+            return k.lower().translate(fold)
+
+        folded = {norm(k): k for k in known}
+        close = difflib.get_close_matches(norm(str(unknown[0])), list(folded), n=1,
+                                          cutoff=0.5)
+        hint = f" (did you mean {folded[close[0]]!r}?)" if close else ""
+        raise ParameterError(f"unknown key{hint}; {name} holds {', '.join(known)}",
+                             source=source, column=f"{name}.{unknown[0]}")
+
+
+#: readings beyond these cannot be the finger's: m1 in rad (a quarter turn of
+#: abduction), the sliders in mm (a lead screw of the finger's size)
+_PLAUSIBLE_LIMITS = (math.pi / 2, 200.0, 200.0)
+
+
+def _plausible_limits(limits: np.ndarray, source: str | None) -> None:
+    """Limits in the wrong unit become the drives' software limits: refuse them."""
+    for j, bound in enumerate(_PLAUSIBLE_LIMITS):
+        worst = float(np.abs(limits[j]).max())
+        if worst > bound:
+            if j == 0:
+                why = (f"m1 is in rad and ±{bound:.3g} rad is a quarter turn: degrees? "
+                       f"({worst:g}° = {math.radians(worst):.4g} rad)")
+            else:
+                why = f"m{j + 1} is in mm and a slider travels far less than {bound:g} mm"
+            raise ParameterError(f"implausible motor limit: {why}", source=source,
+                                 column=f"motors.limits[{j}]", value=limits[j].tolist())
+
+
 def _check_sections(extra: Mapping[str, Any], source: str | None) -> None:
     """Refuse a malformed optional section now, not when a reader first needs it."""
     from spfinger.kinematics.sections import SECTIONS, parse_section
@@ -350,24 +412,16 @@ def load_params(path: str | os.PathLike[str]) -> FingerParams:
     ParameterError
         On an unreadable file, bad JSON/YAML, or any malformed entry, naming file and key.
     """
-    from spfinger.kinematics.fileio import read_json, read_text
+    from spfinger.kinematics.fileio import read_json, read_yaml
 
     src = str(path)
     try:
-        if src.endswith((".yaml", ".yml")):
-            import yaml  # lazy: only YAML users pay for it
-
-            try:
-                d = yaml.safe_load(read_text(path))
-            except yaml.YAMLError as exc:
-                raise ParameterError(f"not valid YAML: {exc}".splitlines()[0],
-                                     source=src) from None
-        else:
-            d = read_json(path)
+        d = read_yaml(path) if src.endswith((".yaml", ".yml")) else read_json(path)
     except ParameterError:
         raise
     except InputError as exc:  # unreadable or not text: say it is the parameter file
-        raise ParameterError(exc.message, source=src, line=exc.line) from None
+        raise ParameterError(exc.message, source=src, line=exc.line,
+                             column=exc.column) from None
     return params_from_dict(d, source=src)
 
 

@@ -54,9 +54,9 @@ except what a command keeps on purpose and names in that line (``collect``'s log
 poses recorded, for ``--resume``).
     """
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(_joined_pairs(sys.argv[1:] if argv is None else list(argv)))
     # imported after parsing: --help and usage errors need no numpy
-    from spfinger.commands._args import clashing_paths
+    from spfinger.commands._args import check_outputs_writable, clashing_paths
     from spfinger.kinematics.errors import SpfingerError
 
     try:
@@ -64,11 +64,18 @@ poses recorded, for ``--resume``).
         if clash is not None:
             raise SpfingerError(f"the output {clash[0]} would overwrite the input {clash[1]}; "
                                 "choose another output path")
+        check_outputs_writable(args)
         with _quiet_numpy():
             return int(args.func(args) or EXIT_OK)
     except SpfingerError as exc:
         print(f"spfinger {args.command}: error: {_one_line(exc)}{_kept(args)}",
               file=sys.stderr)
+        return EXIT_ERROR
+    except BrokenPipeError:
+        # the reader went away (``spfinger datasets | head -1``): nothing left to say
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return EXIT_ERROR
     except OSError as exc:
         where = f" {exc.filename}:" if getattr(exc, "filename", None) else ""
@@ -80,6 +87,27 @@ poses recorded, for ``--resume``).
         print(f"spfinger {args.command}: interrupted"
               f"{kept if kept else '; nothing was written'}", file=sys.stderr)
         return 130
+
+
+#: options that take "A,B": argparse reads a value such as "-10,20" as an option of its own
+_PAIR_OPTIONS = ("--seed-px", "--rest-frames")
+
+
+def _joined_pairs(argv: list[str]) -> list[str]:
+    """``--seed-px -10,20`` as ``--seed-px=-10,20``, so that its value reaches the
+    option's own check (argparse would say "expected one argument")."""
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        a = argv[i]
+        nxt = argv[i + 1] if i + 1 < len(argv) else ""
+        if a in _PAIR_OPTIONS and nxt[:1] == "-" and nxt[1:2].isdigit():
+            out.append(f"{a}={nxt}")
+            i += 2
+            continue
+        out.append(a)
+        i += 1
+    return out
 
 
 def _kept(args: argparse.Namespace) -> str:

@@ -18,8 +18,8 @@ commanded), loop clock, s; ``host_start, host_end``: the host's monotonic clock,
 ends (python-can's timestamps: the adapter's hardware clock where it stamps frames; empty
 on the simulator).
 Beside it, ``LOG.trace.csv`` holds every control cycle's readings (``t,m1,m2,m3``),
-written when the run ends or stops (not when it recorded no pose): ``import`` cross-correlates the device's motion with
-it to find the device's clock.
+written when the run ends or stops (not when it recorded no pose): ``import``
+cross-correlates the device's motion with it to find the device's clock.
 """
 
 from __future__ import annotations

@@ -20,6 +20,7 @@ __all__ = [
     "add_can_options",
     "add_params_option",
     "backend_from",
+    "check_outputs_writable",
     "clashing_paths",
     "dwell_seconds",
     "hall_period",
@@ -205,6 +206,16 @@ def clashing_paths(args: argparse.Namespace) -> tuple[str, str] | None:
             if po in (pi, pi.with_suffix(".json")) or pi == po.with_suffix(".json"):
                 return o, i
     return None
+
+
+def check_outputs_writable(args: argparse.Namespace) -> None:
+    """Every output of the command can be written, checked before any work (a read-only
+    folder found after an hour's fit loses the hour)."""
+    from spfinger.kinematics.fileio import writable_check
+
+    for v in vars(args).values():
+        for o in _paths(v, OutPath):
+            writable_check(o)
 
 
 def params_or_nominal(path: str | None) -> Any:

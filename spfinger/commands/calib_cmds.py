@@ -166,6 +166,22 @@ def _folds(text: str) -> int:
     return v
 
 
+def _refuse_validation_in_training(training: list[str], validation: list[str]) -> None:
+    """A validation set that is one of the training files (or the same data under another
+    name) validates nothing: its held-out figures would be training residuals."""
+    import filecmp
+    import os
+
+    from spfinger.kinematics.errors import InputError
+
+    for v in validation:
+        for t in training:
+            if os.path.realpath(v) == os.path.realpath(t) or filecmp.cmp(v, t,
+                                                                        shallow=False):
+                raise InputError(f"is the training dataset {t}: a validation set must be "
+                                 "data the fit never saw", source=v, column="--validate")
+
+
 def run_calibrate(args: argparse.Namespace) -> int:
     from spfinger.calib.datasets import load_dataset
     from spfinger.calib.export import export_params
@@ -186,6 +202,7 @@ def run_calibrate(args: argparse.Namespace) -> int:
     nominal = params_or_nominal(args.from_cal or args.params)
     units = {"length_unit": args.length_unit, "angle_unit": args.angle_unit,
              "slider_unit": args.slider_unit}
+    _refuse_validation_in_training(args.data, args.validate)
     data = [load_dataset(p, limits=nominal.limits, **units) for p in args.data]
     val = [load_dataset(p, limits=nominal.limits, **units) for p in args.validate]
     priors = Priors.load(args.priors) if args.priors else None

@@ -10,6 +10,7 @@ with, the PDOs in use.
 
 from __future__ import annotations
 
+import itertools
 import os
 import signal
 import subprocess
@@ -64,15 +65,15 @@ def test_captured_bus_log_shows_the_budgeted_cycle_and_the_configured_period(
     # the logger's receive times, a loaded host's): between two SYNCs, the three drives'
     # RPDO2 and TPDO2, and now and then the host's heartbeat
     starts = np.flatnonzero(is_sync)
-    cycles = [frames[a + 1:b] for a, b in zip(starts[:-1], starts[1:], strict=True)]
+    cycles = [frames[a + 1:b] for a, b in itertools.pairwise(starts)]
     budget = BusBudget(250_000)
     bits = np.array([frame_bits(0) + sum(frame_bits(len(m.data)) for m in c
                                          if m.arbitration_id != 0x77F) for c in cycles])
     assert float(np.median(bits)) == budget.cycle_bits
     full = [sorted(m.arbitration_id for m in c if m.arbitration_id != 0x77F) for c in cycles]
     tpdo2 = [0x281, 0x282, 0x283]
-    share = np.mean([f in (tpdo2 + [0x301, 0x302, 0x303], tpdo2 + [0x401, 0x402, 0x403])
-                     for f in full])
+    position, velocity = [*tpdo2, 0x301, 0x302, 0x303], [*tpdo2, 0x401, 0x402, 0x403]
+    share = np.mean([f in (position, velocity) for f in full])
     assert share > 0.95, share
     # the configured period, as the controller told the drives (0x1006, by SDO)
     period_us = [int.from_bytes(m.data[4:8], "little") for m in frames

@@ -168,7 +168,9 @@ def test_emcy_stops_everything(rig):
         cf.sync()
     sim.drive(3).send_emcy(0x2310)
     time.sleep(0.02)
-    with pytest.raises(EmergencyError, match=r"node 3: EMCY 0x2310"):
+    with pytest.raises(EmergencyError, match=r"node 3 \(m3\): EMCY 0x2310 continuous "
+                                             r"overcurrent \(error register 0x01: generic\): "
+                                             r"a blocked"):
         cf.sync()
     time.sleep(0.05)
     # the faulty drive brakes on its quick-stop ramp ("fault reaction active", CiA 402
