@@ -34,7 +34,7 @@ import numpy as np
 
 from spfinger.kinematics.errors import InputError
 
-__all__ = ["Track", "rest_frames", "track_video"]
+__all__ = ["Track", "moving_frames", "noise_px", "rest_frames", "track_video"]
 
 POINTS = ("centroid", "left_edge")
 
@@ -48,6 +48,8 @@ class Track:
     frame : (F,) frame index. u, v : (F,) px, the tracked point (NaN where lost).
     side_px, sigma_px : (F,) the prism's side and the point's localisation σ, px.
     lost : (F,) bool. fps : the container's rate. size : (width, height) px.
+    jumps : frames marked lost because the prism seemed to jump (something else measured).
+    dropped : frames missing from the container's time base (inserted as lost).
     """
 
     frame: np.ndarray
@@ -58,6 +60,8 @@ class Track:
     lost: np.ndarray
     fps: float
     size: tuple[int, int]
+    jumps: int = 0
+    dropped: int = 0
 
     def px_per_mm(self, prism_mm: float = 3.0, prism_sigma_mm: float = 0.01
                   ) -> tuple[float, float]:
@@ -70,10 +74,12 @@ class Track:
         return k, k * rel
 
 
-def _measure(img: np.ndarray, x0: int, y0: int, point: str
-             ) -> tuple[float, float, float, float, float] | None:
-    """(u, v, side, σ, contrast) of the prism in ``img`` (a window whose top-left pixel is
-    (x0, y0) of the frame), or None when no prism is there."""
+def _measure(img: np.ndarray, x0: int, y0: int
+             ) -> tuple[float, float, float, float, float, float] | None:
+    """(u, v, side, σ, contrast, turn) of the prism's face in ``img`` (a window whose
+    top-left pixel is (x0, y0) of the frame): its centre, side and localisation σ (px), its
+    turn modulo 90° (rad, in (−45°, 45°]); None when no prism is there, or when what is
+    there is not a square (a dark link touching the prism makes an elongated blob)."""
     import cv2
 
     bg0, fg0 = np.percentile(img, 90), np.percentile(img, 1)
@@ -110,16 +116,48 @@ def _measure(img: np.ndarray, x0: int, y0: int, point: str
     # a square's turn modulo 90°: Σ w z⁴ of an unturned square points along −1 (its
     # corners dominate), and turning it by θ turns the sum by 4θ
     angle = float(np.angle(-(w * z**4).sum())) / 4.0
+    # a square's second moments are isotropic (μ20 = μ02, μ11 = 0) at any turn: a blob
+    # that is not (the prism and a dark link touching it) is not the prism
+    m20 = float((w * (xs - u) ** 2).sum())
+    m02 = float((w * (ys - v) ** 2).sum())
+    m11 = float((w * (xs - u) * (ys - v)).sum())
+    if math.hypot(m20 - m02, 2 * m11) > _ANISOTROPY * (m20 + m02):
+        return None
     # noise of the weights (the background's MAD) through the weighted mean
     rest = img[~region]
     noise = 1.4826 * float(np.median(np.abs(rest - np.median(rest)))) / c
     sig = noise * math.sqrt(float(((xs - u) ** 2 + (ys - v) ** 2).sum()) / 2) / area
-    if point == "left_edge":
-        ca, sa = math.cos(angle), math.sin(angle)
-        mids = [(ca, sa), (-sa, ca), (-ca, -sa), (sa, -ca)]
-        dx, dy = min(mids, key=lambda m: m[0])
-        u, v = u + dx * side / 2, v + dy * side / 2
-    return u + x0, v + y0, side, sig, c
+    return u + x0, v + y0, side, sig, c, angle
+
+
+#: the largest anisotropy of a square's second moments accepted: |μ20 − μ02, 2μ11| over
+#: μ20 + μ02 is 0 for a square, 0.2 for a 3:2 rectangle (a blur or a pixel grid adds
+#: a few hundredths)
+_ANISOTROPY = 0.12
+
+
+#: a prism's centre further than this many sides (plus four σ and half its last step) from
+#: where it was heading has jumped
+_JUMP_SIDES = 0.25
+
+
+def _jump_px(side: float, sigma: float, speed_px: float) -> float:
+    """How far from its prediction a measured centre may lie, px: a quarter side (no
+    fingertip path turns that sharply between two frames), four σ, and half the last
+    step (a fast move may stop within a frame)."""
+    return _JUMP_SIDES * side + 4.0 * sigma + 0.5 * speed_px
+
+
+def _edge_offset(angle: float, edge: int, side: float) -> tuple[float, float]:
+    """From the face's centre to the middle of its edge number ``edge`` (0: the edge along
+    +u at no turn, then counter-clockwise in the image's u, v), turned by ``angle``."""
+    a = angle + edge * math.pi / 2
+    return math.cos(a) * side / 2, math.sin(a) * side / 2
+
+
+def _left_edge(angle: float) -> int:
+    """The edge whose middle has the smallest u at this turn (the paper's left edge)."""
+    return min(range(4), key=lambda k: math.cos(angle + k * math.pi / 2))
 
 
 def _first_window(img: np.ndarray, pos: np.ndarray) -> int:
@@ -127,7 +165,7 @@ def _first_window(img: np.ndarray, pos: np.ndarray) -> int:
     growing size around the seed (a whole frame's grey levels hide a small prism)."""
     for size in (40, 80, 160, 320, 640):
         x0, y0 = int(max(pos[0] - size / 2, 0)), int(max(pos[1] - size / 2, 0))
-        m = _measure(img[y0:y0 + size, x0:x0 + size], x0, y0, "centroid")
+        m = _measure(img[y0:y0 + size, x0:x0 + size], x0, y0)
         if m is not None:
             return max(int(3 * m[2]), 40)
     return 200
@@ -147,20 +185,33 @@ def _seed(img: np.ndarray) -> tuple[float, float]:
 
 def track_video(path: str | os.PathLike[str], *, point: str = "centroid",
                 seed_px: tuple[float, float] | None = None, window_px: int | None = None,
-                progress: Callable[[str], None] | None = None) -> Track:
+                smooth: bool = False, progress: Callable[[str], None] | None = None) -> Track:
     """Track the prism through a video file (see the module docstring).
+
+    The tracked point is defined on the prism, not anew on each frame: the face's turn is
+    followed through the video (unwrapped frame to frame), and ``left_edge`` is the middle
+    of the edge that is leftmost on the first frame, wherever the prism turns after that
+    (the leftmost edge of each frame jumps by a side's half-diagonal as the face passes
+    45°). With ``smooth`` (a video of a path, whose fingertip turns gently), a frame whose
+    prism lies further from where it was heading than a quarter side, four σ and half its
+    last step is marked lost and counted in ``jumps`` (something else was measured); a
+    video of a collect run moves between poses too fast for that.
+    The frames' times come from the container: frames it skipped (a dropped frame) are
+    inserted as lost, so frame numbers stay on the video's time base.
 
     Parameters
     ----------
     point : ``centroid`` (the abduction view) or ``left_edge`` (the flexion view).
     seed_px : (u, v) of the prism on the first frame (default: found).
     window_px : side of the search window (default: 3× the prism's side, at least 40).
+    smooth : the motion is smooth (a path at the paper's speeds): check for jumps.
 
     Raises
     ------
     InputError
-        A file OpenCV cannot read, no prism on the first frame, or the prism lost on more
-        than half the frames.
+        A file OpenCV cannot read, a video shorter than its container states (truncated),
+        a seed off the frame, no prism on the first frame, or the prism lost on more than
+        half the frames.
     """
     import cv2
 
@@ -173,8 +224,13 @@ def track_video(path: str | os.PathLike[str], *, point: str = "centroid",
     if not cap.isOpened():
         raise InputError("not a video OpenCV can read", source=src)
     fps = float(cap.get(cv2.CAP_PROP_FPS)) or 30.0
+    stated = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
     rows: list[tuple[float, float, float, float, bool]] = []
+    stamps: list[float] = []
     pos = vel = None
+    turn: float | None = None
+    edge = 0
+    jumps = 0
     win = window_px
     sides: list[float] = []
     size = (0, 0)
@@ -183,6 +239,7 @@ def track_video(path: str | os.PathLike[str], *, point: str = "centroid",
             ok, frame = cap.read()
             if not ok:
                 break
+            stamps.append(float(cap.get(cv2.CAP_PROP_POS_MSEC)) / 1e3)
             img = frame if frame.ndim == 2 else cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
             img = img.astype(float)
             size = (img.shape[1], img.shape[0])
@@ -202,61 +259,185 @@ def track_video(path: str | os.PathLike[str], *, point: str = "centroid",
             m = None
             # the window around the prediction; where the prism is not in it (a fast move,
             # a hidden frame) wider ones around it, up to the whole frame
-            for size in (win, 2 * win, 4 * win):
-                size = min(size, max(img.shape))
-                half = size // 2
-                x0 = int(min(max(guess[0] - half, 0), max(img.shape[1] - size, 0)))
-                y0 = int(min(max(guess[1] - half, 0), max(img.shape[0] - size, 0)))
-                m = _measure(img[y0:y0 + size, x0:x0 + size], x0, y0, point)
+            for wsize in (win, 2 * win, 4 * win):
+                wsize = min(wsize, max(img.shape))
+                half = wsize // 2
+                x0 = int(min(max(guess[0] - half, 0), max(img.shape[1] - wsize, 0)))
+                y0 = int(min(max(guess[1] - half, 0), max(img.shape[0] - wsize, 0)))
+                m = _measure(img[y0:y0 + wsize, x0:x0 + wsize], x0, y0)
                 if m is not None and len(sides) > 5:
                     med = float(np.median(sides[-50:]))
                     if abs(m[2] - med) > 0.3 * med:
                         m = None
                 if m is not None:
                     break
-            lost = m is None
-            if lost:
+            if smooth and m is not None and rows and not rows[-1][4]:
+                # where the prism was heading, from the last two frames: a measurement far
+                # from it is something else (a shadow, a link, another dark object)
+                if math.hypot(m[0] - guess[0], m[1] - guess[1]) > _jump_px(
+                        m[2], m[3], float(np.hypot(*vel))):
+                    m = None
+                    jumps += 1
+            if m is None:
                 rows.append((math.nan, math.nan, math.nan, math.nan, True))
                 pos, vel = guess, np.zeros(2)
+                continue
+            u, v, side, sig, _, ang = m
+            # the face's turn, unwrapped: of the estimates 90° apart, the one nearest the
+            # last (the prism turns far less than 45° between two frames)
+            if turn is None:
+                turn = ang
+                edge = _left_edge(ang) if point == "left_edge" else 0
             else:
-                u, v, side, sig, _ = m  # type: ignore[misc]
-                new = np.array([u, v])
-                vel = new - pos if rows and not rows[-1][4] else np.zeros(2)
-                pos = new
-                sides.append(side)
-                rows.append((u, v, side, sig, False))
+                turn = ang + round((turn - ang) / (math.pi / 2)) * (math.pi / 2)
+            new = np.array([u, v])
+            vel = new - pos if rows and not rows[-1][4] else np.zeros(2)
+            pos = new
+            sides.append(side)
+            if point == "left_edge":
+                du, dv = _edge_offset(turn, edge, side)
+                u, v = u + du, v + dv
+            rows.append((u, v, side, sig, False))
             if progress and len(rows) % 300 == 0:
                 progress(f"  {len(rows)} frames tracked")
     finally:
         cap.release()
     if not rows:
         raise InputError("the video has no frames", source=src)
-    arr = np.array([r[:4] for r in rows])
-    lost_mask = np.array([r[4] for r in rows])
+    if stated > 0 and len(rows) < stated:
+        raise InputError(f"ends after {len(rows)} of the {stated} frames its container "
+                         "states: a truncated or damaged file (copy it again from the "
+                         "camera)", source=src)
+    frame = _frame_numbers(np.array(stamps), fps)
+    n = int(frame[-1]) + 1
+    arr = np.full((n, 4), math.nan)
+    lost_mask = np.ones(n, dtype=bool)
+    arr[frame] = np.array([r[:4] for r in rows])
+    lost_mask[frame] = np.array([r[4] for r in rows])
     if lost_mask.mean() > 0.5:
-        raise InputError(f"the prism was lost on {int(lost_mask.sum())} of {len(rows)} "
+        raise InputError(f"the prism was lost on {int(lost_mask.sum())} of {n} "
                          "frames: give --seed-px on the prism", source=src)
-    return Track(np.arange(len(rows)), arr[:, 0], arr[:, 1], arr[:, 2], arr[:, 3],
-                 lost_mask, fps, size)
+    return Track(np.arange(n), arr[:, 0], arr[:, 1], arr[:, 2], arr[:, 3], lost_mask, fps,
+                 size, jumps=jumps, dropped=n - len(rows))
 
 
-def rest_frames(track: Track, tol_px: float | None = None) -> tuple[int, int]:
-    """Frames at rest before the motion and after it: those within ``tol_px`` of the
-    first (last) seen point (default five times the median localisation σ, at least
-    0.5 px), counted up to the first frame that is not, and one less (the frame before
-    the first visible step already moved a little)."""
+def _frame_numbers(stamps: np.ndarray, fps: float) -> np.ndarray:
+    """Each decoded frame's number on the video's time base: its container time × fps
+    (a dropped frame leaves a gap), or simply the decoding order where the container
+    gives no usable times (all zero, or not increasing)."""
+    order = np.arange(len(stamps))
+    if len(stamps) < 2 or not np.all(np.isfinite(stamps)):
+        return order
+    idx = np.round((stamps - stamps[0]) * fps).astype(int)
+    if np.any(np.diff(idx) < 1) or np.any(np.abs((stamps - stamps[0]) * fps - idx) > 0.25):
+        return order
+    return idx
+
+
+def noise_px(track: Track) -> float:
+    """The track's localisation noise per axis, px, measured on the track itself: the
+    robust spread (MAD) of the second differences of consecutive seen frames, which is the
+    noise × √6 both at rest and at a steady speed (codecs, shake and texture included, as
+    the image-noise σ of each frame is not)."""
     ok = ~track.lost
-    u, v = track.u[ok], track.v[ok]
-    tol = tol_px if tol_px is not None else max(5 * float(np.median(track.sigma_px[ok])),
-                                                0.5)
+    f = track.frame[ok]
+    p = np.column_stack([track.u[ok], track.v[ok]])
+    run = (f[2:] - f[1:-1] == 1) & (f[1:-1] - f[:-2] == 1)
+    d2 = (p[2:] - 2 * p[1:-1] + p[:-2])[run]
+    if len(d2) < 5:
+        return float(np.median(track.sigma_px[ok]))
+    mad = np.median(np.abs(d2 - np.median(d2, axis=0)), axis=0)
+    return float(1.4826 * np.sqrt(np.mean(mad**2)) / math.sqrt(6))
 
-    def count(a: np.ndarray, b: np.ndarray) -> int:
-        d = np.hypot(a - a[0], b - b[0])
-        away = np.flatnonzero(d > tol)
-        return max(int(away[0]) - 1, 0) if away.size else 0
 
-    frames = track.frame[ok]
-    r0 = count(u, v)
-    r1 = count(u[::-1], v[::-1])
-    # seen-frame counts back to frame numbers
-    return int(frames[r0]), int(track.frame[-1] - frames[::-1][r1])
+#: a departure from rest counts once this many frames in a row lie beyond the threshold
+_PERSIST = 3
+
+
+def rest_frames(track: Track, *, step_px: float | None = None) -> tuple[int, int]:
+    """Frames at rest before the motion and after it, found on the track.
+
+    A rest is where the point stays within a threshold of where it rests (its mean over
+    the frames before the first departure); the departure is the first frame of
+    :data:`_PERSIST` in a row beyond the threshold, and the frame before it is the motion's
+    first (it was still at the start). The threshold is four times the noise the track
+    shows (:func:`noise_px`: the image's noise and the finger's own dither at rest), at least
+    0.05 px, and at most 40 % of ``step_px``, the path's step per frame (speed × px/mm /
+    fps): a finger that starts at the path's speed, behind a velocity loop's lag, has moved
+    about half a step on the motion's first frame, and is seen there whatever the noise.
+
+    Returns
+    -------
+    (R0, R1): frames at rest before the motion's first frame, and after its last.
+
+    Raises
+    ------
+    InputError
+        When the track never leaves its first position, or never comes to rest at the
+        end (no motion, or a video cut before the motion ended): give --rest-frames.
+    """
+    ok = ~track.lost
+    f = track.frame[ok]
+    p = np.column_stack([track.u[ok], track.v[ok]])
+    tau = max(4.0 * noise_px(track), 0.05)
+    if step_px is not None and 0.4 * step_px > 0.05:
+        tau = min(tau, 0.4 * float(step_px))
+
+    def departure(q: np.ndarray) -> int | None:
+        """Index of the first of _PERSIST frames in a row beyond tau from the rest."""
+        ref = q[0]
+        for _ in range(3):          # the rest's mean, refined as its frames are known
+            far = np.hypot(*(q - ref).T) > tau
+            run = np.convolve(far, np.ones(_PERSIST, int), "valid") == _PERSIST
+            hits = np.flatnonzero(run)
+            if not hits.size:
+                return None
+            ref = q[: hits[0]].mean(axis=0) if hits[0] > 0 else q[0]
+        return int(hits[0])
+
+    c0 = departure(p)
+    c1 = departure(p[::-1])
+    if c0 is None or c1 is None:
+        raise InputError("the prism never leaves its first position: no motion found (give "
+                         "--rest-frames and --moving-frames)")
+    r0 = int(f[c0]) - 1
+    r1 = int(track.frame[-1] - f[::-1][c1]) - 1
+    if r0 + r1 > len(track.frame) - 2:
+        raise InputError("no rest found at the start or the end of the video (it starts or "
+                         "ends in motion): give --rest-frames R0,R1 and --moving-frames N")
+    return r0, r1
+
+
+def moving_frames(track: Track, rest: tuple[int, int], *, path_length_px: float,
+                  tolerance_px: float) -> int:
+    """Frames from the motion's first until the path was complete: the first frame, past
+    half the path's length, where the point is within ``tolerance_px`` of where it comes to
+    rest (per axis, as Algorithm 2's 0.1 mm stop is), counted from the motion's first frame.
+    The finger then still creeps the last fraction of a millimetre, which belongs to
+    neither the path nor the rest; a planner that slows down is measured as it ran. The
+    first frame seen within the tolerance is the first after the stop: the frames before
+    it are the ones counted.
+
+    Parameters
+    ----------
+    rest : (R0, R1) of :func:`rest_frames`.
+    path_length_px : the path's length in the image (mm × px/mm).
+    tolerance_px : the stop's tolerance in the image (0.1 mm × px/mm), widened by the
+        noise where that is larger.
+    """
+    r0, r1 = rest
+    n = len(track.frame)
+    ok = ~track.lost
+    u = np.interp(track.frame, track.frame[ok], track.u[ok])
+    v = np.interp(track.frame, track.frame[ok], track.v[ok])
+    end = np.array([u[n - r1:].mean(), v[n - r1:].mean()]) if r1 > 0 else \
+        np.array([u[-1], v[-1]])
+    # arc length of the motion, over steps longer than the noise (rest dither adds none)
+    step = np.hypot(np.diff(u[r0:]), np.diff(v[r0:]))
+    tol = max(float(tolerance_px), 3.0 * noise_px(track))
+    arc = np.concatenate([[0.0], np.cumsum(np.where(step > tol, step, 0.0))])
+    near = (np.abs(u[r0:] - end[0]) <= tol) & (np.abs(v[r0:] - end[1]) <= tol)
+    done = np.flatnonzero(near & (arc >= 0.5 * path_length_px))
+    last = n - r1 - r0              # every frame of the motion
+    # the first frame seen within the tolerance is the first after the moment it held
+    return int(min(max(done[0], 2), last)) if done.size else last

@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["LensDistortion", "RenderedVideo", "film_tips", "prism_reference",
+__all__ = ["LensDistortion", "RenderedVideo", "film_tips", "leftmost_edge", "prism_reference",
            "render_checkerboard_video", "render_prism_video"]
 
 
@@ -112,15 +112,24 @@ def _ffv1(path: str | os.PathLike[str], fps: float, size: tuple[int, int]) -> It
     os.replace(tmp, path)
 
 
-def prism_reference(center: np.ndarray, angle: float, side: float, point: str) -> np.ndarray:
+def prism_reference(center: np.ndarray, angle: float, side: float, point: str,
+                    edge: int | None = None) -> np.ndarray:
     """The tracked point of a square face (centre (2,), turned by ``angle`` rad, side px):
-    its centre, or (``left_edge``) the midpoint of the edge with the smallest u."""
+    its centre, or (``left_edge``) the midpoint of edge number ``edge`` (0: the edge along
+    +u at no turn, then counter-clockwise in u, v: a point fixed on the prism), by default
+    the edge with the smallest u at this turn."""
     if point == "centroid":
         return np.asarray(center, dtype=float)
-    c, s = math.cos(angle), math.sin(angle)
-    mids = [np.array([c, s]) * side / 2, np.array([-s, c]) * side / 2]
-    cands = [center + m for m in mids] + [center - m for m in mids]
-    return min(cands, key=lambda p: p[0])
+    if edge is None:
+        edge = leftmost_edge(angle)
+    a = angle + edge * math.pi / 2
+    return np.asarray(center, dtype=float) + np.array([math.cos(a), math.sin(a)]) * side / 2
+
+
+def leftmost_edge(angle: float) -> int:
+    """The number of the face's edge (see :func:`prism_reference`) whose middle has the
+    smallest u at the turn ``angle``."""
+    return min(range(4), key=lambda k: math.cos(angle + k * math.pi / 2))
 
 
 def _coverage(center: np.ndarray, angle: float, side: float, x0: int, y0: int,
@@ -148,7 +157,9 @@ def render_prism_video(path: str | os.PathLike[str], pixels: np.ndarray,
     ----------
     pixels : (F, 2) the camera's noise-free pixels of the true tip: the prism's reference
         point (``point``: ``centroid`` or ``left_edge``) is put there.
-    angles : (F,) rad, the prism's turn in the image (the distal phalanx's).
+    angles : (F,) rad, the prism's turn in the image (the distal phalanx's, continuous).
+        The ``left_edge`` point is the middle of the edge leftmost on the first frame, a
+        point fixed on the prism (:func:`prism_reference`).
     side_px : the prism's side in pixels (its 3 mm × the camera's px/mm).
     blur_px : σ of the grey edge (the paper saw 2–5 px of grey).
     noise : σ of the sensor noise, grey levels. background, prism : grey levels.
@@ -171,12 +182,15 @@ def render_prism_video(path: str | os.PathLike[str], pixels: np.ndarray,
     half = int(math.ceil(side_px * 0.75 + 4 * blur_px + 2))
     lens = LensDistortion.radial((w, h), lens_k1) if lens_k1 else None
     maps = lens.maps((w, h)) if lens is not None else None
+    # the tracked edge is the one leftmost on the first frame, and stays that edge of the
+    # prism (glued to the distal phalanx) however far the phalanx turns
+    edge = leftmost_edge(float(angles[0])) if n else 0
     with _ffv1(path, fps, (w, h)) as writer:
         for f in range(n):
             frame = np.full((h, w), background)
             ref, ang = truth[f], float(angles[f])
             # the centre that puts the reference point where it belongs
-            centre = ref - (prism_reference(ref, ang, side_px, point) - ref)
+            centre = ref - (prism_reference(ref, ang, side_px, point, edge) - ref)
             x0, y0 = int(centre[0]) - half, int(centre[1]) - half
             cov = _coverage(centre, ang, side_px, x0, y0, 2 * half, 2 * half)
             patch = background - (background - prism) * cov

@@ -354,13 +354,14 @@ def run_track(args: argparse.Namespace) -> int:
     import numpy as np
 
     from spfinger.calib.datasets import sidecar_path, write_dataset
-    from spfinger.calib.tracking import rest_frames, track_video
+    from spfinger.calib.tracking import moving_frames, rest_frames, track_video
     from spfinger.kinematics.fileio import staged_outputs
     from spfinger.planners.paths import paper_path, paper_speed
+    from spfinger.planners.task import TOLERANCE_MM
 
     point = args.point or ("left_edge" if args.plane == "flexion" else "centroid")
     seed = _pair(args.seed_px, "--seed-px", float)
-    tr = track_video(args.video, point=point, seed_px=seed,
+    tr = track_video(args.video, point=point, seed_px=seed, smooth=args.path is not None,
                      progress=lambda s: print(s, file=sys.stderr, flush=True))
     if args.lens:
         import dataclasses
@@ -380,10 +381,16 @@ def run_track(args: argparse.Namespace) -> int:
     ok = ~tr.lost
     u = np.interp(tr.frame, tr.frame[ok], tr.u[ok])
     v = np.interp(tr.frame, tr.frame[ok], tr.v[ok])
-    rest = _pair(args.rest_frames, "--rest-frames", int) or rest_frames(tr)
     path = paper_path(args.path, args.plane)
     speed = args.speed or paper_speed(args.plane, args.path)
     k, sk = camera["px_per_mm"], camera["px_per_mm_sigma"]
+    given = _pair(args.rest_frames, "--rest-frames", int)
+    rest = given or rest_frames(tr, step_px=speed * k / tr.fps)
+    # the motion from its first frame until the path was complete (a planner that slows
+    # down takes longer than the path's length over its speed)
+    moving = args.moving_frames or moving_frames(tr, rest, path_length_px=path.length * k,
+                                                 tolerance_px=TOLERANCE_MM * k)
+    _check_motion_is_the_path(tr, rest, moving, path, k, speed, args)
     meta: dict[str, Any] = {
         **camera,
         "projection": "orthographic; u grows along the plane's first axis, v against its "
@@ -391,16 +398,18 @@ def run_track(args: argparse.Namespace) -> int:
         "path": {"name": args.path, "plane": args.plane,
                  "waypoints": path.waypoints.tolist(), "speed_mm_s": speed},
         "rest_frames": [int(r) for r in rest],
-        "moving_frames": args.moving_frames or int(round(path.length / speed * tr.fps)) + 1,
+        "moving_frames": moving,
         "params": args.params_label, "planner": args.planner}
     with staged_outputs() as out:
         write_dataset(out.file(args.out), "trajectory", points=np.column_stack([u, v]),
                       meta=meta, extra={"frame": tr.frame, "t": tr.frame / tr.fps,
                                         "lost": tr.lost.astype(int)},
                       sidecar=out.file(sidecar_path(args.out)))
-    print(f"wrote {args.out} ({len(tr.frame)} frames, {int(tr.lost.sum())} lost; "
-          f"{k:.3f} ± {sk:.3f} px/mm from the prism; localisation σ median "
-          f"{meta['pixel_sigma']:.3f} px; rest frames {rest[0]}, {rest[1]})")
+    found = "" if given else " (found)"
+    print(f"wrote {args.out} ({len(tr.frame)} frames, {int(tr.lost.sum())} lost, "
+          f"{tr.jumps} jumps, {tr.dropped} dropped; {k:.3f} ± {sk:.3f} px/mm from the "
+          f"prism; localisation σ {meta['pixel_sigma']:.3f} px; rest frames {rest[0]}, "
+          f"{rest[1]}{found}, moving frames {moving}{'' if args.moving_frames else found})")
     return 0
 
 
@@ -428,13 +437,59 @@ def _camera_meta(args: argparse.Namespace, tr: Any, point: str) -> dict[str, Any
     from the prism and its σ, the median localisation σ, the rate, the lost frames."""
     import numpy as np
 
+    from spfinger.calib.tracking import noise_px
+
     k, sk = tr.px_per_mm(args.prism_mm)
+    # the σ each frame's image noise implies, or the scatter the track itself shows
+    # (a codec, shake, texture and the finger's dither at rest), whichever is larger: a
+    # lossy codec smooths the image noise away, not the error
+    model = float(np.median(tr.sigma_px[~tr.lost]))
     return {"made_by": "spfinger track", "video": str(args.video), "plane": args.plane,
             "px_per_mm": k, "px_per_mm_sigma": sk,
-            "pixel_sigma": float(np.median(tr.sigma_px[~tr.lost])), "fps": tr.fps,
+            "pixel_sigma": max(model, noise_px(tr), _SIGMA_FLOOR_PX),
+            "pixel_sigma_image": model, "fps": tr.fps, "jumps": tr.jumps,
+            "dropped_frames": tr.dropped,
             "prism_mm": args.prism_mm, "point": point,
             "lost_frames": [int(f) for f in tr.frame[tr.lost]],
             "lens": str(args.lens) if args.lens else None}
+
+
+#: the smallest localisation σ a track reports, px (sub-pixel centroids of real videos are
+#: not better than a few hundredths)
+_SIGMA_FLOOR_PX = 0.02
+
+
+def _check_motion_is_the_path(tr: Any, rest: tuple[int, int], moving: int, path: Any,
+                              k: float, speed: float, args: argparse.Namespace) -> None:
+    """The track must look like the path it is said to be: its motion's extent within a
+    factor 1.6 of the path's, and its duration at least half the path's at its speed (a
+    wrong --path, a wrong --plane's point, a wrong --prism-mm, or a video cut short)."""
+    import numpy as np
+
+    from spfinger.kinematics import InputError
+    from spfinger.planners.paths import PLANES
+
+    ok = ~tr.lost
+    sel = ok & (tr.frame >= rest[0]) & (tr.frame < rest[0] + moving)
+    if np.count_nonzero(sel) < 2:
+        raise InputError("the prism was not seen during the motion", source=args.video)
+    seen = np.array([np.ptp(tr.u[sel]), np.ptp(tr.v[sel])]) / k
+    eu, ev, _ = PLANES[path.plane]
+    wp = path.waypoints
+    want = np.array([np.ptp(wp @ eu), np.ptp(wp @ ev)])
+    ratio = float(np.linalg.norm(seen) / np.linalg.norm(want))
+    if not 1 / 1.6 <= ratio <= 1.6:
+        raise InputError(
+            f"the motion spans {seen[0]:.1f} × {seen[1]:.1f} mm where the {path.plane} "
+            f"{path.name} spans {want[0]:.1f} × {want[1]:.1f} mm: the wrong --path or "
+            f"--plane, or a prism not {args.prism_mm:g} mm (--prism-mm)?", source=args.video)
+    duration = moving / tr.fps
+    if duration < 0.5 * path.length / speed:
+        raise InputError(
+            f"the motion lasts {duration:.2f} s where the {path.name} takes "
+            f"{path.length / speed:.2f} s at {speed:g} mm/s: a video cut short, the wrong "
+            "--speed or --path, or frames given wrongly (--rest-frames, --moving-frames)?",
+            source=args.video)
 
 
 def _write_camera_track(args: argparse.Namespace, tr: Any, meta: dict[str, Any]) -> int:
