@@ -324,10 +324,13 @@ def format_scores(score: dict[str, Any]) -> str:
 
 
 def format_combined(c: dict[str, Any]) -> str:
-    """Combined metrics in one line: value ± σ (inverse-variance weighting), mm."""
+    """Combined metrics in one line: value ± σ (inverse-variance weighting) and the trials'
+    standard deviation, mm."""
     def v(key: str) -> str:
         x, s = c.get(f"{key}_mm"), c.get(f"{key}_sigma_mm")
-        return "-" if x is None else f"{x:.3f} ± σ {s:.3f}"
+        sd = c.get(f"{key}_spread_mm")
+        return "-" if x is None else f"{x:.3f} ± σ {s:.3f}" + (
+            "" if sd is None else f" (sd {sd:.3f})")
 
     txt = f"traj {v('traj_max')}, path {v('path_max')}, start-end {v('start_end')} mm"
     if "true" in c:
@@ -426,12 +429,13 @@ def repeatability_tables(rows: Sequence[dict[str, Any]], planners: Sequence[str]
     for title, key, paper in (("Table I: max trajectory norm error", "traj_max", "traj"),
                               ("Table II: max path-following error", "path_max", "path"),
                               ("Table III: start-end norm", "start_end", "start_end")):
-        out.append(title + " (mm; the paper's camera method ± σ; [a perfect camera: the true "
-                   "tip, start aligned]; {absolute, not aligned})")
+        out.append(title + " (mm; the paper's camera method ± σ, and the trials' s.d.; [a "
+                   "perfect camera: the true tip, start aligned]; {absolute, not aligned})")
         head = f"  {'path':20s} {'paper':>13}"
         cols = [(p, pl) for p in ("nominal", "calibrated") for pl in planners]
+        width = 39
         for p, pl in cols:
-            head += f" | {p[:3] + '/' + pl:>30}"
+            head += f" | {p[:3] + '/' + pl:>{width}}"
         out.append(head)
         for plane in PLANE_NAMES:
             for name in PATH_NAMES:
@@ -445,19 +449,22 @@ def repeatability_tables(rows: Sequence[dict[str, Any]], planners: Sequence[str]
                                                   r["planner"]) == (name, plane, p, pl)),
                              None)
                     if r is None:           # real tracks: not every path was filmed
-                        line += f" | {'-':>30}"
+                        line += f" | {'-':>{width}}"
                         continue
                     x, s = r[f"{key}_mm"], r[f"{key}_sigma_mm"]
+                    sd = r.get(f"{key}_spread_mm")
                     t = r.get("true", {}).get(f"{key}_mm")
                     ta = r.get("true_absolute", {}).get(f"{key}_mm")
                     # start-end norms are hundredths of a mm: one more digit
                     d = 3 if key == "start_end" else 2
+                    spread = f" sd {sd:4.{d}f}" if sd is not None else f"{'':>{d + 6}}"
                     if x is None:
-                        line += f" | {'-':>30}"
+                        line += f" | {'-':>{width}}"
                     elif t is None:
-                        line += f" | {x:5.{d}f} ± {s:4.{d}f}{'':>16}"
+                        line += f" | {x:5.{d}f} ± {s:4.{d}f}{spread}{'':>16}"
                     else:
-                        line += f" | {x:5.{d}f} ± {s:4.{d}f} [{t:5.{d}f}] {{{ta:5.{d}f}}}"
+                        line += (f" | {x:5.{d}f} ± {s:4.{d}f}{spread} [{t:5.{d}f}] "
+                                 f"{{{ta:5.{d}f}}}")
                 out.append(line)
         out.append("")
     return "\n".join(out)

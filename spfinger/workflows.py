@@ -320,7 +320,8 @@ def score_trial(path: Path, plane: str, speed: float, trial: Trial,
 
 
 def combine_trials(scores: list[dict[str, Any]], which: str = "measured") -> dict[str, Any]:
-    """Trials combined by inverse-variance weighting (the paper's Tables I–III)."""
+    """Trials combined by inverse-variance weighting (the paper's Tables I–III), with the
+    trials' standard deviation beside (``*_spread_mm``; None for a single trial)."""
     from spfinger.planners.metrics import combine
 
     rows = [s[which] for s in scores if which in s]
@@ -332,8 +333,11 @@ def combine_trials(scores: list[dict[str, Any]], which: str = "measured") -> dic
     for key in ("traj_max", "path_max", "start_end"):
         vals = [r[f"{key}_mm"] for r in rows]
         if any(v is None for v in vals):
-            out[f"{key}_mm"] = out[f"{key}_sigma_mm"] = None
+            out[f"{key}_mm"] = out[f"{key}_sigma_mm"] = out[f"{key}_spread_mm"] = None
             continue
         x, s = combine(np.array(vals), np.array([r[f"{key}_sigma_mm"] for r in rows]))
         out[f"{key}_mm"], out[f"{key}_sigma_mm"] = x, s
+        # the trials' own scatter (sample standard deviation), beside the propagated σ:
+        # a trial that scored far off shows here, not in the inverse-variance σ
+        out[f"{key}_spread_mm"] = float(np.std(vals, ddof=1)) if len(vals) > 1 else None
     return out

@@ -213,6 +213,22 @@ def _write_tables(directory: str, rows: list[dict[str, Any]], text: str) -> None
         atomic_write_text(d / "tables.txt", text + "\n")
 
 
+def _is_track(path: str) -> bool:
+    """A trajectory dataset: its sidecar says so (a run's motor logs have none)."""
+    from spfinger.calib.datasets import sidecar_path
+    from spfinger.kinematics import InputError
+    from spfinger.kinematics.fileio import read_json
+
+    side = sidecar_path(path)
+    if not side.exists():
+        return False
+    try:
+        meta = read_json(side)
+    except InputError:
+        return False
+    return isinstance(meta, dict) and meta.get("kind") == "trajectory"
+
+
 def tables_cmd(args: argparse.Namespace) -> int:
     import glob
 
@@ -225,6 +241,16 @@ def tables_cmd(args: argparse.Namespace) -> int:
         if not found:
             raise InputError("no track matches", column="--tracks", value=pattern)
         files += [f for f in found if not f.endswith(".json")]
+    tracks = [f for f in files if _is_track(f)]
+    if not tracks:
+        raise InputError(f"none of the {len(files)} files matched is a track (a trajectory "
+                         "dataset of 'spfinger track', with its sidecar)", column="--tracks",
+                         value=" ".join(args.tracks))
+    if len(tracks) < len(files):
+        skipped = sorted(set(files) - set(tracks))
+        print(f"skipped {len(skipped)} files that are not tracks (e.g. {skipped[0]})",
+              file=sys.stderr)
+    files = tracks
     rows = track_tables(files, args.camera_calibration)
     planners = sorted({r["planner"] for r in rows})
     text = repeatability_tables(rows, planners)

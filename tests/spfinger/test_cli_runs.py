@@ -91,10 +91,14 @@ def test_tables_from_tracks_group_and_combine_trials(tmp_path, capsys):
         assert main(["score", str(tmp_path / f"step{trial}.csv"), "--out",
                      str(tmp_path / f"m{trial}.json")]) == 0
         singles.append(json.loads((tmp_path / f"m{trial}.json").read_text()))
+    # a run's own motor log beside the tracks: the glob matches it too, and it is skipped
+    (tmp_path / "trial1_log.csv").write_text("t,m1,m2,m3\n0,0,0,0\n")
     capsys.readouterr()
     assert main(["tables", "--tracks", str(tmp_path / "*.csv"), "--out",
                  str(tmp_path / "tables")]) == 0
-    text = capsys.readouterr().out
+    captured = capsys.readouterr()
+    text = captured.out
+    assert "skipped 1 files that are not tracks" in captured.err
     rows = json.loads((tmp_path / "tables" / "summary.json").read_text())
     by = {(r["path"], r["plane"], r["params"], r["planner"]): r for r in rows}
     assert set(by) == {("step", "flexion", "nominal", "paper"),
@@ -105,4 +109,8 @@ def test_tables_from_tracks_group_and_combine_trials(tmp_path, capsys):
                    np.array([m["traj_max_sigma_mm"] for m in singles]))
     assert step["traj_max_mm"] == pytest.approx(x) and step["traj_max_sigma_mm"] == \
         pytest.approx(s)
+    # the trials' own scatter beside the propagated σ
+    sd = float(np.std([m["traj_max_mm"] for m in singles], ddof=1))
+    assert step["traj_max_spread_mm"] == pytest.approx(sd) and f"sd {sd:4.2f}" in text
+    assert by[("square", "abduction", "nominal", "follow")]["traj_max_spread_mm"] is None
     assert "Table I" in text and "flexion step" in text and "nom/paper" in text
