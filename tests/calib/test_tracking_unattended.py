@@ -5,6 +5,7 @@ tracker never sees their truth (the sidecar of `simulate` holds the true frames)
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 
@@ -56,7 +57,7 @@ def _square_run(n_rest: int, turn_deg: float) -> tuple[np.ndarray, np.ndarray]:
     each end, the prism turning smoothly over ±``turn_deg``."""
     corners = np.array([[100, 300], [300, 300], [300, 100], [100, 100], [100, 300]], float)
     pts = [corners[0]]
-    for a, b in zip(corners[:-1], corners[1:], strict=True):
+    for a, b in itertools.pairwise(corners):
         k = int(np.linalg.norm(b - a) / 3)
         pts += list(a + (b - a) * (np.arange(1, k + 1) / k)[:, None])
     move = np.array(pts)
