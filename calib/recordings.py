@@ -424,27 +424,34 @@ def _filled(rec: Recording) -> np.ndarray:
 
 
 def _coarse_offset(rec: Recording, log: MotorLog, step: float = 0.01) -> float:
-    """The offset that best lines up the device's motion with the log's moves (the time
-    between rest windows), by cross-correlation on a common grid of ``step`` s."""
+    """The offset that puts every rest window of the log where the device saw the tip
+    still: the offsets that keep the log's whole span inside the recording (a device
+    records the run) are scanned every ``step`` s, each scored by the tip's spread within
+    the log's windows summed over them (a window that falls on a move spreads by
+    millimetres, one on a rest by the noise); the least spread wins. A recording shorter
+    than the log is scanned over every offset that overlaps it by half."""
     p = _filled(rec)
-    grid_d = np.arange(rec.t[0], rec.t[-1], step)
-    pd = np.stack([np.interp(grid_d, rec.t, p[:, k]) for k in range(p.shape[1])], axis=1)
-    w = max(int(round(0.05 / step)), 1)
-    speed = np.linalg.norm(pd[2 * w:] - pd[:-2 * w], axis=1)
-    dev = np.zeros(len(grid_d))
-    dev[w:-w] = speed
-    dev = np.minimum(dev, np.quantile(dev, 0.9))   # spikes and long moves weigh alike
-    grid_l = np.arange(log.t_start[0] - 2.0, log.t_leave[-1] + 2.0, step)
-    moving = np.ones(len(grid_l))
-    for a, b in zip(log.t_start, log.t_leave, strict=True):
-        moving[(grid_l >= a) & (grid_l <= b)] = 0.0
-    x, y = dev - dev.mean(), moving - moving.mean()
-    n = len(x) + len(y)
-    c = np.fft.irfft(np.fft.rfft(x, n) * np.conj(np.fft.rfft(y, n)), n)
-    lag = int(np.argmax(c))
-    if lag > len(x):
-        lag -= n
-    return float(grid_d[0] + lag * step - grid_l[0])
+    t = rec.t
+    c1 = np.vstack([np.zeros((1, p.shape[1])), np.cumsum(p, axis=0)])
+    c2 = np.vstack([np.zeros((1, p.shape[1])), np.cumsum(p * p, axis=0)])
+    lo = t[0] - log.t_start[0]
+    hi = t[-1] - log.t_end[-1]
+    if hi < lo:          # (not the whole run recorded: offsets that keep half of it)
+        half = 0.5 * (log.t_end[-1] - log.t_start[0])
+        lo, hi = t[0] - log.t_start[0] - half, t[-1] - log.t_end[-1] + half
+    offsets = np.arange(lo, hi + step / 2, step)
+    a = np.searchsorted(t, log.t_start[None, :] + offsets[:, None])
+    b = np.searchsorted(t, log.t_end[None, :] + offsets[:, None])
+    n = (b - a)[..., None]
+    s1 = c1[b] - c1[a]
+    s2 = c2[b] - c2[a]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        var = np.where(n > 1, s2 / np.maximum(n, 1) - (s1 / np.maximum(n, 1)) ** 2, np.nan)
+    spread = np.sqrt(np.clip(var, 0.0, None)).sum(axis=2)       # (offsets, windows)
+    # a window outside the recording counts as the worst one seen
+    worst = np.nanmax(spread) if np.isfinite(spread).any() else 1.0
+    score = np.where(np.isfinite(spread), spread, worst).sum(axis=1)
+    return float(offsets[int(np.argmin(score))])
 
 
 def _leave_times(rec: Recording, log: MotorLog, offset: float, scale: float

@@ -7,6 +7,8 @@ which are assumptions). Limits are not here: they come from the parameter file i
 
 Example (every key optional)::
 
+    bus: {interface: pcan, channel: PCAN_USBBUS1}   # the adapter: every CAN command's
+                             # default for --interface/--channel/--bus-kwargs (kwargs: {...})
     bitrate: 250000          # bit/s
     period_s: 0.01           # control (SYNC) period
     host_id: 127             # the host's node id for its heartbeat
@@ -31,8 +33,9 @@ from spfinger.drivers.units import FINGER_UNITS, AxisUnits
 
 __all__ = ["AxisConfig", "DriveConfig", "factor_group", "load_drive_config"]
 
-_TOP = {"bitrate", "period_s", "host_id", "heartbeat_s", "heartbeat_timeout_s", "eds",
+_TOP = {"bus", "bitrate", "period_s", "host_id", "heartbeat_s", "heartbeat_timeout_s", "eds",
         "expect", "axes"}
+_BUS = {"interface", "channel", "kwargs"}
 _AXIS = {"node_id", "counts_per_motor_rev", "gear_ratio", "output_per_rev", "feedback",
          "hall_cycles_per_motor_rev", "homing_method"}
 
@@ -59,6 +62,11 @@ class DriveConfig:
     heartbeat_timeout_s: float = 0.06
     eds: str | None = None
     expect: dict[str, int] = field(default_factory=dict)
+    #: the adapter (python-can's interface, channel, further bus arguments); None: the
+    #: command line's, else the in-process simulated drives
+    interface: str | None = None
+    channel: str | None = None
+    bus_kwargs: dict[str, Any] = field(default_factory=dict)
     axes: tuple[AxisConfig, AxisConfig, AxisConfig] = tuple(  # type: ignore[assignment]
         AxisConfig(i + 1, u) for i, u in enumerate(FINGER_UNITS))
     source: str = "the shipped defaults"
@@ -150,6 +158,8 @@ def load_drive_config(path: str | None) -> DriveConfig:
                          for k, v in exp.items()}
     if "axes" in data:
         top["axes"] = _axes(path, data["axes"], cfg.axes)
+    if "bus" in data:
+        top.update(_bus(path, data["bus"]))
     cfg = replace(cfg, **top)
     if len(set(cfg.node_ids)) != 3 or cfg.host_id in cfg.node_ids:
         raise InputError("node ids must differ from each other and from host_id",
@@ -158,6 +168,31 @@ def load_drive_config(path: str | None) -> DriveConfig:
         raise InputError("must be at least two heartbeat periods", source=path,
                          column="heartbeat_timeout_s", value=cfg.heartbeat_timeout_s)
     return cfg
+
+
+def _bus(path: str, data: Any) -> dict[str, Any]:
+    from spfinger.kinematics.errors import InputError
+
+    if not isinstance(data, dict):
+        raise InputError("must be a mapping (interface, channel, kwargs)", source=path,
+                         column="bus", value=data)
+    unknown = sorted(set(map(str, data)) - _BUS)
+    if unknown:
+        raise InputError(f"unknown key (known: {', '.join(sorted(_BUS))})", source=path,
+                         column=f"bus.{unknown[0]}")
+    out: dict[str, Any] = {}
+    for key in ("interface", "channel"):
+        if data.get(key) is not None:
+            if not isinstance(data[key], str | int) or isinstance(data[key], bool):
+                raise InputError("must be a name", source=path, column=f"bus.{key}",
+                                 value=data[key])
+            out[key] = str(data[key])
+    kwargs = data.get("kwargs") or {}
+    if not isinstance(kwargs, dict):
+        raise InputError("must be a mapping of python-can bus arguments", source=path,
+                         column="bus.kwargs", value=kwargs)
+    out["bus_kwargs"] = {str(k): v for k, v in kwargs.items()}
+    return out
 
 
 def _axes(path: str, data: Any, default: tuple[AxisConfig, ...]) -> tuple[AxisConfig, ...]:

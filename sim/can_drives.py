@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import random
 import threading
+from collections.abc import Callable
 import time
 from typing import Any
 
@@ -39,15 +40,19 @@ class SimulatedBusDrives:
     node_ids : drive node ids for m1, m2, m3.
     sync_loss : probability that a SYNC is lost before it reaches the drives (they keep
         their targets and do not answer that cycle; their motors run on).
+    on_step : called with the finger after every wall-clock physics step (the simulated
+        lab's world file: what its tracker and camera film).
     """
 
     def __init__(self, bus: Any, finger: SimulatedFinger,
                  node_ids: tuple[int, int, int] = (1, 2, 3),
                  faults: dict[int, Faults] | None = None, clock: str = "sync",
-                 sync_loss: float = 0.0, seed: int = 0) -> None:
+                 sync_loss: float = 0.0, seed: int = 0,
+                 on_step: Callable[[SimulatedFinger], None] | None = None) -> None:
         if clock not in ("sync", "wall"):
             raise ValueError(f"clock is 'sync' or 'wall' (got {clock!r})")
         self.clock = clock
+        self._on_step = on_step
         self._physics = threading.Lock()
         self._stop = threading.Event()
         self._rearmed = threading.Event()      # a drive armed a watch: look again now
@@ -80,6 +85,8 @@ class SimulatedBusDrives:
             for d in self.drives:
                 d.apply()
             self.finger.sync()
+            if self._on_step is not None:
+                self._on_step(self.finger)
 
     def _on_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:
         if self.sync_loss and self._sync_rng.random() < self.sync_loss:

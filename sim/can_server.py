@@ -23,16 +23,24 @@ __all__ = ["serve"]
 def serve(bus: Any, truth: Any, *, node_ids: tuple[int, int, int] = (1, 2, 3),
           period: float = 0.01, ideal: bool = False, clock: str = "wall",
           stop: threading.Event, seconds: float = 600.0,
-          on_ready: Callable[[], None] | None = None) -> int:
+          on_ready: Callable[[], None] | None = None, world: str | None = None,
+          truth_spec: str | None = None) -> int:
     """Serve the drives on ``bus`` until ``stop`` is set or ``seconds`` pass; the number of
-    SYNC cycles served."""
+    SYNC cycles served. ``world``: a file the true motor positions go to as they move
+    (:class:`spfinger.sim.lab.WorldWriter`; ``truth_spec`` names the truth in it)."""
+    from spfinger.sim.lab import WorldWriter
+
     finger = SimulatedFinger(truth, period=period,
                              effects=DriveEffects.ideal() if ideal else DriveEffects())
-    drives = SimulatedBusDrives(bus, finger, node_ids=node_ids, clock=clock)
+    writer = WorldWriter(world, truth_spec) if world else None
+    drives = SimulatedBusDrives(bus, finger, node_ids=node_ids, clock=clock,
+                                on_step=None if writer is None else writer.step)
     try:
         if on_ready is not None:
             on_ready()
         stop.wait(seconds)
     finally:
         drives.close()
+        if writer is not None:
+            writer.close()
     return drives.syncs

@@ -7,9 +7,10 @@ from spfinger.commands import (
     device_cmds,
     drive_cmds,
     kinematics_cmds,
+    lab_cmds,
     run_cmds,
     sim_cmds,
 )
 
 COMMAND_MODULES = (demo, data_cmds, kinematics_cmds, sim_cmds, device_cmds, calib_cmds,
-                   drive_cmds, run_cmds)
+                   drive_cmds, run_cmds, lab_cmds)

@@ -20,6 +20,7 @@ __all__ = [
     "add_can_options",
     "add_params_option",
     "backend_from",
+    "bus_settings",
     "check_outputs_writable",
     "clashing_paths",
     "dwell_seconds",
@@ -143,13 +144,15 @@ def add_can_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--backend", choices=("sim", "can"), default="can",
                    help="can: the CAN driver (default; simulated drives on an in-process "
                         "bus); sim: the bare simulator")
-    p.add_argument("--interface", default="synchronous",
-                   help="python-can interface for --backend can: synchronous (default; "
-                        "in-process simulated drives, each frame delivered at once), "
-                        "virtual (in-process, python-can's threaded bus), udp_multicast, "
-                        "pcan, socketcan, ...")
+    p.add_argument("--interface", default=None,
+                   help="python-can interface for --backend can: synchronous (in-process "
+                        "simulated drives, each frame delivered at once), virtual "
+                        "(in-process, python-can's threaded bus), udp_multicast, pcan, "
+                        "socketcan, ... (default: the drive configuration's bus, else "
+                        "synchronous)")
     p.add_argument("--channel", default=None,
-                   help="python-can channel (default: the interface's own default)")
+                   help="python-can channel (default: the drive configuration's, else the "
+                        "interface's own default)")
     p.add_argument("--bitrate", type=int_at_least(10_000, 1_000_000), default=None,
                    help="CAN bit rate in bit/s (default: the drive configuration's, "
                         "250000 without one, the MC3001's)")
@@ -159,7 +162,7 @@ def add_can_options(p: argparse.ArgumentParser) -> None:
                         "docs/drivers.md)")
     p.add_argument("--bus-kwargs", nargs="*", default=[], metavar="KEY=VALUE",
                    help="more python-can bus arguments, e.g. port=43250 for udp_multicast "
-                        "(default: none)")
+                        "(default: the drive configuration's, else none)")
     p.add_argument("--truth", type=in_path,
                    help="the simulated finger's true geometry, a parameter file (default: "
                         "the default truth, the one behind the shipped datasets)")
@@ -169,15 +172,29 @@ def backend_from(args: argparse.Namespace) -> Any:
     """The :class:`spfinger.studies.Backend` that :func:`add_can_options` describes."""
     from dataclasses import replace
 
-    from spfinger.drivers.bus import parse_bus_kwargs
     from spfinger.drivers.config import load_drive_config
     from spfinger.studies import Backend
 
     drives = load_drive_config(args.drives)
     if args.bitrate is not None:
         drives = replace(drives, bitrate=args.bitrate)
-    return Backend(args.backend, args.interface, args.channel, drives.bitrate,
-                   parse_bus_kwargs(args.bus_kwargs), drives)
+    interface, channel, kwargs = bus_settings(args, drives)
+    return Backend(args.backend, interface, channel, drives.bitrate, kwargs, drives)
+
+
+def bus_settings(args: argparse.Namespace, drives: Any,
+                 default: str = "synchronous") -> tuple[str, str | None, dict[str, Any]]:
+    """The adapter to open: the command line's ``--interface`` (with its ``--channel`` and
+    ``--bus-kwargs``), else the drive configuration's ``bus`` section, else ``default``;
+    ``--channel`` and ``--bus-kwargs`` given alone override the configuration's."""
+    from spfinger.drivers.bus import parse_bus_kwargs
+
+    given = parse_bus_kwargs(args.bus_kwargs)
+    if args.interface is not None and args.interface != drives.interface:
+        return args.interface, args.channel, given
+    interface = drives.interface or default
+    channel = args.channel if args.channel is not None else drives.channel
+    return interface, channel, {**drives.bus_kwargs, **given}
 
 
 def _paths(value: Any, kind: type) -> list[str]:

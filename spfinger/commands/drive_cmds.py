@@ -68,16 +68,22 @@ def register(sub: Any) -> None:
                     "clock whether or not SYNC comes, so a dead master is a real event for "
                     "them. Prints 'ready' on stdout once listening. Use a group and port of "
                     "your own (--channel, --bus-kwargs port=...) and the same on the other side.")
-    p.add_argument("--interface", default="udp_multicast",
-                   help="python-can interface (default udp_multicast)")
+    p.add_argument("--interface", default=None,
+                   help="python-can interface (default: the drive configuration's bus, "
+                        "else udp_multicast)")
     p.add_argument("--channel", default=None,
-                   help="python-can channel (default: the interface's default; for "
-                        "udp_multicast a multicast group)")
+                   help="python-can channel (default: the drive configuration's, else the "
+                        "interface's default; for udp_multicast a multicast group)")
     p.add_argument("--bus-kwargs", nargs="*", default=[], metavar="KEY=VALUE",
-                   help="more python-can bus arguments, e.g. port=43250 (default: none)")
+                   help="more python-can bus arguments, e.g. port=43250 (default: the drive "
+                        "configuration's, else none)")
     p.add_argument("--drives", type=in_path, metavar="DRIVES.yaml",
-                   help="drive configuration: the node ids and the period (default: the "
-                        "shipped defaults, nodes 1-3, 10 ms)")
+                   help="drive configuration: the bus, the node ids and the period "
+                        "(default: the shipped defaults, nodes 1-3, 10 ms)")
+    p.add_argument("--world", type=out_path, metavar="WORLD.csv",
+                   help="write the true motor positions (joint side) against wall-clock "
+                        "time here as the drives run: what the simulated lab's tracker "
+                        "and camera film ('spfinger sim-lab')")
     p.add_argument("--truth", type=in_path,
                    help="the simulated finger's true geometry (default: the default truth)")
     p.add_argument("--ideal", action="store_true",
@@ -120,22 +126,24 @@ def run_sim(args: argparse.Namespace) -> int:
     import signal
     import threading
 
-    from spfinger.drivers.bus import open_bus, parse_bus_kwargs
+    from spfinger.commands._args import bus_settings
+    from spfinger.drivers.bus import open_bus
     from spfinger.drivers.config import load_drive_config
     from spfinger.sim.can_server import serve
     from spfinger.sim.truth import resolve_truth
 
     cfg = load_drive_config(args.drives)
-    truth = resolve_truth(args.truth)[0]
-    bus = open_bus(args.interface, args.channel, cfg.bitrate,
-                   **parse_bus_kwargs(args.bus_kwargs))
+    truth, truth_name = resolve_truth(args.truth)
+    interface, channel, kwargs = bus_settings(args, cfg, default="udp_multicast")
+    bus = open_bus(interface, channel, cfg.bitrate, **kwargs)
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
     try:
         syncs = serve(bus, truth, node_ids=cfg.node_ids, period=cfg.period_s,
                       ideal=args.ideal, clock=args.clock, stop=stop, seconds=args.seconds,
-                      on_ready=lambda: print("ready", flush=True))
+                      on_ready=lambda: print("ready", flush=True), world=args.world,
+                      truth_spec=args.truth)
     finally:
         bus.shutdown()
     print(f"served {syncs} SYNC cycles", file=sys.stderr)
