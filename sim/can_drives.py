@@ -18,8 +18,8 @@ from __future__ import annotations
 
 import random
 import threading
-from collections.abc import Callable
 import time
+from collections.abc import Callable
 from typing import Any
 
 from spfinger.drivers.bus import network_on, stop_notifier

@@ -32,7 +32,7 @@ class WorldWriter:
     The truth it belongs to is named in its second line (``# truth: PATH`` or ``default``)."""
 
     def __init__(self, path: str | os.PathLike[str], truth_spec: str | None) -> None:
-        self._fh = open(path, "w", encoding="utf-8")  # noqa: SIM115 (closed in close())
+        self._fh = open(path, "w", encoding="utf-8")
         truth = os.path.abspath(truth_spec) if truth_spec else "default"
         self._fh.write(f"{_HEADER}\n# truth: {truth}\nt,y1,y2,y3\n")
         self._fh.flush()
@@ -119,8 +119,7 @@ def record_take(world: World, t0: float, t1: float, fmt: str, out: str, *,
     ``fmt`` (generic, motive, c3d); the device's clock is ``offset + (1 + drift)·(t − t0)``
     (it starts its own clock when its recording starts). Returns the frames written."""
     from spfinger.sim.measure import PointDevice
-    from spfinger.sim.mocap import (MocapRecording, write_c3d, write_generic_csv,
-                                    write_motive_csv)
+    from spfinger.sim.mocap import MocapRecording, write_c3d, write_generic_csv, write_motive_csv
 
     rng = np.random.default_rng(seed)
     scale = 1.0 + drift_ppm * 1e-6

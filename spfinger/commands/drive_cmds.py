@@ -133,7 +133,7 @@ def run_sim(args: argparse.Namespace) -> int:
     from spfinger.sim.truth import resolve_truth
 
     cfg = load_drive_config(args.drives)
-    truth, truth_name = resolve_truth(args.truth)
+    truth = resolve_truth(args.truth)[0]
     interface, channel, kwargs = bus_settings(args, cfg, default="udp_multicast")
     bus = open_bus(interface, channel, cfg.bitrate, **kwargs)
     stop = threading.Event()
