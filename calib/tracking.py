@@ -34,7 +34,8 @@ import numpy as np
 
 from spfinger.kinematics.errors import InputError
 
-__all__ = ["Track", "moving_frames", "noise_px", "rest_frames", "track_video"]
+__all__ = ["Track", "cropped", "despiked", "motions", "moving_frames", "noise_px", "rest_frames",
+           "track_video"]
 
 POINTS = ("centroid", "left_edge")
 
@@ -400,7 +401,7 @@ def rest_frames(track: Track, *, step_px: float | None = None) -> tuple[int, int
     if c0 is None or c1 is None:
         raise InputError("the prism never leaves its first position: no motion found (give "
                          "--rest-frames and --moving-frames)")
-    r0 = int(f[c0]) - 1
+    r0 = int(f[c0] - track.frame[0]) - 1
     r1 = int(track.frame[-1] - f[::-1][c1]) - 1
     if r0 + r1 > len(track.frame) - 2:
         raise InputError("no rest found at the start or the end of the video (it starts or "
@@ -441,3 +442,77 @@ def moving_frames(track: Track, rest: tuple[int, int], *, path_length_px: float,
     last = n - r1 - r0              # every frame of the motion
     # the first frame seen within the tolerance is the first after the moment it held
     return int(min(max(done[0], 2), last)) if done.size else last
+
+
+def cropped(track: Track, first: int, last: int) -> Track:
+    """The frames ``first..last`` (positions in the track) as a track of their own (their
+    frame numbers kept)."""
+    sl = slice(first, last + 1)
+    return Track(track.frame[sl], track.u[sl], track.v[sl], track.side_px[sl],
+                 track.sigma_px[sl], track.lost[sl], track.fps, track.size,
+                 jumps=track.jumps, dropped=track.dropped)
+
+
+def motions(track: Track, *, step_px: float | None = None, min_rest: int = 6
+            ) -> list[tuple[int, int]]:
+    """The motions of a track between rests: (first, last) frame numbers of each run of
+    moving frames, a rest being at least ``min_rest`` frames in a row whose centred step
+    stays below the threshold of :func:`rest_frames` (four times the track's noise, at
+    most 40 % of the path's ``step_px``). A video of a run holds the move to the path's
+    start, then per trial the path between two rests."""
+    ok = ~track.lost
+    u = np.interp(track.frame, track.frame[ok], track.u[ok])
+    v = np.interp(track.frame, track.frame[ok], track.v[ok])
+    tau = max(4.0 * noise_px(track), 0.05)
+    if step_px is not None and 0.4 * step_px > 0.05:
+        tau = min(tau, 0.4 * float(step_px))
+    # a frame moves when it lies beyond the threshold from the frame min_rest/2 back or on
+    # (a slow creep is a rest; a path at its speed is not)
+    half = max(min_rest // 2, 1)
+    n = len(u)
+    idx = np.arange(n)
+    back = np.clip(idx - half, 0, n - 1)
+    ahead = np.clip(idx + half, 0, n - 1)
+    d = np.maximum(np.hypot(u - u[back], v - v[back]), np.hypot(u - u[ahead], v - v[ahead]))
+    moving = d > tau * half ** 0.5 + tau
+    out: list[tuple[int, int]] = []
+    start = None
+    still = 0
+    for f in range(n):
+        if moving[f]:
+            if start is None:
+                start = f
+            still = 0
+            last = f
+        elif start is not None:
+            still += 1
+            if still >= min_rest:
+                out.append((start, last))
+                start, still = None, 0
+    if start is not None:
+        out.append((start, last))
+    return out
+
+
+def despiked(track: Track) -> Track:
+    """The track with its jumps marked lost (and counted in ``jumps``): a seen frame that
+    lies further from the midpoint of its seen neighbours than :func:`_jump_px` allows (a
+    quarter side and four σ; the fingertip's own acceleration along a path stays far
+    below) is something else measured for a frame (a shadow, a link, a flipped edge)."""
+    lost = track.lost.copy()
+    jumps = 0
+    seen = np.flatnonzero(~lost)
+    p = np.column_stack([track.u, track.v])
+    side = float(np.median(track.side_px[seen])) if seen.size else 0.0
+    sig = float(np.median(track.sigma_px[seen])) if seen.size else 0.0
+    for a, f, b in zip(seen[:-2], seen[1:-1], seen[2:], strict=True):
+        if b - a != 2:               # neighbours on both sides, one frame away
+            continue
+        mid = 0.5 * (p[a] + p[b])
+        if float(np.hypot(*(p[f] - mid))) > _jump_px(side, sig, 0.0):
+            lost[f] = True
+            jumps += 1
+    u = np.where(lost, np.nan, track.u)
+    v = np.where(lost, np.nan, track.v)
+    return Track(track.frame, u, v, track.side_px, track.sigma_px, lost, track.fps,
+                 track.size, jumps=track.jumps + jumps, dropped=track.dropped)

@@ -145,6 +145,10 @@ def register(sub: Any) -> None:
                         "groups the tracks (default calibrated; e.g. nominal)")
     p.add_argument("--planner", choices=("paper", "follow"), default="follow",
                    help="the planner of the run, for 'spfinger tables' (default follow)")
+    p.add_argument("--trial", type=int_at_least(1), default=1,
+                   help="which trial of the path, when the video holds several (default "
+                        "1; without --rest-frames the trials are found as the motions "
+                        "between rests that look like the path)")
     p.add_argument("--moving-frames", type=int_at_least(2), default=None,
                    help="frames from the start of the motion until the path was complete "
                         "(default: the path's length over its speed at the video's rate, "
@@ -354,14 +358,20 @@ def run_track(args: argparse.Namespace) -> int:
     import numpy as np
 
     from spfinger.calib.datasets import sidecar_path, write_dataset
-    from spfinger.calib.tracking import moving_frames, rest_frames, track_video
+    from spfinger.calib.tracking import (
+        despiked,
+        moving_frames,
+        noise_px,
+        rest_frames,
+        track_video,
+    )
     from spfinger.kinematics.fileio import staged_outputs
     from spfinger.planners.paths import paper_path, paper_speed
     from spfinger.planners.task import TOLERANCE_MM
 
     point = args.point or ("left_edge" if args.plane == "flexion" else "centroid")
     seed = _pair(args.seed_px, "--seed-px", float)
-    tr = track_video(args.video, point=point, seed_px=seed, smooth=args.path is not None,
+    tr = track_video(args.video, point=point, seed_px=seed,
                      progress=lambda s: print(s, file=sys.stderr, flush=True))
     if args.lens:
         import dataclasses
@@ -378,13 +388,20 @@ def run_track(args: argparse.Namespace) -> int:
     camera = _camera_meta(args, tr, point)
     if args.path is None:
         return _write_camera_track(args, tr, camera)
-    ok = ~tr.lost
-    u = np.interp(tr.frame, tr.frame[ok], tr.u[ok])
-    v = np.interp(tr.frame, tr.frame[ok], tr.v[ok])
     path = paper_path(args.path, args.plane)
     speed = args.speed or paper_speed(args.plane, args.path)
     k, sk = camera["px_per_mm"], camera["px_per_mm_sigma"]
     given = _pair(args.rest_frames, "--rest-frames", int)
+    if given is None:
+        # the trial's own rests around its path (a video of a run also holds the move to
+        # the path's start, and one of several trials each path between two rests)
+        tr = _trial_of(tr, path, speed, k, args)
+    tr = despiked(tr)
+    camera.update(jumps=tr.jumps, lost_frames=[int(f) for f in tr.frame[tr.lost]],
+                  pixel_sigma=max(camera["pixel_sigma"], noise_px(tr)))
+    ok = ~tr.lost
+    u = np.interp(tr.frame, tr.frame[ok], tr.u[ok])
+    v = np.interp(tr.frame, tr.frame[ok], tr.v[ok])
     rest = given or rest_frames(tr, step_px=speed * k / tr.fps)
     # the motion from its first frame until the path was complete (a planner that slows
     # down takes longer than the path's length over its speed)
@@ -459,6 +476,50 @@ def _camera_meta(args: argparse.Namespace, tr: Any, point: str) -> dict[str, Any
 _SIGMA_FLOOR_PX = 0.02
 
 
+def _trial_of(tr: Any, path: Any, speed: float, k: float, args: argparse.Namespace) -> Any:
+    """The part of the track around the trial's path: of the motions between rests, those
+    that last at least half the path's time and span it within a factor 1.6 are trials;
+    ``--trial`` picks one (default the first), from the end of the motion before it to the
+    start of the motion after it."""
+    import numpy as np
+
+    from spfinger.calib.tracking import cropped, motions
+    from spfinger.kinematics import InputError
+    from spfinger.planners.paths import PLANES
+
+    segs = motions(tr, step_px=speed * k / tr.fps)
+    eu, ev, _ = PLANES[path.plane]
+    want = float(np.linalg.norm([np.ptp(path.waypoints @ eu), np.ptp(path.waypoints @ ev)]))
+    ok = ~tr.lost
+    trials = []
+    for a, b in segs:
+        sel = ok.copy()
+        sel[:a] = sel[b + 1:] = False
+        if np.count_nonzero(sel) < 2:
+            continue
+        span = float(np.hypot(np.ptp(tr.u[sel]), np.ptp(tr.v[sel]))) / k
+        if (b - a + 1) / tr.fps >= 0.5 * path.length / speed and \
+                1 / 1.6 <= span / want <= 1.6:
+            trials.append((a, b))
+    if not trials:
+        raise InputError(f"no motion in the video looks like the {path.plane} {path.name} "
+                         f"at {speed:g} mm/s ({len(segs)} motions between rests, none "
+                         "lasting half its time and spanning its size): the wrong --path, "
+                         "--plane or --speed, or a video that stops before the path ends?",
+                         source=args.video)
+    if args.trial > len(trials):
+        raise InputError(f"the video holds {len(trials)} trials of the {path.name}",
+                         source=args.video, column="--trial", value=args.trial)
+    if len(trials) > 1:
+        print(f"{len(trials)} trials of the {path.name} in the video: tracking trial "
+              f"{args.trial} (--trial picks another)", file=sys.stderr)
+    a, b = trials[args.trial - 1]
+    i = segs.index((a, b))
+    first = segs[i - 1][1] + 1 if i > 0 else 0
+    last = segs[i + 1][0] - 1 if i + 1 < len(segs) else len(tr.frame) - 1
+    return cropped(tr, first, last)
+
+
 def _check_motion_is_the_path(tr: Any, rest: tuple[int, int], moving: int, path: Any,
                               k: float, speed: float, args: argparse.Namespace) -> None:
     """The track must look like the path it is said to be: its motion's extent within a
@@ -470,7 +531,8 @@ def _check_motion_is_the_path(tr: Any, rest: tuple[int, int], moving: int, path:
     from spfinger.planners.paths import PLANES
 
     ok = ~tr.lost
-    sel = ok & (tr.frame >= rest[0]) & (tr.frame < rest[0] + moving)
+    at = np.arange(len(tr.frame))
+    sel = ok & (at >= rest[0]) & (at < rest[0] + moving)
     if np.count_nonzero(sel) < 2:
         raise InputError("the prism was not seen during the motion", source=args.video)
     seen = np.array([np.ptp(tr.u[sel]), np.ptp(tr.v[sel])]) / k
