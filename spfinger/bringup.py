@@ -192,13 +192,19 @@ def check_drives(backend: Any, truth: Any, params: Any, *, jog_fraction: float =
                           "(in-process simulated drives: lock-step, not paced)"))
             else:
                 rate, want = timing.get("rate_hz", 0.0), 1.0 / cfg.period_s
-                ok = abs(rate - want) <= 0.01 * want and timing["overruns"] <= cycles // 100
+                # what a run tolerates (the driver's overrun budget, 10 of 100 cycles a
+                # period late, stops it): a busy host's few late cycles pass, with a note
+                allowed, window = finger.overrun_budget
+                ok = (rate >= (1 - allowed / window) * want and rate <= 1.01 * want
+                      and timing["overruns"] <= cycles * allowed // window)
                 add(Check("bus", "control loop", ok,
                           f"{rate:.2f} Hz for {want:.2f} Hz, jitter p50 "
                           f"{1e3 * timing.get('jitter_p50_s', float('nan')):.2f} ms / p99 "
                           f"{1e3 * timing.get('jitter_p99_s', float('nan')):.2f} ms, "
                           f"{timing['overruns']} overruns, bus load "
-                          f"{100 * finger.bus_load:.0f} %"))
+                          f"{100 * finger.bus_load:.0f} %"
+                          + (" (a busy host: late cycles within the run's budget)"
+                             if ok and timing["overruns"] else "")))
     except DriveError as exc:
         add(Check("bus", "bring-up", False, str(exc)))
     return checks

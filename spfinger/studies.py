@@ -45,6 +45,7 @@ __all__ = [
     "run_path_study",
     "track_tables",
     "write_path_study",
+    "write_trial_log",
 ]
 
 #: The paper's Tables I–III: (path, plane) → (value, σ) in mm.
@@ -177,8 +178,8 @@ def run_path_study(params: FingerParams, path_name: str, plane: str, *, trials: 
                    speed: float | None = None, planner: str = "follow",
                    backend: Backend | None = None, truth: FingerParams | None = None,
                    dwell_s: float = 0.5, camera_calibration: str | None = None,
-                   seed: int = 0, progress: Callable[[str], None] | None = None
-                   ) -> PathStudy:
+                   seed: int = 0, progress: Callable[[str], None] | None = None,
+                   on_trial: Callable[[int, Any], None] | None = None) -> PathStudy:
     """Run and score ``trials`` trials of a paper path with the controller using ``params``.
 
     Parameters
@@ -196,6 +197,9 @@ def run_path_study(params: FingerParams, path_name: str, plane: str, *, trials: 
     seed : seed of the camera noise.
     progress : called with a line when the trials start (inputs checked, the finger
         ready) and one per trial.
+    on_trial : called as ``on_trial(k, trial)`` as each trial completes (k from 1; the
+        :class:`spfinger.workflows.Trial`): to keep what was done when a later trial
+        fails (:func:`write_trial_log`).
 
     Raises
     ------
@@ -246,6 +250,8 @@ def run_path_study(params: FingerParams, path_name: str, plane: str, *, trials: 
                               rng=rng, kin=kin, filmed=sim_finger, dwell_s=dwell_s)
             scores.append(score_trial(path, plane, speed, trial, rotation))
             runs.append(trial)
+            if on_trial is not None:
+                on_trial(k, trial)
             if hasattr(finger, "timing"):
                 loops.append(finger.timing(first_cycle))
             if progress is not None:
@@ -262,6 +268,18 @@ def run_path_study(params: FingerParams, path_name: str, plane: str, *, trials: 
 
 
 _LOG_HEADER = "t,phase,m1,m2,m3,c1,c2,c3,x_model,y_model,z_model,x_ref,y_ref,z_ref,scale"
+
+
+def write_trial_log(trial: Any, path: str | Path) -> None:
+    """One trial's planner log (``t, phase, m1..m3, c1..c3``, the model's tip, the
+    reference, the speed scale), atomically."""
+    a = trial.log.arrays()
+    lines = [_LOG_HEADER]
+    for i in range(len(a["t"])):
+        row = [a["t"][i], a["phase"][i], *a["encoders"][i], *a["commands"][i],
+               *a["model_tip"][i], *a["reference"][i], a["scale"][i]]
+        lines.append(",".join(repr(float(v)) for v in row))
+    atomic_write_text(path, "\n".join(lines) + "\n")
 
 
 def write_path_study(study: PathStudy, directory: str | Path, *, plot: bool = True
@@ -282,14 +300,8 @@ def write_path_study(study: PathStudy, directory: str | Path, *, plot: bool = Tr
     out = Path(directory)
     files: list[Path] = []
     for k, trial in enumerate(study.trials, start=1):
-        a = trial.log.arrays()
-        lines = [_LOG_HEADER]
-        for i in range(len(a["t"])):
-            row = [a["t"][i], a["phase"][i], *a["encoders"][i], *a["commands"][i],
-                   *a["model_tip"][i], *a["reference"][i], a["scale"][i]]
-            lines.append(",".join(repr(float(v)) for v in row))
         files.append(out / f"trial{k}_log.csv")
-        atomic_write_text(files[-1], "\n".join(lines) + "\n")
+        write_trial_log(trial, files[-1])
         if trial.pixels is not None:
             pts, mot, extra, meta = trajectory_dataset(
                 trial, study.path, study.plane, study.speed,

@@ -137,18 +137,46 @@ def _stderr(line: str) -> None:
 def run_path_cmd(args: argparse.Namespace) -> int:
     from spfinger.kinematics.fileio import staged_outputs
     from spfinger.sim.truth import resolve_truth
-    from spfinger.studies import format_combined, run_path_study, write_path_study
+    from spfinger.studies import (
+        format_combined,
+        run_path_study,
+        write_path_study,
+        write_trial_log,
+    )
+
+    from spfinger.kinematics.fileio import atomic_write_text
 
     params = params_or_nominal(args.params)
     truth = resolve_truth(args.truth)[0]
     backend = backend_from(args)
-    study = run_path_study(params, args.path, args.plane, trials=args.trials,
-                           speed=args.speed, planner=args.planner, backend=backend,
-                           truth=truth, dwell_s=args.dwell,
-                           camera_calibration=args.camera_calibration, seed=args.seed,
-                           progress=_stderr)
+    out_dir = Path(args.out)
+    marker = out_dir / "INCOMPLETE.json"
+    done: list[int] = []
+
+    def keep(k: int, trial: Any) -> None:
+        # each trial's log as it completes: an aborted run keeps what was done
+        write_trial_log(trial, out_dir / f"trial{k}_log.csv")
+        done.append(k)
+
+    try:
+        study = run_path_study(params, args.path, args.plane, trials=args.trials,
+                               speed=args.speed, planner=args.planner, backend=backend,
+                               truth=truth, dwell_s=args.dwell,
+                               camera_calibration=args.camera_calibration, seed=args.seed,
+                               progress=_stderr, on_trial=keep)
+    except BaseException as exc:
+        if done:
+            atomic_write_text(marker, json.dumps(
+                {"incomplete": True, "trials_done": done, "trials_asked": args.trials,
+                 "stopped_by": " ".join(str(exc).split()) or type(exc).__name__},
+                indent=2) + "\n")
+            args.kept = [f"{out_dir} ({len(done)} of {args.trials} trials' logs; "
+                         f"{marker.name} says the run stopped)"]
+        raise
     with staged_outputs() as out:
         write_path_study(study, out.dir(args.out), plot=not args.no_plots)
+    if marker.exists():
+        marker.unlink()
     if study.combined["trials"] == 0:
         print(f"ran {len(study.scores)} trials at {study.speed:g} mm/s; no camera on this "
               "backend: film the runs with any tracker and score the tracks with 'spfinger "

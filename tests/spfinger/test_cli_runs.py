@@ -114,3 +114,33 @@ def test_tables_from_tracks_group_and_combine_trials(tmp_path, capsys):
     assert step["traj_max_spread_mm"] == pytest.approx(sd) and f"sd {sd:4.2f}" in text
     assert by[("square", "abduction", "nominal", "follow")]["traj_max_spread_mm"] is None
     assert "Table I" in text and "flexion step" in text and "nom/paper" in text
+
+
+def test_an_aborted_run_keeps_its_finished_trials_marked_incomplete(tmp_path, capsys,
+                                                                   monkeypatch):
+    import spfinger.workflows
+
+    real = spfinger.workflows.run_trial
+    calls = []
+
+    def second_interrupted(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(spfinger.workflows, "run_trial", second_interrupted)
+    out = tmp_path / "run"
+    assert main(["run-path", "--path", "step", "--trials", "3", "--backend", "sim",
+                 "--no-plots", "--out", str(out)]) == 130
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert "interrupted; kept" in err and "1 of 3 trials" in err
+    assert (out / "trial1_log.csv").stat().st_size > 0
+    assert not (out / "trial2_log.csv").exists() and not (out / "metrics.json").exists()
+    marker = json.loads((out / "INCOMPLETE.json").read_text())
+    assert marker["trials_done"] == [1] and marker["trials_asked"] == 3
+    # run again to the end: complete, and no longer marked
+    monkeypatch.setattr(spfinger.workflows, "run_trial", real)
+    assert main(["run-path", "--path", "step", "--trials", "1", "--backend", "sim",
+                 "--no-plots", "--out", str(out)]) == 0
+    assert not (out / "INCOMPLETE.json").exists() and (out / "metrics.json").exists()
