@@ -135,7 +135,7 @@ def _stderr(line: str) -> None:
 
 
 def run_path_cmd(args: argparse.Namespace) -> int:
-    from spfinger.kinematics.fileio import staged_outputs
+    from spfinger.kinematics.fileio import atomic_write_text, staged_outputs
     from spfinger.sim.truth import resolve_truth
     from spfinger.studies import (
         format_combined,
@@ -143,8 +143,6 @@ def run_path_cmd(args: argparse.Namespace) -> int:
         write_path_study,
         write_trial_log,
     )
-
-    from spfinger.kinematics.fileio import atomic_write_text
 
     params = params_or_nominal(args.params)
     truth = resolve_truth(args.truth)[0]
