@@ -11,8 +11,10 @@ frame (OpenCV reads the container):
 - the centroid is the grey-level-weighted centre of that region (weights ``(bg − I) /
   (bg − fg)``, not clipped: noise averages out and the blurred edge counts by its area, so
   the centre is sub-pixel); its area gives the side (a square face), its turn comes from
-  the fourth-order moment ``Σ w (z − z̄)⁴`` (a square's is four-fold); the left edge's
-  middle is half a side from the centre, normal to the edge facing −u;
+  the fourth-order moment ``Σ w (z − z̄)⁴`` (a square's is four-fold), unwrapped frame to
+  frame; the left edge's middle is half a side from the centre, normal to the edge that
+  faced −u on the first frame (a point fixed on the prism however it turns); a blob whose
+  second moments are not a square's (a dark link touching the prism) is not measured;
 - the localisation σ of that frame follows from the image noise (the background's MAD)
   propagated through the weighted mean;
 - a frame where the blob's area departs by more than 30 % from the track's median, or its
@@ -20,7 +22,10 @@ frame (OpenCV reads the container):
   the last velocity) and in two wider ones, is marked lost (the prism hidden).
 
 The pixel/mm ratio is the median side over the prism's size, its σ from the sides'
-scatter and the caliper's.
+scatter and the caliper's. On the track: its noise (:func:`noise_px`), the trials of a run
+(:func:`motions`), the rest before and after a trial's path (:func:`rest_frames`), the
+frames until the path was complete (:func:`moving_frames`), one-frame jumps
+(:func:`despiked`).
 """
 
 from __future__ import annotations
