@@ -100,3 +100,30 @@ def test_a_drives_own_eds_is_read_and_a_bad_one_named(tmp_path):
     with pytest.raises(InputError, match="not a readable EDS file") as err:
         object_dictionary(2, str(tmp_path / "bad.eds"))
     assert "bad.eds" in str(err.value) and "\n" not in str(err.value)
+
+
+def test_the_bus_section_is_every_can_commands_adapter(tmp_path):
+    import argparse
+
+    from spfinger.commands._args import bus_settings
+
+    cfg_file = tmp_path / "drives.yaml"
+    cfg_file.write_text("bus: {interface: udp_multicast, channel: 239.1.2.3, "
+                        "kwargs: {port: 43001}}\n")
+    cfg = load_drive_config(str(cfg_file))
+    assert (cfg.interface, cfg.channel, cfg.bus_kwargs) == ("udp_multicast", "239.1.2.3",
+                                                            {"port": 43001})
+
+    def args(interface=None, channel=None, kwargs=()):
+        return argparse.Namespace(interface=interface, channel=channel,
+                                  bus_kwargs=list(kwargs))
+
+    assert bus_settings(args(), cfg) == ("udp_multicast", "239.1.2.3", {"port": 43001})
+    # the command line's port over the file's; another interface drops the file's bus
+    assert bus_settings(args(kwargs=["port=43002"]), cfg)[2] == {"port": 43002}
+    assert bus_settings(args("pcan", "PCAN_USBBUS1"), cfg) == ("pcan", "PCAN_USBBUS1", {})
+    # no bus section: the in-process simulated drives
+    assert bus_settings(args(), load_drive_config(None)) == ("synchronous", None, {})
+    cfg_file.write_text("bus: {interface: pcan, chanel: PCAN_USBBUS1}\n")
+    with pytest.raises(InputError, match=r"bus\.chanel"):
+        load_drive_config(str(cfg_file))
