@@ -135,6 +135,14 @@ class MC3001:
             raise SdoError(f"{where} aborted: 0x{exc.code:08X} "
                            f"{ABORT_TEXT.get(exc.code, 'see CiA 301')}") from None
         except canopen.SdoCommunicationError as exc:
+            if "Unexpected response" in str(exc):
+                # two servers answering one request interleave their segments: the first
+                # place a duplicated node id shows
+                raise SdoError(f"{where} failed: {exc}: an answer that does not fit the "
+                               f"request, most likely two devices with node id "
+                               f"{self.node_id} on the bus (give each drive its own id: "
+                               "axes.mN.node_id in drives.yaml and the drive's own "
+                               "setting)") from None
             raise SdoError(f"{where} failed: {exc}") from None
 
     def sdo_write(self, index: int, subindex: int, value: int) -> None:

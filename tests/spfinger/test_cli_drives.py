@@ -93,3 +93,29 @@ def test_can_check_writes_and_reads_back_a_configured_homing_method(tmp_path, ca
     assert len(lines) == 2
     assert lines[0].startswith("PASS") and "0x6098 = -1" in lines[0]
     assert lines[1].startswith("FAIL") and "0x06090030" in lines[1]
+
+
+def test_two_drives_with_one_node_id_are_named(multicast):
+    """Two sets of simulated drives on one bus: every node id answers twice."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    group, port = multicast
+    bus = ["--interface", "udp_multicast", "--channel", group, "--bus-kwargs", f"port={port}"]
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    servers = [subprocess.Popen([sys.executable, "-m", "spfinger.cli", "sim-drives", *bus,
+                                 "--seconds", "120"], stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True, env=env) for _ in range(2)]
+    try:
+        for s in servers:
+            assert s.stdout.readline().strip() == "ready"
+        run = subprocess.run([sys.executable, "-m", "spfinger.cli", "can-check", *bus],
+                             capture_output=True, text=True, env=env, timeout=120)
+    finally:
+        for s in servers:
+            s.send_signal(signal.SIGINT)
+            s.communicate(timeout=20)
+    assert run.returncode == 1
+    assert "two devices with node id" in run.stdout + run.stderr
