@@ -355,7 +355,8 @@ class MotorLog:
     Attributes: pose, approach (n,); motors (n, 3); t_start, t_end (n,) s on the control
     loop's clock, the window the readings were averaged over; t_leave (n,) s, when the
     move away from the pose was commanded (after a dwell past t_end); lines (n,) the log's
-    line of each row; source.
+    line of each row; source; take (n,) the collect run each row came from (None in a log
+    of an earlier release: one take).
     """
 
     pose: np.ndarray
@@ -366,11 +367,34 @@ class MotorLog:
     t_leave: np.ndarray
     lines: np.ndarray
     source: str
+    take: np.ndarray | None = None
+
+    def takes(self) -> list[int]:
+        """The takes in the log (one per collect run: the first and each resume)."""
+        return [0] if self.take is None else sorted({int(t) for t in self.take})
+
+    def of_take(self, take: int) -> MotorLog:
+        """The rows of one take.
+
+        Raises
+        ------
+        InputError
+            When the log has no such take.
+        """
+        if take not in self.takes():
+            raise InputError(f"the log holds takes {', '.join(map(str, self.takes()))}",
+                             source=self.source, column="--take", value=take)
+        if self.take is None:
+            return self
+        keep = self.take == take
+        return MotorLog(self.pose[keep], self.approach[keep], self.motors[keep],
+                        self.t_start[keep], self.t_end[keep], self.t_leave[keep],
+                        self.lines[keep], self.source, self.take[keep])
 
 
 def read_motor_log(path: str | os.PathLike[str]) -> MotorLog:
     """Read a ``spfinger collect`` log (columns :data:`LOG_COLUMNS`, others ignored)."""
-    cols = read_table(path, LOG_COLUMNS)
+    cols = read_table(path, LOG_COLUMNS, ("take",))
     src = os.fspath(path)
     for early, late in (("t_start", "t_end"), ("t_end", "t_leave")):
         bad = np.flatnonzero(cols[late] < cols[early])
@@ -380,7 +404,8 @@ def read_motor_log(path: str | os.PathLike[str]) -> MotorLog:
                              value=float(cols[late][bad[0]]))
     return MotorLog(cols["pose"].astype(int), cols["approach"].astype(int),
                     np.column_stack([cols["m1"], cols["m2"], cols["m3"]]),
-                    cols["t_start"], cols["t_end"], cols["t_leave"], cols.lines, src)
+                    cols["t_start"], cols["t_end"], cols["t_leave"], cols.lines, src,
+                    cols["take"].astype(int) if "take" in cols else None)
 
 
 @dataclass(frozen=True)

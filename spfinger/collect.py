@@ -16,10 +16,12 @@ units: rad, mm, mm), ``t_start, t_end`` (the window) and ``t_leave`` (the move o
 commanded), loop clock, s; ``host_start, host_end``: the host's monotonic clock, s;
 ``can_start, can_end``: the CAN adapter's receive times of the readings at the window's
 ends (python-can's timestamps: the adapter's hardware clock where it stamps frames; empty
-on the simulator).
-Beside it, ``LOG.trace.csv`` holds every control cycle's readings (``t,m1,m2,m3``),
-written when the run ends or stops (not when it recorded no pose): ``import``
-cross-correlates the device's motion with it to find the device's clock.
+on the simulator); ``take``: 0 for the first run, one more for each ``resume`` (a device
+records a take per run, on its own clock: ``import --take K`` pairs each).
+Beside it, ``LOG.trace.csv`` (``LOG.take1.trace.csv`` for take 1, ...) holds every control
+cycle's readings of that run (``t,m1,m2,m3``), written when the run ends or stops (not
+when it recorded no pose): ``import`` cross-correlates the device's motion with it to find
+the device's clock.
 """
 
 from __future__ import annotations
@@ -45,7 +47,7 @@ __all__ = ["CollectError", "CollectOptions", "collect", "command_trigger", "prom
 
 LOG_HEADER = ("pose", "repeat", "approach", "target_m1", "target_m2", "target_m3",
               "m1", "m2", "m3", "m1_std", "m2_std", "m3_std", "t_start", "t_end", "t_leave",
-              "host_start", "host_end", "can_start", "can_end")
+              "host_start", "host_end", "can_start", "can_end", "take")
 SIDES = {"direct": (0,), "below": (1,), "above": (-1,), "both": (1, -1)}
 
 
@@ -110,8 +112,11 @@ def _done(log_path: str) -> tuple[list[dict[str, str]], set[tuple[int, int, int]
         return [], set()
     with open(log_path, encoding="utf-8", newline="") as fh:
         rows = list(csv.DictReader(fh))
-    if rows and set(LOG_HEADER) - set(rows[0]):
+    if rows and set(LOG_HEADER) - {"take"} - set(rows[0]):
         raise InputError("not a collect log (cannot resume it)", source=log_path)
+    for r in rows:                       # (a log of an earlier release has no takes)
+        if not r.get("take"):
+            r["take"] = "0"
     return rows, {(int(r["pose"]), int(r["repeat"]), int(r["approach"])) for r in rows}
 
 
@@ -243,8 +248,10 @@ def collect(finger: Any, poses: np.ndarray, log_path: str | os.PathLike[str], *,
     delta = np.asarray(opts.delta, dtype=float)
     visits = [(i, r, side) for i in range(len(poses)) for r in range(opts.repeats)
               for side in SIDES[opts.approach] if (i, r, side) not in done]
+    take = 1 + max(int(r["take"]) for r in rows) if rows else 0
     if progress and done:
-        progress(f"resuming: {len(done)} poses in {path} already, {len(visits)} to go")
+        progress(f"resuming: {len(done)} poses in {path} already, {len(visits)} to go, as "
+                 f"take {take} (a device's recording of this run: 'import --take {take}')")
     recorded = 0
     try:
         for k, (i, rep, side) in enumerate(visits, start=1):
@@ -267,7 +274,7 @@ def collect(finger: Any, poses: np.ndarray, log_path: str | os.PathLike[str], *,
                          "t_leave": f"{mover.t:.6f}", "host_start": f"{host0:.6f}",
                          "host_end": f"{host1:.6f}",
                          "can_start": "" if can0 != can0 else f"{can0:.6f}",
-                         "can_end": "" if can1 != can1 else f"{can1:.6f}"})
+                         "can_end": "" if can1 != can1 else f"{can1:.6f}", "take": take})
             _write_log(path, rows)
             recorded += 1
             if progress and (k % 10 == 0 or k == len(visits)):
@@ -278,7 +285,7 @@ def collect(finger: Any, poses: np.ndarray, log_path: str | os.PathLike[str], *,
     finally:
         # the trace belongs to the poses it recorded: a run that recorded none leaves none
         if mover.trace and recorded:
-            _write_trace(trace_path(path), mover.trace, append=resume)
+            _write_trace(trace_path(path, take), mover.trace)
     return rows
 
 
@@ -307,23 +314,18 @@ def _can_time(finger: Any) -> float:
     return float(t.mean()) if np.all(np.isfinite(t)) else float("nan")
 
 
-def trace_path(log_path: str | os.PathLike[str]) -> str:
-    """Where the motor trace of a log goes: ``LOG.trace.csv`` beside ``LOG.csv``."""
+def trace_path(log_path: str | os.PathLike[str], take: int = 0) -> str:
+    """Where the motor trace of a log's take goes: ``LOG.trace.csv`` beside ``LOG.csv``
+    for the first run, ``LOG.take1.trace.csv`` for the first resumed one, ..."""
     root, _ = os.path.splitext(os.fspath(log_path))
-    return root + ".trace.csv"
+    return root + (f".take{take}" if take else "") + ".trace.csv"
 
 
-def _write_trace(path: str, trace: list[tuple[float, float, float, float]],
-                 append: bool = False) -> None:
-    """Every control cycle's readings (t on the loop's clock, m1..m3): what a device's
-    clock is cross-correlated with (``spfinger import``). A resumed run appends its own
-    (its clock starts again: the importer then falls back to the rests)."""
-    lines = [f"{t:.6f},{a:.9g},{b:.9g},{c:.9g}" for t, a, b, c in trace]
-    head = ["t,m1,m2,m3"]
-    if append and os.path.exists(path):
-        with open(path, encoding="utf-8") as fh:
-            head = fh.read().splitlines()
-    atomic_write_text(path, "\n".join(head + lines) + "\n")
+def _write_trace(path: str, trace: list[tuple[float, float, float, float]]) -> None:
+    """Every control cycle's readings of one run (t on the loop's clock, m1..m3): what a
+    device's clock is cross-correlated with (``spfinger import``)."""
+    lines = ["t,m1,m2,m3"] + [f"{t:.6f},{a:.9g},{b:.9g},{c:.9g}" for t, a, b, c in trace]
+    atomic_write_text(path, "\n".join(lines) + "\n")
 
 
 def command_trigger(command: str) -> Callable[[int, int, int], None]:

@@ -86,6 +86,10 @@ def register(sub: Any) -> None:
                    help="the log of 'spfinger collect'")
     p.add_argument("--marker", help="marker / rigid body / point label, when the file has "
                                     "several")
+    p.add_argument("--take", type=int_at_least(0), default=None,
+                   help="the take of the log this recording is of, for a log of a resumed "
+                        "collect (0 the first run, 1 the first resume, ...; default: the "
+                        "log's only take)")
     p.add_argument("--length-unit", choices=("mm", "cm", "m", "in"), default="mm",
                    help="unit of a generic CSV's x,y,z (default mm; Motive and C3D state "
                         "theirs)")
@@ -283,7 +287,15 @@ def run_import(args: argparse.Namespace) -> int:
                          length_unit=args.length_unit, fps=camera.get("fps"),
                          min_likelihood=args.min_likelihood)
     log = read_motor_log(args.motor_log)
-    alignment, how = _clock(rec, log, args)
+    takes = log.takes()
+    if args.take is None and len(takes) > 1:
+        raise InputError(f"the log holds {len(takes)} takes (a resumed collect: takes "
+                         f"{', '.join(map(str, takes))}), each on a clock of its own: import "
+                         "each take's recording with --take K", source=args.motor_log,
+                         column="--take")
+    take = takes[0] if args.take is None else args.take
+    log = log.of_take(take)
+    alignment, how = _clock(rec, log, args, take)
     paired = pair(rec, log, alignment)
     a = paired.alignment
     if a is not None:
@@ -298,7 +310,7 @@ def run_import(args: argparse.Namespace) -> int:
     meta: dict[str, Any] = {
         "made_by": "spfinger import", "units": {"m1": "rad", "m2": "mm", "m3": "mm"},
         "recording": str(args.recording), "format": args.fmt,
-        "motor_log": str(args.motor_log),
+        "motor_log": str(args.motor_log), "take": take,
         "sigma_from": "the point's spread over each window / sqrt(samples)"}
     if planar:
         meta.update(camera, pixel_sigma=float(np.median(paired.sigma)))
@@ -318,7 +330,7 @@ def run_import(args: argparse.Namespace) -> int:
     return 0
 
 
-def _clock(rec: Any, log: Any, args: argparse.Namespace) -> tuple[Any, str]:
+def _clock(rec: Any, log: Any, args: argparse.Namespace, take: int = 0) -> tuple[Any, str]:
     """The device clock: from the motion against the log's motor trace when there is
     one (sub-frame), else from the rests; None when the recording has pose ids."""
     import os
@@ -329,7 +341,7 @@ def _clock(rec: Any, log: Any, args: argparse.Namespace) -> tuple[Any, str]:
 
     if rec.pose is not None:
         return None, "pose ids"
-    trace = trace_path(args.motor_log)
+    trace = trace_path(args.motor_log, take)
     if os.path.exists(trace):
         try:
             tr = read_motor_trace(trace)

@@ -5,6 +5,7 @@ the pairing into a dataset that calibrates like perfectly paired data."""
 from __future__ import annotations
 
 import dataclasses
+import os
 
 import numpy as np
 import pytest
@@ -277,3 +278,43 @@ def test_a_deeplabcut_track_pairs_into_a_planar_dataset(tmp_path):
     assert ds.kind == "planar" and len(ds) == 25 and ds.meta["plane"] == "flexion"
     assert main(["import", str(tmp_path / "dlc.csv"), "--from", "dlc", "--motor-log",
                  str(tmp_path / "log.csv"), "--out", str(tmp_path / "x.csv")]) == 1
+
+
+def test_a_resumed_collect_is_imported_take_by_take(tmp_path, capsys):
+    """Each collect run is a take of its own (a tracker records each on its own clock):
+    the log says which rows came from which, each take has its own trace, and import pairs
+    a recording with its take only."""
+    from spfinger.cli import main
+    from spfinger.collect import trace_path
+    from spfinger.sim.mocap import record_mocap, write_generic_csv
+
+    poses = random_poses(TRUTH.limits, 10, np.random.default_rng(3))
+    log = tmp_path / "log.csv"
+
+    def interrupt(pose: int, repeat: int, approach: int) -> None:
+        if pose == 5:
+            raise KeyboardInterrupt
+
+    first = SimulatedFinger(TRUTH, seed=1)
+    with pytest.raises(KeyboardInterrupt):
+        collect(first, poses, log, trigger=interrupt)
+    second = SimulatedFinger(TRUTH, seed=2)
+    collect(second, poses, log, resume=True)
+    motor_log = read_motor_log(log)
+    assert list(motor_log.take) == [0] * 5 + [1] * 5 and motor_log.takes() == [0, 1]
+    assert os.path.exists(trace_path(log)) and os.path.exists(trace_path(log, 1))
+    for k, finger in enumerate((first, second)):
+        write_generic_csv(tmp_path / f"take{k}.csv",
+                          record_mocap(finger, offset_s=3.0 + k, seed=k))
+    out = tmp_path / "d.csv"
+    assert main(["import", str(tmp_path / "take0.csv"), "--from", "generic", "--motor-log",
+                 str(log), "--out", str(out)]) == 1
+    assert "holds 2 takes" in capsys.readouterr().err and not out.exists()
+    poses_seen = []
+    for k in (0, 1):
+        out = tmp_path / f"d{k}.csv"
+        assert main(["import", str(tmp_path / f"take{k}.csv"), "--from", "generic",
+                     "--motor-log", str(log), "--take", str(k), "--out", str(out)]) == 0
+        rows = np.genfromtxt(out, delimiter=",", names=True)
+        poses_seen += list(rows["pose"].astype(int))
+    assert sorted(poses_seen) == list(range(10))
