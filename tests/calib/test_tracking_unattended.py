@@ -152,3 +152,15 @@ def test_a_dark_link_touching_the_prism_is_not_measured_as_the_prism(tmp_path):
     err = np.hypot(tr.u[seen] - truth[seen, 0], tr.v[seen] - truth[seen, 1])
     assert err.max() < 1.0
     assert tr.lost[list(touched)].mean() > 0.9
+
+
+def test_frames_the_container_skipped_keep_their_place_on_the_time_base():
+    from spfinger.calib.tracking import _frame_numbers
+
+    fps = 30.0
+    kept = np.array([0, 1, 2, 5, 6, 7, 9])                  # 3, 4 and 8 dropped
+    np.testing.assert_array_equal(_frame_numbers(kept / fps, fps), kept)
+    # a container without usable times: the decoding order
+    np.testing.assert_array_equal(_frame_numbers(np.zeros(5), fps), np.arange(5))
+    jitter = np.arange(6) / fps + np.array([0, 0.3, 0, 0, 0, 0]) / fps
+    np.testing.assert_array_equal(_frame_numbers(jitter, fps), np.arange(6))
