@@ -91,7 +91,10 @@ def stream_target(path: str | os.PathLike[str]) -> Path | None:
 
     if not stat.S_ISREG(st.st_mode):
         return target
-    if target.is_symlink() and os.path.realpath(target).startswith("/proc/"):
+    # /dev/stdout redirected to a file resolves to that file: replacing it would leave the
+    # shell's descriptor on the old one
+    if target.is_symlink() and (os.path.realpath(target).startswith("/proc/")
+                                or os.path.abspath(target).startswith(("/dev/", "/proc/"))):
         return target
     return None
 

@@ -65,7 +65,7 @@ poses recorded, for ``--resume``).
             raise SpfingerError(f"the output {clash[0]} would overwrite the input {clash[1]}; "
                                 "choose another output path")
         check_outputs_writable(args)
-        with _quiet_numpy():
+        with _quiet_numpy(), _messages_off_stdout(args):
             return int(args.func(args) or EXIT_OK)
     except SpfingerError as exc:
         print(f"spfinger {args.command}: error: {_one_line(exc)}{_kept(args)}",
@@ -120,6 +120,33 @@ def _kept(args: argparse.Namespace) -> str:
 
 def _one_line(exc: BaseException) -> str:
     return " ".join(str(exc).split())
+
+
+@contextlib.contextmanager
+def _messages_off_stdout(args: argparse.Namespace) -> Iterator[None]:
+    """An output that is the standard output itself (``--out /dev/stdout``, or a path that
+    is the same file): the command's messages go to stderr, so that what a pipe or a
+    redirection receives is the output alone, written from its start."""
+    import os
+
+    from spfinger.commands._args import OutPath
+
+    try:
+        ours = os.fstat(sys.stdout.fileno())
+    except (OSError, ValueError, AttributeError):     # (no real stdout: captured)
+        yield
+        return
+    for v in vars(args).values():
+        for o in [v] if isinstance(v, OutPath) else []:
+            try:
+                st = os.stat(o)
+            except OSError:
+                continue
+            if (st.st_dev, st.st_ino) == (ours.st_dev, ours.st_ino):
+                with contextlib.redirect_stdout(sys.stderr):
+                    yield
+                return
+    yield
 
 
 @contextlib.contextmanager

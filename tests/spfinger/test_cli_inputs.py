@@ -185,3 +185,20 @@ def test_a_link_to_a_plain_file_is_written_through(tmp_path):
     link.symlink_to(real)
     assert main(["params", "nominal", "--out", str(link)]) == 0
     assert link.is_symlink() and json.loads(real.read_text())["geometry"]
+
+
+def test_an_output_to_stdout_gets_the_output_alone(tmp_path):
+    """`--out /dev/stdout` redirected to a file or a pipe: the file is the output from its
+    start (the command's own messages on stderr), and /dev/stdout stays a link."""
+    import subprocess
+    import sys
+
+    with open(tmp_path / "out.json", "w") as fh:
+        run = subprocess.run([sys.executable, "-m", "spfinger.cli", "params", "nominal",
+                              "--out", "/dev/stdout"], stdout=fh, stderr=subprocess.PIPE,
+                             text=True, timeout=120)
+    assert run.returncode == 0 and "wrote /dev/stdout" in run.stderr
+    assert json.loads((tmp_path / "out.json").read_text())["geometry"]
+    piped = subprocess.run([sys.executable, "-m", "spfinger.cli", "params", "nominal", "--out",
+                            "/dev/stdout"], capture_output=True, text=True, timeout=120)
+    assert json.loads(piped.stdout)["motors"] and os.path.islink("/dev/stdout")
