@@ -237,12 +237,17 @@ def test_drives_in_a_separate_process(multicast):
                        realtime=True, heartbeat_timeout_s=0.3)
         try:
             cf.start()
-            m0 = cf.read_encoders()
             cf.command_velocities([0.0, -2.0, 0.0])
+            for _ in range(10):               # the drive at its speed
+                cf.sync()
+            m0, t0 = cf.read_encoders(), time.monotonic()
             for _ in range(50):
                 cf.sync()
-            # 0.5 s at 2 mm/s, give or take the few ms between the first command and SYNC
-            assert cf.read_encoders()[1] - m0[1] == pytest.approx(-1.0, abs=0.06)
+            m1, t1 = cf.read_encoders(), time.monotonic()
+            # 2 mm/s over however long the 50 cycles took: the drives move on the wall
+            # clock, and a loaded host stretches the loop's periods (the speed, not a
+            # distance per cycle count, is what holds)
+            assert (m1[1] - m0[1]) / (t1 - t0) == pytest.approx(-2.0, rel=0.15)
         finally:
             cf.close()
             bus.shutdown()
