@@ -14,6 +14,8 @@ Example (every key optional)::
     host_id: 127             # the host's node id for its heartbeat
     heartbeat_s: 0.01
     heartbeat_timeout_s: 0.06  # a drive that hears no host heartbeat this long stops
+    sync_watch: true         # tell the drives the SYNC period (0x1006): a stalled loop stops
+                             # them too (false on a host too busy to keep it)
     eds: null                # a drive's own EDS file instead of the shipped one
     expect: {vendor_id: 0x147, product_code: 0x3001}   # checked by can-check
     axes:
@@ -33,8 +35,8 @@ from spfinger.drivers.units import FINGER_UNITS, AxisUnits
 
 __all__ = ["AxisConfig", "DriveConfig", "factor_group", "load_drive_config"]
 
-_TOP = {"bus", "bitrate", "period_s", "host_id", "heartbeat_s", "heartbeat_timeout_s", "eds",
-        "expect", "axes"}
+_TOP = {"bus", "bitrate", "period_s", "host_id", "heartbeat_s", "heartbeat_timeout_s",
+        "sync_watch", "eds", "expect", "axes"}
 _BUS = {"interface", "channel", "kwargs"}
 _AXIS = {"node_id", "counts_per_motor_rev", "gear_ratio", "output_per_rev", "feedback",
          "hall_cycles_per_motor_rev", "homing_method"}
@@ -60,6 +62,9 @@ class DriveConfig:
     # 62-66 ms after a SIGKILL); six heartbeats of patience for a busy host
     heartbeat_s: float = 0.01
     heartbeat_timeout_s: float = 0.06
+    #: the paced loop writes its period to the drives' 0x1006, whose SYNC watch then stops
+    #: them when SYNC stalls; off, the heartbeat watch alone guards a dead host
+    sync_watch: bool = True
     eds: str | None = None
     expect: dict[str, int] = field(default_factory=dict)
     #: the adapter (python-can's interface, channel, further bus arguments); None: the
@@ -138,6 +143,11 @@ def load_drive_config(path: str | None) -> DriveConfig:
     for key in ("heartbeat_s", "heartbeat_timeout_s"):
         if key in data:
             top[key] = _number(path, key, data[key], 1e-3, 65.0)
+    if "sync_watch" in data:
+        if not isinstance(data["sync_watch"], bool):
+            raise InputError("is true or false", source=path, column="sync_watch",
+                             value=data["sync_watch"])
+        top["sync_watch"] = data["sync_watch"]
     if data.get("eds") is not None:
         if not isinstance(data["eds"], str):
             raise InputError("must be a file name", source=path, column="eds",

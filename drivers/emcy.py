@@ -22,8 +22,9 @@ _CODES: dict[int, tuple[str, str]] = {
              "a loaded host or a slow adapter delays the heartbeat: raise "
              "heartbeat_timeout_s in drives.yaml (e.g. 0.3), or run on a quieter host"),
     0x8100: ("communication: SYNC stopped for the drive's SYNC watch (its 0x1006 cycle "
-             "period)", "the control loop stalled: a loaded host, or a period_s in "
-             "drives.yaml shorter than the host can keep"),
+             "period)", "the control loop stalled: a loaded host (sync_watch: false in "
+             "drives.yaml leaves the heartbeat watch alone), or a period_s there shorter "
+             "than the host can keep"),
     0x8110: ("CAN overrun: frames were lost in the drive's receive buffer",
              "lower the bus load: a longer period_s or a higher bitrate in drives.yaml"),
     0x8120: ("CAN error passive", "check the wiring, the termination (120 Ω at both "

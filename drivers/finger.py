@@ -64,6 +64,8 @@ class CANFinger:
         of the last ``cycles`` cycles a whole period late stops the motors and raises
         (default 10 of 100: the planners' 10 ms assumption no longer holds).
     eds : the drives' own EDS file (default: the shipped one).
+    sync_watch : a paced loop writes its period to each drive's 0x1006, so that a drive
+        whose SYNC stops (a hung loop) stops too; off, only the heartbeat watch.
     host_id : the host's node id for its heartbeat (127, outside the drives' 1..3).
     heartbeat_s : period of the host heartbeat (None: no heartbeat, drives not armed).
     heartbeat_timeout_s : a drive that hears no host heartbeat this long quick-stops.
@@ -80,7 +82,8 @@ class CANFinger:
                  host_id: int = 0x7F, heartbeat_s: float | None = 0.01,
                  heartbeat_timeout_s: float = 0.06,
                  lag_s: Sequence[float] = (0.08, 0.03, 0.03),
-                 overrun_budget: tuple[int, int] = (10, 100), eds: str | None = None) -> None:
+                 overrun_budget: tuple[int, int] = (10, 100), eds: str | None = None,
+                 sync_watch: bool = True) -> None:
         self.budget = BusBudget(bitrate)
         try:
             self.bus_load = self.budget.check(period)
@@ -96,6 +99,7 @@ class CANFinger:
         self._speed = [0.0, 0.0, 0.0]        # each motor's speed from its last two readings
         self._last_velocity = [0.0, 0.0, 0.0]  # what was commanded (or a target's step / T)
         self.realtime = realtime
+        self.sync_watch = sync_watch
         self.watchdog_cycles = watchdog_cycles
         self.response_timeout = response_timeout
         self.network = network_on(bus)
@@ -153,7 +157,7 @@ class CANFinger:
             d.configure_pdos()
             d.set_factor_group()
             d.set_software_limits(lo, hi)
-            if self.realtime:
+            if self.realtime and self.sync_watch:
                 # the communication cycle period (CiA 301): a drive that watches SYNC
                 # stops when the control loop hangs while the heartbeat thread lives on
                 d.sdo_write(OD.CYCLE_PERIOD, 0, int(round(self._period * 1e6)))
@@ -191,7 +195,7 @@ class CANFinger:
                 try:
                     if self._heartbeat is not None:
                         d.sdo_write(OD.CONSUMER_HEARTBEAT, 1, 0)
-                    if self.realtime:
+                    if self.realtime and self.sync_watch:
                         d.sdo_write(OD.CYCLE_PERIOD, 0, 0)
                 except DriveError:
                     pass

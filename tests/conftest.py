@@ -68,10 +68,10 @@ def multicast() -> tuple[str, int]:
 
 @pytest.fixture
 def patient_drives(tmp_path) -> str:
-    """A drive configuration whose heartbeat watch waits 0.3 s instead of 60 ms: for tests
-    about something else that run the controller on a loaded machine (a stalled heartbeat
-    thread would stop the drives, safely, and fail the test). The fail-safe test itself
-    keeps the defaults."""
+    """A drive configuration whose heartbeat watch waits 0.3 s instead of 60 ms and without
+    the SYNC watch (20 periods, 0.2 s): for tests about something else that run the
+    controller on a loaded machine (a stalled heartbeat thread or loop would stop the
+    drives, safely, and fail the test). The fail-safe tests keep the defaults."""
     path = tmp_path / "patient_drives.yaml"
-    path.write_text("heartbeat_timeout_s: 0.3\n")
+    path.write_text("heartbeat_timeout_s: 0.3\nsync_watch: false\n")
     return str(path)

@@ -60,19 +60,19 @@ def register(sub: Any) -> None:
     rec = lab.add_parser("record", help="start a simulated device's recording",
                          description="Start the simulated tracker or camera; it films the "
                                      "fingertip from now until 'spfinger sim-lab stop'.")
-    rec.add_argument("device", choices=DEVICES)
+    rec.add_argument("device", choices=DEVICES, help="tracker (a take) or camera (a video)")
     _dir_option(rec)
     _device_options(rec)
     rec.set_defaults(func=run_record)
 
     stop = lab.add_parser("stop", help="end a simulated device's recording (it writes its "
                                        "file)")
-    stop.add_argument("device", choices=DEVICES)
+    stop.add_argument("device", choices=DEVICES, help="the device whose recording ends")
     _dir_option(stop)
     stop.set_defaults(func=run_stop)
 
     dev = lab.add_parser("_device", help=argparse.SUPPRESS)
-    dev.add_argument("device", choices=DEVICES)
+    dev.add_argument("device", choices=DEVICES, help="which device this process is")
     _dir_option(dev)
     _device_options(dev)
     dev.set_defaults(func=run_device)

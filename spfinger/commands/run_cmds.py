@@ -162,6 +162,8 @@ def run_path_cmd(args: argparse.Namespace) -> int:
                                truth=truth, dwell_s=args.dwell,
                                camera_calibration=args.camera_calibration, seed=args.seed,
                                progress=_stderr, on_trial=keep)
+        with staged_outputs() as out:
+            write_path_study(study, out.dir(args.out), plot=not args.no_plots)
     except BaseException as exc:
         if done:
             atomic_write_text(marker, json.dumps(
@@ -171,8 +173,6 @@ def run_path_cmd(args: argparse.Namespace) -> int:
             args.kept = [f"{out_dir} ({len(done)} of {args.trials} trials' logs; "
                          f"{marker.name} says the run stopped)"]
         raise
-    with staged_outputs() as out:
-        write_path_study(study, out.dir(args.out), plot=not args.no_plots)
     if marker.exists():
         marker.unlink()
     if study.combined["trials"] == 0:

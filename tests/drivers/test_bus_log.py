@@ -4,13 +4,14 @@ The drives (``spfinger sim-drives``), the controller (``spfinger run-path``) and
 (``python -m can.logger``) are three processes on one udp_multicast group and port of this
 test's own; the log is read back with python-can's ``LogReader``. What is checked is what a
 bus analyser would show, by frame order rather than by the (loaded) host's receive times:
-each cycle's frames and bits against the budget, the period the drives were configured
-with, the PDOs in use.
+each cycle's frames and bits against the budget, one SYNC per cycle the run reports, the
+PDOs in use.
 """
 
 from __future__ import annotations
 
 import itertools
+import json
 import os
 import signal
 import subprocess
@@ -24,7 +25,7 @@ from spfinger.drivers.od import BusBudget, frame_bits
 
 
 @pytest.mark.skipif(sys.platform != "linux", reason="udp_multicast and signals as on Linux")
-def test_captured_bus_log_shows_the_budgeted_cycle_and_the_configured_period(
+def test_captured_bus_log_shows_the_budgeted_cycle_and_a_sync_per_cycle(
         tmp_path, multicast, patient_drives):
     import can
 
@@ -75,11 +76,11 @@ def test_captured_bus_log_shows_the_budgeted_cycle_and_the_configured_period(
     position, velocity = [*tpdo2, 0x301, 0x302, 0x303], [*tpdo2, 0x401, 0x402, 0x403]
     share = np.mean([f in (position, velocity) for f in full])
     assert share > 0.95, share
-    # the configured period, as the controller told the drives (0x1006, by SDO)
-    period_us = [int.from_bytes(m.data[4:8], "little") for m in frames
-                 if 0x601 <= m.arbitration_id <= 0x603 and m.data[0] == 0x23
-                 and m.data[1:4] == bytes([0x06, 0x10, 0x00])]
-    assert 10_000 in period_us, period_us
+    # one SYNC per control cycle the run reports (and the few of the start-up)
+    loop = json.loads((tmp_path / "run" / "metrics.json").read_text())["control_loop"]
+    cycles = sum(t["cycles"] for t in loop["per_trial"])
+    assert loop["per_trial"][0]["paced"] is True
+    assert cycles <= is_sync.sum() <= cycles + 200, (cycles, int(is_sync.sum()))
     inside = frames[starts[0]:starts[-1] + 1]
     ids = {m.arbitration_id for m in inside}
     assert {0x181, 0x182, 0x183, 0x381, 0x382, 0x383}.isdisjoint(ids)   # TPDO1/3 off
