@@ -221,9 +221,11 @@ def run_record(args: argparse.Namespace) -> int:
     from spfinger.kinematics import InputError
 
     world = _state(args.dir, "world.csv")
-    if not world.exists():
-        raise InputError("no simulated drives in this lab ('spfinger sim-lab up' first)",
-                         source=args.dir)
+    drives = _state(args.dir, "drives.pid")
+    if not world.exists() or not drives.exists() or not _alive(int(drives.read_text())):
+        # (a world file the drives no longer write would be filmed as a finger at rest)
+        raise InputError("no simulated drives running in this lab ('spfinger sim-lab up' "
+                         "first)", source=args.dir)
     pid = _state(args.dir, f"{args.device}.pid")
     if pid.exists() and _alive(int(pid.read_text())):
         raise InputError(f"the {args.device} records already ('spfinger sim-lab stop "
