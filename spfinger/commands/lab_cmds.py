@@ -268,6 +268,11 @@ def run_device(args: argparse.Namespace) -> int:
     stop.wait(args.seconds)
     t1 = time.time()
     world = read_world(world_file, until=t1)
+    if world.t[-1] < t1 - 0.5:
+        from spfinger.kinematics import SpfingerError
+
+        raise SpfingerError(f"the simulated drives stopped {t1 - world.t[-1]:.1f} s before "
+                            "the recording ended: nothing written")
     if args.device == "tracker":
         n = record_take(world, t0, t1, args.format, args.out, rate=args.rate,
                         sigma_mm=args.sigma_mm, offset_s=args.clock_offset,
