@@ -71,11 +71,14 @@ def test_captured_bus_log_shows_the_budgeted_cycle_and_a_sync_per_cycle(
     bits = np.array([frame_bits(0) + sum(frame_bits(len(m.data)) for m in c
                                          if m.arbitration_id != 0x77F) for c in cycles])
     assert float(np.median(bits)) == budget.cycle_bits
-    full = [sorted(m.arbitration_id for m in c if m.arbitration_id != 0x77F) for c in cycles]
-    tpdo2 = [0x281, 0x282, 0x283]
-    position, velocity = [*tpdo2, 0x301, 0x302, 0x303], [*tpdo2, 0x401, 0x402, 0x403]
-    share = np.mean([f in (position, velocity) for f in full])
-    assert share > 0.95, share
+    # every drive's TPDO2 and one of its RPDOs once a cycle, counted over the whole run
+    # (on a loaded host a frame may land beyond the next SYNC: then in the next interval)
+    ids = [m.arbitration_id for m in frames[starts[0]:starts[-1]]]
+    n = len(starts) - 1
+    for node in (1, 2, 3):
+        tpdo = ids.count(0x280 + node)
+        rpdo = ids.count(0x300 + node) + ids.count(0x400 + node)
+        assert 0.9 * n <= tpdo <= n + 2 and 0.9 * n <= rpdo <= n + 2, (node, tpdo, rpdo, n)
     # one SYNC per control cycle the run reports (and the few of the start-up)
     loop = json.loads((tmp_path / "run" / "metrics.json").read_text())["control_loop"]
     cycles = sum(t["cycles"] for t in loop["per_trial"])

@@ -317,7 +317,9 @@ def _square_over_can(faults, seed=0, sync_loss=0.0):
 
     finger = SimulatedFinger(TRUTH, seed=seed)
     path = paper_path("square", "flexion")
-    with over_can("virtual", finger, faults=faults, sync_loss=sync_loss, seed=seed,
+    # the synchronous bus: every frame delivered at once, so what is lost is what the
+    # faults drop, not what a loaded host delivers after the response timeout
+    with over_can("synchronous", finger, faults=faults, sync_loss=sync_loss, seed=seed,
                   response_timeout=0.01, heartbeat_timeout_s=1.0) as (cf, _):
         cf.start()
         log = run_path(cf, Kinematics(FingerModel(TRUTH)), path, 10.0, mode="follow",
@@ -333,8 +335,7 @@ def test_ten_percent_tpdo_loss_completes_the_square_without_a_false_stop():
     clean, missed0 = _square_over_can(None)
     lossy, missed = _square_over_can({n: Faults(drop_probability=0.1, seed=n)
                                       for n in (1, 2, 3)})
-    # frames were really lost (a loaded machine may add a few late ones to either run),
-    # and the run finished: no false stop
+    # frames were really lost, and the run finished: no false stop
     assert missed > 100 and missed0 < 0.1 * missed, (missed0, missed)
     assert lossy <= 1.1 * clean, (lossy, clean)
 
