@@ -16,6 +16,8 @@ Example (every key optional)::
     heartbeat_timeout_s: 0.06  # a drive that hears no host heartbeat this long stops
     sync_watch: true         # tell the drives the SYNC period (0x1006): a stalled loop stops
                              # them too (false on a host too busy to keep it)
+    overrun_budget: [10, 100]  # a paced loop later than a period on more of the last 100
+                             # cycles than this stops the motors
     eds: null                # a drive's own EDS file instead of the shipped one
     expect: {vendor_id: 0x147, product_code: 0x3001}   # checked by can-check
     axes:
@@ -36,7 +38,7 @@ from spfinger.drivers.units import FINGER_UNITS, AxisUnits
 __all__ = ["AxisConfig", "DriveConfig", "factor_group", "load_drive_config"]
 
 _TOP = {"bus", "bitrate", "period_s", "host_id", "heartbeat_s", "heartbeat_timeout_s",
-        "sync_watch", "eds", "expect", "axes"}
+        "sync_watch", "overrun_budget", "eds", "expect", "axes"}
 _BUS = {"interface", "channel", "kwargs"}
 _AXIS = {"node_id", "counts_per_motor_rev", "gear_ratio", "output_per_rev", "feedback",
          "hall_cycles_per_motor_rev", "homing_method"}
@@ -65,6 +67,8 @@ class DriveConfig:
     #: the paced loop writes its period to the drives' 0x1006, whose SYNC watch then stops
     #: them when SYNC stalls; off, the heartbeat watch alone guards a dead host
     sync_watch: bool = True
+    #: (late cycles, of the last cycles): more stops a paced run
+    overrun_budget: tuple[int, int] = (10, 100)
     eds: str | None = None
     expect: dict[str, int] = field(default_factory=dict)
     #: the adapter (python-can's interface, channel, further bus arguments); None: the
@@ -143,6 +147,14 @@ def load_drive_config(path: str | None) -> DriveConfig:
     for key in ("heartbeat_s", "heartbeat_timeout_s"):
         if key in data:
             top[key] = _number(path, key, data[key], 1e-3, 65.0)
+    if "overrun_budget" in data:
+        b = data["overrun_budget"]
+        if not (isinstance(b, list) and len(b) == 2
+                and all(isinstance(x, int) and not isinstance(x, bool) for x in b)
+                and 0 <= b[0] <= b[1] and 1 <= b[1] <= 100_000):
+            raise InputError("is [late cycles, of the last cycles], 0 <= late <= cycles",
+                             source=path, column="overrun_budget", value=b)
+        top["overrun_budget"] = (int(b[0]), int(b[1]))
     if "sync_watch" in data:
         if not isinstance(data["sync_watch"], bool):
             raise InputError("is true or false", source=path, column="sync_watch",

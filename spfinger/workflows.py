@@ -239,6 +239,7 @@ def open_backend(backend: str, truth: FingerParams, *, interface: str = "synchro
                    node_ids=drives.node_ids, units=drives.units, period=period,
                    bitrate=drives.bitrate, realtime=paced, **extra, host_id=drives.host_id,
                    eds=drives.eds, sync_watch=drives.sync_watch,
+                   overrun_budget=drives.overrun_budget,
                    heartbeat_s=0.25 if in_process else drives.heartbeat_s,
                    heartbeat_timeout_s=1.0 if in_process else drives.heartbeat_timeout_s)
     try:
