@@ -234,7 +234,8 @@ def test_drives_in_a_separate_process(multicast):
         bus = open_bus("udp_multicast", ch, port=port)
         # drives in another process move on wall-clock time: the loop is paced as on hardware
         cf = CANFinger(bus, TRUTH.limits, TRUTH.speed_limits, response_timeout=0.2,
-                       realtime=True, heartbeat_timeout_s=0.3)
+                       realtime=True, heartbeat_timeout_s=0.3, overrun_budget=(60, 100),
+                       sync_watch=False)
         try:
             cf.start()
             cf.command_velocities([0.0, -2.0, 0.0])
