@@ -61,6 +61,10 @@ def test_the_page_runs_as_written_against_the_simulated_lab(tmp_path, multicast)
     summary = json.loads((tmp_path / "tables" / "summary.json").read_text())
     row = next(r for r in summary if (r["path"], r["plane"]) == ("square", "flexion"))
     assert row["trials"] == 2 and row["params"] == "calibrated"
-    # a calibrated finger following the square: well under the nominal's millimetres
-    assert row["traj_max_mm"] < 1.0, row
+    # a session that went wrong (a wrong pairing, a failed fit, a track of something else)
+    # scores several millimetres; how far under that a calibrated finger lands depends on
+    # the host's load too (a late loop tracks worse: 0.53 mm quiet, 1.59 mm with six busy
+    # processes beside it), so the bound is the broken session's, not the quiet one's
+    assert row["traj_max_mm"] < 3.0, row
+    assert row["traj_max_spread_mm"] is not None
     assert "skipped" in out and "not tracks" in out          # the runs' motor logs
