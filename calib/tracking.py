@@ -142,16 +142,15 @@ def _measure(img: np.ndarray, x0: int, y0: int
 _ANISOTROPY = 0.12
 
 
-#: a prism's centre further than this many sides (plus four σ and half its last step) from
-#: where it was heading has jumped
+#: a point further than this many sides (plus four σ) from the midpoint of its neighbours
+#: has jumped
 _JUMP_SIDES = 0.25
 
 
-def _jump_px(side: float, sigma: float, speed_px: float) -> float:
-    """How far from its prediction a measured centre may lie, px: a quarter side (no
-    fingertip path turns that sharply between two frames), four σ, and half the last
-    step (a fast move may stop within a frame)."""
-    return _JUMP_SIDES * side + 4.0 * sigma + 0.5 * speed_px
+def _jump_px(side: float, sigma: float) -> float:
+    """How far from the midpoint of its neighbours a point may lie, px: a quarter side (no
+    fingertip path turns that sharply between two frames) and four σ."""
+    return _JUMP_SIDES * side + 4.0 * sigma
 
 
 def _edge_offset(angle: float, edge: int, side: float) -> tuple[float, float]:
@@ -191,17 +190,15 @@ def _seed(img: np.ndarray) -> tuple[float, float]:
 
 def track_video(path: str | os.PathLike[str], *, point: str = "centroid",
                 seed_px: tuple[float, float] | None = None, window_px: int | None = None,
-                smooth: bool = False, progress: Callable[[str], None] | None = None) -> Track:
+                progress: Callable[[str], None] | None = None) -> Track:
     """Track the prism through a video file (see the module docstring).
 
     The tracked point is defined on the prism, not anew on each frame: the face's turn is
     followed through the video (unwrapped frame to frame), and ``left_edge`` is the middle
     of the edge that is leftmost on the first frame, wherever the prism turns after that
     (the leftmost edge of each frame jumps by a side's half-diagonal as the face passes
-    45°). With ``smooth`` (a video of a path, whose fingertip turns gently), a frame whose
-    prism lies further from where it was heading than a quarter side, four σ and half its
-    last step is marked lost and counted in ``jumps`` (something else was measured); a
-    video of a collect run moves between poses too fast for that.
+    45°). Jumps are found afterwards, on a path's frames (:func:`despiked`): a video of a
+    collect run moves between poses too fast for a check while tracking.
     The frames' times come from the container: frames it skipped (a dropped frame) are
     inserted as lost, so frame numbers stay on the video's time base.
 
@@ -210,7 +207,6 @@ def track_video(path: str | os.PathLike[str], *, point: str = "centroid",
     point : ``centroid`` (the abduction view) or ``left_edge`` (the flexion view).
     seed_px : (u, v) of the prism on the first frame (default: found).
     window_px : side of the search window (default: 3× the prism's side, at least 40).
-    smooth : the motion is smooth (a path at the paper's speeds): check for jumps.
 
     Raises
     ------
@@ -236,7 +232,6 @@ def track_video(path: str | os.PathLike[str], *, point: str = "centroid",
     pos = vel = None
     turn: float | None = None
     edge = 0
-    jumps = 0
     win = window_px
     sides: list[float] = []
     size = (0, 0)
@@ -277,13 +272,6 @@ def track_video(path: str | os.PathLike[str], *, point: str = "centroid",
                         m = None
                 if m is not None:
                     break
-            if smooth and m is not None and rows and not rows[-1][4]:
-                # where the prism was heading, from the last two frames: a measurement far
-                # from it is something else (a shadow, a link, another dark object)
-                if math.hypot(m[0] - guess[0], m[1] - guess[1]) > _jump_px(
-                        m[2], m[3], float(np.hypot(*vel))):
-                    m = None
-                    jumps += 1
             if m is None:
                 rows.append((math.nan, math.nan, math.nan, math.nan, True))
                 pos, vel = guess, np.zeros(2)
@@ -324,7 +312,7 @@ def track_video(path: str | os.PathLike[str], *, point: str = "centroid",
         raise InputError(f"the prism was lost on {int(lost_mask.sum())} of {n} "
                          "frames: give --seed-px on the prism", source=src)
     return Track(np.arange(n), arr[:, 0], arr[:, 1], arr[:, 2], arr[:, 3], lost_mask, fps,
-                 size, jumps=jumps, dropped=n - len(rows))
+                 size, dropped=n - len(rows))
 
 
 def _frame_numbers(stamps: np.ndarray, fps: float) -> np.ndarray:
@@ -514,7 +502,7 @@ def despiked(track: Track) -> Track:
         if b - a != 2:               # neighbours on both sides, one frame away
             continue
         mid = 0.5 * (p[a] + p[b])
-        if float(np.hypot(*(p[f] - mid))) > _jump_px(side, sig, 0.0):
+        if float(np.hypot(*(p[f] - mid))) > _jump_px(side, sig):
             lost[f] = True
             jumps += 1
     u = np.where(lost, np.nan, track.u)

@@ -12,7 +12,7 @@ import math
 import numpy as np
 import pytest
 
-from spfinger.calib.tracking import track_video
+from spfinger.calib.tracking import despiked, track_video
 from spfinger.cli import main
 from spfinger.sim.video import render_prism_video
 
@@ -71,7 +71,7 @@ def test_the_left_edge_is_followed_through_turns_past_45_degrees(tmp_path):
     px, angles = _square_run(10, 60.0)
     r = render_prism_video(tmp_path / "turn.avi", px, angles, side_px=30.0,
                            point="left_edge", noise=2.0, seed=3)
-    tr = track_video(tmp_path / "turn.avi", point="left_edge", smooth=True)
+    tr = despiked(track_video(tmp_path / "turn.avi", point="left_edge"))
     assert tr.jumps == 0 and not tr.lost.any()
     err = np.hypot(tr.u - r.truth_px[:, 0], tr.v - r.truth_px[:, 1])
     # (the leftmost edge of each frame would be 21 px off past ±45°)
@@ -146,7 +146,7 @@ def test_a_dark_link_touching_the_prism_is_not_measured_as_the_prism(tmp_path):
                                      30, (w, h))
         writer.write(f)
     writer.release()
-    tr = track_video(tmp_path / "bar.avi", point="centroid", smooth=True)
+    tr = despiked(track_video(tmp_path / "bar.avi", point="centroid"))
     seen = ~tr.lost
     truth = px - px.min(axis=0) + 2 * 30 + 10
     err = np.hypot(tr.u[seen] - truth[seen, 0], tr.v[seen] - truth[seen, 1])
