@@ -346,19 +346,29 @@ def noise_px(track: Track) -> float:
 
 #: a departure from rest counts once this many frames in a row lie beyond the threshold
 _PERSIST = 3
+#: frames in a row within the threshold that make a rest
+_REST_WINDOW = 5
 
 
 def rest_frames(track: Track, *, step_px: float | None = None) -> tuple[int, int]:
     """Frames at rest before the motion and after it, found on the track.
 
-    A rest is where the point stays within a threshold of where it rests (its mean over
-    the frames before the first departure); the departure is the first frame of
-    :data:`_PERSIST` in a row beyond the threshold, and the frame before it is the motion's
-    first (it was still at the start). The threshold is four times the noise the track
-    shows (:func:`noise_px`: the image's noise and the finger's own dither at rest), at least
-    0.05 px, and at most 40 % of ``step_px``, the path's step per frame (speed × px/mm /
-    fps): a finger that starts at the path's speed, behind a velocity loop's lag, has moved
-    about half a step on the motion's first frame, and is seen there whatever the noise.
+    A frame is still where the point stays within a threshold of where it rests. The
+    threshold is four times the noise the track shows (:func:`noise_px`: the image's noise
+    and the finger's own dither at rest), at least 0.05 px, and at most 40 % of ``step_px``,
+    the path's step per frame (speed × px/mm / fps): a finger that starts at the path's
+    speed, behind a velocity loop's lag, has moved about half a step on the motion's first
+    frame, and is seen there whatever the noise.
+
+    The start: the motion's first frame is the last still frame before the path — the last
+    frame of :data:`_REST_WINDOW` in a row within the threshold of their mean before the
+    point first lies 15 % of its whole excursion away. A finger still settling from its
+    approach when the rest begins (creeping a fraction of a millimetre) is then not taken
+    for the path's start. The end: the rest is the frames within the threshold of where
+    the point comes to rest, until :data:`_PERSIST` frames in a row lie beyond it.
+
+    What a camera sees: a dead time between the command and the first motion (backlash
+    taken up at the start) is not visible; the motion starts where the prism moves.
 
     Returns
     -------
@@ -389,12 +399,29 @@ def rest_frames(track: Track, *, step_px: float | None = None) -> tuple[int, int
             ref = q[: hits[0]].mean(axis=0) if hits[0] > 0 else q[0]
         return int(hits[0])
 
-    c0 = departure(p)
+    def last_still(q: np.ndarray) -> int | None:
+        """Index of the last still frame before the point is 15 % of its excursion away."""
+        ext = np.hypot(*(q - q[0]).T)
+        far = np.flatnonzero(ext > max(0.15 * float(ext.max()), 3.0 * tau))
+        if not far.size:
+            return None
+        for k in range(int(far[0]) - 1, -1, -1):
+            w = q[max(0, k - _REST_WINDOW + 1): k + 1]
+            if np.all(np.hypot(*(w - w.mean(axis=0)).T) <= tau):
+                return k
+        return 0
+
+    k0 = last_still(p)
     c1 = departure(p[::-1])
-    if c0 is None or c1 is None:
+    if k0 is None or c1 is None:
         raise InputError("the prism never leaves its first position: no motion found (give "
                          "--rest-frames and --moving-frames)")
-    r0 = int(f[c0] - track.frame[0]) - 1
+    # from the rest's first frame, the departure from the rest's mean (two still frames
+    # a step apart at the start are a start, not a rest)
+    s0 = max(0, k0 - _REST_WINDOW + 1)
+    c0 = departure(p[s0:])
+    k0 = s0 + (c0 - 1 if c0 else 0)
+    r0 = int(f[k0] - track.frame[0])
     r1 = int(track.frame[-1] - f[::-1][c1]) - 1
     if r0 + r1 > len(track.frame) - 2:
         raise InputError("no rest found at the start or the end of the video (it starts or "

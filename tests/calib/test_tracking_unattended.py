@@ -27,7 +27,8 @@ def _score(path) -> dict:
 
 @pytest.mark.parametrize("path,planner,dwell", [("square", "follow", "0"),
                                                 ("circle", "paper", "1"),
-                                                ("step", "follow", "0.3")])
+                                                ("step", "follow", "0.3"),
+                                                ("square", "paper", "2")])
 def test_unattended_frames_score_as_the_true_frames(tmp_path, path, planner, dwell):
     sim = tmp_path / "sim.csv"
     video = tmp_path / "v.avi"
@@ -49,7 +50,7 @@ def test_unattended_frames_score_as_the_true_frames(tmp_path, path, planner, dwe
     a, b = _score(auto), _score(given)
     for key in ("traj_max_mm", "path_max_mm", "start_end_mm"):
         if a[key] is not None:
-            assert abs(a[key] - b[key]) <= 0.05, (key, a[key], b[key])
+            assert abs(a[key] - b[key]) <= 0.02, (key, a[key], b[key])
 
 
 def _square_run(n_rest: int, turn_deg: float) -> tuple[np.ndarray, np.ndarray]:
@@ -164,3 +165,22 @@ def test_frames_the_container_skipped_keep_their_place_on_the_time_base():
     np.testing.assert_array_equal(_frame_numbers(np.zeros(5), fps), np.arange(5))
     jitter = np.arange(6) / fps + np.array([0, 0.3, 0, 0, 0, 0]) / fps
     np.testing.assert_array_equal(_frame_numbers(jitter, fps), np.arange(6))
+
+
+def test_a_finger_still_settling_when_the_rest_begins_is_not_taken_for_the_start(tmp_path):
+    """The simulated abduction drive creeps ~2.5 px in the first frames of its dwell as it
+    settles from the approach: the rest is the still frames after the creep, and the
+    motion's first frame is the last of them (the old search took the creep's second
+    frame for the path's start and `score` reported 4 mm for a 0.4 mm run)."""
+    from spfinger.calib.tracking import rest_frames
+
+    px, angles = _square_run(12, 5.0)
+    creep = px[0] + np.array([[2.5, 0.4], [1.4, 0.2], [0.8, 0.1], [0.3, 0.0]])
+    px = np.vstack([creep, px])
+    angles = np.concatenate([np.full(4, angles[0]), angles])
+    render_prism_video(tmp_path / "v.avi", px, angles, side_px=30.0, point="centroid",
+                       noise=2.0, seed=4)
+    tr = despiked(track_video(tmp_path / "v.avi", point="centroid"))
+    r0, r1 = rest_frames(tr, step_px=3.0)
+    # (the path's first and last points are where it rests: 12 + 1 frames at each end)
+    assert (r0, r1) == (4 + 12, 12)
