@@ -34,6 +34,7 @@ import math
 import os
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -56,6 +57,11 @@ class Track:
     lost : (F,) bool. fps : the container's rate. size : (width, height) px.
     jumps : frames marked lost because the prism seemed to jump (something else measured).
     dropped : frames missing from the container's time base (inserted as lost).
+    outline_px : (F,) the side of the prism's outline (the pixels darker than the midpoint
+        grey), px: beside the grey-weighted ``side_px``, the evidence that the face is a
+        clean dark square (a shadow or glare beside it weighs into the one, not the other).
+    texture : (F,) the background's structure around the prism beyond the pixel noise,
+        over the contrast (a textured or printed background biases the point).
     """
 
     frame: np.ndarray
@@ -68,6 +74,16 @@ class Track:
     size: tuple[int, int]
     jumps: int = 0
     dropped: int = 0
+    outline_px: np.ndarray | None = None
+    texture: np.ndarray | None = None
+
+    def outline_ratio(self) -> float:
+        """The median grey-weighted side over the median outline side (1 for a clean
+        square face; NaN when the outline was not measured)."""
+        if self.outline_px is None:
+            return math.nan
+        ok = ~self.lost
+        return float(np.median(self.side_px[ok]) / np.median(self.outline_px[ok]))
 
     def px_per_mm(self, prism_mm: float = 3.0, prism_sigma_mm: float = 0.01
                   ) -> tuple[float, float]:
@@ -80,22 +96,43 @@ class Track:
         return k, k * rel
 
 
-def _measure(img: np.ndarray, x0: int, y0: int
-             ) -> tuple[float, float, float, float, float, float] | None:
-    """(u, v, side, σ, contrast, turn) of the prism's face in ``img`` (a window whose
-    top-left pixel is (x0, y0) of the frame): its centre, side and localisation σ (px), its
-    turn modulo 90° (rad, in (−45°, 45°]); None when no prism is there, or when what is
-    there is not a square (a dark link touching the prism makes an elongated blob)."""
+class _Face(NamedTuple):
+    """The prism's face measured on one frame: centre ``u, v``, ``side`` and localisation
+    ``sigma`` (px), ``contrast`` (grey levels), ``turn`` modulo 90° (rad, in (−45°, 45°]),
+    the side of its ``outline`` (px) and the background's ``texture`` (structure beyond
+    the pixel noise around it, over the contrast)."""
+
+    u: float
+    v: float
+    side: float
+    sigma: float
+    contrast: float
+    turn: float
+    outline: float
+    texture: float
+
+
+def _measure(img: np.ndarray, x0: int, y0: int, near: tuple[float, float] | None = None
+             ) -> _Face | None:
+    """The prism's face in ``img`` (a window whose top-left pixel is (x0, y0) of the
+    frame, see :class:`_Face`); None
+    when no prism is there, or when what is there is not a square (a dark link touching
+    the prism makes an elongated blob). ``near`` (frame px): the dark blob nearest
+    it is measured (another dark thing in the window is not the prism), else the largest."""
     import cv2
 
     bg0, fg0 = np.percentile(img, 90), np.percentile(img, 1)
     if bg0 - fg0 < 20:
         return None
     dark = (img < 0.5 * (bg0 + fg0)).astype(np.uint8)
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(dark, connectivity=8)
+    n, labels, stats, cents = cv2.connectedComponentsWithStats(dark, connectivity=8)
     if n < 2:
         return None
     k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    if near is not None:
+        big = [j for j in range(1, n) if stats[j, cv2.CC_STAT_AREA] >= 16] or [k]
+        k = min(big, key=lambda j: math.hypot(cents[j][0] + x0 - near[0],
+                                              cents[j][1] + y0 - near[1]))
     blob = (labels == k).astype(np.uint8)
     side0 = math.sqrt(stats[k, cv2.CC_STAT_AREA])
     grow = max(int(round(0.15 * side0)), 3)          # the grey edge around the blob
@@ -111,7 +148,27 @@ def _measure(img: np.ndarray, x0: int, y0: int
     if c < 20:
         return None
     ys, xs = np.nonzero(region)
-    w = (bg - img[ys, xs]) / c
+    # the background under the prism: a quadratic surface through a band around it (a
+    # vignetted or unevenly lit background is not one grey level; a level taken from the
+    # whole window would weigh its slope into the centre and the side)
+    band = (cv2.dilate(region.astype(np.uint8), np.ones((2 * grow + 1, 2 * grow + 1),
+                                                        np.uint8)) > 0) & ~region
+    by, bx = np.nonzero(band)
+    if len(bx) > 30:
+        cx, cy = float(xs.mean()), float(ys.mean())
+
+        def terms(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+            x, y = (x - cx) / side0, (y - cy) / side0
+            return np.column_stack([np.ones_like(x), x, y, x * x, x * y, y * y])
+
+        coef, *_ = np.linalg.lstsq(terms(bx, by), img[by, bx], rcond=None)
+        bgxy = terms(xs, ys) @ coef
+        c = float(coef[0]) - fg            # the contrast where the prism is
+        if c < 20:
+            return None
+    else:
+        bgxy = np.full(len(xs), bg)
+    w = (bgxy - img[ys, xs]) / np.maximum(bgxy - fg, 1.0)
     area = float(w.sum())
     if area <= 0:
         return None
@@ -129,11 +186,38 @@ def _measure(img: np.ndarray, x0: int, y0: int
     m11 = float((w * (xs - u) * (ys - v)).sum())
     if math.hypot(m20 - m02, 2 * m11) > _ANISOTROPY * (m20 + m02):
         return None
+    # structure of the background at the prism's scale (texture: what the quadratic
+    # leaves in the band beyond the pixel noise, which adjacent pixels' differences give)
+    texture = 0.0
+    if len(bx) > 30:
+        res = np.zeros(img.shape)
+        res[by, bx] = img[by, bx] - terms(bx, by) @ coef
+        pair = band[:, 1:] & band[:, :-1]
+        mad = 1.4826 * float(np.median(np.abs(res[band] - np.median(res[band]))))
+        diff = (res[:, 1:] - res[:, :-1])[pair]
+        white = 1.4826 * float(np.median(np.abs(diff))) / math.sqrt(2)
+        texture = math.sqrt(max(mad**2 - white**2, 0.0)) / c
     # noise of the weights (the background's MAD) through the weighted mean
     rest = img[~region]
     noise = 1.4826 * float(np.median(np.abs(rest - np.median(rest)))) / c
     sig = noise * math.sqrt(float(((xs - u) ** 2 + (ys - v) ** 2).sum()) / 2) / area
-    return u + x0, v + y0, side, sig, c, angle
+    # the outline: the area darker than the midpoint grey, each pixel by where the weight
+    # crosses it (a ramp ±0.15 around 0.5: sub-pixel on a blurred edge); the face's grey
+    # edge counts the same into both, a shadow's or glare's partial weights only into
+    # the weighted area
+    # — less the corners the blur rounds off: a Gaussian blur σ takes 0.88 σ² from each
+    # corner inside the midpoint line, σ measured on the edges themselves (each edge's
+    # Σ w(1 − w) is its length × σ/√π)
+    wc = np.clip(w, 0.0, 1.0)
+    blur = math.sqrt(math.pi) * float((wc * (1 - wc)).sum()) / (4 * side)
+    inside = float(np.clip((w - 0.5) / 0.3 + 0.5, 0.0, 1.0).sum())
+    outline = math.sqrt(inside + 4 * _CORNER_LOSS * blur**2)
+    return _Face(u + x0, v + y0, side, sig, c, angle, outline, texture)
+
+
+#: area inside a Gaussian-blurred corner's midpoint line lost against the sharp corner,
+#: per σ² (∫∫ [Φ(x)Φ(y) < ½] over x, y > 0)
+_CORNER_LOSS = 0.882
 
 
 #: the largest anisotropy of a square's second moments accepted: |μ20 − μ02, 2μ11| over
@@ -172,20 +256,39 @@ def _first_window(img: np.ndarray, pos: np.ndarray) -> int:
         x0, y0 = int(max(pos[0] - size / 2, 0)), int(max(pos[1] - size / 2, 0))
         m = _measure(img[y0:y0 + size, x0:x0 + size], x0, y0)
         if m is not None:
-            return max(int(3 * m[2]), 40)
+            return max(int(3 * m.side), 40)
     return 200
 
 
 def _seed(img: np.ndarray) -> tuple[float, float]:
-    """The darkest compact blob of the first frame (no click given)."""
+    """The largest dark square of the first frame (no click given): of the blobs darker
+    than midway between the darkest grey and the median, those that fill at least 85 % of
+    their smallest enclosing rectangle, its sides within 25 % of each other (a circle
+    fills 79 %, a link's bar is long; a blob the frame's border cuts is not judged) —
+    other dark things in the view are not the prism."""
     import cv2
 
     thr = 0.5 * (np.percentile(img, 0.5) + np.median(img))
-    n, _, stats, cents = cv2.connectedComponentsWithStats((img < thr).astype(np.uint8))
-    if n < 2:
-        raise InputError("no dark prism found on the first frame: give --seed-px X,Y")
-    k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-    return float(cents[k][0]), float(cents[k][1])
+    n, labels, stats, cents = cv2.connectedComponentsWithStats((img < thr).astype(np.uint8))
+    best, best_area = None, 0
+    for k in range(1, n):
+        area = int(stats[k, cv2.CC_STAT_AREA])
+        if area < 16 or area <= best_area:
+            continue
+        x, y, w, h = (int(stats[k, i]) for i in (cv2.CC_STAT_LEFT, cv2.CC_STAT_TOP,
+                                                  cv2.CC_STAT_WIDTH, cv2.CC_STAT_HEIGHT))
+        if x == 0 or y == 0 or x + w == img.shape[1] or y + h == img.shape[0]:
+            continue                    # cut by the frame: its shape is the frame's
+        ys, xs = np.nonzero(labels[y:y + h, x:x + w] == k)
+        (_, _), (rw, rh), _ = cv2.minAreaRect(np.column_stack([xs, ys]).astype(np.float32))
+        rw, rh = rw + 1.0, rh + 1.0        # pixel centres to pixel edges
+        if area / (rw * rh) >= 0.85 and min(rw, rh) / max(rw, rh) >= 0.75:
+            best, best_area = k, area
+    if best is None:
+        raise InputError("no dark square (the prism) found on the first frame (hidden, "
+                         "touching a dark link, or on a dark background): give --seed-px "
+                         "X,Y on it")
+    return float(cents[best][0]), float(cents[best][1])
 
 
 def track_video(path: str | os.PathLike[str], *, point: str = "centroid",
@@ -227,7 +330,7 @@ def track_video(path: str | os.PathLike[str], *, point: str = "centroid",
         raise InputError("not a video OpenCV can read", source=src)
     fps = float(cap.get(cv2.CAP_PROP_FPS)) or 30.0
     stated = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
-    rows: list[tuple[float, float, float, float, bool]] = []
+    rows: list[tuple[float, float, float, float, float, float, bool]] = []
     stamps: list[float] = []
     pos = vel = None
     turn: float | None = None
@@ -235,6 +338,8 @@ def track_video(path: str | os.PathLike[str], *, point: str = "centroid",
     win = window_px
     sides: list[float] = []
     size = (0, 0)
+    seen: tuple[np.ndarray, np.ndarray] | None = None   # last seen centre and velocity
+    gap = 0                                             # frames since
     try:
         while True:
             ok, frame = cap.read()
@@ -258,6 +363,13 @@ def track_video(path: str | os.PathLike[str], *, point: str = "centroid",
                     win = _first_window(img, pos)
             guess = pos + vel
             m = None
+            # after frames without the prism, only a blob where it could have got to since
+            # (another dark thing in the view is not taken over)
+            reach = None
+            if gap and seen is not None:
+                ahead = seen[0] + seen[1] * (gap + 1)
+                reach = (ahead, 2.0 * float(np.median(sides[-50:]))
+                         + 2.0 * float(np.hypot(*seen[1])) * (gap + 1))
             # the window around the prediction; where the prism is not in it (a fast move,
             # a hidden frame) wider ones around it, up to the whole frame
             for wsize in (win, 2 * win, 4 * win):
@@ -265,18 +377,23 @@ def track_video(path: str | os.PathLike[str], *, point: str = "centroid",
                 half = wsize // 2
                 x0 = int(min(max(guess[0] - half, 0), max(img.shape[1] - wsize, 0)))
                 y0 = int(min(max(guess[1] - half, 0), max(img.shape[0] - wsize, 0)))
-                m = _measure(img[y0:y0 + wsize, x0:x0 + wsize], x0, y0)
+                m = _measure(img[y0:y0 + wsize, x0:x0 + wsize], x0, y0,
+                             near=(float(guess[0]), float(guess[1])))
                 if m is not None and len(sides) > 5:
                     med = float(np.median(sides[-50:]))
-                    if abs(m[2] - med) > 0.3 * med:
+                    if abs(m.side - med) > 0.3 * med:
                         m = None
+                if m is not None and reach is not None and math.hypot(
+                        m.u - reach[0][0], m.v - reach[0][1]) > reach[1]:
+                    m = None
                 if m is not None:
                     break
             if m is None:
-                rows.append((math.nan, math.nan, math.nan, math.nan, True))
+                rows.append((math.nan,) * 6 + (True,))
                 pos, vel = guess, np.zeros(2)
+                gap += 1
                 continue
-            u, v, side, sig, _, ang = m
+            u, v, side, sig, _, ang, outline, texture = m
             # the face's turn, unwrapped: of the estimates 90° apart, the one nearest the
             # last (the prism turns far less than 45° between two frames)
             if turn is None:
@@ -285,13 +402,14 @@ def track_video(path: str | os.PathLike[str], *, point: str = "centroid",
             else:
                 turn = ang + round((turn - ang) / (math.pi / 2)) * (math.pi / 2)
             new = np.array([u, v])
-            vel = new - pos if rows and not rows[-1][4] else np.zeros(2)
+            vel = new - pos if rows and not rows[-1][6] else np.zeros(2)
             pos = new
+            seen, gap = (new, vel), 0
             sides.append(side)
             if point == "left_edge":
                 du, dv = _edge_offset(turn, edge, side)
                 u, v = u + du, v + dv
-            rows.append((u, v, side, sig, False))
+            rows.append((u, v, side, sig, outline, texture, False))
             if progress and len(rows) % 300 == 0:
                 progress(f"  {len(rows)} frames tracked")
     finally:
@@ -304,15 +422,15 @@ def track_video(path: str | os.PathLike[str], *, point: str = "centroid",
                          "camera)", source=src)
     frame = _frame_numbers(np.array(stamps), fps)
     n = int(frame[-1]) + 1
-    arr = np.full((n, 4), math.nan)
+    arr = np.full((n, 6), math.nan)
     lost_mask = np.ones(n, dtype=bool)
-    arr[frame] = np.array([r[:4] for r in rows])
-    lost_mask[frame] = np.array([r[4] for r in rows])
+    arr[frame] = np.array([r[:6] for r in rows])
+    lost_mask[frame] = np.array([r[6] for r in rows])
     if lost_mask.mean() > 0.5:
         raise InputError(f"the prism was lost on {int(lost_mask.sum())} of {n} "
                          "frames: give --seed-px on the prism", source=src)
     return Track(np.arange(n), arr[:, 0], arr[:, 1], arr[:, 2], arr[:, 3], lost_mask, fps,
-                 size, dropped=n - len(rows))
+                 size, dropped=n - len(rows), outline_px=arr[:, 4], texture=arr[:, 5])
 
 
 def _frame_numbers(stamps: np.ndarray, fps: float) -> np.ndarray:
@@ -470,7 +588,9 @@ def cropped(track: Track, first: int, last: int) -> Track:
     sl = slice(first, last + 1)
     return Track(track.frame[sl], track.u[sl], track.v[sl], track.side_px[sl],
                  track.sigma_px[sl], track.lost[sl], track.fps, track.size,
-                 jumps=track.jumps, dropped=track.dropped)
+                 jumps=track.jumps, dropped=track.dropped,
+                 outline_px=None if track.outline_px is None else track.outline_px[sl],
+                 texture=None if track.texture is None else track.texture[sl])
 
 
 def motions(track: Track, *, step_px: float | None = None, min_rest: int = 6
@@ -535,4 +655,5 @@ def despiked(track: Track) -> Track:
     u = np.where(lost, np.nan, track.u)
     v = np.where(lost, np.nan, track.v)
     return Track(track.frame, u, v, track.side_px, track.sigma_px, lost, track.fps,
-                 track.size, jumps=track.jumps + jumps, dropped=track.dropped)
+                 track.size, jumps=track.jumps + jumps, dropped=track.dropped,
+                 outline_px=track.outline_px, texture=track.texture)

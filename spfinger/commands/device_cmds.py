@@ -138,6 +138,12 @@ def register(sub: Any) -> None:
                    help="the prism's pixel on the first frame (default: found)")
     p.add_argument("--prism-mm", type=positive_float("mm", 100.0), default=3.0,
                    help="the prism's side, mm (default 3)")
+    p.add_argument("--px-per-mm", type=positive_float("px/mm", 1e5), default=None,
+                   help="the camera's ratio measured otherwise (a ruler or a checkerboard "
+                        "in the finger's plane), in place of the prism's: the prism's side "
+                        "on a gamma-encoded video of a blurred edge is ~1 %% off")
+    p.add_argument("--px-per-mm-sigma", type=positive_float("px/mm", 1e5), default=None,
+                   help="the σ of --px-per-mm (default 0.3 %% of it)")
     p.add_argument("--lens", type=in_path, metavar="LENS.json",
                    help="a lens model ('spfinger lens'): the tracked pixels are undistorted "
                         "with it")
@@ -436,9 +442,10 @@ def run_track(args: argparse.Namespace) -> int:
                       sidecar=out.file(sidecar_path(args.out)))
     found = "" if given else " (found)"
     print(f"wrote {args.out} ({len(tr.frame)} frames, {int(tr.lost.sum())} lost, "
-          f"{tr.jumps} jumps, {tr.dropped} dropped; {k:.3f} ± {sk:.3f} px/mm from the "
-          f"prism; localisation σ {meta['pixel_sigma']:.3f} px; rest frames {rest[0]}, "
-          f"{rest[1]}{found}, moving frames {moving}{'' if args.moving_frames else found})")
+          f"{tr.jumps} jumps, {tr.dropped} dropped; {k:.3f} ± {sk:.3f} px/mm "
+          f"{meta['px_per_mm_from']}; localisation σ {meta['pixel_sigma']:.3f} px; rest "
+          f"frames {rest[0]}, {rest[1]}{found}, moving frames {moving}"
+          f"{'' if args.moving_frames else found})")
     return 0
 
 
@@ -467,20 +474,59 @@ def _camera_meta(args: argparse.Namespace, tr: Any, point: str) -> dict[str, Any
     import numpy as np
 
     from spfinger.calib.tracking import noise_px
+    from spfinger.kinematics import InputError
 
+    gap = tr.outline_ratio() - 1.0
+    if abs(gap) > _OUTLINE_GAP:
+        # the ratio and the point come from the grey-weighted face: something grey beside
+        # it (a cast shadow, glare, a translucent part) weighs in and scales the track
+        raise InputError(
+            f"the prism is not a clean dark square on its background: its grey-weighted "
+            f"side is {100 * gap:+.1f} % off its outline's (a cast shadow or glare beside "
+            "it?): light it evenly from the camera's side, or film it against a plain "
+            "background", source=str(args.video))
+    texture = float(np.median(tr.texture[~tr.lost])) if tr.texture is not None else 0.0
+    if texture > _TEXTURE_LIMIT:
+        # what the background does under the prism's grey edge is not known: a pattern
+        # there moves the weighted centre by up to a pixel, unseen by the track's noise
+        raise InputError(
+            f"the background around the prism has structure at its scale ({100 * texture:.1f}"
+            " % of the contrast beyond the pixel noise: texture, print, a pattern): it would "
+            "move the tracked point by up to a pixel; film the prism against a plain "
+            "background", source=str(args.video))
     k, sk = tr.px_per_mm(args.prism_mm)
+    if args.px_per_mm is not None:
+        k = args.px_per_mm
+        sk = args.px_per_mm_sigma if args.px_per_mm_sigma is not None else 0.003 * k
+    elif args.px_per_mm_sigma is not None:
+        raise InputError("--px-per-mm-sigma is the σ of --px-per-mm: give both",
+                         column="--px-per-mm-sigma", value=args.px_per_mm_sigma)
     # the σ each frame's image noise implies, or the scatter the track itself shows
     # (a codec, shake, texture and the finger's dither at rest), whichever is larger: a
     # lossy codec smooths the image noise away, not the error
     model = float(np.median(tr.sigma_px[~tr.lost]))
     return {"made_by": "spfinger track", "video": str(args.video), "plane": args.plane,
             "px_per_mm": k, "px_per_mm_sigma": sk,
+            "px_per_mm_from": "from the prism" if args.px_per_mm is None else "as given",
             "pixel_sigma": max(model, noise_px(tr), _SIGMA_FLOOR_PX),
             "pixel_sigma_image": model, "fps": tr.fps, "jumps": tr.jumps,
             "dropped_frames": tr.dropped,
             "prism_mm": args.prism_mm, "point": point,
             "lost_frames": [int(f) for f in tr.frame[tr.lost]],
             "lens": str(args.lens) if args.lens else None}
+
+
+#: how far the grey-weighted side of the prism may lie from its outline's, the blur's
+#: rounded corners allowed for (clean faces of rendered, H.264-encoded, vignetted,
+#: textured or gamma-encoded videos: within 0.45 %; a cast shadow beside the prism at 35 %
+#: depth: 1.9 %, and the ratio 3.9 % off)
+_OUTLINE_GAP = 0.01
+
+
+#: the most background structure around the prism accepted, over the contrast (plain
+#: backgrounds, H.264 crf 23–30, vignetting: at most 0.6 %; a background textured at 7 %
+#: of the contrast: 4.4 %, and the point 1.2 px off)
+_TEXTURE_LIMIT = 0.02
 
 
 #: the smallest localisation σ a track reports, px (sub-pixel centroids of real videos are
@@ -581,6 +627,6 @@ def _write_camera_track(args: argparse.Namespace, tr: Any, meta: dict[str, Any])
         atomic_write_text(out.file(args.out), "\n".join(lines) + "\n")
         atomic_write_text(out.file(sidecar_path(args.out)), json.dumps(meta, indent=2) + "\n")
     print(f"wrote {args.out} (a camera track: {len(tr.frame)} frames, {int(tr.lost.sum())} "
-          f"lost; {meta['px_per_mm']:.3f} ± {meta['px_per_mm_sigma']:.3f} px/mm from the "
-          "prism)")
+          f"lost; {meta['px_per_mm']:.3f} ± {meta['px_per_mm_sigma']:.3f} px/mm "
+          f"{meta['px_per_mm_from']})")
     return 0
