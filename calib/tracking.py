@@ -6,8 +6,10 @@ its left edge (flexion view), and the pixel/mm ratio comes from the prism's side
 frame (OpenCV reads the container):
 
 - a window around where the prism was (from a ``seed`` pixel on the first frame, else the
-  darkest compact blob) is split into prism and background at the midpoint of their grey
-  levels; the prism's blob, widened by the grey edge, is the region measured;
+  largest dark square the frame's border does not cut) is split into prism and background
+  at the midpoint of their grey levels; the dark blob nearest the prediction, widened by
+  the grey edge, is the region measured, against the background as a quadratic surface
+  fitted to a band around it (a vignetted or unevenly lit background);
 - the centroid is the grey-level-weighted centre of that region (weights ``(bg − I) /
   (bg − fg)``, not clipped: noise averages out and the blurred edge counts by its area, so
   the centre is sub-pixel); its area gives the side (a square face), its turn comes from
@@ -15,11 +17,16 @@ frame (OpenCV reads the container):
   frame; the left edge's middle is half a side from the centre, normal to the edge that
   faced −u on the first frame (a point fixed on the prism however it turns); a blob whose
   second moments are not a square's (a dark link touching the prism) is not measured;
+- the evidence that the face is the prism's: the side of its outline (the area inside the
+  midpoint grey, the blur's rounded corners allowed for) beside the weighted side (a
+  shadow or glare beside the prism weighs into the one only), and the background's
+  structure beyond the pixel noise in the band (a texture biases the weighted centre);
 - the localisation σ of that frame follows from the image noise (the background's MAD)
   propagated through the weighted mean;
 - a frame where the blob's area departs by more than 30 % from the track's median, or its
   contrast collapses, in the window around the prediction (the last position moved on by
-  the last velocity) and in two wider ones, is marked lost (the prism hidden).
+  the last velocity) and in two wider ones, is marked lost (the prism hidden); after lost
+  frames only a blob where the prism could have got to is taken (not a decoy nearby).
 
 The pixel/mm ratio is the median side over the prism's size, its σ from the sides'
 scatter and the caliper's. On the track: its noise (:func:`noise_px`), the trials of a run
@@ -260,12 +267,17 @@ def _first_window(img: np.ndarray, pos: np.ndarray) -> int:
     return 200
 
 
+#: a square's four-fold moment |Σ z⁴| / Σ |z|⁴ is 0.40 (0.2 with the corners blurred
+#: round on a small prism), a disc's 0, a clutter of dark blobs' below 0.07
+_SQUARE_FOUR = 0.15
+
+
 def _seed(img: np.ndarray) -> tuple[float, float]:
     """The largest dark square of the first frame (no click given): of the blobs darker
-    than midway between the darkest grey and the median, those that fill at least 85 % of
-    their smallest enclosing rectangle, its sides within 25 % of each other (a circle
-    fills 79 %, a link's bar is long; a blob the frame's border cuts is not judged) —
-    other dark things in the view are not the prism."""
+    than midway between the darkest grey and the median, those with a square's four-fold
+    moment and their enclosing rectangle's sides within 25 % of each other (a disc has
+    none, a link's bar is long; a blob the frame's border cuts is not judged) — other dark
+    things in the view are not the prism."""
     import cv2
 
     thr = 0.5 * (np.percentile(img, 0.5) + np.median(img))
@@ -281,8 +293,9 @@ def _seed(img: np.ndarray) -> tuple[float, float]:
             continue                    # cut by the frame: its shape is the frame's
         ys, xs = np.nonzero(labels[y:y + h, x:x + w] == k)
         (_, _), (rw, rh), _ = cv2.minAreaRect(np.column_stack([xs, ys]).astype(np.float32))
-        rw, rh = rw + 1.0, rh + 1.0        # pixel centres to pixel edges
-        if area / (rw * rh) >= 0.85 and min(rw, rh) / max(rw, rh) >= 0.75:
+        z = (xs - xs.mean()) + 1j * (ys - ys.mean())
+        four = float(abs((z**4).sum()) / max(float((np.abs(z) ** 4).sum()), 1e-9))
+        if four >= _SQUARE_FOUR and min(rw + 1, rh + 1) / max(rw + 1, rh + 1) >= 0.75:
             best, best_area = k, area
     if best is None:
         raise InputError("no dark square (the prism) found on the first frame (hidden, "
