@@ -294,10 +294,88 @@ def tilt_rows(seeds: int) -> None:
     print(f"  ({time.perf_counter() - t0:.0f} s)")
 
 
+def _take_heldout(res, truth, seed=2):
+    """Held-out RMS (mm) of a fit of a take's dataset (the take's device frame is the
+    truth's registration): 300 fresh poses, true points, no noise."""
+    return _heldout(res, truth, seed=seed)
+
+
+def take_rows(seeds: int) -> None:
+    """A tracker's take as a lab gets it: a collect run of 60 poses on the simulated finger
+    (its drive effects on), recorded at 120 Hz on the tracker's own clock (1.3–2.2 s off,
+    2–9 ppm fast, 1 % of frames occluded) with 0.05 mm frame noise and a 0.1 mm per-pose
+    error (the marker's view changes between poses: a smooth field over the tip's
+    position), written as a Motive CSV and a C3D file, then `spfinger import` (σ from the
+    window spread) and `calibrate`; against the exact pairing (the same samples in the true
+    windows, no σ column)."""
+    import contextlib
+    import io
+    import tempfile
+    from pathlib import Path
+
+    from spfinger.calib.datasets import load_dataset
+    from spfinger.calib.errors import CalibrationError
+    from spfinger.calib.recordings import Alignment, Recording, pair, read_motor_log
+    from spfinger.cli import main as cli
+    from spfinger.collect import collect
+    from spfinger.sim.collect import random_poses
+    from spfinger.sim.finger import SimulatedFinger
+    from spfinger.sim.mocap import record_mocap, write_c3d, write_motive_csv
+
+    print(f"\ntracker takes: {seeds} hidden truths (seeds 200–{199 + seeds}), 60 poses, "
+          "frame noise 0.05 mm + per-pose error 0.1 mm; held-out RMS vs the exact pairing")
+    ratios: dict[str, list[float]] = {"motive": [], "c3d": []}
+    fails = {"motive": 0, "c3d": 0}
+    pose_sigma: list[float] = []
+    t0 = time.perf_counter()
+    for i in range(seeds):
+        truth = draw_truth(seed=200 + i)
+        with tempfile.TemporaryDirectory() as tmp:
+            d = Path(tmp)
+            finger = SimulatedFinger(truth, seed=i)
+            poses = random_poses(truth.limits, 60, np.random.default_rng(300 + i))
+            collect(finger, poses, d / "log.csv", limits=truth.limits)
+            offset, drift = 1.3 + 0.1 * i, 2.0 + 0.7 * i
+            rec = record_mocap(finger, rate=120.0, sigma_mm=0.05, pose_error_mm=0.1,
+                               offset_s=offset, drift_ppm=drift, occlusion=0.01, seed=i)
+            log = read_motor_log(d / "log.csv")
+            true_clock = Alignment(offset, 1.0 + drift * 1e-6, 0.0, 0.0, len(log.pose))
+            ex = pair(Recording(rec.t, rec.points, "take", rec.rate), log, true_clock)
+            exact = _fit(Dataset("3d", ex.motors, ex.points, None, {}, "exact",
+                                 {"approach": ex.approach, "pose": ex.pose}, ""))
+            ref = _take_heldout(exact, truth)
+            write_motive_csv(d / "take.csv", rec, units="Meters")
+            write_c3d(d / "take.c3d", rec)
+            for fmt, f in (("motive", d / "take.csv"), ("c3d", d / "take.c3d")):
+                with contextlib.redirect_stdout(io.StringIO()), \
+                        contextlib.redirect_stderr(io.StringIO()):
+                    rc = cli(["import", str(f), "--from", fmt, "--motor-log",
+                              str(d / "log.csv"), "--out", str(d / f"{fmt}.csv")])
+                if rc:
+                    fails[fmt] += 1
+                    continue
+                try:
+                    res = _fit(load_dataset(d / f"{fmt}.csv"))
+                except CalibrationError:
+                    fails[fmt] += 1
+                    continue
+                ratios[fmt].append(_take_heldout(res, truth) / ref)
+                pose = res.summary["noise"]["datasets"][0].get("sigma_pose")
+                if pose:
+                    pose_sigma.append(float(pose[0]))
+    for fmt in ("motive", "c3d"):
+        _stats(f"{fmt} take → import → calibrate vs exact pairing (1.2×)", ratios[fmt],
+               fails[fmt], 1.2)
+    if pose_sigma:
+        print(f"  {'':54s} between-pose σ estimated: median {statistics.median(pose_sigma):.3f}"
+              f" mm (true 0.1 + the window's own)")
+    print(f"  ({time.perf_counter() - t0:.0f} s)")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--cases", default="paper,real,scale,tilt",
-                    help="comma-separated: paper, real, scale, tilt (default all)")
+    ap.add_argument("--cases", default="paper,real,scale,tilt,take",
+                    help="comma-separated: paper, real, scale, tilt, take (default all)")
     ap.add_argument("--seeds", type=int, default=30, help="hidden truths of --cases real")
     args = ap.parse_args()
     cases = args.cases.split(",")
@@ -309,6 +387,8 @@ def main() -> None:
         scale_rows([1000, 10_000])
     if "tilt" in cases:
         tilt_rows(args.seeds)
+    if "take" in cases:
+        take_rows(min(args.seeds, 10))
 
 
 if __name__ == "__main__":

@@ -13,6 +13,12 @@ problem, priors included, so the redundancy counts what the fit and the priors a
 Fit, re-estimate, refit, to a fixed point. An axis gets its own σ only where the axes differ
 beyond chance (Bartlett's test); otherwise one σ per dataset.
 
+A stated σ the residuals find too small is taken as a floor, not replaced: a tracker's
+window σ (the spread of a marker's samples while the finger rests) is each point's own
+noise, and the error between poses (the marker seen from another side, the tracker's
+re-projection) is a variance component on top, σ_i² = σ_stated,i² + σ_pose², σ_pose
+estimated in the same iteration. A stated σ found too large is scaled down.
+
 Outliers are found in the same loop (Baarda-style data snooping): a point whose whitened
 residual, corrected for its redundancy, exceeds the χ²(dim) quantile at ``alpha`` leaves the
 fit; every point (left-out ones too) is tested again at each round, so a point that was
@@ -68,9 +74,11 @@ class NoiseModel:
         axis where the axes differ).
     fit : (problem, z) of the last round: the fit on ``datasets``.
     sigma : per dataset ``{"source", "sigma" [per axis], "per_axis", "from", "stated",
-        "ratio", "redundancy"}``: the σ used (mm or px), where it came from ("stated",
-        "estimated", or "estimated: the stated σ was contradicted"), the stated σ (median,
-        or None), the residuals' s/σ_stated, and the redundancy the estimate rests on.
+        "ratio", "redundancy", "sigma_pose"}``: the σ used (mm or px, the median), where it
+        came from ("stated", "estimated", "stated, with a between-pose σ estimated on
+        top", or "estimated: the stated σ was contradicted"), the stated σ (median, or
+        None), the residuals' s/σ_stated, the redundancy the estimate rests on, and the
+        between-pose σ (per axis or one; None unless the stated σ was a floor).
     outliers : rows left out, ``{"dataset", "row", "line", "residual_mm", "test"}`` (row
         counts the data rows from 1; ``test`` is the point's statistic over its threshold).
     rounds : fit rounds run; converged : whether σ and the inlier set reached a fixed point.
@@ -192,6 +200,10 @@ def estimate_noise(datasets: list[Dataset], fit: FitFunction, *,
         b = np.ones(n) if d.sigma is None else np.asarray(d.sigma, float)
         base.append(np.broadcast_to(b.reshape(n, -1), (n, dim)).copy())
         scale.append(np.full(dim, 1.0 if stated[len(scale)] else START_SIGMA))
+    # a stated σ the residuals find too small is a floor (a tracker's within-window noise):
+    # σ² = σ_stated² + σ_pose², σ_pose (dim,) the between-pose error estimated on top
+    floor = [False] * len(datasets)
+    extra = [np.zeros(d.points.shape[1]) for d in datasets]
     inl = [np.ones(len(d), bool) for d in datasets]
     per_axis = [False] * len(datasets)
     ratio = [math.nan] * len(datasets)
@@ -200,8 +212,12 @@ def estimate_noise(datasets: list[Dataset], fit: FitFunction, *,
     converged = False
     rounds = 0
     problem = z = None
+    def sigmas() -> list[np.ndarray]:
+        return [np.sqrt((b * s[None, :]) ** 2 + e[None, :] ** 2)
+                for b, s, e in zip(base, scale, extra, strict=True)]
+
     for rounds in range(1, max_rounds + 1):
-        sig = [b * s[None, :] for b, s in zip(base, scale, strict=True)]
+        sig = sigmas()
         active = [dataclasses.replace(d, sigma=s).subset(m)
                   for d, s, m in zip(datasets, sig, inl, strict=True)]
         problem, z = fit(active, None if problem is None else (problem, z))
@@ -231,6 +247,7 @@ def estimate_noise(datasets: list[Dataset], fit: FitFunction, *,
                 ratio[k] = math.sqrt(v_pool)
                 if _contradicts(ratio[k], redundancy[k]):
                     estimating[k] = True
+                    floor[k] = ratio[k] > 1.0
             if rounds == 1 and reject_outliers:
                 # gross errors inflate Σr²: the first scale is the robust one, per axis
                 t = np.abs(rk[inl[k]] / np.sqrt(rho[inl[k]]))
@@ -243,9 +260,18 @@ def estimate_noise(datasets: list[Dataset], fit: FitFunction, *,
                 new = v_axis if per_axis[k] else np.full(dim, v_pool)
                 if rounds == 1 and reject_outliers:
                     new = v_test
-                new = np.sqrt(new)
-                change = max(change, float(np.max(np.abs(new / scale[k] - 1.0))))
-                scale[k] = new
+                if floor[k]:
+                    # the variance the residuals ask for over the present one, per axis:
+                    # the component on top takes the difference (the stated part stays)
+                    f = new / scale[k] ** 2
+                    cur = np.median(sig[k] ** 2, axis=0)
+                    e_new = np.sqrt(np.maximum(extra[k] ** 2 + (f - 1.0) * cur, 0.0))
+                    change = max(change, float(np.max(np.abs(e_new - extra[k]) / np.sqrt(cur))))
+                    extra[k] = e_new
+                else:
+                    new = np.sqrt(new)
+                    change = max(change, float(np.max(np.abs(new / scale[k] - 1.0))))
+                    scale[k] = new
             if reject_outliers and redundancy[k] >= MIN_TEST_REDUNDANCY:
                 # rk is whitened by this round's σ; v_test / old² is the noise in its units
                 stat = np.sum(rk**2 / (rho * (v_test / old**2)[None, :]), axis=1)
@@ -260,7 +286,7 @@ def estimate_noise(datasets: list[Dataset], fit: FitFunction, *,
             else:
                 new_inl.append(inl[k])
         same = all(np.array_equal(a, b) for a, b in zip(inl, new_inl, strict=True))
-        sig = [b * s[None, :] for b, s in zip(base, scale, strict=True)]
+        sig = sigmas()
         if progress:
             desc = ", ".join(_sigma_text(s, pa) for s, pa in zip(sig, per_axis, strict=True))
             progress(f"      noise round {rounds}: σ {desc}; "
@@ -281,7 +307,17 @@ def estimate_noise(datasets: list[Dataset], fit: FitFunction, *,
     report, outliers = [], []
     for k, d in enumerate(datasets):
         sk = np.median(sig[k], axis=0)
-        if stated[k] and estimating[k]:
+        pose = None
+        if stated[k] and floor[k]:
+            pose = extra[k] if per_axis[k] else extra[k][:1]
+            source = "stated, with a between-pose σ estimated on top"
+            warnings.append(
+                f"{d.source}: the stated σ ({float(np.median(d.sigma)):.4g}) is smaller than "
+                f"the residuals show (s/σ = {ratio[k]:.2f} over {redundancy[k]:.0f} degrees "
+                "of freedom): taken as each point's own noise, with a between-pose error of "
+                f"{_sigma_text(pose[None, :], per_axis[k])} estimated on top (σ² = "
+                "σ_stated² + σ_pose²: the marker's view, the tracker's re-projection)")
+        elif stated[k] and estimating[k]:
             source = "estimated: the stated σ was contradicted by the residuals"
             warnings.append(
                 f"{d.source}: the stated σ ({float(np.median(d.sigma)):.4g}) is contradicted "
@@ -293,7 +329,8 @@ def estimate_noise(datasets: list[Dataset], fit: FitFunction, *,
             "source": d.source, "sigma": [float(v) for v in (sk if per_axis[k] else sk[:1])],
             "per_axis": per_axis[k], "from": source,
             "stated": None if d.sigma is None else float(np.median(d.sigma)),
-            "ratio": None if not stated[k] else ratio[k], "redundancy": redundancy[k]})
+            "ratio": None if not stated[k] else ratio[k], "redundancy": redundancy[k],
+            "sigma_pose": None if pose is None else [float(v) for v in pose]})
         rk = _whitened(problem, z, k, d)
         mm = problem.blocks[k].model.mm_per_unit(z[problem.blocks[k].cols])
         for i in np.flatnonzero(~inl[k]):

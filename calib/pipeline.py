@@ -351,32 +351,26 @@ def _noise_and_identify(problem: CalibrationProblem, datasets: list[Dataset],
 
 #: a fit whose noise is this large against the spread of the points explains nothing
 _MAX_NOISE_TO_SPREAD = 0.2
-#: a stated σ this many times too small means the fit failed, not that σ was optimistic
-_MAX_STATED_RATIO = 10.0
 
 
 def _check_explained(noise: NoiseModel) -> None:
-    """The fit must explain the data: σ estimated from residuals (or the residual scale
-    against a stated σ) that is a sizeable part of the points' own spread means wrong
-    units, the wrong nominal, motors paired with the wrong points, or another finger."""
+    """The fit must explain the data: residuals that are a sizeable part of the points'
+    own spread mean motors paired with the wrong points, a wrong nominal or another finger
+    (the units were checked on reading, against the nominal finger's reach). A stated σ
+    smaller than the residuals is no such evidence: the noise stage puts a between-pose σ
+    on top of it."""
     from spfinger.calib.errors import CalibrationError
 
     for ds, info in zip(noise.datasets, noise.sigma, strict=True):
         spread = float(np.sqrt(np.mean(np.sum((ds.points - ds.points.mean(0)) ** 2, 1))))
         s = float(np.sqrt(np.sum(np.square(info["sigma"]) * (
             1 if info["per_axis"] else ds.points.shape[1]))))
-        ratio = info["ratio"]
-        if ratio is not None and ratio > _MAX_STATED_RATIO:
-            why = (f"data residual RMS {ratio:.1f}× the stated σ "
-                   f"{info['stated']:.3g}")
-        elif s > _MAX_NOISE_TO_SPREAD * spread:
-            why = (f"the residuals ({s:.3g} RMS) are {100 * s / spread:.0f} % of the "
-                   f"points' own spread ({spread:.3g})")
-        else:
-            continue
-        raise CalibrationError(f"the fit diverged on {info['source']}: {why} (wrong units, "
-                               "wrong nominal, motors paired with the wrong points, or data "
-                               "from another finger?)")
+        if s > _MAX_NOISE_TO_SPREAD * spread:
+            raise CalibrationError(
+                f"the fit diverged on {info['source']}: the residuals ({s:.3g} RMS) are "
+                f"{100 * s / spread:.0f} % of the points' own spread ({spread:.3g}) (motors "
+                "paired with the wrong points — shifted rows, a clock offset —, a wrong "
+                "nominal, or data from another finger?)")
 
 
 def _free_set(ident: Identifiability, opts: CalibrationOptions) -> np.ndarray:

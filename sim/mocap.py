@@ -46,15 +46,26 @@ class MocapRecording:
     first_frame: int = 0
 
 
+#: wavelength of the view-dependent marker error over the tip's position, mm: poses a few
+#: millimetres apart see the marker from another side
+POSE_ERROR_WAVELENGTH_MM = 5.0
+
+
 def record_mocap(finger: SimulatedFinger, *, rate: float = 120.0, sigma_mm: float = 0.1,
                  offset_s: float = 0.0, drift_ppm: float = 0.0, occlusion: float = 0.0,
-                 seed: int = 0, first_frame: int = 0) -> MocapRecording:
+                 seed: int = 0, first_frame: int = 0, pose_error_mm: float = 0.0
+                 ) -> MocapRecording:
     """Film the fingertip over the finger's whole recorded history.
 
     Parameters
     ----------
     rate : device frame rate, Hz (of its own clock).
-    sigma_mm : per-coordinate noise σ.
+    sigma_mm : per-coordinate noise σ of each frame.
+    pose_error_mm : per-coordinate RMS of an error that depends on the pose, not the frame
+        (the marker's centroid as the cameras see it from the pose's side, the tracker's
+        re-projection): a smooth random field over the tip's position
+        (:data:`POSE_ERROR_WAVELENGTH_MM`), the same at every frame of a rest — what a
+        window's spread cannot show.
     offset_s, drift_ppm : the device clock against the finger's: ``t_dev = offset + (1 +
         drift) t``.
     occlusion : probability that a frame misses the marker.
@@ -68,8 +79,22 @@ def record_mocap(finger: SimulatedFinger, *, rate: float = 120.0, sigma_mm: floa
     t_dev = np.arange(np.ceil(t_dev0 * rate), np.floor(t_dev1 * rate) + 1) / rate
     tips = finger.tips_at((t_dev - offset_s) / scale)
     pts = PointDevice.of(finger.truth, sigma_mm).measure(tips, rng)
+    if pose_error_mm > 0:
+        pts = pts + _view_error(tips, pose_error_mm, np.random.default_rng([seed, 7]))
     pts[rng.random(len(pts)) < occlusion] = np.nan
     return MocapRecording(t_dev, pts, rate, first_frame)
+
+
+def _view_error(tips: np.ndarray, rms_mm: float, rng: np.random.Generator,
+                waves: int = 16) -> np.ndarray:
+    """(n, 3) a smooth random error field at the tips (base frame, mm): a sum of plane
+    waves of :data:`POSE_ERROR_WAVELENGTH_MM` in random directions and phases, each
+    coordinate's RMS ``rms_mm``."""
+    k = rng.normal(size=(waves, 3))
+    k *= 2 * np.pi / POSE_ERROR_WAVELENGTH_MM / np.linalg.norm(k, axis=1)[:, None]
+    phase = rng.uniform(0, 2 * np.pi, (waves, 3))
+    amp = rms_mm * np.sqrt(2.0 / waves)
+    return amp * np.cos((tips @ k.T)[:, :, None] + phase[None]).sum(axis=1)
 
 
 def _rows(path: str | os.PathLike[str], lines: list[str]) -> None:

@@ -7,6 +7,7 @@ against the true points.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -42,17 +43,44 @@ def test_unknown_sigma_is_estimated_and_fits_as_well_as_the_true_one(truth):
     assert est.uncertainty.noise_ratio == pytest.approx(1.0, abs=0.1)
 
 
-def test_a_contradicted_stated_sigma_is_replaced_with_a_warning(truth):
+def test_a_stated_sigma_too_small_is_a_floor_with_a_between_pose_sigma_on_top(truth):
     ds, _ = quick_3d(truth, 60, 2, sigma=0.1)
     res = calibrate([_with_sigma(ds, 0.02)], NOM, CalibrationOptions(folds=0))
     info = res.summary["noise"]["datasets"][0]
-    assert info["from"].startswith("estimated: the stated")
+    assert info["from"] == "stated, with a between-pose σ estimated on top"
     assert info["ratio"] > 3 and info["sigma"][0] == pytest.approx(0.1, rel=0.2)
-    assert any("contradicted" in w for w in res.summary["fit"]["warnings"])
+    assert info["sigma_pose"][0] == pytest.approx(math.sqrt(0.1**2 - 0.02**2), rel=0.2)
+    assert any("between-pose error" in w for w in res.summary["fit"]["warnings"])
     # a stated σ the residuals agree with is kept as stated
     ok = calibrate([_with_sigma(ds, 0.1)], NOM, CalibrationOptions(folds=0))
     assert ok.summary["noise"]["datasets"][0]["from"] == "stated"
     assert ok.summary["noise"]["datasets"][0]["sigma"] == [0.1]
+    assert ok.summary["noise"]["datasets"][0]["sigma_pose"] is None
+
+
+def test_a_stated_sigma_too_large_is_scaled_down_with_a_warning(truth):
+    ds, _ = quick_3d(truth, 60, 2, sigma=0.1)
+    res = calibrate([_with_sigma(ds, 0.5)], NOM, CalibrationOptions(folds=0))
+    info = res.summary["noise"]["datasets"][0]
+    assert info["from"].startswith("estimated: the stated")
+    assert info["ratio"] < 0.5 and info["sigma"][0] == pytest.approx(0.1, rel=0.2)
+    assert any("contradicted" in w for w in res.summary["fit"]["warnings"])
+
+
+def test_window_sigmas_of_a_tracker_weigh_the_poses_as_their_whole_error_does(truth):
+    """A take's window σ (0.003–0.03 mm, pose by pose) under a between-pose error of 0.1 mm:
+    as a floor every pose weighs about the same, as it should; scaled (the old model) the
+    poses with a quiet window took ten times the weight of the others."""
+    ds, true = quick_3d(truth, 60, 6, sigma=0.0)
+    rng = np.random.default_rng(6)
+    window = rng.uniform(0.003, 0.03, len(ds))
+    pts = true + rng.normal(0, 0.1, true.shape) + rng.normal(0, 1, true.shape) * window[:, None]
+    take = dataclasses.replace(ds, points=pts, sigma=window)
+    res = calibrate([take], NOM, CalibrationOptions(folds=0))
+    known = calibrate([dataclasses.replace(take, sigma=np.hypot(window, 0.1))], NOM,
+                      CalibrationOptions(folds=0))
+    assert res.summary["noise"]["datasets"][0]["sigma_pose"][0] == pytest.approx(0.1, rel=0.25)
+    assert heldout_rms(res, truth) <= 1.1 * heldout_rms(known, truth)
 
 
 def test_axes_get_their_own_sigma_only_when_they_differ(truth):

@@ -167,6 +167,29 @@ def test_paired_data_calibrate_like_perfectly_paired_data(run):
     assert h_found <= 1.05 * h_perfect, (h_found, h_perfect)
 
 
+def test_a_take_with_a_per_pose_error_calibrates_with_its_window_sigma(tmp_path):
+    """The window σ (the spread of the samples at rest / √samples) is what `import`
+    writes; a tracker's error between poses (the marker's view) is not in it. Stated as it
+    is, it is a floor: the fit puts the between-pose σ on top instead of refusing ("14.7×
+    the stated σ: wrong units?") and calibrates as the exact pairing without a σ column."""
+    finger = SimulatedFinger(TRUTH, seed=5)
+    collect(finger, random_poses(TRUTH.limits, 40, np.random.default_rng(8)),
+            tmp_path / "log.csv", limits=TRUTH.limits)
+    log = read_motor_log(tmp_path / "log.csv")
+    take = record_mocap(finger, rate=RATE, sigma_mm=0.05, pose_error_mm=0.1,
+                        offset_s=OFFSET, drift_ppm=DRIFT_PPM, seed=3)
+    rec = as_recording(take)
+    found = pair(rec, log)
+    exact = pair(rec, log, dataclasses.replace(found.alignment, offset=OFFSET,
+                                               scale=1 + DRIFT_PPM * 1e-6))
+    assert float(np.median(found.sigma)) < 0.03          # the window's spread only
+    stated = dataclasses.replace(_dataset(found, "take"), sigma=found.sigma)
+    res = calibrate([stated], nominal_params(), CalibrationOptions(folds=0))
+    info = res.summary["noise"]["datasets"][0]
+    assert info["sigma_pose"][0] == pytest.approx(0.1, rel=0.3)
+    assert heldout_rms(res, TRUTH) <= 1.2 * _calibrated_heldout(_dataset(exact, "exact"))
+
+
 def test_a_point_that_moves_during_its_window_is_left_out(run):
     _, rec, _, log = run
     a = align(rec, log)

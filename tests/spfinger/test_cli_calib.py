@@ -73,6 +73,8 @@ def test_fit_that_cannot_explain_the_data(tmp_path, capsys):
     write_dataset(f, "3d", points=ds.points[rng.permutation(60)], motors=ds.motors,
                   meta={"sigma_mm": 0.1})
     _fails(tmp_path, capsys, [str(f)], "diverged")
+    # the units are right (checked on reading): the message does not blame them
+    _fails(tmp_path, capsys, [str(f)], "paired with the wrong points")
 
 
 def test_bad_dataset_is_an_input_error(tmp_path, capsys):
@@ -186,3 +188,4 @@ def test_refit_after_a_rezero_and_compare(tmp_path, capsys):
     assert rows and all(abs(float(r.split()[-1])) < 3 for r in rows)
     assert main(["calibrate", str(sim), "--from", str(cal), "--params", str(cal), "--out",
                  str(tmp_path / "x.json")]) == 1
+
