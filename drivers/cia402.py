@@ -25,6 +25,7 @@ from spfinger.drivers.od import (
     CW,
     CYCLIC_TPDOS,
     EMCY_BASE,
+    HEARTBEAT_BASE,
     MODES,
     OD,
     RPDOS,
@@ -36,8 +37,13 @@ from spfinger.drivers.units import AxisUnits
 
 __all__ = ["MC3001"]
 
-# RPDO2 and RPDO3: controlword + target position or target velocity
-_CW_AND_VALUE = struct.Struct("<Hi")
+#: pauses (s, each times its attempt number) before an SDO transfer that timed out is
+#: tried again: a lost request or answer costs one timeout and a pause, not the run
+SDO_RETRIES = (0.01, 0.01, 0.01)
+_NMT_NAMES = {0x04: "stopped", 0x7F: "pre-operational"}
+# RPDO2 and RPDO3: controlword + target position or target velocity + mode
+_CW_VALUE_MODE = struct.Struct("<Hib")
+_CSP, _CSV = MODES["cyclic_position"], MODES["cyclic_velocity"]
 # TPDO3: statusword + position actual value
 _SW_AND_POSITION = struct.Struct("<Hi")
 
@@ -64,6 +70,7 @@ class MC3001:
         self.node = canopen.RemoteNode(node_id, object_dictionary(node_id, eds))
         network.add_node(self.node)
         self.node.sdo.RESPONSE_TIMEOUT = sdo_timeout
+        self.sdo_retries = 0             # transfers tried again after a timeout
         self._sdo_lock = threading.Lock()
         # the callbacks take the lock itself (a C call; the Condition's own "with" is
         # Python code, on every TPDO); waiting goes through the Condition on the same lock
@@ -77,7 +84,15 @@ class MC3001:
             0, float("-inf"), None, float("nan"), None)
         self.emcy: tuple[int, int] | None = None
         self.heartbeat_timeout_s: float | None = None     # the watch armed, for messages
+        #: perf_counter time of the drive's last frame of any kind (TPDO, heartbeat, EMCY):
+        #: how long it has been silent
+        self.last_heard = float("-inf")
+        #: what the drive's NMT frames said that ends a run: "boot-up" (it restarted) or
+        #: the state a heartbeat reported when not operational; None while all is well
+        self.nmt_event: str | None = None
+        self._watch_nmt = False          # set once the drive is operational (start)
         network.subscribe(TPDOS[2][0] + node_id, self._on_tpdo)
+        network.subscribe(HEARTBEAT_BASE + node_id, self._on_heartbeat)
         self._position_cob = RPDOS[2][0] + node_id
         self._velocity_cob = RPDOS[3][0] + node_id
         network.subscribe(EMCY_BASE + node_id, self._on_emcy)
@@ -87,13 +102,35 @@ class MC3001:
         sw, pos = _SW_AND_POSITION.unpack_from(data, 0)
         self._state_lock.acquire()      # (not "with": twice the cost, three times a cycle)
         try:
-            self.last_tpdo = (self.last_tpdo[0] + 1, time.perf_counter(), pos, timestamp, sw)
+            now = time.perf_counter()
+            self.last_tpdo = (self.last_tpdo[0] + 1, now, pos, timestamp, sw)
+            self.last_heard = now
             if self._waiting:
                 self._cond.notify_all()
         finally:
             self._state_lock.release()
 
+    def _on_heartbeat(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        self.last_heard = time.perf_counter()
+        if not self._watch_nmt or not data:
+            return
+        state = data[0] & 0x7F
+        if state == 0x05:
+            return
+        event = "boot-up" if state == 0 else _NMT_NAMES.get(state, f"state 0x{state:02X}")
+        with self._cond:
+            self.nmt_event = event
+            if self._waiting:
+                self._cond.notify_all()
+
+    def watch_nmt(self, on: bool = True) -> None:
+        """From now on (the drive is operational), a boot-up frame or a heartbeat that is
+        not "operational" is an event that ends a run (:attr:`nmt_event`)."""
+        self.nmt_event = None
+        self._watch_nmt = on
+
     def _on_emcy(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        self.last_heard = time.perf_counter()
         code, register = struct.unpack_from("<HB", data, 0)
         if code == 0:       # "error reset / no error" frames clear nothing here
             return
@@ -109,7 +146,7 @@ class MC3001:
             self._waiting += 1
             try:
                 while not (self.last_tpdo[0] > seen and self.last_tpdo[1] >= since) \
-                        and self.emcy is None:
+                        and self.emcy is None and self.nmt_event is None:
                     left = deadline - time.perf_counter()
                     if left <= 0:
                         return
@@ -124,13 +161,24 @@ class MC3001:
 
     def _sdo(self, what: str, index: int, subindex: int, transfer: Any) -> Any:
         """Run one SDO transfer under the drive's lock; aborts and timeouts become
-        SdoError naming node, object and abort code (the SDO client is not thread-safe)."""
+        SdoError naming node, object and abort code (the SDO client is not thread-safe).
+        A transfer that timed out (a frame lost on a busy or lossy bus) is tried again
+        after a growing pause (:data:`SDO_RETRIES`); an abort is the drive's answer and is
+        not."""
         import canopen
 
         where = f"node {self.node_id}: SDO {what} 0x{index:04X}:{subindex:02X}"
         try:
-            with self._sdo_lock:
-                return transfer()
+            for attempt, pause in enumerate((*SDO_RETRIES, None)):
+                try:
+                    with self._sdo_lock:
+                        return transfer()
+                except canopen.SdoCommunicationError as exc:
+                    if pause is None or "Unexpected response" in str(exc):
+                        raise
+                    self.sdo_retries += 1
+                    time.sleep(pause * (1 + attempt))
+            raise AssertionError("unreachable")       # (the loop returns or raises)
         except canopen.SdoAbortedError as exc:
             raise SdoError(f"{where} aborted: 0x{exc.code:08X} "
                            f"{ABORT_TEXT.get(exc.code, 'see CiA 301')}") from None
@@ -208,6 +256,36 @@ class MC3001:
         self.sdo_write(OD.CONSUMER_HEARTBEAT, 1, (host_id << 16) | timeout_ms)
         self.heartbeat_timeout_s = timeout_ms / 1000.0
 
+    def configure_stopping(self, option: int, stopping: Any) -> dict[int, int]:
+        """Write how the drive stops and runs its profiles, in counts (the factor group
+        makes the drive's user unit one count), and read every value back: 0x605A quick
+        stop option, 0x6085 quick-stop deceleration, 0x6081 profile velocity, 0x6083 and
+        0x6084 profile acceleration and deceleration. ``stopping``: a resolved
+        :class:`spfinger.drivers.config.Stopping` in the axis' unit. Returns what was
+        written (object → value)."""
+        c = self.units.counts_per_unit
+        want = {OD.QUICK_STOP_OPTION: int(option),
+                OD.QUICK_STOP_DECEL: max(1, round(stopping.quick_stop_decel * c)),
+                OD.PROFILE_VELOCITY: max(1, round(stopping.profile_velocity * c)),
+                OD.PROFILE_ACCEL: max(1, round(stopping.profile_accel * c)),
+                OD.PROFILE_DECEL: max(1, round(stopping.profile_accel * c))}
+        for index, value in want.items():
+            self.sdo_write(index, 0, value)
+        for index, value in want.items():
+            back = self.sdo_read(index)
+            if back != value:
+                from spfinger.drivers.errors import DriveError
+
+                raise DriveError(f"node {self.node_id}: 0x{index:04X} reads back {back} "
+                                 f"after {value} was written (the drive limits it: see its "
+                                 "manual, or set a value it takes in drives.yaml)")
+        return want
+
+    def produce_heartbeat(self, period_s: float) -> None:
+        """Make the drive send its heartbeat every ``period_s`` (0x1017, ms; 0: off): the
+        host hears a drive that falls silent or restarts between its TPDOs."""
+        self.sdo_write(OD.HEARTBEAT_TIME, 0, max(0, int(round(1000 * period_s))))
+
     def state(self) -> str:
         return state_of(self.sdo_read(OD.STATUSWORD))
 
@@ -262,12 +340,14 @@ class MC3001:
 
     # -- cyclic ----------------------------------------------------------------------------
     def send_position(self, counts: int) -> None:
-        self.network.send_message(self._position_cob, _CW_AND_VALUE.pack(
-            CW.ENABLE_OPERATION, counts))
+        """A cyclic position target (RPDO2, which sets the mode too)."""
+        self.network.send_message(self._position_cob, _CW_VALUE_MODE.pack(
+            CW.ENABLE_OPERATION, counts, _CSP))
 
     def send_velocity(self, counts_per_s: int) -> None:
-        self.network.send_message(self._velocity_cob, _CW_AND_VALUE.pack(
-            CW.ENABLE_OPERATION, counts_per_s))
+        """A cyclic velocity target (RPDO3, which sets the mode too)."""
+        self.network.send_message(self._velocity_cob, _CW_VALUE_MODE.pack(
+            CW.ENABLE_OPERATION, counts_per_s, _CSV))
 
     def send_quick_stop(self) -> None:
         """Quick stop by RPDO1 (no SDO round trip: this is the emergency path)."""

@@ -18,13 +18,25 @@ Example (every key optional)::
                              # them too (false on a host too busy to keep it)
     overrun_budget: [10, 100]  # a paced loop later than a period on more of the last 100
                              # cycles than this stops the motors
+    silent_periods: 3        # a drive not heard (TPDO, heartbeat) this many periods while
+                             # the others are stops the motors (simulated drives on a busy
+                             # host: 10)
     eds: null                # a drive's own EDS file instead of the shipped one
     expect: {vendor_id: 0x147, product_code: 0x3001}   # checked by can-check
+    quick_stop_option: 2     # 0x605A: 1/2 ramp then disabled, 5/6 ramp then hold (1/5 on
+                             # the profile deceleration, 2/6 on the quick-stop deceleration)
     axes:
       m1: {node_id: 1, counts_per_motor_rev: 3000, gear_ratio: 16,
            output_per_rev: 6.283185307179586, feedback: hall, homing_method: 37}
       m2: {node_id: 2, counts_per_motor_rev: 4096, gear_ratio: 16, output_per_rev: 0.5}
-      m3: {node_id: 3, counts_per_motor_rev: 4096, gear_ratio: 16, output_per_rev: 0.5}
+      m3: {node_id: 3, counts_per_motor_rev: 4096, gear_ratio: 16, output_per_rev: 0.5,
+           quick_stop_decel: 200, profile_velocity: 10, profile_accel: 100,
+           stop_margin: 0.5}
+    # per axis, in its unit (rad or mm) per s / s²: quick_stop_decel 0x6085 (default: the
+    # speed limit to rest in 50 ms), profile_velocity 0x6081 (default the speed limit),
+    # profile_accel 0x6083 = 0x6084 (default the speed limit in 0.1 s); stop_margin: how
+    # far past the software limit the hard stop is (can-check compares the braking
+    # distance at the speed limit with it; default 2° / 0.5 mm, measure yours)
 """
 
 from __future__ import annotations
@@ -35,22 +47,65 @@ from typing import Any
 
 from spfinger.drivers.units import FINGER_UNITS, AxisUnits
 
-__all__ = ["AxisConfig", "DriveConfig", "factor_group", "load_drive_config"]
+__all__ = ["QUICK_STOP_OPTIONS", "STOP_TIME_S", "AxisConfig", "DriveConfig", "Stopping",
+           "factor_group", "load_drive_config"]
 
 _TOP = {"bus", "bitrate", "period_s", "host_id", "heartbeat_s", "heartbeat_timeout_s",
-        "sync_watch", "overrun_budget", "eds", "expect", "axes"}
+        "sync_watch", "overrun_budget", "eds", "expect", "axes", "quick_stop_option",
+        "silent_periods"}
 _BUS = {"interface", "channel", "kwargs"}
 _AXIS = {"node_id", "counts_per_motor_rev", "gear_ratio", "output_per_rev", "feedback",
-         "hall_cycles_per_motor_rev", "homing_method"}
+         "hall_cycles_per_motor_rev", "homing_method", "quick_stop_decel", "profile_velocity",
+         "profile_accel", "stop_margin"}
+#: 0x605A values the driver writes (CiA 402): 1/5 brake on 0x6084, 2/6 on 0x6085; 1/2 end
+#: "switch on disabled", 5/6 hold "quick stop active"
+QUICK_STOP_OPTIONS = (1, 2, 5, 6)
+#: the default quick-stop deceleration brings the speed limit to rest in this time
+STOP_TIME_S = 0.05
+#: the default profile acceleration reaches the speed limit in this time
+PROFILE_RAMP_S = 0.1
+
+
+@dataclass(frozen=True)
+class Stopping:
+    """How one drive brakes and moves on its own profile (axis units: rad or mm per s or
+    s²); None: derived from the motor's speed limit (:meth:`resolved`)."""
+
+    quick_stop_decel: float | None = None
+    profile_velocity: float | None = None
+    profile_accel: float | None = None
+    #: distance from the software limit to the hard stop (None: 2° or 0.5 mm)
+    stop_margin: float | None = None
+
+    def resolved(self, speed_limit: float, rotary: bool) -> Stopping:
+        """Every value set: the quick stop brings ``speed_limit`` to rest in
+        :data:`STOP_TIME_S`, the profile runs at the speed limit and reaches it in
+        :data:`PROFILE_RAMP_S`."""
+        import math
+
+        v = float(speed_limit)
+        return Stopping(
+            self.quick_stop_decel if self.quick_stop_decel is not None else v / STOP_TIME_S,
+            self.profile_velocity if self.profile_velocity is not None else v,
+            self.profile_accel if self.profile_accel is not None else v / PROFILE_RAMP_S,
+            self.stop_margin if self.stop_margin is not None else (
+                math.radians(2.0) if rotary else 0.5))
+
+    def braking(self, speed: float) -> tuple[float, float]:
+        """(distance, time) a quick stop from ``speed`` takes at the set deceleration."""
+        a = float(self.quick_stop_decel)  # type: ignore[arg-type]
+        return speed * speed / (2.0 * a), abs(speed) / a
 
 
 @dataclass(frozen=True)
 class AxisConfig:
-    """One drive: its node id, its units, its homing method (None: no homing)."""
+    """One drive: its node id, its units, its homing method (None: no homing), how it
+    stops."""
 
     node_id: int
     units: AxisUnits
     homing_method: int | None = None
+    stopping: Stopping = Stopping()
 
 
 @dataclass(frozen=True)
@@ -69,8 +124,13 @@ class DriveConfig:
     sync_watch: bool = True
     #: (late cycles, of the last cycles): more stops a paced run
     overrun_budget: tuple[int, int] = (10, 100)
+    #: periods a drive may be silent while the others answer (paced runs)
+    silent_periods: int = 3
     eds: str | None = None
     expect: dict[str, int] = field(default_factory=dict)
+    #: 0x605A for every drive (:data:`QUICK_STOP_OPTIONS`): 2 brakes on 0x6085 and ends
+    #: "switch on disabled", from where no routine controlword can move the motor
+    quick_stop_option: int = 2
     #: the adapter (python-can's interface, channel, further bus arguments); None: the
     #: command line's, else the in-process simulated drives
     interface: str | None = None
@@ -87,6 +147,11 @@ class DriveConfig:
     @property
     def units(self) -> tuple[AxisUnits, AxisUnits, AxisUnits]:
         return tuple(a.units for a in self.axes)  # type: ignore[return-value]
+
+    def stopping(self, speed_limits: Any) -> tuple[Stopping, Stopping, Stopping]:
+        """Each axis' stopping settings, defaults derived from ``speed_limits`` (3,)."""
+        return tuple(a.stopping.resolved(float(v), a.units.unit == "rad")  # type: ignore
+                     for a, v in zip(self.axes, speed_limits, strict=True))
 
 
 def factor_group(units: AxisUnits) -> dict[int, tuple[int, int]]:
@@ -178,6 +243,16 @@ def load_drive_config(path: str | None) -> DriveConfig:
                              column="expect", value=exp)
         top["expect"] = {k: _number(path, f"expect.{k}", v, 0, 2**32 - 1, True)
                          for k, v in exp.items()}
+    if "silent_periods" in data:
+        top["silent_periods"] = _number(path, "silent_periods", data["silent_periods"], 1,
+                                        1000, True)
+    if "quick_stop_option" in data:
+        if data["quick_stop_option"] not in QUICK_STOP_OPTIONS or isinstance(
+                data["quick_stop_option"], bool):
+            raise InputError(f"is one of {', '.join(map(str, QUICK_STOP_OPTIONS))} (CiA 402 "
+                             "0x605A)", source=path, column="quick_stop_option",
+                             value=data["quick_stop_option"])
+        top["quick_stop_option"] = int(data["quick_stop_option"])
     if "axes" in data:
         top["axes"] = _axes(path, data["axes"], cfg.axes)
     if "bus" in data:
@@ -248,5 +323,9 @@ def _axes(path: str, data: Any, default: tuple[AxisConfig, ...]) -> tuple[AxisCo
             path, f"{name}.node_id", entry["node_id"], 1, 127, True)
         homing = ax.homing_method if "homing_method" not in entry else _number(
             path, f"{name}.homing_method", entry["homing_method"], -128, 127, True)
-        out.append(AxisConfig(node_id, replace(ax.units, **u), homing))
+        stop = {key: _number(path, f"{name}.{key}", entry[key], 1e-9, 1e9)
+                for key in ("quick_stop_decel", "profile_velocity", "profile_accel",
+                            "stop_margin") if key in entry}
+        out.append(AxisConfig(node_id, replace(ax.units, **u), homing,
+                              replace(ax.stopping, **stop)))
     return tuple(out)

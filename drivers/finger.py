@@ -2,8 +2,11 @@
 
 Satisfies ``spfinger.planners.interface.Finger`` (read encoders, command positions, command
 velocities, stop, sync) without importing the planners. Every ``sync()`` is one cycle:
-the pending RPDOs (targets), then SYNC, then the three TPDOs (statusword + position) are
-awaited.
+the pending RPDOs (targets, with the mode: no SDO on the cyclic path), then SYNC, then the
+three TPDOs (statusword + position). Paced (``realtime``), the cycle never waits on the
+bus beyond its own period: the readings have until just before the next SYNC is due, a
+late one (an earlier SYNC's answer) is used with its age, a lost one leaves the last
+reading carried forward at its measured speed.
 
 Safety, whatever the caller asks:
 - position commands are clamped into the motor limits and to at most ``v_max·period`` from
@@ -11,13 +14,20 @@ Safety, whatever the caller asks:
   carry a motor past a limit is cut so it stops at the limit, the drive's coast (its speed
   × its loop's lag, ``lag_s``) included — a position target's motion is cut the same way;
   the drives' own software limits (0x607D) are set too;
+- the drives brake by their own settings, written and read back at start: the quick-stop
+  option 0x605A (default 2: brake, then "switch on disabled", from where no routine
+  controlword moves a motor), the quick-stop deceleration 0x6085 and the profile limits
+  0x6081/0x6083/0x6084 (:class:`spfinger.drivers.config.Stopping`);
 - watchdog: a drive that misses ``watchdog_cycles`` TPDOs in a row (8 by default: 80 ms at
-  10 ms; with 10 % of TPDOs lost at random a false stop is a 1e-8 event per drive and
-  cycle), an EMCY, or a drive leaving "operation enabled" quick-stops all three drives and
-  raises; a lost TPDO leaves the last reading, carried forward at its measured speed, for
-  that cycle, a reading that arrived before the cycle's SYNC went out (a frame that missed
-  its own cycle) is refused as stale, and one that jumps further than the drive could
-  have moved is refused like a lost one;
+  10 ms), paced a drive silent for ``silent_periods`` (3) while the others answer (no TPDO,
+  no heartbeat: the drives are made to send theirs every period), a boot-up frame or a
+  heartbeat that is not "operational", more than ``loss_limit`` of the last
+  :data:`LOSS_WINDOW` cycles' readings lost, an EMCY, or a drive leaving "operation
+  enabled" quick-stops all three drives and raises; a reading that jumps further than the
+  drive could have moved is refused like a lost one;
+- after a gap in a paced loop (a stalled host) the drives' states are looked at before
+  any command goes out: a drive that stopped itself meanwhile is never resumed by the
+  routine "enable operation" (CiA 402 transition 16 with 0x605A = 5..8);
 - ``with CANFinger(...)``: any exception or Ctrl-C inside the block stops the motors;
 - when the host dies (SIGKILL, a crash, a pulled cable) the drives stop on their own: the
   finger produces a heartbeat (node ``host_id``) every ``heartbeat_s`` and arms each drive
@@ -34,6 +44,7 @@ the simulator and on CAN.
 from __future__ import annotations
 
 import time
+from collections import deque
 from collections.abc import Sequence
 from typing import Any
 
@@ -41,11 +52,15 @@ import numpy as np
 
 from spfinger.drivers.bus import network_on, stop_notifier
 from spfinger.drivers.cia402 import MC3001
+from spfinger.drivers.config import QUICK_STOP_OPTIONS, Stopping
 from spfinger.drivers.errors import DriveError, DriveSilentError, DriveTimeoutError
 from spfinger.drivers.od import OD, SYNC_ID, BusBudget
 from spfinger.drivers.units import FINGER_UNITS, AxisUnits
 
-__all__ = ["CANFinger"]
+__all__ = ["LOSS_WINDOW", "CANFinger"]
+
+#: cycles over which the share of lost readings is judged (``loss_limit``)
+LOSS_WINDOW = 100
 
 
 class CANFinger:
@@ -60,6 +75,12 @@ class CANFinger:
     realtime : pace ``sync()`` to wall-clock periods (off: as fast as the drives answer,
         which simulated drives allow).
     watchdog_cycles : missed TPDO cycles before the finger stops and raises.
+    silent_periods : paced, a drive from which no frame at all (TPDO, its heartbeat —
+        produced every period —, EMCY) came for this many periods while the others were
+        heard stops the finger (all silent: ``watchdog_cycles`` periods; 0: off); a
+        boot-up frame, or a heartbeat that is not "operational", at once.
+    loss_limit : more than this share of the readings of the last :data:`LOSS_WINDOW`
+        cycles lost stops the finger (a lossy bus).
     overrun_budget : (overruns, cycles): a paced loop that starts more than ``overruns``
         of the last ``cycles`` cycles a whole period late stops the motors and raises
         (default 10 of 100: the planners' 10 ms assumption no longer holds).
@@ -69,6 +90,11 @@ class CANFinger:
     host_id : the host's node id for its heartbeat (127, outside the drives' 1..3).
     heartbeat_s : period of the host heartbeat (None: no heartbeat, drives not armed).
     heartbeat_timeout_s : a drive that hears no host heartbeat this long quick-stops.
+    quick_stop_option : 0x605A written to every drive (1, 2, 5, 6; 2: brake on 0x6085,
+        then "switch on disabled").
+    stopping : per axis, how the drive brakes (0x6085) and runs profiles (0x6081,
+        0x6083, 0x6084): :class:`spfinger.drivers.config.Stopping`, unset values derived
+        from the speed limits.
     lag_s : (3,) s, how long each drive's velocity loop lags (its first-order time
         constant; ``identify-drives`` measures it): the braking distance the limits keep.
         The default is above what the simulated drives show (60 ms, 15 ms).
@@ -83,14 +109,23 @@ class CANFinger:
                  heartbeat_timeout_s: float = 0.06,
                  lag_s: Sequence[float] = (0.08, 0.03, 0.03),
                  overrun_budget: tuple[int, int] = (10, 100), eds: str | None = None,
-                 sync_watch: bool = True) -> None:
-        self.budget = BusBudget(bitrate)
+                 sync_watch: bool = True, quick_stop_option: int = 2,
+                 stopping: Sequence[Stopping] | None = None, silent_periods: int = 3,
+                 loss_limit: float = 0.4) -> None:
+        self.budget = BusBudget(bitrate, heartbeats=realtime and silent_periods > 0)
         try:
             self.bus_load = self.budget.check(period)
         except ValueError as exc:
             raise DriveError(str(exc)) from None
         self.limits = np.asarray(limits, dtype=float)
         self.vmax = np.asarray(speed_limits, dtype=float)
+        if quick_stop_option not in QUICK_STOP_OPTIONS:
+            raise DriveError(f"quick-stop option {quick_stop_option} is not one of "
+                             f"{QUICK_STOP_OPTIONS} (CiA 402 0x605A)")
+        self.quick_stop_option = quick_stop_option
+        self.stopping = tuple((s or Stopping()).resolved(float(v), u.unit == "rad")
+                              for s, v, u in zip(stopping or (None,) * 3, self.vmax, units,
+                                                 strict=True))
         self.lag_s = np.asarray(lag_s, dtype=float)
         self._period = float(period)
         # the cycle works per axis in floats: numpy on three numbers costs more than the
@@ -101,7 +136,14 @@ class CANFinger:
         self.realtime = realtime
         self.sync_watch = sync_watch
         self.watchdog_cycles = watchdog_cycles
+        self.silent_periods = silent_periods
+        self.loss_limit = loss_limit
+        self._loss: deque[int] = deque()      # readings lost per cycle, the last cycles
+        self._loss_sum = 0
         self.response_timeout = response_timeout
+        # a paced cycle's readings may arrive until this long before the next SYNC: the
+        # caller's own work (the planner's step) fits in it
+        self._reserve = min(0.2 * self._period, 0.002)
         self.network = network_on(bus)
         # the notifier's receive timeout is how long stopping it can take (default 1 s)
         self.network.NOTIFIER_CYCLE = 0.05
@@ -118,11 +160,11 @@ class CANFinger:
         self._pending: tuple[str, list[float]] | None = None
         self._last_position: list[float] | None = None
         self._seen = [0, 0, 0]
-        self._missed = [0, 0, 0]
+        self._missed = [0, 0, 0]    # each reading's age, periods (a lost one's cycles)
         self._counts: list[int | None] = [None, None, None]   # the accepted positions
         self._stamps = [float("nan")] * 3     # their frames' receive times (the adapter's)
         self.rejected_total = 0
-        self.stale_total = 0          # readings from an earlier cycle, refused
+        self.stale_total = 0          # late readings (an earlier cycle's), used with their age
         self.cycles = 0
         self.missed_total = 0
         self._t0 = None
@@ -153,10 +195,11 @@ class CANFinger:
             self._heartbeat = self.network.bus.send_periodic(
                 can.Message(arbitration_id=0x700 + self.host_id, data=[0x05],
                             is_extended_id=False), self.heartbeat_s)
-        for d, (lo, hi) in zip(self.drives, self.limits, strict=True):
+        for d, (lo, hi), stop in zip(self.drives, self.limits, self.stopping, strict=True):
             d.configure_pdos()
             d.set_factor_group()
             d.set_software_limits(lo, hi)
+            d.configure_stopping(self.quick_stop_option, stop)
             if self.realtime and self.sync_watch:
                 # the communication cycle period (CiA 301): a drive that watches SYNC
                 # stops when the control loop hangs while the heartbeat thread lives on
@@ -164,6 +207,10 @@ class CANFinger:
             if self.heartbeat_s is not None:
                 d.arm_connection_watch(self.host_id,
                                        int(round(1000 * self.heartbeat_timeout_s)))
+            if self.realtime and self.silent_periods:
+                # the drive's own heartbeat every period: a silent or restarted drive is
+                # heard (or not) between its TPDOs, whatever the loss of those
+                d.produce_heartbeat(self._period)
             d.set_mode("cyclic_velocity")
         self._mode = "velocity"
         self.network.nmt.send_command(0x01)          # all nodes operational
@@ -176,6 +223,8 @@ class CANFinger:
         self.sync()
         while any(c is None for c in self._counts):
             self.sync()
+        for d in self.drives:
+            d.watch_nmt()
 
     def close(self) -> None:
         """Stop, disable, and leave the bus."""
@@ -189,6 +238,8 @@ class CANFinger:
                         pass
         finally:
             was_started, self.started = self.started, False
+            for d in self.drives:
+                d.watch_nmt(False)
             # a deliberate close: disarm the watches before going quiet, so the drives do
             # not take the end of the heartbeat (or of SYNC) for a dead host
             for d in self.drives if (was_started or self._heartbeat is not None) else ():
@@ -197,6 +248,8 @@ class CANFinger:
                         d.sdo_write(OD.CONSUMER_HEARTBEAT, 1, 0)
                     if self.realtime and self.sync_watch:
                         d.sdo_write(OD.CYCLE_PERIOD, 0, 0)
+                    if self.realtime and self.silent_periods:
+                        d.produce_heartbeat(0.0)
                 except DriveError:
                     pass
             if self._heartbeat is not None:
@@ -344,107 +397,186 @@ class CANFinger:
         return out
 
     # -- the cycle -------------------------------------------------------------------------
-    def _switch_mode(self, kind: str) -> None:
-        mode = "cyclic_position" if kind == "position" else "cyclic_velocity"
-        for d in self.drives:
-            d.set_mode(mode)
-        self._mode = kind
-
     def _cycle(self) -> float:
-        if self.realtime:
-            now = time.perf_counter()
-            if self._next is None:
-                self._next = now
-            wait = self._next - now
-            if wait > 0:
-                time.sleep(wait)
-            elif -wait > self._period:
-                # a whole period late: count the overrun and keep the period from here,
-                # rather than bursting cycles to catch up with a schedule already lost
-                self.overruns.append(len(self.cycle_times))
-                self._next = now
-                allowed, window = self.overrun_budget
-                recent = [i for i in self.overruns[-(allowed + 1):]
-                          if i > len(self.cycle_times) - window]
-                if len(recent) > allowed:
-                    raise DriveTimeoutError(
-                        f"the control loop started {len(recent)} of the last {window} cycles "
-                        f"a whole period ({1e3 * self._period:g} ms) late: motors stopped "
-                        "(a loaded host? a longer period in the drive configuration?)")
-            self._next += self._period
-        if self._pending is not None:
-            kind, values = self._pending
-            if kind != self._mode:
-                self._switch_mode(kind)
-            T = self._period
-            if kind == "position":
-                # a cyclic position target moves at most v_max·period from the last one
-                # sent (a drive executes a jump at its own top speed)
-                ref = (self._last_position if self._last_position is not None
-                       else self.read_encoders().tolist())
-                rate = [(_clip(x, r - vm * T, r + vm * T) - r) / T
-                        for x, r, vm in zip(values, ref, self._vmax, strict=True)]
-                # the drive coasts its lag's worth past a target it runs at: the target's
-                # own motion is cut as a velocity would be, from where the target is
-                cut = self._within_limits(rate, start=ref)
-                values = [r + T * u for r, u in zip(ref, cut, strict=True)]
-                self._last_position = values
-                for d, val in zip(self.drives, values, strict=True):
-                    d.send_position(d.units.to_counts(val))
-            else:
-                values = self._within_limits(values)
-                for d, val in zip(self.drives, values, strict=True):
-                    d.send_velocity(d.units.to_counts(val))         # counts/s
-        # a reading is this cycle's only if it arrived after this SYNC went out: a frame
-        # that missed its own cycle and straggles in before the next SYNC is stale
+        """One cycle: pace, commands, SYNC, readings. Paced (``realtime``), the readings
+        have until just before the next SYNC is due: a lost frame costs that cycle's
+        reading, never a wait beyond it."""
+        t_start = self._pace() if self.realtime else time.perf_counter()
+        # after a gap in the loop (the host stalled, a caller paused) the drives may have
+        # stopped themselves (their heartbeat or SYNC watch); the routine controlword
+        # "enable operation" could then resume one (CiA 402 transition 16 from "quick stop
+        # active" with 0x605A = 5..8): look at their states first, command next cycle
+        look_first = (self.realtime and bool(self.cycle_times)
+                      and t_start - self.cycle_times[-1] > 2.0 * self._period)
+        if self._pending is not None and not look_first:
+            self._send_commands()
         t_sent = time.perf_counter()
         self.network.send_message(SYNC_ID, b"")
-        deadline = t_sent + self.response_timeout
-        seen_by, counts_by, missed_by = self._seen, self._counts, self._missed
+        until = (self._next - self._reserve if self.realtime
+                 else t_sent + self.response_timeout)
+        self._take_readings(t_sent, until)
+        self.cycle_times.append(t_sent)
+        self.cycles += 1
+        return self.cycles * self._period
+
+    def _pace(self) -> float:
+        """Wait for this cycle's deadline; count a cycle that starts a whole period late
+        and stop when too many of the recent ones did (the loop's own lateness: the bus
+        costs it no waiting)."""
+        now = time.perf_counter()
+        if self._next is None:
+            self._next = now
+        wait = self._next - now
+        if wait > 0:
+            time.sleep(wait)
+            now = time.perf_counter()
+        elif -wait > self._period:
+            # a whole period late: count the overrun and keep the period from here, rather
+            # than bursting cycles to catch up with a schedule already lost
+            self.overruns.append(len(self.cycle_times))
+            self._next = now
+            allowed, window = self.overrun_budget
+            recent = [i for i in self.overruns[-(allowed + 1):]
+                      if i > len(self.cycle_times) - window]
+            if len(recent) > allowed:
+                raise DriveTimeoutError(
+                    f"the control loop started {len(recent)} of the last {window} cycles "
+                    f"a whole period ({1e3 * self._period:g} ms) late: motors stopped "
+                    "(a loaded host? a longer period in the drive configuration?)")
+        self._next += self._period
+        return now
+
+    def _send_commands(self) -> None:
+        """The pending command as each drive's RPDO, cut at the limits."""
+        kind, values = self._pending  # type: ignore[misc]
+        if kind != self._mode:
+            self._mode = kind        # (the RPDO carries the mode: no SDO on the cyclic path)
+        T = self._period
+        if kind == "position":
+            # a cyclic position target moves at most v_max·period from the last one sent
+            # (a drive executes a jump at its own top speed)
+            ref = (self._last_position if self._last_position is not None
+                   else self.read_encoders().tolist())
+            rate = [(_clip(x, r - vm * T, r + vm * T) - r) / T
+                    for x, r, vm in zip(values, ref, self._vmax, strict=True)]
+            # the drive coasts its lag's worth past a target it runs at: the target's own
+            # motion is cut as a velocity would be, from where the target is
+            cut = self._within_limits(rate, start=ref)
+            values = [r + T * u for r, u in zip(ref, cut, strict=True)]
+            self._last_position = values
+            for d, val in zip(self.drives, values, strict=True):
+                d.send_position(d.units.to_counts(val))
+        else:
+            values = self._within_limits(values)
+            for d, val in zip(self.drives, values, strict=True):
+                d.send_velocity(d.units.to_counts(val))         # counts/s
+
+    def _take_readings(self, t_sent: float, until: float) -> None:
+        """Each drive's answer to the SYNC sent at ``t_sent``, waited for until ``until``
+        at most; the events that stop a run (EMCY, a restart, a silent drive, a drive out
+        of "operation enabled", too many lost readings) raise."""
+        # a reading that arrived after this SYNC went out answers it (age 0); one that came
+        # after the last cycle's window closed but before this SYNC answers the last SYNC
+        # (a late frame): used, one period old, as the freshest there is
+        seen_by, counts_by, age_by = self._seen, self._counts, self._missed
+        lost = 0
         for i, d in enumerate(self.drives):
             seen = seen_by[i]
             count, arrival, counts, stamp, sw = d.last_tpdo
             fresh = count > seen and arrival >= t_sent
             # (on an in-process synchronous bus the answer is there already)
-            if not fresh and d.emcy is None:
-                d.await_reading(seen, t_sent, deadline)
+            if not fresh and d.emcy is None and d.nmt_event is None:
+                d.await_reading(seen, t_sent, until)
                 count, arrival, counts, stamp, sw = d.last_tpdo
                 fresh = count > seen and arrival >= t_sent
-            if count > seen and not fresh:
+            age = 0 if fresh else 1
+            new = count > seen
+            if new and not fresh:
                 self.stale_total += 1
             seen_by[i] = count
             if d.emcy is not None:
                 d.raise_if_emergency()
+            if d.nmt_event is not None:
+                raise DriveSilentError(_nmt_message(d.node_id, d.nmt_event))
             last = counts_by[i]
+            # the SYNCs between the last accepted reading and this one
+            span = 1 + age_by[i] - age
             # a position the drive could not have reached (further than twice its top
-            # speed over the cycles since the last accepted reading, plus 16 counts) is
-            # refused like a lost one
-            if fresh and (counts is None or (last is not None and abs(counts - last) > (
-                    2.0 * self._vmax[i] * self._period * (1 + missed_by[i])
-                    * d.units.counts_per_unit + 16))):
-                fresh = False
+            # speed over the cycles since the last accepted reading, plus 16 counts), or a
+            # late frame older than the reading in hand, is refused like a lost one
+            if new and (counts is None or span < 1 or (last is not None and abs(
+                    counts - last) > (2.0 * self._vmax[i] * self._period * span
+                                      * d.units.counts_per_unit + 16))):
+                new = False
                 self.rejected_total += 1
-            if fresh:
+            if new:
                 if last is not None:
-                    self._speed[i] = (d.units.from_counts(counts - last)
-                                      / (self._period * (1 + missed_by[i])))
+                    self._speed[i] = d.units.from_counts(counts - last) / (self._period * span)
                 counts_by[i] = counts
                 self._stamps[i] = stamp
-                missed_by[i] = 0
+                age_by[i] = age
             else:
-                missed_by[i] += 1
+                lost += 1
                 self.missed_total += 1
-                if missed_by[i] >= self.watchdog_cycles:
+                age_by[i] += 1
+                if age_by[i] >= self.watchdog_cycles:
                     raise DriveSilentError(f"node {d.node_id}: no answer to SYNC for "
-                                           f"{missed_by[i]} cycles: motors stopped")
+                                           f"{age_by[i]} cycles: motors stopped")
             if sw is not None and self.started and (sw & 0x6F) != 0x27:
                 from spfinger.drivers.od import state_of
 
                 raise DriveError(f"node {d.node_id}: drive left 'operation enabled' "
-                                 f"({state_of(sw)}): motors stopped")
-        self.cycle_times.append(t_sent)
-        self.cycles += 1
-        return self.cycles * self._period
+                                 f"({state_of(sw)}): motors stopped; nothing re-enables "
+                                 "it but a new command (after a fault: its cause first)")
+        if self.started and self.realtime and self.silent_periods:
+            self._check_silence()
+        self._check_loss(lost)
+
+    def _check_silence(self) -> None:
+        """A drive from which no frame of any kind (TPDO, heartbeat, EMCY) came for
+        ``silent_periods`` while another drive was heard is gone (power, cable); when no
+        drive was heard, the bus, the adapter or this host stalled, judged over
+        ``watchdog_cycles`` periods (a loaded host's receive thread, or simulated drives
+        sharing one interpreter, fall silent together for tens of ms)."""
+        now = time.perf_counter()
+        quiet = [now - d.last_heard for d in self.drives]
+        limit = self.silent_periods * self._period
+        if min(quiet) > self.watchdog_cycles * self._period:
+            raise DriveSilentError(
+                f"no drive heard for {1e3 * min(quiet):.0f} ms (no TPDO, heartbeat or EMCY "
+                "from any): motors stopped (the bus, the adapter or its cable?)")
+        for d, q in zip(self.drives, quiet, strict=True):
+            if q > limit and min(quiet) < limit:
+                raise DriveSilentError(
+                    f"node {d.node_id}: silent for {1e3 * q:.0f} ms while the others answer "
+                    f"(no TPDO, heartbeat or EMCY in {self.silent_periods} periods): motors "
+                    "stopped (its power, its cable, its node id?)")
+
+    def _check_loss(self, lost: int) -> None:
+        """Stop when more than ``loss_limit`` of the readings of the last
+        :data:`LOSS_WINDOW` cycles were lost (any drive): the bus or the adapter loses
+        frames, and the positions the planners see are guesses."""
+        window = self._loss
+        window.append(lost)
+        self._loss_sum += lost
+        if len(window) > LOSS_WINDOW:
+            self._loss_sum -= window.popleft()
+            share = self._loss_sum / (LOSS_WINDOW * len(self.drives))
+            if share > self.loss_limit:
+                raise DriveSilentError(
+                    f"{100 * share:.0f} % of the drives' readings lost over the last "
+                    f"{LOSS_WINDOW} cycles (limit {100 * self.loss_limit:.0f} %): motors "
+                    "stopped (a lossy bus or adapter: termination, cabling, bus load, the "
+                    "adapter's queue)")
+
+
+def _nmt_message(node_id: int, event: str) -> str:
+    if event == "boot-up":
+        return (f"node {node_id} restarted (boot-up frame): motors stopped; its PDO "
+                "mapping, limits and watches are gone (run the command again to "
+                "configure it)")
+    return (f"node {node_id} left NMT operational (its heartbeat says {event}; another "
+            "master on the bus?): motors stopped")
 
 
 def _three(values: Sequence[float]) -> tuple[float, float, float]:

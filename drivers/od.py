@@ -166,9 +166,11 @@ def state_of(statusword: int) -> str:
 
 
 #: PDO number → (COB-ID base, mapped objects as (index, subindex, bits)).
+#: RPDO2 and RPDO3 carry the mode (0x6060) with the target: switching between cyclic
+#: position and velocity needs no SDO in the middle of a run
 RPDOS = {1: (0x200, [(OD.CONTROLWORD, 0, 16)]),
-         2: (0x300, [(OD.CONTROLWORD, 0, 16), (OD.TARGET_POSITION, 0, 32)]),
-         3: (0x400, [(OD.CONTROLWORD, 0, 16), (OD.TARGET_VELOCITY, 0, 32)])}
+         2: (0x300, [(OD.CONTROLWORD, 0, 16), (OD.TARGET_POSITION, 0, 32), (OD.MODES, 0, 8)]),
+         3: (0x400, [(OD.CONTROLWORD, 0, 16), (OD.TARGET_VELOCITY, 0, 32), (OD.MODES, 0, 8)])}
 TPDOS = {1: (0x180, [(OD.STATUSWORD, 0, 16)]),
          2: (0x280, [(OD.STATUSWORD, 0, 16), (OD.POSITION_ACTUAL, 0, 32)]),
          3: (0x380, [(OD.STATUSWORD, 0, 16), (OD.VELOCITY_ACTUAL, 0, 32)])}
@@ -225,18 +227,21 @@ def frame_bits(data_bytes: int, worst_case_stuffing: bool = True) -> int:
 
 @dataclass(frozen=True)
 class BusBudget:
-    """Bus load of one control cycle: SYNC + one RPDO and one TPDO per drive."""
+    """Bus load of one control cycle: SYNC + one RPDO and one TPDO per drive, and with
+    ``heartbeats`` each drive's heartbeat (a paced driver has them sent every period)."""
 
     bitrate: int
     drives: int = 3
-    rpdo_bytes: int = 6
+    rpdo_bytes: int = 7
     tpdo_bytes: int = 6
     max_load: float = 0.70
+    heartbeats: bool = True
 
     @property
     def cycle_bits(self) -> int:
-        return frame_bits(0) + self.drives * (frame_bits(self.rpdo_bytes)
-                                              + frame_bits(self.tpdo_bytes))
+        per_drive = frame_bits(self.rpdo_bytes) + frame_bits(self.tpdo_bytes)
+        return frame_bits(0) + self.drives * (
+            per_drive + (frame_bits(1) if self.heartbeats else 0))
 
     def cycle_seconds(self) -> float:
         """Time one cycle occupies the bus (worst-case stuffing), s."""

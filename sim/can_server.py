@@ -28,8 +28,14 @@ def serve(bus: Any, truth: Any, *, node_ids: tuple[int, int, int] = (1, 2, 3),
     """Serve the drives on ``bus`` until ``stop`` is set or ``seconds`` pass; the number of
     SYNC cycles served. ``world``: a file the true motor positions go to as they move
     (:class:`spfinger.sim.lab.WorldWriter`; ``truth_spec`` names the truth in it)."""
+    import sys
+
     from spfinger.sim.lab import WorldWriter
 
+    # three drives, their physics, watch, heartbeat and receive threads share one GIL: at
+    # the default 5 ms switch interval a frame waits for the interpreter longer than a
+    # real drive ever takes to answer (gaps of 20-35 ms seen at 10 ms periods)
+    sys.setswitchinterval(0.0005)
     finger = SimulatedFinger(truth, period=period,
                              effects=DriveEffects.ideal() if ideal else DriveEffects())
     writer = WorldWriter(world, truth_spec) if world else None

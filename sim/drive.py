@@ -110,8 +110,8 @@ class AxisDrive:
     play), which is what moves the linkage.
     """
 
-    __slots__ = ("_noise", "_rng", "dyn", "effects", "mode", "target", "units", "v", "x",
-                 "y", "yb")
+    __slots__ = ("_noise", "_rng", "cap", "dyn", "effects", "mode", "stop_decel", "target",
+                 "units", "v", "x", "y", "yb")
 
     def __init__(self, dyn: AxisDynamics, units: AxisUnits, effects: DriveEffects,
                  start: float, rng: random.Random) -> None:
@@ -125,16 +125,23 @@ class AxisDrive:
         self.y = float(start)
         self.mode = "velocity"
         self.target = 0.0
+        self.cap = math.inf          # a position move's speed (a profile's 0x6081)
+        self.stop_decel = dyn.quick_stop_decel
         self._noise = 0.0        # the reading's random part, counts (sample_reading)
 
     # -- commands ----------------------------------------------------------------------
     def command_velocity(self, v: float) -> None:
         self.mode, self.target = "velocity", float(v)
 
-    def command_position(self, p: float) -> None:
-        self.mode, self.target = "position", float(p)
+    def command_position(self, p: float, speed: float = math.inf) -> None:
+        """Go to ``p``, no faster than ``speed`` (unit/s; a profile move's velocity)."""
+        self.mode, self.target, self.cap = "position", float(p), float(speed)
 
-    def quick_stop(self) -> None:
+    def quick_stop(self, decel: float | None = None) -> None:
+        """Brake to rest at ``decel`` (unit/s², the drive's 0x6085), at most at what the
+        motor can do (the axis' ``quick_stop_decel``; default that)."""
+        d = self.dyn.quick_stop_decel
+        self.stop_decel = d if decel is None or decel <= 0 else min(float(decel), d)
         self.mode, self.target = "stop", 0.0
 
     # -- physics -----------------------------------------------------------------------
@@ -146,10 +153,10 @@ class AxisDrive:
             err = self.target - self._feedback()
             v_cmd = d.position_gain * err
             # never overshoot the target within one substep
-            cap = abs(err) / h
+            cap = min(abs(err) / h, self.cap)
             v_cmd = max(-cap, min(cap, v_cmd))
         elif self.mode == "stop":
-            dv = d.quick_stop_decel * h
+            dv = self.stop_decel * h
             v_cmd = 0.0 if abs(self.v) <= dv else self.v - math.copysign(dv, self.v)
         else:
             v_cmd = self.target

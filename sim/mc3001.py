@@ -37,6 +37,7 @@ bus-level glue (who calls :meth:`SimulatedMC3001.on_sync` and when) is
 from __future__ import annotations
 
 import functools
+import math
 import random
 import struct
 import threading
@@ -56,7 +57,10 @@ _PRE, _OPERATIONAL, _STOPPED = 127, 5, 4
 _SUPPORTED_MODES = {1, 3, 6, 8, 9}
 _FACTOR_GROUP = (OD.ENCODER_RESOLUTION, OD.GEAR_RATIO, OD.FEED_CONSTANT)
 _HOMING_METHODS = {35, 37, -1, -2}
-_QUICK_STOP_OPTIONS = {2, 6}
+#: 0x605A: 1/5 brake on the profile deceleration 0x6084, 2/6 on the quick-stop
+#: deceleration 0x6085; 1/2 then "switch on disabled", 5/6 stay in "quick stop active"
+#: (from where "enable operation" resumes, transition 16: only these allow it)
+_QUICK_STOP_OPTIONS = {1, 2, 5, 6}
 #: a SYNC missing for this many communication cycle periods (0x1006), and at least
 #: SYNC_WATCH_MIN_S, is a lost connection
 SYNC_WATCH_PERIODS = 20
@@ -645,8 +649,7 @@ class SimulatedMC3001:
             self.state = "switch on disabled"                          # 7, 9, 10, 12
         elif cmd == "quick stop":
             if s == "operation enabled":
-                self.state = "quick stop active"                       # 11
-                self.axis.quick_stop()
+                self._quick_stop()                                     # 11
             elif s in ("ready to switch on", "switched on"):
                 self.state = "switch on disabled"                      # 7, 10
         elif cmd == "shutdown" and s in ("switch on disabled", "switched on",
@@ -654,7 +657,8 @@ class SimulatedMC3001:
             self.state = "ready to switch on"                          # 2, 6, 8
         elif cmd == "switch on" and s in ("ready to switch on", "operation enabled"):
             self.state = "switched on"                                 # 3, 5
-        elif cmd == "enable operation" and s in ("switched on", "quick stop active"):
+        elif cmd == "enable operation" and (s == "switched on" or (
+                s == "quick stop active" and self.value(OD.QUICK_STOP_OPTION) >= 5)):
             self.state = "operation enabled"                           # 4, 16
         elif cmd == "enable operation" and s == "ready to switch on":
             self.state = "operation enabled"       # 3 + 4 in one frame, as drives accept
@@ -701,7 +705,11 @@ class SimulatedMC3001:
                 if target is None:
                     axis.command_velocity(0.0)
                     return
-                axis.command_position(self.units.from_counts(self._to_increments(target)))
+                speed = math.inf
+                if mode == 1:            # a profile move at its profile velocity (0x6081)
+                    speed = self._per_unit(self.value(OD.PROFILE_VELOCITY))
+                axis.command_position(self.units.from_counts(self._to_increments(target)),
+                                      speed)
             elif mode == 6:
                 self._home_step()
         finally:
@@ -710,8 +718,8 @@ class SimulatedMC3001:
     def _apply_stopped(self) -> None:
         """:meth:`apply` outside "operation enabled": the ends of the stopping states."""
         if self.state == "quick stop active" and abs(self.axis.v) < 1e-12 \
-                and self.value(OD.QUICK_STOP_OPTION) == 2:
-            self.state = "switch on disabled"      # option 2: stopped, then disabled
+                and self.value(OD.QUICK_STOP_OPTION) < 5:
+            self.state = "switch on disabled"      # options 1, 2: stopped, then disabled
         if self.state == "fault reaction active" and abs(self.axis.v) < 1e-12:
             self.state = "fault"                                   # 14
         if self.state != "quick stop active":
@@ -765,11 +773,24 @@ class SimulatedMC3001:
             self._fault_reaction()
             self._emcy(code, self.error_register)
 
+    def _per_unit(self, user: float) -> float:
+        """A speed or deceleration in user units (per s, per s²) in the axis' unit."""
+        return user * self.factor / self.units.counts_per_unit
+
+    def _quick_stop(self) -> None:
+        """"Quick stop active", braking as 0x605A says: on the quick-stop deceleration
+        0x6085 (options 2, 6) or the profile deceleration 0x6084 (1, 5), never harder than
+        the motor can. The caller holds the lock (or is the cyclic path)."""
+        self.state = "quick stop active"
+        ramp = OD.QUICK_STOP_DECEL if self.value(OD.QUICK_STOP_OPTION) in (2, 6) \
+            else OD.PROFILE_DECEL
+        self.axis.quick_stop(self._per_unit(self.value(ramp)))
+
     def _fault_reaction(self) -> None:
-        """Brake on the quick-stop ramp ("fault reaction active"), then "fault" once
+        """Brake on the quick-stop ramp 0x6085 ("fault reaction active"), then "fault" once
         stopped (CiA 402 transitions 13, 14). The caller holds the lock."""
         self.state = "fault reaction active" if abs(self.axis.v) > 1e-12 else "fault"
-        self.axis.quick_stop()
+        self.axis.quick_stop(self._per_unit(self.value(OD.QUICK_STOP_DECEL)))
 
     def _connection_lost(self, emcy: int | None) -> None:
         """The abort-connection option 0x6007 (1 fault, 2 disable voltage, 3 quick stop);
@@ -779,8 +800,7 @@ class SimulatedMC3001:
                 self._record_error(emcy, 0x10)             # bit 4: communication error
             if self.state == "operation enabled":
                 if self.abort_option == 3:
-                    self.state = "quick stop active"
-                    self.axis.quick_stop()
+                    self._quick_stop()
                 elif self.abort_option == 2:
                     self.state = "switch on disabled"
                     self.axis.command_velocity(0.0)

@@ -240,6 +240,9 @@ def open_backend(backend: str, truth: FingerParams, *, interface: str = "synchro
                    bitrate=drives.bitrate, realtime=paced, **extra, host_id=drives.host_id,
                    eds=drives.eds, sync_watch=drives.sync_watch,
                    overrun_budget=drives.overrun_budget,
+                   quick_stop_option=drives.quick_stop_option,
+                   silent_periods=drives.silent_periods,
+                   stopping=[a.stopping for a in drives.axes],
                    heartbeat_s=0.25 if in_process else drives.heartbeat_s,
                    heartbeat_timeout_s=1.0 if in_process else drives.heartbeat_timeout_s)
     try:

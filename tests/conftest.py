@@ -70,11 +70,13 @@ def multicast() -> tuple[str, int]:
 def patient_drives(tmp_path) -> str:
     """A drive configuration whose heartbeat watch waits 0.3 s instead of 60 ms, without
     the SYNC watch (20 periods, 0.2 s) and with an overrun budget of 60 late cycles in 100
-    (a host running six busy processes beside the test is late on a tenth): for tests about
+    (a host running six busy processes beside the test is late on a tenth) and a drive
+    silent for 10 periods before it counts as gone (simulated drives stall together for
+    tens of ms on a loaded host): for tests about
     something else that run the controller on a loaded machine (a stalled heartbeat thread
     or loop would stop the drives, safely, and fail the test). The fail-safe tests keep the
     defaults."""
     path = tmp_path / "patient_drives.yaml"
     path.write_text("heartbeat_timeout_s: 0.3\nsync_watch: false\n"
-                    "overrun_budget: [60, 100]\n")
+                    "overrun_budget: [60, 100]\nsilent_periods: 10\n")
     return str(path)

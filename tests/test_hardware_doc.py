@@ -39,7 +39,8 @@ def test_the_page_runs_as_written_against_the_simulated_lab(tmp_path, multicast)
     group, port = multicast
     (tmp_path / "drives.yaml").write_text(
         f"bus: {{interface: udp_multicast, channel: {group}, kwargs: {{port: {port}}}}}\n"
-        "heartbeat_timeout_s: 0.3\nsync_watch: false\noverrun_budget: [60, 100]\n")
+        "heartbeat_timeout_s: 0.3\nsync_watch: false\noverrun_budget: [60, 100]\n"
+        "silent_periods: 10\n")
     script = "set -euo pipefail\n" + "\n".join(_blocks())
     env = dict(os.environ, PATH=f"{Path(sys.executable).parent}{os.pathsep}"
                                 f"{os.environ.get('PATH', '')}", PYTHONUNBUFFERED="1")

@@ -64,7 +64,7 @@ def test_captured_bus_log_shows_the_budgeted_cycle_and_a_sync_per_cycle(
     assert is_sync.sum() > 300
     # what each cycle puts on the bus, by frame order, not by time (the timestamps are
     # the logger's receive times, a loaded host's): between two SYNCs, the three drives'
-    # RPDO2 and TPDO2, and now and then the host's heartbeat
+    # RPDO and TPDO2 and heartbeat, and now and then the host's heartbeat
     starts = np.flatnonzero(is_sync)
     cycles = [frames[a + 1:b] for a, b in itertools.pairwise(starts)]
     budget = BusBudget(250_000)

@@ -223,6 +223,10 @@ def drive402(rig, node_id: int):
     node.tpdo[1].event_timer = 50                           # ms
     node.tpdo[1].save()
     node.setup_402_state_machine()
+    # the drive profiles and brakes by its own settings (the EDS's defaults are a slow
+    # drive out of the box): what a master sets before it moves anything
+    node.sdo[0x6081].raw = 100_000                          # profile velocity, counts/s
+    node.sdo[0x6085].raw = 10_000_000                       # quick-stop deceleration
     node.nmt.state = "OPERATIONAL"
     return node
 
