@@ -163,6 +163,7 @@ class SimulatedMC3001:
         self._late: list[tuple[int, bytes]] = []
         self._straggler: tuple[int, bytes] | None = None
         self._drop_next = False
+        self._hushed = False              # the heartbeat stopped by a silent fault
         self.frames_applied = 0
         self.syncs_seen = 0
         self._reset_application()
@@ -832,10 +833,24 @@ class SimulatedMC3001:
         self._send(0x700 + self.node_id, bytes([self.nmt_state | self._guard_toggle]))
         self._guard_toggle ^= 0x80
 
+    def fall_silent(self, silent: bool = True) -> None:
+        """A dead (or revived) node at once: no frame, no SDO answer, no heartbeat (setting
+        ``faults.silent`` alone stops the heartbeat at the next :meth:`watch`)."""
+        self.faults.silent = silent
+        self.watch(time.monotonic())
+
     def watch(self, now: float) -> None:
         """Called every few ms: heartbeat, guarding and SYNC watches, event timers."""
+        nmt = self.node.nmt
         if self.faults.silent:
+            # a dead node sends no heartbeat either (canopen's producer runs on its own)
+            if nmt._send_task is not None:
+                nmt.stop_heartbeat()
+                self._hushed = True
             return
+        if self._hushed:
+            self._hushed = False
+            nmt.start_heartbeat(nmt._heartbeat_time_ms)
         if self.watch_host is not None and self.last_heartbeat is not None \
                 and now - self.last_heartbeat > self.watch_timeout:
             self.last_heartbeat = None          # one event per loss; a new heartbeat re-arms

@@ -344,6 +344,52 @@ def _enable_moving(rig, node_id: int):
     return node
 
 
+@pytest.mark.parametrize(("option", "after", "resumes"), [
+    (2, "SWITCH ON DISABLED", False), (1, "SWITCH ON DISABLED", False),
+    (6, "QUICK STOP ACTIVE", True), (5, "QUICK STOP ACTIVE", True)])
+def test_quick_stop_options_end_where_cia402_says(rig, option, after, resumes):
+    """0x605A: 1/2 brake, then "switch on disabled", from where "enable operation" does
+    nothing; 5/6 brake and hold "quick stop active", from where it resumes (transition
+    16). Options 3, 4, 7, 8 (current limit, voltage limit) are refused."""
+    node = _enable_moving(rig, 2)
+    node.sdo[0x605A].raw = option
+    node.sdo[0x6084].raw = 10_000_000                        # options 1, 5 brake on this
+    time.sleep(0.05)
+    node.controlword = 0x02                                  # quick stop
+    wait_for(lambda: node.state == after, what=after)
+    wait_for(lambda: node.sdo[0x606C].raw == 0, what="standstill")
+    node.controlword = 0x0F                                  # enable operation
+    time.sleep(0.05)
+    assert (node.state == "OPERATION ENABLED") == resumes
+    with pytest.raises(canopen.SdoAbortedError):
+        node.sdo[0x605A].raw = 3
+
+
+def test_a_quick_stop_brakes_on_0x6085_and_a_profile_runs_at_0x6081(rig):
+    """From 20 000 counts/s at 0x6085 = 100 000 counts/s² the stop takes 0.2 s (not the
+    motor's own limit); a profile move runs at its 0x6081."""
+    node = _enable_moving(rig, 2)
+    node.sdo[0x6085].raw = 100_000
+    time.sleep(0.1)
+    node.controlword = 0x02
+    t0 = time.monotonic()
+    wait_for(lambda: node.sdo[0x606C].raw == 0, what="standstill")
+    assert time.monotonic() - t0 > 0.1           # (a lower bound: a loaded host is later)
+    node.controlword = 0x00
+    node.state = "OPERATION ENABLED"
+    node.op_mode = "PROFILED POSITION"
+    node.sdo[0x6081].raw = 5_000
+    here = node.sdo[0x6064].raw
+    node.sdo[0x607A].raw = here + 100_000
+    node.controlword = 0x1F
+    node.controlword = 0x0F
+    speeds = []
+    for _ in range(10):
+        time.sleep(0.03)
+        speeds.append(node.sdo[0x606C].raw)
+    assert max(speeds) <= 5_000 * 1.01 and max(speeds) > 0.5 * 5_000, speeds
+
+
 def test_heartbeat_loss_runs_the_abort_connection_option(rig):
     node = _enable_moving(rig, 2)
     hb = rig.master.bus.send_periodic(
