@@ -21,8 +21,8 @@ Safety, whatever the caller asks:
 - watchdog: a drive that misses ``watchdog_cycles`` TPDOs in a row (8 by default: 80 ms at
   10 ms), paced a drive silent for ``silent_periods`` (3) while the others answer (no TPDO,
   no heartbeat: the drives are made to send theirs every period), a boot-up frame or a
-  heartbeat that is not "operational", more than ``loss_limit`` of the last
-  :data:`LOSS_WINDOW` cycles' readings lost, an EMCY, or a drive leaving "operation
+  heartbeat that is not "operational", more than ``loss_limit`` of the answers to the
+  last :data:`LOSS_WINDOW` SYNCs lost, an EMCY, or a drive leaving "operation
   enabled" quick-stops all three drives and raises; a reading that jumps further than the
   drive could have moved is refused like a lost one;
 - after a gap in a paced loop (a stalled host) the drives' states are looked at before
@@ -79,8 +79,8 @@ class CANFinger:
         produced every period —, EMCY) came for this many periods while the others were
         heard stops the finger (all silent: ``watchdog_cycles`` periods; 0: off); a
         boot-up frame, or a heartbeat that is not "operational", at once.
-    loss_limit : more than this share of the readings of the last :data:`LOSS_WINDOW`
-        cycles lost stops the finger (a lossy bus).
+    loss_limit : more than this share of the answers to the last :data:`LOSS_WINDOW`
+        SYNCs lost (never come, late or not) stops the finger (a lossy bus).
     overrun_budget : (overruns, cycles): a paced loop that starts more than ``overruns``
         of the last ``cycles`` cycles a whole period late stops the motors and raises
         (default 10 of 100: the planners' 10 ms assumption no longer holds).
@@ -138,7 +138,7 @@ class CANFinger:
         self.watchdog_cycles = watchdog_cycles
         self.silent_periods = silent_periods
         self.loss_limit = loss_limit
-        self._loss: deque[int] = deque()      # readings lost per cycle, the last cycles
+        self._loss: deque[int] = deque()      # TPDOs received per cycle, the last cycles
         self._loss_sum = 0
         self.response_timeout = response_timeout
         # a paced cycle's readings may arrive until this long before the next SYNC: the
@@ -231,7 +231,7 @@ class CANFinger:
         try:
             if self.started:
                 self.stop()
-                for d in self.drives:
+                for d in self._answering():
                     try:
                         d.disable()
                     except DriveError:
@@ -242,7 +242,7 @@ class CANFinger:
                 d.watch_nmt(False)
             # a deliberate close: disarm the watches before going quiet, so the drives do
             # not take the end of the heartbeat (or of SYNC) for a dead host
-            for d in self.drives if (was_started or self._heartbeat is not None) else ():
+            for d in self._answering() if (was_started or self._heartbeat is not None) else ():
                 try:
                     if self._heartbeat is not None:
                         d.sdo_write(OD.CONSUMER_HEARTBEAT, 1, 0)
@@ -256,6 +256,14 @@ class CANFinger:
                 self._heartbeat.stop()
                 self._heartbeat = None
             stop_notifier(self.network)
+
+    def _answering(self) -> list[MC3001]:
+        """The drives worth an SDO at close: paced, one not heard for half a second (a
+        pulled cable) would cost every transfer its timeouts and retries."""
+        if not (self.realtime and self.silent_periods):
+            return self.drives
+        now = time.perf_counter()
+        return [d for d in self.drives if now - d.last_heard < 0.5]
 
     def __enter__(self) -> CANFinger:
         if not self.started:
@@ -479,7 +487,7 @@ class CANFinger:
         # after the last cycle's window closed but before this SYNC answers the last SYNC
         # (a late frame): used, one period old, as the freshest there is
         seen_by, counts_by, age_by = self._seen, self._counts, self._missed
-        lost = 0
+        received = 0
         for i, d in enumerate(self.drives):
             seen = seen_by[i]
             count, arrival, counts, stamp, sw = d.last_tpdo
@@ -493,6 +501,7 @@ class CANFinger:
             new = count > seen
             if new and not fresh:
                 self.stale_total += 1
+            received += count - seen
             seen_by[i] = count
             if d.emcy is not None:
                 d.raise_if_emergency()
@@ -516,12 +525,14 @@ class CANFinger:
                 self._stamps[i] = stamp
                 age_by[i] = age
             else:
-                lost += 1
                 self.missed_total += 1
                 age_by[i] += 1
                 if age_by[i] >= self.watchdog_cycles:
+                    note = self._loss_note()
                     raise DriveSilentError(f"node {d.node_id}: no answer to SYNC for "
-                                           f"{age_by[i]} cycles: motors stopped")
+                                           f"{age_by[i]} cycles: motors stopped"
+                                           + (f" (its power, its cable?{note})" if note
+                                              else ""))
             if sw is not None and self.started and (sw & 0x6F) != 0x27:
                 from spfinger.drivers.od import state_of
 
@@ -530,7 +541,7 @@ class CANFinger:
                                  "it but a new command (after a fault: its cause first)")
         if self.started and self.realtime and self.silent_periods:
             self._check_silence()
-        self._check_loss(lost)
+        self._check_loss(received)
 
     def _check_silence(self) -> None:
         """A drive from which no frame of any kind (TPDO, heartbeat, EMCY) came for
@@ -544,30 +555,42 @@ class CANFinger:
         if min(quiet) > self.watchdog_cycles * self._period:
             raise DriveSilentError(
                 f"no drive heard for {1e3 * min(quiet):.0f} ms (no TPDO, heartbeat or EMCY "
-                "from any): motors stopped (the bus, the adapter or its cable?)")
+                "from any): motors stopped (the bus, the adapter or its cable?"
+                f"{self._loss_note()})")
         for d, q in zip(self.drives, quiet, strict=True):
             if q > limit and min(quiet) < limit:
                 raise DriveSilentError(
                     f"node {d.node_id}: silent for {1e3 * q:.0f} ms while the others answer "
                     f"(no TPDO, heartbeat or EMCY in {self.silent_periods} periods): motors "
-                    "stopped (its power, its cable, its node id?)")
+                    f"stopped (its power, its cable, its node id?{self._loss_note()})")
 
-    def _check_loss(self, lost: int) -> None:
-        """Stop when more than ``loss_limit`` of the readings of the last
-        :data:`LOSS_WINDOW` cycles were lost (any drive): the bus or the adapter loses
-        frames, and the positions the planners see are guesses."""
+    def _loss_note(self) -> str:
+        """What the recent loss says about a silence: a lossy bus silences drives too."""
+        n = len(self._loss)
+        share = 1.0 - self._loss_sum / (n * len(self.drives)) if n else 0.0
+        retries = sum(d.sdo_retries for d in self.drives)
+        notes = ([f"{100 * share:.0f} % of the drives' answers to the last {n} SYNCs lost"]
+                 if share >= 0.05 else [])
+        notes += [f"{retries} SDO transfers retried after a lost frame"] if retries else []
+        return f" or a lossy bus: {', '.join(notes)}" if notes else ""
+
+    def _check_loss(self, received: int) -> None:
+        """Stop when more than ``loss_limit`` of the answers the last :data:`LOSS_WINDOW`
+        SYNCs asked for never came (one TPDO per drive and SYNC; a late one counts as
+        come): the bus or the adapter loses frames, and the positions the planners see
+        are guesses."""
         window = self._loss
-        window.append(lost)
-        self._loss_sum += lost
+        window.append(received)
+        self._loss_sum += received
         if len(window) > LOSS_WINDOW:
             self._loss_sum -= window.popleft()
-            share = self._loss_sum / (LOSS_WINDOW * len(self.drives))
+            share = 1.0 - self._loss_sum / (LOSS_WINDOW * len(self.drives))
             if share > self.loss_limit:
                 raise DriveSilentError(
-                    f"{100 * share:.0f} % of the drives' readings lost over the last "
-                    f"{LOSS_WINDOW} cycles (limit {100 * self.loss_limit:.0f} %): motors "
-                    "stopped (a lossy bus or adapter: termination, cabling, bus load, the "
-                    "adapter's queue)")
+                    f"{100 * share:.0f} % of the drives' answers to the last {LOSS_WINDOW} "
+                    f"SYNCs lost (limit {100 * self.loss_limit:.0f} %): motors stopped (a "
+                    "lossy bus or adapter: termination, cabling, bus load, the adapter's "
+                    "queue)")
 
 
 def _nmt_message(node_id: int, event: str) -> str:

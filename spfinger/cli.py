@@ -55,6 +55,11 @@ poses recorded, for ``--resume``).
     """
     parser = build_parser()
     args = parser.parse_args(_joined_pairs(sys.argv[1:] if argv is None else list(argv)))
+    # canopen logs what our errors then say in one line (an SDO timed out, a transfer
+    # aborted): its lines would only be noise before ours
+    import logging
+
+    logging.getLogger("canopen").setLevel(logging.CRITICAL)
     # imported after parsing: --help and usage errors need no numpy
     from spfinger.commands._args import check_outputs_writable, clashing_paths
     from spfinger.kinematics.errors import SpfingerError

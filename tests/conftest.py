@@ -67,6 +67,24 @@ def multicast() -> tuple[str, int]:
 
 
 @pytest.fixture
+def multicast_pair() -> tuple[tuple[str, int], tuple[str, int]]:
+    """Two udp_multicast (group, port) of this test's own, on different ports: the two
+    sides of a bridge (``spfinger can-bridge``)."""
+    import os
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s1, \
+            socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s2:
+        s1.bind(("", 0))
+        s2.bind(("", 0))
+        ports = s1.getsockname()[1], s2.getsockname()[1]
+    rnd = np.random.default_rng([os.getpid(), *ports])
+    groups = ["239." + ".".join(str(int(v)) for v in rnd.integers(1, 255, 3))
+              for _ in ports]
+    return (groups[0], ports[0]), (groups[1], ports[1])
+
+
+@pytest.fixture
 def patient_drives(tmp_path) -> str:
     """A drive configuration whose heartbeat watch waits 0.3 s instead of 60 ms, without
     the SYNC watch (20 periods, 0.2 s) and with an overrun budget of 60 late cycles in 100

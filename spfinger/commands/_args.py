@@ -62,14 +62,19 @@ def _number(text: str) -> float:
     return v
 
 
-def positive_float(unit: str = "", maximum: float | None = None) -> Callable[[str], float]:
-    """A type for a finite number > 0 (and ≤ ``maximum``), with its unit in the message."""
+def positive_float(unit: str = "", maximum: float | None = None, *,
+                   allow_zero: bool = False) -> Callable[[str], float]:
+    """A type for a finite number > 0 (≥ 0 with ``allow_zero``; and ≤ ``maximum``), with its
+    unit in the message."""
     u = f" {unit}" if unit else ""
 
     def parse(text: str) -> float:
         v = _number(text)
+        if allow_zero and v == 0:
+            return v
         if not v > 0:
-            raise argparse.ArgumentTypeError(f"must be > 0{u} (got {text})")
+            raise argparse.ArgumentTypeError(f"must be {'>=' if allow_zero else '>'} 0{u} "
+                                             f"(got {text})")
         if maximum is not None and v > maximum:
             raise argparse.ArgumentTypeError(f"must be at most {maximum:g}{u} (got {text})")
         return v

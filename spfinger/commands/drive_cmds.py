@@ -96,6 +96,45 @@ def register(sub: Any) -> None:
                    help="give up after this long (default 3600 s)")
     p.set_defaults(func=run_sim)
 
+    p = sub.add_parser(
+        "can-bridge", help="forward CAN frames between two buses, impaired like a real "
+                           "adapter and bus (loss, latency, a babbler)",
+        description="Forward every frame between the host's bus and the drives' bus (two "
+                    "udp_multicast groups and ports, say: the host's command on one, "
+                    "'spfinger sim-drives' on the other), losing frames by class "
+                    "(nmt, sync, emcy, tpdo, rpdo, sdo, heartbeat, other), delaying each "
+                    "direction in order by a latency plus a uniform random part, and "
+                    "babbling low-priority frames on both sides. Prints 'ready' once both "
+                    "buses are open, and on SIGINT/SIGTERM (or --seconds) what it "
+                    "forwarded and lost per class. For tests and benchmarks of the driver "
+                    "on an imperfect transport.")
+    for side in ("host", "drives"):
+        p.add_argument(f"--{side}-interface", default="udp_multicast",
+                       help=f"python-can interface of the {side}' side (default "
+                            "udp_multicast)")
+        p.add_argument(f"--{side}-channel", required=True,
+                       help=f"the {side}' side's channel (a multicast group)")
+        p.add_argument(f"--{side}-bus-kwargs", nargs="*", default=[], metavar="KEY=VALUE",
+                       help=f"more python-can arguments of the {side}' side, e.g. port=43250")
+    p.add_argument("--loss", default="",
+                   help="CLASS=P,... probabilities of losing a frame (e.g. "
+                        "sync=0.01,rpdo=0.01,tpdo=0.01; all=P: sync, emcy, tpdo, rpdo and "
+                        "heartbeat); default none")
+    p.add_argument("--latency-ms", type=positive_float("ms", 1000.0, allow_zero=True),
+                   default=0.0, help="fixed one-way delay, ms (default 0)")
+    p.add_argument("--jitter-ms", type=positive_float("ms", 1000.0, allow_zero=True),
+                   default=0.0, help="uniform random delay on top, ms (default 0)")
+    p.add_argument("--babble-hz", type=positive_float("Hz", 20_000.0, allow_zero=True),
+                   default=0.0, help="low-priority frames per second on each side "
+                                     "(default 0)")
+    p.add_argument("--cut", metavar="NODE@S",
+                   help="drop every frame from and to node NODE from S seconds after the "
+                        "first SYNC on (a drive's cable pulled mid-run)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--seconds", type=positive_float("s", 86_400.0), default=3600.0,
+                   help="give up after this long (default 3600 s)")
+    p.set_defaults(func=run_bridge)
+
 
 def run_check(args: argparse.Namespace) -> int:
     from spfinger.bringup import check_drives
@@ -147,6 +186,53 @@ def run_sim(args: argparse.Namespace) -> int:
     finally:
         bus.shutdown()
     print(f"served {syncs} SYNC cycles", file=sys.stderr)
+    return 0
+
+
+def run_bridge(args: argparse.Namespace) -> int:
+    import signal
+    import threading
+
+    from spfinger.drivers.bus import open_bus, parse_bus_kwargs
+    from spfinger.kinematics import InputError
+    from spfinger.sim.bridge import Impairment, parse_loss
+    from spfinger.sim.bridge import run_bridge as bridge
+
+    cut = None
+    if args.cut is not None:
+        node, _, after = args.cut.partition("@")
+        try:
+            cut = (int(node), float(after))
+        except ValueError:
+            raise InputError("is NODE@SECONDS (e.g. 2@3.5)", column="--cut",
+                             value=args.cut) from None
+        if not (1 <= cut[0] <= 127 and cut[1] >= 0):
+            raise InputError("node 1..127, seconds >= 0", column="--cut", value=args.cut)
+    try:
+        imp = Impairment(loss=parse_loss(args.loss), latency_s=args.latency_ms / 1e3,
+                         jitter_s=args.jitter_ms / 1e3, babble_hz=args.babble_hz,
+                         seed=args.seed, cut=cut)
+    except ValueError as exc:
+        raise InputError(str(exc), column="--loss", value=args.loss) from None
+    host = open_bus(args.host_interface, args.host_channel,
+                    **parse_bus_kwargs(args.host_bus_kwargs))
+    drives = open_bus(args.drives_interface, args.drives_channel,
+                      **parse_bus_kwargs(args.drives_bus_kwargs))
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    timer = threading.Timer(args.seconds, stop.set)
+    timer.daemon = True
+    timer.start()
+    try:
+        stats = bridge(host, drives, imp, stop, on_ready=lambda: print("ready", flush=True))
+    finally:
+        timer.cancel()
+        host.shutdown()
+        drives.shutdown()
+    print(f"bridge: {imp.describe()}", file=sys.stderr)
+    for key in sorted(stats):
+        print(f"  {key}: {stats[key]}", file=sys.stderr)
     return 0
 
 

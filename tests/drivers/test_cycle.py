@@ -80,7 +80,7 @@ def test_a_silent_drive_stops_the_finger_within_its_silent_periods():
 def test_a_rebooted_drive_stops_the_finger():
     """An NMT reset of node 3 from a third node: its boot-up frame ends the run (its PDO
     mapping and limits are gone with the reset)."""
-    with paced() as (cf, sim, third):
+    with paced() as (cf, _, third):
         _run(cf, 10)
         import can
 
@@ -93,8 +93,8 @@ def test_a_rebooted_drive_stops_the_finger():
 def test_a_lossy_bus_stops_on_the_share_of_lost_readings():
     lossy = {n: Faults(drop_probability=0.6, seed=n) for n in (1, 2, 3)}
     with paced(faults=lossy, watchdog_cycles=1000, silent_periods=0) as (cf, _, _):
-        with pytest.raises(DriveSilentError, match=r"\d+ % of the drives' readings lost "
-                                                   r"over the last 100 cycles"):
+        with pytest.raises(DriveSilentError, match=r"\d+ % of the drives' answers to the "
+                                                   r"last 100 SYNCs lost"):
             _run(cf, 400, (0.0, 0.0, 0.0))
         assert cf.cycles >= 100
 
