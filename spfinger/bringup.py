@@ -5,7 +5,9 @@ watch, enable; a drive that does not answer fails there, named), each check prin
 line, ``PASS`` or ``FAIL``, with what was seen: the drive answers and who it is (0x1018,
 against the configuration's ``expect``), it is a CiA 402 drive with the cyclic modes the
 driver uses, the factor group and the software limits from the parameter file read back,
-the heartbeat watch armed; then, through the driver with all its safety, a small jog of
+the heartbeat watch armed, the stopping settings (0x605A, 0x6085, the profile limits) read
+back with the braking distance they imply at the speed limit against the room to the hard
+stop (``stop_margin``); then, through the driver with all its safety, a small jog of
 each motor (sign and scale of the encoder's motion against the command) and the paced
 control loop (rate and jitter against the configured period).
 
@@ -66,6 +68,11 @@ def _sdo_checks(drive: Any, axis: str, cfg: Any, limits: tuple[float, float],
                  (("vendor_id", cfg.expect.get("vendor_id"), ident[0]),
                   ("product_code", cfg.expect.get("product_code"), ident[1]))
                  if v is not None and v != got]
+        if not cfg.expect:
+            # nothing to compare with: any device answering on the node id would pass
+            return True, text + (" (WARNING: no expect in the drive configuration, so any "
+                                 "vendor passes: add expect: {vendor_id: "
+                                 f"0x{ident[0]:X}, product_code: 0x{ident[1]:X}}})")
         return not wrong, text + (f" ({'; '.join(wrong)})" if wrong else "")
 
     if not check("identity", identity):
@@ -103,6 +110,36 @@ def _sdo_checks(drive: Any, axis: str, cfg: Any, limits: tuple[float, float],
         return back == want, (f"0x1016:01 = 0x{back[0]:08X} (host {back[0] >> 16}, "
                               f"{back[0] & 0xFFFF} ms), 0x6007 = {back[1]}")
 
+    def stopping() -> tuple[bool, str]:
+        # as the driver wrote them at start: read back, and what they imply at the speed
+        # limit (the fastest any planner commands) against the room to the hard stop
+        i = finger.drives.index(drive)
+        stop = finger.stopping[i]
+        back = {index: drive.sdo_read(index) for index in (
+            OD.QUICK_STOP_OPTION, OD.QUICK_STOP_DECEL, OD.PROFILE_VELOCITY,
+            OD.PROFILE_ACCEL, OD.PROFILE_DECEL)}
+        c = drive.units.counts_per_unit
+        want = {OD.QUICK_STOP_OPTION: finger.quick_stop_option,
+                OD.QUICK_STOP_DECEL: max(1, round(stop.quick_stop_decel * c)),
+                OD.PROFILE_VELOCITY: max(1, round(stop.profile_velocity * c)),
+                OD.PROFILE_ACCEL: max(1, round(stop.profile_accel * c)),
+                OD.PROFILE_DECEL: max(1, round(stop.profile_accel * c))}
+        v = float(finger.vmax[i])
+        dist, secs = stop.braking(v)
+        unit = drive.units.unit
+        ok = back == want and dist <= stop.stop_margin
+        text = (f"0x605A = {back[OD.QUICK_STOP_OPTION]}, 0x6085 = "
+                f"{back[OD.QUICK_STOP_DECEL]} counts/s² ({stop.quick_stop_decel:.4g} "
+                f"{unit}/s²): a quick stop from {v:.4g} {unit}/s travels {dist:.3g} {unit} "
+                f"in {1e3 * secs:.0f} ms, room to the hard stop {stop.stop_margin:.3g} {unit}")
+        if dist > stop.stop_margin:
+            text += (" (TOO FAR: raise quick_stop_decel or measure stop_margin in "
+                     "drives.yaml)")
+        if back != want:
+            text += " (read back differs from what was written: " + ", ".join(
+                f"0x{k:04X} {back[k]} for {want[k]}" for k in want if back[k] != want[k]) + ")"
+        return ok, text
+
     def homing() -> tuple[bool, str]:
         # written for whatever tool homes the drive (the driver itself never does)
         drive.sdo_write(OD.HOMING_METHOD, 0, method)
@@ -110,7 +147,8 @@ def _sdo_checks(drive: Any, axis: str, cfg: Any, limits: tuple[float, float],
         return back == method, f"0x6098 = {back}"
 
     checks = [("device type", device_type), ("modes", modes), ("factor group", factors),
-              ("software limits", software_limits), ("heartbeat watch", watch)]
+              ("software limits", software_limits), ("heartbeat watch", watch),
+              ("stopping", stopping)]
     method = next((a.homing_method for a in cfg.axes if a.node_id == drive.node_id), None)
     if method is not None:
         checks.append(("homing method", homing))

@@ -351,11 +351,12 @@ def test_ten_percent_sync_loss_completes_the_square_without_a_false_stop():
     assert lossy <= 1.1 * clean, (lossy, clean)
 
 
-def test_a_stale_reading_is_refused_not_used():
+def test_a_late_reading_is_used_with_its_age():
     """A TPDO that missed its cycle and arrives before the next SYNC goes out (the drive's
-    next one lost) is refused as stale: the finger's position never lags a cycle behind.
-    (On the synchronous bus the late frame lands exactly between the host's RPDOs and its
-    SYNC; a stale frame arriving after the SYNC cannot be told by time.)"""
+    next one lost) is the previous SYNC's answer: used one period old, carried forward at
+    the measured speed, so the finger's position never lags a cycle behind. (On the
+    synchronous bus the late frame lands exactly between the host's RPDOs and its SYNC; a
+    late frame arriving after the SYNC cannot be told by time.)"""
     finger = SimulatedFinger(TRUTH, effects=DriveEffects.ideal())
     worst = 0.0
     with over_can("synchronous", finger, faults={2: Faults(late_probability=0.1, seed=3)},
@@ -367,7 +368,7 @@ def test_a_stale_reading_is_refused_not_used():
         for _ in range(400):
             cf.sync()
             worst = max(worst, abs(cf.read_encoders()[1] - finger.axes[1].feedback()))
-    # a stale reading would be one period (0.01 mm at 1 mm/s) behind
+    # a late reading taken as fresh would be one period (0.01 mm at 1 mm/s) behind
     assert worst < 0.002, worst
     assert cf.stale_total > 20
 

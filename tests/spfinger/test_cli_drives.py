@@ -39,11 +39,26 @@ def test_can_check_passes_on_the_simulated_drives(capsys):
     assert main(["can-check"]) == 0
     out = capsys.readouterr()
     lines = out.out.strip().splitlines()
-    assert len(lines) == 22 and all(line.startswith("PASS") for line in lines)
+    assert len(lines) == 25 and all(line.startswith("PASS") for line in lines)
     names = {line[21:37].strip() for line in lines}
     assert names == {"identity", "device type", "modes", "factor group", "software limits",
-                     "heartbeat watch", "jog", "control loop"}
-    assert "all 22 checks passed" in out.err
+                     "heartbeat watch", "stopping", "jog", "control loop"}
+    assert "all 25 checks passed" in out.err
+    # no expect configured: identity passes for any vendor, and says so
+    assert all("WARNING: no expect" in line for line in lines if "identity" in line)
+    stops = [line for line in lines if " stopping " in line]
+    assert "0x605A = 2, 0x6085 = " in stops[1]
+    assert "a quick stop from 10 mm/s travels 0.25 mm in 50 ms, room to the hard stop " \
+           "0.5 mm" in stops[1], stops[1]
+
+
+def test_can_check_fails_a_braking_distance_past_the_hard_stop(tmp_path, capsys):
+    cfg = tmp_path / "drives.yaml"
+    cfg.write_text("axes: {m2: {quick_stop_decel: 50, stop_margin: 0.5}}\n")
+    assert main(["can-check", "--drives", str(cfg)]) == 1
+    fails = [line for line in capsys.readouterr().out.splitlines() if line.startswith("FAIL")]
+    assert len(fails) == 1 and " stopping " in fails[0] and "travels 1 mm" in fails[0] \
+        and "TOO FAR" in fails[0], fails
 
 
 def test_can_check_fails_on_an_unexpected_identity(tmp_path, capsys):
@@ -54,7 +69,7 @@ def test_can_check_fails_on_an_unexpected_identity(tmp_path, capsys):
     fails = [line for line in out.out.splitlines() if line.startswith("FAIL")]
     assert len(fails) == 3 and all("vendor_id 0x1234 expected" in f for f in fails)
     err = out.err.strip().splitlines()
-    assert err[-1].endswith("3 of 22 checks failed (first: m1 (node 1) identity)")
+    assert err[-1].endswith("3 of 25 checks failed (first: m1 (node 1) identity)")
 
 
 def test_can_check_over_udp_against_sim_drives_in_another_process(multicast, patient_drives):

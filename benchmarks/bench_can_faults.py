@@ -1,0 +1,232 @@
+"""The CAN driver on an imperfect transport: fault → outcome, time to stop, tracking error.
+
+``spfinger run-path`` (the flexion square, path following, one trial) on the host's side of
+``spfinger can-bridge``, ``spfinger sim-drives`` (wall clock, the simulator's drive
+effects) on the other, three processes. Per case: the outcome (completed, or the error's
+first words), the largest tracking error of the task phase as the driver saw it (the
+model fingertip from the readings against the path's reference, mm; the median of the
+repeats) and its ratio to the clean bridge's. For the faults that must stop the finger (a
+pulled cable, a drive reset by another node), the time from the fault until every drive
+stands still, read by a third process on the drives' side from the drives' own velocity
+(0x606C by SDO every few ms: a drive's own word, not the host's).
+
+Then, optionally, the false-stop rate: clean runs with busy processes beside them.
+
+Run: ``python benchmarks/bench_can_faults.py [--repeats 3] [--load-runs 10 --busy 2]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import os
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+from _machine import describe
+
+from spfinger.sim.bridge import BridgedDrives
+
+LATENCY = ["--latency-ms", "2", "--jitter-ms", "3"]
+CASES = [
+    ("clean bridge", []),
+    ("1 % SYNC/RPDO/TPDO loss, 2 + U(0,3) ms", ["--loss", "sync=0.01,rpdo=0.01,tpdo=0.01",
+                                                *LATENCY]),
+    ("10 % loss (all cyclic classes), 2 + U(0,3) ms", ["--loss", "all=0.1", *LATENCY]),
+    ("2 + U(0,8) ms latency", ["--latency-ms", "2", "--jitter-ms", "8"]),
+    ("1500 frames/s babbler", ["--babble-hz", "1500"]),
+    ("30 % loss (all cyclic classes)", ["--loss", "all=0.3"]),
+]
+CUT_AFTER_S = 4.0
+
+
+def _port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("", 0))
+        return s.getsockname()[1]
+
+
+def _sides(k: int) -> tuple[tuple[str, int], tuple[str, int]]:
+    return (f"239.71.{k % 250 + 1}.1", _port()), (f"239.71.{k % 250 + 1}.2", _port())
+
+
+def _tracking(log: Path) -> float:
+    """Largest |model tip − reference| of the task phase, mm."""
+    with log.open() as fh:
+        rows = [r for r in csv.DictReader(fh) if float(r["phase"]) == 1.0]
+    m = np.array([[float(r[f"{a}_model"]) for a in "xyz"] for r in rows])
+    ref = np.array([[float(r[f"{a}_ref"]) for a in "xyz"] for r in rows])
+    return float(np.max(np.linalg.norm(m - ref, axis=1)))
+
+
+def run_case(k: int, bridge_args: list[str], drives_yaml: str | None = None
+             ) -> tuple[str, float | None]:
+    host, drives = _sides(k)
+    with tempfile.TemporaryDirectory() as tmp, BridgedDrives(host, drives, bridge_args) as lab:
+        extra = ["--drives", drives_yaml] if drives_yaml else []
+        run = subprocess.run(
+            [sys.executable, "-m", "spfinger.cli", "run-path", "--path", "square", "--trials",
+             "1", "--backend", "can", *lab.host_args, "--out", f"{tmp}/run", "--no-plots",
+             *extra], capture_output=True, text=True, timeout=300)
+        if run.returncode == 0:
+            return "completed", _tracking(Path(tmp) / "run" / "trial1_log.csv")
+        line = run.stderr.strip().splitlines()[-1].removeprefix("spfinger run-path: error: ")
+        return f"stopped: {line}", None
+
+
+class _Watch:
+    """On the drives' side: the first SYNC's time, then each drive's velocity actual by
+    SDO until told to stop; ``standstill(t0)``: when every drive last moved after t0."""
+
+    def __init__(self, side: tuple[str, int]) -> None:
+        import can
+        import canopen
+
+        from spfinger.drivers.od import object_dictionary
+
+        self.bus = can.Bus(interface="udp_multicast", channel=side[0], port=side[1])
+        self.net = canopen.Network(self.bus)
+        self.net.NOTIFIER_CYCLE = 0.05
+        self.first_sync: float | None = None
+        self.net.subscribe(0x80, self._sync)
+        self.net.connect()
+        self.nodes = {}
+        for nid in (1, 2, 3):
+            node = canopen.RemoteNode(nid, object_dictionary(nid))
+            self.net.add_node(node)
+            node.sdo.RESPONSE_TIMEOUT = 0.05
+            self.nodes[nid] = node
+        self.samples: list[tuple[float, int, int]] = []
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._poll, daemon=True)
+
+    def _sync(self, *_: object) -> None:
+        if self.first_sync is None:
+            self.first_sync = time.monotonic()
+
+    def _poll(self) -> None:
+        import canopen
+
+        while not self.stop.is_set():
+            for nid, node in self.nodes.items():
+                try:
+                    v = node.sdo[0x606C].raw
+                except (canopen.SdoCommunicationError, canopen.SdoAbortedError):
+                    continue
+                self.samples.append((time.monotonic(), nid, int(v)))
+            time.sleep(0.002)
+
+    def standstill(self, t0: float) -> dict[int, float]:
+        """Per drive: the time after ``t0`` of its last nonzero velocity sample (0: it
+        stood still from t0 on)."""
+        out = {}
+        for nid in self.nodes:
+            moving = [t for t, n, v in self.samples if n == nid and t >= t0 and v != 0]
+            out[nid] = (max(moving) - t0) if moving else 0.0
+        return out
+
+    def close(self) -> None:
+        self.stop.set()
+        self.thread.join(2.0)
+        self.net.disconnect()
+
+
+def stop_case(k: int, kind: str) -> str:
+    """A pulled cable to node 2 (the bridge cuts it ``CUT_AFTER_S`` after the first SYNC)
+    or an NMT reset of node 2 sent by a third node at that time: the outcome and how long
+    each drive moved on."""
+    host, drives = _sides(k)
+    bridge_args = ["--cut", f"2@{CUT_AFTER_S}"] if kind == "cut" else []
+    with tempfile.TemporaryDirectory() as tmp, BridgedDrives(host, drives, bridge_args) as lab:
+        watch = _Watch(drives)
+        watch.thread.start()
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "spfinger.cli", "run-path", "--path", "square", "--trials",
+             "1", "--backend", "can", *lab.host_args, "--out", f"{tmp}/run", "--no-plots"],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            while watch.first_sync is None and proc.poll() is None:
+                time.sleep(0.01)
+            t0 = (watch.first_sync or time.monotonic()) + CUT_AFTER_S
+            time.sleep(max(0.0, t0 - time.monotonic()))
+            if kind == "reset":
+                import can
+
+                watch.bus.send(can.Message(arbitration_id=0, data=[0x81, 2],
+                                           is_extended_id=False))
+            _, err = proc.communicate(timeout=120)
+            time.sleep(0.3)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+            watch.close()
+    line = err.strip().splitlines()[-1].removeprefix("spfinger run-path: error: ")
+    moved = watch.standstill(t0)
+    return (f"{line[:70]}… | moved on after the fault: "
+            + ", ".join(f"node {n} {1e3 * t:.0f} ms" for n, t in moved.items()))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=3, help="runs per loss/latency case")
+    ap.add_argument("--load-runs", type=int, default=0,
+                    help="clean runs with --busy busy processes beside them (false stops)")
+    ap.add_argument("--busy", type=int, default=2)
+    args = ap.parse_args()
+    print(describe("start"))
+    k = 0
+    clean = None
+    print(f"\n{'case':<48} {'outcome':<12} {'tracking max':>13} {'× clean':>8}")
+    for name, bridge_args in CASES:
+        outcomes, errs = [], []
+        for _ in range(args.repeats if "30 %" not in name else 1):
+            k += 1
+            outcome, err = run_case(k, bridge_args)
+            outcomes.append(outcome)
+            if err is not None:
+                errs.append(err)
+        med = statistics.median(errs) if errs else None
+        if name == "clean bridge":
+            clean = med
+        done = sum(o == "completed" for o in outcomes)
+        ratio = f"{med / clean:.2f}" if med is not None and clean else "—"
+        print(f"{name:<48} {done}/{len(outcomes)} done   "
+              f"{'—' if med is None else f'{med:.3f} mm':>13} {ratio:>8}")
+        for o in sorted(set(outcomes) - {"completed"}):
+            print(f"    {o}")
+    for kind, name in (("cut", "node 2's cable pulled mid-run"),
+                       ("reset", "node 2 reset (NMT) by a third node mid-run")):
+        k += 1
+        print(f"{name}: {stop_case(k, kind)}")
+    if args.load_runs:
+        busy = [subprocess.Popen([sys.executable, "-c", "while 1: pass"])
+                for _ in range(args.busy)]
+        try:
+            time.sleep(1.0)
+            print(f"\nclean runs beside {args.busy} busy processes ({os.getloadavg()[0]:.1f} "
+                  "load):")
+            stops = []
+            for _ in range(args.load_runs):
+                k += 1
+                outcome, _err = run_case(k, [])
+                if outcome != "completed":
+                    stops.append(outcome)
+            print(f"  {args.load_runs - len(stops)}/{args.load_runs} completed; false stops: "
+                  f"{len(stops)}")
+            for o in stops:
+                print(f"    {o}")
+        finally:
+            for p in busy:
+                p.kill()
+    print(describe("end"))
+
+
+if __name__ == "__main__":
+    main()
