@@ -57,7 +57,14 @@ from spfinger.kinematics import FingerModel, FingerParams, Registration
 from spfinger.kinematics.compiled import batch_fk_compiles
 from spfinger.kinematics.errors import InputError
 from spfinger.kinematics.params import PARAM_NAMES, TILT_INDEX, dumps_params, param_unit
-from spfinger.kinematics.sections import Backlash, Cameras, HallError
+from spfinger.kinematics.sections import (
+    Backlash,
+    Cameras,
+    HallError,
+    Marker,
+    marker_as_tip,
+    section_of,
+)
 from spfinger.kinematics.threads import single_threaded_blas
 
 __all__ = ["CalibrationOptions", "CalibrationResult", "calibrate"]
@@ -176,6 +183,19 @@ def calibrate(datasets: list[Dataset], nominal: FingerParams,
     priors = opts.priors or Priors.default()
     if opts.axis_tolerance is not None:
         priors = priors.with_axis_tolerance(opts.axis_tolerance)
+    given = nominal
+    marker = section_of(nominal, Marker)
+    if marker is not None:
+        # the data are the marker's: the fit's "fingertip" is the marker's point, its
+        # prior the tip's tolerance and the marker's placement together
+        _say(opts, "      the measured point is the marker "
+                   f"({', '.join(f'{v:+.3g}' for v in marker.offset)} mm from the tip, "
+                   f"± {marker.tolerance:g} mm): fitted as the point, the tip is it less "
+                   "the offset")
+        nominal = marker_as_tip(nominal)
+        gi = [PARAM_NAMES.index(f"GI{c}") for c in "xyz"]
+        priors = priors.with_sigma({i: math.hypot(float(priors.sigma[i]), marker.tolerance)
+                                    for i in gi})
     candidates = default_candidates(nominal)
     if opts.free is not None:
         # a refit that names tilts fits them (--only axes)
@@ -281,9 +301,56 @@ def calibrate(datasets: list[Dataset], nominal: FingerParams,
         "backlash": _backlash(problem, fit.z, unc),
         "hall": _hall(problem, fit.z, unc),
     }
+    if marker is not None:
+        summary["marker"] = _marker_summary(marker, summary)
+        for w in summary["marker"]["warnings"]:
+            _say(opts, f"      warning: {w}")
     _say(opts, "[6/6] write")
     params = _calibrated_params(problem, fit.z, unc, summary)
+    if marker is not None:
+        params = _tip_from_marker(params, marker)
+        prov = {**params.extra["provenance"], "nominal_sha256": hashlib.sha256(
+            dumps_params(given).encode()).hexdigest()}
+        params = params.replace(extra={**params.extra, "provenance": prov})
     return CalibrationResult(params, problem, ident, fit, unc, summary, list(datasets))
+
+
+def _marker_summary(marker: Marker, summary: dict[str, Any]) -> dict[str, Any]:
+    """The tip's uncertainty with the marker's placement in it: the workspace σ (3-D RMS)
+    of the measured point and the tolerance's √3·tol on top."""
+    ws = summary["workspace"]
+    add = 3.0 * marker.tolerance ** 2
+    tip_med = math.sqrt(ws["tip_sigma_median_mm"] ** 2 + add)
+    tip_max = math.sqrt(ws["tip_sigma_max_mm"] ** 2 + add)
+    warnings = []
+    if marker.tolerance > 2.0 * ws["tip_sigma_median_mm"]:
+        warnings.append(
+            f"the fingertip is known to ±{tip_med:.3g} mm (RMS), the measured marker to "
+            f"±{ws['tip_sigma_median_mm']:.3g} mm: the marker's placement (±"
+            f"{marker.tolerance:g} mm a coordinate) dominates; a probe touch of the tip or "
+            "a camera view of it would pin the tip")
+    return {"offset_mm": [float(v) for v in marker.offset],
+            "tolerance_mm": marker.tolerance,
+            "measured_point_sigma_median_mm": ws["tip_sigma_median_mm"],
+            "tip_sigma_median_mm": tip_med, "tip_sigma_max_mm": tip_max,
+            "warnings": warnings}
+
+
+def _tip_from_marker(params: FingerParams, marker: Marker) -> FingerParams:
+    """The calibrated marker point's parameters back to the tip's: GI less the offset,
+    and the placement tolerance on GI's variance in the written covariance."""
+    out = marker_as_tip(params, sign=-1.0)
+    cov = out.extra.get("covariance")
+    if cov is not None and marker.tolerance > 0:
+        names = list(cov["names"])
+        matrix = np.array(cov["matrix"], dtype=float)
+        for c in "xyz":
+            if f"GI{c}" in names:
+                k = names.index(f"GI{c}")
+                matrix[k, k] += marker.tolerance ** 2
+        out = out.replace(extra={**out.extra, "covariance": {**cov,
+                                                             "matrix": matrix.tolist()}})
+    return out
 
 
 @dataclass

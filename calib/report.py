@@ -87,8 +87,18 @@ def summary_table(summary: dict[str, Any]) -> str:
     for w in fit.get("warnings", []):
         lines.append(f"  WARNING: {w}")
     ws = summary["workspace"]
-    lines.append(f"  predicted fingertip σ over the workspace: median "
-                 f"{ws['tip_sigma_median_mm']:.3f} mm, max {ws['tip_sigma_max_mm']:.3f} mm")
+    mk = summary.get("marker")
+    if mk:
+        lines.append(f"  predicted σ over the workspace: the marker (measured point) median "
+                     f"{ws['tip_sigma_median_mm']:.3f} mm, max {ws['tip_sigma_max_mm']:.3f} "
+                     f"mm; the fingertip, with the marker's placement (±"
+                     f"{mk['tolerance_mm']:g} mm a coordinate), median "
+                     f"{mk['tip_sigma_median_mm']:.3f} mm, max {mk['tip_sigma_max_mm']:.3f} mm")
+        for w in mk.get("warnings", []):
+            lines.append(f"  WARNING: {w}")
+    else:
+        lines.append(f"  predicted fingertip σ over the workspace: median "
+                     f"{ws['tip_sigma_median_mm']:.3f} mm, max {ws['tip_sigma_max_mm']:.3f} mm")
     if summary.get("correlations"):
         top = summary["correlations"][:3]
         lines.append("  correlations > 0.9: " + ", ".join(

@@ -25,7 +25,8 @@ from spfinger.kinematics.errors import ParameterError
 from spfinger.kinematics.params import AXIS_JOINTS, is_real_number
 
 __all__ = ["AXIS_JOINTS", "MAX_TILT", "SECTIONS", "Axes", "Backlash", "CameraModel", "Cameras",
-           "DriveModel", "HallError", "Section", "parse_section", "section_of"]
+           "DriveModel", "HallError", "Marker", "Section", "marker_as_tip", "parse_section",
+           "section_of"]
 
 
 def _triple(entry: Mapping[str, Any], key: str, where: str, *, lo: float | None = None,
@@ -323,6 +324,56 @@ class Axes(Section):
         return {**out, **_drop(self.info, {*AXIS_JOINTS, "units"})}
 
 
+@dataclass(frozen=True)
+class Marker(Section):
+    """The point a tracker measures, when it is not the fingertip: a marker (or the
+    prism's centre) on the distal link, ``offset`` from the fingertip in the distal link's
+    frame (the frame of ``GI``, turning with q4), as the CAD places it, with a 1-σ
+    ``tolerance`` per coordinate (how well the marker sits where the CAD says).
+
+    The planners and the exports drive the fingertip; a calibration fits the marker's
+    point and gives the tip as that point less the offset, its uncertainty including the
+    tolerance (marker data alone cannot tell where on the link the tip is).
+    """
+
+    key: ClassVar[str] = "marker"
+    offset: np.ndarray
+    tolerance: float = 0.0
+    info: dict[str, Any] = field(default_factory=dict)
+
+    @classmethod
+    def from_dict(cls, entry: Any) -> Marker:
+        e = _mapping(entry, cls.key)
+        v = e.get("offset_mm")
+        if not (isinstance(v, list | tuple) and len(v) == 3
+                and all(is_real_number(x) for x in v)):
+            raise ParameterError("must be three numbers (x, y, z mm in the distal link's "
+                                 "frame)", column="marker.offset_mm", value=v)
+        offset = np.asarray(v, dtype=float)
+        tol = _number(e, "tolerance_mm", cls.key) if "tolerance_mm" in e else 0.0
+        if tol < 0:
+            raise ParameterError("must be ≥ 0 (mm, 1 σ per coordinate)",
+                                 column="marker.tolerance_mm", value=tol)
+        return cls(offset, tol, _info(e, {"offset_mm", "tolerance_mm"}))
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"offset_mm": [float(v) for v in self.offset],
+                "tolerance_mm": float(self.tolerance), "frame": "distal link (GI's)",
+                **_drop(self.info, {"frame"})}
+
+
+def marker_as_tip(params: Any, sign: float = 1.0) -> Any:
+    """The parameters whose fingertip is the measured marker (``GI + offset``; with
+    ``sign=-1`` the way back, a marker point's parameters to the tip's); unchanged without
+    a ``marker`` section."""
+    marker = section_of(params, Marker)
+    if marker is None:
+        return params
+    vectors = dict(params.vectors)
+    vectors["GI"] = np.asarray(vectors["GI"], dtype=float) + sign * marker.offset
+    return params.replace(vectors=vectors)
+
+
 def _as_list(v: Any) -> Any:
     return v.tolist() if isinstance(v, np.ndarray) else v
 
@@ -333,7 +384,7 @@ def _drop(d: Mapping[str, Any], keys: set[str]) -> dict[str, Any]:
 
 #: The sections a parameter file may carry, by key.
 SECTIONS: dict[str, type[Section]] = {c.key: c for c in (Backlash, HallError, DriveModel,
-                                                         Cameras, Axes)}
+                                                         Cameras, Axes, Marker)}
 
 
 S = TypeVar("S", bound=Section)

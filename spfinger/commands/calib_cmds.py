@@ -82,6 +82,15 @@ def register(sub: Any) -> None:
                    metavar="DEG",
                    help="stated tolerance of the pin holes' direction, 1 σ per tilt angle "
                         "(default 1°; a --priors file may set each tilt_* itself)")
+    p.add_argument("--marker", type=_marker_offset, metavar="X,Y,Z",
+                   help="the tracked point is a marker this far from the fingertip (mm, in "
+                        "the distal link's frame, GI's; from CAD): it is fitted, and the "
+                        "tip written is it less the offset (default: the parameter file's "
+                        "marker section, else the tip itself is tracked)")
+    p.add_argument("--marker-tolerance", type=positive_float("mm", 50.0), default=0.1,
+                   metavar="MM",
+                   help="how well the marker sits at --marker, 1 σ per coordinate (default "
+                        "0.1 mm); it enters the tip's uncertainty")
     p.add_argument("--length-unit", choices=("mm", "cm", "m", "in"), default="mm",
                    help="unit of the datasets' x, y, z and sigma (default mm)")
     p.add_argument("--angle-unit", choices=("rad", "deg"), default="rad",
@@ -182,6 +191,19 @@ def _refuse_validation_in_training(training: list[str], validation: list[str]) -
                                  "data the fit never saw", source=v, column="--validate")
 
 
+def _marker_offset(text: str) -> Any:
+    import numpy as np
+
+    parts = text.split(",")
+    try:
+        values = [float(v) for v in parts]
+    except ValueError:
+        values = []
+    if len(values) != 3 or not all(math.isfinite(v) for v in values):
+        raise argparse.ArgumentTypeError(f"must be X,Y,Z in mm (got {text})")
+    return np.array(values)
+
+
 def run_calibrate(args: argparse.Namespace) -> int:
     from spfinger.calib.datasets import load_dataset
     from spfinger.calib.export import export_params
@@ -200,6 +222,11 @@ def run_calibrate(args: argparse.Namespace) -> int:
         raise InputError("--from is the parameter file to start from: give it or --params, "
                          "not both", column="--from")
     nominal = params_or_nominal(args.from_cal or args.params)
+    if args.marker is not None:
+        from spfinger.kinematics.sections import Marker
+
+        nominal = nominal.replace(extra={**nominal.extra, "marker": Marker(
+            args.marker, args.marker_tolerance, {"source": "calibrate --marker"}).to_dict()})
     units = {"length_unit": args.length_unit, "angle_unit": args.angle_unit,
              "slider_unit": args.slider_unit}
     _refuse_validation_in_training(args.data, args.validate)

@@ -189,3 +189,31 @@ def test_refit_after_a_rezero_and_compare(tmp_path, capsys):
     assert main(["calibrate", str(sim), "--from", str(cal), "--params", str(cal), "--out",
                  str(tmp_path / "x.json")]) == 1
 
+
+
+def test_calibrate_with_a_marker_writes_the_tip_and_the_marker(tmp_path, capsys):
+    """--marker: the data are a marker's 3 mm from the tip (the truth's marker point);
+    the file written drives the tip (GI less the offset) and keeps the marker section."""
+    from spfinger.kinematics import load_params
+    from spfinger.sim.collect import ideal_3d
+    from spfinger.sim.truth import draw_truth
+
+    truth = draw_truth(seed=11)
+    offset = np.array([0.0, 2.0, 3.0])
+    marked = truth.replace(vectors={**truth.vectors, "GI": truth.vectors["GI"] + offset})
+    M, P, _ = ideal_3d(marked, 60, 2, 0.05)
+    f = tmp_path / "marker.csv"
+    write_dataset(f, "3d", points=P, motors=M)
+    out = tmp_path / "cal.json"
+    assert main(["calibrate", str(f), "--marker", "0,2,3", "--marker-tolerance", "0.05",
+                 "--folds", "0", "--out", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert "the measured point is the marker (+0, +2, +3 mm from the tip" in err
+    cal = load_params(out)
+    assert cal.extra["marker"]["offset_mm"] == [0.0, 2.0, 3.0]
+    assert cal.extra["marker"]["tolerance_mm"] == 0.05
+    # the tip's GI is the truth's tip, not the marker (3.6 mm apart)
+    assert np.linalg.norm(cal.vectors["GI"] - truth.vectors["GI"]) < 1.0
+    with pytest.raises(SystemExit):
+        main(["calibrate", str(f), "--marker", "0,2", "--out", str(out)])
+    assert "--marker: must be X,Y,Z in mm (got 0,2)" in capsys.readouterr().err
