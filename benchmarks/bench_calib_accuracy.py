@@ -372,10 +372,65 @@ def take_rows(seeds: int) -> None:
     print(f"  ({time.perf_counter() - t0:.0f} s)")
 
 
+def marker_rows(seeds: int) -> None:
+    """A marker 3–5 mm off the tip on the distal link (the prism, a mocap marker), its CAD
+    offset stated with a 0.1 mm tolerance and the true marker placed off it by that
+    tolerance: the measured point against the effect-free fit (the tip measured itself),
+    the written fingertip against the true tip, and the reported tip σ (3-D RMS) against
+    the true tip error (RMS over the truths). 60 poses, 0.05 mm noise, no σ column."""
+    from spfinger.kinematics import FingerModel
+    from spfinger.kinematics.sections import Marker
+    from spfinger.sim.collect import ideal_3d
+
+    print(f"\nmarker off the tip: {seeds} hidden truths (seeds 400–{399 + seeds}), offset "
+          "3–5 mm from CAD ± 0.1 mm")
+    point, tip_ok, tip_err, tip_sig, unaware = [], 0, [], [], []
+    t0 = time.perf_counter()
+    for i in range(seeds):
+        rng = np.random.default_rng(400 + i)
+        truth = draw_truth(seed=400 + i)
+        d = rng.normal(size=3)
+        cad = d / np.linalg.norm(d) * rng.uniform(3.0, 5.0)
+        placed = rng.normal(0.0, 0.1, 3)
+        marked = truth.replace(vectors={**truth.vectors,
+                                        "GI": truth.vectors["GI"] + cad + placed})
+        M, P, _ = ideal_3d(marked, 60, 500 + i, 0.05)
+        Mc, Pc, _ = ideal_3d(truth, 60, 500 + i, 0.05)
+        nominal = nominal_params()
+        nominal = nominal.replace(extra={**nominal.extra,
+                                         "marker": Marker(cad, 0.1).to_dict()})
+        res = _fit(Dataset("3d", M, P, None, {}, "marker", {}, ""), nominal)
+        clean = _fit(Dataset("3d", Mc, Pc, None, {}, "clean", {}, ""))
+        blind = _fit(Dataset("3d", M, P, None, {}, "marker", {}, ""))
+        ref = _heldout(clean, truth)
+        point.append(_heldout(res, marked) / ref)
+        Mv, _, Tv = ideal_3d(truth, 300, 2, 0.0)
+        b = res.problem.blocks[0]
+        pred = b.model.predict(FingerModel(res.params).tip_from_motors(Mv), res.fit.z[b.cols])
+        err = float(np.sqrt(np.mean(np.sum((pred - Tv) ** 2, 1))))
+        tip_err.append(err)
+        tip_ok += err <= float(np.linalg.norm(placed)) + 1.5 * ref
+        tip_sig.append(res.summary["marker"]["tip_sigma_median_mm"])
+        bb = blind.problem.blocks[0]
+        bp = bb.model.predict(FingerModel(blind.params).tip_from_motors(Mv),
+                              blind.fit.z[bb.cols])
+        unaware.append(float(np.sqrt(np.mean(np.sum((bp - Tv) ** 2, 1)))))
+    _stats("measured point held-out vs the effect-free fit (1.2×)", point, 0, 1.2)
+    rms_err = float(np.sqrt(np.mean(np.square(tip_err))))
+    rms_sig = float(np.sqrt(np.mean(np.square(tip_sig))))
+    print(f"  {'fingertip within placement + effect-free error':54s} {tip_ok}/{seeds}; tip "
+          f"RMS error {rms_err:.3f} mm over the truths, reported σ {rms_sig:.3f} mm "
+          f"(ratio {rms_sig / rms_err:.2f}; 1.5× either way the target)")
+    print(f"  {'the same data without the marker section':54s} tip error median "
+          f"{statistics.median(unaware):.2f} mm")
+    print(f"  ({time.perf_counter() - t0:.0f} s)")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--cases", default="paper,real,scale,tilt,take",
-                    help="comma-separated: paper, real, scale, tilt, take (default all)")
+    ap.add_argument("--cases", default="paper,real,scale,tilt,take,marker",
+                    help="comma-separated: paper, real, scale, tilt, take, marker (default "
+                         "all)")
     ap.add_argument("--seeds", type=int, default=30, help="hidden truths of --cases real")
     args = ap.parse_args()
     cases = args.cases.split(",")
@@ -389,6 +444,8 @@ def main() -> None:
         tilt_rows(args.seeds)
     if "take" in cases:
         take_rows(min(args.seeds, 10))
+    if "marker" in cases:
+        marker_rows(min(args.seeds, 10))
 
 
 if __name__ == "__main__":
