@@ -45,18 +45,24 @@ def _fmt(x: float) -> str:
 
 def tip_table_from_motors(model: FingerModel, motors: np.ndarray,
                           registration: Registration | None = None,
-                          check_limits: bool = True) -> ResultTable:
+                          check_limits: bool = True,
+                          joint_side: np.ndarray | None = None) -> ResultTable:
     """FK of every row: m1,m2,m3 → x,y,z (mm) and q1..q4, β (rad).
 
     Parameters
     ----------
     model : the finger.
-    motors : (n, 3) rad, mm, mm.
+    motors : (n, 3) rad, mm, mm: the readings (written, and checked against the limits).
     registration : when given, x,y,z in the measurement frame (else the base frame).
     check_limits : readings outside the motor limits fail (True, default) or are computed.
+    joint_side : (n, 3) the joint-side positions the FK is of (the readings with the
+        file's backlash and Hall corrections applied:
+        :func:`spfinger.kinematics.readings.joint_side_from_readings`); default the
+        readings.
     """
     M = np.asarray(motors, dtype=float)
-    ev = model.evaluate(M, on_fail="mask")
+    ev = model.evaluate(M if joint_side is None else np.asarray(joint_side, float),
+                        on_fail="mask")
     tip = ev.tip if registration is None else registration.apply(ev.tip)
     inside = model.within_limits(M)
     errors = []
@@ -72,7 +78,7 @@ def tip_table_from_motors(model: FingerModel, motors: np.ndarray,
 
 def motor_table_from_tips(model: FingerModel, points: np.ndarray,
                           registration: Registration | None = None,
-                          check_limits: bool = True) -> ResultTable:
+                          check_limits: bool = True, approach: str = "none") -> ResultTable:
     """IK of every row: x,y,z (mm) → m1,m2,m3 and q1..q4, β.
 
     Parameters
@@ -80,7 +86,11 @@ def motor_table_from_tips(model: FingerModel, points: np.ndarray,
     model : the finger.
     points : (n, 3) mm, in the base frame, or in the measurement frame of ``registration``.
     check_limits : solutions outside the motor limits fail (True, default) or are kept.
+    approach : "below" / "above": m1..m3 are the readings the encoders show after that
+        approach (the file's backlash and Hall sections applied); "none": joint side.
     """
+    from spfinger.kinematics.readings import readings_from_joint_side
+
     P = np.asarray(points, dtype=float)
     X = P if registration is None else registration.inverse_apply(P)
     Q = model.joints_from_tip(X, on_fail="mask")
@@ -88,6 +98,9 @@ def motor_table_from_tips(model: FingerModel, points: np.ndarray,
     M = np.full((X.shape[0], 3), np.nan)
     if ok.any():
         M[ok] = model.motors_from_joints(Q[ok], on_fail="mask")
+        good = ok & np.all(np.isfinite(M), axis=1)
+        if good.any():
+            M[good] = readings_from_joint_side(model.params, M[good], approach)
     ok_m = np.all(np.isfinite(M), axis=1)
     inside = np.zeros(X.shape[0], dtype=bool)
     inside[ok_m] = model.within_limits(M[ok_m])

@@ -47,6 +47,11 @@ def register(sub: Any) -> None:
                     help="compute rows outside the motor limits too (default: such rows fail)")
     # --check-limits: an earlier opt-in spelling of what is now the default
     fk.add_argument("--check-limits", action="store_true", help=argparse.SUPPRESS)
+    fk.add_argument("--approach", choices=("below", "above", "none"), default=None,
+                    help="how the motors approached each pose, for a file with backlash or "
+                         "hall sections: below / above apply them (the Hall correction, the "
+                         "joint b/2 behind the motor); none takes the readings as they are "
+                         "(default: none, said on stderr when the file has such sections)")
     fk.set_defaults(func=run_fk)
 
     ik = sub.add_parser("ik", help="inverse kinematics of fingertip points in a CSV",
@@ -63,6 +68,10 @@ def register(sub: Any) -> None:
                          "parameter file's registration (measurement frame)")
     ik.add_argument("--no-limits", action="store_true",
                     help="accept solutions outside the motor limits (default: such rows fail)")
+    ik.add_argument("--approach", choices=("below", "above", "none"), default=None,
+                    help="for a file with backlash or hall sections: the readings the "
+                         "encoders will show after approaching from below / above (none: "
+                         "the joint-side positions; default none, said on stderr)")
     ik.set_defaults(func=run_ik)
 
 
@@ -119,14 +128,31 @@ def run_fk(args: argparse.Namespace) -> int:
     import numpy as np
 
     from spfinger.kinematics.fileio import read_table
+    from spfinger.kinematics.readings import joint_side_from_readings
     from spfinger.tables import tip_table_from_motors
 
     model, reg = _model_and_frame(args)
     cols = read_table(args.motors, ("m1", "m2", "m3"))
     M = np.column_stack([cols["m1"], cols["m2"], cols["m3"]])
-    table = tip_table_from_motors(model, M, reg, check_limits=not args.no_limits)
+    approach = _approach(model.params, args.approach, "readings taken as the joint side")
+    joint = joint_side_from_readings(model.params, M, approach)
+    table = tip_table_from_motors(model, M, reg, check_limits=not args.no_limits,
+                                  joint_side=joint)
     table.write(args.out)
     return _summary(args.out, M.shape[0], table.failed)
+
+
+def _approach(params: Any, given: str | None, what: str) -> str:
+    """The approach to apply; a file with backlash or Hall sections and none given gets
+    a note on stderr (the numbers would otherwise silently ignore them)."""
+    from spfinger.kinematics.readings import reading_sections
+
+    found = reading_sections(params)
+    if given is None and found:
+        print(f"spfinger: note: the file's {' and '.join(found)} "
+              f"{'sections are' if len(found) > 1 else 'section is'} not applied ({what}); "
+              "--approach below|above applies them", file=sys.stderr)
+    return given or "none"
 
 
 def run_ik(args: argparse.Namespace) -> int:
@@ -138,7 +164,9 @@ def run_ik(args: argparse.Namespace) -> int:
     model, reg = _model_and_frame(args)
     cols = read_table(args.points, ("x", "y", "z"))
     P = np.column_stack([cols["x"], cols["y"], cols["z"]])
-    table = motor_table_from_tips(model, P, reg, check_limits=not args.no_limits)
+    approach = _approach(model.params, args.approach, "motors given joint side")
+    table = motor_table_from_tips(model, P, reg, check_limits=not args.no_limits,
+                                  approach=approach)
     table.write(args.out)
     return _summary(args.out, P.shape[0], table.failed)
 

@@ -105,3 +105,46 @@ def test_help_lists_commands(capsys):
     out = capsys.readouterr().out
     for cmd in ("params", "fk", "ik"):
         assert cmd in out
+
+
+def test_fk_and_ik_apply_backlash_and_hall_with_the_approach(tmp_path, capsys):
+    """A calibrated file's backlash and Hall sections: without --approach fk says it does
+    not apply them; with it the tip is the FK of the joint side (m1 less its Hall error,
+    each motor b/2 behind), and ik --approach gives back the readings."""
+    from spfinger.kinematics import save_params
+    from spfinger.kinematics.readings import hall_error
+
+    b = np.array([0.01, 0.04, 0.03])
+    period, coef = 0.2, np.array([0.003, -0.002])
+    p = nominal_params()
+    p = p.replace(extra={**p.extra,
+                         "backlash": {"values": b.tolist(), "units": ["rad", "mm", "mm"]},
+                         "hall": {"axis": "m1", "period": period, "sin": coef[0],
+                                  "cos": coef[1], "units": "rad"}})
+    pfile = tmp_path / "cal.json"
+    save_params(p, pfile)
+    M = np.array([[0.1, -9.0, -6.0], [-0.2, -3.0, -1.0]])
+    src = tmp_path / "m.csv"
+    src.write_text("m1,m2,m3\n" + "\n".join(",".join(map(str, r)) for r in M) + "\n")
+    out = tmp_path / "fk.csv"
+    assert main(["fk", "--params", str(pfile), "--motors", str(src), "--out", str(out)]) == 0
+    assert "note: the file's backlash and hall sections are not applied" in \
+        capsys.readouterr().err
+    plain = np.array([[float(r[c]) for c in "xyz"] for r in _rows(out)])
+    assert main(["fk", "--params", str(pfile), "--motors", str(src), "--out", str(out),
+                 "--approach", "below"]) == 0
+    assert "note:" not in capsys.readouterr().err
+    rows = _rows(out)
+    X = np.array([[float(r[c]) for c in "xyz"] for r in rows])
+    joint = M - 0.5 * b
+    joint[:, 0] = M[:, 0] - hall_error(M[:, 0], period, coef) - 0.5 * b[0]
+    np.testing.assert_allclose(X, FingerModel(p).tip_from_motors(joint), atol=1e-12)
+    assert np.max(np.linalg.norm(X - plain, axis=1)) > 0.02          # it matters
+    assert [float(rows[0][c]) for c in ("m1", "m2", "m3")] == M[0].tolist()   # as read
+    pts = tmp_path / "x.csv"
+    pts.write_text("x,y,z\n" + "\n".join(",".join(repr(float(v)) for v in r) for r in X) + "\n")
+    out2 = tmp_path / "ik.csv"
+    assert main(["ik", "--params", str(pfile), "--points", str(pts), "--out", str(out2),
+                 "--approach", "below"]) == 0
+    M2 = np.array([[float(r[c]) for c in ("m1", "m2", "m3")] for r in _rows(out2)])
+    np.testing.assert_allclose(M2, M, atol=1e-7)
