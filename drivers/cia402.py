@@ -205,9 +205,9 @@ class MC3001:
     # -- configuration ---------------------------------------------------------------------
     def configure_pdos(self) -> None:
         """Write the PDO layout of :mod:`spfinger.drivers.od` by SDO (each map disabled while
-        it is rewritten, then enabled): RPDO1-3 event-driven, TPDO2 on every SYNC; TPDO1 and
-        TPDO3 (statusword, velocity) are switched off, so the bus carries only the frames
-        the cycle budgets for."""
+        it is rewritten, then enabled): RPDO1-3 event-driven, TPDO2 on every SYNC; TPDO1,
+        TPDO3 (statusword, velocity) and the drive's PDO4 (torque) are switched off, so the
+        bus carries only the frames the cycle budgets for."""
         for comm, mapping, table, ttype in ((OD.RPDO_COMM, OD.RPDO_MAP, RPDOS, 255),
                                             (OD.TPDO_COMM, OD.TPDO_MAP, TPDOS, 1)):
             for n, (cob, entries) in table.items():
@@ -221,6 +221,15 @@ class MC3001:
                 self.sdo_write(mapping + n - 1, 0, len(entries))
                 self.sdo_write(comm + n - 1, 2, ttype)
                 self.sdo_write(comm + n - 1, 1, cid)
+            # the drive's other PDOs (the MC 3001's PDO4, for cyclic torque) off: their
+            # frames are not in the cycle's budget, and an RPDO nobody sends is harmless
+            # only while invalid
+            od = self.node.object_dictionary
+            for n in range(max(table) + 1, 5):
+                if comm + n - 1 in od:
+                    cob = self.sdo_read(comm + n - 1, 1)
+                    if not cob & 0x80000000:
+                        self.sdo_write(comm + n - 1, 1, cob | 0x80000000)
 
     def set_factor_group(self) -> dict[int, tuple[int, int]]:
         """Write the factor group (0x608F, 0x6091, 0x6092) that makes the drive's position

@@ -89,6 +89,7 @@ class ABORT:
     VALUE_HIGH = 0x06090031
     VALUE_LOW = 0x06090032
     DEVICE_STATE = 0x08000022
+    NOT_STORED = 0x08000020
 
 
 #: what each abort code means, for error messages
@@ -105,6 +106,8 @@ ABORT_TEXT = {
     ABORT.VALUE_HIGH: "value of parameter written too high",
     ABORT.VALUE_LOW: "value of parameter written too low",
     ABORT.DEVICE_STATE: "not allowed in the present device state",
+    ABORT.NOT_STORED: "data cannot be transferred or stored (a store/restore needs its "
+                      "signature)",
 }
 
 MODES = {"profile_position": 1, "profile_velocity": 3, "homing": 6,

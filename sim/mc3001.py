@@ -12,7 +12,7 @@ SDO is here:
   (0x1017, canopen's ``NmtSlave``) and consumer (0x1016), node guarding (0x100C/0x100D,
   RTR answered with the toggle bit), and a SYNC watch (0x1006: no SYNC for
   :data:`SYNC_WATCH_PERIODS` communication cycle periods, and at least 0.1 s).
-- PDOs from 0x1400-0x1A02: COB-IDs, transmission types and mappings honoured; invalid
+- PDOs from 0x1400-0x1A03: COB-IDs, transmission types and mappings honoured; invalid
   changes refused with the CiA 301 abort codes (COB-ID change while valid, mapping while
   valid or sub-index 0 not zero, object not mappable, more than 64 bits, reserved
   transmission types); synchronous TPDOs every n-th SYNC, acyclic (0) on change at SYNC,
@@ -54,7 +54,12 @@ from spfinger.sim.drive import AxisDrive
 __all__ = ["SYNC_WATCH_PERIODS", "Faults", "SimulatedMC3001"]
 
 _PRE, _OPERATIONAL, _STOPPED = 127, 5, 4
+#: the modes the simulation runs (the EDS's 0x6502 lists cyclic torque too, which the
+#: MC 3001 has and the simulation, without a torque model, refuses)
 _SUPPORTED_MODES = {1, 3, 6, 8, 9}
+_PDO_NUMBERS = (1, 2, 3, 4)
+_STORE, _RESTORE = 0x1010, 0x1011
+_SAVE, _LOAD = 0x65766173, 0x64616F6C      # "save", "load" (CiA 301 signatures)
 _FACTOR_GROUP = (OD.ENCODER_RESOLUTION, OD.GEAR_RATIO, OD.FEED_CONSTANT)
 _HOMING_METHODS = {35, 37, -1, -2}
 #: 0x605A: 1/5 brake on the profile deceleration 0x6084, 2/6 on the quick-stop
@@ -335,6 +340,15 @@ class SimulatedMC3001:
         if index == OD.ERROR_HISTORY:
             return len(self._history) if subindex == 0 else (
                 self._history[subindex - 1] if subindex <= len(self._history) else 0)
+        # what an RPDO wrote reads back by SDO too (the mapped objects live here)
+        if index == OD.TARGET_VELOCITY:
+            return self.target_velocity
+        if index == OD.TARGET_POSITION:
+            return self.target_position
+        if index == OD.CONTROLWORD:
+            return self.controlword
+        if index in (_STORE, _RESTORE) and subindex >= 1:
+            return 1                      # CiA 301: saves / restores on command
         return None
 
     def _check_subindex(self, index: int, subindex: int) -> None:
@@ -342,8 +356,11 @@ class SimulatedMC3001:
         from canopen.objectdictionary import ODArray
 
         obj = self.od.get(index)
-        # canopen makes up any sub-index of an array from its first; a device has only its own
+        # canopen makes up any sub-index of an array from its first, and answers a VAR's
+        # sub-index 1 with the VAR; a device has only its own
         if isinstance(obj, ODArray) and subindex not in obj.subindices:
+            raise SdoAbortedError(ABORT.NO_SUBINDEX)
+        if obj is not None and subindex and not hasattr(obj, "subindices"):
             raise SdoAbortedError(ABORT.NO_SUBINDEX)
 
     # -- SDO writes ------------------------------------------------------------------------
@@ -374,6 +391,9 @@ class SimulatedMC3001:
                 raise SdoAbortedError(ABORT.VALUE_RANGE)
             elif index == OD.QUICK_STOP_OPTION and value not in _QUICK_STOP_OPTIONS:
                 raise SdoAbortedError(ABORT.VALUE_RANGE)
+            elif index in (_STORE, _RESTORE) and subindex >= 1 and value != (
+                    _SAVE if index == _STORE else _LOAD):
+                raise SdoAbortedError(ABORT.NOT_STORED)   # not the signature (CiA 301)
             elif index == OD.CONSUMER_HEARTBEAT and subindex == 1:
                 self._watch(value >> 16 & 0x7F, (value & 0xFFFF) / 1000.0)
             elif self._write_process_value(index, value):
@@ -474,8 +494,10 @@ class SimulatedMC3001:
         for pdo in self._rpdos.values():
             if pdo.handler is not None:
                 self.network.unsubscribe(pdo.cob, pdo.handler)
-        self._rpdos = {n: self._pdo(0x1400, n) for n in (1, 2, 3)}
-        self._tpdos = {n: self._pdo(0x1800, n) for n in (1, 2, 3)}
+        self._rpdos = {n: self._pdo(0x1400, n) for n in _PDO_NUMBERS
+                       if 0x1400 + n - 1 in self.od}
+        self._tpdos = {n: self._pdo(0x1800, n) for n in _PDO_NUMBERS
+                       if 0x1800 + n - 1 in self.od}
         for pdo in self._rpdos.values():
             if pdo.valid:
                 pdo.handler = self._rpdo_handler(pdo)

@@ -109,7 +109,7 @@ def test_boots_like_a_device_and_nmt_states_gate_pdo_and_sdo(rig):
     with pytest.raises(canopen.SdoCommunicationError):
         node.sdo.upload(0x1000, 0)
     node.nmt.state = "PRE-OPERATIONAL"
-    assert node.sdo[0x1000].raw == 0x00020192        # answers SDO again
+    assert node.sdo[0x1000].raw == 0x00420192        # answers SDO again
 
 
 def test_resets_restore_defaults_and_boot_again(rig):
@@ -133,7 +133,7 @@ def test_resets_restore_defaults_and_boot_again(rig):
 def test_mandatory_objects_identity_and_access_rights(rig):
     node = rig.node(3)
     od = canopen.import_od(rig.eds, 3)
-    assert node.sdo[0x1000].raw == 0x00020192                  # CiA 402 servo drive
+    assert node.sdo[0x1000].raw == 0x00420192                  # CiA 402 servo drive
     assert node.sdo[0x1001].raw == 0
     assert node.sdo[0x1018][1].raw == od[0x1018][1].default   # vendor
     assert node.sdo[0x1018][2].raw == od[0x1018][2].default   # product
@@ -151,6 +151,50 @@ def test_mandatory_objects_identity_and_access_rights(rig):
     assert abort_code(lambda: node.sdo.download(0x6060, 0, struct.pack("<b", 10))) \
         == 0x06090030                                                       # no torque mode
     assert abort_code(lambda: node.sdo.download(0x6040, 0, b"\x06")) == 0x06070010
+
+
+# objects whose value is the drive's state, not a setting: read live, not as the EDS's default
+_LIVE = {0x1001, 0x1003, 0x603F, 0x6041, 0x6061, 0x6064, 0x606C, 0x6077, 0x2320, 0x1010,
+         0x1011, 0x6040}
+
+
+def test_an_upstream_client_reads_every_eds_default_from_the_booted_drive(rig):
+    """Every object the shipped EDS states a value for reads back by SDO from the booted
+    simulated drive as stated, through canopen's own RemoteNode: device type, the four
+    PDOs' communication and mapping, the error mask, the factor group, the limits."""
+    node = rig.node(2)
+    od = canopen.import_od(rig.eds, 2)
+    checked, wrong = 0, []
+    for index in od:
+        obj = od[index]
+        if index in _LIVE:
+            continue
+        subs = [obj[k] for k in obj.subindices] if hasattr(obj, "subindices") else [obj]
+        for var in subs:
+            if var.default is None or not var.readable:
+                continue
+            sub = var.subindex if hasattr(obj, "subindices") else 0
+            got = var.decode_raw(node.sdo.upload(index, sub))
+            checked += 1
+            if got != var.default:
+                wrong.append((hex(index), sub, got, var.default))
+    assert not wrong, wrong
+    assert checked > 100
+    assert node.sdo[0x1000].raw == 0x00420192 and node.sdo[0x6502].raw & 0x200     # CST
+    assert node.sdo[0x1A03][2].raw == 0x60770010 and node.sdo[0x1603][2].raw == 0x60710010
+    assert node.sdo[0x2321][1].raw == 0xFFFF
+    # a VAR has no sub-index 1; a store needs its signature
+    assert abort_code(lambda: node.sdo.upload(0x6041, 1)) == 0x06090011
+    assert abort_code(lambda: node.sdo.download(0x1010, 1, struct.pack("<I", 1))) \
+        == 0x08000020
+    node.sdo[0x1010][1].raw = 0x65766173                                   # "save"
+
+
+def test_an_rpdo_written_target_reads_back_by_sdo(rig):
+    node = _enable_moving(rig, 2)
+    frame = struct.pack("<Hib", 0x0F, 12_345, 9)                 # RPDO3: cw, 0x60FF, mode
+    rig.master.send_message(0x402, frame)
+    wait_for(lambda: node.sdo[0x60FF].raw == 12_345, what="0x60FF from the RPDO")
 
 
 # -- PDO mapping, transmission types, COB-IDs ----------------------------------------------
