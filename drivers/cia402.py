@@ -41,8 +41,8 @@ __all__ = ["MC3001"]
 #: tried again: a lost request or answer costs one timeout and a pause, not the run
 SDO_RETRIES = (0.01, 0.01, 0.01)
 _NMT_NAMES = {0x04: "stopped", 0x7F: "pre-operational"}
-# RPDO2 and RPDO3: controlword + target position or target velocity + mode
-_CW_VALUE_MODE = struct.Struct("<Hib")
+# RPDO2 and RPDO3: target position or target velocity + mode (no controlword: od.RPDOS)
+_VALUE_MODE = struct.Struct("<ib")
 _CSP, _CSV = MODES["cyclic_position"], MODES["cyclic_velocity"]
 # TPDO3: statusword + position actual value
 _SW_AND_POSITION = struct.Struct("<Hi")
@@ -349,14 +349,12 @@ class MC3001:
 
     # -- cyclic ----------------------------------------------------------------------------
     def send_position(self, counts: int) -> None:
-        """A cyclic position target (RPDO2, which sets the mode too)."""
-        self.network.send_message(self._position_cob, _CW_VALUE_MODE.pack(
-            CW.ENABLE_OPERATION, counts, _CSP))
+        """A cyclic position target (RPDO2, which sets the mode too, never the state)."""
+        self.network.send_message(self._position_cob, _VALUE_MODE.pack(counts, _CSP))
 
     def send_velocity(self, counts_per_s: int) -> None:
-        """A cyclic velocity target (RPDO3, which sets the mode too)."""
-        self.network.send_message(self._velocity_cob, _CW_VALUE_MODE.pack(
-            CW.ENABLE_OPERATION, counts_per_s, _CSV))
+        """A cyclic velocity target (RPDO3, which sets the mode too, never the state)."""
+        self.network.send_message(self._velocity_cob, _VALUE_MODE.pack(counts_per_s, _CSV))
 
     def send_quick_stop(self) -> None:
         """Quick stop by RPDO1 (no SDO round trip: this is the emergency path)."""

@@ -129,7 +129,7 @@ class DriveConfig:
     eds: str | None = None
     expect: dict[str, int] = field(default_factory=dict)
     #: 0x605A for every drive (:data:`QUICK_STOP_OPTIONS`): 2 brakes on 0x6085 and ends
-    #: "switch on disabled", from where no routine controlword can move the motor
+    #: "switch on disabled" (5/6 hold "quick stop active")
     quick_stop_option: int = 2
     #: the adapter (python-can's interface, channel, further bus arguments); None: the
     #: command line's, else the in-process simulated drives

@@ -15,8 +15,8 @@ Safety, whatever the caller asks:
   × its loop's lag, ``lag_s``) included — a position target's motion is cut the same way;
   the drives' own software limits (0x607D) are set too;
 - the drives brake by their own settings, written and read back at start: the quick-stop
-  option 0x605A (default 2: brake, then "switch on disabled", from where no routine
-  controlword moves a motor), the quick-stop deceleration 0x6085 and the profile limits
+  option 0x605A (default 2: brake, then "switch on disabled"), the quick-stop
+  deceleration 0x6085 and the profile limits
   0x6081/0x6083/0x6084 (:class:`spfinger.drivers.config.Stopping`);
 - watchdog: a drive that misses ``watchdog_cycles`` TPDOs in a row (8 by default: 80 ms at
   10 ms), paced a drive silent for ``silent_periods`` (3) while the others answer (no TPDO,
@@ -25,9 +25,10 @@ Safety, whatever the caller asks:
   last :data:`LOSS_WINDOW` SYNCs lost, an EMCY, or a drive leaving "operation
   enabled" quick-stops all three drives and raises; a reading that jumps further than the
   drive could have moved is refused like a lost one;
-- after a gap in a paced loop (a stalled host) the drives' states are looked at before
-  any command goes out: a drive that stopped itself meanwhile is never resumed by the
-  routine "enable operation" (CiA 402 transition 16 with 0x605A = 5..8);
+- no cyclic frame carries a controlword (RPDO2/3: target and mode), so a drive that
+  stopped itself (its heartbeat or SYNC watch, while this host was frozen) is never
+  resumed by a cycle (CiA 402 transition 16 with 0x605A = 5..8); after a gap in a paced
+  loop the drives' states are looked at before any target goes out;
 - ``with CANFinger(...)``: any exception or Ctrl-C inside the block stops the motors;
 - when the host dies (SIGKILL, a crash, a pulled cable) the drives stop on their own: the
   finger produces a heartbeat (node ``host_id``) every ``heartbeat_s`` and arms each drive
@@ -411,9 +412,8 @@ class CANFinger:
         reading, never a wait beyond it."""
         t_start = self._pace() if self.realtime else time.perf_counter()
         # after a gap in the loop (the host stalled, a caller paused) the drives may have
-        # stopped themselves (their heartbeat or SYNC watch); the routine controlword
-        # "enable operation" could then resume one (CiA 402 transition 16 from "quick stop
-        # active" with 0x605A = 5..8): look at their states first, command next cycle
+        # stopped themselves (their heartbeat or SYNC watch): look at their states first
+        # (the run ends there), send targets from the next cycle
         look_first = (self.realtime and bool(self.cycle_times)
                       and t_start - self.cycle_times[-1] > 2.0 * self._period)
         if self._pending is not None and not look_first:
@@ -482,7 +482,8 @@ class CANFinger:
     def _take_readings(self, t_sent: float, until: float) -> None:
         """Each drive's answer to the SYNC sent at ``t_sent``, waited for until ``until``
         at most; the events that stop a run (EMCY, a restart, a silent drive, a drive out
-        of "operation enabled", too many lost readings) raise."""
+        of "operation enabled", too many lost readings, this host stalled past the drives'
+        heartbeat watch) raise."""
         # a reading that arrived after this SYNC went out answers it (age 0); one that came
         # after the last cycle's window closed but before this SYNC answers the last SYNC
         # (a late frame): used, one period old, as the freshest there is
@@ -497,6 +498,14 @@ class CANFinger:
                 d.await_reading(seen, t_sent, until)
                 count, arrival, counts, stamp, sw = d.last_tpdo
                 fresh = count > seen and arrival >= t_sent
+            late = time.perf_counter() - until
+            if self.realtime and late > self.heartbeat_timeout_s:
+                # this process did not run for longer than the drives wait for its
+                # heartbeat (frozen, swapped out, a debugger): they stopped on their own
+                raise DriveTimeoutError(
+                    f"this host stalled for {late:.2f} s inside a cycle (longer than the "
+                    f"drives' heartbeat watch, {self.heartbeat_timeout_s:g} s): motors "
+                    "stopped, and the drives stopped themselves (run the command again)")
             age = 0 if fresh else 1
             new = count > seen
             if new and not fresh:

@@ -169,11 +169,14 @@ def state_of(statusword: int) -> str:
 
 
 #: PDO number → (COB-ID base, mapped objects as (index, subindex, bits)).
-#: RPDO2 and RPDO3 carry the mode (0x6060) with the target: switching between cyclic
-#: position and velocity needs no SDO in the middle of a run
+#: RPDO2 and RPDO3 carry the target and the mode (0x6060), no controlword: switching between
+#: cyclic position and velocity needs no SDO in the middle of a run, and no cyclic frame
+#: can change a drive's state (a routine "enable operation" would resume a drive that
+#: stopped itself, CiA 402 transition 16, whatever a frozen host had not yet seen). The
+#: controlword goes by RPDO1 (the quick stop) and by SDO (enabling, explicitly).
 RPDOS = {1: (0x200, [(OD.CONTROLWORD, 0, 16)]),
-         2: (0x300, [(OD.CONTROLWORD, 0, 16), (OD.TARGET_POSITION, 0, 32), (OD.MODES, 0, 8)]),
-         3: (0x400, [(OD.CONTROLWORD, 0, 16), (OD.TARGET_VELOCITY, 0, 32), (OD.MODES, 0, 8)])}
+         2: (0x300, [(OD.TARGET_POSITION, 0, 32), (OD.MODES, 0, 8)]),
+         3: (0x400, [(OD.TARGET_VELOCITY, 0, 32), (OD.MODES, 0, 8)])}
 TPDOS = {1: (0x180, [(OD.STATUSWORD, 0, 16)]),
          2: (0x280, [(OD.STATUSWORD, 0, 16), (OD.POSITION_ACTUAL, 0, 32)]),
          3: (0x380, [(OD.STATUSWORD, 0, 16), (OD.VELOCITY_ACTUAL, 0, 32)])}
@@ -235,7 +238,7 @@ class BusBudget:
 
     bitrate: int
     drives: int = 3
-    rpdo_bytes: int = 7
+    rpdo_bytes: int = 5
     tpdo_bytes: int = 6
     max_load: float = 0.70
     heartbeats: bool = True

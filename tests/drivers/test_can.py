@@ -198,10 +198,10 @@ def test_sdo_abort_is_a_clear_error(rig):
 
 def test_bus_budget():
     b = BusBudget(1_000_000)
-    # 7-byte RPDOs, 6-byte TPDOs, 1-byte heartbeats, worst-case stuffing
-    assert b.cycle_bits == 55 + 3 * (125 + 115 + 65)
-    assert b.cycle_seconds() == pytest.approx(0.97e-3)
-    assert BusBudget(1_000_000, heartbeats=False).cycle_bits == 55 + 3 * (125 + 115)
+    # 5-byte RPDOs (target + mode), 6-byte TPDOs, 1-byte heartbeats, worst-case stuffing
+    assert b.cycle_bits == 55 + 3 * (105 + 115 + 65)
+    assert b.cycle_seconds() == pytest.approx(0.91e-3)
+    assert BusBudget(1_000_000, heartbeats=False).cycle_bits == 55 + 3 * (105 + 115)
     assert BusBudget(250_000).cycle_seconds() == pytest.approx(4 * b.cycle_seconds())
     assert b.check(b.min_period() * 1.0001) <= 0.70
     with pytest.raises(ValueError, match="shortest allowed period"):

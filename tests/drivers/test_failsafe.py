@@ -49,7 +49,7 @@ def test_sigkill_of_the_controller_stops_every_drive(tmp_path, multicast):
             assert time.monotonic() < deadline and controller.poll() is None, \
                 "the controller never got the finger moving"
             if msg is not None and 0x401 <= msg.arbitration_id <= 0x403 and \
-                    struct.unpack_from("<i", msg.data, 2)[0] != 0:
+                    struct.unpack_from("<i", msg.data, 0)[0] != 0:
                 moving += 1
         time.sleep(0.5)                               # well inside the path
         t_kill = time.monotonic()

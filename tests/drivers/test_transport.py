@@ -112,7 +112,7 @@ def test_after_sigstop_no_drive_moves_again_until_recovery(tmp_path, multicast):
             assert time.monotonic() < deadline and controller.poll() is None, \
                 "the controller never got the finger moving"
             if msg is not None and 0x401 <= msg.arbitration_id <= 0x403 and \
-                    struct.unpack_from("<i", msg.data, 2)[0] != 0:
+                    struct.unpack_from("<i", msg.data, 0)[0] != 0:
                 moving += 1
         controller.send_signal(signal.SIGSTOP)
         time.sleep(1.0)
