@@ -12,7 +12,8 @@ stands still, read by a third process on the drives' side from the drives' own v
 
 Then, optionally, the false-stop rate: clean runs with busy processes beside them.
 
-Run: ``python benchmarks/bench_can_faults.py [--repeats 3] [--load-runs 10 --busy 2]``.
+Run: ``python benchmarks/bench_can_faults.py [--repeats 3] [--no-transport] [--load-runs 10
+--busy 2]``.
 """
 
 from __future__ import annotations
@@ -81,96 +82,86 @@ def run_case(k: int, bridge_args: list[str], drives_yaml: str | None = None
         return f"stopped: {line}", None
 
 
-class _Watch:
-    """On the drives' side: the first SYNC's time, then each drive's velocity actual by
-    SDO until told to stop; ``standstill(t0)``: when every drive last moved after t0."""
+class _FirstSync:
+    """On the drives' side: when the first SYNC passed (wall clock), read from the bus
+    without a word on it (no SDO: the controller's own transfers would cross ours)."""
 
     def __init__(self, side: tuple[str, int]) -> None:
         import can
-        import canopen
-
-        from spfinger.drivers.od import object_dictionary
 
         self.bus = can.Bus(interface="udp_multicast", channel=side[0], port=side[1])
-        self.net = canopen.Network(self.bus)
-        self.net.NOTIFIER_CYCLE = 0.05
-        self.first_sync: float | None = None
-        self.net.subscribe(0x80, self._sync)
-        self.net.connect()
-        self.nodes = {}
-        for nid in (1, 2, 3):
-            node = canopen.RemoteNode(nid, object_dictionary(nid))
-            self.net.add_node(node)
-            node.sdo.RESPONSE_TIMEOUT = 0.05
-            self.nodes[nid] = node
-        self.samples: list[tuple[float, int, int]] = []
+        self.t: float | None = None
         self.stop = threading.Event()
-        self.thread = threading.Thread(target=self._poll, daemon=True)
+        self.thread = threading.Thread(target=self._listen, daemon=True)
+        self.thread.start()
 
-    def _sync(self, *_: object) -> None:
-        if self.first_sync is None:
-            self.first_sync = time.monotonic()
-
-    def _poll(self) -> None:
-        import canopen
-
-        while not self.stop.is_set():
-            for nid, node in self.nodes.items():
-                try:
-                    v = node.sdo[0x606C].raw
-                except (canopen.SdoCommunicationError, canopen.SdoAbortedError):
-                    continue
-                self.samples.append((time.monotonic(), nid, int(v)))
-            time.sleep(0.002)
-
-    def standstill(self, t0: float) -> dict[int, float]:
-        """Per drive: the time after ``t0`` of its last nonzero velocity sample (0: it
-        stood still from t0 on)."""
-        out = {}
-        for nid in self.nodes:
-            moving = [t for t, n, v in self.samples if n == nid and t >= t0 and v != 0]
-            out[nid] = (max(moving) - t0) if moving else 0.0
-        return out
+    def _listen(self) -> None:
+        while not self.stop.is_set() and self.t is None:
+            msg = self.bus.recv(0.05)
+            if msg is not None and msg.arbitration_id == 0x80:
+                self.t = time.time()
 
     def close(self) -> None:
         self.stop.set()
         self.thread.join(2.0)
-        self.net.disconnect()
+        self.bus.shutdown()
+
+
+def _moved_on(world_file: Path, t0: float) -> list[float]:
+    """Per motor: how long after ``t0`` (wall clock) it settled where it stopped, from the
+    drives' own world file (the true joint-side positions every physics step)."""
+    from spfinger.sim.lab import read_world
+
+    w = read_world(world_file)
+    keep = w.t >= t0 - 0.05
+    t, m = w.t[keep], w.motors[keep]
+    # settled: within the simulated joint play's noise (redrawn every step, σ 0.35 mrad,
+    # 4 µm) of where it ends, 1.5 mrad / 15 µm
+    out = []
+    for j, eps in enumerate((1.5e-3, 0.015, 0.015)):
+        final = float(np.median(m[t >= t[-1] - 0.1, j]))
+        away = np.flatnonzero(np.abs(m[:, j] - final) > eps)
+        out.append(max(0.0, float(t[away[-1]] - t0)) if away.size else 0.0)
+    return out
 
 
 def stop_case(k: int, kind: str) -> str:
-    """A pulled cable to node 2 (the bridge cuts it ``CUT_AFTER_S`` after the first SYNC)
-    or an NMT reset of node 2 sent by a third node at that time: the outcome and how long
-    each drive moved on."""
+    """Node 2's cable pulled (``sim-drives --unplug``: it sends and hears nothing from
+    ``CUT_AFTER_S`` after the first SYNC, and stops by its own heartbeat watch) or an NMT
+    reset of node 2 sent by a third node at that time: the outcome and how long each motor
+    moved on, from the drives' own positions."""
     host, drives = _sides(k)
-    bridge_args = ["--cut", f"2@{CUT_AFTER_S}"] if kind == "cut" else []
-    with tempfile.TemporaryDirectory() as tmp, BridgedDrives(host, drives, bridge_args) as lab:
-        watch = _Watch(drives)
-        watch.thread.start()
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "spfinger.cli", "run-path", "--path", "square", "--trials",
-             "1", "--backend", "can", *lab.host_args, "--out", f"{tmp}/run", "--no-plots"],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        try:
-            while watch.first_sync is None and proc.poll() is None:
-                time.sleep(0.01)
-            t0 = (watch.first_sync or time.monotonic()) + CUT_AFTER_S
-            time.sleep(max(0.0, t0 - time.monotonic()))
-            if kind == "reset":
-                import can
+    with tempfile.TemporaryDirectory() as tmp:
+        world = Path(tmp) / "world.csv"
+        sim = ["--world", str(world)] + (["--unplug", f"2@{CUT_AFTER_S}"]
+                                         if kind == "cut" else [])
+        with BridgedDrives(host, drives, [], sim) as lab:
+            first = _FirstSync(drives)
+            proc = subprocess.Popen(
+                [sys.executable, "-m", "spfinger.cli", "run-path", "--path", "square",
+                 "--trials", "1", "--backend", "can", *lab.host_args, "--out", f"{tmp}/run",
+                 "--no-plots"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            try:
+                while first.t is None and proc.poll() is None:
+                    time.sleep(0.01)
+                t0 = (first.t or time.time()) + CUT_AFTER_S
+                time.sleep(max(0.0, t0 - time.time()))
+                if kind == "reset":
+                    import can
 
-                watch.bus.send(can.Message(arbitration_id=0, data=[0x81, 2],
-                                           is_extended_id=False))
-            _, err = proc.communicate(timeout=120)
-            time.sleep(0.3)
-        finally:
-            if proc.poll() is None:
-                proc.kill()
-            watch.close()
+                    t0 = time.time()
+                    first.bus.send(can.Message(arbitration_id=0, data=[0x81, 2],
+                                               is_extended_id=False))
+                _, err = proc.communicate(timeout=120)
+                time.sleep(0.5)
+            finally:
+                if proc.poll() is None:
+                    proc.kill()
+                first.close()
+        moved = _moved_on(world, t0)
     line = err.strip().splitlines()[-1].removeprefix("spfinger run-path: error: ")
-    moved = watch.standstill(t0)
-    return (f"{line[:70]}… | moved on after the fault: "
-            + ", ".join(f"node {n} {1e3 * t:.0f} ms" for n, t in moved.items()))
+    return (f"{line[:90]}… | each motor moved on after the fault: "
+            + ", ".join(f"m{j + 1} {1e3 * t:.0f} ms" for j, t in enumerate(moved)))
 
 
 def main() -> None:
@@ -179,16 +170,24 @@ def main() -> None:
     ap.add_argument("--load-runs", type=int, default=0,
                     help="clean runs with --busy busy processes beside them (false stops)")
     ap.add_argument("--busy", type=int, default=2)
+    ap.add_argument("--drives", metavar="DRIVES.yaml",
+                    help="drive configuration of every run (e.g. silent_periods: 10, the "
+                         "simulated lab's; default the shipped defaults)")
+    ap.add_argument("--no-transport", action="store_true",
+                    help="skip the loss/latency table (the stop cases and --load-runs only)")
     args = ap.parse_args()
     print(describe("start"))
+    if args.drives:
+        print(f"drive configuration: {args.drives}: " + " ".join(
+            Path(args.drives).read_text().split()))
     k = 0
     clean = None
     print(f"\n{'case':<48} {'outcome':<12} {'tracking max':>13} {'× clean':>8}")
-    for name, bridge_args in CASES:
+    for name, bridge_args in [] if args.no_transport else CASES:
         outcomes, errs = [], []
         for _ in range(args.repeats if "30 %" not in name else 1):
             k += 1
-            outcome, err = run_case(k, bridge_args)
+            outcome, err = run_case(k, bridge_args, args.drives)
             outcomes.append(outcome)
             if err is not None:
                 errs.append(err)

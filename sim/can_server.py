@@ -24,10 +24,12 @@ def serve(bus: Any, truth: Any, *, node_ids: tuple[int, int, int] = (1, 2, 3),
           period: float = 0.01, ideal: bool = False, clock: str = "wall",
           stop: threading.Event, seconds: float = 600.0,
           on_ready: Callable[[], None] | None = None, world: str | None = None,
-          truth_spec: str | None = None) -> int:
+          truth_spec: str | None = None, unplug: tuple[int, float] | None = None) -> int:
     """Serve the drives on ``bus`` until ``stop`` is set or ``seconds`` pass; the number of
     SYNC cycles served. ``world``: a file the true motor positions go to as they move
-    (:class:`spfinger.sim.lab.WorldWriter`; ``truth_spec`` names the truth in it)."""
+    (:class:`spfinger.sim.lab.WorldWriter`; ``truth_spec`` names the truth in it).
+    ``unplug``: (node id, s) the drive whose cable is pulled that long after the first
+    SYNC (:meth:`spfinger.sim.mc3001.SimulatedMC3001.unplug`)."""
     import sys
 
     from spfinger.sim.lab import WorldWriter
@@ -41,6 +43,17 @@ def serve(bus: Any, truth: Any, *, node_ids: tuple[int, int, int] = (1, 2, 3),
     writer = WorldWriter(world, truth_spec) if world else None
     drives = SimulatedBusDrives(bus, finger, node_ids=node_ids, clock=clock,
                                 on_step=None if writer is None else writer.step)
+    if unplug is not None:
+        node, after = unplug
+
+        def pull() -> None:
+            while drives.syncs == 0 and not stop.wait(0.002):
+                pass
+            if not stop.wait(after):
+                drives.drive(node).unplug()
+                print(f"node {node} unplugged", flush=True)
+
+        threading.Thread(target=pull, daemon=True).start()
     try:
         if on_ready is not None:
             on_ready()

@@ -83,6 +83,9 @@ class Faults:
     drop_probability: float = 0.0     # each cyclic TPDO lost with this probability
     delay_cycles: int = 0             # cyclic TPDOs sent this many SYNCs late
     silent: bool = False              # no frame, no SDO answer: a dead node
+    #: its cable pulled: silent, and deaf to the bus too (no SYNC, no heartbeat, no RPDO);
+    #: unlike a dead node its own watches still run, so it stops itself
+    unplugged: bool = False
     corrupt_probability: float = 0.0  # a TPDO's bytes 2-5 (the position) with a high bit flipped
     # a cyclic TPDO that misses its cycle: held back and sent when the host's next RPDO
     # arrives (just before the next SYNC), the drive's next cyclic TPDO then lost
@@ -595,6 +598,8 @@ class SimulatedMC3001:
         """At SYNC, before the physics: synchronous RPDOs received since the last one."""
         # (the SYNC handler's own bookkeeping, without the lock: besides it only the watch
         # thread touches _last_sync, clearing it after a loss)
+        if self.faults.unplugged:
+            return
         self._last_sync = time.monotonic()
         self.syncs_seen += 1
         if self._sync_rpdos:
@@ -845,7 +850,8 @@ class SimulatedMC3001:
         self._on_armed()
 
     def _on_heartbeat(self, can_id: int, data: bytearray, timestamp: float) -> None:
-        self.last_heartbeat = time.monotonic()
+        if not self.faults.unplugged:
+            self.last_heartbeat = time.monotonic()
 
     def on_guard_request(self) -> None:
         """An RTR on 0x700 + id (node guarding): answer with the state and the toggle bit."""
@@ -854,6 +860,13 @@ class SimulatedMC3001:
         self._guard_seen = time.monotonic()
         self._send(0x700 + self.node_id, bytes([self.nmt_state | self._guard_toggle]))
         self._guard_toggle ^= 0x80
+
+    def unplug(self) -> None:
+        """Its cable pulled: nothing out, nothing in; the heartbeat consumer then stops the
+        drive on its own (0x6007), as a real drive on a dead bus does."""
+        self.faults.unplugged = True
+        self.faults.silent = True
+        self.watch(time.monotonic())
 
     def fall_silent(self, silent: bool = True) -> None:
         """A dead (or revived) node at once: no frame, no SDO answer, no heartbeat (setting
@@ -869,6 +882,13 @@ class SimulatedMC3001:
             if nmt._send_task is not None:
                 nmt.stop_heartbeat()
                 self._hushed = True
+            if not self.faults.unplugged:
+                return
+            # unplugged: alive, hearing nothing, so its own watches run out
+            if self.watch_host is not None and self.last_heartbeat is not None \
+                    and now - self.last_heartbeat > self.watch_timeout:
+                self.last_heartbeat = None
+                self._connection_lost(0x8130)
             return
         if self._hushed:
             self._hushed = False

@@ -92,6 +92,9 @@ def register(sub: Any) -> None:
     p.add_argument("--clock", choices=("wall", "sync"), default="wall",
                    help="wall (default): the motors move on wall-clock time, like real "
                         "drives; sync: one physics step per SYNC")
+    p.add_argument("--unplug", metavar="NODE@S",
+                   help="pull node NODE's cable S seconds after the first SYNC: it sends and "
+                        "hears nothing from then on, and stops itself by its own watches")
     p.add_argument("--seconds", type=positive_float("s", 86_400.0), default=3600.0,
                    help="give up after this long (default 3600 s)")
     p.set_defaults(func=run_sim)
@@ -173,6 +176,12 @@ def run_sim(args: argparse.Namespace) -> int:
 
     cfg = load_drive_config(args.drives)
     truth = resolve_truth(args.truth)[0]
+    unplug = None if args.unplug is None else _node_at(args.unplug, "--unplug")
+    if unplug is not None and unplug[0] not in cfg.node_ids:
+        from spfinger.kinematics import InputError
+
+        raise InputError(f"is not one of the drives' node ids {cfg.node_ids}",
+                         column="--unplug", value=args.unplug)
     interface, channel, kwargs = bus_settings(args, cfg, default="udp_multicast")
     bus = open_bus(interface, channel, cfg.bitrate, **kwargs)
     stop = threading.Event()
@@ -182,11 +191,25 @@ def run_sim(args: argparse.Namespace) -> int:
         syncs = serve(bus, truth, node_ids=cfg.node_ids, period=cfg.period_s,
                       ideal=args.ideal, clock=args.clock, stop=stop, seconds=args.seconds,
                       on_ready=lambda: print("ready", flush=True), world=args.world,
-                      truth_spec=args.truth)
+                      truth_spec=args.truth, unplug=unplug)
     finally:
         bus.shutdown()
     print(f"served {syncs} SYNC cycles", file=sys.stderr)
     return 0
+
+
+def _node_at(text: str, option: str) -> tuple[int, float]:
+    """``NODE@SECONDS`` → (node, seconds), checked."""
+    from spfinger.kinematics import InputError
+
+    node, _, after = text.partition("@")
+    try:
+        out = (int(node), float(after))
+    except ValueError:
+        raise InputError("is NODE@SECONDS (e.g. 2@3.5)", column=option, value=text) from None
+    if not (1 <= out[0] <= 127 and 0 <= out[1] < 1e6):
+        raise InputError("node 1..127, seconds >= 0", column=option, value=text)
+    return out
 
 
 def run_bridge(args: argparse.Namespace) -> int:
@@ -198,16 +221,7 @@ def run_bridge(args: argparse.Namespace) -> int:
     from spfinger.sim.bridge import Impairment, parse_loss
     from spfinger.sim.bridge import run_bridge as bridge
 
-    cut = None
-    if args.cut is not None:
-        node, _, after = args.cut.partition("@")
-        try:
-            cut = (int(node), float(after))
-        except ValueError:
-            raise InputError("is NODE@SECONDS (e.g. 2@3.5)", column="--cut",
-                             value=args.cut) from None
-        if not (1 <= cut[0] <= 127 and cut[1] >= 0):
-            raise InputError("node 1..127, seconds >= 0", column="--cut", value=args.cut)
+    cut = None if args.cut is None else _node_at(args.cut, "--cut")
     try:
         imp = Impairment(loss=parse_loss(args.loss), latency_s=args.latency_ms / 1e3,
                          jitter_s=args.jitter_ms / 1e3, babble_hz=args.babble_hz,
