@@ -66,17 +66,22 @@ def test_thirty_percent_loss_is_a_safe_stop_that_names_the_loss(tmp_path, multic
     assert "motors stopped" in line and "lost" in line, line
 
 
+@pytest.mark.parametrize("how", ["unplug", "cut"])
 def test_a_pulled_cable_stops_the_run_naming_the_drive(tmp_path, multicast_pair,
-                                                      patient_drives):
+                                                      patient_drives, how):
+    """Node 2 unplugged in the drives' process (it hears and sends nothing), or its
+    frames cut by the bridge: the run stops and names node 2."""
     host, drives = multicast_pair
-    with BridgedDrives(host, drives, ["--cut", "2@3"]) as lab:
+    bridge, sim = (["--cut", "2@3"], []) if how == "cut" else ([], ["--unplug", "2@3"])
+    with BridgedDrives(host, drives, bridge, sim) as lab:
         run = _run_path(lab, tmp_path / "run", "--drives", patient_drives)
     assert run.returncode == 1
     line = run.stderr.strip().splitlines()[-1]
     # (the patient configuration's 10 silent periods outlast the 8-cycle watchdog: the
     # silence rule itself is test_cycle's)
     assert "node 2: silent for" in line or "node 2: no answer to SYNC" in line, line
-    assert "drives→host cut" in lab.bridge_report
+    if how == "cut":
+        assert "drives→host cut" in lab.bridge_report
 
 
 def test_after_sigstop_no_drive_moves_again_until_recovery(tmp_path, multicast):

@@ -495,3 +495,22 @@ def test_the_driver_and_the_drives_read_the_same_eds():
     assert sorted(od.indices) == sorted(fresh.indices)
     assert {0x1000, 0x1001, 0x1018, 0x1017, 0x1016, 0x6007, 0x607D, 0x6098} <= set(od.indices)
     assert od[0x1800][1].default == 0x182 and od[0x6041].access_type == "ro"
+
+
+def test_an_unplugged_drive_stops_itself_by_its_heartbeat_watch(rig):
+    """Its cable pulled: it hears no heartbeat (and sends nothing, no EMCY either), so its
+    consumer runs out and 0x6007 = 3 quick-stops it."""
+    node = _enable_moving(rig, 2)
+    hb = rig.master.bus.send_periodic(
+        can.Message(arbitration_id=0x77F, data=[5], is_extended_id=False), 0.01)
+    try:
+        node.sdo[0x1016][1].raw = (0x7F << 16) | 100
+        time.sleep(0.2)
+        sim = rig.sim.drive(2)
+        assert sim.state == "operation enabled"
+        sim.unplug()
+        wait_for(lambda: sim.state != "operation enabled", what="its own stop")
+        assert sim.state in ("quick stop active", "switch on disabled")
+        assert sim.error_code == 0x8130
+    finally:
+        hb.stop()
