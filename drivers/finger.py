@@ -517,14 +517,19 @@ class CANFinger:
             if d.nmt_event is not None:
                 raise DriveSilentError(_nmt_message(d.node_id, d.nmt_event))
             last = counts_by[i]
-            # the SYNCs between the last accepted reading and this one
+            # the SYNCs between the last accepted reading and this one; below one when a
+            # frame answering the last SYNC arrived just after this SYNC went out and was
+            # taken for this one's (a latency near the period): the newest reading is the
+            # later one all the same, one period on
             span = 1 + age_by[i] - age
+            if span < 1:
+                span = 1
             # a position the drive could not have reached (further than twice its top
-            # speed over the cycles since the last accepted reading, plus 16 counts), or a
-            # late frame older than the reading in hand, is refused like a lost one
-            if new and (counts is None or span < 1 or (last is not None and abs(
-                    counts - last) > (2.0 * self._vmax[i] * self._period * span
-                                      * d.units.counts_per_unit + 16))):
+            # speed over the cycles since the last accepted reading, plus 16 counts) is
+            # refused like a lost one
+            if new and (counts is None or (last is not None and abs(counts - last) > (
+                    2.0 * self._vmax[i] * self._period * span
+                    * d.units.counts_per_unit + 16))):
                 new = False
                 self.rejected_total += 1
             if new:
