@@ -173,6 +173,8 @@ def main() -> None:
     ap.add_argument("--drives", metavar="DRIVES.yaml",
                     help="drive configuration of every run (e.g. silent_periods: 10, the "
                          "simulated lab's; default the shipped defaults)")
+    ap.add_argument("--no-stop-cases", action="store_true",
+                    help="skip the pulled cable and the reset")
     ap.add_argument("--no-transport", action="store_true",
                     help="skip the loss/latency table (the stop cases and --load-runs only)")
     args = ap.parse_args()
@@ -200,8 +202,9 @@ def main() -> None:
               f"{'—' if med is None else f'{med:.3f} mm':>13} {ratio:>8}")
         for o in sorted(set(outcomes) - {"completed"}):
             print(f"    {o}")
-    for kind, name in (("cut", "node 2's cable pulled mid-run"),
-                       ("reset", "node 2 reset (NMT) by a third node mid-run")):
+    for kind, name in () if args.no_stop_cases else (
+            ("cut", "node 2's cable pulled mid-run"),
+            ("reset", "node 2 reset (NMT) by a third node mid-run")):
         k += 1
         print(f"{name}: {stop_case(k, kind)}")
     if args.load_runs:
