@@ -193,9 +193,12 @@ def calibrate(datasets: list[Dataset], nominal: FingerParams,
                    f"± {marker.tolerance:g} mm): fitted as the point, the tip is it less "
                    "the offset")
         nominal = marker_as_tip(nominal)
-        gi = [PARAM_NAMES.index(f"GI{c}") for c in "xyz"]
-        priors = priors.with_sigma({i: math.hypot(float(priors.sigma[i]), marker.tolerance)
-                                    for i in gi})
+        if priors.cov is None:
+            # (a refit's priors come from a calibration's covariance, whose GI carries the
+            # placement already: widened once, not twice)
+            gi = [PARAM_NAMES.index(f"GI{c}") for c in "xyz"]
+            priors = priors.with_sigma({i: math.hypot(float(priors.sigma[i]),
+                                                      marker.tolerance) for i in gi})
     candidates = default_candidates(nominal)
     if opts.free is not None:
         # a refit that names tilts fits them (--only axes)
