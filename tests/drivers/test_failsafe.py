@@ -18,6 +18,7 @@ import time
 import pytest
 
 from spfinger.drivers.od import object_dictionary
+from tests.drivers.helpers import wait_until_moving
 
 
 @pytest.mark.skipif(sys.platform != "linux", reason="udp_multicast and SIGKILL as on Linux")
@@ -41,16 +42,7 @@ def test_sigkill_of_the_controller_stops_every_drive(tmp_path, multicast):
              "--channel", group, "--bus-kwargs", f"port={port}", "--out",
              str(tmp_path / "run")], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
             env=env)
-        # wait until the drives are enabled and moving: velocity RPDOs with a nonzero target
-        deadline = time.monotonic() + 60
-        moving = 0
-        while moving < 50:
-            msg = watcher.recv(1.0)
-            assert time.monotonic() < deadline and controller.poll() is None, \
-                "the controller never got the finger moving"
-            if msg is not None and 0x401 <= msg.arbitration_id <= 0x403 and \
-                    struct.unpack_from("<i", msg.data, 0)[0] != 0:
-                moving += 1
+        wait_until_moving(watcher, controller)   # enabled and moving
         time.sleep(0.5)                               # well inside the path
         t_kill = time.monotonic()
         controller.send_signal(signal.SIGKILL)

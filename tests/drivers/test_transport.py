@@ -19,6 +19,7 @@ import time
 import pytest
 
 from spfinger.sim.bridge import BridgedDrives, frame_class, parse_loss
+from tests.drivers.helpers import wait_until_moving
 
 pytestmark = pytest.mark.skipif(sys.platform != "linux",
                                 reason="udp_multicast and signals as on Linux")
@@ -110,15 +111,7 @@ def test_after_sigstop_no_drive_moves_again_until_recovery(tmp_path, multicast):
              "1", "--backend", "can", "--drives", str(drives_yaml), "--out",
              str(tmp_path / "run"), "--no-plots"], stdout=subprocess.PIPE,
             stderr=subprocess.PIPE, text=True, env=env)
-        deadline = time.monotonic() + 60
-        moving = 0
-        while moving < 50:                 # velocity RPDOs with a nonzero target
-            msg = watcher.recv(1.0)
-            assert time.monotonic() < deadline and controller.poll() is None, \
-                "the controller never got the finger moving"
-            if msg is not None and 0x401 <= msg.arbitration_id <= 0x403 and \
-                    struct.unpack_from("<i", msg.data, 0)[0] != 0:
-                moving += 1
+        wait_until_moving(watcher, controller)   # enabled and moving
         controller.send_signal(signal.SIGSTOP)
         time.sleep(1.0)
         while watcher.recv(0.0) is not None:        # what was said while it was frozen
