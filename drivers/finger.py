@@ -157,7 +157,6 @@ class CANFinger:
                         d.units.resolution * (1.0 + float(tau) / self._period))
                        for (lo, hi), tau, d in zip(self.limits, self.lag_s, self.drives,
                                                    strict=True)]
-        self._mode: str | None = None
         self._pending: tuple[str, list[float]] | None = None
         self._last_position: list[float] | None = None
         self._seen = [0, 0, 0]
@@ -213,7 +212,6 @@ class CANFinger:
                 # heard (or not) between its TPDOs, whatever the loss of those
                 d.produce_heartbeat(self._period)
             d.set_mode("cyclic_velocity")
-        self._mode = "velocity"
         self.network.nmt.send_command(0x01)          # all nodes operational
         for d in self.drives:
             d.enable()
@@ -457,8 +455,7 @@ class CANFinger:
     def _send_commands(self) -> None:
         """The pending command as each drive's RPDO, cut at the limits."""
         kind, values = self._pending  # type: ignore[misc]
-        if kind != self._mode:
-            self._mode = kind        # (the RPDO carries the mode: no SDO on the cyclic path)
+        # (each RPDO carries its mode: a switch needs no SDO and no state here)
         T = self._period
         if kind == "position":
             # a cyclic position target moves at most v_max·period from the last one sent
