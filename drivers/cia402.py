@@ -265,6 +265,15 @@ class MC3001:
         self.sdo_write(OD.CONSUMER_HEARTBEAT, 1, (host_id << 16) | timeout_ms)
         self.heartbeat_timeout_s = timeout_ms / 1000.0
 
+    def stopping_objects(self, option: int, stopping: Any) -> dict[int, int]:
+        """The values (object → counts) :meth:`configure_stopping` writes."""
+        c = self.units.counts_per_unit
+        return {OD.QUICK_STOP_OPTION: int(option),
+                OD.QUICK_STOP_DECEL: max(1, round(stopping.quick_stop_decel * c)),
+                OD.PROFILE_VELOCITY: max(1, round(stopping.profile_velocity * c)),
+                OD.PROFILE_ACCEL: max(1, round(stopping.profile_accel * c)),
+                OD.PROFILE_DECEL: max(1, round(stopping.profile_accel * c))}
+
     def configure_stopping(self, option: int, stopping: Any) -> dict[int, int]:
         """Write how the drive stops and runs its profiles, in counts (the factor group
         makes the drive's user unit one count), and read every value back: 0x605A quick
@@ -272,12 +281,7 @@ class MC3001:
         0x6084 profile acceleration and deceleration. ``stopping``: a resolved
         :class:`spfinger.drivers.config.Stopping` in the axis' unit. Returns what was
         written (object → value)."""
-        c = self.units.counts_per_unit
-        want = {OD.QUICK_STOP_OPTION: int(option),
-                OD.QUICK_STOP_DECEL: max(1, round(stopping.quick_stop_decel * c)),
-                OD.PROFILE_VELOCITY: max(1, round(stopping.profile_velocity * c)),
-                OD.PROFILE_ACCEL: max(1, round(stopping.profile_accel * c)),
-                OD.PROFILE_DECEL: max(1, round(stopping.profile_accel * c))}
+        want = self.stopping_objects(option, stopping)
         for index, value in want.items():
             self.sdo_write(index, 0, value)
         for index, value in want.items():

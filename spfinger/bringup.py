@@ -115,15 +115,8 @@ def _sdo_checks(drive: Any, axis: str, cfg: Any, limits: tuple[float, float],
         # limit (the fastest any planner commands) against the room to the hard stop
         i = finger.drives.index(drive)
         stop = finger.stopping[i]
-        back = {index: drive.sdo_read(index) for index in (
-            OD.QUICK_STOP_OPTION, OD.QUICK_STOP_DECEL, OD.PROFILE_VELOCITY,
-            OD.PROFILE_ACCEL, OD.PROFILE_DECEL)}
-        c = drive.units.counts_per_unit
-        want = {OD.QUICK_STOP_OPTION: finger.quick_stop_option,
-                OD.QUICK_STOP_DECEL: max(1, round(stop.quick_stop_decel * c)),
-                OD.PROFILE_VELOCITY: max(1, round(stop.profile_velocity * c)),
-                OD.PROFILE_ACCEL: max(1, round(stop.profile_accel * c)),
-                OD.PROFILE_DECEL: max(1, round(stop.profile_accel * c))}
+        want = drive.stopping_objects(finger.quick_stop_option, stop)
+        back = {index: drive.sdo_read(index) for index in want}
         v = float(finger.vmax[i])
         dist, secs = stop.braking(v)
         unit = drive.units.unit
