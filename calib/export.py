@@ -7,26 +7,56 @@
   identified drive model when the file has them), then the CasADi-generated FK and Jacobian in
   single precision with the parameters folded in, and a small wrapper
   ``int spfinger_fk_jac_f(const float m[3], float X[3], float J[9])`` (J column-major;
-  returns non-zero — and NaN outputs — when a loop cannot close).
+  returns non-zero — and NaN outputs — when a loop cannot close);
+- ``urdf``: the finger's tree (:mod:`spfinger.calib.robot_files`) and, beside it, its loop
+  file ``<name>.loops.yaml``;
+- ``mjcf``: a MuJoCo model with the loops closed by ``<connect>`` constraints.
 """
 
 from __future__ import annotations
 
 import os
 import re
+from pathlib import Path
 
 from spfinger.kinematics import FingerModel, FingerParams, save_params
 from spfinger.kinematics.errors import InputError
 from spfinger.kinematics.fileio import atomic_write_text
 from spfinger.kinematics.params import PARAM_NAMES
 
-__all__ = ["FORMATS", "c_header", "export_params"]
+__all__ = ["FORMATS", "c_header", "export_params", "loops_path"]
 
-FORMATS = ("json", "yaml", "c")
+FORMATS = ("json", "yaml", "c", "urdf", "mjcf")
 
 
-def export_params(params: FingerParams, fmt: str, path: str | os.PathLike[str]) -> None:
-    """Write ``params`` in format ``fmt`` to ``path`` (atomically)."""
+def loops_path(path: str | os.PathLike[str]) -> Path:
+    """Where the URDF export ``path`` puts its loop file: ``finger.urdf`` →
+    ``finger.loops.yaml``."""
+    p = Path(path)
+    return p.with_name(p.stem + ".loops.yaml")
+
+
+def export_params(params: FingerParams, fmt: str, path: str | os.PathLike[str], *,
+                  source: str = "", mimic: bool = False) -> list[Path]:
+    """Write ``params`` in format ``fmt`` to ``path`` (atomically; the URDF and its loop
+    file both or neither).
+
+    Parameters
+    ----------
+    params : the finger.
+    fmt : one of :data:`FORMATS`.
+    path : the output file.
+    source : where ``params`` came from, stated in the URDF and MJCF comments.
+    mimic : URDF only: couple q4 to q3 by ``<mimic>`` (:func:`robot_files.urdf_text`).
+
+    Returns
+    -------
+    list of Path
+        The files written.
+    """
+    if mimic and fmt != "urdf":
+        raise InputError("--mimic is a URDF option", column="--mimic", value=fmt)
+    written = [Path(path)]
     if fmt == "json":
         save_params(params, path)
     elif fmt == "yaml":
@@ -35,8 +65,25 @@ def export_params(params: FingerParams, fmt: str, path: str | os.PathLike[str]) 
         atomic_write_text(path, yaml.safe_dump(params.to_dict(), sort_keys=False))
     elif fmt == "c":
         atomic_write_text(path, c_header(params))
+    elif fmt in ("urdf", "mjcf"):
+        from spfinger.calib import robot_files
+        from spfinger.kinematics.fileio import staged_outputs
+
+        model = FingerModel(params)
+        name = re.sub(r"[^A-Za-z0-9_]", "_", Path(path).stem) or "spfinger"
+        if fmt == "mjcf":
+            atomic_write_text(path, robot_files.mjcf_text(model, name=name, source=source))
+        else:
+            loops = loops_path(path)
+            with staged_outputs() as out:
+                atomic_write_text(out.file(path), robot_files.urdf_text(
+                    model, name=name, source=source, mimic=mimic))
+                atomic_write_text(out.file(loops), robot_files.loops_text(
+                    model, urdf=Path(path).name, source=source))
+            written.append(loops)
     else:
         raise InputError(f"unknown export format {fmt!r} (one of {', '.join(FORMATS)})")
+    return written
 
 
 def _ident(name: str) -> str:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -123,14 +124,23 @@ def register(sub: Any) -> None:
     c.set_defaults(func=run_compare)
 
     e = sub.add_parser(
-        "export", help="write a parameter file as JSON, YAML or a C header",
+        "export", help="write a parameter file as JSON, YAML, C, URDF or MJCF",
         description="Export a (calibrated) parameter file: json or yaml for Python users; c "
                     "for the finger's microcontroller — a header with the constants and "
-                    "CasADi-generated single-precision FK and Jacobian.")
+                    "CasADi-generated single-precision FK and Jacobian; urdf — the serial "
+                    "tree with every joint about its calibrated axis, plus a loop file "
+                    "<name>.loops.yaml beside it (the rods as distance constraints between "
+                    "frame pairs of the URDF); mjcf — a MuJoCo model whose <connect> "
+                    "constraints close the loops and whose actuators take the motor "
+                    "readings. URDF and MJCF are in metres and radians.")
     add_params_option(e, "parameter file to export", required=True)
-    e.add_argument("--format", choices=("json", "yaml", "c"), required=True,
-                   help="json or yaml (a parameter file), c (a header for the controller)")
+    e.add_argument("--format", choices=("json", "yaml", "c", "urdf", "mjcf"), required=True,
+                   help="json or yaml (a parameter file), c (a header for the controller), "
+                        "urdf (+ loop file), mjcf")
     e.add_argument("--out", type=out_path, required=True, help="output file")
+    e.add_argument("--mimic", action="store_true",
+                   help="urdf: couple q4 to q3 by <mimic> (the best linear fit, for tools "
+                        "that know no loops); its worst error is printed and in the file")
     e.set_defaults(func=run_export)
 
     d = sub.add_parser(
@@ -280,9 +290,18 @@ def run_export(args: argparse.Namespace) -> int:
     from spfinger.kinematics import FingerModel, load_params
 
     params = load_params(args.params)
-    FingerModel(params)  # refuse to export a finger whose loops do not close
-    export_params(params, args.format, args.out)
-    print(f"wrote {args.out} ({args.format})")
+    model = FingerModel(params)  # refuse to export a finger whose loops do not close
+    written = export_params(params, args.format, args.out, source=os.path.basename(
+        args.params), mimic=args.mimic)
+    print(f"wrote {', '.join(str(p) for p in written)} ({args.format})")
+    if args.format == "urdf":
+        from spfinger.calib.robot_files import mimic_coupling
+
+        c = mimic_coupling(model)
+        use = "used as <mimic>" if args.mimic else "not used (q4 is a joint of its own)"
+        print(f"DIP coupling q4 ≈ {c.multiplier:.6g}·q3 + {c.offset:.6g} rad: worst "
+              f"{math.degrees(c.worst_joint_error):.3g}° in q4, {c.worst_tip_error:.3g} mm "
+              f"at the fingertip over the motor box; {use}")
     return 0
 
 
