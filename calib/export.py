@@ -92,6 +92,7 @@ def _ident(name: str) -> str:
 
 def c_header(params: FingerParams, guard: str = "SPFINGER_PARAMS_H") -> str:
     """The C header text for ``params``."""
+    from spfinger.calib.c_runtime import runtime_text
     from spfinger.kinematics.compiled import generate_c
 
     model = FingerModel(params)
@@ -131,7 +132,7 @@ def c_header(params: FingerParams, guard: str = "SPFINGER_PARAMS_H") -> str:
         "  if (spfinger_fk_jac_gen(arg, res, 0, w, 0)) return -1;",
         "  return (X[0] == X[0] && X[1] == X[1] && X[2] == X[2]) ? 0 : 1;",
         "}",
-        "",
+        runtime_text(model),
         f"#endif /* {guard} */",
         "",
     ]

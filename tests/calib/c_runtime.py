@@ -1,0 +1,113 @@
+"""The exported C runtime compiled with gcc for the host and loaded by ctypes (tests only)."""
+
+from __future__ import annotations
+
+import ctypes
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+
+from spfinger.calib.export import export_params
+
+SHIM = Path(__file__).with_name("c_runtime_shim.c")
+F3 = ctypes.c_float * 3
+F5 = ctypes.c_float * 5
+F9 = ctypes.c_float * 9
+
+
+def _f(values, n):
+    return (ctypes.c_float * n)(*[float(v) for v in np.ravel(values)])
+
+
+class Runtime:
+    """The C functions on numpy arrays (float64 in and out; float32 inside)."""
+
+    def __init__(self, params, folder: Path) -> None:
+        cc = shutil.which("gcc") or shutil.which("cc")
+        if cc is None:
+            raise RuntimeError("the C runtime tests need gcc")
+        export_params(params, "c", folder / "spfinger_params.h")
+        lib = folder / "runtime.so"
+        subprocess.run([cc, "-std=c99", "-O2", "-Wall", "-Werror", "-Wno-unused-parameter",
+                        "-Wno-unused-function", "-shared", "-fPIC", f"-I{folder}", str(SHIM),
+                        "-o", str(lib), "-lm"], check=True, capture_output=True, text=True)
+        self.lib = ctypes.CDLL(str(lib))
+        self.lib.t_hall.restype = ctypes.c_float
+        self.lib.t_hall.argtypes = [ctypes.c_float]
+        self.lib.t_paper_init.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int,
+                                          ctypes.c_float]
+        self.lib.t_plan_min.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p,
+                                        ctypes.c_float, ctypes.c_int]
+
+    def _call(self, fn, arg, n_in, n_out):
+        out = (ctypes.c_float * n_out)()
+        rc = fn(_f(arg, n_in), out)
+        return rc, np.array(out, dtype=float)
+
+    def fk(self, m):
+        X, J = F3(), F9()
+        rc = self.lib.t_fk(_f(m, 3), X, J)
+        return rc, np.array(X, dtype=float), np.array(J, dtype=float).reshape(3, 3).T
+
+    def joints_from_motors(self, m):
+        return self._call(self.lib.t_m2q, m, 3, 5)
+
+    def motors_from_joints(self, q):
+        return self._call(self.lib.t_q2m, q, 5, 3)
+
+    def joints_from_tip(self, X):
+        return self._call(self.lib.t_x2q, X, 3, 5)
+
+    def motors_from_tip(self, X):
+        return self._call(self.lib.t_ik, X, 3, 3)
+
+    def m1_from_reading(self, r):
+        return float(self.lib.t_hall(float(r)))
+
+    def backlash_state(self):
+        return ctypes.create_string_buffer(self.lib.t_sizeof_backlash())
+
+    def backlash_joint(self, state, reading):
+        out = F3()
+        self.lib.t_backlash(state, _f(reading, 3), out)
+        return np.array(out, dtype=float)
+
+    def motor_velocities(self, J, xdot, m):
+        mdot, scale = F3(), ctypes.c_float()
+        rc = self.lib.t_velocities(_f(np.asarray(J).T, 9), _f(xdot, 3), _f(m, 3), mdot,
+                                   ctypes.byref(scale))
+        return rc, np.array(mdot, dtype=float), float(scale.value)
+
+    def plan_min(self, m_cur, q_goal, dt, n_max=100_000):
+        plan = ctypes.create_string_buffer(self.lib.t_sizeof_plan())
+        n = self.lib.t_plan_min(plan, _f(m_cur, 3), _f(q_goal, 5), dt, n_max)
+        if n <= 0:
+            return n, None
+        pts = np.empty((n + 1, 3))
+        out = F3()
+        for k in range(n + 1):
+            assert self.lib.t_plan_point(plan, k, out) == 0
+            pts[k] = np.array(out)
+        return n, pts
+
+
+class PaperStepper:
+    """Algorithm 2 in C on one path: init once, then one call per control period."""
+
+    def __init__(self, runtime: Runtime, waypoints: np.ndarray, speed: float) -> None:
+        self.rt = runtime
+        self.wp = _f(waypoints, waypoints.size)    # kept alive: C holds the pointer
+        self.state = ctypes.create_string_buffer(runtime.lib.t_sizeof_paper())
+        self.rc_init = runtime.lib.t_paper_init(self.state, self.wp, len(waypoints), speed)
+
+    def step(self, m, X, J):
+        mdot, scale = F3(), ctypes.c_float()
+        rc = self.rt.lib.t_paper_step(self.state, _f(m, 3), _f(X, 3), _f(np.asarray(J).T, 9),
+                                      mdot, ctypes.byref(scale))
+        return rc, np.array(mdot, dtype=float), float(scale.value)
+
+    @property
+    def waypoint(self) -> int:
+        return int(self.rt.lib.t_paper_waypoint(self.state))
