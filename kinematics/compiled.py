@@ -21,6 +21,7 @@ from __future__ import annotations
 import ctypes
 import hashlib
 import os
+import re
 import shutil
 import subprocess
 import tempfile
@@ -67,7 +68,23 @@ def generate_c(model: FingerModel, name: str = "spfinger_fk_jac", real: str = "d
             "with_mem": False, "main": False}
     gen = ca.CodeGenerator(f"{name}.c", opts)
     gen.add(f)
-    return gen.dump()
+    code = gen.dump()
+    return _single_precision(code) if real == "float" else code
+
+
+#: a C floating literal not inside an identifier or a longer number
+_FLOAT_LITERAL = re.compile(r"(?<![\w.])((?:\d+\.\d*|\.\d+)(?:[eE][+-]?\d+)?|\d+[eE][+-]?\d+)"
+                            r"(?![\w.])")
+_MATH_CALL = re.compile(r"(?<![\w.])(sqrt|sin|cos|tan|asin|acos|atan|atan2|fabs|floor|ceil|"
+                        r"exp|log|pow|fmin|fmax)\(")
+
+
+def _single_precision(code: str) -> str:
+    """CasADi's ``casadi_real float`` still writes double literals (``2.``) and calls the
+    double functions (``sin``): on a Cortex-M4, whose FPU has no double, each is a software
+    routine. Make them float (``2.f``, ``sinf``)."""
+    code = _MATH_CALL.sub(r"\1f(", code)
+    return _FLOAT_LITERAL.sub(r"\1f", code)
 
 
 def _cache_dir() -> Path:

@@ -30,7 +30,8 @@ class Runtime:
             raise RuntimeError("the C runtime tests need gcc")
         export_params(params, "c", folder / "spfinger_params.h")
         lib = folder / "runtime.so"
-        subprocess.run([cc, "-std=c99", "-O2", "-Wall", "-Werror", "-Wno-unused-parameter",
+        subprocess.run([cc, "-std=c99", "-O2", "-Wall", "-Werror", "-Wdouble-promotion",
+                        "-Wno-unused-parameter",
                         "-Wno-unused-function", "-shared", "-fPIC", f"-I{folder}", str(SHIM),
                         "-o", str(lib), "-lm"], check=True, capture_output=True, text=True)
         self.lib = ctypes.CDLL(str(lib))
@@ -111,3 +112,52 @@ class PaperStepper:
     @property
     def waypoint(self) -> int:
         return int(self.rt.lib.t_paper_waypoint(self.state))
+
+
+FIRMWARE = Path(__file__).with_name("c_runtime_firmware.c")
+ARM_FLAGS = ["-std=c99", "-mcpu=cortex-m4", "-mthumb", "-mfloat-abi=hard", "-mfpu=fpv4-sp-d16",
+             "-Os", "-Wall", "-Werror", "-Wdouble-promotion", "-Wno-unused-parameter",
+             "-Wno-unused-function", "-ffunction-sections", "-fdata-sections",
+             "-fstack-usage", "-fcallgraph-info=su", "-Wl,--gc-sections",
+             "--specs=nano.specs", "--specs=nosys.specs"]
+
+
+def arm_build(params, folder: Path) -> dict:
+    """Cross-compile the firmware-shaped program for a Cortex-M4 (the Uno R4's RA4M1) with
+    Debian's arm-none-eabi-gcc and newlib-nano; returns its sizes (bytes), the worst stack
+    of main's call graph (bytes, the project's code; libm's own frames not counted), and the
+    software-double routines linked in (none wanted: the M4's FPU is single precision)."""
+    import re
+
+    cc = shutil.which("arm-none-eabi-gcc")
+    if cc is None:
+        raise FileNotFoundError("arm-none-eabi-gcc (Debian: apt-get install gcc-arm-none-eabi)")
+    export_params(params, "c", folder / "spfinger_params.h")
+    elf = folder / "fw.elf"
+    subprocess.run([cc, *ARM_FLAGS, f"-I{folder}", str(FIRMWARE), "-o", str(elf), "-lm"],
+                   check=True, capture_output=True, text=True, cwd=folder)
+    size = subprocess.run([cc.replace("gcc", "size"), "-A", str(elf)], check=True,
+                          capture_output=True, text=True).stdout
+    sections = {m.group(1): int(m.group(2)) for m in
+                re.finditer(r"^(\.\w+)\s+(\d+)", size, flags=re.MULTILINE)}
+    nm = subprocess.run([cc.replace("gcc", "nm"), str(elf)], check=True, capture_output=True,
+                        text=True).stdout
+    doubles = sorted(set(re.findall(r"\b(__aeabi_d\w+|__\w+df\d)\b", nm)))
+    ci = next(folder.glob("*.ci")).read_text()
+    frame = {m.group(1): int(m.group(2)) for m in re.finditer(
+        r'node: \{ title: "([^"]+)" label: "[^"]*?\\n(\d+) bytes', ci)}
+    calls: dict[str, list[str]] = {}
+    for m in re.finditer(r'edge: \{ sourcename: "([^"]+)" targetname: "([^"]+)"', ci):
+        calls.setdefault(m.group(1), []).append(m.group(2))
+
+    def worst(fn: str, seen: frozenset[str]) -> int:
+        if fn in seen:          # recursion would make the bound unknown; there is none
+            raise ValueError(f"recursion through {fn}")
+        return frame.get(fn, 0) + max((worst(c, seen | {fn}) for c in calls.get(fn, [])),
+                                      default=0)
+
+    main = next(t for t in frame if t == "main" or t.endswith(":main"))
+    flash = sections.get(".text", 0) + sections.get(".rodata", 0) + sections.get(".data", 0)
+    ram = sections.get(".data", 0) + sections.get(".bss", 0)
+    return {"flash": flash, "ram_static": ram, "stack": worst(main, frozenset()),
+            "doubles": doubles, "sections": sections}

@@ -5,6 +5,9 @@ through the C planner, against the Python planner's run."""
 
 from __future__ import annotations
 
+import itertools
+import shutil
+
 import numpy as np
 import pytest
 
@@ -18,7 +21,7 @@ from spfinger.planners.paths import paper_path, paper_speed
 from spfinger.planners.task import PaperPlanner, TaskPlanner, TrialLog, run_planner
 from spfinger.sim.finger import SimulatedFinger
 from spfinger.sim.truth import default_truth, draw_truth
-from tests.calib.c_runtime import PaperStepper, Runtime
+from tests.calib.c_runtime import PaperStepper, Runtime, arm_build
 from tests.conftest import box_samples
 
 
@@ -47,7 +50,7 @@ def rt(tmp_path_factory):
 def test_m2q_fk_q2m_match_python_over_the_box(rt):
     M = box_samples(MODEL, 500, seed=3)
     one = MODEL.one_pose
-    tip_err = joint_err = motor_err = 0.0
+    tip_err = joint_err = motor_err = jac_err = 0.0
     for m in M:
         rc, q = rt.joints_from_motors(m)
         assert rc == 0
@@ -55,12 +58,15 @@ def test_m2q_fk_q2m_match_python_over_the_box(rt):
         rc, X, J = rt.fk(m)
         assert rc == 0
         tip_err = max(tip_err, np.linalg.norm(X - MODEL.tip_from_motors(m)))
+        Jp = MODEL.jacobian_tip_motors(m)
+        jac_err = max(jac_err, np.abs(J - Jp).max() / np.abs(Jp).max())
         rc, back = rt.motors_from_joints(one.joints_from_motors(m))
         assert rc == 0
         motor_err = max(motor_err, np.abs(back - m).max())
     assert tip_err <= 1e-3          # mm
     assert joint_err <= 2e-5        # rad (single precision, ~0.001°)
     assert motor_err <= 1e-3        # rad, mm
+    assert jac_err <= 1e-4          # relative to J's largest entry
 
 
 def test_ik_matches_python_and_refuses_what_it_cannot_reach(rt):
@@ -120,10 +126,9 @@ def test_motor_velocities_match_the_python_step(rt):
 
 def test_algorithm1_min_duration_matches_python(rt):
     one = MODEL.one_pose
-    rng = np.random.default_rng(6)
     M = box_samples(MODEL, 40, seed=9)[8:]
     same = 0
-    for a, b in zip(M[:-1], M[1:], strict=True):
+    for a, b in itertools.pairwise(M):
         q_goal = one.joints_from_motors(b)
         plan = plan_min_duration(MODEL, a, q_goal, dt=0.01)
         n, pts = rt.plan_min(a, q_goal, 0.01)
@@ -137,7 +142,6 @@ def test_algorithm1_min_duration_matches_python(rt):
         if n == py_n:
             np.testing.assert_allclose(pts, plan.motors, atol=1e-3)
     assert same >= 0.9 * (len(M) - 1)
-    del rng
 
 
 class CPaperPlanner(TaskPlanner):
@@ -206,3 +210,14 @@ def rt_folder(rt):
     folder = Path(rt.lib._name).parent / "truth"
     folder.mkdir(exist_ok=True)
     return folder
+
+
+@pytest.mark.skipif(shutil.which("arm-none-eabi-gcc") is None,
+                    reason="needs Debian's gcc-arm-none-eabi (.ci/run installs it)")
+def test_cortex_m4_build_fits_the_uno_r4_and_does_no_double_math(tmp_path):
+    report = arm_build(PARAMS, tmp_path)
+    assert report["doubles"] == []          # no software double routine linked
+    assert 0 < report["flash"] <= 256 * 1024
+    # what the runtime needs beside a sketch: static RAM + main's worst call chain
+    assert 0 < report["stack"] and report["ram_static"] + report["stack"] <= 32 * 1024
+    print(report)
