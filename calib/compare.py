@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 import os
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -22,6 +22,9 @@ from spfinger.kinematics import FingerModel, FingerParams
 from spfinger.kinematics.fileio import atomic_open
 from spfinger.kinematics.model import drawn_axis
 from spfinger.kinematics.params import AXIS_JOINTS, PARAM_NAMES, param_unit
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 __all__ = ["Comparison", "compare_params", "compare_table", "plot_difference"]
 
@@ -42,6 +45,12 @@ class Comparison:
     params: list[dict[str, Any]]
     tip: dict[str, Any]
     axes: list[dict[str, Any]] = field(default_factory=list)
+
+    def to_frame(self) -> pd.DataFrame:
+        """The parameters as a DataFrame (:func:`spfinger.calib.frames.compare_frame`)."""
+        from spfinger.calib.frames import compare_frame
+
+        return compare_frame(self)
 
 
 def _std(params: FingerParams) -> dict[str, float]:

@@ -14,7 +14,7 @@ import hashlib
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -67,6 +67,9 @@ from spfinger.kinematics.sections import (
 )
 from spfinger.kinematics.threads import single_threaded_blas
 
+if TYPE_CHECKING:
+    import pandas as pd
+
 __all__ = ["CalibrationOptions", "CalibrationResult", "calibrate"]
 
 
@@ -113,6 +116,19 @@ class CalibrationResult:
     summary: dict[str, Any]
     #: the datasets as given (outliers included; ``problem`` holds the inliers)
     datasets: list[Dataset] = field(default_factory=list)
+
+    def to_frame(self) -> pd.DataFrame:
+        """Per-pose residuals as a DataFrame (:func:`spfinger.calib.frames.residual_frame`)."""
+        from spfinger.calib.frames import residual_frame
+
+        return residual_frame(self)
+
+    def params_table(self) -> pd.DataFrame:
+        """The parameters: value, σ, nominal, prior, free/fixed
+        (:func:`spfinger.calib.frames.params_frame`)."""
+        from spfinger.calib.frames import params_frame
+
+        return params_frame(self)
 
 
 def _say(opts: CalibrationOptions, text: str) -> None:

@@ -140,6 +140,13 @@ class PathStudy:
 
         return paper_path(self.path_name, self.plane)
 
+    def to_frame(self) -> Any:
+        """Every trial's metrics and the combined ones as one long-form DataFrame
+        (:func:`spfinger.study_frames.study_frame`)."""
+        from spfinger.study_frames import study_frame
+
+        return study_frame([self])
+
 
 def check_speed(model: FingerModel, path: Any, speed: float) -> None:
     """Refuse a path speed the motors cannot follow with the model's speed limits.
