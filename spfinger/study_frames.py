@@ -94,14 +94,15 @@ def tables_from_frame(frame: pd.DataFrame, measure: str = "camera", *,
     ----------
     frame : a study frame.
     measure : ``camera``, ``true`` or ``true_absolute``.
-    text : cells as ``"x ± σ"`` strings (for ``to_markdown``/``to_latex``) instead of a
-        ``value``/``sigma`` column pair per (params, planner).
+    text : a table to print: cells ``"x ± σ"``, rows ``"flexion square"``, columns
+        ``"calibrated/paper"`` (for ``to_markdown``/``to_latex``), instead of numbers.
 
     Returns
     -------
     dict
-        ``"I"``, ``"II"``, ``"III"`` → a frame indexed by (plane, path), columns (params,
-        planner[, value/sigma]); a table with no rows is left out.
+        ``"I"``, ``"II"``, ``"III"`` → a frame indexed by (plane, path) with columns
+        (params, planner, value|sigma) — or, with ``text``, the printable table; a table
+        with no rows is left out.
     """
     need = {"measure", "trial", "metric", "plane", "path", "params", "planner", "value",
             "sigma"}
@@ -121,14 +122,13 @@ def tables_from_frame(frame: pd.DataFrame, measure: str = "camera", *,
             cells = {}
             for params, planner in dict.fromkeys((a, b) for a, b, _ in wide.columns):
                 v, s = wide[(params, planner, "value")], wide[(params, planner, "sigma")]
-                cells[(params, planner)] = [
+                cells[f"{params}/{planner}"] = [
                     "-" if v_ != v_ else (f"{v_:.{digits}f}" if s_ != s_ else
                                           f"{v_:.{digits}f} ± {s_:.{digits}f}")
                     for v_, s_ in zip(v, s, strict=True)]
             import pandas as pd
 
-            wide = pd.DataFrame(cells, index=wide.index)
-            wide.columns.names = ["params", "planner"]
+            wide = pd.DataFrame(cells, index=[f"{a} {b}" for a, b in wide.index])
         wide.attrs["title"] = f"Table {number}: {title}, {measure}"
         out[number] = wide
     return out

@@ -49,7 +49,7 @@ def test_tables_from_the_frame_match_the_text_tables(studies):
         assert v == pytest.approx(st.combined["traj_max_mm"])
     # the text form: the same numbers as the CLI's tables print
     text = tables_from_frame(frame, text=True)
-    cell = text["II"].loc[("flexion", "square"), ("nominal", "follow")]
+    cell = text["II"].loc["flexion square", "nominal/follow"]
     c = studies[1].combined
     assert cell == f"{c['path_max_mm']:.2f} ± {c['path_max_sigma_mm']:.2f}"
     assert cell.split(" ±")[0] in repeatability_tables([s.combined for s in studies],
@@ -70,3 +70,14 @@ def test_repeatability_rows_and_bad_input(studies):
         study_frame([{"path": "square"}])
     with pytest.raises(InputError, match="not a study frame"):
         tables_from_frame(frame.drop(columns=["metric"]))
+
+
+def test_the_docs_notebook_example_runs(capsys):
+    """docs/examples/dataframes.py, run as a script: it must keep working as the API grows."""
+    import runpy
+    from pathlib import Path
+
+    example = Path(__file__).resolve().parents[2] / "docs" / "examples" / "dataframes.py"
+    runpy.run_path(str(example), run_name="__main__")
+    out = capsys.readouterr().out
+    assert "| flexion square |" in out and "calibrated/paper" in out
