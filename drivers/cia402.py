@@ -35,7 +35,7 @@ from spfinger.drivers.od import (
 )
 from spfinger.drivers.units import AxisUnits
 
-__all__ = ["MC3001"]
+__all__ = ["MC3001", "stopping_objects"]
 
 #: pauses (s, each times its attempt number) before an SDO transfer that timed out is
 #: tried again: a lost request or answer costs one timeout and a pause, not the run
@@ -46,6 +46,20 @@ _VALUE_MODE = struct.Struct("<ib")
 _CSP, _CSV = MODES["cyclic_position"], MODES["cyclic_velocity"]
 # TPDO3: statusword + position actual value
 _SW_AND_POSITION = struct.Struct("<Hi")
+
+
+def stopping_objects(units: AxisUnits, option: int, stopping: Any) -> dict[int, int]:
+    """How a drive of ``units`` is told to stop and run its profiles (object → value, in
+    counts: the factor group makes the drive's user unit one count): 0x605A quick-stop
+    option, 0x6085 quick-stop deceleration, 0x6081 profile velocity, 0x6083 and 0x6084
+    profile acceleration and deceleration. ``stopping``: a resolved
+    :class:`spfinger.drivers.config.Stopping` in the axis' unit."""
+    c = units.counts_per_unit
+    return {OD.QUICK_STOP_OPTION: int(option),
+            OD.QUICK_STOP_DECEL: max(1, round(stopping.quick_stop_decel * c)),
+            OD.PROFILE_VELOCITY: max(1, round(stopping.profile_velocity * c)),
+            OD.PROFILE_ACCEL: max(1, round(stopping.profile_accel * c)),
+            OD.PROFILE_DECEL: max(1, round(stopping.profile_accel * c))}
 
 
 class MC3001:
@@ -267,12 +281,7 @@ class MC3001:
 
     def stopping_objects(self, option: int, stopping: Any) -> dict[int, int]:
         """The values (object → counts) :meth:`configure_stopping` writes."""
-        c = self.units.counts_per_unit
-        return {OD.QUICK_STOP_OPTION: int(option),
-                OD.QUICK_STOP_DECEL: max(1, round(stopping.quick_stop_decel * c)),
-                OD.PROFILE_VELOCITY: max(1, round(stopping.profile_velocity * c)),
-                OD.PROFILE_ACCEL: max(1, round(stopping.profile_accel * c)),
-                OD.PROFILE_DECEL: max(1, round(stopping.profile_accel * c))}
+        return stopping_objects(self.units, option, stopping)
 
     def configure_stopping(self, option: int, stopping: Any) -> dict[int, int]:
         """Write how the drive stops and runs its profiles, in counts (the factor group

@@ -132,12 +132,21 @@ def register(sub: Any) -> None:
                     "<name>.loops.yaml beside it (the rods as distance constraints between "
                     "frame pairs of the URDF); mjcf — a MuJoCo model whose <connect> "
                     "constraints close the loops and whose actuators take the motor "
-                    "readings. URDF and MJCF are in metres and radians.")
+                    "readings; ros2 — a folder with ros2_canopen's bus.yml (from --drives), the "
+                    "EDS, the URDF with a ros2_control system, and the controllers' YAML. "
+                    "URDF, MJCF and ROS are in metres and radians.")
     add_params_option(e, "parameter file to export", required=True)
-    e.add_argument("--format", choices=("json", "yaml", "c", "urdf", "mjcf"), required=True,
+    e.add_argument("--format", choices=("json", "yaml", "c", "urdf", "mjcf", "ros2"),
+                   required=True,
                    help="json or yaml (a parameter file), c (a header for the controller), "
-                        "urdf (+ loop file), mjcf")
-    e.add_argument("--out", type=out_path, required=True, help="output file")
+                        "urdf (+ loop file), mjcf, ros2 (a folder)")
+    e.add_argument("--out", type=out_path, required=True,
+                   help="output file (ros2: output folder)")
+    e.add_argument("--drives", type=in_path, metavar="DRIVES.yaml",
+                   help="ros2: the drive configuration (node ids, units, bus; default: the "
+                        "shipped defaults)")
+    e.add_argument("--can-interface", default="can0",
+                   help="ros2: the SocketCAN interface ros2_control opens (default can0)")
     e.add_argument("--mimic", action="store_true",
                    help="urdf: couple q4 to q3 by <mimic> (the best linear fit, for tools "
                         "that know no loops); its worst error is printed and in the file")
@@ -288,9 +297,23 @@ def run_compare(args: argparse.Namespace) -> int:
 def run_export(args: argparse.Namespace) -> int:
     from spfinger.calib.export import export_params
     from spfinger.kinematics import FingerModel, load_params
+    from spfinger.kinematics.errors import InputError
 
     params = load_params(args.params)
     model = FingerModel(params)  # refuse to export a finger whose loops do not close
+    if args.format == "ros2":
+        from spfinger.drivers.config import load_drive_config
+        from spfinger.ros2 import write_ros2
+
+        written = write_ros2(params, load_drive_config(args.drives), args.out,
+                             source=os.path.basename(args.params),
+                             can_interface=args.can_interface)
+        print(f"wrote {args.out}/: {', '.join(p.name for p in written)} (ros2; nothing was "
+              "run in ROS — see docs/exports.md)")
+        return 0
+    if args.drives:
+        raise InputError("--drives is for --format ros2", column="--drives",
+                         value=args.drives)
     written = export_params(params, args.format, args.out, source=os.path.basename(
         args.params), mimic=args.mimic)
     print(f"wrote {', '.join(str(p) for p in written)} ({args.format})")
