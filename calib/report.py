@@ -1,4 +1,4 @@
-"""Stage "report": the summary table, ``report.json`` and plots.
+"""Stage "report": the summary table, ``report.json``, plots and ``report.html``.
 
 Plots (matplotlib, imported only here): residuals before/after per dataset, each residual
 axis against each motor with ±3σ and the outliers left out marked, parameter corrections
@@ -129,14 +129,21 @@ def _axes_lines(axes: dict[str, Any] | None) -> list[str]:
 
 
 def write_report(result: Any, directory: str | Path, *, plots: bool = True) -> list[Path]:
-    """Write ``report.json`` and the plots into ``directory``; return the files written."""
+    """Write ``report.json``, ``summary.txt``, the plots and ``report.html`` (the page a
+    person opens: everything inline) into ``directory``; return the files written."""
+    from spfinger.calib.report_html import html_report
+
     out = Path(directory)
     out.mkdir(parents=True, exist_ok=True)
     files = [out / "report.json", out / "summary.txt"]
     atomic_write_text(files[0], json.dumps(result.summary, indent=2, default=float) + "\n")
     atomic_write_text(files[1], summary_table(result.summary) + "\n")
+    images: list[Path] = []
     if plots:   # matplotlib is imported only here
-        files += _plots(result, out)
+        images = _plots(result, out)
+        files += images
+    files.append(out / "report.html")
+    atomic_write_text(files[-1], html_report(result, images))
     return files
 
 

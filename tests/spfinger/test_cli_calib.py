@@ -130,7 +130,7 @@ def test_report_without_plots(tmp_path):
     rep = tmp_path / "rep"
     assert main(["calibrate", str(DATA / "static_3d.csv"), "--out", str(tmp_path / "c.json"),
                  "--report", str(rep), "--no-plots", "--quiet", "--folds", "0"]) == 0
-    assert sorted(p.name for p in rep.iterdir()) == ["report.json", "summary.txt"]
+    assert sorted(p.name for p in rep.iterdir()) == ["report.html", "report.json", "summary.txt"]
 
 
 def test_units_are_detected_and_can_be_stated(tmp_path, capsys):
