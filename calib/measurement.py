@@ -18,7 +18,7 @@ import numpy as np
 
 from spfinger.kinematics.frames import plane_axes
 
-__all__ = ["Camera", "MeasurementModel", "Rigid", "kabsch", "so3_exp", "umeyama_2d"]
+__all__ = ["Camera", "KnownRigid", "MeasurementModel", "Rigid", "kabsch", "so3_exp", "umeyama_2d"]
 
 
 def _skew(v: np.ndarray) -> np.ndarray:
@@ -157,6 +157,34 @@ class Rigid(MeasurementModel):
 
     def to_dict(self, x: np.ndarray) -> dict[str, Any]:
         return {"R": self.rotation(x).tolist(), "t": [float(v) for v in x[3:]]}
+
+
+class KnownRigid(Rigid):
+    """A 3-D device whose frame is known, ``p = R·X + t`` with R, t given: a refit with
+    the tracker where it was at the calibration (its registration held, nothing estimated:
+    ten poses then go to the parameters refitted, not to six frame unknowns)."""
+
+    param_names = ()
+
+    def __init__(self, R: np.ndarray, t: np.ndarray) -> None:
+        self.R0 = np.asarray(R, dtype=float).copy()
+        self.t0 = np.asarray(t, dtype=float).copy()
+
+    def rotation(self, x: np.ndarray) -> np.ndarray:
+        return self.R0
+
+    def initial(self, X: np.ndarray, meas: np.ndarray) -> np.ndarray:
+        return np.zeros(0)
+
+    def predict(self, X: np.ndarray, x: np.ndarray) -> np.ndarray:
+        return X @ self.R0.T + self.t0
+
+    def jacobians(self, X: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        n = X.shape[0]
+        return np.broadcast_to(self.R0, (n, 3, 3)), np.zeros((n, 3, 0))
+
+    def to_dict(self, x: np.ndarray) -> dict[str, Any]:
+        return {"R": self.R0.tolist(), "t": [float(v) for v in self.t0]}
 
 
 class Camera(MeasurementModel):

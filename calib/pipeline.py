@@ -36,7 +36,7 @@ from spfinger.calib.errors import IdentifiabilityError
 from spfinger.calib.identifiability import Identifiability, analyse, choose
 from spfinger.calib.measurement import Rigid
 from spfinger.calib.noise import NoiseModel, estimate_noise, outlier_text
-from spfinger.calib.priors import PARAMETER_GROUPS, Priors
+from spfinger.calib.priors import PARAMETER_GROUPS, Priors, calibration_covariance
 from spfinger.calib.problem import CalibrationProblem, default_candidates
 from spfinger.calib.solve import (
     BOUND_SIGMAS,
@@ -70,7 +70,13 @@ from spfinger.kinematics.threads import single_threaded_blas
 if TYPE_CHECKING:
     import pandas as pd
 
-__all__ = ["CalibrationOptions", "CalibrationResult", "calibrate"]
+__all__ = ["REFIT_NOISE_LIMIT", "CalibrationOptions", "CalibrationResult", "calibrate"]
+
+#: a refit of a named subset whose residuals exceed the device's noise by this factor
+#: (s/σ) is contradicted by its data: it says so. A right refit is above 1 too: its
+#: residuals carry the held parameters' own error (1.2–1.44 measured on simulated
+#: re-zeros from 10 poses, where a rod changed as well gave more than 2)
+REFIT_NOISE_LIMIT = 2.0
 
 
 @dataclass
@@ -102,6 +108,13 @@ class CalibrationOptions:
     #: the pin holes' stated direction tolerance, 1 σ per tilt angle (rad; None: the
     #: priors' own, :data:`spfinger.calib.priors.AXIS_TOLERANCE_RAD` by default)
     axis_tolerance: float | None = None
+    #: a refit's readings model held as the calibration identified it (applied, not
+    #: fitted): backlash (3,) and Hall error (period, (a, c)); see :func:`held_readings`
+    known_backlash: np.ndarray | None = None
+    known_hall: tuple[float, np.ndarray] | None = None
+    #: a refit's 3-D device frame held as the calibration's registration (the tracker not
+    #: moved since): :class:`spfinger.kinematics.Registration`
+    known_frame: Registration | None = None
 
 
 @dataclass
@@ -220,7 +233,9 @@ def calibrate(datasets: list[Dataset], nominal: FingerParams,
         # a refit that names tilts fits them (--only axes)
         candidates |= np.isin(np.array(PARAM_NAMES), opts.free)
     problem = CalibrationProblem(nominal, datasets, None, priors, opts.use_prior,
-                                 hall_period=opts.hall_period, candidates=candidates)
+                                 hall_period=opts.hall_period, candidates=candidates,
+                                 known_backlash=opts.known_backlash,
+                                 known_hall=opts.known_hall, known_frame=opts.known_frame)
     for d in [*datasets, *opts.validation]:
         if d.kind == "3d":
             _check_units(d, problem.nominal_model)
@@ -260,6 +275,12 @@ def calibrate(datasets: list[Dataset], nominal: FingerParams,
     for w in (*noise.warnings, *notes, *fit.warnings):
         _say(opts, f"      warning: {w}")
     unc = estimate_uncertainty(problem, fit.z, use_given_sigma=opts.use_given_sigma)
+    if opts.free is not None and unc.noise_ratio > REFIT_NOISE_LIMIT:
+        w = (f"the refit of {_short_list(opts.free)} leaves s/σ = {unc.noise_ratio:.2f}: "
+             "the residuals are larger than the device's noise, so more than these "
+             "parameters changed (or the device did); refit more of them or recalibrate")
+        notes.append(w)
+        _say(opts, f"      warning: {w}")
     _say(opts, "[4/6] validate: baselines and cross-validation")
     fit_opts = {"loss": opts.loss, "f_scale": opts.f_scale}
     variants = fit_variants(problem, fit.z)
@@ -687,6 +708,32 @@ def _version() -> str:
         return "unknown"
 
 
+def _short_list(names: list[str]) -> str:
+    groups = [g for g, members in PARAMETER_GROUPS.items() if list(members) == list(names)]
+    return groups[0] if groups else ", ".join(names[:6]) + (" …" if len(names) > 6 else "")
+
+
+def _covariance_section(problem: CalibrationProblem, cov: np.ndarray) -> dict[str, Any]:
+    """The covariance to write: the fit's for its free parameters; for the parameters it
+    held at values a calibration estimated (a refit of a few), that calibration's, with no
+    correlation to the refitted ones (the refit's σ do not include the held parameters'
+    uncertainty)."""
+    free = [PARAM_NAMES[i] for i in problem.free_idx]
+    found = calibration_covariance(problem.nominal)
+    held = [] if found is None else [n for n in found[0] if n not in free]
+    names = [n for n in PARAM_NAMES if n in free or n in held]
+    C = np.zeros((len(names), len(names)))
+    pos = {n: k for k, n in enumerate(names)}
+    fi = [pos[n] for n in free]
+    C[np.ix_(fi, fi)] = cov
+    if held:
+        assert found is not None
+        src = [found[0].index(n) for n in held]
+        hi = [pos[n] for n in held]
+        C[np.ix_(hi, hi)] = found[1][np.ix_(src, src)]
+    return {"names": names, "units": [param_unit(n) for n in names], "matrix": C.tolist()}
+
+
 def _calibrated_params(problem: CalibrationProblem, z: np.ndarray, unc: Uncertainty,
                        summary: dict[str, Any]) -> FingerParams:
     base = problem.params_at(z)
@@ -705,16 +752,18 @@ def _calibrated_params(problem: CalibrationProblem, z: np.ndarray, unc: Uncertai
     extra["name"] = "calibrated finger"
     if "axes" in base.extra:       # the fitted tilts (params_at wrote them)
         extra["axes"] = base.extra["axes"]
-    extra["covariance"] = {"names": [PARAM_NAMES[i] for i in problem.free_idx],
-                           "units": [param_unit(PARAM_NAMES[i]) for i in problem.free_idx],
-                           "matrix": unc.cov[:q, :q].tolist()}
+    extra["covariance"] = _covariance_section(problem, unc.cov[:q, :q])
     # each section through its owner, so what is written is what every reader accepts
     if cameras:
         extra["cameras"] = Cameras.from_dict(cameras).to_dict()
     if summary.get("backlash"):
         extra["backlash"] = Backlash.from_dict(summary["backlash"]).to_dict()
+    elif problem.known_backlash is not None and "backlash" in problem.nominal.extra:
+        extra["backlash"] = problem.nominal.extra["backlash"]      # held, as it was
     if summary.get("hall"):
         extra["hall"] = HallError.from_dict(summary["hall"]).to_dict()
+    elif problem.known_hall is not None and "hall" in problem.nominal.extra:
+        extra["hall"] = problem.nominal.extra["hall"]
     extra["calibration"] = {
         "free": summary["free"],
         "fixed_at_nominal": summary["identifiability"]["fixed_at_nominal"],

@@ -35,8 +35,8 @@ if TYPE_CHECKING:
     from spfinger.calib.datasets import Dataset
     from spfinger.kinematics import FingerParams
 
-__all__ = ["PARAMETER_GROUPS", "Priors", "calibration_covariance", "parameter_names",
-           "refit_free", "with_calibration_sigma"]
+__all__ = ["PARAMETER_GROUPS", "Priors", "calibration_covariance", "held_readings",
+           "parameter_names", "refit_free", "with_calibration_sigma"]
 
 #: names ``--only`` takes for groups of parameters
 PARAMETER_GROUPS = {
@@ -217,6 +217,20 @@ def refit_free(params: object, only: list[str]) -> list[str]:
     found = calibration_covariance(params)
     calibrated = found[0] if found else []
     return [n for n in PARAM_NAMES if n in calibrated or n in only]
+
+
+def held_readings(params: object) -> tuple[np.ndarray | None,
+                                            tuple[float, np.ndarray] | None]:
+    """The readings model a calibrated file carries, to hold in a refit (``--only``: the
+    backlash and the Hall error are applied as identified, not fitted again): its
+    ``backlash`` values (3,) and its ``hall`` (period, (sin, cos)), each None when the
+    file has none."""
+    from spfinger.kinematics.sections import Backlash, HallError, section_of
+
+    bl = section_of(params, Backlash)
+    hall = section_of(params, HallError)
+    return (None if bl is None else bl.values.copy(),
+            None if hall is None else (float(hall.period), np.array([hall.sin, hall.cos])))
 
 
 def with_calibration_sigma(params: FingerParams, dataset: Dataset) -> Dataset:

@@ -11,12 +11,13 @@ from __future__ import annotations
 
 import copy
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from spfinger.calib.datasets import Dataset
 from spfinger.calib.errors import CalibrationError
-from spfinger.calib.measurement import Camera, MeasurementModel, Rigid
+from spfinger.calib.measurement import Camera, KnownRigid, MeasurementModel, Rigid
 from spfinger.calib.priors import Priors
 from spfinger.kinematics import FingerModel, FingerParams, ParameterError
 from spfinger.kinematics.compiled import BatchFK, CompilerUnavailable, batch_fk
@@ -46,10 +47,11 @@ _O_INDEX = PARAM_NAMES.index("o1")
 _OPEN_LOOP_PENALTY = 1e3
 
 
-def measurement_model_for(ds: Dataset) -> MeasurementModel:
-    """The measurement model a dataset's form implies."""
+def measurement_model_for(ds: Dataset, known_frame: Any = None) -> MeasurementModel:
+    """The measurement model a dataset's form implies (``known_frame``: a 3-D device's
+    registration, held rather than estimated)."""
     if ds.kind == "3d":
-        return Rigid()
+        return Rigid() if known_frame is None else KnownRigid(known_frame.R, known_frame.t)
     if ds.motors is None:
         raise CalibrationError(f"{ds.source}: a trajectory without encoder readings "
                                "(m1,m2,m3) cannot be used for calibration")
@@ -92,6 +94,15 @@ class CalibrationProblem:
         Estimate the abduction motor's Hall interpolation error, one harmonic of this period
         (rad at the output; see :func:`spfinger.kinematics.readings.hall_error`). None: not
         modelled.
+    known_backlash : (3,) or None
+        A backlash that is known (a refit of a calibration that identified it): applied to
+        the readings by approach side like an estimated one, but not fitted (``backlash``
+        is then False: nothing to estimate).
+    known_hall : (period, (a, c)) or None
+        A Hall error that is known, applied and not fitted (``hall_period`` must be None).
+    known_frame : Registration or None
+        The 3-D device's frame, held (:class:`KnownRigid`): a refit with the tracker where
+        it was at the calibration.
     candidates : (51,) bool, optional
         The parameters of the model this problem fits; the rest are held at the nominal's
         values: their Jacobian columns are zero even where they are free (the
@@ -104,7 +115,10 @@ class CalibrationProblem:
                  free: np.ndarray | None = None, priors: Priors | None = None,
                  use_prior: bool = True, default_sigma: float = 1.0,
                  backlash: bool | None = None, hall_period: float | None = None,
-                 candidates: np.ndarray | None = None) -> None:
+                 candidates: np.ndarray | None = None,
+                 known_backlash: np.ndarray | None = None,
+                 known_hall: tuple[float, np.ndarray] | None = None,
+                 known_frame: Any = None) -> None:
         if not datasets:
             raise CalibrationError("no dataset to calibrate from")
         self.nominal = nominal
@@ -123,8 +137,17 @@ class CalibrationProblem:
         self.use_prior = use_prior
         self.default_sigma = default_sigma
         self.blocks: list[Block] = []
+        self.known_backlash = (None if known_backlash is None
+                               else np.asarray(known_backlash, dtype=float).copy())
+        self.known_hall = known_hall
+        self.known_frame = known_frame
+        if known_hall is not None and hall_period is not None:
+            raise CalibrationError("a Hall error is either known or estimated, not both")
         if backlash is None:
-            backlash = any("approach" in d.extra for d in datasets)
+            backlash = (self.known_backlash is None
+                        and any("approach" in d.extra for d in datasets))
+        elif backlash and self.known_backlash is not None:
+            raise CalibrationError("a backlash is either known or estimated, not both")
         self.backlash = bool(backlash)
         self.b_cols = slice(self.free_idx.size, self.free_idx.size + 3 * self.backlash)
         if hall_period is not None and not hall_period > 0:
@@ -134,7 +157,7 @@ class CalibrationProblem:
         self.h_cols = slice(self.b_cols.stop, self.b_cols.stop + 2 * self.hall)
         row, col = 0, self.h_cols.stop
         for ds in datasets:
-            mm = measurement_model_for(ds)
+            mm = measurement_model_for(ds, known_frame)
             n = len(ds)
             if n == 0:
                 raise CalibrationError(f"{ds.source}: no rows left to fit")
@@ -177,7 +200,8 @@ class CalibrationProblem:
                                  default_sigma=self.default_sigma, backlash=self.backlash,
                                  hall_period=self.hall_period,
                                  candidates=self.candidates if candidates is None
-                                 else candidates)
+                                 else candidates, known_backlash=self.known_backlash,
+                                 known_hall=self.known_hall, known_frame=self.known_frame)
         if len(datasets) == len(self.blocks):
             for new, old in zip(out.blocks, self.blocks, strict=True):
                 new.model = copy.deepcopy(old.model)
@@ -323,7 +347,7 @@ class CalibrationProblem:
                 c0 = q + (b.cols.start - self.free_idx.size)
                 Jb[:, :, c0 : c0 + mm.n_params] = dx * w[:, :, None]
                 Jb[bad] = 0.0
-                J_parts.append(Jb.reshape(-1, n_cols))
+                J_parts.append(Jb.reshape(len(ds) * mm.dim, n_cols))
         # priors: on the free parameters (MAP), and each measurement model's own
         if self.use_prior and not all_params:
             W = self._prior_w
@@ -386,15 +410,22 @@ class CalibrationProblem:
 
     def joint_side(self, z: np.ndarray, ds: Dataset) -> tuple[np.ndarray, np.ndarray | None]:
         """Joint-side motor positions of a dataset's poses (the readings less the Hall
-        error, less half the backlash on the side approached from), and the sides."""
+        error, less half the backlash on the side approached from), and the sides where
+        the backlash is estimated (None where it is not, or known: no column to fit)."""
         M = ds.motors
-        if self.hall:
+        if self.hall or self.known_hall is not None:
+            period, coef = ((float(self.hall_period), self.hall_at(z)) if self.hall
+                            else self.known_hall)  # type: ignore[misc]
             M = M.copy()
-            M[:, 0] -= hall_error(ds.motors[:, 0], float(self.hall_period), self.hall_at(z))
-        side = ds.extra.get("approach") if self.backlash else None
+            M[:, 0] -= hall_error(ds.motors[:, 0], float(period), np.asarray(coef))
+        side = ds.extra.get("approach")
         if side is None:
             return M, None
-        return M - side[:, None] * 0.5 * self.backlash_at(z)[None, :], side
+        if self.backlash:
+            return M - side[:, None] * 0.5 * self.backlash_at(z)[None, :], side
+        if self.known_backlash is not None:
+            return M - side[:, None] * 0.5 * self.known_backlash[None, :], None
+        return M, None
 
     def residuals_mm(self, z: np.ndarray, block: Block, motors: np.ndarray | None = None,
                      points: np.ndarray | None = None) -> np.ndarray:

@@ -68,13 +68,19 @@ def register(sub: Any) -> None:
                         "and where predictions extrapolate (default: refused)")
     p.add_argument("--from", dest="from_cal", type=in_path, metavar="CAL.json",
                    help="refit a calibrated finger: start from CAL.json and use its "
-                        "covariance as the prior of every parameter it calibrated (with "
-                        "--only: those get ten times their default tolerance instead)")
+                        "covariance as the prior of every parameter it calibrated; with "
+                        "--only, fit exactly the parameters named (at ten times their "
+                        "default tolerance) and hold everything else — the other "
+                        "parameters, the backlash and the Hall error — as CAL.json has it")
     p.add_argument("--only", metavar="NAMES",
                    help="refit only these parameters, comma-separated names or groups "
                         "(offsets, rods, palm, joints, ratio, axes), e.g. after re-zeroing the "
                         "motors: --from CAL.json --only offsets (default: the identifiable "
                         "set)")
+    p.add_argument("--hold-frame", action="store_true",
+                   help="with --from and --only: the tracker has not moved since the "
+                        "calibration, so hold its registration too (the poses then go to the "
+                        "parameters refitted alone, not to six frame unknowns)")
     p.add_argument("--axes", choices=("auto", "drawn", "fit"), default="auto",
                    help="the joint axes: auto (default) fits tilted axes and keeps them only "
                         "when the evidence favours them over the drawing; drawn: as drawn; "
@@ -229,6 +235,7 @@ def run_calibrate(args: argparse.Namespace) -> int:
     from spfinger.calib.pipeline import CalibrationOptions, calibrate
     from spfinger.calib.priors import (
         Priors,
+        held_readings,
         parameter_names,
         refit_free,
         with_calibration_sigma,
@@ -254,15 +261,35 @@ def run_calibrate(args: argparse.Namespace) -> int:
     priors = Priors.load(args.priors) if args.priors else None
     only = parameter_names(args.only) if args.only else None
     free = only
+    known_backlash = known_hall = known_frame = None
+    if args.hold_frame and not (args.from_cal and only):
+        raise InputError("--hold-frame is for a refit: --from CAL.json --only NAMES",
+                         column="--hold-frame")
     if args.from_cal:
         priors = Priors.from_calibration(nominal, only or [], priors)
-        free = refit_free(nominal, only or [])
         data = [with_calibration_sigma(nominal, d) for d in data]
+        if only is None:
+            free = refit_free(nominal, [])
+        else:
+            # the named subset and nothing else: the readings model is held too
+            known_backlash, known_hall = held_readings(nominal)
+            if args.hold_frame:
+                if nominal.registration is None:
+                    raise InputError("--hold-frame: CAL.json has no registration to hold",
+                                     column="--hold-frame", value=args.from_cal)
+                known_frame = nominal.registration
+            auto = hall_period("auto")
+            if known_hall is not None and args.hall_period not in (None, auto):
+                raise InputError("a refit with --only holds the calibration's Hall error; "
+                                 "--hall-period would estimate it again: give one of them",
+                                 column="--hall-period", value=args.hall_period)
     opts = CalibrationOptions(
         loss=args.loss, f_scale=args.f_scale, use_prior=not args.no_prior, priors=priors,
         min_information=args.min_information, folds=args.folds, validation=val,
-        hall_period=args.hall_period, reject_outliers=not args.keep_outliers,
+        hall_period=None if known_hall is not None else args.hall_period,
+        reject_outliers=not args.keep_outliers,
         allow_partial=args.allow_partial, free=free, axes=args.axes,
+        known_backlash=known_backlash, known_hall=known_hall, known_frame=known_frame,
         axis_tolerance=None if args.axis_tolerance_deg is None
         else math.radians(args.axis_tolerance_deg),
         progress=None if args.quiet else (lambda s: print(s, file=sys.stderr, flush=True)))

@@ -150,3 +150,146 @@ def test_a_refit_without_a_sigma_takes_the_calibrations(calibrated):
     refit = calibrate([given], cal, CalibrationOptions(
         folds=0, priors=Priors.from_calibration(cal, only), free=refit_free(cal, only)))
     assert refit.summary["noise"]["datasets"][0]["from"] == "the calibration refitted"
+
+
+# -- a re-zero on a finger with backlash and a Hall error: --only fits exactly its subset --
+
+def _drive_set(truth, seed, approach, n=60, motors=None, sigma=0.05):
+    """A set from the simulated drives with the backlash and the Hall error on (no σ
+    column, as a tracker gives it), and the true points of the same poses."""
+    from spfinger.calib.datasets import Dataset
+    from spfinger.sim.collect import collect_static, random_poses
+    from spfinger.sim.drive import DriveEffects
+    from spfinger.sim.finger import SimulatedFinger
+
+    eff = dataclasses.replace(DriveEffects.ideal(), hall_error=True, backlash=True)
+    rng = np.random.default_rng(seed)
+    f = SimulatedFinger(truth, effects=eff, seed=seed)
+    targets = random_poses(truth.limits, n, rng) if motors is None else motors
+    s = collect_static(f, targets, approach=approach)
+    dev = PointDevice.of(truth, sigma)
+    return (Dataset("3d", s.readings, dev.measure(s.tips, rng), None, {}, f"{approach}-{seed}",
+                    {"pose": s.pose, "approach": s.approach}, ""),
+            s.tips @ dev.R.T + dev.t)
+
+
+def _rms(result, ds, true):
+    M, _ = result.problem.joint_side(result.fit.z, ds)
+    e = result.problem.residuals_mm(result.fit.z, result.problem.blocks[0], M, true)
+    return float(np.sqrt(np.mean(np.sum(e**2, axis=1))))
+
+
+@pytest.fixture(scope="module")
+def rezero_case():
+    from spfinger.drivers.units import FINGER_UNITS
+
+    period = FINGER_UNITS[0].hall_period
+    truth = draw_truth(seed=61)
+    cal = calibrate([_drive_set(truth, 1, "both")[0]], NOM,
+                    CalibrationOptions(folds=0, hall_period=period)).params
+    assert "backlash" in cal.extra and "hall" in cal.extra
+    return truth, cal, period
+
+
+def _ten(cal, moved, seed=7, only=("o1", "o2", "o3")):
+    priors = Priors.from_calibration(cal, list(only))
+    return _drive_set(moved, seed, "below", motors=design_poses(cal, 10, priors=priors).motors)[0]
+
+
+def _refit(cal, moved, seed=7, only=("o1", "o2", "o3"), hold_frame=False):
+    from spfinger.calib.priors import held_readings, with_calibration_sigma
+
+    only = list(only)
+    priors = Priors.from_calibration(cal, only)
+    backlash, hall = held_readings(cal)
+    return calibrate([with_calibration_sigma(cal, _ten(cal, moved, seed, only))], cal,
+                     CalibrationOptions(folds=0, priors=priors, free=only,
+                                        known_backlash=backlash, known_hall=hall,
+                                        known_frame=cal.registration if hold_frame else None))
+
+
+def test_only_refits_exactly_the_subset_and_holds_the_readings_model(rezero_case):
+    truth, cal, period = rezero_case
+    moved = _rezeroed(truth)
+    refit = _refit(cal, moved)
+    a, b = cal.to_vector(), refit.params.to_vector()
+    changed = {PARAM_NAMES[i] for i in np.flatnonzero(a != b)}
+    assert changed == {"o1", "o2", "o3"}
+    assert refit.params.extra["backlash"] == cal.extra["backlash"]
+    assert refit.params.extra["hall"] == cal.extra["hall"]
+    assert refit.summary["backlash"] is None and refit.summary["hall"] is None
+    # the zeros moved by what the re-zero did
+    d = dict(zip(PARAM_NAMES, b - a, strict=True))
+    assert d["o1"] == pytest.approx(math.radians(2.0), abs=math.radians(0.3))
+    assert d["o2"] == pytest.approx(0.3, abs=0.1) and d["o3"] == pytest.approx(-0.4, abs=0.1)
+    # the written covariance: the refit's for the zeros, the calibration's for the rest
+    cov = refit.params.extra["covariance"]
+    assert set(cal.extra["covariance"]["names"]) <= set(cov["names"])
+    i = cov["names"].index("l2")
+    j = cal.extra["covariance"]["names"].index("l2")
+    assert cov["matrix"][i][i] == cal.extra["covariance"]["matrix"][j][j]
+    assert not any("refit of offsets" in w for w in refit.summary["fit"]["warnings"])
+    # against a fresh 60-pose calibration of the moved finger (backlash, Hall fitted): the
+    # refit keeps the calibration's own error in what it holds, and ten poses add the
+    # zeros' (measured on this truth: 1.75× refitting the tracker frame too, 1.49× with
+    # the frame held; bench_calib_accuracy.py --cases rezero over ten truths)
+    held, true = _drive_set(moved, 99, "below", n=200)
+    fresh = _rms(calibrate([_drive_set(moved, 3, "both")[0]], NOM,
+                           CalibrationOptions(folds=0, hall_period=period)), held, true)
+    framed = _refit(cal, moved, hold_frame=True)
+    assert framed.params.registration.to_dict() == cal.registration.to_dict()
+    assert _rms(framed, held, true) <= 1.6 * fresh
+    assert _rms(framed, held, true) < _rms(refit, held, true) <= 2.0 * fresh
+    # and far better than not refitting the zeros at all
+    assert _rms(refit, held, true) < 0.2 * _tip_rms_of(cal, held, true)
+
+
+def test_a_refit_its_data_contradict_says_so(rezero_case):
+    truth, cal, _ = rezero_case
+    moved = _rezeroed(truth)
+    v = moved.to_vector().copy()
+    # the crank's pin moved too, not only the zeros (s/σ 2.28 here; a rod 0.4 mm longer
+    # gave 1.75: a refit absorbs much of what it was not asked to fit, so the check
+    # catches only gross contradictions)
+    v[PARAM_NAMES.index("OAy")] += 0.5
+    refit = _refit(cal, moved.with_vector(v))
+    assert any("the refit of offsets leaves s/σ" in w for w in refit.summary["fit"]["warnings"])
+
+
+def _tip_rms_of(params, ds, true):
+    """RMS (mm) of a parameter file's predictions (its sections applied) at a set's
+    readings against the true points."""
+    from spfinger.calib.priors import held_readings
+    from spfinger.calib.problem import CalibrationProblem
+
+    backlash, hall = held_readings(params)
+    pb = CalibrationProblem(params, [ds], known_backlash=backlash, known_hall=hall,
+                            known_frame=params.registration)
+    z = pb.initial()
+    M, _ = pb.joint_side(z, ds)
+    e = pb.residuals_mm(z, pb.blocks[0], M, true)
+    return float(np.sqrt(np.mean(np.sum(e**2, axis=1))))
+
+
+def test_cli_refit_only_offsets_with_the_frame_held(rezero_case, tmp_path):
+    from spfinger.calib.datasets import write_dataset
+    from spfinger.cli import main
+    from spfinger.kinematics import load_params, save_params
+
+    truth, cal, _ = rezero_case
+    src = tmp_path / "cal.json"
+    save_params(cal, src)
+    ten = _ten(cal, _rezeroed(truth))
+    write_dataset(tmp_path / "ten.csv", "3d", points=ten.points, motors=ten.motors,
+                  extra={"approach": ten.extra["approach"]})
+    out = tmp_path / "cal2.json"
+    assert main(["calibrate", str(tmp_path / "ten.csv"), "--from", str(src), "--only",
+                 "offsets", "--hold-frame", "--out", str(out), "--quiet"]) == 0
+    a, b = load_params(src), load_params(out)
+    moved = {PARAM_NAMES[i] for i in np.flatnonzero(a.to_vector() != b.to_vector())}
+    assert moved == {"o1", "o2", "o3"}
+    assert b.registration.to_dict() == a.registration.to_dict()
+    assert b.extra["backlash"] == a.extra["backlash"] and b.extra["hall"] == a.extra["hall"]
+    assert main(["calibrate", str(tmp_path / "ten.csv"), "--hold-frame", "--out",
+                 str(tmp_path / "x.json"), "--quiet"]) == 1
+    assert not (tmp_path / "x.json").exists()
