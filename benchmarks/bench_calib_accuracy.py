@@ -426,11 +426,81 @@ def marker_rows(seeds: int) -> None:
     print(f"  ({time.perf_counter() - t0:.0f} s)")
 
 
+def _drive_set(truth, seed, approach, n=60, motors=None, sigma=0.05):
+    """A set from the simulated drives, backlash and Hall error on, no σ column; and the
+    true points."""
+    from spfinger.sim.collect import collect_static, random_poses
+    from spfinger.sim.finger import SimulatedFinger
+    from spfinger.sim.measure import PointDevice
+
+    eff = dataclasses.replace(DriveEffects.ideal(), hall_error=True, backlash=True)
+    rng = np.random.default_rng(seed)
+    f = SimulatedFinger(truth, effects=eff, seed=seed)
+    s = collect_static(f, random_poses(truth.limits, n, rng) if motors is None else motors,
+                       approach=approach)
+    dev = PointDevice.of(truth, sigma)
+    return (Dataset("3d", s.readings, dev.measure(s.tips, rng), None, {}, approach,
+                    {"approach": s.approach}, ""), s.tips @ dev.R.T + dev.t)
+
+
+def _rms_on(result, ds, true):
+    M, _ = result.problem.joint_side(result.fit.z, ds)
+    e = result.problem.residuals_mm(result.fit.z, result.problem.blocks[0], M, true)
+    return float(np.sqrt(np.mean(np.sum(e**2, axis=1))))
+
+
+def rezero_rows(seeds: int) -> None:
+    """A re-zero on fingers with backlash and a Hall error (the simulated drives): a
+    60-pose calibration (both approach sides, Hall fitted), the zeros moved (o1 +2°, o2
+    +0.3 mm, o3 −0.4 mm), N designed poses approached from below, ``--only offsets``
+    (exactly the zeros; backlash and Hall held), the tracker frame refitted or held,
+    against a fresh 60-pose calibration of the moved finger; held-out: 200 poses."""
+    from spfinger.calib.design import design_poses
+    from spfinger.calib.priors import Priors, held_readings, with_calibration_sigma
+    from spfinger.kinematics.params import PARAM_NAMES
+
+    t0 = time.perf_counter()
+    period = FINGER_UNITS[0].hall_period
+    print(f"\nre-zero with backlash and Hall on: {seeds} hidden truths (seeds 300–"
+          f"{299 + seeds}); ratio to a fresh 60-pose calibration of the moved finger")
+    rows: dict[str, list[float]] = {}
+    exact = 0
+    for seed in range(300, 300 + seeds):
+        truth = draw_truth(seed=seed)
+        cal = calibrate([_drive_set(truth, 1, "both")[0]], nominal_params(),
+                        CalibrationOptions(folds=0, hall_period=period)).params
+        v = truth.to_vector().copy()
+        for name, dv in (("o1", math.radians(2.0)), ("o2", 0.3), ("o3", -0.4)):
+            v[PARAM_NAMES.index(name)] += dv
+        moved = truth.with_vector(v)
+        held, true = _drive_set(moved, 99, "below", n=200)
+        fresh = _rms_on(calibrate([_drive_set(moved, 3, "both")[0]], nominal_params(),
+                                  CalibrationOptions(folds=0, hall_period=period)), held, true)
+        only = ["o1", "o2", "o3"]
+        priors = Priors.from_calibration(cal, only)
+        backlash, hall = held_readings(cal)
+        for n in (10, 20):
+            M = design_poses(cal, n, priors=priors).motors
+            ds = with_calibration_sigma(cal, _drive_set(moved, 7, "below", motors=M)[0])
+            for hold in (False, True):
+                r = calibrate([ds], cal, CalibrationOptions(
+                    folds=0, priors=priors, free=only, known_backlash=backlash,
+                    known_hall=hall, known_frame=cal.registration if hold else None))
+                key = f"{n} poses, frame {'held' if hold else 'refitted'}"
+                rows.setdefault(key, []).append(_rms_on(r, held, true) / fresh)
+                changed = set(np.flatnonzero(r.params.to_vector() != cal.to_vector()))
+                exact += changed <= {PARAM_NAMES.index(o) for o in only}
+    for key, vals in rows.items():
+        _stats(f"--only offsets, {key} vs fresh 60 (1.2×)", vals, 0, 1.2)
+    print(f"  nothing outside the zeros changed in {exact}/{4 * seeds} refits "
+          f"({time.perf_counter() - t0:.0f} s)")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--cases", default="paper,real,scale,tilt,take,marker",
-                    help="comma-separated: paper, real, scale, tilt, take, marker (default "
-                         "all)")
+    ap.add_argument("--cases", default="paper,real,scale,tilt,take,marker,rezero",
+                    help="comma-separated: paper, real, scale, tilt, take, marker, rezero "
+                         "(default all)")
     ap.add_argument("--seeds", type=int, default=30, help="hidden truths of --cases real")
     args = ap.parse_args()
     cases = args.cases.split(",")
@@ -446,6 +516,8 @@ def main() -> None:
         take_rows(min(args.seeds, 10))
     if "marker" in cases:
         marker_rows(min(args.seeds, 10))
+    if "rezero" in cases:
+        rezero_rows(min(args.seeds, 10))
 
 
 if __name__ == "__main__":
