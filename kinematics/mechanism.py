@@ -1,0 +1,367 @@
+"""A linkage described as data: bodies, joints, motors, loops and the fingertip.
+
+A mechanism file (``schema: spfinger.mechanism/1``, JSON) states a finger the way the
+project solves it, with no code:
+
+- ``bodies``: a tree from the palm; each body's ``origin`` in its parent's frame and the
+  ``joint`` that moves it (``hinge`` about ``axis``, or ``slide`` along it), its frame at
+  joint value 0 the parent's frame moved to the origin;
+- ``motors``: each drives one joint — ``rotary`` (``joint = ratio·(m − offset)``) or
+  ``linear`` (a slider's travel ``m − offset``);
+- ``loops``, in the order they are solved: each a rod of ``length`` between a ``point`` on
+  the body whose joint it ``solves`` and an ``other`` point on a body already placed;
+  closed in closed form (``|U − R(θ) V| = l``), on the assembly branch reached from the
+  straight finger at the motor offsets;
+- ``fingertip``: a point on a body.
+
+Geometry is named by the parameter file's entries (``"OA"``, a list of names summed,
+``"l2"``, ``"o1"``, ``"abduction_ratio"``) or given as numbers, so one description serves
+the nominal and every calibrated finger; a joint named in the parameter file's ``axes``
+section turns about its axis as tilted there. :func:`load_mechanism` reads and checks a
+file; :meth:`Mechanism.build` binds it to a parameter set. The paper's finger ships as
+``paper_finger.mechanism.json``; the tests prove it equal to :class:`FingerModel`.
+
+This is the first seam of the description: FK and the joints. The one-pose floats, the
+CasADi model and the generated C are still written for the paper's finger (see
+docs/kinematics.md).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from importlib import resources
+from typing import Any
+
+import numpy as np
+
+from spfinger.kinematics.errors import InputError, LoopClosureError, ParameterError
+from spfinger.kinematics.fileio import read_json
+from spfinger.kinematics.params import AXIS_JOINTS, FingerParams
+
+__all__ = ["SCHEMA", "BoundMechanism", "Mechanism", "load_mechanism", "paper_finger_path"]
+
+SCHEMA = "spfinger.mechanism/1"
+_OFFSETS = {"o1": 0, "o2": 1, "o3": 2}
+
+
+def paper_finger_path() -> str:
+    """The shipped description of the paper's finger."""
+    return str(resources.files("spfinger.kinematics") / "data" / "paper_finger.mechanism.json")
+
+
+def _fail(source: str, key: str, value: Any, why: str) -> ParameterError:
+    return ParameterError(why, source=source, column=key, value=value)
+
+
+@dataclass(frozen=True)
+class Mechanism:
+    """A checked mechanism description (see the module docstring); geometry unbound."""
+
+    name: str
+    bodies: tuple[dict[str, Any], ...]
+    motors: tuple[dict[str, Any], ...]
+    loops: tuple[dict[str, Any], ...]
+    fingertip: dict[str, Any]
+    source: str = ""
+
+    def build(self, params: FingerParams) -> BoundMechanism:
+        """The mechanism with ``params``' geometry, zeros and axis tilts."""
+        return BoundMechanism(self, params)
+
+
+def _check(d: Any, source: str) -> Mechanism:
+    if not isinstance(d, dict) or d.get("schema") != SCHEMA:
+        raise _fail(source, "schema", d.get("schema") if isinstance(d, dict) else None,
+                    f"not a mechanism file (schema must be {SCHEMA})")
+    bodies = d.get("bodies")
+    if not isinstance(bodies, list) or not bodies:
+        raise _fail(source, "bodies", bodies, "must be a list of bodies")
+    names: list[str] = []
+    joints: dict[str, str] = {}
+    for k, b in enumerate(bodies):
+        where = f"bodies[{k}]"
+        if not isinstance(b, dict) or not isinstance(b.get("name"), str):
+            raise _fail(source, where, b, "a body needs a name")
+        if b["name"] in names:
+            raise _fail(source, f"{where}.name", b["name"], "two bodies have this name")
+        parent = b.get("parent")
+        if k == 0:
+            if parent is not None:
+                raise _fail(source, f"{where}.parent", parent, "the first body is the palm "
+                            "(no parent)")
+        elif parent not in names:
+            raise _fail(source, f"{where}.parent", parent, "parents come before children")
+        j = b.get("joint")
+        if k and not (isinstance(j, dict) and isinstance(j.get("name"), str)
+                      and j.get("type", "hinge") in ("hinge", "slide")):
+            raise _fail(source, f"{where}.joint", j, "a joint needs a name and a type "
+                        "(hinge or slide)")
+        if j is not None:
+            axis = np.asarray(j.get("axis"), dtype=float)
+            if axis.shape != (3,) or not np.isfinite(axis).all() or np.linalg.norm(axis) == 0:
+                raise _fail(source, f"{where}.joint.axis", j.get("axis"),
+                            "must be three numbers, not all zero")
+            if j["name"] in joints:
+                raise _fail(source, f"{where}.joint.name", j["name"], "two joints have this "
+                            "name")
+            joints[j["name"]] = b["name"]
+        names.append(b["name"])
+    motors = d.get("motors", [])
+    driven = set()
+    for k, m in enumerate(motors):
+        if not isinstance(m, dict) or m.get("joint") not in joints:
+            raise _fail(source, f"motors[{k}].joint", m.get("joint") if isinstance(m, dict)
+                        else m, "must name a joint of the bodies")
+        if m.get("kind") not in ("rotary", "linear"):
+            raise _fail(source, f"motors[{k}].kind", m.get("kind"), "rotary or linear")
+        driven.add(m["joint"])
+    solved = set()
+    for k, lp in enumerate(d.get("loops", [])):
+        if not isinstance(lp, dict) or lp.get("solves") not in joints:
+            raise _fail(source, f"loops[{k}].solves", lp.get("solves") if isinstance(lp, dict)
+                        else lp, "must name a joint of the bodies")
+        if lp["solves"] in driven or lp["solves"] in solved:
+            raise _fail(source, f"loops[{k}].solves", lp["solves"], "already driven or solved")
+        for key in ("point", "other"):
+            p = lp.get(key)
+            if not (isinstance(p, dict) and p.get("body") in names and "at" in p):
+                raise _fail(source, f"loops[{k}].{key}", p, "needs a body and a point (at)")
+        if lp["point"]["body"] != joints[lp["solves"]]:
+            raise _fail(source, f"loops[{k}].point.body", lp["point"]["body"],
+                        f"must be the body the joint {lp['solves']} turns")
+        solved.add(lp["solves"])
+    free = set(joints) - driven - solved
+    if free:
+        raise _fail(source, "loops", sorted(free), "joints neither driven nor solved")
+    tip = d.get("fingertip")
+    if not (isinstance(tip, dict) and tip.get("body") in names and "at" in tip):
+        raise _fail(source, "fingertip", tip, "needs a body and a point (at)")
+    return Mechanism(str(d.get("name", "")), tuple(bodies), tuple(motors),
+                     tuple(d.get("loops", [])), tip, source)
+
+
+def load_mechanism(path: str | os.PathLike[str] | None = None) -> Mechanism:
+    """Read and check a mechanism file (default: the shipped paper finger).
+
+    Raises
+    ------
+    ParameterError
+        Naming the file, the key and the value that is wrong.
+    """
+    path = str(path) if path is not None else paper_finger_path()
+    return _check(read_json(path), path)
+
+
+def _rodrigues(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    K = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]],
+                  [-axis[1], axis[0], 0.0]])
+    s, c = np.sin(angle)[:, None, None], np.cos(angle)[:, None, None]
+    return np.eye(3) + s * K + (1.0 - c) * (K @ K)
+
+
+def _axis_frame(n: np.ndarray) -> np.ndarray:
+    """A rotation Q (3, 3) with Q e_x = n: a turn about n is ``Q Rx(θ) Qᵀ``."""
+    helper = np.array([0.0, 0.0, 1.0]) if abs(n[2]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    u = np.cross(helper, n)
+    u /= np.linalg.norm(u)
+    return np.column_stack([n, u, np.cross(n, u)])
+
+
+class BoundMechanism:
+    """A mechanism with one parameter set's geometry: FK and the joints, batched.
+
+    Parameters
+    ----------
+    mechanism : the description.
+    params : geometry (named vectors and lengths), zeros, ratio, axis tilts, branches.
+    """
+
+    def __init__(self, mechanism: Mechanism, params: FingerParams) -> None:
+        self.mechanism, self.params = mechanism, params
+        src = mechanism.source
+        tilts = params.axis_angles
+        self._bodies = []
+        for k, b in enumerate(mechanism.bodies):
+            j = b.get("joint")
+            axis = None
+            if j is not None:
+                axis = np.asarray(j["axis"], dtype=float)
+                axis /= np.linalg.norm(axis)
+                if j["name"] in AXIS_JOINTS and j.get("type", "hinge") == "hinge":
+                    axis = self._tilted(axis, tilts[AXIS_JOINTS.index(j["name"])])
+            origin = self._point(b.get("origin", [0, 0, 0]), f"bodies[{k}].origin", src)
+            self._bodies.append((b["name"], b.get("parent"), origin,
+                                 None if j is None else j["name"],
+                                 None if j is None else j.get("type", "hinge"), axis))
+        self._by_name = {name: i for i, (name, *_rest) in enumerate(self._bodies)}
+        self._motors = []
+        for k, m in enumerate(mechanism.motors):
+            off = self._scalar(m.get("offset", 0.0), f"motors[{k}].offset", src)
+            ratio = self._scalar(m.get("ratio", 1.0), f"motors[{k}].ratio", src)
+            self._motors.append((m["joint"], m["kind"], off, ratio))
+        self._loops = []
+        for k, lp in enumerate(mechanism.loops):
+            self._loops.append((
+                lp["solves"], lp["point"]["body"],
+                self._point(lp["point"]["at"], f"loops[{k}].point.at", src),
+                lp["other"]["body"], self._point(lp["other"]["at"], f"loops[{k}].other.at", src),
+                self._scalar(lp["length"], f"loops[{k}].length", src)))
+        tip = mechanism.fingertip
+        self._tip = (tip["body"], self._point(tip["at"], "fingertip.at", src))
+        self.branches = (tuple(int(b) for b in params.branches)
+                         if params.branches is not None and len(params.branches) ==
+                         len(self._loops) else self._derive_branches())
+
+    # -- geometry by name -------------------------------------------------------------------
+    def _point(self, value: Any, key: str, src: str) -> np.ndarray:
+        vec = self.params.vectors
+        if isinstance(value, str):
+            value = [value]
+        if isinstance(value, list) and value and all(isinstance(v, str) for v in value):
+            unknown = [v for v in value if v not in vec]
+            if unknown:
+                raise _fail(src, key, unknown[0], "not a vector of the parameter file")
+            return np.sum([np.asarray(vec[v], dtype=float) for v in value], axis=0)
+        arr = np.asarray(value, dtype=float)
+        if arr.shape != (3,) or not np.isfinite(arr).all():
+            raise _fail(src, key, value, "a point is a vector name, a list of them, or three "
+                        "numbers")
+        return arr
+
+    def _scalar(self, value: Any, key: str, src: str) -> float:
+        p = self.params
+        if isinstance(value, str):
+            if value in p.lengths:
+                return float(p.lengths[value])
+            if value in _OFFSETS:
+                return float(p.offsets[_OFFSETS[value]])
+            if value == "abduction_ratio":
+                return float(p.abduction_ratio)
+            raise _fail(src, key, value, "not a length, zero or ratio of the parameter file")
+        if isinstance(value, int | float) and np.isfinite(value):
+            return float(value)
+        raise _fail(src, key, value, "a number or a parameter-file name")
+
+    @staticmethod
+    def _tilted(drawn: np.ndarray, angles: np.ndarray) -> np.ndarray:
+        from spfinger.kinematics._loops import AxisFrame
+
+        if not np.any(angles):
+            return drawn
+        abduction = bool(abs(drawn[1]) == 1.0)
+        return AxisFrame(angles, abduction).axis(abduction)
+
+    # -- solving ------------------------------------------------------------------------------
+    def _poses(self, values: dict[str, np.ndarray], n: int, upto: set[str] | None = None
+               ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        poses: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        for name, parent, origin, joint, kind, axis in self._bodies:
+            if parent is None:
+                poses[name] = (np.broadcast_to(np.eye(3), (n, 3, 3)), np.zeros((n, 3)))
+                continue
+            if parent not in poses or (joint is not None and joint not in values):
+                continue
+            Rp, tp = poses[parent]
+            t = tp + Rp @ origin
+            R = Rp
+            if kind == "hinge":
+                R = Rp @ _rodrigues(axis, values[joint])
+            elif kind == "slide":
+                t = t + np.einsum("nij,j->ni", Rp, axis) * values[joint][:, None]
+            poses[name] = (R, t)
+        return poses
+
+    def _solve(self, M: np.ndarray, branches: tuple[int, ...], *, raise_on_fail: bool = True
+               ) -> tuple[dict[str, np.ndarray], np.ndarray]:
+        n = M.shape[0]
+        values: dict[str, np.ndarray] = {}
+        for k, (joint, kind, off, ratio) in enumerate(self._motors):
+            d = M[:, k] - off
+            values[joint] = ratio * d if kind == "rotary" else d
+        failed = np.zeros(n, dtype=int)
+        for i, (joint, body, V, other, P, length) in enumerate(self._loops):
+            poses = self._poses(values, n)
+            _, parent, origin, _, _, axis = self._bodies[self._by_name[body]]
+            Rp, tp = poses[parent]
+            Ro, to = poses[other]
+            p_other = to + Ro @ P
+            # the other point in the turning joint's parent frame, from the joint's origin,
+            # then in the axis' frame (the axis along x)
+            U = np.einsum("nji,nj->ni", Rp, p_other - tp) - origin
+            Q = _axis_frame(axis)
+            U, Vq = U @ Q, V @ Q
+            A = U[:, 2] * Vq[1] - U[:, 1] * Vq[2]
+            B = U[:, 1] * Vq[1] + U[:, 2] * Vq[2]
+            C = U[:, 0] * Vq[0] - 0.5 * (np.sum(U * U, 1) + Vq @ Vq - length * length)
+            ratio = -C / np.hypot(A, B)
+            bad = ~(np.abs(ratio) <= 1.0)
+            if bad.any():
+                if raise_on_fail:
+                    r = int(np.argmax(bad))
+                    raise LoopClosureError(i + 1, r if n > 1 else None, M[r], float("nan"),
+                                           failed=bad)
+                failed[bad & (failed == 0)] = i + 1
+            theta = np.arctan2(A, B) + branches[i] * np.arccos(np.clip(ratio, -1.0, 1.0))
+            theta = np.where(theta > np.pi, theta - 2 * np.pi,
+                             np.where(theta <= -np.pi, theta + 2 * np.pi, theta))
+            values[joint] = np.where(bad, np.nan, theta)
+        return values, failed
+
+    def _derive_branches(self) -> tuple[int, ...]:
+        # home: every motor at its zero (a loop's sign is the one nearest the straight
+        # finger there, as FingerModel chooses)
+        home = np.array([[off for _, _, off, _ in self._motors]])
+        chosen: list[int] = []
+        for i in range(len(self._loops)):
+            best: tuple[float, int] | None = None
+            for sign in (1, -1):
+                trial = (*chosen, sign, *([1] * (len(self._loops) - i - 1)))
+                values, failed = self._solve(home, trial, raise_on_fail=False)
+                if failed[0] and failed[0] <= i + 1:
+                    raise ParameterError(f"the mechanism does not close at the motor offsets: "
+                                         f"loop {failed[0]}", source=self.mechanism.source)
+                angle = abs(float(values[self._loops[i][0]][0]))
+                if best is None or angle < best[0]:
+                    best = (angle, sign)
+            assert best is not None
+            chosen.append(best[1])
+        return tuple(chosen)
+
+    @property
+    def n_motors(self) -> int:
+        return len(self._motors)
+
+    def _as_motors(self, values: object) -> tuple[np.ndarray, bool]:
+        arr = np.asarray(values, dtype=float)
+        single = arr.ndim == 1
+        arr = np.atleast_2d(arr)
+        k = self.n_motors
+        if arr.ndim != 2 or arr.shape[1] != k:
+            raise InputError(f"motors must have shape ({k},) or (n, {k}) for "
+                             f"{self.mechanism.name or 'this mechanism'}, got {np.shape(values)}")
+        if not np.isfinite(arr).all():
+            i, j = np.argwhere(~np.isfinite(arr))[0]
+            raise InputError(f"motors must be finite (pose {int(i)})", column=f"motors[{j}]",
+                             value=float(arr[i, j]))
+        return arr, single
+
+    def joints_from_motors(self, motors: object) -> dict[str, np.ndarray]:
+        """Every joint (name → (n,) rad or mm) at motor readings (k,) or (n, k), k the
+        mechanism's motors in the file's order.
+
+        Raises
+        ------
+        LoopClosureError
+            Naming the loop (in the file's order, from 1) that cannot close.
+        """
+        M, _ = self._as_motors(motors)
+        return self._solve(M, self.branches)[0]
+
+    def tip_from_motors(self, motors: object) -> np.ndarray:
+        """The fingertip (3,) or (n, 3) mm in the palm frame."""
+        M, single = self._as_motors(motors)
+        values, _ = self._solve(M, self.branches)
+        R, t = self._poses(values, M.shape[0])[self._tip[0]]
+        tip = t + R @ self._tip[1]
+        return tip[0] if single else tip

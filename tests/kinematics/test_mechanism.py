@@ -1,0 +1,103 @@
+"""The finger described as data: the shipped description equals the loop-closure model;
+a variant or a thumb is a new file, no code."""
+
+from __future__ import annotations
+
+import copy
+import json
+
+import numpy as np
+import pytest
+
+from spfinger.kinematics import FingerModel, ParameterError, nominal_params
+from spfinger.kinematics.mechanism import load_mechanism, paper_finger_path
+from tests.conftest import box_samples, perturbed_params
+
+JOINT_COLUMNS = {"q1": 0, "q2": 1, "q3": 2, "q4": 3, "beta": 4}
+
+
+@pytest.mark.parametrize("which", ["nominal", "perturbed"])
+def test_the_shipped_description_is_the_model_over_10000_poses(which):
+    params = nominal_params() if which == "nominal" else perturbed_params()
+    model = FingerModel(params)
+    bound = load_mechanism().build(params)
+    assert bound.branches == tuple(model.branches)
+    M = box_samples(model, 10_000, seed=3)
+    np.testing.assert_allclose(bound.tip_from_motors(M), model.tip_from_motors(M), atol=1e-10)
+    q = bound.joints_from_motors(M)
+    ref = model.joints_from_motors(M)
+    for name, col in JOINT_COLUMNS.items():
+        np.testing.assert_allclose(q[name], ref[:, col], atol=1e-12)
+    np.testing.assert_allclose(q["s2"], M[:, 1] - params.offsets[1])
+
+
+def _write(tmp_path, d, name="m.json"):
+    path = tmp_path / name
+    path.write_text(json.dumps(d))
+    return path
+
+
+def test_a_finger_without_abduction_is_a_file(tmp_path):
+    d = json.loads(open(paper_finger_path()).read())
+    d["bodies"] = [b for b in d["bodies"] if b["name"] != "abduction"]
+    for b in d["bodies"]:
+        if b.get("parent") == "abduction":
+            b["parent"] = "palm"
+    d["motors"] = [m for m in d["motors"] if m["name"] != "m1"]
+    params = perturbed_params()
+    two = load_mechanism(_write(tmp_path, d)).build(params)
+    assert two.n_motors == 2
+    M = box_samples(FingerModel(params), 500, seed=1)
+    M[:, 0] = params.offsets[0]            # the 3-DoF finger with its abduction at zero
+    np.testing.assert_allclose(two.tip_from_motors(M[:, 1:]),
+                               FingerModel(params).tip_from_motors(M), atol=1e-10)
+    with pytest.raises(Exception, match=r"shape \(2,\)"):
+        two.tip_from_motors(M)
+
+
+def test_the_thumb_is_the_finger_on_a_turning_base():
+    """Written from the description alone: the thumb's tip is the finger's, turned by q0
+    about the palm's z (the base's origin at the palm's)."""
+    thumb = load_mechanism(paper_finger_path().replace("paper_finger", "thumb"))
+    params = perturbed_params()
+    bound = thumb.build(params)
+    assert bound.n_motors == 4
+    rng = np.random.default_rng(4)
+    M = box_samples(FingerModel(params), 300, seed=2)
+    q0 = rng.uniform(-0.8, 0.8, len(M))
+    tip = bound.tip_from_motors(np.column_stack([q0, M]))
+    finger = FingerModel(params).tip_from_motors(M)
+    c, s = np.cos(q0), np.sin(q0)
+    turned = np.column_stack([c * finger[:, 0] - s * finger[:, 1],
+                              s * finger[:, 0] + c * finger[:, 1], finger[:, 2]])
+    np.testing.assert_allclose(tip, turned, atol=1e-10)
+
+
+@pytest.mark.parametrize("edit, key", [
+    (lambda d: d.pop("schema"), "schema"),
+    (lambda d: d["bodies"][2].update(name="abduction"), "bodies[2].name"),
+    (lambda d: d["bodies"][3].update(parent="distal"), "bodies[3].parent"),
+    (lambda d: d["loops"].pop(), "loops"),
+    (lambda d: d["loops"][0]["point"].update(body="crank"), "loops[0].point.body"),
+    (lambda d: d["motors"][0].update(kind="hydraulic"), "motors[0].kind"),
+    (lambda d: d["bodies"][4]["joint"].update(axis=[0, 0, 0]), "bodies[4].joint.axis"),
+])
+def test_a_bad_description_names_its_key(tmp_path, edit, key):
+    d = json.loads(open(paper_finger_path()).read())
+    edit(d)
+    with pytest.raises(ParameterError) as exc:
+        load_mechanism(_write(tmp_path, d))
+    assert exc.value.column == key
+
+
+def test_unknown_geometry_names_and_bad_values_are_refused(tmp_path):
+    d = json.loads(open(paper_finger_path()).read())
+    bad = copy.deepcopy(d)
+    bad["loops"][2]["other"]["at"] = "AX"
+    with pytest.raises(ParameterError, match="not a vector") as exc:
+        load_mechanism(_write(tmp_path, bad)).build(nominal_params())
+    assert exc.value.column == "loops[2].other.at"
+    bad = copy.deepcopy(d)
+    bad["loops"][1]["length"] = "l9"
+    with pytest.raises(ParameterError, match="not a length"):
+        load_mechanism(_write(tmp_path, bad)).build(nominal_params())
