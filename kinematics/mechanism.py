@@ -332,6 +332,11 @@ class BoundMechanism:
     def n_motors(self) -> int:
         return len(self._motors)
 
+    @property
+    def motor_zeros(self) -> np.ndarray:
+        """(k,) each motor's reading at its joint's zero (its offset)."""
+        return np.array([off for _, _, off, _ in self._motors])
+
     def _as_motors(self, values: object) -> tuple[np.ndarray, bool]:
         arr = np.asarray(values, dtype=float)
         single = arr.ndim == 1

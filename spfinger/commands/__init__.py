@@ -6,6 +6,7 @@ from spfinger.commands import (
     demo,
     device_cmds,
     drive_cmds,
+    hand_cmds,
     kinematics_cmds,
     lab_cmds,
     run_cmds,
@@ -13,4 +14,4 @@ from spfinger.commands import (
 )
 
 COMMAND_MODULES = (demo, data_cmds, kinematics_cmds, sim_cmds, device_cmds, calib_cmds,
-                   drive_cmds, run_cmds, lab_cmds)
+                   drive_cmds, hand_cmds, run_cmds, lab_cmds)

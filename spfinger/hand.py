@@ -1,0 +1,239 @@
+"""A hand described as data: several fingers (and a thumb) on one bus, mounted on a palm.
+
+A hand file (``schema: spfinger.hand/1``, YAML or JSON)::
+
+    schema: spfinger.hand/1
+    bus: {bitrate: 1000000, period_s: 0.01, host_id: 127}
+    fingers:
+      index:
+        mechanism: paper_finger          # a shipped description, or a file path
+        params: index.json               # its parameter file (relative to the hand file)
+        node_ids: [1, 2, 3]              # one per motor, in the mechanism's motor order
+        mount: {xyz_mm: [0, 20, 0], rpy_deg: [0, 0, 0]}   # finger base in the palm frame
+      thumb:
+        mechanism: thumb
+        params: thumb.json
+        node_ids: [13, 14, 15, 16]
+        mount: {xyz_mm: [-25, -10, -30], rpy_deg: [0, -40, 0]}
+
+:func:`load_hand` checks it (node ids unique on the bus and apart from the host, one per
+motor, every parameter file a finger whose loops close, a mount that is a pose);
+:func:`bus_plan` says whether one SYNC period carries every drive's PDOs and heartbeat at
+the bitrate (:class:`spfinger.drivers.od.BusBudget`), and what would (a faster bitrate or a
+longer period) when not; :meth:`Hand.tips_from_motors` gives every fingertip in the palm
+frame. Running and calibrating a hand are not built yet (see docs/hand.md).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from spfinger.kinematics.errors import InputError
+
+__all__ = ["SCHEMA", "BusPlan", "Finger", "Hand", "bus_plan", "load_hand"]
+
+SCHEMA = "spfinger.hand/1"
+_TOP = {"schema", "bus", "fingers", "name"}
+_FINGER = {"mechanism", "params", "node_ids", "mount"}
+_BUS = {"bitrate", "period_s", "host_id"}
+#: bitrates a CAN bus runs at, bit/s (CiA 301's table)
+BITRATES = (125_000, 250_000, 500_000, 800_000, 1_000_000)
+
+
+@dataclass(frozen=True)
+class Finger:
+    """One finger of a hand: its bound mechanism, node ids and mount (palm ← finger)."""
+
+    name: str
+    mechanism: Any          # spfinger.kinematics.mechanism.BoundMechanism
+    node_ids: tuple[int, ...]
+    R: np.ndarray
+    t: np.ndarray
+
+    def tip_from_motors(self, motors: object) -> np.ndarray:
+        """The fingertip (3,) or (n, 3) mm in the palm frame."""
+        tip = self.mechanism.tip_from_motors(motors)
+        return tip @ self.R.T + self.t
+
+
+@dataclass(frozen=True)
+class Hand:
+    """A checked hand file."""
+
+    name: str
+    fingers: tuple[Finger, ...]
+    bitrate: int
+    period_s: float
+    host_id: int
+    source: str = ""
+
+    @property
+    def drives(self) -> int:
+        return sum(len(f.node_ids) for f in self.fingers)
+
+    def finger(self, name: str) -> Finger:
+        for f in self.fingers:
+            if f.name == name:
+                return f
+        raise KeyError(name)
+
+    def tips_from_motors(self, motors: dict[str, object]) -> dict[str, np.ndarray]:
+        """Each named finger's tip (palm frame, mm) at its motor readings."""
+        return {name: self.finger(name).tip_from_motors(m) for name, m in motors.items()}
+
+
+def _rotation_rpy(rpy_deg: list[float]) -> np.ndarray:
+    r, p, y = (math.radians(float(v)) for v in rpy_deg)
+    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), \
+        math.cos(y), math.sin(y)
+    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+                     [-sp, cp * sr, cp * cr]])
+
+
+def _fail(src: str, key: str, value: Any, why: str) -> InputError:
+    return InputError(why, source=src, column=key, value=value)
+
+
+def _mount(src: str, key: str, m: Any) -> tuple[np.ndarray, np.ndarray]:
+    if m is None:
+        return np.eye(3), np.zeros(3)
+    if not isinstance(m, dict) or set(m) - {"xyz_mm", "rpy_deg"}:
+        raise _fail(src, key, m, "a mount is {xyz_mm: [x, y, z], rpy_deg: [roll, pitch, yaw]}")
+    out = []
+    for k in ("xyz_mm", "rpy_deg"):
+        v = m.get(k, [0, 0, 0])
+        if not (isinstance(v, list) and len(v) == 3 and all(
+                isinstance(x, int | float) and math.isfinite(x) for x in v)):
+            raise _fail(src, f"{key}.{k}", v, "must be three numbers")
+        out.append(v)
+    return _rotation_rpy(out[1]), np.asarray(out[0], dtype=float)
+
+
+def _mechanism_path(name: str, base: Path) -> str:
+    from importlib import resources
+
+    shipped = resources.files("spfinger.kinematics") / "data" / f"{name}.mechanism.json"
+    if "/" not in name and "." not in name and shipped.is_file():
+        return str(shipped)
+    return str((base / name) if not os.path.isabs(name) else Path(name))
+
+
+def load_hand(path: str | os.PathLike[str]) -> Hand:
+    """Read and check a hand file.
+
+    Raises
+    ------
+    InputError
+        Naming the file, the key and the value: an unknown key, a node id used twice or
+        equal to the host's, a finger with more or fewer node ids than motors, a parameter
+        file whose loops do not close, a mount that is not a pose.
+    """
+    from spfinger.kinematics import load_params
+    from spfinger.kinematics.fileio import read_yaml
+    from spfinger.kinematics.mechanism import load_mechanism
+
+    src = str(path)
+    d = read_yaml(src)
+    if not isinstance(d, dict) or d.get("schema") != SCHEMA:
+        raise _fail(src, "schema", d.get("schema") if isinstance(d, dict) else d,
+                    f"not a hand file (schema must be {SCHEMA})")
+    unknown = set(d) - _TOP
+    if unknown:
+        raise _fail(src, sorted(unknown)[0], None,
+                    f"unknown key (known: {', '.join(sorted(_TOP))})")
+    bus = d.get("bus") or {}
+    if not isinstance(bus, dict) or set(bus) - _BUS:
+        raise _fail(src, "bus", bus, f"bus takes {', '.join(sorted(_BUS))}")
+    bitrate = bus.get("bitrate", 1_000_000)
+    if bitrate not in BITRATES:
+        raise _fail(src, "bus.bitrate", bitrate, f"one of {', '.join(map(str, BITRATES))}")
+    period = bus.get("period_s", 0.01)
+    if not (isinstance(period, int | float) and 0.0005 <= period <= 1.0):
+        raise _fail(src, "bus.period_s", period, "a period between 0.5 ms and 1 s")
+    host = bus.get("host_id", 127)
+    if not (isinstance(host, int) and 1 <= host <= 127):
+        raise _fail(src, "bus.host_id", host, "a node id 1..127")
+    fingers_d = d.get("fingers")
+    if not isinstance(fingers_d, dict) or not fingers_d:
+        raise _fail(src, "fingers", fingers_d, "a mapping of finger names to fingers")
+    base = Path(src).parent
+    used: dict[int, str] = {host: "the host"}
+    fingers = []
+    for name, f in fingers_d.items():
+        key = f"fingers.{name}"
+        if not isinstance(f, dict) or set(f) - _FINGER:
+            raise _fail(src, key, f, f"a finger takes {', '.join(sorted(_FINGER))}")
+        mech = load_mechanism(_mechanism_path(str(f.get("mechanism", "paper_finger")), base))
+        if "params" not in f:
+            raise _fail(src, f"{key}.params", None, "every finger needs its parameter file")
+        params = load_params(base / str(f["params"]))
+        bound = mech.build(params)
+        ids = f.get("node_ids")
+        if not (isinstance(ids, list) and all(isinstance(i, int) for i in ids)):
+            raise _fail(src, f"{key}.node_ids", ids, "a list of node ids")
+        if len(ids) != bound.n_motors:
+            what = mech.name or "its mechanism"
+            raise _fail(src, f"{key}.node_ids", ids,
+                        f"one per motor: {what} has {bound.n_motors}")
+        for i in ids:
+            if not 1 <= i <= 127:
+                raise _fail(src, f"{key}.node_ids", i, "node ids are 1..127")
+            if i in used:
+                raise _fail(src, f"{key}.node_ids", i, f"already used by {used[i]}")
+            used[i] = f"finger {name}"
+        R, t = _mount(src, f"{key}.mount", f.get("mount"))
+        fingers.append(Finger(str(name), bound, tuple(ids), R, t))
+    return Hand(str(d.get("name", Path(src).stem)), tuple(fingers), int(bitrate),
+                float(period), int(host), src)
+
+
+@dataclass(frozen=True)
+class BusPlan:
+    """Whether one bus carries the hand at its period, and what would.
+
+    Attributes
+    ----------
+    drives, bitrate, period_s : the hand's.
+    load : fraction of the bus one cycle uses at the period.
+    ok : the load is within the budget's limit.
+    min_period_s : the shortest period the bitrate allows.
+    fits_at : the slowest standard bitrate that carries the hand at the period, or None.
+    """
+
+    drives: int
+    bitrate: int
+    period_s: float
+    load: float
+    ok: bool
+    min_period_s: float
+    fits_at: int | None
+
+    def text(self) -> str:
+        head = (f"{self.drives} drives, {self.bitrate / 1000:g} kbit/s, "
+                f"{self.period_s * 1000:g} ms: bus load {100 * self.load:.0f} %")
+        if self.ok:
+            return head + " — fits"
+        fix = [f"a period of {math.ceil(self.min_period_s * 1e4) / 10:g} ms or more"]
+        if self.fits_at is not None:
+            fix.insert(0, f"{self.fits_at / 1000:g} kbit/s")
+        return head + " — does not fit: use " + " or ".join(fix)
+
+
+def bus_plan(hand: Hand) -> BusPlan:
+    """The bus schedule of ``hand``: one SYNC, every drive's RPDO, TPDO and heartbeat each
+    period (the paced driver's), against the bitrate."""
+    from spfinger.drivers.od import BusBudget
+
+    b = BusBudget(hand.bitrate, drives=hand.drives)
+    load = b.load(hand.period_s)
+    fits = next((r for r in BITRATES
+                 if BusBudget(r, drives=hand.drives).load(hand.period_s) <= b.max_load), None)
+    return BusPlan(hand.drives, hand.bitrate, hand.period_s, load, load <= b.max_load + 1e-12,
+                   b.min_period(), fits)
