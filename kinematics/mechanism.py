@@ -333,6 +333,21 @@ class BoundMechanism:
         return len(self._motors)
 
     @property
+    def motor_limits(self) -> np.ndarray:
+        """(k, 2) each motor's allowed readings: the parameter file's ``limits`` for
+        m1..m3, the mechanism file's own ``limits`` for any other motor."""
+        out = []
+        for k, m in enumerate(self.mechanism.motors):
+            if m["name"] in ("m1", "m2", "m3"):
+                out.append(self.params.limits[int(m["name"][1]) - 1])
+            elif isinstance(m.get("limits"), list) and len(m["limits"]) == 2:
+                out.append(np.asarray(m["limits"], dtype=float))
+            else:
+                raise _fail(self.mechanism.source, f"motors[{k}].limits", m.get("limits"),
+                            "a motor the parameter file does not know needs [lo, hi]")
+        return np.array(out, dtype=float)
+
+    @property
     def motor_zeros(self) -> np.ndarray:
         """(k,) each motor's reading at its joint's zero (its offset)."""
         return np.array([off for _, _, off, _ in self._motors])
@@ -350,6 +365,30 @@ class BoundMechanism:
             raise InputError(f"motors must be finite (pose {int(i)})", column=f"motors[{j}]",
                              value=float(arr[i, j]))
         return arr, single
+
+    def link_points(self, motors: object, spacing: float = 2.0) -> np.ndarray:
+        """Points along the finger's links (mm, palm frame) at motor readings (n, k): each
+        moving body's segment from its parent's origin to its own, and the last body's to
+        the fingertip, sampled every ``spacing`` mm — the swept links a neighbour must
+        clear. Returns (m, 3)."""
+        M, _ = self._as_motors(motors)
+        values, _ = self._solve(M, self.branches)
+        poses = self._poses(values, M.shape[0])
+        ends = []
+        for name, parent, _origin, _joint, kind, _axis in self._bodies[1:]:
+            if kind == "slide":         # a slider stays in the palm: not a link to clear
+                continue
+            ends.append((poses[parent][1], poses[name][1]))
+        body, at = self._tip
+        R, t = poses[body]
+        ends.append((t, t + R @ at))
+        out = []
+        for a, b in ends:
+            length = float(np.max(np.linalg.norm(b - a, axis=1)))
+            k = max(2, int(np.ceil(length / spacing)) + 1)
+            f = np.linspace(0.0, 1.0, k)[None, :, None]
+            out.append((a[:, None, :] + f * (b - a)[:, None, :]).reshape(-1, 3))
+        return np.concatenate(out)
 
     def joints_from_motors(self, motors: object) -> dict[str, np.ndarray]:
         """Every joint (name → (n,) rad or mm) at motor readings (k,) or (n, k), k the

@@ -36,7 +36,8 @@ import numpy as np
 
 from spfinger.kinematics.errors import InputError
 
-__all__ = ["SCHEMA", "BusPlan", "Finger", "Hand", "bus_plan", "load_hand"]
+__all__ = ["SCHEMA", "BusPlan", "Clearance", "Finger", "Hand", "bus_plan", "clearances",
+           "load_hand"]
 
 SCHEMA = "spfinger.hand/1"
 _TOP = {"schema", "bus", "fingers", "name"}
@@ -60,6 +61,14 @@ class Finger:
         """The fingertip (3,) or (n, 3) mm in the palm frame."""
         tip = self.mechanism.tip_from_motors(motors)
         return tip @ self.R.T + self.t
+
+    def swept_links(self, grid: int = 5, spacing: float = 2.0) -> np.ndarray:
+        """Points (m, 3) mm, palm frame, along the links over a grid of the motor box:
+        where this finger can be."""
+        lim = self.mechanism.motor_limits
+        axes = [np.linspace(lo, hi, grid) for lo, hi in lim]
+        M = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, len(lim))
+        return self.mechanism.link_points(M, spacing) @ self.R.T + self.t
 
 
 @dataclass(frozen=True)
@@ -192,6 +201,47 @@ def load_hand(path: str | os.PathLike[str]) -> Hand:
         fingers.append(Finger(str(name), bound, tuple(ids), R, t))
     return Hand(str(d.get("name", Path(src).stem)), tuple(fingers), int(bitrate),
                 float(period), int(host), src)
+
+
+#: radius of a printed link (mm): two links closer than twice this collide
+LINK_RADIUS_MM = 9.0
+
+
+@dataclass(frozen=True)
+class Clearance:
+    """How close two fingers' swept links come (any pose of one against any of the other).
+
+    Attributes
+    ----------
+    a, b : the fingers' names.
+    distance_mm : least distance between their link centre lines over the motor boxes.
+    clear : ``distance_mm`` exceeds twice :data:`LINK_RADIUS_MM` (capsules apart).
+    """
+
+    a: str
+    b: str
+    distance_mm: float
+    clear: bool
+
+
+def clearances(hand: Hand, *, radius_mm: float = LINK_RADIUS_MM, grid: int = 5
+               ) -> list[Clearance]:
+    """The swept-capsule check between every two fingers: the least distance between the
+    points along each finger's links over a grid of its motor box (both moving
+    independently: the worst case of any two poses), against two link radii. Conservative
+    (two neighbours abducting towards each other count, though a planner could keep them
+    apart) and coarse (poses between grid points and the links' real shapes are not
+    modelled)."""
+    from scipy.spatial import cKDTree
+
+    swept = {f.name: f.swept_links(grid) for f in hand.fingers}
+    out = []
+    for i, fa in enumerate(hand.fingers):
+        for fb in hand.fingers[i + 1:]:
+            d, _ = cKDTree(swept[fb.name]).query(swept[fa.name], k=1)
+            dist = float(np.min(d))
+            out.append(Clearance(fa.name, fb.name, dist, dist > 2 * radius_mm))
+    return out
 
 
 @dataclass(frozen=True)

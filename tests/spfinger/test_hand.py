@@ -16,13 +16,14 @@ from spfinger.kinematics import FingerModel, InputError, save_params
 from spfinger.sim.truth import draw_truth
 
 
-def _hand(tmp_path, bitrate=250_000, period=0.01, **change):
+def _hand(tmp_path, bitrate=250_000, period=0.01, spacing=22.0, **change):
     fingers = {}
     for k, name in enumerate(("index", "middle", "ring", "little")):
         save_params(draw_truth(seed=40 + k).replace(registration=None), tmp_path / f"{name}.json")
         fingers[name] = {"mechanism": "paper_finger", "params": f"{name}.json",
                          "node_ids": [3 * k + 1, 3 * k + 2, 3 * k + 3],
-                         "mount": {"xyz_mm": [0, 22 * k - 33, 0], "rpy_deg": [0, 0, 5 * k]}}
+                         "mount": {"xyz_mm": [0, spacing * (k - 1.5), 0],
+                                   "rpy_deg": [0, 0, 5 * k]}}
     save_params(draw_truth(seed=50).replace(registration=None), tmp_path / "thumb.json")
     fingers["thumb"] = {"mechanism": "thumb", "params": "thumb.json",
                         "node_ids": [13, 14, 15, 16],
@@ -83,11 +84,34 @@ def test_a_bad_hand_names_its_key(tmp_path, change, key):
     assert exc.value.column == key
 
 
+def test_swept_links_neighbours_that_abduct_into_each_other_collide(tmp_path):
+    from spfinger.hand import clearances
+
+    close = {(c.a, c.b): c for c in clearances(load_hand(_hand(tmp_path)))}
+    # 22 mm apart, ±20° of abduction at ~95 mm: each sweeps ±32 mm sideways
+    assert not close[("index", "middle")].clear
+    far = {(c.a, c.b): c for c in clearances(load_hand(_hand(tmp_path, spacing=120.0)))}
+    assert far[("index", "middle")].clear and far[("index", "middle")].distance_mm > 18
+    # the distance is the swept points' own: recomputed by brute force for one pair
+    hand = load_hand(_hand(tmp_path, spacing=120.0))
+    a, b = hand.finger("index").swept_links(3), hand.finger("middle").swept_links(3)
+    brute = np.min(np.linalg.norm(a[:, None, :] - b[None, ::7, :], axis=2))
+    coarse = {(c.a, c.b): c for c in clearances(hand, grid=3)}[("index", "middle")]
+    assert coarse.distance_mm <= brute + 1e-9
+
+
 def test_cli_hand_check(tmp_path):
     ok = subprocess.run([sys.executable, "-m", "spfinger", "hand-check",
-                         str(_hand(tmp_path, bitrate=1_000_000))], capture_output=True, text=True)
+                         str(_hand(tmp_path, bitrate=1_000_000, spacing=120.0,
+                                   fingers__thumb__mount={"xyz_mm": [-200, 0, 0]}))],
+                        capture_output=True, text=True)
     assert ok.returncode == 0, ok.stderr
     assert "5 fingers, 16 drives" in ok.stdout and "fits" in ok.stdout
-    bad = subprocess.run([sys.executable, "-m", "spfinger", "hand-check", str(_hand(tmp_path))],
-                         capture_output=True, text=True)
+    assert "index–middle: swept links come within" in ok.stdout
+    bad = subprocess.run([sys.executable, "-m", "spfinger", "hand-check",
+                          str(_hand(tmp_path, spacing=120.0))], capture_output=True, text=True)
     assert bad.returncode == 1 and "does not fit: use 800 kbit/s" in bad.stderr
+    hit = subprocess.run([sys.executable, "-m", "spfinger", "hand-check",
+                          str(_hand(tmp_path, bitrate=1_000_000))], capture_output=True,
+                         text=True)
+    assert hit.returncode == 1 and "can collide" in hit.stderr
