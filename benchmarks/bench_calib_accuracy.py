@@ -452,7 +452,8 @@ def _rms_on(result, ds, true):
 def rezero_rows(seeds: int) -> None:
     """A re-zero on fingers with backlash and a Hall error (the simulated drives): a
     60-pose calibration (both approach sides, Hall fitted), the zeros moved (o1 +2°, o2
-    +0.3 mm, o3 −0.4 mm), N designed poses approached from below, ``--only offsets``
+    +0.3 mm, o3 −0.4 mm), N designed poses approached from below or from both sides,
+    ``--only offsets``
     (exactly the zeros; backlash and Hall held), the tracker frame refitted or held,
     against a fresh 60-pose calibration of the moved finger; held-out: 200 poses."""
     from spfinger.calib.design import design_poses
@@ -481,18 +482,19 @@ def rezero_rows(seeds: int) -> None:
         backlash, hall = held_readings(cal)
         for n in (10, 20):
             M = design_poses(cal, n, priors=priors).motors
-            ds = with_calibration_sigma(cal, _drive_set(moved, 7, "below", motors=M)[0])
-            for hold in (False, True):
+            for approach, hold in (("below", False), ("below", True), ("both", True)):
+                ds = with_calibration_sigma(cal, _drive_set(moved, 7, approach, motors=M)[0])
                 r = calibrate([ds], cal, CalibrationOptions(
                     folds=0, priors=priors, free=only, known_backlash=backlash,
                     known_hall=hall, known_frame=cal.registration if hold else None))
-                key = f"{n} poses, frame {'held' if hold else 'refitted'}"
+                key = (f"{n} poses from {approach}, frame "
+                       f"{'held' if hold else 'refitted'}")
                 rows.setdefault(key, []).append(_rms_on(r, held, true) / fresh)
                 changed = set(np.flatnonzero(r.params.to_vector() != cal.to_vector()))
                 exact += changed <= {PARAM_NAMES.index(o) for o in only}
     for key, vals in rows.items():
         _stats(f"--only offsets, {key} vs fresh 60 (1.2×)", vals, 0, 1.2)
-    print(f"  nothing outside the zeros changed in {exact}/{4 * seeds} refits "
+    print(f"  nothing outside the zeros changed in {exact}/{6 * seeds} refits "
           f"({time.perf_counter() - t0:.0f} s)")
 
 

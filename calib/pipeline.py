@@ -74,8 +74,9 @@ __all__ = ["REFIT_NOISE_LIMIT", "CalibrationOptions", "CalibrationResult", "cali
 
 #: a refit of a named subset whose residuals exceed the device's noise by this factor
 #: (s/σ) is contradicted by its data: it says so. A right refit is above 1 too: its
-#: residuals carry the held parameters' own error (1.2–1.44 measured on simulated
-#: re-zeros from 10 poses, where a rod changed as well gave more than 2)
+#: residuals carry the held parameters' own error (1.2–1.44 measured on simulated re-zeros
+#: from 10 poses); a crank pin moved 0.5 mm as well gave 2.28, a rod 0.4 mm longer only
+#: 1.75 (the refit absorbs much of what it was not asked to fit)
 REFIT_NOISE_LIMIT = 2.0
 
 

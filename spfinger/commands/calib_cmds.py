@@ -403,4 +403,9 @@ def run_design(args: argparse.Namespace) -> int:
         print(f"wrote {args.poses} poses to {args.out}: log det(information) {d.value:.1f} vs "
               f"{d.value_random:.1f} for random poses (per-direction uncertainty "
               f"×{np.exp(-gain / 2):.2f} on the geometric mean)")
+    if args.from_cal and "backlash" in params.extra:
+        # a refit holds the calibration's backlash: from one side its error folds into the
+        # zeros, from both it cancels (measured: docs/calibration.md, re-zero rows)
+        print("the calibration has a backlash: collect these poses from both sides "
+              "(collect --approach both)")
     return 0

@@ -293,3 +293,21 @@ def test_cli_refit_only_offsets_with_the_frame_held(rezero_case, tmp_path):
     assert main(["calibrate", str(tmp_path / "ten.csv"), "--hold-frame", "--out",
                  str(tmp_path / "x.json"), "--quiet"]) == 1
     assert not (tmp_path / "x.json").exists()
+
+
+def test_design_for_a_refit_asks_for_both_sides_when_the_calibration_has_backlash(
+        rezero_case, tmp_path, capsys):
+    from spfinger.cli import main
+    from spfinger.kinematics import save_params
+
+    _, cal, _ = rezero_case
+    src = tmp_path / "cal.json"
+    save_params(cal, src)
+    assert main(["design-poses", "--from", str(src), "--only", "offsets", "--poses", "6",
+                 "--out", str(tmp_path / "poses.csv")]) == 0
+    assert "collect --approach both" in capsys.readouterr().out
+    plain = cal.replace(extra={k: v for k, v in cal.extra.items() if k != "backlash"})
+    save_params(plain, src)
+    assert main(["design-poses", "--from", str(src), "--only", "offsets", "--poses", "6",
+                 "--out", str(tmp_path / "poses2.csv")]) == 0
+    assert "approach both" not in capsys.readouterr().out
