@@ -127,14 +127,16 @@ def _moved_on(world_file: Path, t0: float) -> list[float]:
 
 def stop_case(k: int, kind: str) -> str:
     """Node 2's cable pulled (``sim-drives --unplug``: it sends and hears nothing from
-    ``CUT_AFTER_S`` after the first SYNC, and stops by its own heartbeat watch) or an NMT
-    reset of node 2 sent by a third node at that time: the outcome and how long each motor
-    moved on, from the drives' own positions."""
+    ``CUT_AFTER_S`` after the first SYNC, and stops by its own heartbeat watch), an NMT
+    reset of node 2 sent by a third node at that time, or node 2 in fault then
+    (``sim-drives --fault``): the outcome and how long each motor moved on, from the
+    drives' own positions."""
     host, drives = _sides(k)
     with tempfile.TemporaryDirectory() as tmp:
         world = Path(tmp) / "world.csv"
-        sim = ["--world", str(world)] + (["--unplug", f"2@{CUT_AFTER_S}"]
-                                         if kind == "cut" else [])
+        event = {"cut": ["--unplug", f"2@{CUT_AFTER_S}"],
+                 "fault": ["--fault", f"2@{CUT_AFTER_S}"]}.get(kind, [])
+        sim = ["--world", str(world), *event]
         with BridgedDrives(host, drives, [], sim) as lab:
             first = _FirstSync(drives)
             proc = subprocess.Popen(
@@ -204,7 +206,8 @@ def main() -> None:
             print(f"    {o}")
     for kind, name in () if args.no_stop_cases else (
             ("cut", "node 2's cable pulled mid-run"),
-            ("reset", "node 2 reset (NMT) by a third node mid-run")):
+            ("reset", "node 2 reset (NMT) by a third node mid-run"),
+            ("fault", "node 2 in fault mid-run (following error, EMCY 0x8611)")):
         k += 1
         print(f"{name}: {stop_case(k, kind)}")
     if args.load_runs:

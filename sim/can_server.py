@@ -17,19 +17,26 @@ from spfinger.sim.can_drives import SimulatedBusDrives
 from spfinger.sim.drive import DriveEffects
 from spfinger.sim.finger import SimulatedFinger
 
-__all__ = ["serve"]
+__all__ = ["FOLLOWING_ERROR", "serve"]
+
+#: the EMCY code of the fault ``serve(fault=...)`` raises: a following error, one of the
+#: codes the MC V3.0 manuals list
+FOLLOWING_ERROR = 0x8611
 
 
 def serve(bus: Any, truth: Any, *, node_ids: tuple[int, int, int] = (1, 2, 3),
           period: float = 0.01, ideal: bool = False, clock: str = "wall",
           stop: threading.Event, seconds: float = 600.0,
           on_ready: Callable[[], None] | None = None, world: str | None = None,
-          truth_spec: str | None = None, unplug: tuple[int, float] | None = None) -> int:
+          truth_spec: str | None = None, unplug: tuple[int, float] | None = None,
+          fault: tuple[int, float] | None = None) -> int:
     """Serve the drives on ``bus`` until ``stop`` is set or ``seconds`` pass; the number of
     SYNC cycles served. ``world``: a file the true motor positions go to as they move
     (:class:`spfinger.sim.lab.WorldWriter`; ``truth_spec`` names the truth in it).
     ``unplug``: (node id, s) the drive whose cable is pulled that long after the first
-    SYNC (:meth:`spfinger.sim.mc3001.SimulatedMC3001.unplug`)."""
+    SYNC (:meth:`spfinger.sim.mc3001.SimulatedMC3001.unplug`); ``fault``: (node id, s) the
+    drive that faults then (a following error, EMCY 0x8611: it brakes on its quick-stop
+    ramp and enters "fault")."""
     import sys
 
     from spfinger.sim.lab import WorldWriter
@@ -43,17 +50,22 @@ def serve(bus: Any, truth: Any, *, node_ids: tuple[int, int, int] = (1, 2, 3),
     writer = WorldWriter(world, truth_spec) if world else None
     drives = SimulatedBusDrives(bus, finger, node_ids=node_ids, clock=clock,
                                 on_step=None if writer is None else writer.step)
-    if unplug is not None:
-        node, after = unplug
-
-        def pull() -> None:
+    def after_first_sync(node: int, after: float, act: Callable[[Any], None], what: str
+                         ) -> None:
+        def run() -> None:
             while drives.syncs == 0 and not stop.wait(0.002):
                 pass
             if not stop.wait(after):
-                drives.drive(node).unplug()
-                print(f"node {node} unplugged", flush=True)
+                act(drives.drive(node))
+                print(f"node {node} {what}", flush=True)
 
-        threading.Thread(target=pull, daemon=True).start()
+        threading.Thread(target=run, daemon=True).start()
+
+    if unplug is not None:
+        after_first_sync(*unplug, lambda d: d.unplug(), "unplugged")
+    if fault is not None:
+        after_first_sync(*fault, lambda d: d.send_emcy(FOLLOWING_ERROR, 0x20),
+                         "faulted (following error, EMCY 0x8611)")
     try:
         if on_ready is not None:
             on_ready()

@@ -95,6 +95,9 @@ def register(sub: Any) -> None:
     p.add_argument("--unplug", metavar="NODE@S",
                    help="pull node NODE's cable S seconds after the first SYNC: it sends and "
                         "hears nothing from then on, and stops itself by its own watches")
+    p.add_argument("--fault", metavar="NODE@S",
+                   help="make node NODE fault S seconds after the first SYNC (a following "
+                        "error: EMCY 0x8611, it brakes on its quick-stop ramp)")
     p.add_argument("--seconds", type=positive_float("s", 86_400.0), default=3600.0,
                    help="give up after this long (default 3600 s)")
     p.set_defaults(func=run_sim)
@@ -176,12 +179,16 @@ def run_sim(args: argparse.Namespace) -> int:
 
     cfg = load_drive_config(args.drives)
     truth = resolve_truth(args.truth)[0]
-    unplug = None if args.unplug is None else _node_at(args.unplug, "--unplug")
-    if unplug is not None and unplug[0] not in cfg.node_ids:
-        from spfinger.kinematics import InputError
+    events = {}
+    for option, text in (("--unplug", args.unplug), ("--fault", args.fault)):
+        if text is None:
+            continue
+        events[option] = _node_at(text, option)
+        if events[option][0] not in cfg.node_ids:
+            from spfinger.kinematics import InputError
 
-        raise InputError(f"is not one of the drives' node ids {cfg.node_ids}",
-                         column="--unplug", value=args.unplug)
+            raise InputError(f"is not one of the drives' node ids {cfg.node_ids}",
+                             column=option, value=text)
     interface, channel, kwargs = bus_settings(args, cfg, default="udp_multicast")
     bus = open_bus(interface, channel, cfg.bitrate, **kwargs)
     stop = threading.Event()
@@ -191,7 +198,8 @@ def run_sim(args: argparse.Namespace) -> int:
         syncs = serve(bus, truth, node_ids=cfg.node_ids, period=cfg.period_s,
                       ideal=args.ideal, clock=args.clock, stop=stop, seconds=args.seconds,
                       on_ready=lambda: print("ready", flush=True), world=args.world,
-                      truth_spec=args.truth, unplug=unplug)
+                      truth_spec=args.truth, unplug=events.get("--unplug"),
+                      fault=events.get("--fault"))
     finally:
         bus.shutdown()
     print(f"served {syncs} SYNC cycles", file=sys.stderr)

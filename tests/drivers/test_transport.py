@@ -85,6 +85,29 @@ def test_a_pulled_cable_stops_the_run_naming_the_drive(tmp_path, multicast_pair,
         assert "drives→host cut" in lab.bridge_report
 
 
+def test_a_drive_in_fault_stops_every_motor_naming_it(tmp_path, multicast_pair,
+                                                     patient_drives):
+    """Node 2 faults in the drives' process (a following error, EMCY 0x8611) while the
+    square runs: the run stops naming node 2's fault, and by the drives' own positions
+    every motor is at rest afterwards (how fast is bench_can_faults.py's)."""
+    from spfinger.sim.lab import read_world
+
+    host, drives = multicast_pair
+    world = tmp_path / "world.csv"
+    with BridgedDrives(host, drives, [], ["--fault", "2@3", "--world", str(world)]) as lab:
+        run = _run_path(lab, tmp_path / "run", "--drives", patient_drives)
+        time.sleep(0.5)                      # the drives go on recording at rest
+    assert run.returncode == 1
+    line = run.stderr.strip().splitlines()[-1]
+    assert "node 2" in line and "following error" in line, line
+    w = read_world(world)
+    late = w.t >= w.t[-1] - 0.3
+    assert late.sum() > 5
+    spread = w.motors[late].max(axis=0) - w.motors[late].min(axis=0)
+    # at rest: within the simulated joint play's noise (σ 0.35 mrad, 4 µm)
+    assert spread[0] < 3e-3 and spread[1] < 0.03 and spread[2] < 0.03, spread
+
+
 def test_after_sigstop_no_drive_moves_again_until_recovery(tmp_path, multicast):
     """0x605A = 6 holds "quick stop active", from where the routine "enable operation"
     resumes a drive (transition 16). The controller is frozen for 1 s (SIGSTOP: its
