@@ -230,6 +230,8 @@ def _marker_offset(text: str) -> Any:
 
 
 def run_calibrate(args: argparse.Namespace) -> int:
+    import numpy as np
+
     from spfinger.calib.datasets import load_dataset
     from spfinger.calib.export import export_params
     from spfinger.calib.pipeline import CalibrationOptions, calibrate
@@ -262,6 +264,7 @@ def run_calibrate(args: argparse.Namespace) -> int:
     only = parameter_names(args.only) if args.only else None
     free = only
     known_backlash = known_hall = known_frame = None
+    hall = args.hall_period
     if args.hold_frame and not (args.from_cal and only):
         raise InputError("--hold-frame is for a refit: --from CAL.json --only NAMES",
                          column="--hold-frame")
@@ -271,8 +274,11 @@ def run_calibrate(args: argparse.Namespace) -> int:
         if only is None:
             free = refit_free(nominal, [])
         else:
-            # the named subset and nothing else: the readings model is held too
+            # the named subset and nothing else: the readings model is held too (a file
+            # without a backlash has none: held at zero, not estimated from the new poses)
             known_backlash, known_hall = held_readings(nominal)
+            if known_backlash is None:
+                known_backlash = np.zeros(3)
             if args.hold_frame:
                 if nominal.registration is None:
                     raise InputError("--hold-frame: CAL.json has no registration to hold",
@@ -283,10 +289,13 @@ def run_calibrate(args: argparse.Namespace) -> int:
                 raise InputError("a refit with --only holds the calibration's Hall error; "
                                  "--hall-period would estimate it again: give one of them",
                                  column="--hall-period", value=args.hall_period)
+            # held as the file has it: not modelled when it has none (unless asked for)
+            hall = None if known_hall is not None or args.hall_period == auto \
+                else args.hall_period
     opts = CalibrationOptions(
         loss=args.loss, f_scale=args.f_scale, use_prior=not args.no_prior, priors=priors,
         min_information=args.min_information, folds=args.folds, validation=val,
-        hall_period=None if known_hall is not None else args.hall_period,
+        hall_period=hall,
         reject_outliers=not args.keep_outliers,
         allow_partial=args.allow_partial, free=free, axes=args.axes,
         known_backlash=known_backlash, known_hall=known_hall, known_frame=known_frame,

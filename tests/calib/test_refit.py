@@ -311,3 +311,27 @@ def test_design_for_a_refit_asks_for_both_sides_when_the_calibration_has_backlas
     assert main(["design-poses", "--from", str(src), "--only", "offsets", "--poses", "6",
                  "--out", str(tmp_path / "poses2.csv")]) == 0
     assert "approach both" not in capsys.readouterr().out
+
+
+def test_cli_refit_of_a_file_without_readings_sections_adds_none(rezero_case, tmp_path):
+    """A calibration without backlash or Hall sections, refitted --only offsets from poses
+    that carry approach sides: neither is estimated (nothing outside the subset moves)."""
+    from spfinger.calib.datasets import write_dataset
+    from spfinger.cli import main
+    from spfinger.kinematics import load_params, save_params
+
+    truth, cal, _ = rezero_case
+    plain = cal.replace(extra={k: v for k, v in cal.extra.items()
+                               if k not in ("backlash", "hall")})
+    src = tmp_path / "cal.json"
+    save_params(plain, src)
+    ten = _ten(cal, _rezeroed(truth))
+    write_dataset(tmp_path / "ten.csv", "3d", points=ten.points, motors=ten.motors,
+                  extra={"approach": ten.extra["approach"]})
+    out = tmp_path / "cal2.json"
+    assert main(["calibrate", str(tmp_path / "ten.csv"), "--from", str(src), "--only",
+                 "offsets", "--out", str(out), "--quiet"]) == 0
+    b = load_params(out)
+    assert "backlash" not in b.extra and "hall" not in b.extra
+    moved = {PARAM_NAMES[i] for i in np.flatnonzero(plain.to_vector() != b.to_vector())}
+    assert moved == {"o1", "o2", "o3"}
