@@ -431,6 +431,8 @@ def mjcf_text(model: FingerModel, *, name: str = "spfinger", source: str = "") -
     lines += [f'    <connect name="{rod.name}" site1="{rod.name}_a" site2="{rod.name}_b"/>'
               for rod in tree.rods]
     lines += ["  </equality>", "  <actuator>"]
+    # about critically damped for the linkage's inertia as each motor sees it (~1e-4 kg m²
+    # at the abduction, ~1e-2 kg at a slider, from the placeholder masses)
     kv_h, kv_s = 2 * math.sqrt(s.kp_hinge * 1e-4), 2 * math.sqrt(s.kp_slide * 1e-2)
     # force = kp (ctrl − o − gear·q): gainprm kp, biasprm (−kp·o, −kp, −kv)
     for k, (joint, gear, kp, kv) in enumerate((("q1", 1.0 / r, s.kp_hinge, kv_h),
