@@ -390,6 +390,73 @@ class BoundMechanism:
             out.append((a[:, None, :] + f * (b - a)[:, None, :]).reshape(-1, 3))
         return np.concatenate(out)
 
+    def jacobian_tip_motors(self, motors: object) -> np.ndarray:
+        """J = ∂X/∂M (3, k) or (n, 3, k), mm per motor unit: forward-mode tangents through
+        the tree and each loop's implicit derivative (``dθ = W·dU / W·(∂(Rx(θ)V)/∂θ)`` with
+        ``W = U − Rx(θ)V``, in the joint axis' frame)."""
+        M, single = self._as_motors(motors)
+        n, k = M.shape[0], self.n_motors
+        values, _ = self._solve(M, self.branches)
+        dv: dict[str, np.ndarray] = {}
+        for i, (joint, kind, _off, ratio) in enumerate(self._motors):
+            d = np.zeros((n, k))
+            d[:, i] = ratio if kind == "rotary" else 1.0
+            dv[joint] = d
+
+        def poses_with_tangents() -> dict[str, tuple[np.ndarray, ...]]:
+            out: dict[str, tuple[np.ndarray, ...]] = {}
+            for name, parent, origin, joint, kind, axis in self._bodies:
+                if parent is None:
+                    out[name] = (np.broadcast_to(np.eye(3), (n, 3, 3)), np.zeros((n, 3)),
+                                 np.zeros((n, 3, 3, k)), np.zeros((n, 3, k)))
+                    continue
+                if parent not in out or (joint is not None and joint not in dv):
+                    continue
+                Rp, tp, dRp, dtp = out[parent]
+                t = tp + Rp @ origin
+                dt = dtp + np.einsum("nijk,j->nik", dRp, origin)
+                R, dR = Rp, dRp
+                if kind == "hinge":
+                    Rj = _rodrigues(axis, values[joint])
+                    K = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]],
+                                  [-axis[1], axis[0], 0.0]])
+                    R = Rp @ Rj
+                    # d(Rp Rj) = dRp Rj + Rp Rj [n]× dθ
+                    dR = (np.einsum("nijk,njl->nilk", dRp, Rj)
+                          + (R @ K)[:, :, :, None] * dv[joint][:, None, None, :])
+                elif kind == "slide":
+                    s_ = values[joint]
+                    t = t + (Rp @ axis) * s_[:, None]
+                    dt = (dt + np.einsum("nijk,j->nik", dRp, axis) * s_[:, None, None]
+                          + (Rp @ axis)[:, :, None] * dv[joint][:, None, :])
+                out[name] = (R, t, dR, dt)
+            return out
+
+        for joint, body, V, other, P, _length in self._loops:
+            poses = poses_with_tangents()
+            _, parent, origin, _, _, axis = self._bodies[self._by_name[body]]
+            Rp, tp, dRp, dtp = poses[parent]
+            Ro, to, dRo, dto = poses[other]
+            rel = to + Ro @ P - tp
+            drel = dto + np.einsum("nijk,j->nik", dRo, P) - dtp
+            U = np.einsum("nji,nj->ni", Rp, rel) - origin
+            dU = (np.einsum("njik,nj->nik", dRp, rel)
+                  + np.einsum("nji,njk->nik", Rp, drel))
+            Q = _axis_frame(axis)
+            Ua, dUa, Va = U @ Q, np.einsum("nik,ij->njk", dU, Q), V @ Q
+            th = values[joint]
+            c, s_ = np.cos(th), np.sin(th)
+            RV = np.stack([np.full(n, Va[0]), c * Va[1] - s_ * Va[2], s_ * Va[1] + c * Va[2]],
+                          axis=1)
+            dRV = np.stack([np.zeros(n), -s_ * Va[1] - c * Va[2], c * Va[1] - s_ * Va[2]],
+                           axis=1)
+            W = Ua - RV
+            dv[joint] = (np.einsum("ni,nik->nk", W, dUa)
+                         / np.einsum("ni,ni->n", W, dRV)[:, None])
+        _, _, dR, dt = poses_with_tangents()[self._tip[0]]
+        J = dt + np.einsum("nijk,j->nik", dR, self._tip[1])
+        return J[0] if single else J
+
     def joints_from_motors(self, motors: object) -> dict[str, np.ndarray]:
         """Every joint (name → (n,) rad or mm) at motor readings (k,) or (n, k), k the
         mechanism's motors in the file's order.

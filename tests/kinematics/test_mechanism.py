@@ -29,6 +29,9 @@ def test_the_shipped_description_is_the_model_over_10000_poses(which):
     for name, col in JOINT_COLUMNS.items():
         np.testing.assert_allclose(q[name], ref[:, col], atol=1e-12)
     np.testing.assert_allclose(q["s2"], M[:, 1] - params.offsets[1])
+    # the motion Jacobian by the description's own tangents, against the model's
+    np.testing.assert_allclose(bound.jacobian_tip_motors(M), model.jacobian_tip_motors(M),
+                               atol=1e-10)
 
 
 def _write(tmp_path, d, name="m.json"):
@@ -71,6 +74,12 @@ def test_the_thumb_is_the_finger_on_a_turning_base():
     turned = np.column_stack([c * finger[:, 0] - s * finger[:, 1],
                               s * finger[:, 0] + c * finger[:, 1], finger[:, 2]])
     np.testing.assert_allclose(tip, turned, atol=1e-10)
+    # its Jacobian (4 motors) against central differences of its FK
+    m = np.array([0.3, *M[20]])
+    h = 1e-6
+    fd = np.stack([(bound.tip_from_motors(m + h * e) - bound.tip_from_motors(m - h * e))
+                   / (2 * h) for e in np.eye(4)], axis=1)
+    np.testing.assert_allclose(bound.jacobian_tip_motors(m), fd, atol=1e-6)
 
 
 @pytest.mark.parametrize("edit, key", [
