@@ -74,12 +74,18 @@ def export_params(params: FingerParams, fmt: str, path: str | os.PathLike[str], 
         if fmt == "mjcf":
             atomic_write_text(path, robot_files.mjcf_text(model, name=name, source=source))
         else:
+            from spfinger.kinematics.tree import tree_from_model
+
             loops = loops_path(path)
+            tree = tree_from_model(model)
+            coupling = robot_files.mimic_coupling(model, tree)
             with staged_outputs() as out:
                 atomic_write_text(out.file(path), robot_files.urdf_text(
-                    model, name=name, source=source, mimic=mimic))
+                    model, name=name, source=source, mimic=mimic, tree=tree,
+                    coupling=coupling))
                 atomic_write_text(out.file(loops), robot_files.loops_text(
-                    model, urdf=Path(path).name, source=source))
+                    model, urdf=Path(path).name, source=source, tree=tree,
+                    coupling=coupling))
             written.append(loops)
     else:
         raise InputError(f"unknown export format {fmt!r} (one of {', '.join(FORMATS)})")

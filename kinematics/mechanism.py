@@ -35,9 +35,11 @@ from typing import Any
 
 import numpy as np
 
+from spfinger.kinematics._loops import _skew
 from spfinger.kinematics.errors import InputError, LoopClosureError, ParameterError
 from spfinger.kinematics.fileio import read_json
 from spfinger.kinematics.params import AXIS_JOINTS, FingerParams
+from spfinger.kinematics.tree import rotation_about
 
 __all__ = ["SCHEMA", "BoundMechanism", "Mechanism", "load_mechanism", "paper_finger_path"]
 
@@ -153,13 +155,6 @@ def load_mechanism(path: str | os.PathLike[str] | None = None) -> Mechanism:
     return _check(read_json(path), path)
 
 
-def _rodrigues(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
-    K = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]],
-                  [-axis[1], axis[0], 0.0]])
-    s, c = np.sin(angle)[:, None, None], np.cos(angle)[:, None, None]
-    return np.eye(3) + s * K + (1.0 - c) * (K @ K)
-
-
 def _axis_frame(n: np.ndarray) -> np.ndarray:
     """A rotation Q (3, 3) with Q e_x = n: a turn about n is ``Q Rx(θ) Qᵀ``."""
     helper = np.array([0.0, 0.0, 1.0]) if abs(n[2]) < 0.9 else np.array([0.0, 1.0, 0.0])
@@ -266,7 +261,7 @@ class BoundMechanism:
             t = tp + Rp @ origin
             R = Rp
             if kind == "hinge":
-                R = Rp @ _rodrigues(axis, values[joint])
+                R = Rp @ rotation_about(axis, values[joint])
             elif kind == "slide":
                 t = t + np.einsum("nij,j->ni", Rp, axis) * values[joint][:, None]
             poses[name] = (R, t)
@@ -417,9 +412,8 @@ class BoundMechanism:
                 dt = dtp + np.einsum("nijk,j->nik", dRp, origin)
                 R, dR = Rp, dRp
                 if kind == "hinge":
-                    Rj = _rodrigues(axis, values[joint])
-                    K = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]],
-                                  [-axis[1], axis[0], 0.0]])
+                    Rj = rotation_about(axis, values[joint])
+                    K = _skew(axis)
                     R = Rp @ Rj
                     # d(Rp Rj) = dRp Rj + Rp Rj [n]× dθ
                     dR = (np.einsum("nijk,njl->nilk", dRp, Rj)

@@ -25,6 +25,7 @@ from typing import Literal
 
 import numpy as np
 
+from spfinger.kinematics._loops import _skew
 from spfinger.kinematics.model import FingerModel, as_triples
 from spfinger.kinematics.sections import Marker, section_of
 
@@ -36,6 +37,7 @@ __all__ = [
     "Rod",
     "joint_values_from_motors",
     "poses_from_joint_values",
+    "rotation_about",
     "tree_from_model",
 ]
 
@@ -178,10 +180,9 @@ def joint_values_from_motors(model: FingerModel, motors: object) -> dict[str, np
             "m2": M[:, 1] - o[1], "m3": M[:, 2] - o[2]}
 
 
-def _rotation(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
+def rotation_about(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
     """Rodrigues: (n, 3, 3) turns by ``angle`` (n,) about the unit ``axis`` (3,)."""
-    K = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]],
-                  [-axis[1], axis[0], 0.0]])
+    K = _skew(axis)
     s, c = np.sin(angle)[:, None, None], np.cos(angle)[:, None, None]
     return np.eye(3) + s * K + (1.0 - c) * (K @ K)
 
@@ -205,7 +206,7 @@ def poses_from_joint_values(tree: FingerTree, values: dict[str, np.ndarray]
         t = tp + Rp @ b.origin
         if b.kind == "hinge":
             assert b.axis is not None and b.joint is not None
-            R = Rp @ _rotation(b.axis, np.asarray(values[b.joint], dtype=float))
+            R = Rp @ rotation_about(b.axis, np.asarray(values[b.joint], dtype=float))
         else:
             R = Rp
             if b.kind == "slide":
