@@ -90,7 +90,7 @@ def _urdf(params, model, M, folder):
 
 def _c_runtime(folder):
     from tests.calib import test_c_runtime as t
-    from tests.calib.c_runtime import Runtime, arm_build
+    from tests.calib.c_runtime import Runtime, arm_build, square_python_and_c
 
     rt = Runtime(t.PARAMS, folder)
     M = t.box_samples(t.MODEL, 2000, seed=1)[8:]
@@ -109,30 +109,14 @@ def _c_runtime(folder):
     print(f"C runtime (float, gcc, tilted finger) vs Python over {len(M)} poses: FK tip "
           f"{tip:.1e} mm, M2Q joints {joint:.1e} rad, Q2M motors {q2m:.1e} (rad/mm), "
           f"IK tip {ik:.1e} mm")
-    # the closed loop: reuse the test's planner and compare as it does
-    from spfinger.kinematics import FingerModel
-    from spfinger.planners.control import Kinematics
-    from spfinger.planners.paths import paper_path, paper_speed
-    from spfinger.planners.task import PaperPlanner, TrialLog, run_planner
-    from spfinger.sim.finger import SimulatedFinger
+    # the closed loop, as the test runs it
     from spfinger.sim.truth import default_truth
 
     truth = default_truth()
     sub = folder / "truth"
     sub.mkdir()
-    c_rt = Runtime(truth, sub)
-    kin = Kinematics(FingerModel(truth))
-    path = paper_path("square", "flexion")
-    speed = paper_speed("flexion", "square")
-    tips = {}
-    for which in ("python", "c"):
-        finger = SimulatedFinger(truth, seed=3)
-        log = TrialLog()
-        planner = (PaperPlanner(finger, kin, path, speed, log) if which == "python"
-                   else t.CPaperPlanner(finger, kin, path, speed, log, c_rt))
-        run_planner(planner, dwell_s=0.2)
-        a = log.arrays()
-        tips[which] = finger.tips_at(a["t"][a["phase"] == 1])
+    runs = square_python_and_c(truth, Runtime(truth, sub))
+    tips = {which: run[0] for which, run in runs.items()}
     n = min(len(tips["python"]), len(tips["c"]))
     diff = np.linalg.norm(tips["python"][:n] - tips["c"][:n], axis=1)
     print(f"flexion square, C Algorithm 2 in the loop vs Python's, true tip: max "

@@ -23,6 +23,14 @@ def perturbed_params(seed: int = 7, scale_mm: float = 0.3, tilt_rad: float = 0.0
     return p0.with_vector(v + dv).replace(branches=None)
 
 
+def tilted(params, deg: float = 1.0, seed: int = 3):
+    """``params`` with every joint axis tilted by ``deg`` in a random direction."""
+    v = params.to_vector()
+    phi = np.random.default_rng(seed).uniform(0, 2 * np.pi, 5)
+    v[TILT_INDEX:] = np.radians(deg) * np.column_stack([np.cos(phi), np.sin(phi)]).ravel()
+    return params.with_vector(v)
+
+
 @pytest.fixture(scope="session")
 def nominal_model() -> FingerModel:
     return FingerModel(nominal_params())

@@ -10,6 +10,8 @@ from pathlib import Path
 import numpy as np
 
 from spfinger.calib.export import export_params
+from spfinger.planners.control import StepResult
+from spfinger.planners.task import TaskPlanner
 
 SHIM = Path(__file__).with_name("c_runtime_shim.c")
 F3 = ctypes.c_float * 3
@@ -112,6 +114,66 @@ class PaperStepper:
     @property
     def waypoint(self) -> int:
         return int(self.rt.lib.t_paper_waypoint(self.state))
+
+
+class CPaperPlanner(TaskPlanner):
+    """Algorithm 2 run by the C step, on the C FK and Jacobian of the readings (what the
+    microcontroller computes); the start is reached by the C Algorithm 1 plan."""
+
+    name = "paper-c"
+
+    def __init__(self, finger, kin, path, speed, log, rt):
+        super().__init__(finger, kin, path, speed, log)
+        self.rt = rt
+        self.stepper = PaperStepper(rt, path.waypoints, speed)
+        assert self.stepper.rc_init == 0
+
+    def reach_start(self, joint_method):
+        rc, q_goal = self.rt.joints_from_tip(self.path.waypoints[0])
+        assert rc == 0
+        n, pts = self.rt.plan_min(self.finger.read_encoders(), q_goal, self.finger.period)
+        assert n > 0
+        for m in list(pts[1:]) + [pts[-1]] * int(round(0.3 / self.finger.period)):
+            self.finger.command_positions(m)
+            self.finger.sync()
+
+    def step(self, m, X, J, t):
+        rc, Xc, Jc = self.rt.fk(m)
+        assert rc == 0
+        rc, mdot, scale = self.stepper.step(m, Xc, Jc)
+        if rc == 0:
+            self.log.waypoints_reached = self.stepper.waypoint - 1
+            return None
+        assert rc == 1
+        return StepResult(mdot, scale, 0.0, False, np.zeros(3, bool)), \
+            self.path.waypoints[self.stepper.waypoint]
+
+
+
+def square_python_and_c(truth, runtime: Runtime) -> dict:
+    """The flexion square on the simulated finger (seed 3), once with the Python Algorithm
+    2 and once with the C one (``runtime``: the header of ``truth`` compiled), both with
+    ``truth``'s own model in the controller. Returns ``{"python"|"c": (true tips of the
+    task phase (k, 3), the log)}``."""
+    from spfinger.kinematics import FingerModel
+    from spfinger.planners.control import Kinematics
+    from spfinger.planners.paths import paper_path, paper_speed
+    from spfinger.planners.task import PaperPlanner, TrialLog, run_planner
+    from spfinger.sim.finger import SimulatedFinger
+
+    kin = Kinematics(FingerModel(truth))
+    path = paper_path("square", "flexion")
+    speed = paper_speed("flexion", "square")
+    runs = {}
+    for which in ("python", "c"):
+        finger = SimulatedFinger(truth, seed=3)
+        log = TrialLog()
+        planner = (PaperPlanner(finger, kin, path, speed, log) if which == "python"
+                   else CPaperPlanner(finger, kin, path, speed, log, runtime))
+        run_planner(planner, dwell_s=0.2)
+        a = log.arrays()
+        runs[which] = (finger.tips_at(a["t"][a["phase"] == 1]), log)
+    return runs
 
 
 FIRMWARE = Path(__file__).with_name("c_runtime_firmware.c")

@@ -12,26 +12,19 @@ import numpy as np
 import pytest
 
 from spfinger.kinematics import FingerModel
-from spfinger.kinematics.params import TILT_INDEX
 from spfinger.kinematics.sections import Backlash, HallError
-from spfinger.planners.control import Kinematics, StepResult, motor_velocities
+from spfinger.planners.control import motor_velocities
 from spfinger.planners.drive_model import BacklashState, hall_of
 from spfinger.planners.joint import plan_min_duration, steps_feasible
-from spfinger.planners.paths import paper_path, paper_speed
-from spfinger.planners.task import PaperPlanner, TaskPlanner, TrialLog, run_planner
-from spfinger.sim.finger import SimulatedFinger
+from spfinger.planners.paths import paper_path
 from spfinger.sim.truth import default_truth, draw_truth
-from tests.calib.c_runtime import PaperStepper, Runtime, arm_build
-from tests.conftest import box_samples
+from tests.calib.c_runtime import Runtime, arm_build, square_python_and_c
+from tests.conftest import box_samples, tilted
 
 
 def _calibrated_tilted():
     """A drawn truth with every axis tilted 1°, a backlash and a Hall section."""
-    params = draw_truth(seed=21).replace(registration=None)
-    v = params.to_vector()
-    phi = np.random.default_rng(5).uniform(0, 2 * np.pi, 5)
-    v[TILT_INDEX:] = np.radians(1.0) * np.column_stack([np.cos(phi), np.sin(phi)]).ravel()
-    params = params.with_vector(v)
+    params = tilted(draw_truth(seed=21).replace(registration=None), 1.0, seed=5)
     extra = {**params.extra,
              "backlash": Backlash(np.array([0.004, 0.03, 0.02])).to_dict(),
              "hall": HallError(0.2, 0.002, -0.001).to_dict()}
@@ -144,62 +137,17 @@ def test_algorithm1_min_duration_matches_python(rt):
     assert same >= 0.9 * (len(M) - 1)
 
 
-class CPaperPlanner(TaskPlanner):
-    """Algorithm 2 run by the C step, on the C FK and Jacobian of the readings (what the
-    microcontroller computes); the start is reached by the C Algorithm 1 plan."""
-
-    name = "paper-c"
-
-    def __init__(self, finger, kin, path, speed, log, rt):
-        super().__init__(finger, kin, path, speed, log)
-        self.rt = rt
-        self.stepper = PaperStepper(rt, path.waypoints, speed)
-        assert self.stepper.rc_init == 0
-
-    def reach_start(self, joint_method):
-        rc, q_goal = self.rt.joints_from_tip(self.path.waypoints[0])
-        assert rc == 0
-        n, pts = self.rt.plan_min(self.finger.read_encoders(), q_goal, self.finger.period)
-        assert n > 0
-        for m in list(pts[1:]) + [pts[-1]] * int(round(0.3 / self.finger.period)):
-            self.finger.command_positions(m)
-            self.finger.sync()
-
-    def step(self, m, X, J, t):
-        rc, Xc, Jc = self.rt.fk(m)
-        assert rc == 0
-        rc, mdot, scale = self.stepper.step(m, Xc, Jc)
-        if rc == 0:
-            self.log.waypoints_reached = self.stepper.waypoint - 1
-            return None
-        assert rc == 1
-        return StepResult(mdot, scale, 0.0, False, np.zeros(3, bool)), \
-            self.path.waypoints[self.stepper.waypoint]
-
-
 def test_flexion_square_through_the_c_planner_tracks_the_python_planners_run(rt):
     """The default truth's finger, calibrated exactly (its own model in the controller):
     the same square, the same simulated finger, the Python and the C Algorithm 2; the true
     fingertip paths agree within 0.01 mm."""
     truth = default_truth()
-    c_rt = Runtime(truth, rt_folder(rt))
-    kin = Kinematics(FingerModel(truth))
-    path = paper_path("square", "flexion")
-    speed = paper_speed("flexion", "square")
-    runs = {}
-    for which in ("python", "c"):
-        finger = SimulatedFinger(truth, seed=3)
-        log = TrialLog()
-        planner = (PaperPlanner(finger, kin, path, speed, log) if which == "python"
-                   else CPaperPlanner(finger, kin, path, speed, log, c_rt))
-        run_planner(planner, dwell_s=0.2)
-        a = log.arrays()
-        task = a["phase"] == 1
-        runs[which] = (finger.tips_at(a["t"][task]), a["t"][task], log)
-    (tp, tt, lp), (tc, tc_t, lc) = runs["python"], runs["c"]
-    assert lp.waypoints_reached == lc.waypoints_reached == len(path.waypoints) - 1
-    n = min(len(tt), len(tc_t))
-    assert abs(len(tt) - len(tc_t)) <= 1
+    runs = square_python_and_c(truth, Runtime(truth, rt_folder(rt)))
+    (tp, lp), (tc, lc) = runs["python"], runs["c"]
+    waypoints = len(paper_path("square", "flexion").waypoints)
+    assert lp.waypoints_reached == lc.waypoints_reached == waypoints - 1
+    n = min(len(tp), len(tc))
+    assert abs(len(tp) - len(tc)) <= 1
     diff = np.linalg.norm(tp[:n] - tc[:n], axis=1)
     assert diff.max() <= 0.01, diff.max()
 

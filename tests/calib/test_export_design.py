@@ -13,20 +13,12 @@ from spfinger.calib.export import c_header, export_params
 from spfinger.kinematics import FingerModel, load_params
 from spfinger.kinematics.params import N_PARAMS, SCHEMA_TILTED, TILT_INDEX
 from spfinger.sim.truth import draw_truth
-from tests.conftest import box_samples
+from tests.conftest import box_samples, tilted
 
 PARAMS = draw_truth(seed=33).replace(registration=None)   # a non-planar finger
 
 
-def _tilted(params, deg=1.0, seed=3):
-    """``params`` with every joint axis tilted by ``deg`` in a random direction."""
-    v = params.to_vector()
-    phi = np.random.default_rng(seed).uniform(0, 2 * np.pi, 5)
-    v[TILT_INDEX:] = np.radians(deg) * np.column_stack([np.cos(phi), np.sin(phi)]).ravel()
-    return params.with_vector(v)
-
-
-TILTED = _tilted(PARAMS)
+TILTED = tilted(PARAMS)
 
 
 @pytest.mark.parametrize("fmt,suffix", [("json", ".json"), ("yaml", ".yaml")])

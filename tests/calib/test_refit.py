@@ -271,26 +271,35 @@ def _tip_rms_of(params, ds, true):
     return float(np.sqrt(np.mean(np.sum(e**2, axis=1))))
 
 
-def test_cli_refit_only_offsets_with_the_frame_held(rezero_case, tmp_path):
+def _refit_files(tmp_path, cal, truth, written=None):
+    """``written`` (default ``cal``) saved as cal.json, and ten designed poses of the
+    re-zeroed ``truth`` (approach sides included) as ten.csv: the CLI refit's inputs."""
     from spfinger.calib.datasets import write_dataset
-    from spfinger.cli import main
-    from spfinger.kinematics import load_params, save_params
+    from spfinger.kinematics import save_params
 
-    truth, cal, _ = rezero_case
     src = tmp_path / "cal.json"
-    save_params(cal, src)
+    save_params(cal if written is None else written, src)
     ten = _ten(cal, _rezeroed(truth))
     write_dataset(tmp_path / "ten.csv", "3d", points=ten.points, motors=ten.motors,
                   extra={"approach": ten.extra["approach"]})
+    return src, tmp_path / "ten.csv"
+
+
+def test_cli_refit_only_offsets_with_the_frame_held(rezero_case, tmp_path):
+    from spfinger.cli import main
+    from spfinger.kinematics import load_params
+
+    truth, cal, _ = rezero_case
+    src, ten_csv = _refit_files(tmp_path, cal, truth)
     out = tmp_path / "cal2.json"
-    assert main(["calibrate", str(tmp_path / "ten.csv"), "--from", str(src), "--only",
+    assert main(["calibrate", str(ten_csv), "--from", str(src), "--only",
                  "offsets", "--hold-frame", "--out", str(out), "--quiet"]) == 0
     a, b = load_params(src), load_params(out)
     moved = {PARAM_NAMES[i] for i in np.flatnonzero(a.to_vector() != b.to_vector())}
     assert moved == {"o1", "o2", "o3"}
     assert b.registration.to_dict() == a.registration.to_dict()
     assert b.extra["backlash"] == a.extra["backlash"] and b.extra["hall"] == a.extra["hall"]
-    assert main(["calibrate", str(tmp_path / "ten.csv"), "--hold-frame", "--out",
+    assert main(["calibrate", str(ten_csv), "--hold-frame", "--out",
                  str(tmp_path / "x.json"), "--quiet"]) == 1
     assert not (tmp_path / "x.json").exists()
 
@@ -316,20 +325,15 @@ def test_design_for_a_refit_asks_for_both_sides_when_the_calibration_has_backlas
 def test_cli_refit_of_a_file_without_readings_sections_adds_none(rezero_case, tmp_path):
     """A calibration without backlash or Hall sections, refitted --only offsets from poses
     that carry approach sides: neither is estimated (nothing outside the subset moves)."""
-    from spfinger.calib.datasets import write_dataset
     from spfinger.cli import main
-    from spfinger.kinematics import load_params, save_params
+    from spfinger.kinematics import load_params
 
     truth, cal, _ = rezero_case
     plain = cal.replace(extra={k: v for k, v in cal.extra.items()
                                if k not in ("backlash", "hall")})
-    src = tmp_path / "cal.json"
-    save_params(plain, src)
-    ten = _ten(cal, _rezeroed(truth))
-    write_dataset(tmp_path / "ten.csv", "3d", points=ten.points, motors=ten.motors,
-                  extra={"approach": ten.extra["approach"]})
+    src, ten_csv = _refit_files(tmp_path, cal, truth, written=plain)
     out = tmp_path / "cal2.json"
-    assert main(["calibrate", str(tmp_path / "ten.csv"), "--from", str(src), "--only",
+    assert main(["calibrate", str(ten_csv), "--from", str(src), "--only",
                  "offsets", "--out", str(out), "--quiet"]) == 0
     b = load_params(out)
     assert "backlash" not in b.extra and "hall" not in b.extra

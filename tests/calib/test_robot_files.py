@@ -20,18 +20,12 @@ from spfinger.kinematics import FingerModel, save_params
 from spfinger.kinematics.sections import Marker
 from spfinger.kinematics.tree import joint_values_from_motors
 from spfinger.sim.truth import draw_truth
-from tests.conftest import box_samples
+from tests.conftest import box_samples, tilted
 
 
 def _finger():
     """A drawn truth, every joint axis tilted 1°, with a marker 4 mm off the tip."""
-    params = draw_truth(seed=33).replace(registration=None)
-    v = params.to_vector()
-    from spfinger.kinematics.params import TILT_INDEX
-
-    phi = np.random.default_rng(3).uniform(0, 2 * np.pi, 5)
-    v[TILT_INDEX:] = np.radians(1.0) * np.column_stack([np.cos(phi), np.sin(phi)]).ravel()
-    params = params.with_vector(v)
+    params = tilted(draw_truth(seed=33).replace(registration=None), 1.0, seed=3)
     return params.replace(extra={**params.extra, "marker": Marker(
         np.array([0.0, -4.0, -1.0]), 0.1).to_dict()})
 

@@ -87,7 +87,8 @@ def test_a_pulled_cable_stops_the_run_naming_the_drive(tmp_path, multicast_pair,
 
 def test_a_drive_in_fault_stops_every_motor_naming_it(tmp_path, multicast_pair,
                                                      patient_drives):
-    """Node 2 faults in the drives' process (a following error, EMCY 0x8611) while the
+    """Node 2 faults in the drives' process (``sim-drives --fault``, i.e.
+    ``spfinger.sim.can_server.serve(fault=...)``: a following error, EMCY 0x8611) while the
     square runs: the run stops naming node 2's fault, and by the drives' own positions
     every motor is at rest afterwards (how fast is bench_can_faults.py's)."""
     from spfinger.sim.lab import read_world
