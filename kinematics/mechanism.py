@@ -248,23 +248,46 @@ class BoundMechanism:
         return AxisFrame(angles, abduction).axis(abduction)
 
     # -- solving ------------------------------------------------------------------------------
-    def _poses(self, values: dict[str, np.ndarray], n: int, upto: set[str] | None = None
-               ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-        poses: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    def _poses(self, values: dict[str, np.ndarray], n: int,
+               dv: dict[str, np.ndarray] | None = None) -> dict[str, tuple[np.ndarray, ...]]:
+        """Each placed body's pose ``(R (n, 3, 3), t (n, 3))`` in the palm frame; with
+        ``dv`` (joint → (n, k) tangents along k motors) also ``(dR (n, 3, 3, k), dt (n, 3,
+        k))``. A body is placed once its joint is known (in ``dv`` when given)."""
+        known = values if dv is None else dv
+        poses: dict[str, tuple[np.ndarray, ...]] = {}
         for name, parent, origin, joint, kind, axis in self._bodies:
             if parent is None:
-                poses[name] = (np.broadcast_to(np.eye(3), (n, 3, 3)), np.zeros((n, 3)))
+                pose: tuple[np.ndarray, ...] = (np.broadcast_to(np.eye(3), (n, 3, 3)),
+                                                np.zeros((n, 3)))
+                if dv is not None:
+                    k = self.n_motors
+                    pose += (np.zeros((n, 3, 3, k)), np.zeros((n, 3, k)))
+                poses[name] = pose
                 continue
-            if parent not in poses or (joint is not None and joint not in values):
+            if parent not in poses or (joint is not None and joint not in known):
                 continue
-            Rp, tp = poses[parent]
+            Rp, tp, *tangent = poses[parent]
             t = tp + Rp @ origin
             R = Rp
             if kind == "hinge":
-                R = Rp @ rotation_about(axis, values[joint])
+                Rj = rotation_about(axis, values[joint])
+                R = Rp @ Rj
             elif kind == "slide":
-                t = t + np.einsum("nij,j->ni", Rp, axis) * values[joint][:, None]
-            poses[name] = (R, t)
+                t = t + (Rp @ axis) * values[joint][:, None]
+            if dv is None:
+                poses[name] = (R, t)
+                continue
+            dRp, dtp = tangent
+            dt = dtp + np.einsum("nijk,j->nik", dRp, origin)
+            dR = dRp
+            if kind == "hinge":
+                # d(Rp Rj) = dRp Rj + Rp Rj [n]× dθ
+                dR = (np.einsum("nijk,njl->nilk", dRp, Rj)
+                      + (R @ _skew(axis))[:, :, :, None] * dv[joint][:, None, None, :])
+            elif kind == "slide":
+                dt = (dt + np.einsum("nijk,j->nik", dRp, axis) * values[joint][:, None, None]
+                      + (Rp @ axis)[:, :, None] * dv[joint][:, None, :])
+            poses[name] = (R, t, dR, dt)
         return poses
 
     def _solve(self, M: np.ndarray, branches: tuple[int, ...], *, raise_on_fail: bool = True
@@ -398,36 +421,8 @@ class BoundMechanism:
             d[:, i] = ratio if kind == "rotary" else 1.0
             dv[joint] = d
 
-        def poses_with_tangents() -> dict[str, tuple[np.ndarray, ...]]:
-            out: dict[str, tuple[np.ndarray, ...]] = {}
-            for name, parent, origin, joint, kind, axis in self._bodies:
-                if parent is None:
-                    out[name] = (np.broadcast_to(np.eye(3), (n, 3, 3)), np.zeros((n, 3)),
-                                 np.zeros((n, 3, 3, k)), np.zeros((n, 3, k)))
-                    continue
-                if parent not in out or (joint is not None and joint not in dv):
-                    continue
-                Rp, tp, dRp, dtp = out[parent]
-                t = tp + Rp @ origin
-                dt = dtp + np.einsum("nijk,j->nik", dRp, origin)
-                R, dR = Rp, dRp
-                if kind == "hinge":
-                    Rj = rotation_about(axis, values[joint])
-                    K = _skew(axis)
-                    R = Rp @ Rj
-                    # d(Rp Rj) = dRp Rj + Rp Rj [n]× dθ
-                    dR = (np.einsum("nijk,njl->nilk", dRp, Rj)
-                          + (R @ K)[:, :, :, None] * dv[joint][:, None, None, :])
-                elif kind == "slide":
-                    s_ = values[joint]
-                    t = t + (Rp @ axis) * s_[:, None]
-                    dt = (dt + np.einsum("nijk,j->nik", dRp, axis) * s_[:, None, None]
-                          + (Rp @ axis)[:, :, None] * dv[joint][:, None, :])
-                out[name] = (R, t, dR, dt)
-            return out
-
         for joint, body, V, other, P, _length in self._loops:
-            poses = poses_with_tangents()
+            poses = self._poses(values, n, dv)
             _, parent, origin, _, _, axis = self._bodies[self._by_name[body]]
             Rp, tp, dRp, dtp = poses[parent]
             Ro, to, dRo, dto = poses[other]
@@ -447,7 +442,7 @@ class BoundMechanism:
             W = Ua - RV
             dv[joint] = (np.einsum("ni,nik->nk", W, dUa)
                          / np.einsum("ni,ni->n", W, dRV)[:, None])
-        _, _, dR, dt = poses_with_tangents()[self._tip[0]]
+        _, _, dR, dt = self._poses(values, n, dv)[self._tip[0]]
         J = dt + np.einsum("nijk,j->nik", dR, self._tip[1])
         return J[0] if single else J
 
