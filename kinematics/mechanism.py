@@ -38,7 +38,14 @@ import numpy as np
 from spfinger.kinematics._loops import _skew
 from spfinger.kinematics.errors import InputError, LoopClosureError, ParameterError
 from spfinger.kinematics.fileio import read_json
-from spfinger.kinematics.params import AXIS_JOINTS, FingerParams
+from spfinger.kinematics.params import (
+    AXIS_JOINTS,
+    LENGTH_NAMES,
+    N_PARAMS,
+    PARAM_NAMES,
+    VECTOR_NAMES,
+    FingerParams,
+)
 from spfinger.kinematics.tree import rotation_about
 
 __all__ = ["SCHEMA", "BoundMechanism", "Mechanism", "load_mechanism", "paper_finger_path"]
@@ -163,33 +170,56 @@ def _axis_frame(n: np.ndarray) -> np.ndarray:
     return np.column_stack([n, u, np.cross(n, u)])
 
 
+@dataclass(frozen=True)
+class _Body:
+    name: str
+    parent: str | None
+    origin: np.ndarray          # (3,) mm in the parent's frame
+    d_origin: np.ndarray        # (3, 51) its moves per parameter
+    joint: str | None
+    kind: str | None            # "hinge", "slide" or None (the palm)
+    axis: np.ndarray | None     # (3,) unit, in the parent's frame
+    d_axis: np.ndarray | None   # (3, 51): the axis frame turns by [g]× per parameter (tilts)
+
+
 class BoundMechanism:
-    """A mechanism with one parameter set's geometry: FK and the joints, batched.
+    """A mechanism with one parameter set's geometry: FK, the joints and both Jacobians,
+    batched.
 
     Parameters
     ----------
     mechanism : the description.
     params : geometry (named vectors and lengths), zeros, ratio, axis tilts, branches.
+
+    Notes
+    -----
+    Every constant of the description (a body's origin, a loop's points and rod length, a
+    motor's zero and ratio, a joint's axis) is stored with its derivative over the
+    parameter vector (:data:`~spfinger.kinematics.params.PARAM_NAMES`), so the one tree walk
+    that gives the motion Jacobian gives ``∂X/∂p`` too; a number written in the file has a
+    zero derivative (it is not a parameter).
     """
 
     def __init__(self, mechanism: Mechanism, params: FingerParams) -> None:
         self.mechanism, self.params = mechanism, params
         src = mechanism.source
         tilts = params.axis_angles
-        self._bodies = []
+        self._bodies: list[_Body] = []
         for k, b in enumerate(mechanism.bodies):
             j = b.get("joint")
-            axis = None
+            axis = g = None
             if j is not None:
                 axis = np.asarray(j["axis"], dtype=float)
                 axis /= np.linalg.norm(axis)
+                g = np.zeros((3, N_PARAMS))
                 if j["name"] in AXIS_JOINTS and j.get("type", "hinge") == "hinge":
-                    axis = self._tilted(axis, tilts[AXIS_JOINTS.index(j["name"])])
-            origin = self._point(b.get("origin", [0, 0, 0]), f"bodies[{k}].origin", src)
-            self._bodies.append((b["name"], b.get("parent"), origin,
-                                 None if j is None else j["name"],
-                                 None if j is None else j.get("type", "hinge"), axis))
-        self._by_name = {name: i for i, (name, *_rest) in enumerate(self._bodies)}
+                    axis, g = self._tilted(axis, j["name"], tilts)
+            origin, d_origin = self._point(b.get("origin", [0, 0, 0]), f"bodies[{k}].origin",
+                                           src)
+            self._bodies.append(_Body(b["name"], b.get("parent"), origin, d_origin,
+                                      None if j is None else j["name"],
+                                      None if j is None else j.get("type", "hinge"), axis, g))
+        self._by_name = {b.name: i for i, b in enumerate(self._bodies)}
         self._motors = []
         for k, m in enumerate(mechanism.motors):
             off = self._scalar(m.get("offset", 0.0), f"motors[{k}].offset", src)
@@ -208,106 +238,143 @@ class BoundMechanism:
                          if params.branches is not None and len(params.branches) ==
                          len(self._loops) else self._derive_branches())
 
-    # -- geometry by name -------------------------------------------------------------------
-    def _point(self, value: Any, key: str, src: str) -> np.ndarray:
+    # -- geometry by name, each with its derivative over the parameter vector ---------------
+    def _point(self, value: Any, key: str, src: str) -> tuple[np.ndarray, np.ndarray]:
         vec = self.params.vectors
         if isinstance(value, str):
             value = [value]
+        d = np.zeros((3, N_PARAMS))
         if isinstance(value, list) and value and all(isinstance(v, str) for v in value):
             unknown = [v for v in value if v not in vec]
             if unknown:
                 raise _fail(src, key, unknown[0], "not a vector of the parameter file")
-            return np.sum([np.asarray(vec[v], dtype=float) for v in value], axis=0)
+            for v in value:
+                if v in VECTOR_NAMES:
+                    i = PARAM_NAMES.index(f"{v}x")
+                    d[:, i:i + 3] += np.eye(3)
+            return np.sum([np.asarray(vec[v], dtype=float) for v in value], axis=0), d
         arr = np.asarray(value, dtype=float)
         if arr.shape != (3,) or not np.isfinite(arr).all():
             raise _fail(src, key, value, "a point is a vector name, a list of them, or three "
                         "numbers")
-        return arr
+        return arr, d
 
-    def _scalar(self, value: Any, key: str, src: str) -> float:
+    def _scalar(self, value: Any, key: str, src: str) -> tuple[float, np.ndarray]:
         p = self.params
+        d = np.zeros(N_PARAMS)
         if isinstance(value, str):
             if value in p.lengths:
-                return float(p.lengths[value])
-            if value in _OFFSETS:
-                return float(p.offsets[_OFFSETS[value]])
-            if value == "abduction_ratio":
-                return float(p.abduction_ratio)
+                if value in LENGTH_NAMES:
+                    d[PARAM_NAMES.index(value)] = 1.0
+                return float(p.lengths[value]), d
+            if value in _OFFSETS or value == "abduction_ratio":
+                d[PARAM_NAMES.index(value)] = 1.0
+                return (float(p.abduction_ratio) if value == "abduction_ratio"
+                        else float(p.offsets[_OFFSETS[value]])), d
             raise _fail(src, key, value, "not a length, zero or ratio of the parameter file")
         if isinstance(value, int | float) and np.isfinite(value):
-            return float(value)
+            return float(value), d
         raise _fail(src, key, value, "a number or a parameter-file name")
 
     @staticmethod
-    def _tilted(drawn: np.ndarray, angles: np.ndarray) -> np.ndarray:
+    def _tilted(drawn: np.ndarray, joint: str, tilts: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray]:
+        """The axis as tilted by the parameter file and its frame's turn per tilt."""
         from spfinger.kinematics._loops import AxisFrame
 
-        if not np.any(angles):
-            return drawn
         abduction = bool(abs(drawn[1]) == 1.0)
-        return AxisFrame(angles, abduction).axis(abduction)
+        frame = AxisFrame(tilts[AXIS_JOINTS.index(joint)], abduction)
+        g = np.zeros((3, N_PARAMS))
+        i = PARAM_NAMES.index(f"tilt_{joint}_a")
+        g[:, i], g[:, i + 1] = frame.g
+        axis = frame.axis(abduction) if np.any(tilts[AXIS_JOINTS.index(joint)]) else drawn
+        return axis, g
 
     # -- solving ------------------------------------------------------------------------------
     def _poses(self, values: dict[str, np.ndarray], n: int,
-               dv: dict[str, np.ndarray] | None = None) -> dict[str, tuple[np.ndarray, ...]]:
+               dv: dict[str, np.ndarray] | None = None, cols: np.ndarray | None = None
+               ) -> dict[str, tuple[np.ndarray, ...]]:
         """Each placed body's pose ``(R (n, 3, 3), t (n, 3))`` in the palm frame; with
-        ``dv`` (joint → (n, k) tangents along k motors) also ``(dR (n, 3, 3, k), dt (n, 3,
-        k))``. A body is placed once its joint is known (in ``dv`` when given)."""
+        ``dv`` (joint → (n, K) tangents) also ``(dR (n, 3, 3, K), dt (n, 3, K))``, the K
+        columns the motors then the parameters ``cols``. A body is placed once its joint is
+        known (in ``dv`` when given)."""
         known = values if dv is None else dv
         poses: dict[str, tuple[np.ndarray, ...]] = {}
-        for name, parent, origin, joint, kind, axis in self._bodies:
-            if parent is None:
+        for b in self._bodies:
+            if b.parent is None:
                 pose: tuple[np.ndarray, ...] = (np.broadcast_to(np.eye(3), (n, 3, 3)),
                                                 np.zeros((n, 3)))
                 if dv is not None:
-                    k = self.n_motors
+                    k = self._width(cols)
                     pose += (np.zeros((n, 3, 3, k)), np.zeros((n, 3, k)))
-                poses[name] = pose
+                poses[b.name] = pose
                 continue
-            if parent not in poses or (joint is not None and joint not in known):
+            if b.parent not in poses or (b.joint is not None and b.joint not in known):
                 continue
-            Rp, tp, *tangent = poses[parent]
-            t = tp + Rp @ origin
+            assert b.joint is not None and b.axis is not None and b.d_axis is not None
+            Rp, tp, *tangent = poses[b.parent]
+            t = tp + Rp @ b.origin
             R = Rp
-            if kind == "hinge":
-                Rj = rotation_about(axis, values[joint])
+            q = values[b.joint]
+            if b.kind == "hinge":
+                Rj = rotation_about(b.axis, q)
                 R = Rp @ Rj
-            elif kind == "slide":
-                t = t + (Rp @ axis) * values[joint][:, None]
+            elif b.kind == "slide":
+                t = t + (Rp @ b.axis) * q[:, None]
             if dv is None:
-                poses[name] = (R, t)
+                poses[b.name] = (R, t)
                 continue
             dRp, dtp = tangent
-            dt = dtp + np.einsum("nijk,j->nik", dRp, origin)
+            dq = dv[b.joint]
+            dt = (dtp + np.einsum("nijk,j->nik", dRp, b.origin)
+                  + np.einsum("nij,jk->nik", Rp, self._cols(b.d_origin, cols)))
             dR = dRp
-            if kind == "hinge":
-                # d(Rp Rj) = dRp Rj + Rp Rj [n]× dθ
+            g = self._cols(b.d_axis, cols)
+            if b.kind == "hinge":
+                # d(Rp Rj) = dRp Rj + Rp dRj, dRj = Rj [n]× dq + [g]× Rj − Rj [g]×
+                dRj = (Rj @ _skew(b.axis))[:, :, :, None] * dq[:, None, None, :]
+                if g.any():
+                    G = np.stack([_skew(g[:, c]) for c in range(g.shape[1])], axis=-1)
+                    dRj = (dRj + np.einsum("ijk,njl->nilk", G, Rj)
+                           - np.einsum("nij,jlk->nilk", Rj, G))
                 dR = (np.einsum("nijk,njl->nilk", dRp, Rj)
-                      + (R @ _skew(axis))[:, :, :, None] * dv[joint][:, None, None, :])
-            elif kind == "slide":
-                dt = (dt + np.einsum("nijk,j->nik", dRp, axis) * values[joint][:, None, None]
-                      + (Rp @ axis)[:, :, None] * dv[joint][:, None, :])
-            poses[name] = (R, t, dR, dt)
+                      + np.einsum("nij,njlk->nilk", Rp, dRj))
+            elif b.kind == "slide":
+                dn = np.cross(g.T, b.axis).T            # (3, K): the axis turned by g
+                dt = (dt + np.einsum("nijk,j->nik", dRp, b.axis) * q[:, None, None]
+                      + (Rp @ b.axis)[:, :, None] * dq[:, None, :]
+                      + np.einsum("nij,jk->nik", Rp, dn) * q[:, None, None])
+            poses[b.name] = (R, t, dR, dt)
         return poses
+
+    def _width(self, cols: np.ndarray | None) -> int:
+        return self.n_motors + (0 if cols is None else len(cols))
+
+    def _cols(self, d: np.ndarray, cols: np.ndarray | None) -> np.ndarray:
+        """A constant's derivative (…, 51) as tangent columns: zero for the motors, then the
+        parameters ``cols``."""
+        lead = np.zeros((*d.shape[:-1], self.n_motors))
+        return lead if cols is None else np.concatenate([lead, d[..., cols]], axis=-1)
 
     def _solve(self, M: np.ndarray, branches: tuple[int, ...], *, raise_on_fail: bool = True
                ) -> tuple[dict[str, np.ndarray], np.ndarray]:
         n = M.shape[0]
         values: dict[str, np.ndarray] = {}
-        for k, (joint, kind, off, ratio) in enumerate(self._motors):
+        for k, (joint, kind, (off, _), (ratio, _)) in enumerate(self._motors):
             d = M[:, k] - off
             values[joint] = ratio * d if kind == "rotary" else d
         failed = np.zeros(n, dtype=int)
-        for i, (joint, body, V, other, P, length) in enumerate(self._loops):
+        for i, (joint, body, (V, _), other, (P, _), (length, _)) in enumerate(self._loops):
             poses = self._poses(values, n)
-            _, parent, origin, _, _, axis = self._bodies[self._by_name[body]]
-            Rp, tp = poses[parent]
+            b = self._bodies[self._by_name[body]]
+            assert b.parent is not None and b.axis is not None
+            Rp, tp = poses[b.parent]
             Ro, to = poses[other]
             p_other = to + Ro @ P
             # the other point in the turning joint's parent frame, from the joint's origin,
             # then in the axis' frame (the axis along x)
-            U = np.einsum("nji,nj->ni", Rp, p_other - tp) - origin
-            Q = _axis_frame(axis)
+            U = np.einsum("nji,nj->ni", Rp, p_other - tp) - b.origin
+            Q = _axis_frame(b.axis)
             U, Vq = U @ Q, V @ Q
             A = U[:, 2] * Vq[1] - U[:, 1] * Vq[2]
             B = U[:, 1] * Vq[1] + U[:, 2] * Vq[2]
@@ -329,7 +396,7 @@ class BoundMechanism:
     def _derive_branches(self) -> tuple[int, ...]:
         # home: every motor at its zero (a loop's sign is the one nearest the straight
         # finger there, as FingerModel chooses)
-        home = np.array([[off for _, _, off, _ in self._motors]])
+        home = self.motor_zeros[None, :]
         chosen: list[int] = []
         for i in range(len(self._loops)):
             best: tuple[float, int] | None = None
@@ -368,7 +435,7 @@ class BoundMechanism:
     @property
     def motor_zeros(self) -> np.ndarray:
         """(k,) each motor's reading at its joint's zero (its offset)."""
-        return np.array([off for _, _, off, _ in self._motors])
+        return np.array([off for _, _, (off, _), _ in self._motors])
 
     def _as_motors(self, values: object) -> tuple[np.ndarray, bool]:
         arr = np.asarray(values, dtype=float)
@@ -393,11 +460,11 @@ class BoundMechanism:
         values, _ = self._solve(M, self.branches)
         poses = self._poses(values, M.shape[0])
         ends = []
-        for name, parent, _origin, _joint, kind, _axis in self._bodies[1:]:
-            if kind == "slide":         # a slider stays in the palm: not a link to clear
+        for b in self._bodies[1:]:
+            if b.kind == "slide" or b.parent is None:   # a slider stays in the palm
                 continue
-            ends.append((poses[parent][1], poses[name][1]))
-        body, at = self._tip
+            ends.append((poses[b.parent][1], poses[b.name][1]))
+        body, (at, _) = self._tip
         R, t = poses[body]
         ends.append((t, t + R @ at))
         out = []
@@ -408,43 +475,70 @@ class BoundMechanism:
             out.append((a[:, None, :] + f * (b - a)[:, None, :]).reshape(-1, 3))
         return np.concatenate(out)
 
-    def jacobian_tip_motors(self, motors: object) -> np.ndarray:
-        """J = ∂X/∂M (3, k) or (n, 3, k), mm per motor unit: forward-mode tangents through
-        the tree and each loop's implicit derivative (``dθ = W·dU / W·(∂(Rx(θ)V)/∂θ)`` with
-        ``W = U − Rx(θ)V``, in the joint axis' frame)."""
-        M, single = self._as_motors(motors)
-        n, k = M.shape[0], self.n_motors
+    def _tangents(self, M: np.ndarray, cols: np.ndarray | None) -> np.ndarray:
+        """``∂X/∂(M, p[cols])`` (n, 3, k + len(cols)): forward-mode tangents through the tree
+        and each loop's implicit derivative. A loop keeps ``|U − Rot(n, θ) V| = l`` (U the
+        other point from the joint's origin in its parent's frame), so with
+        ``W = U − Rot V``: ``dθ = (W·dU − W·Rot dV − W·dRot|ₙ V − l dl) / W·(n × Rot V)``,
+        ``dRot|ₙ = [g]× Rot − Rot [g]×`` for an axis frame turned by g (a tilt)."""
+        n = M.shape[0]
         values, _ = self._solve(M, self.branches)
+        width = self._width(cols)
         dv: dict[str, np.ndarray] = {}
-        for i, (joint, kind, _off, ratio) in enumerate(self._motors):
-            d = np.zeros((n, k))
+        for i, (joint, kind, (off, d_off), (ratio, d_ratio)) in enumerate(self._motors):
+            d = np.zeros((n, width))
             d[:, i] = ratio if kind == "rotary" else 1.0
-            dv[joint] = d
-
-        for joint, body, V, other, P, _length in self._loops:
-            poses = self._poses(values, n, dv)
-            _, parent, origin, _, _, axis = self._bodies[self._by_name[body]]
-            Rp, tp, dRp, dtp = poses[parent]
+            # the zero and the ratio are parameters too: q = ratio (m − off)
+            d_p = -self._cols(d_off, cols)[None, :] * (ratio if kind == "rotary" else 1.0)
+            if kind == "rotary":
+                d_p = d_p + (M[:, i] - off)[:, None] * self._cols(d_ratio, cols)[None, :]
+            dv[joint] = d + d_p
+        for joint, body, (V, dV), other, (P, dP), (length, d_length) in self._loops:
+            poses = self._poses(values, n, dv, cols)
+            b = self._bodies[self._by_name[body]]
+            assert b.parent is not None and b.axis is not None and b.d_axis is not None
+            Rp, tp, dRp, dtp = poses[b.parent]
             Ro, to, dRo, dto = poses[other]
             rel = to + Ro @ P - tp
-            drel = dto + np.einsum("nijk,j->nik", dRo, P) - dtp
-            U = np.einsum("nji,nj->ni", Rp, rel) - origin
-            dU = (np.einsum("njik,nj->nik", dRp, rel)
-                  + np.einsum("nji,njk->nik", Rp, drel))
-            Q = _axis_frame(axis)
-            Ua, dUa, Va = U @ Q, np.einsum("nik,ij->njk", dU, Q), V @ Q
-            th = values[joint]
-            c, s_ = np.cos(th), np.sin(th)
-            RV = np.stack([np.full(n, Va[0]), c * Va[1] - s_ * Va[2], s_ * Va[1] + c * Va[2]],
-                          axis=1)
-            dRV = np.stack([np.zeros(n), -s_ * Va[1] - c * Va[2], c * Va[1] - s_ * Va[2]],
-                           axis=1)
-            W = Ua - RV
-            dv[joint] = (np.einsum("ni,nik->nk", W, dUa)
-                         / np.einsum("ni,ni->n", W, dRV)[:, None])
-        _, _, dR, dt = self._poses(values, n, dv)[self._tip[0]]
-        J = dt + np.einsum("nijk,j->nik", dR, self._tip[1])
+            drel = (dto + np.einsum("nijk,j->nik", dRo, P)
+                    + np.einsum("nij,jk->nik", Ro, self._cols(dP, cols)) - dtp)
+            U = np.einsum("nji,nj->ni", Rp, rel) - b.origin
+            dU = (np.einsum("njik,nj->nik", dRp, rel) + np.einsum("nji,njk->nik", Rp, drel)
+                  - self._cols(b.d_origin, cols)[None])
+            Rot = rotation_about(b.axis, values[joint])
+            RV = Rot @ V
+            W = U - RV
+            rhs = (np.einsum("ni,nik->nk", W, dU)
+                   - np.einsum("ni,nij,jk->nk", W, Rot, self._cols(dV, cols))
+                   - length * self._cols(d_length, cols)[None, :])
+            g = self._cols(b.d_axis, cols)
+            if g.any():
+                # dRot V = g × (Rot V) − Rot (g × V), per column
+                gRV = np.cross(g.T[None, :, :], RV[:, None, :])           # (n, K, 3)
+                RgV = np.einsum("nij,kj->nki", Rot, np.cross(g.T, V))    # (n, K, 3)
+                rhs = rhs - np.einsum("ni,nki->nk", W, gRV - RgV)
+            dv[joint] = rhs / np.einsum("ni,ni->n", W, np.cross(b.axis, RV))[:, None]
+        R, _, dR, dt = self._poses(values, n, dv, cols)[self._tip[0]]
+        at, d_at = self._tip[1]
+        return (dt + np.einsum("nijk,j->nik", dR, at)
+                + np.einsum("nij,jk->nik", R, self._cols(d_at, cols)))
+
+    def jacobian_tip_motors(self, motors: object) -> np.ndarray:
+        """J = ∂X/∂M (3, k) or (n, 3, k), mm per motor unit (see :meth:`_tangents`)."""
+        M, single = self._as_motors(motors)
+        J = self._tangents(M, None)
         return J[0] if single else J
+
+    def jacobian_tip_params(self, motors: object, columns: object = None) -> np.ndarray:
+        """``∂X/∂p`` (3, m) or (n, 3, m) over the parameter vector
+        (:data:`~spfinger.kinematics.params.PARAM_NAMES`, all 51 entries or the indices
+        ``columns``), in mm per parameter unit; a parameter the description does not use
+        has a zero column."""
+        M, single = self._as_motors(motors)
+        cols = (np.arange(N_PARAMS) if columns is None
+                else np.asarray(columns, dtype=int).reshape(-1))
+        D = self._tangents(M, cols)[:, :, self.n_motors:]
+        return D[0] if single else D
 
     def joints_from_motors(self, motors: object) -> dict[str, np.ndarray]:
         """Every joint (name → (n,) rad or mm) at motor readings (k,) or (n, k), k the
@@ -463,5 +557,5 @@ class BoundMechanism:
         M, single = self._as_motors(motors)
         values, _ = self._solve(M, self.branches)
         R, t = self._poses(values, M.shape[0])[self._tip[0]]
-        tip = t + R @ self._tip[1]
+        tip = t + R @ self._tip[1][0]
         return tip[0] if single else tip

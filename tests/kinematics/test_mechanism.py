@@ -11,7 +11,7 @@ import pytest
 
 from spfinger.kinematics import FingerModel, ParameterError, nominal_params
 from spfinger.kinematics.mechanism import load_mechanism, paper_finger_path
-from tests.conftest import box_samples, perturbed_params
+from tests.conftest import box_samples, perturbed_params, tilted
 
 JOINT_COLUMNS = {"q1": 0, "q2": 1, "q3": 2, "q4": 3, "beta": 4}
 
@@ -32,6 +32,35 @@ def test_the_shipped_description_is_the_model_over_10000_poses(which):
     # the motion Jacobian by the description's own tangents, against the model's
     np.testing.assert_allclose(bound.jacobian_tip_motors(M), model.jacobian_tip_motors(M),
                                atol=1e-10)
+
+
+def test_the_descriptions_parameter_jacobian_is_the_models_over_10000_poses():
+    """∂X/∂p over all 51 entries (vectors, rods, zeros, ratio, axis tilts) of a finger with
+    every axis tilted, from the description's tangents, against the model's own."""
+    params = tilted(perturbed_params(), deg=2.0)
+    model = FingerModel(params)
+    M = box_samples(model, 10_000, seed=5)
+    D = load_mechanism().build(params).jacobian_tip_params(M)
+    assert D.shape == (len(M), 3, 51) and len(M) >= 10_000
+    np.testing.assert_allclose(D, model.jacobian_tip_params(M), atol=1e-11)
+    cols = [0, 40, 50]
+    np.testing.assert_allclose(load_mechanism().build(params).jacobian_tip_params(M[:3], cols),
+                               D[:3, :, cols], atol=1e-14)
+
+
+def test_the_thumbs_parameter_jacobian_is_its_fk_differenced():
+    thumb = load_mechanism(paper_finger_path().replace("paper_finger", "thumb"))
+    params = tilted(perturbed_params())
+    M = box_samples(FingerModel(params), 3, seed=7)[:3]
+    m = np.column_stack([[0.4, -0.2, 0.7], M])
+    v, h = params.to_vector(), 1e-6
+    fd = np.stack([(thumb.build(params.with_vector(v + h * e)).tip_from_motors(m)
+                    - thumb.build(params.with_vector(v - h * e)).tip_from_motors(m)) / (2 * h)
+                   for e in np.eye(len(v))], axis=-1)
+    D = thumb.build(params).jacobian_tip_params(m)
+    np.testing.assert_allclose(D, fd, atol=2e-6)
+    # the thumb's base rotation carries every column: not the finger's ∂X/∂p
+    assert np.abs(D - FingerModel(params).jacobian_tip_params(M)).max() > 1.0
 
 
 def _write(tmp_path, d, name="m.json"):
