@@ -18,7 +18,8 @@ import numpy as np
 
 from spfinger.kinematics.frames import plane_axes
 
-__all__ = ["Camera", "KnownRigid", "MeasurementModel", "Rigid", "kabsch", "so3_exp", "umeyama_2d"]
+__all__ = ["Camera", "KnownRigid", "MeasurementModel", "Rigid", "kabsch", "so3_exp", "so3_log",
+           "umeyama_2d"]
 
 
 def _skew(v: np.ndarray) -> np.ndarray:
@@ -32,6 +33,16 @@ def so3_exp(w: np.ndarray) -> np.ndarray:
     if th < 1e-12:
         return np.eye(3) + K
     return np.eye(3) + math.sin(th) / th * K + (1 - math.cos(th)) / th**2 * K @ K
+
+
+def so3_log(R: np.ndarray) -> np.ndarray:
+    """Rotation vector (3,) of the rotation matrix ``R`` (angle below π)."""
+    c = max(-1.0, min(1.0, 0.5 * (float(np.trace(R)) - 1.0)))
+    th = math.acos(c)
+    v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    if th < 1e-8:
+        return 0.5 * v
+    return th / (2.0 * math.sin(th)) * v
 
 
 def _left_jacobian(w: np.ndarray) -> np.ndarray:

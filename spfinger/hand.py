@@ -7,21 +7,24 @@ A hand file (``schema: spfinger.hand/1``, YAML or JSON)::
     fingers:
       index:
         mechanism: paper_finger          # a shipped description, or a file path
-        params: index.json               # its parameter file (relative to the hand file)
+        params: index.json               # its parameter file (relative to the hand file;
+                                         # "nominal": the shipped drawing)
         node_ids: [1, 2, 3]              # one per motor, in the mechanism's motor order
-        mount: {xyz_mm: [0, 20, 0], rpy_deg: [0, 0, 0]}   # finger base in the palm frame
+        mount: {xyz_mm: [-45, 0, 0], rpy_deg: [0, 0, 0]}  # finger base in the palm frame
+        limits: {m1: [-0.35, 0.03]}      # optional: narrower than the parameter file's
       thumb:
         mechanism: thumb
         params: thumb.json
         node_ids: [13, 14, 15, 16]
-        mount: {xyz_mm: [-25, -10, -30], rpy_deg: [0, -40, 0]}
+        mount: {xyz_mm: [-75, -30, -40], rpy_deg: [0, -40, 0]}
 
 :func:`load_hand` checks it (node ids unique on the bus and apart from the host, one per
 motor, every parameter file a finger whose loops close, a mount that is a pose);
 :func:`bus_plan` says whether one SYNC period carries every drive's PDOs and heartbeat at
 the bitrate (:class:`spfinger.drivers.od.BusBudget`), and what would (a faster bitrate or a
 longer period) when not; :meth:`Hand.tips_from_motors` gives every fingertip in the palm
-frame. Running and calibrating a hand are not built yet (see docs/hand.md).
+frame. Calibrating a hand from one take: :mod:`spfinger.hand_calib`. Running a hand is not
+built yet (see docs/hand.md).
 """
 
 from __future__ import annotations
@@ -41,7 +44,7 @@ __all__ = ["SCHEMA", "BusPlan", "Clearance", "Finger", "Hand", "bus_plan", "clea
 
 SCHEMA = "spfinger.hand/1"
 _TOP = {"schema", "bus", "fingers", "name"}
-_FINGER = {"mechanism", "params", "node_ids", "mount"}
+_FINGER = {"mechanism", "params", "node_ids", "mount", "limits"}
 _BUS = {"bitrate", "period_s", "host_id"}
 #: bitrates a CAN bus runs at, bit/s (CiA 301's table)
 BITRATES = (125_000, 250_000, 500_000, 800_000, 1_000_000)
@@ -134,6 +137,36 @@ def _mechanism_path(name: str, base: Path) -> str:
     return str((base / name) if not os.path.isabs(name) else Path(name))
 
 
+def _narrowed(src: str, key: str, limits: Any, params: Any, mech: Any) -> Any:
+    """``params`` with the hand's own motor limits (``{m1: [lo, hi]}``): the range this
+    finger may use among its neighbours, inside its parameter file's."""
+    names = {m["name"] for m in mech.motors}
+    if not isinstance(limits, dict):
+        raise _fail(src, key, limits, "a mapping of motor names to [lo, hi]")
+    lim = np.array(params.limits, dtype=float)
+    for name, v in limits.items():
+        if name not in names or name not in ("m1", "m2", "m3"):
+            raise _fail(src, f"{key}.{name}", v, "not a motor of the parameter file this "
+                        f"finger has ({', '.join(sorted(names & {'m1', 'm2', 'm3'}))})")
+        i = int(name[1]) - 1
+        if not (isinstance(v, list) and len(v) == 2 and all(
+                isinstance(x, int | float) and math.isfinite(x) for x in v) and v[0] < v[1]):
+            raise _fail(src, f"{key}.{name}", v, "must be [lo, hi] with lo < hi")
+        if v[0] < lim[i, 0] - 1e-12 or v[1] > lim[i, 1] + 1e-12:
+            raise _fail(src, f"{key}.{name}", v, f"must lie inside the parameter file's "
+                        f"[{lim[i, 0]:g}, {lim[i, 1]:g}]")
+        lim[i] = v
+    return params.replace(limits=lim)
+
+
+def _params_path(name: str, base: Path) -> str:
+    # "nominal": the shipped drawing, so an example hand needs no copies of it
+    from spfinger.kinematics import nominal_params_path
+
+    path = Path(name) if os.path.isabs(name) else base / name
+    return nominal_params_path() if name == "nominal" and not path.exists() else str(path)
+
+
 def load_hand(path: str | os.PathLike[str]) -> Hand:
     """Read and check a hand file.
 
@@ -182,7 +215,9 @@ def load_hand(path: str | os.PathLike[str]) -> Hand:
         mech = load_mechanism(_mechanism_path(str(f.get("mechanism", "paper_finger")), base))
         if "params" not in f:
             raise _fail(src, f"{key}.params", None, "every finger needs its parameter file")
-        params = load_params(base / str(f["params"]))
+        params = load_params(_params_path(str(f["params"]), base))
+        if "limits" in f:
+            params = _narrowed(src, f"{key}.limits", f["limits"], params, mech)
         bound = mech.build(params)
         ids = f.get("node_ids")
         if not (isinstance(ids, list) and all(isinstance(i, int) for i in ids)):

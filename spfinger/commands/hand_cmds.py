@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from typing import Any
 
-from spfinger.commands._args import in_path
+from spfinger.commands._args import in_path, int_at_least, number_in, out_path
 
 
 def register(sub: Any) -> None:
@@ -23,6 +24,116 @@ def register(sub: Any) -> None:
     p.add_argument("hand", type=in_path, metavar="HAND.yaml", help="the hand file")
     p.set_defaults(func=run_hand_check)
 
+    p = sub.add_parser(
+        "calibrate-hand", help="calibrate every finger, its mount and the registration from "
+                               "one take",
+        description="Fit each finger's geometry (its mechanism's parameters, by their "
+                    "parameter-file names) and its mount in the palm, and the palm's pose in "
+                    "the device frame, in one MAP least-squares fit of a hand take (CSV: "
+                    "finger, the motor columns by name, x, y, z in mm, optional sigma). "
+                    "Priors: the printed finger's manufacturing tolerances and the stated "
+                    "mounting tolerance; σ of each finger's points estimated from its "
+                    "residuals unless stated. Writes OUT/<finger>.json, OUT/hand.yaml (the "
+                    "hand with calibrated files and fitted mounts) and "
+                    "OUT/hand_calibration.json, all or nothing.")
+    p.add_argument("hand", type=in_path, metavar="HAND.yaml", help="the hand file (its "
+                   "parameter files are the nominal fingers)")
+    p.add_argument("take", type=in_path, metavar="TAKE.csv", help="the hand take")
+    p.add_argument("--out", type=out_path, required=True, metavar="DIR",
+                   help="folder for the calibrated hand")
+    p.add_argument("--validate", type=in_path, metavar="TAKE.csv",
+                   help="a second take of the session, never fitted: held-out RMS per finger")
+    p.add_argument("--palm-frame", action="store_true",
+                   help="the points are in the palm frame already (a tracker's palm rigid "
+                        "body): no registration is fitted")
+    p.add_argument("--mount-tol", type=_mount_tolerance, default=(1.0, 1.0),
+                   metavar="MM,DEG", help="1-σ mounting tolerance about each drawn mount "
+                   "(default 1,1)")
+    p.add_argument("--axes", action="store_true",
+                   help="fit the joint axes' tilts too (default: held as the files state)")
+    p.set_defaults(func=run_calibrate_hand)
+
+    p = sub.add_parser(
+        "sim-hand", help="a simulated take of a hand with hidden true geometry",
+        description="Draw a hidden true hand (every finger's geometry and zeros from its "
+                    "nominal with the printed finger's tolerances, every mount moved from its "
+                    "drawn pose, the tracker anywhere) and record a take: random poses in "
+                    "each finger's motor box, the marker seen with --noise-mm per axis. "
+                    "Writes the take (CSV, the format calibrate-hand reads); the truth only "
+                    "to --truth-out, kept apart from the data.")
+    p.add_argument("hand", type=in_path, metavar="HAND.yaml", help="the hand file")
+    p.add_argument("--out", type=out_path, required=True, metavar="TAKE.csv")
+    p.add_argument("--poses", type=int_at_least(4, 100_000), default=60, metavar="N",
+                   help="poses per finger (default 60)")
+    p.add_argument("--noise-mm", type=number_in(0.0, 10.0, "noise σ", "mm"), default=0.1,
+                   help="marker noise σ per axis (default 0.1 mm)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the poses and the noise")
+    p.add_argument("--truth-seed", type=int, default=2026, help="seed of the hidden hand")
+    p.add_argument("--validation-out", type=out_path, metavar="TAKE.csv",
+                   help="also a noise-free held-out take of 300 poses per finger (scoring)")
+    p.add_argument("--truth-out", type=out_path, metavar="TRUTH.json",
+                   help="write the hidden hand (default: not written)")
+    p.set_defaults(func=run_sim_hand)
+
+
+def _mount_tolerance(text: str) -> tuple[float, float]:
+    parts = text.split(",")
+    try:
+        mm, deg = (float(v) for v in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected MM,DEG (got {text!r})") from None
+    if not (mm > 0 and deg > 0 and math.isfinite(mm + deg)):
+        raise argparse.ArgumentTypeError(f"both must be positive (got {text!r})")
+    return mm, deg
+
+
+def run_calibrate_hand(args: argparse.Namespace) -> int:
+    from spfinger.hand_calib import calibrate_hand
+
+    mm, deg = args.mount_tol
+    cal = calibrate_hand(args.hand, args.take, args.out, validate=args.validate,
+                         palm_frame=args.palm_frame, mount_tolerance=(mm, math.radians(deg)),
+                         axes=args.axes, progress=lambda t: print(t, file=sys.stderr))
+    s = cal.summary
+    print(f"hand calibrated in {s['iterations']} iterations; points in the {s['frame']} frame")
+    for name, f in s["fingers"].items():
+        held = (f"; held-out {f['heldout_rms_mm']:.3f} mm RMS ({f['heldout_points']} poses)"
+                if "heldout_rms_mm" in f else "")
+        m = f["mount"]
+        print(f"  {name:10s} {f['points']:4d} poses, RMS {f['rms_mm']:.3f} mm, σ "
+              f"{f['sigma_mm']:.3f} mm ({f['sigma_from']}); mount moved "
+              f"{m['moved_mm']:.2f} mm (σ {max(m['sigma_mm']):.2f}), turned "
+              f"{m['turned_deg']:.2f}° (σ {max(m['sigma_deg']):.2f}){held}")
+    print(f"wrote {args.out}/hand.yaml, hand_calibration.json and one parameter file per "
+          "finger")
+    return 0
+
+
+def run_sim_hand(args: argparse.Namespace) -> int:
+    import json
+
+    from spfinger.hand import load_hand
+    from spfinger.hand_calib import write_take
+    from spfinger.kinematics.fileio import atomic_write_text
+    from spfinger.sim.hand import SimFinger, draw_hand_truth, simulate_take
+
+    hand = load_hand(args.hand)
+    fingers = [SimFinger(f.name, f.mechanism.mechanism, f.mechanism.params, f.R, f.t)
+               for f in hand.fingers]
+    truth = draw_hand_truth(fingers, args.truth_seed)
+    take = simulate_take(truth, args.poses, sigma_mm=args.noise_mm, seed=args.seed)
+    write_take(args.out, hand, take)
+    print(f"wrote {args.out}: {len(hand.fingers)} fingers × {args.poses} poses, marker σ "
+          f"{args.noise_mm:g} mm (hidden hand seed {args.truth_seed})")
+    if args.validation_out:
+        held = simulate_take(truth, 300, sigma_mm=0.0, seed=args.seed + 1_000_003)
+        write_take(args.validation_out, hand, held)
+        print(f"wrote {args.validation_out}: 300 noise-free held-out poses per finger")
+    if args.truth_out:
+        atomic_write_text(args.truth_out, json.dumps(truth.to_dict(), indent=1) + "\n")
+        print(f"wrote {args.truth_out} (the hidden hand: keep it away from calibrate-hand)")
+    return 0
+
 
 def run_hand_check(args: argparse.Namespace) -> int:
     from spfinger.hand import bus_plan, clearances, load_hand
@@ -35,12 +146,13 @@ def run_hand_check(args: argparse.Namespace) -> int:
         print(f"  {f.name:10s} {f.mechanism.mechanism.name[:40]:40s} nodes "
               f"{','.join(map(str, f.node_ids)):12s} tip at the zeros "
               f"[{', '.join(f'{v:.1f}' for v in tip)}] mm (palm)")
-    for c in clearances(hand):
+    found = clearances(hand)
+    for c in found:
         verdict = "clear" if c.clear else "COLLIDE (links closer than two radii)"
         print(f"  {c.a}–{c.b}: swept links come within {c.distance_mm:.1f} mm: {verdict}")
     plan = bus_plan(hand)
     print("bus: " + plan.text())
-    hits = [c for c in clearances(hand) if not c.clear]
+    hits = [c for c in found if not c.clear]
     if not plan.ok:
         print(f"spfinger hand-check: {args.hand}: {plan.text()}", file=sys.stderr)
         return 1

@@ -22,7 +22,7 @@ def _hand(tmp_path, bitrate=250_000, period=0.01, spacing=22.0, **change):
         save_params(draw_truth(seed=40 + k).replace(registration=None), tmp_path / f"{name}.json")
         fingers[name] = {"mechanism": "paper_finger", "params": f"{name}.json",
                          "node_ids": [3 * k + 1, 3 * k + 2, 3 * k + 3],
-                         "mount": {"xyz_mm": [0, spacing * (k - 1.5), 0],
+                         "mount": {"xyz_mm": [spacing * (k - 1.5), 0, 0],
                                    "rpy_deg": [0, 0, 5 * k]}}
     save_params(draw_truth(seed=50).replace(registration=None), tmp_path / "thumb.json")
     fingers["thumb"] = {"mechanism": "thumb", "params": "thumb.json",
@@ -65,7 +65,7 @@ def test_tips_in_the_palm_frame_follow_the_mounts(tmp_path):
     R = np.array([[math.cos(yaw), -math.sin(yaw), 0], [math.sin(yaw), math.cos(yaw), 0],
                   [0, 0, 1]])
     np.testing.assert_allclose(ring.tip_from_motors(m),
-                               R @ model.tip_from_motors(m) + [0, 11, 0], atol=1e-9)
+                               R @ model.tip_from_motors(m) + [11, 0, 0], atol=1e-9)
     tips = hand.tips_from_motors({"index": m, "thumb": np.array([0.3, *m])})
     assert set(tips) == {"index", "thumb"} and tips["thumb"].shape == (3,)
 
@@ -103,7 +103,7 @@ def test_swept_links_neighbours_that_abduct_into_each_other_collide(tmp_path):
 def test_cli_hand_check(tmp_path):
     ok = subprocess.run([sys.executable, "-m", "spfinger", "hand-check",
                          str(_hand(tmp_path, bitrate=1_000_000, spacing=120.0,
-                                   fingers__thumb__mount={"xyz_mm": [-200, 0, 0]}))],
+                                   fingers__thumb__mount={"xyz_mm": [0, 300, 0]}))],
                         capture_output=True, text=True)
     assert ok.returncode == 0, ok.stderr
     assert "5 fingers, 16 drives" in ok.stdout and "fits" in ok.stdout

@@ -1,0 +1,173 @@
+"""A simulated hand: hidden true geometry per finger and per mount, and a tracker take.
+
+Each finger's truth is drawn as the simulated finger's is (:func:`~spfinger.sim.truth.
+draw_truth` from that finger's nominal parameters), each mount is its drawn pose moved by
+a mounting error, and the tracker sees the palm from a random pose. The tips come from
+the simulator's own FK, not from the mechanism description the calibration uses: the
+paper finger's loop-closure model (:class:`~spfinger.kinematics.FingerModel`), with the
+abduction held at its zero for a finger without one, turned by the base hinge for a
+thumb (that hinge's axis, origin, zero and ratio read from the description's data). A
+mechanism of another shape is refused: the simulator has no FK for it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from spfinger.kinematics import FingerModel, FingerParams
+from spfinger.kinematics.errors import InputError
+from spfinger.sim.truth import Tolerances, draw_truth
+
+__all__ = ["HandTruth", "SimFinger", "draw_hand_truth", "simulate_take"]
+
+_LINKAGE = ("q1", "q2", "beta", "q3", "q4", "s2", "s3")
+
+
+@dataclass(frozen=True)
+class SimFinger:
+    """A finger as the simulator needs it: its description's data, nominal and mount."""
+
+    name: str
+    mechanism: Any          # spfinger.kinematics.mechanism.Mechanism
+    nominal: FingerParams
+    R: np.ndarray
+    t: np.ndarray
+
+
+def _shape(mech: Any) -> tuple[bool, dict[str, Any] | None]:
+    """(has abduction, the base hinge's body or None) of a description the simulator can
+    move; refuses any other shape."""
+    joints = {b["joint"]["name"]: b for b in mech.bodies if b.get("joint")}
+    base = joints.get("q0")
+    extra = set(joints) - set(_LINKAGE) - {"q0"}
+    motors = [m["name"] for m in mech.motors]
+    if extra or not {"q2", "beta", "q3", "q4", "s2", "s3"} <= set(joints) or (
+            base is not None and base.get("parent") is not None
+            and base["parent"] != mech.bodies[0]["name"]):
+        raise InputError(f"the simulator has no FK for {mech.name or mech.source}: it moves "
+                         "the paper's linkage, with or without abduction, on an optional "
+                         "base hinge q0")
+    has_abduction = "q1" in joints
+    want = (["m0"] if base is not None else []) + (["m1"] if has_abduction else []) + \
+        ["m2", "m3"]
+    if motors != want:
+        raise InputError(f"the simulator expects motors {want} for {mech.name}, got {motors}")
+    return has_abduction, base
+
+
+@dataclass(frozen=True)
+class HandTruth:
+    """The hidden hand: true parameters, mounts and the tracker's registration."""
+
+    params: dict[str, FingerParams]
+    mounts: dict[str, tuple[np.ndarray, np.ndarray]]
+    R_reg: np.ndarray
+    t_reg: np.ndarray
+    fingers: dict[str, SimFinger]
+
+    def to_dict(self) -> dict[str, Any]:
+        """The hidden hand as JSON data: per finger its true parameter file's content and
+        mount (palm ← finger), and the tracker's registration (tracker ← palm)."""
+        return {"schema": "spfinger.hand-truth/1",
+                "registration": {"R": self.R_reg.tolist(), "t": self.t_reg.tolist()},
+                "fingers": {name: {"params": self.params[name].to_dict(),
+                                   "mount": {"R": R.tolist(), "t": t.tolist()}}
+                            for name, (R, t) in self.mounts.items()}}
+
+    def tips(self, name: str, motors: np.ndarray) -> np.ndarray:
+        """True points (n, 3) mm in the tracker frame of finger ``name`` at readings (n, k)."""
+        f = self.fingers[name]
+        has_abduction, base = _shape(f.mechanism)
+        M = np.atleast_2d(np.asarray(motors, dtype=float))
+        truth = self.params[name]
+        col = 1 if base is not None else 0
+        if has_abduction:
+            three = M[:, col:col + 3]
+        else:
+            three = np.column_stack([np.full(len(M), truth.offsets[0]), M[:, col:col + 2]])
+        X = FingerModel(truth).tip_from_motors(three)
+        if base is not None:
+            X = _turned(X, base, f.mechanism.motors[0], M[:, 0])
+        R, t = self.mounts[name]
+        return (X @ R.T + t) @ self.R_reg.T + self.t_reg
+
+
+def _turned(X: np.ndarray, base: dict[str, Any], motor: dict[str, Any], m0: np.ndarray
+            ) -> np.ndarray:
+    """The linkage's points X (n, 3) carried by the base hinge at readings m0 (Rodrigues
+    about the hinge's axis through its origin; numbers from the description)."""
+    axis = np.asarray(base["joint"]["axis"], dtype=float)
+    axis = axis / np.linalg.norm(axis)
+    origin = np.asarray(base.get("origin", [0, 0, 0]), dtype=float)
+    angle = float(motor.get("ratio", 1.0)) * (m0 - float(motor.get("offset", 0.0)))
+    c, s = np.cos(angle)[:, None], np.sin(angle)[:, None]
+    # Rodrigues on row vectors: v cos + (k × v) sin + k (k·v)(1 − cos)
+    kxv = np.cross(axis, X)
+    return origin + X * c + kxv * s + np.outer(X @ axis, axis) * (1 - c)
+
+
+def _rot(axis: np.ndarray, angle: float) -> np.ndarray:
+    axis = axis / np.linalg.norm(axis)
+    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return np.eye(3) + math.sin(angle) * K + (1 - math.cos(angle)) * K @ K
+
+
+def draw_hand_truth(fingers: list[SimFinger], seed: int = 2026, *, mount_mm: float = 0.5,
+                    mount_deg: float = 0.5, tolerances: Tolerances | None = None
+                    ) -> HandTruth:
+    """Draw a hidden hand: each finger from its nominal (its own seed), each mount moved by
+    ``mount_mm`` / ``mount_deg`` (1 σ per axis) from its drawn pose, the tracker anywhere
+    within 25° and 150 mm."""
+    rng = np.random.default_rng([seed, 30])
+    params, mounts = {}, {}
+    for k, f in enumerate(fingers):
+        _shape(f.mechanism)
+        params[f.name] = draw_truth(f.nominal, tolerances, seed=seed * 100 + k).replace(
+            registration=None)
+        w = rng.normal(0.0, math.radians(mount_deg), 3)
+        mounts[f.name] = (f.R @ _rot(w, float(np.linalg.norm(w))) if np.any(w) else f.R,
+                          f.t + rng.normal(0.0, mount_mm, 3))
+    axis = rng.normal(size=3)
+    R_reg = _rot(axis, math.radians(25.0) * rng.uniform(0.5, 1.0))
+    t_reg = rng.uniform(-150.0, 150.0, 3)
+    return HandTruth(params, mounts, R_reg, t_reg, {f.name: f for f in fingers})
+
+
+def _limits(f: SimFinger, truth: FingerParams) -> np.ndarray:
+    has_abduction, base = _shape(f.mechanism)
+    rows = []
+    if base is not None:
+        lim = f.mechanism.motors[0].get("limits")
+        if not (isinstance(lim, list) and len(lim) == 2):
+            raise InputError(f"{f.name}: the base motor needs limits in the description")
+        rows.append(lim)
+    rows.extend(truth.limits[0 if has_abduction else 1:])
+    return np.asarray(rows, dtype=float)
+
+
+def simulate_take(truth: HandTruth, poses: int = 60, *, sigma_mm: float = 0.1,
+                  seed: int = 1, margin: float = 0.05) -> dict[str, tuple[np.ndarray,
+                                                                      np.ndarray]]:
+    """One tracker take of every finger: ``poses`` random readings in each finger's motor
+    box (``margin`` of each range kept clear of the limits) and the marker seen with
+    ``sigma_mm`` noise per axis.
+
+    Returns
+    -------
+    dict
+        finger name → (readings (n, k), measured points (n, 3) mm, tracker frame).
+    """
+    rng = np.random.default_rng([seed, 31])
+    out = {}
+    for name, f in truth.fingers.items():
+        lim = _limits(f, truth.params[name])
+        span = lim[:, 1] - lim[:, 0]
+        lo, hi = lim[:, 0] + margin * span, lim[:, 1] - margin * span
+        M = lo + rng.uniform(size=(poses, len(lim))) * (hi - lo)
+        P = truth.tips(name, M)
+        out[name] = (M, P + rng.normal(0.0, sigma_mm, P.shape))
+    return out
