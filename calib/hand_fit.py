@@ -44,6 +44,9 @@ from spfinger.kinematics.params import AXIS_PARAM_NAMES, PARAM_NAMES, FingerPara
 __all__ = ["FingerSet", "FittedFinger", "HandFit", "fit_hand", "mount_rpy"]
 
 _AXIS_IDX = {PARAM_NAMES.index(n) for n in AXIS_PARAM_NAMES}
+#: how many mounting tolerances a fitted mount may lie from its drawn pose before the fit
+#: is refused: beyond it the take is paired wrongly or the hand file's mount is wrong
+MOUNT_LIMIT = 10.0
 
 
 @dataclass(frozen=True)
@@ -359,7 +362,8 @@ def fit_hand(sets: list[FingerSet], *, priors: Priors | None = None,
     InputError
         Two fingers with one name, a finger with fewer than 4 points, or nothing to fit.
     CalibrationError
-        When the fit cannot reduce the misfit from the drawn hand (wrong pairing or units).
+        When the fit leaves a misfit no finger could have, or puts a mount more than
+        :data:`MOUNT_LIMIT` tolerances from its drawing (wrong pairing, wrong mount).
     """
     say = progress or (lambda _text: None)
     names = [s.name for s in sets]
@@ -405,6 +409,15 @@ def fit_hand(sets: list[FingerSet], *, priors: Priors | None = None,
     if worst > 20.0:
         raise CalibrationError(f"the fit leaves a {worst:.1f} mm RMS misfit: are the points "
                                "paired with the right finger's readings, in mm?")
+    if mount_tolerance is not None:
+        for f, s in enumerate(sets):
+            moved = float(np.linalg.norm(state["t"][f] - s.t)) / mount_tolerance[0]
+            turned = float(np.linalg.norm(so3_log(s.R.T @ state["R"][f]))) / mount_tolerance[1]
+            if max(moved, turned) > MOUNT_LIMIT:
+                raise CalibrationError(
+                    f"finger {s.name}: its points put its mount {moved:.0f}× the mounting "
+                    f"tolerance away (turned {turned:.0f}×): are its readings paired with "
+                    "its own points, and is its mount in the hand file right?")
     cov = np.linalg.pinv(J.T @ J)
     sd = np.sqrt(np.diag(cov))
     fitted = []

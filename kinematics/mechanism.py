@@ -14,7 +14,8 @@ project solves it, with no code:
   straight finger at the motor offsets;
 - ``fingertip``: a point on a body.
 
-Geometry is named by the parameter file's entries (``"OA"``, a list of names summed,
+Geometry is named by the parameter file's entries (``"OA"``, a list of names and number
+triples summed — ``["P2", [0, 0, 10]]`` —,
 ``"l2"``, ``"o1"``, ``"abduction_ratio"``) or given as numbers, so one description serves
 the nominal and every calibrated finger; a joint named in the parameter file's ``axes``
 section turns about its axis as tilted there. :func:`load_mechanism` reads and checks a
@@ -244,20 +245,30 @@ class BoundMechanism:
         if isinstance(value, str):
             value = [value]
         d = np.zeros((3, N_PARAMS))
-        if isinstance(value, list) and value and all(isinstance(v, str) for v in value):
-            unknown = [v for v in value if v not in vec]
-            if unknown:
-                raise _fail(src, key, unknown[0], "not a vector of the parameter file")
+        if isinstance(value, list) and value and any(isinstance(v, str) for v in value):
+            total = np.zeros(3)
             for v in value:
-                if v in VECTOR_NAMES:
-                    i = PARAM_NAMES.index(f"{v}x")
-                    d[:, i:i + 3] += np.eye(3)
-            return np.sum([np.asarray(vec[v], dtype=float) for v in value], axis=0), d
-        arr = np.asarray(value, dtype=float)
-        if arr.shape != (3,) or not np.isfinite(arr).all():
-            raise _fail(src, key, value, "a point is a vector name, a list of them, or three "
-                        "numbers")
-        return arr, d
+                if isinstance(v, str):
+                    if v not in vec:
+                        raise _fail(src, key, v, "not a vector of the parameter file")
+                    total = total + np.asarray(vec[v], dtype=float)
+                    if v in VECTOR_NAMES:
+                        i = PARAM_NAMES.index(f"{v}x")
+                        d[:, i:i + 3] += np.eye(3)
+                else:
+                    total = total + self._numbers(v, key, src)
+            return total, d
+        return self._numbers(value, key, src), d
+
+    @staticmethod
+    def _numbers(value: Any, key: str, src: str) -> np.ndarray:
+        ok = (isinstance(value, list) and len(value) == 3
+              and all(isinstance(x, int | float) and not isinstance(x, bool) for x in value))
+        arr = np.asarray(value, dtype=float) if ok else np.full(3, np.nan)
+        if not np.isfinite(arr).all():
+            raise _fail(src, key, value, "a point is a vector name, three numbers, or a list "
+                        "of these summed")
+        return arr
 
     def _scalar(self, value: Any, key: str, src: str) -> tuple[float, np.ndarray]:
         p = self.params

@@ -91,21 +91,37 @@ class HandTruth:
             three = np.column_stack([np.full(len(M), truth.offsets[0]), M[:, col:col + 2]])
         X = FingerModel(truth).tip_from_motors(three)
         if base is not None:
-            X = _turned(X, base, f.mechanism.motors[0], M[:, 0])
+            X = _turned(X, base, _root_origin(f.mechanism, base), f.mechanism.motors[0],
+                        M[:, 0])
         R, t = self.mounts[name]
         return (X @ R.T + t) @ self.R_reg.T + self.t_reg
 
 
-def _turned(X: np.ndarray, base: dict[str, Any], motor: dict[str, Any], m0: np.ndarray
-            ) -> np.ndarray:
-    """The linkage's points X (n, 3) carried by the base hinge at readings m0 (Rodrigues
-    about the hinge's axis through its origin; numbers from the description)."""
+def _root_origin(mech: Any, base: dict[str, Any]) -> np.ndarray:
+    """Where the linkage's first body sits on the base (numbers in the description)."""
+    for b in mech.bodies:
+        if b.get("parent") == base["name"] and b["joint"]["type"] == "hinge":
+            o = b.get("origin", [0, 0, 0])
+            if not (isinstance(o, list) and len(o) == 3
+                    and all(isinstance(v, int | float) for v in o)):
+                raise InputError(f"the simulator needs the linkage's place on the base of "
+                                 f"{mech.name} as three numbers, got {o!r}")
+            return np.asarray(o, dtype=float)
+    raise InputError(f"{mech.name}: no linkage on the base hinge")
+
+
+def _turned(X: np.ndarray, base: dict[str, Any], root: np.ndarray, motor: dict[str, Any],
+            m0: np.ndarray) -> np.ndarray:
+    """The linkage's points X (n, 3), its frame at ``root`` on the base, carried by the base
+    hinge at readings m0 (Rodrigues about the hinge's axis through its origin; numbers
+    from the description)."""
     axis = np.asarray(base["joint"]["axis"], dtype=float)
     axis = axis / np.linalg.norm(axis)
     origin = np.asarray(base.get("origin", [0, 0, 0]), dtype=float)
     angle = float(motor.get("ratio", 1.0)) * (m0 - float(motor.get("offset", 0.0)))
     c, s = np.cos(angle)[:, None], np.sin(angle)[:, None]
     # Rodrigues on row vectors: v cos + (k × v) sin + k (k·v)(1 − cos)
+    X = X + root
     kxv = np.cross(axis, X)
     return origin + X * c + kxv * s + np.outer(X @ axis, axis) * (1 - c)
 
