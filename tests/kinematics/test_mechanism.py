@@ -5,14 +5,17 @@ from __future__ import annotations
 
 import copy
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from spfinger.kinematics import FingerModel, ParameterError, nominal_params
 from spfinger.kinematics.mechanism import load_mechanism, paper_finger_path
+from spfinger.kinematics.params import PARAM_NAMES
 from tests.conftest import box_samples, perturbed_params, tilted
 
+HANDS = Path(__file__).parents[2] / "datasets" / "hand"
 JOINT_COLUMNS = {"q1": 0, "q2": 1, "q3": 2, "q4": 3, "beta": 4}
 
 
@@ -48,11 +51,17 @@ def test_the_descriptions_parameter_jacobian_is_the_models_over_10000_poses():
                                D[:3, :, cols], atol=1e-14)
 
 
-def test_the_thumbs_parameter_jacobian_is_its_fk_differenced():
-    thumb = load_mechanism(paper_finger_path().replace("paper_finger", "thumb"))
+@pytest.mark.parametrize("path", [
+    paper_finger_path().replace("paper_finger", "thumb"),
+    str(HANDS / "thumb_side.mechanism.json"),     # points that sum names and numbers
+    str(HANDS / "two_dof.mechanism.json"),
+])
+def test_a_described_fingers_parameter_jacobian_is_its_fk_differenced(path):
+    thumb = load_mechanism(path)
     params = tilted(perturbed_params())
     M = box_samples(FingerModel(params), 3, seed=7)[:3]
-    m = np.column_stack([[0.4, -0.2, 0.7], M])
+    n = len(thumb.motors)
+    m = np.column_stack([[0.4, -0.2, 0.7], M])[:, 4 - n:] if n != 2 else M[:, 1:]
     v, h = params.to_vector(), 1e-6
     fd = np.stack([(thumb.build(params.with_vector(v + h * e)).tip_from_motors(m)
                     - thumb.build(params.with_vector(v - h * e)).tip_from_motors(m)) / (2 * h)
@@ -60,7 +69,11 @@ def test_the_thumbs_parameter_jacobian_is_its_fk_differenced():
     D = thumb.build(params).jacobian_tip_params(m)
     np.testing.assert_allclose(D, fd, atol=2e-6)
     # the thumb's base rotation carries every column: not the finger's ∂X/∂p
-    assert np.abs(D - FingerModel(params).jacobian_tip_params(M)).max() > 1.0
+    if n == 4:
+        assert np.abs(D - FingerModel(params).jacobian_tip_params(M)).max() > 1.0
+    else:       # without abduction: o1 and the ratio move nothing
+        assert np.abs(D[:, :, [PARAM_NAMES.index("o1"), PARAM_NAMES.index("abduction_ratio")]]
+                      ).max() == 0
 
 
 def _write(tmp_path, d, name="m.json"):

@@ -89,8 +89,9 @@ def test_a_failed_fit_writes_nothing(tmp_path):
     head, body = rows[0], rows[1:]
     flexor = [r for r in body if r.startswith("flexor")]
     thumb = [r for r in body if r.startswith("thumb")]
-    swapped = [",".join(a.split(",")[:5] + b.split(",")[5:]) for a, b in zip(flexor, thumb)]
-    swapped += [",".join(b.split(",")[:5] + a.split(",")[5:]) for a, b in zip(flexor, thumb)]
+    pairs = list(zip(flexor, thumb, strict=True))
+    swapped = [",".join(a.split(",")[:5] + b.split(",")[5:]) for a, b in pairs]
+    swapped += [",".join(b.split(",")[:5] + a.split(",")[5:]) for a, b in pairs]
     (tmp_path / "bad.csv").write_text("\n".join([head, *swapped]) + "\n")
     bad = _cli("calibrate-hand", hand, "bad.csv", "--out", "cal", cwd=tmp_path)
     assert bad.returncode == 1 and "paired" in bad.stderr, bad.stderr
