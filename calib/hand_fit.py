@@ -417,7 +417,8 @@ def fit_hand(sets: list[FingerSet], *, priors: Priors | None = None,
                 raise CalibrationError(
                     f"finger {s.name}: its points put its mount {moved:.0f}× the mounting "
                     f"tolerance away (turned {turned:.0f}×): are its readings paired with "
-                    "its own points, and is its mount in the hand file right?")
+                    "its own points, and is its mount in the hand file right?"
+                    + (" Are the points really in the palm frame?" if palm_frame else ""))
     cov = np.linalg.pinv(J.T @ J)
     sd = np.sqrt(np.diag(cov))
     fitted = []
