@@ -1,12 +1,14 @@
-"""The finger interface over three MC3001 drives on CAN.
+"""The finger interface over MC3001 drives on CAN: a finger's three, or a whole hand's.
 
 Satisfies ``spfinger.planners.interface.Finger`` (read encoders, command positions, command
 velocities, stop, sync) without importing the planners. Every ``sync()`` is one cycle:
 the pending RPDOs (targets, with the mode: no SDO on the cyclic path), then SYNC, then the
-three TPDOs (statusword + position). Paced (``realtime``), the cycle never waits on the
-bus beyond its own period: the readings have until just before the next SYNC is due, a
-late one (an earlier SYNC's answer) is used with its age, a lost one leaves the last
-reading carried forward at its measured speed.
+drives' TPDOs (statusword + position). The axes are the node ids given, in order: three for
+one finger, sixteen for a hand of four fingers and a thumb on one bus (one SYNC, one host
+heartbeat; ``spfinger.hand_run`` slices them per finger). Paced (``realtime``), the cycle
+never waits on the bus beyond its own period: the readings have until just before the next
+SYNC is due, a late one (an earlier SYNC's answer) is used with its age, a lost one leaves
+the last reading carried forward at its measured speed.
 
 Safety, whatever the caller asks:
 - position commands are clamped into the motor limits and to at most ``v_max·period`` from
@@ -23,7 +25,7 @@ Safety, whatever the caller asks:
   no heartbeat: the drives are made to send theirs every period), a boot-up frame or a
   heartbeat that is not "operational", more than ``loss_limit`` of the answers to the
   last :data:`LOSS_WINDOW` SYNCs lost, an EMCY, or a drive leaving "operation
-  enabled" quick-stops all three drives and raises; a reading that jumps further than the
+  enabled" quick-stops every drive and raises; a reading that jumps further than the
   drive could have moved is refused like a lost one;
 - no cyclic frame carries a controlword (RPDO2/3: target and mode), so a drive that
   stopped itself (its heartbeat or SYNC watch, while this host was frozen) is never
@@ -65,13 +67,13 @@ LOSS_WINDOW = 100
 
 
 class CANFinger:
-    """Three drives as one finger.
+    """Drives as one set of axes: a finger's three (the default), or a hand's.
 
     Parameters
     ----------
     bus : an open python-can bus (see :func:`spfinger.drivers.bus.open_bus`).
-    limits : (3, 2) motor limits; speed_limits : (3,) (from the parameter file).
-    node_ids : node ids of m1, m2, m3. units : per axis.
+    limits : (k, 2) motor limits; speed_limits : (k,) (from the parameter file).
+    node_ids : node ids of the k axes (default m1, m2, m3: 1, 2, 3). units : per axis.
     period : control (SYNC) period, s. bitrate : the bus's, for the load budget.
     realtime : pace ``sync()`` to wall-clock periods (off: as fast as the drives answer,
         which simulated drives allow).
@@ -96,9 +98,10 @@ class CANFinger:
     stopping : per axis, how the drive brakes (0x6085) and runs profiles (0x6081,
         0x6083, 0x6084): :class:`spfinger.drivers.config.Stopping`, unset values derived
         from the speed limits.
-    lag_s : (3,) s, how long each drive's velocity loop lags (its first-order time
+    lag_s : (k,) s, how long each drive's velocity loop lags (its first-order time
         constant; ``identify-drives`` measures it): the braking distance the limits keep.
-        The default is above what the simulated drives show (60 ms, 15 ms).
+        The default (80 ms for a rotary axis, 30 ms for a linear one) is above what the
+        simulated drives show (60 ms, 15 ms).
     """
 
     def __init__(self, bus: Any, limits: np.ndarray, speed_limits: np.ndarray, *,
@@ -108,32 +111,40 @@ class CANFinger:
                  response_timeout: float = 0.05, sdo_timeout: float = 0.5,
                  host_id: int = 0x7F, heartbeat_s: float | None = 0.01,
                  heartbeat_timeout_s: float = 0.06,
-                 lag_s: Sequence[float] = (0.08, 0.03, 0.03),
+                 lag_s: Sequence[float] | None = None,
                  overrun_budget: tuple[int, int] = (10, 100), eds: str | None = None,
                  sync_watch: bool = True, quick_stop_option: int = 2,
                  stopping: Sequence[Stopping] | None = None, silent_periods: int = 3,
                  loss_limit: float = 0.4) -> None:
-        self.budget = BusBudget(bitrate, heartbeats=realtime and silent_periods > 0)
+        k = len(node_ids)
+        if len(units) != k:
+            raise DriveError(f"{k} node ids but {len(units)} axis units: one per axis")
+        self.budget = BusBudget(bitrate, drives=k, heartbeats=realtime and silent_periods > 0)
         try:
             self.bus_load = self.budget.check(period)
         except ValueError as exc:
             raise DriveError(str(exc)) from None
         self.limits = np.asarray(limits, dtype=float)
         self.vmax = np.asarray(speed_limits, dtype=float)
+        if self.limits.shape != (k, 2) or self.vmax.shape != (k,):
+            raise DriveError(f"{k} axes need limits (k, 2) and speed limits (k,), got "
+                             f"{self.limits.shape} and {self.vmax.shape}")
+        self._k = k
         if quick_stop_option not in QUICK_STOP_OPTIONS:
             raise DriveError(f"quick-stop option {quick_stop_option} is not one of "
                              f"{QUICK_STOP_OPTIONS} (CiA 402 0x605A)")
         self.quick_stop_option = quick_stop_option
         self.stopping = tuple((s or Stopping()).resolved(float(v), u.unit == "rad")
-                              for s, v, u in zip(stopping or (None,) * 3, self.vmax, units,
+                              for s, v, u in zip(stopping or (None,) * k, self.vmax, units,
                                                  strict=True))
-        self.lag_s = np.asarray(lag_s, dtype=float)
+        self.lag_s = np.asarray([0.08 if u.unit == "rad" else 0.03 for u in units]
+                                if lag_s is None else lag_s, dtype=float)
         self._period = float(period)
-        # the cycle works per axis in floats: numpy on three numbers costs more than the
+        # the cycle works per axis in floats: numpy on a few numbers costs more than the
         # arithmetic, and the cycle is what an in-process study spends its time in
         self._vmax = [float(v) for v in self.vmax]
-        self._speed = [0.0, 0.0, 0.0]        # each motor's speed from its last two readings
-        self._last_velocity = [0.0, 0.0, 0.0]  # what was commanded (or a target's step / T)
+        self._speed = [0.0] * k              # each motor's speed from its last two readings
+        self._last_velocity = [0.0] * k      # what was commanded (or a target's step / T)
         self.realtime = realtime
         self.sync_watch = sync_watch
         self.watchdog_cycles = watchdog_cycles
@@ -159,10 +170,10 @@ class CANFinger:
                                                    strict=True)]
         self._pending: tuple[str, list[float]] | None = None
         self._last_position: list[float] | None = None
-        self._seen = [0, 0, 0]
-        self._missed = [0, 0, 0]    # each reading's age, periods (a lost one's cycles)
-        self._counts: list[int | None] = [None, None, None]   # the accepted positions
-        self._stamps = [float("nan")] * 3     # their frames' receive times (the adapter's)
+        self._seen = [0] * k
+        self._missed = [0] * k      # each reading's age, periods (a lost one's cycles)
+        self._counts: list[int | None] = [None] * k   # the accepted positions
+        self._stamps = [float("nan")] * k     # their frames' receive times (the adapter's)
         self.rejected_total = 0
         self.stale_total = 0          # late readings (an earlier cycle's), used with their age
         self.cycles = 0
@@ -181,7 +192,7 @@ class CANFinger:
     # -- lifecycle -------------------------------------------------------------------------
     def start(self) -> None:
         """NMT pre-operational, PDO mapping and software limits by SDO, NMT operational,
-        modes, enable all three drives; then one cycle to get positions."""
+        modes, enable every drive; then one cycle to get positions."""
         self.network.nmt.send_command(0x80)          # all nodes pre-operational
         if self.heartbeat_s is not None:
             # the heartbeat runs in python-can's own periodic thread: it dies with the
@@ -216,7 +227,7 @@ class CANFinger:
         for d in self.drives:
             d.enable()
         self.started = True
-        self._pending = ("velocity", [0.0, 0.0, 0.0])
+        self._pending = ("velocity", [0.0] * self._k)
         # a TPDO lost in the first cycles is no reason to abort: cycle until every drive
         # has reported a position (the watchdog still stops a drive that never answers)
         self.sync()
@@ -288,14 +299,18 @@ class CANFinger:
         return np.array([(lo + 2.0 * margin, hi - 2.0 * margin)
                          for lo, hi, _tau, margin in self._guard])
 
+    @property
+    def n_axes(self) -> int:
+        return self._k
+
     def read_encoders(self) -> np.ndarray:
-        """The motor positions (3,): the latest accepted readings, carried forward at their
+        """The motor positions (k,): the latest accepted readings, carried forward at their
         measured speed over the cycles whose reading was lost or refused."""
         if None in self._counts:
             i = self._counts.index(None)
             raise DriveError(f"node {self.drives[i].node_id}: no position received yet "
                              "(call start)")
-        return np.array([self._position(0), self._position(1), self._position(2)])
+        return np.array([self._position(i) for i in range(self._k)])
 
     def _position(self, i: int) -> float:
         """Axis ``i``'s position: its last accepted reading, plus its measured speed times
@@ -306,22 +321,20 @@ class CANFinger:
         return m + self._speed[i] * self._period * missed if missed else m
 
     def read_timestamps(self) -> np.ndarray:
-        """The receive times (3,) s of the frames the current readings came in, on the
+        """The receive times (k,) s of the frames the current readings came in, on the
         adapter's clock (python-can's message timestamps: hardware time where the
         adapter stamps frames, else the host's at reception); NaN before the first."""
         return np.array(self._stamps)
 
     def command_positions(self, motors: Sequence[float]) -> None:
-        g0, g1, g2 = self._guard
-        m0, m1, m2 = _three(motors)
-        m = [_clip(m0, g0[0], g0[1]), _clip(m1, g1[0], g1[1]), _clip(m2, g2[0], g2[1])]
+        m = [_clip(x, g[0], g[1])
+             for x, g in zip(_floats(motors, self._k, "position"), self._guard, strict=True)]
         _refuse_nan("position", m)
         self._pending = ("position", m)
 
     def command_velocities(self, velocities: Sequence[float]) -> None:
-        v0, v1, v2 = _three(velocities)
-        s0, s1, s2 = self._vmax
-        v = [_clip(v0, -s0, s0), _clip(v1, -s1, s1), _clip(v2, -s2, s2)]
+        v = [_clip(x, -s, s) for x, s in
+             zip(_floats(velocities, self._k, "velocity"), self._vmax, strict=True)]
         _refuse_nan("velocity", v)
         self._last_position = None
         self._pending = ("velocity", v)       # cut at the limits every cycle (_cycle)
@@ -340,14 +353,14 @@ class CANFinger:
         ``start``: where each motor is taken to be (default: the latest readings; position
         mode passes the last target, which the drive's loop tracks). Before the first
         positions have arrived nothing moves."""
-        out = [0.0, 0.0, 0.0]
+        out = [0.0] * self._k
         if None in self._counts:
             return out
         T = self._period
         speed, last, guard = self._speed, self._last_velocity, self._guard
         # comparisons, not min()/max(): those builtins parse keyword arguments on every
         # call, and this runs every cycle (each result is the one the builtins return)
-        for i in range(3):
+        for i in range(self._k):
             m = self._position(i) if start is None else start[i]
             lo, hi, tau, margin = guard[i]
             w, c = speed[i], last[i]
@@ -371,7 +384,7 @@ class CANFinger:
         return out
 
     def stop(self) -> None:
-        """Quick stop all three drives now (RPDO1, no SDO round trip)."""
+        """Quick stop every drive now (RPDO1, no SDO round trip)."""
         for d in self.drives:
             try:
                 d.send_quick_stop()
@@ -550,9 +563,11 @@ class CANFinger:
                 raise DriveError(f"node {d.node_id}: drive left 'operation enabled' "
                                  f"({state_of(sw)}): motors stopped; nothing re-enables "
                                  "it but a new command (after a fault: its cause first)")
+        # the loss first: a silence judged on this cycle names the loss it saw, this one's
+        # answers included
+        self._check_loss(received)
         if self.started and self.realtime and self.silent_periods:
             self._check_silence()
-        self._check_loss(received)
 
     def _check_silence(self) -> None:
         """A drive from which no frame of any kind (TPDO, heartbeat, EMCY) came for
@@ -613,9 +628,11 @@ def _nmt_message(node_id: int, event: str) -> str:
             "master on the bus?): motors stopped")
 
 
-def _three(values: Sequence[float]) -> tuple[float, float, float]:
-    a, b, c = values
-    return float(a), float(b), float(c)
+def _floats(values: Sequence[float], k: int, kind: str) -> list[float]:
+    out = [float(v) for v in values]
+    if len(out) != k:
+        raise DriveError(f"{kind} command for {len(out)} axes; the drives have {k}")
+    return out
 
 
 def _clip(x: float, lo: float, hi: float) -> float:
@@ -629,5 +646,5 @@ def _clip(x: float, lo: float, hi: float) -> float:
 def _refuse_nan(kind: str, values: list[float]) -> None:
     """A NaN command (a planner's division by zero, say) would pass every clip: refused
     before it reaches a drive (an infinite one is clipped like any other)."""
-    if values[0] != values[0] or values[1] != values[1] or values[2] != values[2]:
+    if any(v != v for v in values):
         raise DriveError(f"{kind} command {values} is not a number: refused")

@@ -62,7 +62,8 @@ def register(sub: Any) -> None:
                     "Writes the take (CSV, the format calibrate-hand reads); the truth only "
                     "to --truth-out, kept apart from the data.")
     p.add_argument("hand", type=in_path, metavar="HAND.yaml", help="the hand file")
-    p.add_argument("--out", type=out_path, required=True, metavar="TAKE.csv")
+    p.add_argument("--out", type=out_path, required=True, metavar="TAKE.csv",
+                   help="the take to write (the hand-take CSV calibrate-hand reads)")
     p.add_argument("--poses", type=int_at_least(4, 100_000), default=60, metavar="N",
                    help="poses per finger (default 60)")
     p.add_argument("--noise-mm", type=number_in(0.0, 10.0, "noise σ", "mm"), default=0.1,
