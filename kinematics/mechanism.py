@@ -7,7 +7,8 @@ project solves it, with no code:
   ``joint`` that moves it (``hinge`` about ``axis``, or ``slide`` along it), its frame at
   joint value 0 the parent's frame moved to the origin;
 - ``motors``: each drives one joint — ``rotary`` (``joint = ratio·(m − offset)``) or
-  ``linear`` (a slider's travel ``m − offset``);
+  ``linear`` (a slider's travel ``m − offset``); a motor the parameter file does not know
+  (not m1..m3) states its own ``limits`` [lo, hi] and ``speed_limit``;
 - ``loops``, in the order they are solved: each a rod of ``length`` between a ``point`` on
   the body whose joint it ``solves`` and an ``other`` point on a body already placed;
   closed in closed form (``|U − R(θ) V| = l``), on the assembly branch reached from the
@@ -442,6 +443,22 @@ class BoundMechanism:
                 raise _fail(self.mechanism.source, f"motors[{k}].limits", m.get("limits"),
                             "a motor the parameter file does not know needs [lo, hi]")
         return np.array(out, dtype=float)
+
+    @property
+    def motor_speed_limits(self) -> np.ndarray:
+        """(k,) each motor's speed limit (rad/s or mm/s): the parameter file's for m1..m3,
+        the mechanism file's own ``speed_limit`` for any other motor."""
+        out = []
+        for k, m in enumerate(self.mechanism.motors):
+            if m["name"] in ("m1", "m2", "m3"):
+                out.append(float(self.params.speed_limits[int(m["name"][1]) - 1]))
+            elif isinstance(m.get("speed_limit"), int | float) and m["speed_limit"] > 0:
+                out.append(float(m["speed_limit"]))
+            else:
+                raise _fail(self.mechanism.source, f"motors[{k}].speed_limit",
+                            m.get("speed_limit"), "a motor the parameter file does not know "
+                            "needs a positive speed_limit")
+        return np.array(out)
 
     @property
     def motor_zeros(self) -> np.ndarray:

@@ -36,16 +36,17 @@ class SimulatedBusDrives:
     Parameters
     ----------
     bus : a python-can bus (``open_bus("synchronous", ch)``, python-can's ``virtual``, ...).
-    finger : the simulated finger whose axes the drives move (its period is the cycle).
-    node_ids : drive node ids for m1, m2, m3.
+    finger : the simulated finger whose axes the drives move (its period is the cycle), or
+        a :class:`spfinger.sim.hand.SimulatedHand` (every finger's axes, one per node id).
+    node_ids : drive node ids, one per axis (a finger's m1, m2, m3 by default).
     sync_loss : probability that a SYNC is lost before it reaches the drives (they keep
         their targets and do not answer that cycle; their motors run on).
     on_step : called with the finger after every wall-clock physics step (the simulated
         lab's world file: what its tracker and camera film).
     """
 
-    def __init__(self, bus: Any, finger: SimulatedFinger,
-                 node_ids: tuple[int, int, int] = (1, 2, 3),
+    def __init__(self, bus: Any, finger: SimulatedFinger | Any,
+                 node_ids: tuple[int, ...] = (1, 2, 3),
                  faults: dict[int, Faults] | None = None, clock: str = "sync",
                  sync_loss: float = 0.0, seed: int = 0,
                  on_step: Callable[[SimulatedFinger], None] | None = None) -> None:

@@ -22,7 +22,7 @@ from spfinger.kinematics import FingerModel, FingerParams
 from spfinger.kinematics.errors import InputError
 from spfinger.sim.truth import Tolerances, draw_truth
 
-__all__ = ["HandTruth", "SimFinger", "draw_hand_truth", "simulate_take"]
+__all__ = ["HandTruth", "SimFinger", "SimulatedHand", "draw_hand_truth", "simulate_take"]
 
 _LINKAGE = ("q1", "q2", "beta", "q3", "q4", "s2", "s3")
 
@@ -78,6 +78,13 @@ class HandTruth:
                                    "mount": {"R": R.tolist(), "t": t.tolist()}}
                             for name, (R, t) in self.mounts.items()}}
 
+    def _model(self, name: str) -> FingerModel:
+        # one model per finger (a frozen dataclass: the cache lives in a dict of its own)
+        cache = self.__dict__.setdefault("_models", {})
+        if name not in cache:
+            cache[name] = FingerModel(self.params[name])
+        return cache[name]
+
     def tips(self, name: str, motors: np.ndarray) -> np.ndarray:
         """True points (n, 3) mm in the tracker frame of finger ``name`` at readings (n, k)."""
         f = self.fingers[name]
@@ -89,7 +96,7 @@ class HandTruth:
             three = M[:, col:col + 3]
         else:
             three = np.column_stack([np.full(len(M), truth.offsets[0]), M[:, col:col + 2]])
-        X = FingerModel(truth).tip_from_motors(three)
+        X = self._model(name).tip_from_motors(three)
         if base is not None:
             X = _turned(X, base, _root_origin(f.mechanism, base), f.mechanism.motors[0],
                         M[:, 0])
@@ -187,3 +194,86 @@ def simulate_take(truth: HandTruth, poses: int = 60, *, sigma_mm: float = 0.1,
         P = truth.tips(name, M)
         out[name] = (M, P + rng.normal(0.0, sigma_mm, P.shape))
     return out
+
+
+class SimulatedHand:
+    """Every finger's simulated drives, stepped together: what the simulated CAN drives of
+    a hand move (:class:`spfinger.sim.can_drives.SimulatedBusDrives` takes it as it takes
+    one finger: ``axes``, ``sync``, ``period``).
+
+    Each finger is a :class:`~spfinger.sim.finger.SimulatedFinger` of its true parameters
+    (its motor box, drive physics and the paper's error sources); a base motor (a thumb's
+    m0) is one more axis with the abduction's dynamics, its travel the description's
+    ``limits`` and its speed its ``speed_limit``. A finger without abduction keeps that
+    axis at its zero, not on the bus.
+
+    Parameters
+    ----------
+    truth : the hidden hand.
+    effects : drive imperfections (default: all of the simulated finger's).
+    period : control period, s.
+    seed : seeds every finger's play and Hall noise (each its own stream).
+    """
+
+    def __init__(self, truth: HandTruth, *, effects: Any = None, period: float = 0.01,
+                 seed: int = 0) -> None:
+        import random
+
+        from spfinger.drivers.units import FINGER_UNITS
+        from spfinger.sim.drive import AxisDrive, DriveEffects, default_dynamics
+        from spfinger.sim.finger import SimulatedFinger
+
+        self.truth = truth
+        self._period = float(period)
+        self._n_sub = max(1, int(round(period / 0.001)))
+        self._h = self._period / self._n_sub
+        effects = effects if effects is not None else DriveEffects()
+        self.fingers: dict[str, Any] = {}
+        self.base: dict[str, Any] = {}
+        self.axes: list[Any] = []
+        self.slices: dict[str, slice] = {}
+        for k, (name, f) in enumerate(truth.fingers.items()):
+            has_abduction, base = _shape(f.mechanism)
+            sim = SimulatedFinger(truth.params[name], effects=effects, period=period,
+                                  seed=seed * 100 + k)
+            start = len(self.axes)
+            if base is not None:
+                m0 = f.mechanism.motors[0]
+                lim = _limits(f, truth.params[name])[0]
+                speed = m0.get("speed_limit")
+                if not (isinstance(speed, int | float) and speed > 0):
+                    raise InputError(f"{name}: the base motor needs a speed_limit in the "
+                                     "description")
+                dyn = default_dynamics([lim, [0, 1], [0, 1]], [speed, 1, 1])[0]
+                self.base[name] = AxisDrive(dyn, FINGER_UNITS[0], effects,
+                                            float(m0.get("offset", 0.0)),
+                                            random.Random(seed * 100 + k + 50))
+                self.axes.append(self.base[name])
+            self.axes.extend(sim.axes if has_abduction else sim.axes[1:])
+            self.fingers[name] = sim
+            self.slices[name] = slice(start, len(self.axes))
+
+    @property
+    def period(self) -> float:
+        return self._period
+
+    def sync(self) -> float:
+        for sim in self.fingers.values():
+            sim.sync()
+        for ax in self.base.values():
+            for _ in range(self._n_sub):
+                ax.step(self._h)
+            ax.sample_reading()
+        return next(iter(self.fingers.values())).t
+
+    def stop(self) -> None:
+        for ax in self.axes:
+            ax.quick_stop()
+
+    def joint_side(self, name: str) -> np.ndarray:
+        """Finger ``name``'s motors on the joint side of its transmissions now (k,)."""
+        return np.array([ax.y for ax in self.axes[self.slices[name]]])
+
+    def tip(self, name: str) -> np.ndarray:
+        """Finger ``name``'s true tip now (3,) mm, tracker frame."""
+        return self.truth.tips(name, self.joint_side(name)[None, :])[0]

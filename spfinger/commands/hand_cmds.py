@@ -75,6 +75,78 @@ def register(sub: Any) -> None:
     p.add_argument("--truth-out", type=out_path, metavar="TRUTH.json",
                    help="write the hidden hand (default: not written)")
     p.set_defaults(func=run_sim_hand)
+    register_run(sub)
+
+
+def register_run(sub: Any) -> None:
+    p = sub.add_parser(
+        "run-hand", help="run every finger of a hand at once on one simulated CAN bus",
+        description="Check the hand (the bus schedule at its bitrate and period, the "
+                    "neighbours' swept links), then drive a simulated hand — hidden true "
+                    "fingers and mounts behind simulated MC3001 drives, all on one "
+                    "in-process CAN bus: one SYNC, one host heartbeat, every drive's RPDO and "
+                    "TPDO each period — through one coordinated motion: every finger from "
+                    "its zeros through two poses of its motor box and back, all starting and "
+                    "arriving together (minimum-jerk segments, the slowest axis sets each "
+                    "duration). Prints each finger's tracking (true tip against the true tip "
+                    "at the commanded motors, as the simulator shows it), the loop's rate, "
+                    "jitter and overruns, and the bus load measured from every frame against "
+                    "the budget.")
+    p.add_argument("hand", type=in_path, metavar="HAND.yaml", help="the hand file")
+    p.add_argument("--truth-seed", type=int, default=2026,
+                   help="seed of the hidden hand (default 2026, as sim-hand's)")
+    p.add_argument("--no-pace", action="store_true",
+                   help="run the loop as fast as it goes instead of at the hand's period "
+                        "(default: paced to wall-clock time)")
+    p.add_argument("--out", type=out_path, metavar="RUN.json",
+                   help="write the measurements as JSON (default: printed only)")
+    p.set_defaults(func=run_run_hand)
+
+
+def run_run_hand(args: argparse.Namespace) -> int:
+    import json
+    from dataclasses import asdict
+
+    from spfinger.hand import bus_plan, clearances, load_hand
+    from spfinger.hand_run import run_simulated_hand
+    from spfinger.kinematics.fileio import atomic_write_text, writable_check
+    from spfinger.sim.hand import SimFinger, draw_hand_truth
+
+    if args.out:
+        writable_check(args.out)
+    hand = load_hand(args.hand)
+    plan = bus_plan(hand)
+    if not plan.ok:
+        print(f"spfinger run-hand: {args.hand}: {plan.text()}", file=sys.stderr)
+        return 1
+    hits = [c for c in clearances(hand) if not c.clear]
+    if hits:
+        c = hits[0]
+        print(f"spfinger run-hand: {args.hand}: fingers {c.a} and {c.b} can collide (swept "
+              f"links within {c.distance_mm:.1f} mm): nothing moved", file=sys.stderr)
+        return 1
+    truth = draw_hand_truth([SimFinger(f.name, f.mechanism.mechanism, f.mechanism.params,
+                                       f.R, f.t) for f in hand.fingers], args.truth_seed)
+    print(f"hand {hand.name}: {hand.drives} drives on one {hand.bitrate // 1000} kbit/s bus, "
+          f"{1e3 * hand.period_s:g} ms period ({'unpaced' if args.no_pace else 'paced'}); "
+          "simulated drives, hidden truth")
+    run = run_simulated_hand(hand, truth, realtime=not args.no_pace,
+                             progress=lambda t: print(t, file=sys.stderr))
+    for name, f in run.fingers.items():
+        print(f"  {name:10s} tracking: max {f['max_mm']:.2f} mm, RMS {f['rms_mm']:.2f} mm, "
+              f"at the end {f['final_mm']:.2f} mm")
+    t = run.timing
+    rate = f"{t['rate_hz']:.1f} Hz" if "rate_hz" in t else "?"
+    jitter = (f", jitter p50 {1e3 * t['jitter_p50_s']:.2f} ms / p99 "
+              f"{1e3 * t['jitter_p99_s']:.2f} ms" if "jitter_p99_s" in t else "")
+    print(f"  loop: {t['cycles']} cycles at {rate}{jitter}, {t['overruns']} overruns")
+    kinds = ", ".join(f"{k} {v}" for k, v in run.frames.items())
+    print(f"  bus: {sum(run.frames.values())} frames ({kinds}); load "
+          f"{100 * run.bus_load:.1f} % measured, {100 * run.budget_load:.1f} % budgeted")
+    if args.out:
+        atomic_write_text(args.out, json.dumps(asdict(run), indent=1) + "\n")
+        print(f"wrote {args.out}")
+    return 0
 
 
 def _mount_tolerance(text: str) -> tuple[float, float]:

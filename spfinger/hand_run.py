@@ -1,0 +1,192 @@
+"""Running a hand: every finger's drives on one bus, one SYNC, one coordinated motion.
+
+The hand's drives are one :class:`~spfinger.drivers.finger.CANFinger` of all its axes
+(16 for four fingers and a thumb), in the hand file's order, each finger its slice: one
+SYNC per period, every drive's RPDO and TPDO in it, one host heartbeat the drives watch.
+The motion (:func:`coordinated_targets`) takes every finger at once from its motor zeros
+through two poses of its box and back, each segment a minimum-jerk move whose duration
+the slowest axis of the whole hand sets (so all five start and arrive together), sampled
+at the bus period; position targets go out every cycle.
+
+:func:`run_simulated_hand` runs it against a simulated hand (:class:`spfinger.sim.hand.
+SimulatedHand` behind simulated drives on an in-process bus): what comes back is each
+finger's tracking (the true tip against the true tip at the commanded motors, as the
+simulator shows it), the loop's timing, and the bus load measured from every frame a
+listening node saw, against the budget.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+__all__ = ["HandAxes", "HandRun", "coordinated_targets", "hand_axes", "run_simulated_hand"]
+
+_channels = itertools.count()
+
+
+@dataclass(frozen=True)
+class HandAxes:
+    """Every drive of a hand as one axis list: node ids, units, limits, speed limits and
+    each finger's slice of them."""
+
+    node_ids: tuple[int, ...]
+    units: tuple[Any, ...]
+    limits: np.ndarray
+    speed_limits: np.ndarray
+    slices: dict[str, slice]
+
+
+def hand_axes(hand: Any) -> HandAxes:
+    """The axes of ``hand`` (a :class:`spfinger.hand.Hand`) in its file's finger order."""
+    from spfinger.drivers.units import FINGER_UNITS
+
+    ids, units, lim, vmax, slices = [], [], [], [], {}
+    for f in hand.fingers:
+        start = len(ids)
+        ids.extend(f.node_ids)
+        for m in f.mechanism.mechanism.motors:
+            # m0 and m1 turn through the abduction's gearhead units; m2, m3 are the sliders'
+            units.append(FINGER_UNITS[0] if m["kind"] == "rotary" else
+                         FINGER_UNITS[int(m["name"][1]) - 1 if m["name"] in ("m2", "m3")
+                                      else 1])
+        lim.extend(f.mechanism.motor_limits)
+        vmax.extend(f.mechanism.motor_speed_limits)
+        slices[f.name] = slice(start, len(ids))
+    return HandAxes(tuple(ids), tuple(units), np.array(lim), np.array(vmax), slices)
+
+
+def _min_jerk(a: np.ndarray, b: np.ndarray, n: int) -> np.ndarray:
+    s = np.linspace(0.0, 1.0, n + 1)[1:, None]
+    return a + (b - a) * (10 * s**3 - 15 * s**4 + 6 * s**5)
+
+
+def coordinated_targets(hand: Any, *, speed_share: float = 0.8,
+                        poses: tuple[float, ...] = (0.3, 0.7)) -> np.ndarray:
+    """Motor targets (T, k) every period for the whole hand: from the zeros (clipped into
+    each box) through each finger's box at the fractions ``poses`` of every range, and
+    back; each segment's duration set by the axis that needs longest at ``speed_share``
+    of its speed limit (a minimum-jerk move peaks at 1.875× its mean speed)."""
+    ax = hand_axes(hand)
+    lo, hi = ax.limits[:, 0], ax.limits[:, 1]
+    zeros = np.clip(np.concatenate([f.mechanism.motor_zeros for f in hand.fingers]), lo, hi)
+    via = [zeros, *[lo + p * (hi - lo) for p in poses], zeros]
+    out = [zeros[None, :]]
+    for a, b in itertools.pairwise(via):
+        seconds = float(np.max(1.875 * np.abs(b - a) / (speed_share * ax.speed_limits)))
+        n = max(2, int(math.ceil(seconds / hand.period_s)))
+        out.append(_min_jerk(a, b, n))
+    # half a second at the end: the drives settle on the last target
+    out.append(np.repeat(via[-1][None, :], int(round(0.5 / hand.period_s)), axis=0))
+    return np.vstack(out)
+
+
+@dataclass(frozen=True)
+class HandRun:
+    """What a hand run measured.
+
+    Attributes
+    ----------
+    fingers : name → {"max_mm", "rms_mm", "final_mm"}: the true tip against the true tip
+        at the commanded motors (the drives' following, as the simulator shows it).
+    timing : the loop's (:meth:`CANFinger.timing`): cycles, rate, jitter, overruns.
+    frames : per kind (sync, rpdo, tpdo, heartbeat, other) the frames on the bus during
+        the motion; bus_load : measured from their bits (worst-case stuffing);
+        budget_load : :class:`~spfinger.drivers.od.BusBudget`'s for the same bus.
+    drives : how many.
+    """
+
+    fingers: dict[str, dict[str, float]]
+    timing: dict[str, Any]
+    frames: dict[str, int]
+    bus_load: float
+    budget_load: float
+    drives: int
+    bitrate: int
+    period_s: float
+
+
+def _kind(can_id: int) -> str:
+    if can_id == 0x80:
+        return "sync"
+    if 0x180 <= can_id < 0x200:
+        return "tpdo"
+    if 0x200 <= can_id < 0x580 and (can_id & 0x7F):
+        return "rpdo" if (can_id & 0x780) in (0x200, 0x300, 0x400, 0x500) else "tpdo"
+    if 0x700 <= can_id < 0x780:
+        return "heartbeat"
+    return "other"
+
+
+def run_simulated_hand(hand: Any, truth: Any, *, realtime: bool = True, seed: int = 0,
+                       effects: Any = None, targets: np.ndarray | None = None,
+                       progress: Any = None) -> HandRun:
+    """Run the coordinated motion on a simulated hand behind simulated drives.
+
+    Parameters
+    ----------
+    hand : the hand (its parameter files are what the host believes: a calibrated hand
+        moves to where the calibration says).
+    truth : the hidden hand (:class:`spfinger.sim.hand.HandTruth`) the drives move.
+    realtime : pace the loop to the hand's period (wall clock; off: as fast as it goes).
+    targets : (T, k) motor targets (default :func:`coordinated_targets`).
+    """
+    from spfinger.drivers.bus import open_bus
+    from spfinger.drivers.finger import CANFinger
+    from spfinger.drivers.od import BusBudget, frame_bits
+    from spfinger.sim.can_drives import SimulatedBusDrives
+    from spfinger.sim.hand import SimulatedHand
+
+    ax = hand_axes(hand)
+    T = coordinated_targets(hand) if targets is None else np.asarray(targets, float)
+    sim = SimulatedHand(truth, effects=effects, period=hand.period_s, seed=seed)
+    channel = f"spfinger-hand-{next(_channels)}"
+    sim_bus = open_bus("synchronous", channel)
+    drives = SimulatedBusDrives(sim_bus, sim, node_ids=ax.node_ids)
+    listen = open_bus("synchronous", channel)      # a node that only counts what it hears
+    bus = open_bus("synchronous", channel)
+    # in-process drives step only on SYNC (a dead host cannot leave them moving): the
+    # heartbeat watch gets a second's patience a loaded machine never trips by accident
+    cf = CANFinger(bus, ax.limits, ax.speed_limits, node_ids=ax.node_ids, units=ax.units,
+                   period=hand.period_s, bitrate=hand.bitrate, realtime=realtime,
+                   host_id=hand.host_id, heartbeat_s=0.25, heartbeat_timeout_s=1.0)
+    joint_side = np.empty_like(T)
+    try:
+        with cf:
+            while listen.recv(0) is not None:      # the start-up's SDOs are not the cycle
+                pass
+            first = cf.cycles
+            for k, row in enumerate(T):
+                cf.command_positions(row)
+                cf.sync()
+                # where the linkage is (the tips follow after the run: the loop stays lean)
+                joint_side[k] = [a.y for a in sim.axes]
+                if progress is not None and k % 100 == 0:
+                    progress(f"  cycle {k} of {len(T)}")
+            timing = cf.timing(first)
+            cycles = cf.cycles - first
+            frames = {"sync": 0, "rpdo": 0, "tpdo": 0, "heartbeat": 0, "other": 0}
+            bits = 0
+            while (msg := listen.recv(0)) is not None:
+                frames[_kind(msg.arbitration_id)] += 1
+                bits += frame_bits(msg.dlc)
+    finally:
+        drives.close()
+        for b in (sim_bus, listen, bus):
+            b.shutdown()
+    load = bits / (cycles * hand.period_s * hand.bitrate)
+    budget = BusBudget(hand.bitrate, drives=len(ax.node_ids),
+                       heartbeats=realtime and cf.silent_periods > 0).load(hand.period_s)
+    fingers = {}
+    for f in hand.fingers:
+        s = ax.slices[f.name]
+        e = np.linalg.norm(truth.tips(f.name, joint_side[:, s]) - truth.tips(f.name, T[:, s]),
+                           axis=1)
+        fingers[f.name] = {"max_mm": float(e.max()), "rms_mm": float(np.sqrt(np.mean(e**2))),
+                           "final_mm": float(e[-1])}
+    return HandRun(fingers, timing, frames, float(load), float(budget), len(ax.node_ids),
+                   hand.bitrate, hand.period_s)
