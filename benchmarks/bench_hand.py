@@ -11,7 +11,14 @@ anywhere) and one take of ``--poses`` poses per finger (marker σ 0.1 mm per axi
 - each mount against its truth in units of the fit's posterior σ (|z| per component);
 - the fit's wall time (median) and, as the baseline in the same run, one finger alone.
 
+With ``--run`` instead: the coordinated run of the example hand (16 drives, 1 Mbit/s,
+10 ms) paced at 100 Hz in-process against simulated drives, ``--runs`` times with
+``--load`` busy processes beside it: overruns, rate, jitter, the host's CPU per cycle (its
+process time over the cycles; the simulated drives share the process, so this is an upper
+bound for the driver), and the bus load measured from the frames against the budget.
+
     python benchmarks/bench_hand.py [--truths 5] [--poses 60]
+    python benchmarks/bench_hand.py --run [--runs 3] [--load 2]
 """
 
 from __future__ import annotations
@@ -36,8 +43,13 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--truths", type=int, default=5)
     ap.add_argument("--poses", type=int, default=60)
+    ap.add_argument("--run", action="store_true", help="the paced run instead")
+    ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--load", type=int, default=2, help="busy processes beside the run")
     args = ap.parse_args()
     print(describe("start"), flush=True)
+    if args.run:
+        return run_rows(args.runs, args.load)
 
     from spfinger.calib.datasets import Dataset
     from spfinger.calib.hand_fit import FingerSet, fit_hand
@@ -94,6 +106,40 @@ def main() -> None:
           f"{statistics.median(t_alone):.2f} s (ratio "
           f"{statistics.median(t_hand) / statistics.median(t_alone):.1f}× for "
           f"{len(fingers)} fingers)")
+    print(describe("end"), flush=True)
+
+
+def run_rows(runs: int, load: int) -> None:
+    import subprocess
+
+    from spfinger.hand import load_hand
+    from spfinger.hand_run import run_simulated_hand
+    from spfinger.sim.hand import SimFinger, draw_hand_truth
+
+    hand = load_hand(ROOT / "datasets" / "hand" / "hand.yaml")
+    busy = [subprocess.Popen([sys.executable, "-c", "while True: pass"])
+            for _ in range(load)]
+    try:
+        time.sleep(3.0)          # let the load average see them
+        print(describe(f"with {load} busy processes"), flush=True)
+        for k in range(runs):
+            truth = draw_hand_truth([SimFinger(f.name, f.mechanism.mechanism,
+                                               f.mechanism.params, f.R, f.t)
+                                     for f in hand.fingers], 100 + k)
+            cpu0 = time.process_time()
+            run = run_simulated_hand(hand, truth, realtime=True, seed=k)
+            cpu = time.process_time() - cpu0
+            t = run.timing
+            print(f"  run {k + 1}: {t['cycles']} cycles at {t['rate_hz']:.2f} Hz, jitter p50 "
+                  f"{1e3 * t['jitter_p50_s']:.2f} ms / p99 {1e3 * t['jitter_p99_s']:.2f} ms, "
+                  f"{t['overruns']} overruns; CPU {1e3 * cpu / t['cycles']:.2f} ms per cycle "
+                  f"(host and 16 simulated drives in one process); bus "
+                  f"{100 * run.bus_load:.1f} % measured vs {100 * run.budget_load:.1f} % "
+                  "budgeted; worst finger tracking "
+                  f"{max(f['max_mm'] for f in run.fingers.values()):.2f} mm", flush=True)
+    finally:
+        for p in busy:
+            p.kill()
     print(describe("end"), flush=True)
 
 

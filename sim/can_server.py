@@ -24,19 +24,21 @@ __all__ = ["FOLLOWING_ERROR", "serve"]
 FOLLOWING_ERROR = 0x8611
 
 
-def serve(bus: Any, truth: Any, *, node_ids: tuple[int, int, int] = (1, 2, 3),
+def serve(bus: Any, truth: Any, *, node_ids: tuple[int, ...] = (1, 2, 3),
           period: float = 0.01, ideal: bool = False, clock: str = "wall",
           stop: threading.Event, seconds: float = 600.0,
           on_ready: Callable[[], None] | None = None, world: str | None = None,
           truth_spec: str | None = None, unplug: tuple[int, float] | None = None,
-          fault: tuple[int, float] | None = None) -> int:
+          fault: tuple[int, float] | None = None, finger: Any = None) -> int:
     """Serve the drives on ``bus`` until ``stop`` is set or ``seconds`` pass; the number of
     SYNC cycles served. ``world``: a file the true motor positions go to as they move
     (:class:`spfinger.sim.lab.WorldWriter`; ``truth_spec`` names the truth in it).
     ``unplug``: (node id, s) the drive whose cable is pulled that long after the first
     SYNC (:meth:`spfinger.sim.mc3001.SimulatedMC3001.unplug`); ``fault``: (node id, s) the
     drive that faults then (a following error, EMCY 0x8611: it brakes on its quick-stop
-    ramp and enters "fault")."""
+    ramp and enters "fault"). ``finger``: what the drives move instead of a simulated
+    finger of ``truth`` (a :class:`spfinger.sim.hand.SimulatedHand`: one drive per node
+    id, every finger's)."""
     import sys
 
     from spfinger.sim.lab import WorldWriter
@@ -45,8 +47,9 @@ def serve(bus: Any, truth: Any, *, node_ids: tuple[int, int, int] = (1, 2, 3),
     # the default 5 ms switch interval a frame waits for the interpreter longer than a
     # real drive ever takes to answer (gaps of 20-35 ms seen at 10 ms periods)
     sys.setswitchinterval(0.0005)
-    finger = SimulatedFinger(truth, period=period,
-                             effects=DriveEffects.ideal() if ideal else DriveEffects())
+    if finger is None:
+        finger = SimulatedFinger(truth, period=period,
+                                 effects=DriveEffects.ideal() if ideal else DriveEffects())
     writer = WorldWriter(world, truth_spec) if world else None
     drives = SimulatedBusDrives(bus, finger, node_ids=node_ids, clock=clock,
                                 on_step=None if writer is None else writer.step)

@@ -12,7 +12,8 @@ at the bus period; position targets go out every cycle.
 SimulatedHand` behind simulated drives on an in-process bus): what comes back is each
 finger's tracking (the true tip against the true tip at the commanded motors, as the
 simulator shows it), the loop's timing, and the bus load measured from every frame a
-listening node saw, against the budget.
+listening node saw, against the budget. :func:`run_hand_on_bus` runs it on drives in
+another process (``spfinger sim-drives --hand`` behind udp_multicast) or on a real bus.
 """
 
 from __future__ import annotations
@@ -24,7 +25,8 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["HandAxes", "HandRun", "coordinated_targets", "hand_axes", "run_simulated_hand"]
+__all__ = ["HandAxes", "HandRun", "coordinated_targets", "hand_axes", "run_hand_on_bus",
+           "run_simulated_hand"]
 
 _channels = itertools.count()
 
@@ -98,6 +100,8 @@ class HandRun:
         the motion; bus_load : measured from their bits (worst-case stuffing);
         budget_load : :class:`~spfinger.drivers.od.BusBudget`'s for the same bus.
     drives : how many.
+    cpu_s_per_cycle : this process's CPU time per cycle (the loop, its receive and heartbeat
+        threads; with in-process simulated drives their work on SYNC counts too).
     """
 
     fingers: dict[str, dict[str, float]]
@@ -108,6 +112,33 @@ class HandRun:
     drives: int
     bitrate: int
     period_s: float
+    cpu_s_per_cycle: float
+
+
+class _FrameCounter:
+    """A python-can listener that counts the frames it hears by kind, and their bits on
+    the wire (worst-case stuffing), while ``active``."""
+
+    def __init__(self) -> None:
+        from spfinger.drivers.od import frame_bits
+
+        self._bits_of = [frame_bits(n) for n in range(9)]
+        self.active = False
+        self.frames = {"sync": 0, "rpdo": 0, "tpdo": 0, "heartbeat": 0, "other": 0}
+        self.bits = 0
+
+    def __call__(self, msg: Any) -> None:
+        if self.active:
+            self.frames[_kind(msg.arbitration_id)] += 1
+            self.bits += self._bits_of[msg.dlc]
+
+    on_message_received = __call__
+
+    def on_error(self, exc: Exception) -> None:
+        """python-can's listener interface: a bus error is the notifier's to report."""
+
+    def stop(self) -> None:
+        """python-can's listener interface: nothing to release."""
 
 
 def _kind(can_id: int) -> str:
@@ -122,10 +153,61 @@ def _kind(can_id: int) -> str:
     return "other"
 
 
+def _cycle_through(hand: Any, bus: Any, listen: Any, T: np.ndarray, *, realtime: bool,
+                   heartbeat_s: float, heartbeat_timeout_s: float, silent_periods: int = 3,
+                   after_sync: Any = None, progress: Any = None
+                   ) -> tuple[dict[str, Any], dict[str, int], float, int, int]:
+    """Every target row to every drive, one SYNC each; the loop's timing, the frames
+    ``listen`` heard meanwhile by kind, their load, the cycles and the CPU time (ns)."""
+    import time
+
+    import can
+
+    from spfinger.drivers.finger import CANFinger
+
+    ax = hand_axes(hand)
+    counter = _FrameCounter()
+    notifier = can.Notifier(listen, [counter], timeout=0.05)
+    cf = CANFinger(bus, ax.limits, ax.speed_limits, node_ids=ax.node_ids, units=ax.units,
+                   period=hand.period_s, bitrate=hand.bitrate, realtime=realtime,
+                   host_id=hand.host_id, heartbeat_s=heartbeat_s,
+                   heartbeat_timeout_s=heartbeat_timeout_s, silent_periods=silent_periods)
+    try:
+        with cf:
+            first = cf.cycles
+            counter.active = True              # the start-up's SDOs are not the cycle
+            cpu0 = time.process_time_ns()
+            for k, row in enumerate(T):
+                cf.command_positions(row)
+                cf.sync()
+                if after_sync is not None:
+                    after_sync(k)
+                if progress is not None and k % 100 == 0:
+                    progress(f"  cycle {k} of {len(T)}")
+            cpu = time.process_time_ns() - cpu0
+            counter.active = False
+            timing = cf.timing(first)
+            cycles = cf.cycles - first
+    finally:
+        notifier.stop()
+    frames, bits = counter.frames, counter.bits
+    load = bits / (cycles * hand.period_s * hand.bitrate)
+    timing["heartbeats_budgeted"] = realtime and cf.silent_periods > 0
+    return timing, frames, load, cycles, cpu
+
+
+def _budget(hand: Any, timing: dict[str, Any]) -> float:
+    from spfinger.drivers.od import BusBudget
+
+    return BusBudget(hand.bitrate, drives=hand.drives,
+                     heartbeats=bool(timing["heartbeats_budgeted"])).load(hand.period_s)
+
+
 def run_simulated_hand(hand: Any, truth: Any, *, realtime: bool = True, seed: int = 0,
                        effects: Any = None, targets: np.ndarray | None = None,
                        progress: Any = None) -> HandRun:
-    """Run the coordinated motion on a simulated hand behind simulated drives.
+    """Run the coordinated motion on a simulated hand behind simulated drives in this
+    process (an in-process bus).
 
     Parameters
     ----------
@@ -136,8 +218,6 @@ def run_simulated_hand(hand: Any, truth: Any, *, realtime: bool = True, seed: in
     targets : (T, k) motor targets (default :func:`coordinated_targets`).
     """
     from spfinger.drivers.bus import open_bus
-    from spfinger.drivers.finger import CANFinger
-    from spfinger.drivers.od import BusBudget, frame_bits
     from spfinger.sim.can_drives import SimulatedBusDrives
     from spfinger.sim.hand import SimulatedHand
 
@@ -149,38 +229,22 @@ def run_simulated_hand(hand: Any, truth: Any, *, realtime: bool = True, seed: in
     drives = SimulatedBusDrives(sim_bus, sim, node_ids=ax.node_ids)
     listen = open_bus("synchronous", channel)      # a node that only counts what it hears
     bus = open_bus("synchronous", channel)
-    # in-process drives step only on SYNC (a dead host cannot leave them moving): the
-    # heartbeat watch gets a second's patience a loaded machine never trips by accident
-    cf = CANFinger(bus, ax.limits, ax.speed_limits, node_ids=ax.node_ids, units=ax.units,
-                   period=hand.period_s, bitrate=hand.bitrate, realtime=realtime,
-                   host_id=hand.host_id, heartbeat_s=0.25, heartbeat_timeout_s=1.0)
     joint_side = np.empty_like(T)
+
+    def record(k: int) -> None:
+        # where the linkage is (the tips follow after the run: the loop stays lean)
+        joint_side[k] = [a.y for a in sim.axes]
+
     try:
-        with cf:
-            while listen.recv(0) is not None:      # the start-up's SDOs are not the cycle
-                pass
-            first = cf.cycles
-            for k, row in enumerate(T):
-                cf.command_positions(row)
-                cf.sync()
-                # where the linkage is (the tips follow after the run: the loop stays lean)
-                joint_side[k] = [a.y for a in sim.axes]
-                if progress is not None and k % 100 == 0:
-                    progress(f"  cycle {k} of {len(T)}")
-            timing = cf.timing(first)
-            cycles = cf.cycles - first
-            frames = {"sync": 0, "rpdo": 0, "tpdo": 0, "heartbeat": 0, "other": 0}
-            bits = 0
-            while (msg := listen.recv(0)) is not None:
-                frames[_kind(msg.arbitration_id)] += 1
-                bits += frame_bits(msg.dlc)
+        # in-process drives step only on SYNC (a dead host cannot leave them moving): the
+        # heartbeat watch gets a second's patience a loaded machine never trips by accident
+        timing, frames, load, cycles, cpu = _cycle_through(
+            hand, bus, listen, T, realtime=realtime, heartbeat_s=0.25,
+            heartbeat_timeout_s=1.0, after_sync=record, progress=progress)
     finally:
         drives.close()
         for b in (sim_bus, listen, bus):
             b.shutdown()
-    load = bits / (cycles * hand.period_s * hand.bitrate)
-    budget = BusBudget(hand.bitrate, drives=len(ax.node_ids),
-                       heartbeats=realtime and cf.silent_periods > 0).load(hand.period_s)
     fingers = {}
     for f in hand.fingers:
         s = ax.slices[f.name]
@@ -188,5 +252,41 @@ def run_simulated_hand(hand: Any, truth: Any, *, realtime: bool = True, seed: in
                            axis=1)
         fingers[f.name] = {"max_mm": float(e.max()), "rms_mm": float(np.sqrt(np.mean(e**2))),
                            "final_mm": float(e[-1])}
-    return HandRun(fingers, timing, frames, float(load), float(budget), len(ax.node_ids),
-                   hand.bitrate, hand.period_s)
+    return HandRun(fingers, timing, frames, float(load), _budget(hand, timing), hand.drives,
+                   hand.bitrate, hand.period_s, cpu / 1e9 / max(cycles, 1))
+
+
+def run_hand_on_bus(hand: Any, interface: str, channel: str | None = None,
+                    bus_kwargs: dict[str, Any] | None = None, *, realtime: bool = True,
+                    heartbeat_s: float = 0.02, heartbeat_timeout_s: float = 0.2,
+                    silent_periods: int = 0, targets: np.ndarray | None = None,
+                    progress: Any = None) -> HandRun:
+    """Run the coordinated motion on drives elsewhere on a bus (``spfinger sim-drives
+    --hand`` in another process, or the real hand): the loop's timing, its CPU per cycle
+    and the bus load this host hears; the tracking is the drives' to tell (``fingers``
+    empty). ``heartbeat_timeout_s``: how long the drives wait for this host's heartbeat
+    before they stop themselves; ``silent_periods``: as :class:`CANFinger`'s; the default
+    0 asks the drives for no heartbeat of their own every period, so a silent drive is
+    found by its missing TPDOs (``watchdog_cycles``, 80 ms): sixteen simulated drives in
+    one Python process do not keep up with sixteen heartbeats every 10 ms besides their
+    PDOs (18 % of the answers lost on this machine), which real drives do."""
+    from spfinger.drivers.bus import open_bus
+
+    T = coordinated_targets(hand) if targets is None else np.asarray(targets, float)
+    kwargs = bus_kwargs or {}
+    bus = open_bus(interface, channel, hand.bitrate, **kwargs)
+    try:
+        listen = open_bus(interface, channel, hand.bitrate, **kwargs)
+    except BaseException:
+        bus.shutdown()
+        raise
+    try:
+        timing, frames, load, cycles, cpu = _cycle_through(
+            hand, bus, listen, T, realtime=realtime, heartbeat_s=heartbeat_s,
+            heartbeat_timeout_s=heartbeat_timeout_s, silent_periods=silent_periods,
+            progress=progress)
+    finally:
+        for b in (listen, bus):
+            b.shutdown()
+    return HandRun({}, timing, frames, float(load), _budget(hand, timing), hand.drives,
+                   hand.bitrate, hand.period_s, cpu / 1e9 / max(cycles, 1))

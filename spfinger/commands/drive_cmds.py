@@ -100,6 +100,12 @@ def register(sub: Any) -> None:
                         "error: EMCY 0x8611, it brakes on its quick-stop ramp)")
     p.add_argument("--seconds", type=positive_float("s", 86_400.0), default=3600.0,
                    help="give up after this long (default 3600 s)")
+    p.add_argument("--hand", type=in_path, metavar="HAND.yaml",
+                   help="serve a whole hand's drives instead (its node ids, bitrate and "
+                        "period; a hidden hand drawn with --truth-seed, as sim-hand and "
+                        "run-hand draw it; default: one finger)")
+    p.add_argument("--truth-seed", type=int, default=2026,
+                   help="with --hand: seed of the hidden hand (default 2026)")
     p.set_defaults(func=run_sim)
 
     p = sub.add_parser(
@@ -179,15 +185,37 @@ def run_sim(args: argparse.Namespace) -> int:
 
     cfg = load_drive_config(args.drives)
     truth = resolve_truth(args.truth)[0]
+    hand_sim = None
+    if args.hand is not None:
+        from dataclasses import replace
+
+        from spfinger.hand import load_hand
+        from spfinger.kinematics import InputError
+        from spfinger.sim.drive import DriveEffects
+        from spfinger.sim.hand import SimFinger, SimulatedHand, draw_hand_truth
+
+        if args.world or args.truth:
+            raise InputError("a hand's drives take neither --world nor --truth (the hidden "
+                             "hand comes from --truth-seed)", column="--hand")
+        hand = load_hand(args.hand)
+        hand_truth = draw_hand_truth([SimFinger(f.name, f.mechanism.mechanism,
+                                                f.mechanism.params, f.R, f.t)
+                                      for f in hand.fingers], args.truth_seed)
+        hand_sim = SimulatedHand(hand_truth, period=hand.period_s,
+                                 effects=DriveEffects.ideal() if args.ideal else None)
+        cfg = replace(cfg, bitrate=hand.bitrate, period_s=hand.period_s)
+        node_ids = tuple(i for f in hand.fingers for i in f.node_ids)
+    else:
+        node_ids = cfg.node_ids
     events = {}
     for option, text in (("--unplug", args.unplug), ("--fault", args.fault)):
         if text is None:
             continue
         events[option] = _node_at(text, option)
-        if events[option][0] not in cfg.node_ids:
+        if events[option][0] not in node_ids:
             from spfinger.kinematics import InputError
 
-            raise InputError(f"is not one of the drives' node ids {cfg.node_ids}",
+            raise InputError(f"is not one of the drives' node ids {node_ids}",
                              column=option, value=text)
     interface, channel, kwargs = bus_settings(args, cfg, default="udp_multicast")
     bus = open_bus(interface, channel, cfg.bitrate, **kwargs)
@@ -195,7 +223,7 @@ def run_sim(args: argparse.Namespace) -> int:
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
     try:
-        syncs = serve(bus, truth, node_ids=cfg.node_ids, period=cfg.period_s,
+        syncs = serve(bus, truth, node_ids=node_ids, period=cfg.period_s, finger=hand_sim,
                       ideal=args.ideal, clock=args.clock, stop=stop, seconds=args.seconds,
                       on_ready=lambda: print("ready", flush=True), world=args.world,
                       truth_spec=args.truth, unplug=events.get("--unplug"),

@@ -100,6 +100,20 @@ def register_run(sub: Any) -> None:
                         "(default: paced to wall-clock time)")
     p.add_argument("--out", type=out_path, metavar="RUN.json",
                    help="write the measurements as JSON (default: printed only)")
+    p.add_argument("--interface", default=None,
+                   help="drive the hand on this python-can interface instead of in-process "
+                        "simulated drives: udp_multicast to 'spfinger sim-drives --hand' in "
+                        "another process, or a real adapter (default: in-process)")
+    p.add_argument("--channel", default=None,
+                   help="with --interface: its channel (a multicast group for udp_multicast; "
+                        "default: the interface's own)")
+    p.add_argument("--bus-kwargs", nargs="*", default=[], metavar="KEY=VALUE",
+                   help="with --interface: more python-can bus arguments, e.g. port=43250 "
+                        "(default: none)")
+    p.add_argument("--heartbeat-timeout", type=number_in(0.02, 5.0, "--heartbeat-timeout",
+                                                         "s"), default=0.2, metavar="S",
+                   help="with --interface: how long the drives wait for this host's "
+                        "heartbeat (sent every 20 ms) before they stop (default 0.2 s)")
     p.set_defaults(func=run_run_hand)
 
 
@@ -125,13 +139,23 @@ def run_run_hand(args: argparse.Namespace) -> int:
         print(f"spfinger run-hand: {args.hand}: fingers {c.a} and {c.b} can collide (swept "
               f"links within {c.distance_mm:.1f} mm): nothing moved", file=sys.stderr)
         return 1
-    truth = draw_hand_truth([SimFinger(f.name, f.mechanism.mechanism, f.mechanism.params,
-                                       f.R, f.t) for f in hand.fingers], args.truth_seed)
+    where = ("simulated drives in this process, hidden truth" if args.interface is None
+             else f"drives on {args.interface} {args.channel or ''}".rstrip())
     print(f"hand {hand.name}: {hand.drives} drives on one {hand.bitrate // 1000} kbit/s bus, "
           f"{1e3 * hand.period_s:g} ms period ({'unpaced' if args.no_pace else 'paced'}); "
-          "simulated drives, hidden truth")
-    run = run_simulated_hand(hand, truth, realtime=not args.no_pace,
-                             progress=lambda t: print(t, file=sys.stderr))
+          f"{where}")
+    say = lambda t: print(t, file=sys.stderr)  # noqa: E731
+    if args.interface is None:
+        truth = draw_hand_truth([SimFinger(f.name, f.mechanism.mechanism, f.mechanism.params,
+                                           f.R, f.t) for f in hand.fingers], args.truth_seed)
+        run = run_simulated_hand(hand, truth, realtime=not args.no_pace, progress=say)
+    else:
+        from spfinger.drivers.bus import parse_bus_kwargs
+        from spfinger.hand_run import run_hand_on_bus
+
+        run = run_hand_on_bus(hand, args.interface, args.channel,
+                              parse_bus_kwargs(args.bus_kwargs), realtime=not args.no_pace,
+                              heartbeat_timeout_s=args.heartbeat_timeout, progress=say)
     for name, f in run.fingers.items():
         print(f"  {name:10s} tracking: max {f['max_mm']:.2f} mm, RMS {f['rms_mm']:.2f} mm, "
               f"at the end {f['final_mm']:.2f} mm")
@@ -139,7 +163,8 @@ def run_run_hand(args: argparse.Namespace) -> int:
     rate = f"{t['rate_hz']:.1f} Hz" if "rate_hz" in t else "?"
     jitter = (f", jitter p50 {1e3 * t['jitter_p50_s']:.2f} ms / p99 "
               f"{1e3 * t['jitter_p99_s']:.2f} ms" if "jitter_p99_s" in t else "")
-    print(f"  loop: {t['cycles']} cycles at {rate}{jitter}, {t['overruns']} overruns")
+    print(f"  loop: {t['cycles']} cycles at {rate}{jitter}, {t['overruns']} overruns; "
+          f"{1e3 * run.cpu_s_per_cycle:.2f} ms CPU per cycle in this process")
     kinds = ", ".join(f"{k} {v}" for k, v in run.frames.items())
     print(f"  bus: {sum(run.frames.values())} frames ({kinds}); load "
           f"{100 * run.bus_load:.1f} % measured, {100 * run.budget_load:.1f} % budgeted")
