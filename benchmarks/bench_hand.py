@@ -12,10 +12,11 @@ anywhere) and one take of ``--poses`` poses per finger (marker σ 0.1 mm per axi
 - the fit's wall time (median) and, as the baseline in the same run, one finger alone.
 
 With ``--run`` instead: the coordinated run of the example hand (16 drives, 1 Mbit/s,
-10 ms) paced at 100 Hz in-process against simulated drives, ``--runs`` times with
-``--load`` busy processes beside it: overruns, rate, jitter, the host's CPU per cycle (its
-process time over the cycles; the simulated drives share the process, so this is an upper
-bound for the driver), and the bus load measured from the frames against the budget.
+10 ms) paced at 100 Hz, ``--runs`` times with ``--load`` busy processes beside it, first
+with the simulated drives in the host's process (synchronous bus), then in a process of
+their own (``spfinger sim-drives --hand`` over udp_multicast, as a lab runs it): overruns,
+rate, jitter, the host process's CPU per cycle, and the bus load measured from the frames a
+listening node heard against the budget.
 
     python benchmarks/bench_hand.py [--truths 5] [--poses 60]
     python benchmarks/bench_hand.py --run [--runs 3] [--load 2]
@@ -24,6 +25,7 @@ bound for the driver), and the bus load measured from the frames against the bud
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import sys
 import time
@@ -110,34 +112,57 @@ def main() -> None:
 
 
 def run_rows(runs: int, load: int) -> None:
+    import socket
     import subprocess
 
     from spfinger.hand import load_hand
-    from spfinger.hand_run import run_simulated_hand
+    from spfinger.hand_run import run_hand_on_bus, run_simulated_hand
     from spfinger.sim.hand import SimFinger, draw_hand_truth
 
-    hand = load_hand(ROOT / "datasets" / "hand" / "hand.yaml")
+    hand_file = ROOT / "datasets" / "hand" / "hand.yaml"
+    hand = load_hand(hand_file)
+
+    def line(label, run):
+        t = run.timing
+        worst = (f"; worst finger tracking {max(f['max_mm'] for f in run.fingers.values()):.2f}"
+                 " mm" if run.fingers else "")
+        print(f"  {label}: {t['cycles']} cycles at {t['rate_hz']:.2f} Hz, jitter p50 "
+              f"{1e3 * t['jitter_p50_s']:.2f} ms / p99 {1e3 * t['jitter_p99_s']:.2f} ms, "
+              f"{t['overruns']} overruns; CPU {1e3 * run.cpu_s_per_cycle:.2f} ms per cycle; "
+              f"bus {100 * run.bus_load:.1f} % measured vs {100 * run.budget_load:.1f} % "
+              f"budgeted{worst}", flush=True)
+
     busy = [subprocess.Popen([sys.executable, "-c", "while True: pass"])
             for _ in range(load)]
+    drives = None
     try:
-        time.sleep(3.0)          # let the load average see them
+        time.sleep(3.0)
         print(describe(f"with {load} busy processes"), flush=True)
+        print("drives in the host's process (synchronous bus; their work counts as the "
+              "host's):")
         for k in range(runs):
             truth = draw_hand_truth([SimFinger(f.name, f.mechanism.mechanism,
                                                f.mechanism.params, f.R, f.t)
                                      for f in hand.fingers], 100 + k)
-            cpu0 = time.process_time()
-            run = run_simulated_hand(hand, truth, realtime=True, seed=k)
-            cpu = time.process_time() - cpu0
-            t = run.timing
-            print(f"  run {k + 1}: {t['cycles']} cycles at {t['rate_hz']:.2f} Hz, jitter p50 "
-                  f"{1e3 * t['jitter_p50_s']:.2f} ms / p99 {1e3 * t['jitter_p99_s']:.2f} ms, "
-                  f"{t['overruns']} overruns; CPU {1e3 * cpu / t['cycles']:.2f} ms per cycle "
-                  f"(host and 16 simulated drives in one process); bus "
-                  f"{100 * run.bus_load:.1f} % measured vs {100 * run.budget_load:.1f} % "
-                  "budgeted; worst finger tracking "
-                  f"{max(f['max_mm'] for f in run.fingers.values()):.2f} mm", flush=True)
+            line(f"run {k + 1}", run_simulated_hand(hand, truth, realtime=True, seed=k))
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.bind(("", 0))
+            port = s.getsockname()[1]
+        group = f"239.{port % 250 + 1}.{os.getpid() % 250 + 1}.7"
+        drives = subprocess.Popen([sys.executable, "-m", "spfinger", "sim-drives", "--hand",
+                                   str(hand_file), "--channel", group, "--bus-kwargs",
+                                   f"port={port}", "--seconds", "600"],
+                                  stdout=subprocess.PIPE, text=True)
+        assert drives.stdout is not None and drives.stdout.readline().strip() == "ready"
+        print("drives in a process of their own (sim-drives --hand, udp_multicast; no "
+              "per-period drive heartbeats):")
+        for k in range(runs):
+            line(f"run {k + 1}", run_hand_on_bus(hand, "udp_multicast", group,
+                                                 {"port": port}, heartbeat_timeout_s=0.5))
     finally:
+        if drives is not None:
+            drives.terminate()
+            drives.wait(30)
         for p in busy:
             p.kill()
     print(describe("end"), flush=True)
