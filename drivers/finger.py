@@ -168,6 +168,9 @@ class CANFinger:
                         d.units.resolution * (1.0 + float(tau) / self._period))
                        for (lo, hi), tau, d in zip(self.limits, self.lag_s, self.drives,
                                                    strict=True)]
+        # the same bounds as plain lists, for map() in the commands (every cycle)
+        self._guard_box = ([g[0] for g in self._guard], [g[1] for g in self._guard])
+        self._neg_vmax = [-v for v in self._vmax]
         self._pending: tuple[str, list[float]] | None = None
         self._last_position: list[float] | None = None
         self._seen = [0] * k
@@ -327,14 +330,14 @@ class CANFinger:
         return np.array(self._stamps)
 
     def command_positions(self, motors: Sequence[float]) -> None:
-        m = [_clip(x, g[0], g[1])
-             for x, g in zip(_floats(motors, self._k, "position"), self._guard, strict=True)]
+        lo, hi = self._guard_box
+        m = list(map(_clip, _floats(motors, self._k, "position"), lo, hi))
         _refuse_nan("position", m)
         self._pending = ("position", m)
 
     def command_velocities(self, velocities: Sequence[float]) -> None:
-        v = [_clip(x, -s, s) for x, s in
-             zip(_floats(velocities, self._k, "velocity"), self._vmax, strict=True)]
+        v = list(map(_clip, _floats(velocities, self._k, "velocity"), self._neg_vmax,
+                     self._vmax))
         _refuse_nan("velocity", v)
         self._last_position = None
         self._pending = ("velocity", v)       # cut at the limits every cycle (_cycle)
@@ -629,7 +632,7 @@ def _nmt_message(node_id: int, event: str) -> str:
 
 
 def _floats(values: Sequence[float], k: int, kind: str) -> list[float]:
-    out = [float(v) for v in values]
+    out = list(map(float, values))
     if len(out) != k:
         raise DriveError(f"{kind} command for {len(out)} axes; the drives have {k}")
     return out
@@ -646,5 +649,6 @@ def _clip(x: float, lo: float, hi: float) -> float:
 def _refuse_nan(kind: str, values: list[float]) -> None:
     """A NaN command (a planner's division by zero, say) would pass every clip: refused
     before it reaches a drive (an infinite one is clipped like any other)."""
-    if any(v != v for v in values):
-        raise DriveError(f"{kind} command {values} is not a number: refused")
+    for v in values:
+        if v != v:
+            raise DriveError(f"{kind} command {values} is not a number: refused")
