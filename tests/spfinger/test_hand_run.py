@@ -98,3 +98,15 @@ def test_the_hand_runs_against_drives_in_another_process(hand, multicast):
     for kind, per_cycle in (("sync", 1), ("rpdo", 16), ("tpdo", 16)):
         assert 0.95 * per_cycle * 200 <= run.frames[kind] <= per_cycle * 200, kind
     assert "served" in err
+
+
+def test_fingers_that_exist_only_as_files_run_too():
+    """The 2-DoF finger (m2, m3 on the bus, no abduction drive) and the side-hinged thumb
+    (its base a fourth drive) run with no code of their own."""
+    variants = load_hand(HANDS / "variants.yaml")
+    ax = hand_axes(variants)
+    assert ax.node_ids == (1, 2, 3, 4, 5, 6) and ax.slices["flexor"] == slice(0, 2)
+    run = run_simulated_hand(variants, _truth(variants, seed=4), realtime=False)
+    assert run.frames["rpdo"] == run.frames["tpdo"] == 6 * run.timing["cycles"]
+    for name, f in run.fingers.items():
+        assert f["rms_mm"] > 0.05 and f["final_mm"] < 1.5, name
