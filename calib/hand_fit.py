@@ -92,7 +92,9 @@ class FittedFinger:
 
     Attributes
     ----------
-    vector : (51,) the calibrated parameter vector (PARAM_NAMES order).
+    vector : (51,) the calibrated parameter vector (PARAM_NAMES order) of the measured
+        point (with a marker: GI ends at the marker; :meth:`calibrated_params` gives the
+        tip's).
     free : names of the parameters fitted (the rest held at nominal).
     sigma_p : (len(free),) their posterior 1-σ (parameter units).
     R, t : the fitted mount (palm ← finger).
@@ -119,9 +121,17 @@ class FittedFinger:
 
     def calibrated_params(self, extra: dict[str, Any] | None = None) -> FingerParams:
         """The calibrated parameter set (the nominal's limits, branches and sections;
-        ``extra`` merged into its free-form entries)."""
-        p = self.nominal.with_vector(self.vector)
+        ``extra`` merged into its free-form entries); with a ``marker`` section the tip
+        is the fitted marker point less its offset."""
+        from spfinger.kinematics.sections import marker_as_tip
+
+        p = marker_as_tip(self.nominal.with_vector(self.vector), sign=-1.0)
         return p.replace(registration=None, extra={**p.extra, **(extra or {})})
+
+    def measured_params(self) -> FingerParams:
+        """The calibrated parameters of the point the device sees (the marker's, when
+        there is one)."""
+        return self.nominal.with_vector(self.vector)
 
 
 @dataclass(frozen=True)
@@ -145,7 +155,7 @@ class HandFit:
     def predict(self, name: str, motors: object) -> np.ndarray:
         """Where the device sees finger ``name``'s point at readings (n, k): (n, 3) mm."""
         f = self.finger(name)
-        tip = self.mechanisms[name].build(f.calibrated_params()).tip_from_motors(motors)
+        tip = self.mechanisms[name].build(f.measured_params()).tip_from_motors(motors)
         return (np.atleast_2d(tip) @ f.R.T + f.t) @ self.R_reg.T + self.t_reg
 
 
@@ -155,6 +165,32 @@ def mount_rpy(R: np.ndarray) -> np.ndarray:
     roll = math.atan2(float(R[2, 1]), float(R[2, 2]))
     yaw = math.atan2(float(R[1, 0]), float(R[0, 0]))
     return np.degrees([roll, pitch, yaw])
+
+
+def _measured_point(s: FingerSet) -> FingerParams:
+    """The parameters whose fingertip is what the device sees: the marker's point when the
+    finger's parameter file has a ``marker`` section (its offset from the tip in the
+    distal link's frame, where ``GI`` ends), else the fingertip itself."""
+    from spfinger.kinematics.sections import Marker, marker_as_tip, section_of
+
+    if section_of(s.nominal, Marker) is None:
+        return s.nominal
+    at = s.mechanism.fingertip.get("at")
+    if at != "GI" and at != ["GI"]:
+        raise InputError(f"finger {s.name}: a marker section moves GI, but this mechanism's "
+                         f"fingertip is {at!r}")
+    return marker_as_tip(s.nominal)
+
+
+def _marker_priors(nominal: FingerParams, priors: Priors) -> Priors:
+    from spfinger.kinematics.sections import Marker, section_of
+
+    marker = section_of(nominal, Marker)
+    if marker is None or marker.tolerance == 0:
+        return priors
+    gi = [PARAM_NAMES.index(f"GI{c}") for c in "xyz"]
+    return priors.with_sigma({i: math.hypot(float(priors.sigma[i]), marker.tolerance)
+                              for i in gi})
 
 
 def _skews(X: np.ndarray) -> np.ndarray:
@@ -181,12 +217,16 @@ class _Problem:
 
     def __init__(self, sets: list[FingerSet], priors: Priors, mount_sigma: tuple[float, float]
                  | None, palm_frame: bool, axes: bool) -> None:
-        self.sets, self.priors, self.palm_frame = sets, priors, palm_frame
+        self.sets, self.palm_frame = sets, palm_frame
         self.mount_sigma = mount_sigma
-        self.p0 = [s.nominal.to_vector() for s in sets]
+        # a finger whose measured point is a marker fits that point as its "fingertip"
+        # (GI + offset), its prior the tip's tolerance and the marker's placement together
+        self.fitted_nominal = [_measured_point(s) for s in sets]
+        self.priors = [_marker_priors(s.nominal, priors) for s in sets]
+        self.p0 = [p.to_vector() for p in self.fitted_nominal]
         self.free: list[np.ndarray] = []
-        for s in sets:
-            bound = s.mechanism.build(s.nominal)
+        for nominal, s in zip(self.fitted_nominal, sets, strict=True):
+            bound = s.mechanism.build(nominal)
             D = bound.jacobian_tip_params(s.motors)
             used = np.flatnonzero(np.abs(D).max(axis=(0, 1)) > 0)
             self.free.append(np.array([i for i in used if axes or i not in _AXIS_IDX], int))
@@ -214,7 +254,7 @@ class _Problem:
         for f, s in enumerate(self.sets):
             v = self.p0[f].copy()
             v[self.free[f]] = state["p"][f]
-            bound = s.mechanism.build(s.nominal.with_vector(v))
+            bound = s.mechanism.build(self.fitted_nominal[f].with_vector(v))
             X = bound.tip_from_motors(s.motors)
             Rf, tf = state["R"][f], state["t"][f]
             Z = X @ Rf.T + tf
@@ -241,7 +281,7 @@ class _Problem:
         # priors: parameters at nominal ± tolerance, mounts at CAD ± the mounting tolerance
         for f, s in enumerate(self.sets):
             fr = self.free[f]
-            W = self.priors.sqrt_information(fr)
+            W = self.priors[f].sqrt_information(fr)
             rows.append(W @ (state["p"][f] - self.p0[f][fr]))
             if jacobian:
                 J = np.zeros((len(fr), self.n_cols))
@@ -292,8 +332,8 @@ def _start(problem: _Problem) -> dict[str, Any]:
     if not problem.palm_frame:
         # the registration from the drawn hand: Kabsch of the nominal palm-frame points to
         # the measured ones (every finger's at once)
-        Z = np.vstack([s.mechanism.build(s.nominal).tip_from_motors(s.motors) @ s.R.T + s.t
-                       for s in sets])
+        Z = np.vstack([s.mechanism.build(p).tip_from_motors(s.motors) @ s.R.T + s.t
+                       for s, p in zip(sets, problem.fitted_nominal, strict=True)])
         P = np.vstack([s.points for s in sets])
         state["R_reg"], state["t_reg"] = kabsch(Z, P)
     return state

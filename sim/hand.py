@@ -78,15 +78,23 @@ class HandTruth:
                                    "mount": {"R": R.tolist(), "t": t.tolist()}}
                             for name, (R, t) in self.mounts.items()}}
 
-    def _model(self, name: str) -> FingerModel:
-        # one model per finger (a frozen dataclass: the cache lives in a dict of its own)
+    def _model(self, name: str, marker: np.ndarray | None = None) -> FingerModel:
+        # one model per finger and marker (a frozen dataclass: the cache is a dict of its own)
         cache = self.__dict__.setdefault("_models", {})
-        if name not in cache:
-            cache[name] = FingerModel(self.params[name])
-        return cache[name]
+        key = (name, None if marker is None else tuple(float(v) for v in marker))
+        if key not in cache:
+            p = self.params[name]
+            if marker is not None:
+                vectors = dict(p.vectors)
+                vectors["GI"] = np.asarray(vectors["GI"], dtype=float) + marker
+                p = p.replace(vectors=vectors)
+            cache[key] = FingerModel(p)
+        return cache[key]
 
-    def tips(self, name: str, motors: np.ndarray) -> np.ndarray:
-        """True points (n, 3) mm in the tracker frame of finger ``name`` at readings (n, k)."""
+    def tips(self, name: str, motors: np.ndarray, marker: np.ndarray | None = None
+             ) -> np.ndarray:
+        """True points (n, 3) mm in the tracker frame of finger ``name`` at readings (n, k):
+        its fingertip, or a marker ``marker`` mm from it in the distal link's frame."""
         f = self.fingers[name]
         has_abduction, base = _shape(f.mechanism)
         M = np.atleast_2d(np.asarray(motors, dtype=float))
@@ -96,7 +104,7 @@ class HandTruth:
             three = M[:, col:col + 3]
         else:
             three = np.column_stack([np.full(len(M), truth.offsets[0]), M[:, col:col + 2]])
-        X = self._model(name).tip_from_motors(three)
+        X = self._model(name, marker).tip_from_motors(three)
         if base is not None:
             X = _turned(X, base, _root_origin(f.mechanism, base), f.mechanism.motors[0],
                         M[:, 0])
@@ -173,11 +181,13 @@ def _limits(f: SimFinger, truth: FingerParams) -> np.ndarray:
 
 
 def simulate_take(truth: HandTruth, poses: int = 60, *, sigma_mm: float = 0.1,
-                  seed: int = 1, margin: float = 0.05) -> dict[str, tuple[np.ndarray,
-                                                                      np.ndarray]]:
+                  seed: int = 1, margin: float = 0.05,
+                  markers: dict[str, np.ndarray] | None = None
+                  ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """One tracker take of every finger: ``poses`` random readings in each finger's motor
     box (``margin`` of each range kept clear of the limits) and the marker seen with
-    ``sigma_mm`` noise per axis.
+    ``sigma_mm`` noise per axis: on the fingertip, or where ``markers`` puts it (finger →
+    its true offset from the tip, mm, distal link's frame).
 
     Returns
     -------
@@ -191,7 +201,7 @@ def simulate_take(truth: HandTruth, poses: int = 60, *, sigma_mm: float = 0.1,
         span = lim[:, 1] - lim[:, 0]
         lo, hi = lim[:, 0] + margin * span, lim[:, 1] - margin * span
         M = lo + rng.uniform(size=(poses, len(lim))) * (hi - lo)
-        P = truth.tips(name, M)
+        P = truth.tips(name, M, None if markers is None else markers.get(name))
         out[name] = (M, P + rng.normal(0.0, sigma_mm, P.shape))
     return out
 

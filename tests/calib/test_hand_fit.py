@@ -114,3 +114,47 @@ def test_rotation_helpers_invert_each_other():
         w = rng.normal(size=3)
         w *= rng.uniform(0, math.pi * 0.95) / np.linalg.norm(w)
         np.testing.assert_allclose(so3_log(so3_exp(w)), w, atol=1e-9)
+
+
+def test_markers_off_the_tips_are_fitted_as_markers_and_the_tips_recovered():
+    """A marker 4 mm off each tip (placed within 0.05 mm of its CAD offset): stated in the
+    parameter files, the fit follows the markers and gives back the tips; not stated, the
+    tips are off by the offset."""
+    from spfinger.kinematics.sections import Marker
+
+    hand = load_hand(HANDS / "variants.yaml")
+    rng = np.random.default_rng(8)
+    cad = {"flexor": np.array([0.0, 3.0, 2.5]), "thumb": np.array([1.0, -3.5, 1.5])}
+    placed = {n: v + rng.normal(0, 0.05, 3) for n, v in cad.items()}
+    fingers = [SimFinger(f.name, f.mechanism.mechanism, f.mechanism.params, f.R, f.t)
+               for f in hand.fingers]
+    truth = draw_hand_truth(fingers, seed=12)
+    take = simulate_take(truth, 60, sigma_mm=0.1, seed=5, markers=placed)
+    held = simulate_take(truth, 200, sigma_mm=0.0, seed=6)          # the true tips
+    held_markers = simulate_take(truth, 200, sigma_mm=0.0, seed=6, markers=placed)
+
+    def fit(with_marker):
+        sets = []
+        for f in fingers:
+            nominal = f.nominal
+            if with_marker:
+                nominal = nominal.replace(extra={**nominal.extra, "marker": Marker(
+                    cad[f.name], 0.05).to_dict()})
+            sets.append(FingerSet(f.name, f.mechanism, nominal, f.R, f.t, *take[f.name]))
+        return fit_hand(sets)
+
+    stated, ignored = fit(True), fit(False)
+    for f in fingers:
+        M, tips = held[f.name]
+        _, marks = held_markers[f.name]
+        # the measured points, as the device sees them, either way
+        assert _rms(stated.predict(f.name, M) - marks) < 0.12
+        # the tips: through the calibrated (tip) parameters and the fitted frames
+        ff = stated.finger(f.name)
+        X = f.mechanism.build(ff.calibrated_params()).tip_from_motors(M)
+        got = (X @ ff.R.T + ff.t) @ stated.R_reg.T + stated.t_reg
+        assert _rms(got - tips) < 0.3, f.name
+        fi = ignored.finger(f.name)
+        X = f.mechanism.build(fi.calibrated_params()).tip_from_motors(M)
+        off = (X @ fi.R.T + fi.t) @ ignored.R_reg.T + ignored.t_reg
+        assert _rms(off - tips) > 2.0, f.name
