@@ -93,8 +93,10 @@ class HandRun:
 
     Attributes
     ----------
-    fingers : name → {"max_mm", "rms_mm", "final_mm"}: the true tip against the true tip
-        at the commanded motors (the drives' following, as the simulator shows it).
+    fingers : name → {"max_mm", "rms_mm", "final_mm", "end_mm" (per trial),
+        "repeatability_mm"}: the true tip against the true tip at the commanded motors (the
+        drives' following, as the simulator shows it), and the RMS spread of where the tip
+        came to rest at the trials' ends.
     timing : the loop's (:meth:`CANFinger.timing`): cycles, rate, jitter, overruns.
     frames : per kind (sync, rpdo, tpdo, heartbeat, other) the frames on the bus during
         the motion; bus_load : measured from their bits (worst-case stuffing);
@@ -205,7 +207,7 @@ def _budget(hand: Any, timing: dict[str, Any]) -> float:
 
 def run_simulated_hand(hand: Any, truth: Any, *, realtime: bool = True, seed: int = 0,
                        effects: Any = None, targets: np.ndarray | None = None,
-                       progress: Any = None) -> HandRun:
+                       trials: int = 1, progress: Any = None) -> HandRun:
     """Run the coordinated motion on a simulated hand behind simulated drives in this
     process (an in-process bus).
 
@@ -216,13 +218,18 @@ def run_simulated_hand(hand: Any, truth: Any, *, realtime: bool = True, seed: in
     truth : the hidden hand (:class:`spfinger.sim.hand.HandTruth`) the drives move.
     realtime : pace the loop to the hand's period (wall clock; off: as fast as it goes).
     targets : (T, k) motor targets (default :func:`coordinated_targets`).
+    trials : the motion this many times in one session, back to back (each ends where it
+        started): each finger's end error per trial and its repeatability, the spread of
+        where its tip comes to rest (the paper's start-end measure, per finger).
     """
     from spfinger.drivers.bus import open_bus
     from spfinger.sim.can_drives import SimulatedBusDrives
     from spfinger.sim.hand import SimulatedHand
 
     ax = hand_axes(hand)
-    T = coordinated_targets(hand) if targets is None else np.asarray(targets, float)
+    one = coordinated_targets(hand) if targets is None else np.asarray(targets, float)
+    T = np.vstack([one] * trials)
+    ends = np.arange(1, trials + 1) * len(one) - 1
     sim = SimulatedHand(truth, effects=effects, period=hand.period_s, seed=seed)
     channel = f"spfinger-hand-{next(_channels)}"
     sim_bus = open_bus("synchronous", channel)
@@ -248,10 +255,13 @@ def run_simulated_hand(hand: Any, truth: Any, *, realtime: bool = True, seed: in
     fingers = {}
     for f in hand.fingers:
         s = ax.slices[f.name]
-        e = np.linalg.norm(truth.tips(f.name, joint_side[:, s]) - truth.tips(f.name, T[:, s]),
-                           axis=1)
+        got = truth.tips(f.name, joint_side[:, s])
+        e = np.linalg.norm(got - truth.tips(f.name, T[:, s]), axis=1)
+        rest = got[ends]
         fingers[f.name] = {"max_mm": float(e.max()), "rms_mm": float(np.sqrt(np.mean(e**2))),
-                           "final_mm": float(e[-1])}
+                           "final_mm": float(e[-1]), "end_mm": e[ends].tolist(),
+                           "repeatability_mm": float(np.sqrt(np.mean(np.sum(
+                               (rest - rest.mean(axis=0)) ** 2, axis=1))))}
     return HandRun(fingers, timing, frames, float(load), _budget(hand, timing), hand.drives,
                    hand.bitrate, hand.period_s, cpu / 1e9 / max(cycles, 1))
 

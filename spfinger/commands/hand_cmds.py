@@ -95,6 +95,9 @@ def register_run(sub: Any) -> None:
     p.add_argument("hand", type=in_path, metavar="HAND.yaml", help="the hand file")
     p.add_argument("--truth-seed", type=int, default=2026,
                    help="seed of the hidden hand (default 2026, as sim-hand's)")
+    p.add_argument("--trials", type=int_at_least(1, 100), default=1,
+                   help="in-process: the motion this many times back to back; prints each "
+                        "finger's end error per trial and its repeatability (default 1)")
     p.add_argument("--no-pace", action="store_true",
                    help="run the loop as fast as it goes instead of at the hand's period "
                         "(default: paced to wall-clock time)")
@@ -120,6 +123,8 @@ def register_run(sub: Any) -> None:
 def run_run_hand(args: argparse.Namespace) -> int:
     import json
     from dataclasses import asdict
+
+    import numpy as np
 
     from spfinger.hand import bus_plan, clearances, load_hand
     from spfinger.hand_run import run_simulated_hand
@@ -148,7 +153,8 @@ def run_run_hand(args: argparse.Namespace) -> int:
     if args.interface is None:
         truth = draw_hand_truth([SimFinger(f.name, f.mechanism.mechanism, f.mechanism.params,
                                            f.R, f.t) for f in hand.fingers], args.truth_seed)
-        run = run_simulated_hand(hand, truth, realtime=not args.no_pace, progress=say)
+        run = run_simulated_hand(hand, truth, realtime=not args.no_pace, trials=args.trials,
+                                 progress=say)
     else:
         from spfinger.drivers.bus import parse_bus_kwargs
         from spfinger.hand_run import run_hand_on_bus
@@ -157,8 +163,12 @@ def run_run_hand(args: argparse.Namespace) -> int:
                               parse_bus_kwargs(args.bus_kwargs), realtime=not args.no_pace,
                               heartbeat_timeout_s=args.heartbeat_timeout, progress=say)
     for name, f in run.fingers.items():
+        ends = f["end_mm"]
+        rep = (f"; over {len(ends)} trials the end error {np.mean(ends):.2f} ± "
+               f"{np.std(ends):.2f} mm, repeatability {f['repeatability_mm']:.3f} mm"
+               if len(ends) > 1 else "")
         print(f"  {name:10s} tracking: max {f['max_mm']:.2f} mm, RMS {f['rms_mm']:.2f} mm, "
-              f"at the end {f['final_mm']:.2f} mm")
+              f"at the end {f['final_mm']:.2f} mm{rep}")
     t = run.timing
     rate = f"{t['rate_hz']:.1f} Hz" if "rate_hz" in t else "?"
     jitter = (f", jitter p50 {1e3 * t['jitter_p50_s']:.2f} ms / p99 "

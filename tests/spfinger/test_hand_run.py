@@ -106,7 +106,11 @@ def test_fingers_that_exist_only_as_files_run_too():
     variants = load_hand(HANDS / "variants.yaml")
     ax = hand_axes(variants)
     assert ax.node_ids == (1, 2, 3, 4, 5, 6) and ax.slices["flexor"] == slice(0, 2)
-    run = run_simulated_hand(variants, _truth(variants, seed=4), realtime=False)
+    run = run_simulated_hand(variants, _truth(variants, seed=4), realtime=False, trials=2)
     assert run.frames["rpdo"] == run.frames["tpdo"] == 6 * run.timing["cycles"]
+    assert run.timing["cycles"] == 2 * len(coordinated_targets(variants))
     for name, f in run.fingers.items():
         assert f["rms_mm"] > 0.05 and f["final_mm"] < 1.5, name
+        # two trials of one motion end where they ended before, to within the drives'
+        # play: far closer than the end error itself
+        assert len(f["end_mm"]) == 2 and f["repeatability_mm"] < 0.5 * max(f["end_mm"])
