@@ -459,6 +459,10 @@ def fit_hand(sets: list[FingerSet], *, priors: Priors | None = None,
                     f"tolerance away (turned {turned:.0f}×): are its readings paired with "
                     "its own points, and is its mount in the hand file right?"
                     + (" Are the points really in the palm frame?" if palm_frame else ""))
+    # the posterior at the σ the last noise round settled on (the fit's J was weighed with
+    # the round before)
+    r, J, _ = problem.residuals(state, sigmas)
+    assert J is not None
     cov = np.linalg.pinv(J.T @ J)
     sd = np.sqrt(np.diag(cov))
     fitted = []

@@ -68,8 +68,10 @@ def register(sub: Any) -> None:
                    help="poses per finger (default 60)")
     p.add_argument("--noise-mm", type=number_in(0.0, 10.0, "noise σ", "mm"), default=0.1,
                    help="marker noise σ per axis (default 0.1 mm)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the poses and the noise")
-    p.add_argument("--truth-seed", type=int, default=2026, help="seed of the hidden hand")
+    p.add_argument("--seed", type=int, default=0,
+                   help="seed of the poses and the noise (default 0)")
+    p.add_argument("--truth-seed", type=int, default=2026,
+                   help="seed of the hidden hand (default 2026)")
     p.add_argument("--validation-out", type=out_path, metavar="TAKE.csv",
                    help="also a noise-free held-out take of 300 poses per finger (scoring)")
     p.add_argument("--truth-out", type=out_path, metavar="TRUTH.json",
