@@ -18,9 +18,10 @@ drawing puts it, and its posterior σ says so. With ``palm_frame=True`` the poin
 already in the palm frame (a tracker's palm rigid body) and there is no registration.
 
 Rotations are updated on the manifold, ``R ← R exp([δ]×)``; the mount prior is on
-``log(R_cadᵀ R)``. The noise σ of each finger's points is the stated one, or estimated
-from that finger's residuals (its share of the degrees of freedom by the hat matrix) and
-the fit repeated, so the priors weigh against the data as they should.
+``log(R_cadᵀ R)``. A stated σ is a floor, not the truth (a tracker's window σ says nothing of
+the error between poses): the noise σ of each finger's points is estimated from that
+finger's residuals (its share of the degrees of freedom by the hat matrix), never below a
+stated one, and the fit repeated, so the priors weigh against the data as they should.
 
 Stages as functions (collect elsewhere → :func:`fit_hand` → :meth:`HandFit.predict` for
 validation → :meth:`FittedFinger.calibrated_params` and :func:`mount_rpy` for export).
@@ -62,7 +63,8 @@ class FingerSet:
     motors : (n, k) readings, k the mechanism's motors in its file's order.
     points : (n, 3) mm, the measured points in the device frame (the palm frame when the
         fit is told so).
-    sigma : the points' stated 1-σ noise per axis (mm), or None: estimated.
+    sigma : the points' stated 1-σ noise per axis (mm): a floor under the σ estimated
+        from the residuals; None: estimated alone.
     """
 
     name: str
@@ -101,9 +103,11 @@ class FittedFinger:
     mount_sigma : (6,) posterior 1-σ of the mount: translation mm, rotation rad (about the
         finger's own axes).
     rms_mm : RMS residual norm of its points (mm).
-    sigma_mm : the noise σ used (stated, or estimated from its residuals).
-    sigma_estimated : whether ``sigma_mm`` was estimated.
+    sigma_mm : the noise σ used: the larger of the stated one and the one its residuals
+        show.
+    sigma_estimated : whether ``sigma_mm`` is the residuals' (above any stated σ).
     n : points used.
+    sigma_stated : the σ the points came with (None: none).
     """
 
     name: str
@@ -118,6 +122,7 @@ class FittedFinger:
     sigma_mm: float
     sigma_estimated: bool
     n: int
+    sigma_stated: float | None = None
 
     def calibrated_params(self, extra: dict[str, Any] | None = None) -> FingerParams:
         """The calibrated parameter set (the nominal's limits, branches and sections;
@@ -417,26 +422,25 @@ def fit_hand(sets: list[FingerSet], *, priors: Priors | None = None,
                          "tolerance")
     problem = _Problem(sets, priors or Priors.default(), mount_tolerance, palm_frame, axes)
     state = _start(problem)
+    floors = [s.sigma if s.sigma is not None else 0.0 for s in sets]
     sigmas = [s.sigma if s.sigma is not None else 0.1 for s in sets]
     estimated = [s.sigma is None for s in sets]
     total_it = 0
     r = J = None
-    for round_ in range(3 if any(estimated) else 1):
+    for round_ in range(3):
         state, r, J, it = _levenberg_marquardt(problem, state, sigmas, max_iter, say)
         total_it += it
-        if not any(estimated):
-            break
         # each finger's σ from its residuals, its degrees of freedom by the hat matrix
         A_inv = np.linalg.pinv(J.T @ J)
         changed = False
         for f, s in enumerate(sets):
             rows = problem.rows_of(f)
-            if not estimated[f]:
-                continue
             Jf = J[rows]
             used = float(np.einsum("ij,jk,ik->", Jf, A_inv, Jf))
             dof = max(3 * len(s.motors) - used, 1.0)
-            new = sigmas[f] * math.sqrt(float(r[rows] @ r[rows]) / dof)
+            seen = sigmas[f] * math.sqrt(float(r[rows] @ r[rows]) / dof)
+            estimated[f] = seen > floors[f]
+            new = max(seen, floors[f])
             changed |= abs(new / sigmas[f] - 1.0) > 0.02
             sigmas[f] = new
         say(f"noise round {round_ + 1}: σ " + ", ".join(
@@ -475,7 +479,7 @@ def fit_hand(sets: list[FingerSet], *, priors: Priors | None = None,
             s.name, s.nominal, v, tuple(PARAM_NAMES[i] for i in problem.free[f]), sd[pc],
             state["R"][f], state["t"][f], sd[mc] if mc is not None else np.zeros(6),
             float(np.sqrt(np.mean(np.sum(e * e, 1)))), float(sigmas[f]), estimated[f],
-            len(s.motors)))
+            len(s.motors), s.sigma))
     reg_sd = None if problem.reg_cols is None else sd[problem.reg_cols]
     return HandFit(tuple(fitted), state["R_reg"], state["t_reg"], reg_sd, total_it,
                    float(r @ r), {s.name: s.mechanism for s in sets})

@@ -189,7 +189,9 @@ def calibrate_hand(hand_path: str | os.PathLike[str], take_path: str | os.PathLi
         drawn = f.R.T @ ff.R
         entry = {
             "points": ff.n, "rms_mm": ff.rms_mm, "sigma_mm": ff.sigma_mm,
-            "sigma_from": "estimated from the residuals" if ff.sigma_estimated else "stated",
+            "sigma_from": ("estimated from the residuals" + (" (above the stated σ)"
+                                                             if ff.sigma_stated else "")
+                           if ff.sigma_estimated else "stated (the residuals show no more)"),
             "free": len(ff.free),
             "mount": {"xyz_mm": ff.t.tolist(), "rpy_deg": mount_rpy(ff.R).tolist(),
                       "moved_mm": float(np.linalg.norm(ff.t - f.t)),

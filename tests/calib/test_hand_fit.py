@@ -158,3 +158,19 @@ def test_markers_off_the_tips_are_fitted_as_markers_and_the_tips_recovered():
         X = f.mechanism.build(fi.calibrated_params()).tip_from_motors(M)
         off = (X @ fi.R.T + fi.t) @ ignored.R_reg.T + ignored.t_reg
         assert _rms(off - tips) > 2.0, f.name
+
+
+def test_a_stated_sigma_is_a_floor_not_the_truth(session):
+    """A take stating a tracker's window σ (0.007 mm) for points 0.1 mm off: the fit uses
+    what the residuals show, and fits as the take without a σ column; a stated σ above
+    the residuals' is kept."""
+    _hand, _truth, sets, _held, _fit = session
+    s = sets[0]
+    small = FingerSet(s.name, s.mechanism, s.nominal, s.R, s.t, s.motors, s.points, 0.007)
+    big = FingerSet(s.name, s.mechanism, s.nominal, s.R, s.t, s.motors, s.points, 0.3)
+    got_small, got_big = (fit_hand([x], mount_tolerance=None).finger(s.name)
+                          for x in (small, big))
+    alone = fit_hand([s], mount_tolerance=None).finger(s.name)
+    assert got_small.sigma_estimated and got_small.sigma_mm == pytest.approx(
+        alone.sigma_mm, rel=0.02)
+    assert not got_big.sigma_estimated and got_big.sigma_mm == 0.3
