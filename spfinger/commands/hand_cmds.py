@@ -33,8 +33,9 @@ def register(sub: Any) -> None:
                     "finger, the motor columns by name, x, y, z in mm, optional sigma). "
                     "Priors: the printed finger's manufacturing tolerances and the stated "
                     "mounting tolerance; σ of each finger's points estimated from its "
-                    "residuals unless stated. Writes OUT/<finger>.json, OUT/hand.yaml (the "
-                    "hand with calibrated files and fitted mounts) and "
+                    "residuals (a stated sigma is a floor under it). Writes "
+                    "OUT/<finger>.json, OUT/hand.yaml (the hand with calibrated files and "
+                    "fitted mounts) and "
                     "OUT/hand_calibration.json, all or nothing.")
     p.add_argument("hand", type=in_path, metavar="HAND.yaml", help="the hand file (its "
                    "parameter files are the nominal fingers)")
