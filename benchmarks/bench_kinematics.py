@@ -10,7 +10,10 @@ Each figure is printed beside the baseline it beats, measured in the same proces
   call): the compiled batch path (parameters as inputs) vs the numpy model with the 41
   tangents a drawn finger's fit seeds;
 - one-pose IK: plain floats vs the batched model on one point vs scipy's fsolve on the
-  same loops.
+  same loops;
+- the finger as data (``kinematics.mechanism``, the shipped description): batch FK, J and
+  ∂X/∂p against the model's own, n = 5000 (what the generic path costs; the model stays
+  the fast path, so nothing the planners or ``calibrate`` use got slower).
 Medians of repeated runs are quoted (these machines are noisy).
 ``--tilt-deg DEG`` runs the same figures again on the nominal finger with every joint axis
 tilted by DEG (a random direction each): what honouring the axes costs.
@@ -41,6 +44,23 @@ def median_time(fn, repeat: int = 7, number: int = 1) -> float:
             fn()
         times.append((time.perf_counter() - t) / number)
     return statistics.median(times)
+
+
+def description_rows(model: FingerModel, M: np.ndarray) -> None:
+    from spfinger.kinematics.mechanism import load_mechanism
+
+    bound = load_mechanism().build(model.params)
+    n = len(M)
+    print(f"the finger as data (the shipped description) vs the model, n = {n}")
+    for label, ours, theirs in (
+            ("FK", lambda: bound.tip_from_motors(M), lambda: model.tip_from_motors(M)),
+            ("J = dX/dM", lambda: bound.jacobian_tip_motors(M),
+             lambda: model.jacobian_tip_motors(M)),
+            ("dX/dp (51)", lambda: bound.jacobian_tip_params(M),
+             lambda: model.jacobian_tip_params(M))):
+        t_d, t_m = median_time(ours, repeat=5), median_time(theirs, repeat=5)
+        print(f"  {label:12s} description {n / t_d / 1e3:8.1f} k poses/s, model "
+              f"{n / t_m / 1e3:8.1f} k poses/s   ratio {t_d / t_m:5.1f}x")
 
 
 def main() -> None:
@@ -119,6 +139,7 @@ def run(model: FingerModel) -> None:
     print(f"  central differences             {n2 / t_fdf / 1e3:8.1f} k poses/s   "
           f"ratio {t_fdf / t_full:6.1f}x")
     fit_batch(model, M[:60])
+    description_rows(model, M2)
     t_ik = median_time(lambda: model.joints_from_tip(model.tip_from_motors(M[:50_000])),
                        repeat=3)
     print("batch IK (X2Q, incl. the FK making the points), n = 50000")
