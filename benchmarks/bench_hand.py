@@ -57,12 +57,11 @@ def main() -> None:
     from spfinger.calib.hand_fit import FingerSet, fit_hand
     from spfinger.calib.measurement import so3_log
     from spfinger.calib.pipeline import CalibrationOptions, calibrate
-    from spfinger.hand import load_hand
-    from spfinger.sim.hand import SimFinger, draw_hand_truth, simulate_take
+    from spfinger.hand import load_hand, sim_fingers
+    from spfinger.sim.hand import draw_hand_truth, simulate_take
 
     hand = load_hand(ROOT / "datasets" / "hand" / "hand.yaml")
-    fingers = [SimFinger(f.name, f.mechanism.mechanism, f.mechanism.params, f.R, f.t)
-               for f in hand.fingers]
+    fingers = sim_fingers(hand)
     vs_alone, vs_pipeline, z, t_hand, t_alone, held_mm = [], [], [], [], [], []
     for seed in range(1, args.truths + 1):
         truth = draw_hand_truth(fingers, seed=100 + seed)
@@ -115,9 +114,9 @@ def run_rows(runs: int, load: int) -> None:
     import socket
     import subprocess
 
-    from spfinger.hand import load_hand
+    from spfinger.hand import load_hand, sim_fingers
     from spfinger.hand_run import run_hand_on_bus, run_simulated_hand
-    from spfinger.sim.hand import SimFinger, draw_hand_truth
+    from spfinger.sim.hand import draw_hand_truth
 
     hand_file = ROOT / "datasets" / "hand" / "hand.yaml"
     hand = load_hand(hand_file)
@@ -141,9 +140,7 @@ def run_rows(runs: int, load: int) -> None:
         print("drives in the host's process (synchronous bus; their work counts as the "
               "host's):")
         for k in range(runs):
-            truth = draw_hand_truth([SimFinger(f.name, f.mechanism.mechanism,
-                                               f.mechanism.params, f.R, f.t)
-                                     for f in hand.fingers], 100 + k)
+            truth = draw_hand_truth(sim_fingers(hand), 100 + k)
             line(f"run {k + 1}", run_simulated_hand(hand, truth, realtime=True, seed=k))
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
             s.bind(("", 0))

@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 
 from spfinger.calib.errors import CalibrationError
-from spfinger.calib.measurement import kabsch, so3_exp, so3_log
+from spfinger.calib.measurement import kabsch, skew_rows, so3_exp, so3_log
 from spfinger.calib.priors import Priors
 from spfinger.kinematics.errors import InputError, LoopClosureError, ParameterError
 from spfinger.kinematics.params import AXIS_PARAM_NAMES, PARAM_NAMES, FingerParams
@@ -198,15 +198,6 @@ def _marker_priors(nominal: FingerParams, priors: Priors) -> Priors:
                               for i in gi})
 
 
-def _skews(X: np.ndarray) -> np.ndarray:
-    """[x]× for each row of X (n, 3) → (n, 3, 3)."""
-    S = np.zeros((len(X), 3, 3))
-    S[:, 0, 1], S[:, 0, 2] = -X[:, 2], X[:, 1]
-    S[:, 1, 0], S[:, 1, 2] = X[:, 2], -X[:, 0]
-    S[:, 2, 0], S[:, 2, 1] = -X[:, 1], X[:, 0]
-    return S
-
-
 def _right_jacobian_inv(phi: np.ndarray) -> np.ndarray:
     """J_r⁻¹(φ): d log(R0 exp([δ])) / dδ at R0 = exp([φ])."""
     th = float(np.linalg.norm(phi))
@@ -277,11 +268,11 @@ class _Problem:
             J[:, :, pc] = np.einsum("ij,njk->nik", Rr @ Rf, D)
             if mc is not None:
                 J[:, :, mc.start:mc.start + 3] = Rr
-                J[:, :, mc.start + 3:mc.stop] = -np.einsum("ij,njk->nik", Rr @ Rf, _skews(X))
+                J[:, :, mc.start + 3:mc.stop] = -np.einsum("ij,njk->nik", Rr @ Rf, skew_rows(X))
             if self.reg_cols is not None:
                 rc = self.reg_cols
                 J[:, :, rc.start:rc.start + 3] = np.eye(3)
-                J[:, :, rc.start + 3:rc.stop] = -np.einsum("ij,njk->nik", Rr, _skews(Z))
+                J[:, :, rc.start + 3:rc.stop] = -np.einsum("ij,njk->nik", Rr, skew_rows(Z))
             jrows.append(J.reshape(3 * n, -1) * w)
         # priors: parameters at nominal ± tolerance, mounts at CAD ± the mounting tolerance
         for f, s in enumerate(self.sets):

@@ -18,8 +18,8 @@ import numpy as np
 
 from spfinger.kinematics.frames import plane_axes
 
-__all__ = ["Camera", "KnownRigid", "MeasurementModel", "Rigid", "kabsch", "so3_exp", "so3_log",
-           "umeyama_2d"]
+__all__ = ["Camera", "KnownRigid", "MeasurementModel", "Rigid", "kabsch", "skew_rows", "so3_exp",
+           "so3_log", "umeyama_2d"]
 
 
 def _skew(v: np.ndarray) -> np.ndarray:
@@ -54,15 +54,18 @@ def _left_jacobian(w: np.ndarray) -> np.ndarray:
             + (th - math.sin(th)) / th**3 * K @ K)
 
 
+def skew_rows(X: np.ndarray) -> np.ndarray:
+    """[x]× of each row of X (n, 3) → (n, 3, 3)."""
+    S = np.zeros((X.shape[0], 3, 3))
+    S[:, 0, 1], S[:, 0, 2] = -X[:, 2], X[:, 1]
+    S[:, 1, 0], S[:, 1, 2] = X[:, 2], -X[:, 0]
+    S[:, 2, 0], S[:, 2, 1] = -X[:, 1], X[:, 0]
+    return S
+
+
 def _rot_jacobian(RX: np.ndarray, w: np.ndarray) -> np.ndarray:
     """∂(exp([ω])·R0·X)/∂ω for RX = exp([ω]) R0 X of shape (n, 3) → (n, 3, 3)."""
-    Jl = _left_jacobian(w)
-    n = RX.shape[0]
-    skews = np.zeros((n, 3, 3))
-    skews[:, 0, 1], skews[:, 0, 2] = -RX[:, 2], RX[:, 1]
-    skews[:, 1, 0], skews[:, 1, 2] = RX[:, 2], -RX[:, 0]
-    skews[:, 2, 0], skews[:, 2, 1] = -RX[:, 1], RX[:, 0]
-    return -skews @ Jl
+    return -skew_rows(RX) @ _left_jacobian(w)
 
 
 def kabsch(A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -40,7 +40,7 @@ import numpy as np
 from spfinger.kinematics.errors import InputError
 
 __all__ = ["SCHEMA", "BusPlan", "Clearance", "Finger", "Hand", "bus_plan", "clearances",
-           "load_hand"]
+           "load_hand", "sim_fingers"]
 
 SCHEMA = "spfinger.hand/1"
 _TOP = {"schema", "bus", "fingers", "name"}
@@ -98,6 +98,15 @@ class Hand:
     def tips_from_motors(self, motors: dict[str, object]) -> dict[str, np.ndarray]:
         """Each named finger's tip (palm frame, mm) at its motor readings."""
         return {name: self.finger(name).tip_from_motors(m) for name, m in motors.items()}
+
+
+def sim_fingers(hand: Hand) -> list[Any]:
+    """The hand's fingers as the simulator takes them (:class:`spfinger.sim.hand.SimFinger`:
+    description, nominal parameters, drawn mount), in the hand file's order."""
+    from spfinger.sim.hand import SimFinger
+
+    return [SimFinger(f.name, f.mechanism.mechanism, f.mechanism.params, f.R, f.t)
+            for f in hand.fingers]
 
 
 def _rotation_rpy(rpy_deg: list[float]) -> np.ndarray:

@@ -172,6 +172,7 @@ def calibrate_hand(hand_path: str | os.PathLike[str], take_path: str | os.PathLi
         (tolerance in mm and rad).
     """
     from spfinger.calib.hand_fit import fit_hand, mount_rpy
+    from spfinger.calib.measurement import so3_log
     from spfinger.hand import load_hand
     from spfinger.kinematics.fileio import staged_outputs, writable_check
     from spfinger.kinematics.params import dumps_params
@@ -186,7 +187,6 @@ def calibrate_hand(hand_path: str | os.PathLike[str], take_path: str | os.PathLi
     fingers: dict[str, Any] = {}
     for f in hand.fingers:
         ff = fit.finger(f.name)
-        drawn = f.R.T @ ff.R
         entry = {
             "points": ff.n, "rms_mm": ff.rms_mm, "sigma_mm": ff.sigma_mm,
             "sigma_from": ("estimated from the residuals" + (" (above the stated σ)"
@@ -195,8 +195,8 @@ def calibrate_hand(hand_path: str | os.PathLike[str], take_path: str | os.PathLi
             "free": len(ff.free),
             "mount": {"xyz_mm": ff.t.tolist(), "rpy_deg": mount_rpy(ff.R).tolist(),
                       "moved_mm": float(np.linalg.norm(ff.t - f.t)),
-                      "turned_deg": math.degrees(float(np.arccos(np.clip(
-                          0.5 * (np.trace(drawn) - 1.0), -1.0, 1.0)))),
+                      "turned_deg": math.degrees(float(np.linalg.norm(
+                          so3_log(f.R.T @ ff.R)))),
                       "sigma_mm": ff.mount_sigma[:3].tolist(),
                       "sigma_deg": np.degrees(ff.mount_sigma[3:]).tolist()}}
         if held is not None:

@@ -189,18 +189,16 @@ def run_sim(args: argparse.Namespace) -> int:
     if args.hand is not None:
         from dataclasses import replace
 
-        from spfinger.hand import load_hand
+        from spfinger.hand import load_hand, sim_fingers
         from spfinger.kinematics import InputError
         from spfinger.sim.drive import DriveEffects
-        from spfinger.sim.hand import SimFinger, SimulatedHand, draw_hand_truth
+        from spfinger.sim.hand import SimulatedHand, draw_hand_truth
 
         if args.world or args.truth:
             raise InputError("a hand's drives take neither --world nor --truth (the hidden "
                              "hand comes from --truth-seed)", column="--hand")
         hand = load_hand(args.hand)
-        hand_truth = draw_hand_truth([SimFinger(f.name, f.mechanism.mechanism,
-                                                f.mechanism.params, f.R, f.t)
-                                      for f in hand.fingers], args.truth_seed)
+        hand_truth = draw_hand_truth(sim_fingers(hand), args.truth_seed)
         hand_sim = SimulatedHand(hand_truth, period=hand.period_s,
                                  effects=DriveEffects.ideal() if args.ideal else None)
         cfg = replace(cfg, bitrate=hand.bitrate, period_s=hand.period_s)

@@ -129,23 +129,17 @@ def run_run_hand(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from spfinger.hand import bus_plan, clearances, load_hand
+    from spfinger.hand import bus_plan, clearances, load_hand, sim_fingers
     from spfinger.hand_run import run_simulated_hand
     from spfinger.kinematics.fileio import atomic_write_text, writable_check
-    from spfinger.sim.hand import SimFinger, draw_hand_truth
+    from spfinger.sim.hand import draw_hand_truth
 
     if args.out:
         writable_check(args.out)
     hand = load_hand(args.hand)
-    plan = bus_plan(hand)
-    if not plan.ok:
-        print(f"spfinger run-hand: {args.hand}: {plan.text()}", file=sys.stderr)
-        return 1
-    hits = [c for c in clearances(hand) if not c.clear]
-    if hits:
-        c = hits[0]
-        print(f"spfinger run-hand: {args.hand}: fingers {c.a} and {c.b} can collide (swept "
-              f"links within {c.distance_mm:.1f} mm): nothing moved", file=sys.stderr)
+    why = _refusal(bus_plan(hand), clearances(hand))
+    if why is not None:
+        print(f"spfinger run-hand: {args.hand}: {why}: nothing moved", file=sys.stderr)
         return 1
     where = ("simulated drives in this process, hidden truth" if args.interface is None
              else f"drives on {args.interface} {args.channel or ''}".rstrip())
@@ -154,8 +148,7 @@ def run_run_hand(args: argparse.Namespace) -> int:
           f"{where}")
     say = lambda t: print(t, file=sys.stderr)  # noqa: E731
     if args.interface is None:
-        truth = draw_hand_truth([SimFinger(f.name, f.mechanism.mechanism, f.mechanism.params,
-                                           f.R, f.t) for f in hand.fingers], args.truth_seed)
+        truth = draw_hand_truth(sim_fingers(hand), args.truth_seed)
         run = run_simulated_hand(hand, truth, realtime=not args.no_pace, trials=args.trials,
                                  progress=say)
     else:
@@ -223,15 +216,13 @@ def run_calibrate_hand(args: argparse.Namespace) -> int:
 def run_sim_hand(args: argparse.Namespace) -> int:
     import json
 
-    from spfinger.hand import load_hand
+    from spfinger.hand import load_hand, sim_fingers
     from spfinger.hand_calib import write_take
     from spfinger.kinematics.fileio import atomic_write_text
-    from spfinger.sim.hand import SimFinger, draw_hand_truth, simulate_take
+    from spfinger.sim.hand import draw_hand_truth, simulate_take
 
     hand = load_hand(args.hand)
-    fingers = [SimFinger(f.name, f.mechanism.mechanism, f.mechanism.params, f.R, f.t)
-               for f in hand.fingers]
-    truth = draw_hand_truth(fingers, args.truth_seed)
+    truth = draw_hand_truth(sim_fingers(hand), args.truth_seed)
     take = simulate_take(truth, args.poses, sigma_mm=args.noise_mm, seed=args.seed)
     write_take(args.out, hand, take)
     print(f"wrote {args.out}: {len(hand.fingers)} fingers × {args.poses} poses, marker σ "
@@ -263,14 +254,21 @@ def run_hand_check(args: argparse.Namespace) -> int:
         print(f"  {c.a}–{c.b}: swept links come within {c.distance_mm:.1f} mm: {verdict}")
     plan = bus_plan(hand)
     print("bus: " + plan.text())
-    hits = [c for c in found if not c.clear]
-    if not plan.ok:
-        print(f"spfinger hand-check: {args.hand}: {plan.text()}", file=sys.stderr)
-        return 1
-    if hits:
-        c = hits[0]
-        print(f"spfinger hand-check: {args.hand}: fingers {c.a} and {c.b} can collide "
-              f"(swept links within {c.distance_mm:.1f} mm; move their mounts apart)",
-              file=sys.stderr)
+    why = _refusal(plan, found)
+    if why is not None:
+        print(f"spfinger hand-check: {args.hand}: {why}", file=sys.stderr)
         return 1
     return 0
+
+
+def _refusal(plan: Any, found: Any) -> str | None:
+    """Why a hand must not move: a bus that cannot carry it at its period, or two fingers
+    whose swept links can meet (hand-check's verdict, and run-hand's before any motion)."""
+    if not plan.ok:
+        return plan.text()
+    hits = [c for c in found if not c.clear]
+    if hits:
+        c = hits[0]
+        return (f"fingers {c.a} and {c.b} can collide (swept links within "
+                f"{c.distance_mm:.1f} mm; move their mounts apart)")
+    return None

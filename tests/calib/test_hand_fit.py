@@ -12,8 +12,8 @@ import pytest
 from spfinger.calib.errors import CalibrationError
 from spfinger.calib.hand_fit import FingerSet, fit_hand, mount_rpy
 from spfinger.calib.measurement import so3_exp, so3_log
-from spfinger.hand import _rotation_rpy, load_hand
-from spfinger.sim.hand import SimFinger, draw_hand_truth, simulate_take
+from spfinger.hand import _rotation_rpy, load_hand, sim_fingers
+from spfinger.sim.hand import draw_hand_truth, simulate_take
 
 HANDS = Path(__file__).parents[2] / "datasets" / "hand"
 
@@ -21,8 +21,7 @@ HANDS = Path(__file__).parents[2] / "datasets" / "hand"
 @pytest.fixture(scope="module")
 def session():
     hand = load_hand(HANDS / "hand.yaml")
-    fingers = [SimFinger(f.name, f.mechanism.mechanism, f.mechanism.params, f.R, f.t)
-               for f in hand.fingers]
+    fingers = sim_fingers(hand)
     truth = draw_hand_truth(fingers, seed=11)
     take = simulate_take(truth, 50, sigma_mm=0.1, seed=3)
     held = simulate_take(truth, 200, sigma_mm=0.0, seed=4)
@@ -126,8 +125,7 @@ def test_markers_off_the_tips_are_fitted_as_markers_and_the_tips_recovered():
     rng = np.random.default_rng(8)
     cad = {"flexor": np.array([0.0, 3.0, 2.5]), "thumb": np.array([1.0, -3.5, 1.5])}
     placed = {n: v + rng.normal(0, 0.05, 3) for n, v in cad.items()}
-    fingers = [SimFinger(f.name, f.mechanism.mechanism, f.mechanism.params, f.R, f.t)
-               for f in hand.fingers]
+    fingers = sim_fingers(hand)
     truth = draw_hand_truth(fingers, seed=12)
     take = simulate_take(truth, 60, sigma_mm=0.1, seed=5, markers=placed)
     held = simulate_take(truth, 200, sigma_mm=0.0, seed=6)          # the true tips

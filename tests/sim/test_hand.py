@@ -8,17 +8,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from spfinger.hand import load_hand
+from spfinger.hand import load_hand, sim_fingers
 from spfinger.kinematics import InputError
 from spfinger.kinematics.mechanism import Mechanism
 from spfinger.sim.hand import SimFinger, draw_hand_truth, simulate_take
 
 HANDS = Path(__file__).parents[2] / "datasets" / "hand"
-
-
-def sim_fingers(hand):
-    return [SimFinger(f.name, f.mechanism.mechanism, f.mechanism.params, f.R, f.t)
-            for f in hand.fingers]
 
 
 @pytest.mark.parametrize("hand_file", ["hand.yaml", "variants.yaml"])

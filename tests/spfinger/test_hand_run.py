@@ -12,16 +12,15 @@ import numpy as np
 import pytest
 
 from spfinger.drivers.od import BusBudget
-from spfinger.hand import load_hand
+from spfinger.hand import load_hand, sim_fingers
 from spfinger.hand_run import coordinated_targets, hand_axes, run_simulated_hand
-from spfinger.sim.hand import SimFinger, draw_hand_truth
+from spfinger.sim.hand import draw_hand_truth
 
 HANDS = Path(__file__).parents[2] / "datasets" / "hand"
 
 
 def _truth(hand, seed=3):
-    return draw_hand_truth([SimFinger(f.name, f.mechanism.mechanism, f.mechanism.params,
-                                      f.R, f.t) for f in hand.fingers], seed)
+    return draw_hand_truth(sim_fingers(hand), seed)
 
 
 @pytest.fixture(scope="module")
