@@ -136,6 +136,22 @@ class _FrameCounter:
 
     on_message_received = __call__
 
+    def settle(self, quiet_s: float = 0.05, limit_s: float = 1.0) -> None:
+        """Stop counting once the cycle's frames have stopped coming (no SYNC, PDO for
+        ``quiet_s``; at most ``limit_s``): the last cycles' frames may still be in the
+        listening node's receive queue when the loop ends."""
+        import time
+
+        deadline = time.monotonic() + limit_s
+        last = -1
+        while time.monotonic() < deadline:
+            now = self.frames["sync"] + self.frames["rpdo"] + self.frames["tpdo"]
+            if now == last:
+                break
+            last = now
+            time.sleep(quiet_s)
+        self.active = False
+
     def on_error(self, exc: Exception) -> None:
         """python-can's listener interface: a bus error is the notifier's to report."""
 
@@ -187,7 +203,7 @@ def _cycle_through(hand: Any, bus: Any, listen: Any, T: np.ndarray, *, realtime:
                 if progress is not None and k % 100 == 0:
                     progress(f"  cycle {k} of {len(T)}")
             cpu = time.process_time_ns() - cpu0
-            counter.active = False
+            counter.settle()
             timing = cf.timing(first)
             cycles = cf.cycles - first
     finally:

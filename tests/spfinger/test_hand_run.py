@@ -92,10 +92,12 @@ def test_the_hand_runs_against_drives_in_another_process(hand, multicast):
         drives.terminate()
         _out, err = drives.communicate(timeout=30)
     assert run.fingers == {} and run.timing["cycles"] == 200
-    # what a listening node hears of it: a lost UDP datagram (or the last frames, still in
-    # flight when the count stops) is a frame missed, none is heard twice
-    for kind, per_cycle in (("sync", 1), ("rpdo", 16), ("tpdo", 16)):
-        assert 0.95 * per_cycle * 200 <= run.frames[kind] <= per_cycle * 200, kind
+    # what a listening node hears of it: a lost UDP datagram is a frame missed, none is heard
+    # twice; the host's frames are exactly the window's, the drives' answers may include
+    # those to the start-up's last SYNC, late on a loaded machine (seen: 3213 of 16 × 200)
+    for kind, per_cycle in (("sync", 1), ("rpdo", 16)):
+        assert 0.95 * per_cycle * 200 <= run.frames[kind] <= per_cycle * 200, (kind, run.frames)
+    assert 0.95 * 16 * 200 <= run.frames["tpdo"] <= 16 * 201, run.frames
     assert "served" in err
 
 
