@@ -378,6 +378,6 @@ class MC3001:
             from spfinger.drivers.emcy import describe_emergency
 
             code, reg = self.emcy
-            raise EmergencyError(f"node {self.node_id} ({self.units.name}): "
+            raise EmergencyError(f"node {self.node_id} ({self.units.name}): motors stopped on "
                                  + describe_emergency(code, reg, heartbeat_timeout_s=(
                                      self.heartbeat_timeout_s)))

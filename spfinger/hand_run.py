@@ -119,7 +119,7 @@ class HandRun:
 
 class _FrameCounter:
     """A python-can listener that counts the frames it hears by kind, and their bits on
-    the wire (worst-case stuffing), while ``active``."""
+    the wire (worst-case stuffing), between :meth:`begin` and :meth:`settle`."""
 
     def __init__(self) -> None:
         from spfinger.drivers.od import frame_bits
@@ -128,28 +128,53 @@ class _FrameCounter:
         self.active = False
         self.frames = {"sync": 0, "rpdo": 0, "tpdo": 0, "heartbeat": 0, "other": 0}
         self.bits = 0
+        self._cyclic = 0
+        self._syncs = 0
+        self._syncs_before = 0
 
     def __call__(self, msg: Any) -> None:
-        if self.active:
-            self.frames[_kind(msg.arbitration_id)] += 1
-            self.bits += self._bits_of[msg.dlc]
+        kind = _kind(msg.arbitration_id)
+        if kind in ("sync", "rpdo", "tpdo"):
+            self._cyclic += 1
+        if kind == "sync":
+            self._syncs += 1
+        if not self.active:
+            return
+        # a listening node may hear the start-up's last frames after the loop has begun
+        # (its receive thread, a loaded host): the host's own are told by the SYNCs heard
+        # before them (a cycle's targets go before its SYNC); the drives' answers are
+        # counted as they come (an in-process bus delivers them before the SYNC itself)
+        if (kind == "sync" and self._syncs <= self._syncs_before) or (
+                kind == "rpdo" and self._syncs < self._syncs_before):
+            return
+        self.frames[kind] += 1
+        self.bits += self._bits_of[msg.dlc]
 
     on_message_received = __call__
 
-    def settle(self, quiet_s: float = 0.05, limit_s: float = 1.0) -> None:
-        """Stop counting once the cycle's frames have stopped coming (no SYNC, PDO for
-        ``quiet_s``; at most ``limit_s``): the last cycles' frames may still be in the
-        listening node's receive queue when the loop ends."""
+    def begin(self, syncs_before: int) -> None:
+        """Count from now on, but none of the start-up's ``syncs_before`` SYNCs or the
+        targets sent with them. (A start-up SYNC this node lost opens the window a cycle
+        late: frames missed, never one too many.)"""
+        self._syncs_before = syncs_before
+        self.active = True
+
+    def _quiet(self, quiet_s: float, limit_s: float) -> None:
         import time
 
         deadline = time.monotonic() + limit_s
         last = -1
         while time.monotonic() < deadline:
-            now = self.frames["sync"] + self.frames["rpdo"] + self.frames["tpdo"]
-            if now == last:
+            if self._cyclic == last:
                 break
-            last = now
+            last = self._cyclic
             time.sleep(quiet_s)
+
+    def settle(self, quiet_s: float = 0.05, limit_s: float = 1.0) -> None:
+        """Stop counting once the cycle's frames have stopped coming (no SYNC, PDO for
+        ``quiet_s``; at most ``limit_s``): the last cycles' frames may still be in the
+        listening node's receive queue when the loop ends."""
+        self._quiet(quiet_s, limit_s)
         self.active = False
 
     def on_error(self, exc: Exception) -> None:
@@ -193,7 +218,7 @@ def _cycle_through(hand: Any, bus: Any, listen: Any, T: np.ndarray, *, realtime:
     try:
         with cf:
             first = cf.cycles
-            counter.active = True              # the start-up's SDOs are not the cycle
+            counter.begin(first)               # the start-up's frames are not the cycle
             cpu0 = time.process_time_ns()
             for k, row in enumerate(T):
                 cf.command_positions(row)

@@ -168,7 +168,8 @@ def test_emcy_stops_everything(rig):
         cf.sync()
     sim.drive(3).send_emcy(0x2310)
     time.sleep(0.02)
-    with pytest.raises(EmergencyError, match=r"node 3 \(m3\): EMCY 0x2310 continuous "
+    with pytest.raises(EmergencyError, match=r"node 3 \(m3\): motors stopped on EMCY 0x2310 "
+                                             r"continuous "
                                              r"overcurrent \(error register 0x01: generic\): "
                                              r"a blocked"):
         cf.sync()
