@@ -19,7 +19,7 @@ rate, jitter, the host process's CPU per cycle, and the bus load measured from t
 listening node heard against the budget.
 
     python benchmarks/bench_hand.py [--truths 5] [--poses 60]
-    python benchmarks/bench_hand.py --run [--runs 3] [--load 2]
+    python benchmarks/bench_hand.py --run [--runs 3] [--load 2] [--nice -10]
 """
 
 from __future__ import annotations
@@ -48,10 +48,13 @@ def main() -> None:
     ap.add_argument("--run", action="store_true", help="the paced run instead")
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--load", type=int, default=2, help="busy processes beside the run")
+    ap.add_argument("--nice", type=int, default=None,
+                    help="with --run: the host's and the drives' process at this niceness "
+                         "(the busy processes stay at the default)")
     args = ap.parse_args()
     print(describe("start"), flush=True)
     if args.run:
-        return run_rows(args.runs, args.load)
+        return run_rows(args.runs, args.load, args.nice)
 
     from spfinger.calib.datasets import Dataset
     from spfinger.calib.hand_fit import FingerSet, fit_hand
@@ -110,7 +113,7 @@ def main() -> None:
     print(describe("end"), flush=True)
 
 
-def run_rows(runs: int, load: int) -> None:
+def run_rows(runs: int, load: int, nice: int | None = None) -> None:
     import socket
     import subprocess
 
@@ -134,7 +137,14 @@ def run_rows(runs: int, load: int) -> None:
     busy = [subprocess.Popen([sys.executable, "-c", "while True: pass"])
             for _ in range(load)]
     drives = None
+    nice_args: list[str] = []
     try:
+        if nice is not None:
+            from spfinger.drivers.priority import raise_priority
+
+            now, note = raise_priority(nice)
+            print(f"host and drives at niceness {now} {note}".rstrip(), flush=True)
+            nice_args = ["--nice", str(nice)]
         time.sleep(3.0)
         print(describe(f"with {load} busy processes"), flush=True)
         print("drives in the host's process (synchronous bus; their work counts as the "
@@ -148,7 +158,7 @@ def run_rows(runs: int, load: int) -> None:
         group = f"239.{port % 250 + 1}.{os.getpid() % 250 + 1}.7"
         drives = subprocess.Popen([sys.executable, "-m", "spfinger", "sim-drives", "--hand",
                                    str(hand_file), "--channel", group, "--bus-kwargs",
-                                   f"port={port}", "--seconds", "600"],
+                                   f"port={port}", "--seconds", "600", *nice_args],
                                   stdout=subprocess.PIPE, text=True)
         assert drives.stdout is not None and drives.stdout.readline().strip() == "ready"
         print("drives in a process of their own (sim-drives --hand, udp_multicast; no "

@@ -15,13 +15,15 @@ import gc
 import logging
 from typing import Any
 
-__all__ = ["DEFAULT_CHANNELS", "IN_PROCESS", "network_on", "open_bus", "parse_bus_kwargs",
-           "stop_notifier"]
+__all__ = ["DEFAULT_CHANNELS", "ECHOING", "IN_PROCESS", "network_on", "open_bus",
+           "parse_bus_kwargs", "stop_notifier"]
 
 DEFAULT_CHANNELS = {"synchronous": "spfinger", "virtual": "spfinger",
                     "udp_multicast": "239.74.163.2"}
 #: the interfaces on which simulated drives answer in this process
 IN_PROCESS = ("synchronous", "virtual")
+#: the interfaces on which a bus hears its own frames (udp_multicast loops them back)
+ECHOING = ("udp_multicast",)
 
 
 def open_bus(interface: str = "synchronous", channel: str | None = None,

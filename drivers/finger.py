@@ -46,6 +46,7 @@ the simulator and on CAN.
 
 from __future__ import annotations
 
+import gc
 import time
 from collections import deque
 from collections.abc import Sequence
@@ -190,12 +191,21 @@ class CANFinger:
         self.heartbeat_s = heartbeat_s
         self.heartbeat_timeout_s = heartbeat_timeout_s
         self._heartbeat: Any = None
+        self._froze = False              # this finger froze the collector (see start)
         self.started = False
 
     # -- lifecycle -------------------------------------------------------------------------
     def start(self) -> None:
         """NMT pre-operational, PDO mapping and software limits by SDO, NMT operational,
         modes, enable every drive; then one cycle to get positions."""
+        if self.realtime and not self._froze:
+            # a full collection walks every object the process holds (20–50 ms for a
+            # hand's simulation, measured): a paced loop's cycle late by whole periods.
+            # What exists now is frozen out of collections until close; the loop's own
+            # garbage is young and collected in well under a millisecond
+            gc.collect()
+            gc.freeze()
+            self._froze = True
         self.network.nmt.send_command(0x80)          # all nodes pre-operational
         if self.heartbeat_s is not None:
             # the heartbeat runs in python-can's own periodic thread: it dies with the
@@ -269,6 +279,9 @@ class CANFinger:
                 self._heartbeat.stop()
                 self._heartbeat = None
             stop_notifier(self.network)
+            if self._froze:
+                gc.unfreeze()
+                self._froze = False
 
     def _answering(self) -> list[MC3001]:
         """The drives worth an SDO at close: paced, one not heard for half a second (a

@@ -70,6 +70,12 @@ poses recorded, for ``--resume``).
             raise SpfingerError(f"the output {clash[0]} would overwrite the input {clash[1]}; "
                                 "choose another output path")
         check_outputs_writable(args)
+        if getattr(args, "nice", None) is not None:
+            from spfinger.drivers.priority import raise_priority
+
+            _, note = raise_priority(args.nice)
+            if note:
+                print(f"spfinger {args.command}: warning: {note}", file=sys.stderr)
         with _quiet_numpy(), _messages_off_stdout(args):
             return int(args.func(args) or EXIT_OK)
     except SpfingerError as exc:

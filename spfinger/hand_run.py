@@ -210,11 +210,21 @@ def _cycle_through(hand: Any, bus: Any, listen: Any, T: np.ndarray, *, realtime:
 
     ax = hand_axes(hand)
     counter = _FrameCounter()
-    notifier = can.Notifier(listen, [counter], timeout=0.05)
-    cf = CANFinger(bus, ax.limits, ax.speed_limits, node_ids=ax.node_ids, units=ax.units,
-                   period=hand.period_s, bitrate=hand.bitrate, realtime=realtime,
-                   host_id=hand.host_id, heartbeat_s=heartbeat_s,
-                   heartbeat_timeout_s=heartbeat_timeout_s, silent_periods=silent_periods)
+    notifier = None if listen is None else can.Notifier(listen, [counter], timeout=0.05)
+    try:
+        cf = CANFinger(bus, ax.limits, ax.speed_limits, node_ids=ax.node_ids, units=ax.units,
+                       period=hand.period_s, bitrate=hand.bitrate, realtime=realtime,
+                       host_id=hand.host_id, heartbeat_s=heartbeat_s,
+                       heartbeat_timeout_s=heartbeat_timeout_s, silent_periods=silent_periods)
+    except BaseException:
+        if notifier is not None:
+            notifier.stop()
+        raise
+    if listen is None:
+        # a transport that echoes the host's own frames: the host's bus hears all a
+        # listening node would, without a second socket's receive thread (2 ms of CPU a
+        # cycle over udp_multicast, measured)
+        cf.network.notifier.add_listener(counter)
     try:
         with cf:
             first = cf.cycles
@@ -232,7 +242,8 @@ def _cycle_through(hand: Any, bus: Any, listen: Any, T: np.ndarray, *, realtime:
             timing = cf.timing(first)
             cycles = cf.cycles - first
     finally:
-        notifier.stop()
+        if notifier is not None:
+            notifier.stop()
     frames, bits = counter.frames, counter.bits
     load = bits / (cycles * hand.period_s * hand.bitrate)
     timing["heartbeats_budgeted"] = realtime and cf.silent_periods > 0
@@ -312,32 +323,39 @@ def run_hand_on_bus(hand: Any, interface: str, channel: str | None = None,
                     heartbeat_s: float = 0.02, heartbeat_timeout_s: float = 0.2,
                     silent_periods: int = 0, targets: np.ndarray | None = None,
                     progress: Any = None) -> HandRun:
-    """Run the coordinated motion on drives elsewhere on a bus (``spfinger sim-drives
-    --hand`` in another process, or the real hand): the loop's timing, its CPU per cycle
-    and the bus load this host hears; the tracking is the drives' to tell (``fingers``
-    empty). ``heartbeat_timeout_s``: how long the drives wait for this host's heartbeat
-    before they stop themselves; ``silent_periods``: as :class:`CANFinger`'s; the default
-    0 asks the drives for no heartbeat of their own every period, so a silent drive is
-    found by its missing TPDOs (``watchdog_cycles``, 80 ms): sixteen simulated drives in
-    one Python process do not keep up with sixteen heartbeats every 10 ms besides their
-    PDOs (18 % of the answers lost on this machine), which real drives do."""
-    from spfinger.drivers.bus import open_bus
+    """Run the coordinated motion on drives elsewhere on a bus (``spfinger sim-drives --hand`` in
+    another process, or the real hand): the loop's timing, its CPU per cycle and the bus
+    load a listening node hears (on udp_multicast, which echoes every frame, the host's own
+    bus; on an adapter, a second handle on it); the tracking is the drives' to tell
+    (``fingers`` empty). ``heartbeat_timeout_s``: how long the drives wait for this host's
+    heartbeat before they stop themselves; ``silent_periods``: as :class:`CANFinger`'s; the
+    default 0 asks the drives for no heartbeat of their own every period, so a silent drive
+    is found by its missing TPDOs (``watchdog_cycles``, 80 ms): sixteen simulated drives in
+    one Python process do not keep up with sixteen heartbeats every 10 ms besides their PDOs
+    (18 % of the answers lost on this machine), which real drives do."""
+    from spfinger.drivers.bus import ECHOING, open_bus
+    from spfinger.drivers.errors import DriveError
 
     T = coordinated_targets(hand) if targets is None else np.asarray(targets, float)
     kwargs = bus_kwargs or {}
     bus = open_bus(interface, channel, hand.bitrate, **kwargs)
+    listen = None
     try:
-        listen = open_bus(interface, channel, hand.bitrate, **kwargs)
-    except BaseException:
-        bus.shutdown()
-        raise
-    try:
+        if interface not in ECHOING:
+            # a second handle on the adapter, as a bus monitor would listen (an adapter
+            # that allows one handle only is refused here, before anything moved)
+            try:
+                listen = open_bus(interface, channel, hand.bitrate, **kwargs)
+            except DriveError as exc:
+                raise DriveError(f"the bus load is measured on a second handle of the "
+                                 f"adapter, a listening node: {exc}") from None
         timing, frames, load, cycles, cpu = _cycle_through(
             hand, bus, listen, T, realtime=realtime, heartbeat_s=heartbeat_s,
             heartbeat_timeout_s=heartbeat_timeout_s, silent_periods=silent_periods,
             progress=progress)
     finally:
         for b in (listen, bus):
-            b.shutdown()
+            if b is not None:
+                b.shutdown()
     return HandRun({}, timing, frames, float(load), _budget(hand, timing), hand.drives,
                    hand.bitrate, hand.period_s, cpu / 1e9 / max(cycles, 1))

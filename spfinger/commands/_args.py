@@ -18,6 +18,7 @@ __all__ = [
     "InPath",
     "OutPath",
     "add_can_options",
+    "add_nice_option",
     "add_params_option",
     "backend_from",
     "bus_settings",
@@ -171,6 +172,15 @@ def add_can_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--truth", type=in_path,
                    help="the simulated finger's true geometry, a parameter file (default: "
                         "the default truth, the one behind the shipped datasets)")
+    add_nice_option(p)
+
+
+def add_nice_option(p: argparse.ArgumentParser) -> None:
+    """``--nice N``: the niceness a paced loop's process runs at."""
+    p.add_argument("--nice", type=int_at_least(-20, 19), default=None, metavar="N",
+                   help="run this process at niceness N (-20..19; e.g. -10 on a shared "
+                        "host, so the control loop's wake-ups preempt busy neighbours; "
+                        "needs root or CAP_SYS_NICE, else a warning and the default)")
 
 
 def backend_from(args: argparse.Namespace) -> Any:

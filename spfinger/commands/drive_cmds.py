@@ -10,6 +10,7 @@ from typing import Any
 
 from spfinger.commands._args import (
     add_can_options,
+    add_nice_option,
     add_params_option,
     backend_from,
     in_path,
@@ -106,6 +107,7 @@ def register(sub: Any) -> None:
                         "run-hand draw it; default: one finger)")
     p.add_argument("--truth-seed", type=int, default=2026,
                    help="with --hand: seed of the hidden hand (default 2026)")
+    add_nice_option(p)
     p.set_defaults(func=run_sim)
 
     p = sub.add_parser(

@@ -7,7 +7,7 @@ import math
 import sys
 from typing import Any
 
-from spfinger.commands._args import in_path, int_at_least, number_in, out_path
+from spfinger.commands._args import add_nice_option, in_path, int_at_least, number_in, out_path
 
 
 def register(sub: Any) -> None:
@@ -120,6 +120,7 @@ def register_run(sub: Any) -> None:
                                                          "s"), default=0.2, metavar="S",
                    help="with --interface: how long the drives wait for this host's "
                         "heartbeat (sent every 20 ms) before they stop (default 0.2 s)")
+    add_nice_option(p)
     p.set_defaults(func=run_run_hand)
 
 

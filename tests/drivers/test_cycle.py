@@ -170,3 +170,29 @@ def test_the_stopping_defaults_follow_the_speed_limits():
     with pytest.raises(DriveError, match="quick-stop option 3"):
         CANFinger(open_bus("virtual", "qs"), TRUTH.limits, TRUTH.speed_limits,
                   quick_stop_option=3)
+
+
+def test_a_paced_loop_keeps_full_collections_out_and_gives_the_collector_back():
+    """What existed at start is frozen out of the collector while the loop runs (a full
+    collection walks it all, tens of ms: whole periods late), and handed back at close, the
+    loop's own short-lived garbage collected as usual meanwhile."""
+    import gc
+    import weakref
+
+    assert gc.get_freeze_count() == 0
+    with paced() as (cf, _sim, _):
+        assert gc.get_freeze_count() > 1000   # the interpreter's and the finger's objects
+        class Node:
+            pass
+
+        refs = []
+        for _ in range(5):
+            a, b = Node(), Node()
+            a.other, b.other = b, a          # a cycle only the collector frees
+            refs.append(weakref.ref(a))
+        del a, b
+        _run(cf, 5)
+        gc.collect()
+        assert all(r() is None for r in refs)
+        assert gc.get_freeze_count() > 1000        # a collection does not thaw them
+    assert gc.get_freeze_count() == 0
