@@ -13,7 +13,7 @@ stands still, read by a third process on the drives' side from the drives' own v
 Then, optionally, the false-stop rate: clean runs with busy processes beside them.
 
 Run: ``python benchmarks/bench_can_faults.py [--repeats 3] [--no-transport] [--load-runs 10
---busy 2]``.
+--busy 2 --load-trials 3 --nice -10]``.
 """
 
 from __future__ import annotations
@@ -67,15 +67,17 @@ def _tracking(log: Path) -> float:
     return float(np.max(np.linalg.norm(m - ref, axis=1)))
 
 
-def run_case(k: int, bridge_args: list[str], drives_yaml: str | None = None
-             ) -> tuple[str, float | None]:
+def run_case(k: int, bridge_args: list[str], drives_yaml: str | None = None, *,
+             trials: int = 1, nice: int | None = None) -> tuple[str, float | None]:
     host, drives = _sides(k)
-    with tempfile.TemporaryDirectory() as tmp, BridgedDrives(host, drives, bridge_args) as lab:
+    niced = [] if nice is None else ["--nice", str(nice)]
+    with tempfile.TemporaryDirectory() as tmp, BridgedDrives(
+            host, drives, [*bridge_args, *niced], sim_args=niced) as lab:
         extra = ["--drives", drives_yaml] if drives_yaml else []
         run = subprocess.run(
             [sys.executable, "-m", "spfinger.cli", "run-path", "--path", "square", "--trials",
-             "1", "--backend", "can", *lab.host_args, "--out", f"{tmp}/run", "--no-plots",
-             *extra], capture_output=True, text=True, timeout=300)
+             str(trials), "--backend", "can", *lab.host_args, "--out", f"{tmp}/run",
+             "--no-plots", *extra, *niced], capture_output=True, text=True, timeout=600)
         if run.returncode == 0:
             return "completed", _tracking(Path(tmp) / "run" / "trial1_log.csv")
         line = run.stderr.strip().splitlines()[-1].removeprefix("spfinger run-path: error: ")
@@ -172,6 +174,12 @@ def main() -> None:
     ap.add_argument("--load-runs", type=int, default=0,
                     help="clean runs with --busy busy processes beside them (false stops)")
     ap.add_argument("--busy", type=int, default=2)
+    ap.add_argument("--load-trials", type=int, default=1,
+                    help="trials of the square per clean run beside the busy processes "
+                         "(13 s each)")
+    ap.add_argument("--nice", type=int, default=None,
+                    help="the clean runs' controller, bridge and drives at this niceness "
+                         "(the busy processes stay at the default)")
     ap.add_argument("--drives", metavar="DRIVES.yaml",
                     help="drive configuration of every run (e.g. silent_periods: 10, the "
                          "simulated lab's; default the shipped defaults)")
@@ -215,12 +223,15 @@ def main() -> None:
                 for _ in range(args.busy)]
         try:
             time.sleep(1.0)
-            print(f"\nclean runs beside {args.busy} busy processes ({os.getloadavg()[0]:.1f} "
-                  "load):")
+            print(f"\nclean runs of {args.load_trials} trial(s) beside {args.busy} busy "
+                  f"processes ({os.getloadavg()[0]:.1f} load), niceness "
+                  f"{0 if args.nice is None else args.nice}:", flush=True)
             stops = []
-            for _ in range(args.load_runs):
+            for i in range(args.load_runs):
                 k += 1
-                outcome, _err = run_case(k, [])
+                t0 = time.monotonic()
+                outcome, _err = run_case(k, [], trials=args.load_trials, nice=args.nice)
+                print(f"  run {i + 1}: {time.monotonic() - t0:.0f} s, {outcome}", flush=True)
                 if outcome != "completed":
                     stops.append(outcome)
             print(f"  {args.load_runs - len(stops)}/{args.load_runs} completed; false stops: "

@@ -147,6 +147,7 @@ def register(sub: Any) -> None:
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--seconds", type=positive_float("s", 86_400.0), default=3600.0,
                    help="give up after this long (default 3600 s)")
+    add_nice_option(p)
     p.set_defaults(func=run_bridge)
 
 
