@@ -192,6 +192,7 @@ class CANFinger:
         self.heartbeat_timeout_s = heartbeat_timeout_s
         self._heartbeat: Any = None
         self._froze = False              # this finger froze the collector (see start)
+        self._heard_streak = 0           # checks in a row in which some drive was heard
         self.started = False
 
     # -- lifecycle -------------------------------------------------------------------------
@@ -587,10 +588,10 @@ class CANFinger:
 
     def _check_silence(self) -> None:
         """A drive from which no frame of any kind (TPDO, heartbeat, EMCY) came for
-        ``silent_periods`` while another drive was heard is gone (power, cable); when no
-        drive was heard, the bus, the adapter or this host stalled, judged over
-        ``watchdog_cycles`` periods (a loaded host's receive thread, or simulated drives
-        sharing one interpreter, fall silent together for tens of ms)."""
+        ``silent_periods`` while the others were heard, every period for as long, is gone
+        (power, cable); when no drive was heard, the bus, the adapter or this host stalled,
+        judged over ``watchdog_cycles`` periods (a loaded host's receive thread, or
+        simulated drives sharing one interpreter, fall silent together for tens of ms)."""
         now = time.perf_counter()
         quiet = [now - d.last_heard for d in self.drives]
         limit = self.silent_periods * self._period
@@ -599,8 +600,15 @@ class CANFinger:
                 f"no drive heard for {1e3 * min(quiet):.0f} ms (no TPDO, heartbeat or EMCY "
                 "from any): motors stopped (the bus, the adapter or its cable?"
                 f"{self._loss_note()})")
+        # a drive is judged gone only once the others have answered for as long as its
+        # silence rule: after a stall they all shared (this host's, the adapter's, a
+        # process of simulated drives') their frames come back in a burst, and the first
+        # of them must not make the last of them look silent
+        self._heard_streak = self._heard_streak + 1 if min(quiet) < self._period else 0
+        if self._heard_streak < self.silent_periods:
+            return
         for d, q in zip(self.drives, quiet, strict=True):
-            if q > limit and min(quiet) < limit:
+            if q > limit:
                 raise DriveSilentError(
                     f"node {d.node_id}: silent for {1e3 * q:.0f} ms while the others answer "
                     f"(no TPDO, heartbeat or EMCY in {self.silent_periods} periods): motors "

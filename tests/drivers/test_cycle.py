@@ -196,3 +196,29 @@ def test_a_paced_loop_keeps_full_collections_out_and_gives_the_collector_back():
         assert all(r() is None for r in refs)
         assert gc.get_freeze_count() > 1000        # a collection does not thaw them
     assert gc.get_freeze_count() == 0
+
+
+def test_after_a_silence_they_all_shared_the_first_to_answer_again_do_not_condemn_the_last():
+    """All three drives quiet for five periods (a stall of their process, the adapter's),
+    then nodes 1 and 3 answer a cycle before node 2: no stop. Node 2 never answering again
+    is still stopped, once the others have answered for its three periods."""
+    for node_2_returns in (True, False):
+        with paced(faults={k: Faults() for k in (1, 2, 3)}, silent_periods=3,
+                   watchdog_cycles=20) as (cf, sim, _):
+            _run(cf, 20)
+            for k in (1, 2, 3):
+                sim.drive(k).fall_silent()
+            _run(cf, 5)
+            sim.drive(1).fall_silent(False)
+            sim.drive(3).fall_silent(False)
+            _run(cf, 1)
+            if node_2_returns:
+                sim.drive(2).fall_silent(False)
+                _run(cf, 10)                      # no stop
+                continue
+            n = 0
+            with pytest.raises(DriveSilentError, match="node 2: silent for"):
+                while n < 20:
+                    n += 1
+                    cf.sync()
+            assert n <= 3 + 2, n
