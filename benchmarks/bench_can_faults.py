@@ -13,7 +13,7 @@ stands still, read by a third process on the drives' side from the drives' own v
 Then, optionally, the false-stop rate: clean runs with busy processes beside them.
 
 Run: ``python benchmarks/bench_can_faults.py [--repeats 3] [--no-transport] [--load-runs 10
---busy 2 --load-trials 3 --nice -10]``.
+--busy 2 --load-trials 3 --nice -10 --nice-lab -19]``.
 """
 
 from __future__ import annotations
@@ -68,11 +68,13 @@ def _tracking(log: Path) -> float:
 
 
 def run_case(k: int, bridge_args: list[str], drives_yaml: str | None = None, *,
-             trials: int = 1, nice: int | None = None) -> tuple[str, float | None]:
+             trials: int = 1, nice: int | None = None, nice_lab: int | None = None
+             ) -> tuple[str, float | None]:
     host, drives = _sides(k)
     niced = [] if nice is None else ["--nice", str(nice)]
+    lab_niced = [] if nice_lab is None else ["--nice", str(nice_lab)]
     with tempfile.TemporaryDirectory() as tmp, BridgedDrives(
-            host, drives, [*bridge_args, *niced], sim_args=niced) as lab:
+            host, drives, [*bridge_args, *lab_niced], sim_args=lab_niced) as lab:
         extra = ["--drives", drives_yaml] if drives_yaml else []
         run = subprocess.run(
             [sys.executable, "-m", "spfinger.cli", "run-path", "--path", "square", "--trials",
@@ -178,8 +180,11 @@ def main() -> None:
                     help="trials of the square per clean run beside the busy processes "
                          "(13 s each)")
     ap.add_argument("--nice", type=int, default=None,
-                    help="the clean runs' controller, bridge and drives at this niceness "
-                         "(the busy processes stay at the default)")
+                    help="the clean runs' controller at this niceness (the busy processes "
+                         "stay at the default)")
+    ap.add_argument("--nice-lab", type=int, default=None,
+                    help="the clean runs' simulated drives and bridge at this niceness "
+                         "(what stands in for hardware, which no busy process delays)")
     ap.add_argument("--drives", metavar="DRIVES.yaml",
                     help="drive configuration of every run (e.g. silent_periods: 10, the "
                          "simulated lab's; default the shipped defaults)")
@@ -225,12 +230,14 @@ def main() -> None:
             time.sleep(1.0)
             print(f"\nclean runs of {args.load_trials} trial(s) beside {args.busy} busy "
                   f"processes ({os.getloadavg()[0]:.1f} load), niceness "
-                  f"{0 if args.nice is None else args.nice}:", flush=True)
+                  f"{0 if args.nice is None else args.nice} (drives and bridge "
+                  f"{0 if args.nice_lab is None else args.nice_lab}):", flush=True)
             stops = []
             for i in range(args.load_runs):
                 k += 1
                 t0 = time.monotonic()
-                outcome, _err = run_case(k, [], trials=args.load_trials, nice=args.nice)
+                outcome, _err = run_case(k, [], args.drives, trials=args.load_trials,
+                                         nice=args.nice, nice_lab=args.nice_lab)
                 print(f"  run {i + 1}: {time.monotonic() - t0:.0f} s, {outcome}", flush=True)
                 if outcome != "completed":
                     stops.append(outcome)

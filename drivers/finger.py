@@ -78,7 +78,9 @@ class CANFinger:
     period : control (SYNC) period, s. bitrate : the bus's, for the load budget.
     realtime : pace ``sync()`` to wall-clock periods (off: as fast as the drives answer,
         which simulated drives allow).
-    watchdog_cycles : missed TPDO cycles before the finger stops and raises.
+    watchdog_cycles : missed TPDO cycles before the finger stops and raises (paced, at
+        least ``silent_periods``: a configuration that bears a drive's silence that long
+        bears its missing answers as long).
     silent_periods : paced, a drive from which no frame at all (TPDO, its heartbeat —
         produced every period —, EMCY) came for this many periods while the others were
         heard stops the finger (all silent: ``watchdog_cycles`` periods; 0: off); a
@@ -148,7 +150,8 @@ class CANFinger:
         self._last_velocity = [0.0] * k      # what was commanded (or a target's step / T)
         self.realtime = realtime
         self.sync_watch = sync_watch
-        self.watchdog_cycles = watchdog_cycles
+        # a drive's missing answers are borne at least as long as its silence
+        self.watchdog_cycles = max(watchdog_cycles, silent_periods if realtime else 0)
         self.silent_periods = silent_periods
         self.loss_limit = loss_limit
         self._loss: deque[int] = deque()      # TPDOs received per cycle, the last cycles
@@ -178,6 +181,7 @@ class CANFinger:
         self._missed = [0] * k      # each reading's age, periods (a lost one's cycles)
         self._counts: list[int | None] = [None] * k   # the accepted positions
         self._stamps = [float("nan")] * k     # their frames' receive times (the adapter's)
+        self._arrived = [float("nan")] * k    # when they came (this host's clock)
         self.rejected_total = 0
         self.stale_total = 0          # late readings (an earlier cycle's), used with their age
         self.cycles = 0
@@ -552,10 +556,14 @@ class CANFinger:
             if span < 1:
                 span = 1
             # a position the drive could not have reached (further than twice its top
-            # speed over the cycles since the last accepted reading, plus 16 counts) is
-            # refused like a lost one
+            # speed over the time since the last accepted reading, plus 16 counts) is
+            # refused like a lost one. Paced, that time is the clock's: a host that stalled
+            # ran no cycles meanwhile, while the drives moved on
+            reach = span
+            if self.realtime:
+                reach = max(span, (arrival - self._arrived[i]) / self._period)
             if new and (counts is None or (last is not None and abs(counts - last) > (
-                    2.0 * self._vmax[i] * self._period * span
+                    2.0 * self._vmax[i] * self._period * reach
                     * d.units.counts_per_unit + 16))):
                 new = False
                 self.rejected_total += 1
@@ -564,6 +572,7 @@ class CANFinger:
                     self._speed[i] = d.units.from_counts(counts - last) / (self._period * span)
                 counts_by[i] = counts
                 self._stamps[i] = stamp
+                self._arrived[i] = arrival
                 age_by[i] = age
             else:
                 self.missed_total += 1

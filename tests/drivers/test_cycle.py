@@ -30,12 +30,12 @@ _channels = itertools.count()
 
 
 @contextlib.contextmanager
-def paced(faults=None, effects=None, **kwargs):
+def paced(faults=None, effects=None, clock="sync", **kwargs):
     """A started, paced CANFinger over in-process drives; (finger, drives, a third bus)."""
     ch = f"cycle-{next(_channels)}"
     a, b, c = (open_bus("virtual", ch) for _ in range(3))
     finger = SimulatedFinger(TRUTH, effects=effects or DriveEffects.ideal())
-    sim = SimulatedBusDrives(a, finger, faults=faults)
+    sim = SimulatedBusDrives(a, finger, faults=faults, clock=clock)
     kwargs.setdefault("heartbeat_timeout_s", 1.0)
     kwargs.setdefault("sync_watch", False)
     kwargs.setdefault("overrun_budget", (100, 100))
@@ -222,3 +222,18 @@ def test_after_a_silence_they_all_shared_the_first_to_answer_again_do_not_condem
                     n += 1
                     cf.sync()
             assert n <= 3 + 2, n
+
+
+def test_after_this_host_stalled_the_distance_the_drives_moved_meanwhile_is_believed():
+    """The plausibility check on a reading (no further than twice the top speed allows)
+    counts the time since the last reading, not the cycles: a host that stalled for eight
+    periods ran no cycles while the drives (on their own clock) moved on at 90 % of the
+    top speed; their readings afterwards are real, not refused as impossible jumps."""
+    with paced(clock="wall") as (cf, _sim, _):
+        v = -0.9 * float(TRUTH.speed_limits[1])      # away from m2's upper limit
+        _run(cf, 10, velocity=(0.0, v, 0.0))
+        time.sleep(0.08)
+        _run(cf, 1, velocity=(0.0, v, 0.0))
+        assert cf.rejected_total == 0    # (counting cycles, 1 refused here, 5 in all)
+        _run(cf, 5, velocity=(0.0, v, 0.0))
+        assert cf.rejected_total == 0
