@@ -159,7 +159,10 @@ class _FrameCounter:
         self._syncs_before = syncs_before
         self.active = True
 
-    def _quiet(self, quiet_s: float, limit_s: float) -> None:
+    def settle(self, quiet_s: float = 0.05, limit_s: float = 1.0) -> None:
+        """Stop counting once the cycle's frames have stopped coming (no SYNC, PDO for
+        ``quiet_s``; at most ``limit_s``): the last cycles' frames may still be in the
+        listening node's receive queue when the loop ends."""
         import time
 
         deadline = time.monotonic() + limit_s
@@ -169,12 +172,6 @@ class _FrameCounter:
                 break
             last = self._cyclic
             time.sleep(quiet_s)
-
-    def settle(self, quiet_s: float = 0.05, limit_s: float = 1.0) -> None:
-        """Stop counting once the cycle's frames have stopped coming (no SYNC, PDO for
-        ``quiet_s``; at most ``limit_s``): the last cycles' frames may still be in the
-        listening node's receive queue when the loop ends."""
-        self._quiet(quiet_s, limit_s)
         self.active = False
 
     def on_error(self, exc: Exception) -> None:
