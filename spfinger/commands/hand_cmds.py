@@ -172,6 +172,9 @@ def run_run_hand(args: argparse.Namespace) -> int:
               f"{1e3 * t['jitter_p99_s']:.2f} ms" if "jitter_p99_s" in t else "")
     print(f"  loop: {t['cycles']} cycles at {rate}{jitter}, {t['overruns']} overruns; "
           f"{1e3 * run.cpu_s_per_cycle:.2f} ms CPU per cycle in this process")
+    if t["overruns"] and t.get("paced") and args.nice is None:
+        print("  (cycles a whole period late: on a shared host, --nice -10 gives the loop "
+              "its wake-ups)")
     kinds = ", ".join(f"{k} {v}" for k, v in run.frames.items())
     print(f"  bus: {sum(run.frames.values())} frames ({kinds}); load "
           f"{100 * run.bus_load:.1f} % measured, {100 * run.budget_load:.1f} % budgeted")
