@@ -402,13 +402,17 @@ def test_a_loop_over_its_overrun_budget_stops_the_motors():
         cf.command_velocities(np.array([0.0, -0.5, 0.0]))
         for _ in range(10):
             cf.sync()
-        # a loaded machine may overrun by itself: the budget is what it did plus three
+        # a loaded machine may overrun by itself: the budget is what it did, the three
+        # forced here and room for five of its own meanwhile
         natural = len(cf.overruns)
-        cf.overrun_budget = (natural + 3, 50)
+        cf.overrun_budget = (natural + 3 + 5, 50)
         for _ in range(3):                     # within the budget: counted, no stop
             time.sleep(0.05)
             cf.sync()
         assert len(cf.overruns) >= natural + 3
+        # (fewer than 50 cycles so far: every overrun is in the window) at the budget, one
+        # more overrun is one too many
+        cf.overrun_budget = (len(cf.overruns), 50)
         time.sleep(0.05)
         with pytest.raises(DriveTimeoutError, match="of the last 50 cycles"):
             cf.sync()
