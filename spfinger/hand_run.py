@@ -123,19 +123,20 @@ class _FrameCounter:
 
     def __init__(self) -> None:
         from spfinger.drivers.od import frame_bits
+        from spfinger.sim.bridge import frame_class
 
         self._bits_of = [frame_bits(n) for n in range(9)]
+        self._class = frame_class
         self.active = False
         self.frames = {"sync": 0, "rpdo": 0, "tpdo": 0, "heartbeat": 0, "other": 0}
         self.bits = 0
-        self._cyclic = 0
         self._syncs = 0
         self._syncs_before = 0
 
     def __call__(self, msg: Any) -> None:
-        kind = _kind(msg.arbitration_id)
-        if kind in ("sync", "rpdo", "tpdo"):
-            self._cyclic += 1
+        kind = self._class(msg.arbitration_id)
+        if kind not in self.frames:           # NMT, EMCY, SDO: not the cycle's
+            kind = "other"
         if kind == "sync":
             self._syncs += 1
         if not self.active:
@@ -168,9 +169,10 @@ class _FrameCounter:
         deadline = time.monotonic() + limit_s
         last = -1
         while time.monotonic() < deadline:
-            if self._cyclic == last:
+            now = self.frames["sync"] + self.frames["rpdo"] + self.frames["tpdo"]
+            if now == last:
                 break
-            last = self._cyclic
+            last = now
             time.sleep(quiet_s)
         self.active = False
 
@@ -179,18 +181,6 @@ class _FrameCounter:
 
     def stop(self) -> None:
         """python-can's listener interface: nothing to release."""
-
-
-def _kind(can_id: int) -> str:
-    if can_id == 0x80:
-        return "sync"
-    if 0x180 <= can_id < 0x200:
-        return "tpdo"
-    if 0x200 <= can_id < 0x580 and (can_id & 0x7F):
-        return "rpdo" if (can_id & 0x780) in (0x200, 0x300, 0x400, 0x500) else "tpdo"
-    if 0x700 <= can_id < 0x780:
-        return "heartbeat"
-    return "other"
 
 
 def _cycle_through(hand: Any, bus: Any, listen: Any, T: np.ndarray, *, realtime: bool,
